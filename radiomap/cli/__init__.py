@@ -1,0 +1,67 @@
+"""The ``radiomap`` command. The only place that prints or exits.
+
+Sub-commands live in one module each under ``radiomap/cli/``; a module defines
+``register(subparsers)`` which adds its parser(s) with ``set_defaults(func=...)``; ``func(args)``
+returns an exit code. Modules are discovered automatically, ordered by their ``ORDER`` constant.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import pkgutil
+import sys
+
+__all__ = ["main", "build_parser"]
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    pass
+
+
+FORMATTER = _Formatter
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from radiomap import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="radiomap",
+        formatter_class=FORMATTER,
+        description="radiomap: exact radio positioning and mapping workbench.",
+        epilog="examples:\n  radiomap demo -o out/demo\n  radiomap scene info scenes/t_junction\n"
+               "  radiomap trace scenes/t_junction -o paths.npz\n  radiomap <command> --help",
+    )
+    parser.add_argument("--version", action="version", version=f"radiomap {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    mods = []
+    for m in pkgutil.iter_modules(__path__):
+        mod = importlib.import_module(f"{__name__}.{m.name}")
+        if hasattr(mod, "register"):
+            mods.append(mod)
+    for mod in sorted(mods, key=lambda m: (getattr(m, "ORDER", 100), m.__name__)):
+        mod.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)],
+                        format="%(levelname)s %(name)s: %(message)s")
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError, FileExistsError) as e:
+        print(f"radiomap {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

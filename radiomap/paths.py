@@ -1,0 +1,201 @@
+"""``Paths``: the traced multipath of every BS x UE-sample link (the simulator's ground truth).
+
+File layout (``paths.save(f)``, an uncompressed ``.npz`` tagged ``__format__ = "radiomap.paths"``):
+every per-path field below as an array whose first axis is P, plus the per-device metadata
+``frequency_hz`` (), ``bs_positions`` (B, 3), ``bs_rotations`` (B, 3, 3), ``ue_positions`` (U, 3),
+``ue_rotations`` (U, 3, 3), ``ue_trajectory`` (U,), ``ue_times_s`` (U,). ``numpy.load`` reads it
+without radiomap.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from .io import load_npz, save_npz
+
+__all__ = ["Paths", "PATH_FIELDS", "ORDER_LOS", "ORDER_SCATTER"]
+
+ORDER_LOS = 0
+ORDER_SCATTER = -1
+SPEED_OF_LIGHT = 299_792_458.0
+
+# name: (trailing shape, dtype, fill)
+PATH_FIELDS: dict[str, tuple[tuple[int, ...], str, object]] = {
+    "bs": ((), "int64", -1),
+    "ue": ((), "int64", -1),
+    "order": ((), "int64", 0),
+    "delay_s": ((), "float64", np.nan),
+    "length_m": ((), "float64", np.nan),
+    "points": ((2, 3), "float64", np.nan),
+    "facets": ((2,), "int64", -1),
+    "objects": ((2,), "int64", -1),
+    "scatterer": ((), "int64", -1),
+    "aod": ((2,), "float64", np.nan),
+    "aoa": ((2,), "float64", np.nan),
+    "image": ((3,), "float64", np.nan),
+    "gain": ((), "complex128", 0j),
+}
+META_FIELDS = ("frequency_hz", "bs_positions", "bs_rotations", "ue_positions", "ue_rotations", "ue_trajectory",
+               "ue_times_s")
+
+
+def _empty(name: str, n: int = 0) -> np.ndarray:
+    shape, dtype, fill = PATH_FIELDS[name]
+    return np.full((n, *shape), fill, dtype=dtype)
+
+
+@dataclass
+class Paths:
+    """Propagation paths, one row per path, flattened over links.
+
+    Attributes
+    ----------
+    bs, ue : (P,) int64
+        BS index and UE sample index (UE samples of all trajectories concatenated in order).
+    order : (P,) int64
+        0 = LoS, 1 or 2 = number of specular reflections, -1 = single point scattering.
+    delay_s : (P,) float64
+        Propagation delay [s] (length / c).
+    length_m : (P,) float64
+        Path length [m].
+    points : (P, 2, 3) float64
+        Interaction points [m] in the world frame in order from the BS, NaN-padded.
+    facets : (P, 2) int64
+        Planar-facet id of each reflection (-1 pad), see ``radiomap.tracing.Facets``.
+    objects : (P, 2) int64
+        Scene object index of each interaction (-1 pad).
+    scatterer : (P,) int64
+        Index of the scatterer (explicit scatterers first, then generated ones) or -1.
+    aod : (P, 2) float64
+        Departure azimuth, elevation [rad] in the BS's local frame.
+    aoa : (P, 2) float64
+        Arrival azimuth, elevation [rad] in the UE's local frame (direction the wave comes from).
+    image : (P, 3) float64
+        Virtual anchor [m]: the BS mirrored through the reflecting planes (the BS itself for LoS,
+        the scatterer for scattering). Path length = |image - UE| for specular paths.
+    gain : (P,) complex128
+        Complex amplitude: free-space loss (lambda / 4 pi d) times the reflection coefficients and
+        the carrier phase exp(-j 2 pi f tau).
+    frequency_hz : float
+        Carrier frequency [Hz].
+    bs_positions, bs_rotations : (B, 3), (B, 3, 3)
+        Device poses used for the angles.
+    ue_positions, ue_rotations : (U, 3), (U, 3, 3)
+        UE sample poses.
+    ue_trajectory, ue_times_s : (U,)
+        Trajectory index and time stamp [s] of each UE sample.
+    """
+
+    bs: np.ndarray = field(default_factory=lambda: _empty("bs"))
+    ue: np.ndarray = field(default_factory=lambda: _empty("ue"))
+    order: np.ndarray = field(default_factory=lambda: _empty("order"))
+    delay_s: np.ndarray = field(default_factory=lambda: _empty("delay_s"))
+    length_m: np.ndarray = field(default_factory=lambda: _empty("length_m"))
+    points: np.ndarray = field(default_factory=lambda: _empty("points"))
+    facets: np.ndarray = field(default_factory=lambda: _empty("facets"))
+    objects: np.ndarray = field(default_factory=lambda: _empty("objects"))
+    scatterer: np.ndarray = field(default_factory=lambda: _empty("scatterer"))
+    aod: np.ndarray = field(default_factory=lambda: _empty("aod"))
+    aoa: np.ndarray = field(default_factory=lambda: _empty("aoa"))
+    image: np.ndarray = field(default_factory=lambda: _empty("image"))
+    gain: np.ndarray = field(default_factory=lambda: _empty("gain"))
+    frequency_hz: float = 28e9
+    bs_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    bs_rotations: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
+    ue_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    ue_rotations: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
+    ue_trajectory: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    ue_times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def __post_init__(self) -> None:
+        n = None
+        for name, (shape, dtype, _) in PATH_FIELDS.items():
+            a = np.asarray(getattr(self, name), dtype=dtype)
+            if n is None:
+                n = len(a)
+            if a.shape != (n, *shape):
+                raise ValueError(f"Paths.{name} must be ({n}, {', '.join(map(str, shape))}); got {a.shape}".replace(", )", ")"))
+            setattr(self, name, a)
+        self.frequency_hz = float(self.frequency_hz)
+        self.bs_positions = np.asarray(self.bs_positions, dtype=np.float64).reshape(-1, 3)
+        self.bs_rotations = np.asarray(self.bs_rotations, dtype=np.float64).reshape(-1, 3, 3)
+        self.ue_positions = np.asarray(self.ue_positions, dtype=np.float64).reshape(-1, 3)
+        self.ue_rotations = np.asarray(self.ue_rotations, dtype=np.float64).reshape(-1, 3, 3)
+        self.ue_trajectory = np.asarray(self.ue_trajectory, dtype=np.int64).reshape(-1)
+        self.ue_times_s = np.asarray(self.ue_times_s, dtype=np.float64).reshape(-1)
+
+    def __len__(self) -> int:
+        return int(len(self.delay_s))
+
+    @property
+    def n_bs(self) -> int:
+        return int(len(self.bs_positions))
+
+    @property
+    def n_ue(self) -> int:
+        return int(len(self.ue_positions))
+
+    @property
+    def power_db(self) -> np.ndarray:
+        """(P,) path power 20 log10 |gain| [dB]."""
+        with np.errstate(divide="ignore"):
+            return 20.0 * np.log10(np.abs(self.gain))
+
+    def meta(self) -> dict:
+        return {k: getattr(self, k) for k in META_FIELDS}
+
+    def select(self, mask: np.ndarray) -> "Paths":
+        """Subset of paths by boolean mask or index array (device metadata kept)."""
+        return Paths(**{k: getattr(self, k)[mask] for k in PATH_FIELDS}, **self.meta())
+
+    def link(self, bs: int, ue: int) -> "Paths":
+        """Paths of one link, sorted by delay."""
+        idx = np.flatnonzero((self.bs == bs) & (self.ue == ue))
+        return self.select(idx[np.argsort(self.delay_s[idx], kind="stable")])
+
+    def sorted(self) -> "Paths":
+        """Paths sorted by (bs, ue, delay)."""
+        return self.select(np.lexsort((self.delay_s, self.ue, self.bs)))
+
+    @classmethod
+    def concatenate(cls, items: list["Paths"]) -> "Paths":
+        """Join path sets traced on the same devices."""
+        if not items:
+            return cls()
+        return cls(**{k: np.concatenate([getattr(p, k) for p in items]) for k in PATH_FIELDS}, **items[0].meta())
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the documented ``.npz`` atomically."""
+        arrays = {k: getattr(self, k) for k in PATH_FIELDS}
+        arrays.update({k: np.asarray(getattr(self, k)) for k in META_FIELDS})
+        return save_npz(path, "radiomap.paths", arrays)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "Paths":
+        """Read a file written by :meth:`save`."""
+        d = load_npz(path, "radiomap.paths", required=tuple(PATH_FIELDS) + META_FIELDS)
+        try:
+            return cls(**{k: d[k] for k in PATH_FIELDS}, **{k: d[k] for k in META_FIELDS})
+        except ValueError as e:
+            raise ValueError(f"{path}: {e}") from None
+
+    def summary(self) -> str:
+        """Counts per order and delay range, a few lines."""
+        lines = [f"{len(self)} paths over {self.n_bs} BS x {self.n_ue} UE samples at {self.frequency_hz / 1e9:g} GHz"]
+        names = {0: "LoS", 1: "1 bounce", 2: "2 bounces", -1: "scatter"}
+        for o in sorted(set(self.order.tolist())):
+            m = self.order == o
+            lines.append(f"  {names.get(o, str(o)):>9}: {int(m.sum()):7d} paths, delay "
+                         f"{self.delay_s[m].min() * 1e9:.2f}..{self.delay_s[m].max() * 1e9:.2f} ns, "
+                         f"power {self.power_db[m].max():.1f} dB max")
+        return "\n".join(lines)
+
+    def __eq__(self, other: object) -> bool:  # exact equality, NaN == NaN
+        if not isinstance(other, Paths):
+            return NotImplemented
+        return all(np.array_equal(getattr(self, f.name), getattr(other, f.name), equal_nan=True)
+                   if isinstance(getattr(self, f.name), np.ndarray) else getattr(self, f.name) == getattr(other, f.name)
+                   for f in fields(self))
