@@ -1,0 +1,1 @@
+"""Sequential filters: the nearest-neighbour UE filter and the GM-PHD map filter."""
