@@ -49,8 +49,9 @@ def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
 
     ``0.5 * (mean_a min_b |a - b| + mean_b min_a |a - b|)``, the radio point cloud paper's eq. 19.
     """
+    a, b = _points(a, "a"), _points(b, "b")
+    if len(a) == 0 or len(b) == 0:
+        raise ValueError(f"Chamfer distance needs two non-empty sets; got {len(a)} and {len(b)} points")
     da = nearest_distances(a, b)
     db = nearest_distances(b, a)
-    if da.size == 0 or db.size == 0:
-        raise ValueError(f"Chamfer distance needs two non-empty sets; got {len(da)} and {len(db)} points")
     return float(0.5 * (da.mean() + db.mean()))
