@@ -1,0 +1,7 @@
+"""Mapping: incidence points (``incidence``), the fused radio point cloud (``cloud``), and its
+post-processing: DBSCAN (``clustering``), hulls (``hulls``), obstruction-based outlier removal
+(``occlusion``) and the configured :class:`~radiomap.mapping.mapper.Mapper` that chains them."""
+from .cloud import CloudError, RadioCloud
+from .incidence import IncidenceResult, directions_from_bs_angles, incidence_points
+
+__all__ = ["RadioCloud", "CloudError", "incidence_points", "IncidenceResult", "directions_from_bs_angles"]
