@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -131,6 +132,23 @@ def headings_from_positions(positions: np.ndarray) -> np.ndarray:
     d = np.diff(p[:, :2], axis=0)
     h = np.arctan2(d[:, 1], d[:, 0])
     return np.concatenate([h, h[-1:]])
+
+
+def _link_or_copy(src: str, dst: str) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
+def _preserve(src: Path, dst: Path) -> None:
+    """Hard-link (or copy) ``src`` to ``dst`` (files, symlinks and folders)."""
+    if src.is_symlink():
+        os.symlink(os.readlink(src), dst)
+    elif src.is_dir():
+        shutil.copytree(src, dst, symlinks=True, copy_function=_link_or_copy)
+    else:
+        _link_or_copy(str(src), str(dst))
 
 
 class Scene:
@@ -423,15 +441,26 @@ class Scene:
     def save(self, folder: str | os.PathLike, overwrite: bool = True) -> Path:
         """Write ``folder/scene.toml`` and ``folder/meshes/*.ply`` atomically.
 
+        Other files already in ``folder`` (e.g. the script that builds the scene) are kept; an old
+        ``meshes/`` folder is replaced as a whole.
+
         The folder is built next to its destination and renamed into place, so an interrupted save
         never leaves a half-written scene and never replaces a good one with a broken one.
         """
         folder = Path(folder)
+        if folder.exists() and not folder.is_dir():
+            raise SceneError(f"{folder}: cannot save a scene there: it is a file, not a folder")
         with atomic_dir(folder, overwrite=overwrite) as tmp:
             (tmp / "meshes").mkdir()
             for o in self.objects:
                 write_mesh_ply(tmp / "meshes" / f"{o.name}.ply", o.mesh.vertices, o.mesh.triangles)
             atomic_write_bytes(tmp / SCENE_FILE, tomli_w.dumps(self.to_dict()).encode())
+            if folder.is_dir():
+                # Keep whatever else lives in the folder (the script that builds the scene, notes, ...):
+                # only scene.toml and meshes/ are replaced.
+                for entry in folder.iterdir():
+                    if entry.name not in (SCENE_FILE, "meshes"):
+                        _preserve(entry, tmp / entry.name)
         return folder
 
     @classmethod
@@ -443,8 +472,12 @@ class Scene:
         if not f.exists():
             raise SceneError(f"{f}: scene file not found (expected a folder holding {SCENE_FILE})")
         try:
-            d = tomllib.loads(f.read_text())
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+            text = f.read_text()
+        except (OSError, UnicodeDecodeError) as e:
+            raise SceneError(f"{f}: cannot read scene file: {e}") from None
+        try:
+            d = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
             raise SceneError(f"{f}: malformed TOML: {e}") from None
         return cls.from_dict(d, folder, source=str(f))
 
@@ -461,8 +494,34 @@ class Scene:
                 raise SceneError(f"{source}: {where}.{key} must be {types[0].__name__}; got {type(v).__name__} {v!r}")
             return v
 
+        def table_list(key: str) -> list:
+            v = d.get(key, [])
+            if not isinstance(v, list) or not all(isinstance(e, dict) for e in v):
+                raise SceneError(f"{source}: {key} must be an array of tables; got {type(v).__name__} {v!r:.80}")
+            return v
+
+        def array_table(mapping: dict, where: str):
+            a = mapping.get("array")
+            if a is not None and not isinstance(a, dict):
+                raise SceneError(f"{source}: {where}.array must be a table; got {type(a).__name__} {a!r:.80}")
+            return a
+
+        def points(value, where: str) -> np.ndarray:
+            try:
+                a = np.asarray(value, dtype=float)
+            except (TypeError, ValueError) as e:
+                raise SceneError(f"{source}: {where} must be numbers: {e}") from None
+            if a.size == 0:
+                return np.zeros((0, 3))
+            if a.ndim != 2 or a.shape[1] != 3:
+                raise SceneError(f"{source}: {where} must be (N, 3); got shape {a.shape}")
+            return a
+
         if not isinstance(d, dict):
             raise SceneError(f"{source}: expected a TOML table")
+        for key in ("materials", "metadata"):
+            if not isinstance(d.get(key, {}), dict):
+                raise SceneError(f"{source}: {key} must be a table; got {type(d[key]).__name__} {d[key]!r:.80}")
         version = d.get("format_version", FORMAT_VERSION)
         if version != FORMAT_VERSION:
             raise SceneError(f"{source}: format_version must be {FORMAT_VERSION}; got {version!r}")
@@ -472,39 +531,43 @@ class Scene:
         except (TypeError, ValueError) as e:
             raise SceneError(f"{source}: frequency_hz: {e}") from None
         for name, md in (d.get("materials") or {}).items():
+            if not isinstance(md, dict):
+                raise SceneError(f"{source}: materials.{name} must be a table; got {type(md).__name__} {md!r:.80}")
             try:
                 scene.add_material(Material.from_dict({"name": name, **{k: v for k, v in md.items() if k != "name"}}))
             except (TypeError, ValueError) as e:
                 raise SceneError(f"{source}: materials.{name}: {e}") from None
-        for i, od in enumerate(d.get("objects", [])):
+        for i, od in enumerate(table_list("objects")):
             where = f"objects[{i}]"
             name = need(od, "name", where, (str,))
             rel = need(od, "mesh", where, (str,))
+            material = need(od, "material", where, (str,)) if "material" in od else "concrete"
             path = folder / rel
             try:
                 vertices, triangles = read_mesh_ply(path)
-                scene.add_mesh(name, TriMesh(vertices, triangles), str(od.get("material", "concrete")))
+                scene.add_mesh(name, TriMesh(vertices, triangles), material)
             except (SceneError, ValueError, OSError) as e:
                 raise SceneError(f"{source}: {where} ({name!r}, {path}): {e}") from None
-        for i, bd in enumerate(d.get("base_stations", [])):
+        for i, bd in enumerate(table_list("base_stations")):
             where = f"base_stations[{i}]"
+            array = array_table(bd, where)
             try:
                 scene.add_base_station(need(bd, "position", where), bd.get("orientation", (0.0, 0.0, 0.0)),
-                                       bd.get("array"), str(bd.get("name", "")))
+                                       array, str(bd.get("name", "")))
             except (SceneError, ValueError, TypeError) as e:
                 raise SceneError(f"{source}: {where}: {e}") from None
-        for i, td in enumerate(d.get("trajectories", [])):
+        for i, td in enumerate(table_list("trajectories")):
             where = f"trajectories[{i}]"
+            pos = points(need(td, "positions", where), f"{where}.positions")
+            array = array_table(td, where)
             try:
-                pos = np.asarray(need(td, "positions", where), dtype=float)
-                scene.add_trajectory(pos.reshape(-1, 3) if pos.size else np.zeros((0, 3)), td.get("headings"),
-                                     td.get("times_s"), td.get("array"), str(td.get("name", "")))
+                scene.add_trajectory(pos, td.get("headings"), td.get("times_s"), array, str(td.get("name", "")))
             except (SceneError, ValueError, TypeError) as e:
                 raise SceneError(f"{source}: {where}: {e}") from None
-        sc = d.get("scatterers", [])
+        sc = points(d.get("scatterers", []), "scatterers")
         if len(sc):
             try:
-                scene.add_scatterers(np.asarray(sc, dtype=float).reshape(-1, 3))
+                scene.add_scatterers(sc)
             except (SceneError, ValueError) as e:
                 raise SceneError(f"{source}: scatterers: {e}") from None
         scene.metadata = dict(d.get("metadata", {}))
