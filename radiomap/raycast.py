@@ -1,0 +1,195 @@
+"""Ray casting on a scene with Open3D's ``RaycastingScene`` (Embree): blockage, first hits, inside tests.
+
+Open3D works in float32. To keep its rounding small, the caster moves the scene so that the centre
+of its bounding box is the origin (float32 resolution is then about 1e-5 m at 200 m from the
+centre). A segment from ``a`` to ``b`` is *blocked* when a triangle crosses it strictly between
+``a + eps d`` and ``b - eps d`` (``d`` the unit direction, ``eps`` = ``eps_m``): the offsets step off
+the facets that the segment starts and ends on (reflection points, scattering points), so a path is
+never blocked by its own reflectors. Every ray handed to Open3D is counted in :attr:`RayCaster.n_rays`.
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+__all__ = ["RayCaster", "points_inside"]
+
+log = logging.getLogger(__name__)
+
+
+def _o3d():
+    import open3d as o3d
+
+    return o3d
+
+
+class RayCaster:
+    """Blocked-segment tests and first-hit casting on a triangle soup.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64
+        Vertex positions [m], world frame.
+    triangles : (T, 3) int64
+        Triangles; hits report indices into this array.
+    nthreads : int
+        Open3D threads (0 = all cores).
+
+    Examples
+    --------
+    >>> rc = RayCaster.from_scene(scene)
+    >>> blocked = rc.blocked(origins, targets, eps_m=1e-3)
+    """
+
+    def __init__(self, vertices: np.ndarray, triangles: np.ndarray, nthreads: int = 0) -> None:
+        vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+        triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+        self.n_triangles = int(len(triangles))
+        self.nthreads = int(nthreads)
+        self.n_rays = 0
+        self.center = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0)) if len(vertices) else np.zeros(3)
+        self._scene = None
+        if self.n_triangles:
+            o3d = _o3d()
+            self._scene = o3d.t.geometry.RaycastingScene()
+            self._scene.add_triangles(o3d.core.Tensor((vertices - self.center).astype(np.float32)),
+                                      o3d.core.Tensor(triangles.astype(np.uint32)))
+
+    @classmethod
+    def from_scene(cls, scene, nthreads: int = 0) -> "RayCaster":
+        """Caster over every object of a :class:`radiomap.Scene` (triangles in ``scene.merged_mesh()`` order)."""
+        mesh, _ = scene.merged_mesh()
+        return cls(mesh.vertices, mesh.triangles, nthreads=nthreads)
+
+    def _rays(self, origins: np.ndarray, directions: np.ndarray):
+        o3d = _o3d()
+        r = np.concatenate([origins - self.center, directions], axis=1).astype(np.float32)
+        self.n_rays += len(r)
+        return o3d.core.Tensor(r)
+
+    def blocked(self, origins: np.ndarray, targets: np.ndarray, eps_m: float = 1e-3) -> np.ndarray:
+        """Whether each segment ``origins[i] -> targets[i]`` is blocked by a triangle.
+
+        Parameters
+        ----------
+        origins, targets : (N, 3) float64
+            Segment ends [m], world frame.
+        eps_m : float
+            Length [m] cut from both ends (steps off the start and end facets).
+
+        Returns
+        -------
+        (N,) bool
+            True where a triangle crosses the segment; segments no longer than ``2 eps_m`` are free.
+        """
+        origins = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+        targets = np.asarray(targets, dtype=np.float64).reshape(-1, 3)
+        if origins.shape != targets.shape:
+            raise ValueError(f"origins and targets must have the same shape; got {origins.shape} and {targets.shape}")
+        out = np.zeros(len(origins), dtype=bool)
+        if self._scene is None or len(origins) == 0:
+            return out
+        d = targets - origins
+        length = np.linalg.norm(d, axis=1)
+        todo = np.flatnonzero(length > 2.0 * eps_m)
+        if len(todo) == 0:
+            return out
+        u = d[todo] / length[todo, None]
+        o = origins[todo] + eps_m * u
+        dirs = u * (length[todo] - 2.0 * eps_m)[:, None]
+        hit = self._scene.test_occlusions(self._rays(o, dirs), tnear=0.0, tfar=1.0, nthreads=self.nthreads).numpy()
+        out[todo] = hit.astype(bool)
+        return out
+
+    def first_hit(self, origins: np.ndarray, directions: np.ndarray, tnear_m: float = 0.0):
+        """First triangle hit by each ray.
+
+        Parameters
+        ----------
+        origins : (N, 3) float64
+            Ray origins [m], world frame.
+        directions : (N, 3) float64
+            Ray directions (normalised here).
+        tnear_m : float
+            Hits closer than this [m] are ignored (the origin is moved forward by it).
+
+        Returns
+        -------
+        distance : (N,) float64
+            Distance [m] from the origin to the hit (inf where nothing is hit).
+        triangle : (N,) int64
+            Hit triangle index, -1 where nothing is hit.
+        """
+        origins = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+        directions = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+        n = len(origins)
+        if self._scene is None or n == 0:
+            return np.full(n, np.inf), np.full(n, -1, dtype=np.int64)
+        u = directions / np.linalg.norm(directions, axis=1, keepdims=True)
+        res = self._scene.cast_rays(self._rays(origins + tnear_m * u, u), nthreads=self.nthreads)
+        t = res["t_hit"].numpy().astype(np.float64)
+        ok = np.isfinite(t)
+        tri = np.where(ok, res["primitive_ids"].numpy().astype(np.int64), -1)
+        return np.where(ok, t + tnear_m, np.inf), tri
+
+
+def points_inside(scene, points: np.ndarray, nrays: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Whether points lie inside a closed object of a scene.
+
+    A point is inside an object when the object is closed and consistently oriented with outward
+    normals (positive signed volume) and a majority of ``nrays`` rays from the point in fixed,
+    generic directions cross the object's surface an odd number of times. Open surfaces (walls,
+    ground) never contain a point; a closed object with inward normals (a room) is free space
+    inside, and is not reported either.
+
+    Parameters
+    ----------
+    scene : radiomap.Scene
+        The scene.
+    points : (N, 3) float64
+        Query points [m], world frame.
+    nrays : int
+        Odd number of parity rays per point.
+
+    Returns
+    -------
+    inside : (N,) bool
+        Point lies inside some closed object.
+    object_index : (N,) int64
+        Index of the (first) containing object, -1 where none.
+    """
+    from .facets import object_is_closed, signed_volume
+
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3); got {points.shape}")
+    if nrays < 1 or nrays % 2 == 0:
+        raise ValueError(f"nrays must be a positive odd number; got {nrays}")
+    n = len(points)
+    inside = np.zeros(n, dtype=bool)
+    obj = np.full(n, -1, dtype=np.int64)
+    if n == 0:
+        return inside, obj
+    o3d = _o3d()
+    dirs = np.array([[0.5773, 0.3141, 0.7539], [-0.6180, 0.2718, -0.7377], [0.1234, -0.9511, 0.2837],
+                     [0.8912, 0.0417, -0.4517], [-0.3090, -0.5878, 0.7477]])[:nrays] if nrays <= 5 else \
+        np.random.default_rng(0).normal(size=(nrays, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    for k, o in enumerate(scene.objects):
+        m = o.mesh
+        lo, hi = m.vertices.min(axis=0), m.vertices.max(axis=0)
+        cand = np.flatnonzero(~inside & np.all((points >= lo) & (points <= hi), axis=1))
+        if len(cand) == 0 or not object_is_closed(m) or signed_volume(m) <= 0:
+            continue
+        c = 0.5 * (lo + hi)
+        rs = o3d.t.geometry.RaycastingScene()
+        rs.add_triangles(o3d.core.Tensor((m.vertices - c).astype(np.float32)),
+                         o3d.core.Tensor(m.triangles.astype(np.uint32)))
+        p = points[cand] - c
+        rays = np.concatenate([np.repeat(p, len(dirs), axis=0), np.tile(dirs, (len(p), 1))], axis=1)
+        cnt = rs.count_intersections(o3d.core.Tensor(rays.astype(np.float32))).numpy().reshape(len(p), len(dirs))
+        odd = (cnt % 2 == 1).sum(axis=1) * 2 > len(dirs)
+        inside[cand[odd]] = True
+        obj[cand[odd]] = k
+    return inside, obj

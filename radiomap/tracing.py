@@ -1,0 +1,612 @@
+"""Exact image-method ray tracing: LoS, first- and second-order specular reflections, point scattering.
+
+Method
+------
+Reflectors are planar *facets* (:mod:`radiomap.facets`): a wall cut into many coplanar triangles
+reflects once. For each BS the images are computed once and reused for every UE sample:
+
+* order 1: the image ``I_i`` of the BS in the plane of facet ``i``; for a UE sample ``u`` on the same
+  side of the plane as the BS, the reflection point is where the segment ``I_i -> u`` crosses the
+  plane, and the path exists if that point lies inside facet ``i``'s polygon;
+* order 2: the image ``I_ij`` of ``I_i`` in the plane of facet ``j``. Candidate pairs ``(i, j)`` are
+  pruned per BS, exactly (no path is ever lost): ``I_i`` must be on the reflecting side of ``j``,
+  facet ``j`` must reach into the half-space in front of ``i`` where the reflected wave travels,
+  facet ``i`` must reach to the side of ``j`` that faces ``I_i``, and facet ``j`` must meet the beam
+  (the cone from ``I_i`` through facet ``i``'s convex hull). For a UE the point ``p_j`` on the
+  segment ``I_ij -> u`` must lie in facet ``j``, then the point ``p_i`` on ``I_i -> p_j`` in facet
+  ``i``;
+* every segment of every candidate path is tested for blockage with Open3D's ``RaycastingScene``
+  (:class:`radiomap.raycast.RayCaster`), stepping ``eps_m`` off the segment's own end points.
+
+Nothing is sampled: every geometrically valid, unblocked path of order <= ``max_order`` is found
+(up to the tolerances of :class:`TraceConfig`). Facets of closed objects reflect only on their
+normal side (the other side is inside the solid, where every path would be blocked anyway); facets
+of open objects (thin walls, ground) reflect on both sides. The candidate loops run over BSs and
+chunks only; everything inside is vectorised over (UE sample, candidate) pairs with numpy.
+
+Point scattering (order -1): single-bounce paths through point scatterers, either the scene's
+explicit ``scene.scatterers`` (both segments unblocked) or, with ``generate_scatterers``, points
+generated per UE sample: rays are cast from the UE on an angular grid of ``scatter_azimuths``
+azimuths (``2 pi / scatter_azimuths`` apart, starting at 0) at elevation
+``scatter_elevation_rad`` (world frame, or the UE's local frame with ``scatter_frame = "ue"``), and
+the first surface hit that the BS also sees becomes a scatterer of that UE sample (at most one per
+angular bin). This is how the radio point cloud paper places its reflection points. Generated
+points are listed in :attr:`Tracer.generated_scatterers`; ``Paths.scatterer`` indexes explicit
+scatterers first, then generated ones.
+
+Gains and polarisation
+----------------------
+Specular paths: ``gain = lambda / (4 pi L) * a * exp(-j 2 pi f L / c)`` with ``L`` the unfolded path
+length and ``a`` the polarisation factor: the BS transmits a linearly polarised field (``vertical``:
+the world z axis projected perpendicular to the departure direction; ``horizontal``: z x k), at every
+bounce the field is split into its TE (perpendicular to the plane of incidence) and TM components,
+multiplied by the Fresnel coefficients of the facet's material (ITU-R P.2040 complex permittivity
+at ``scene.frequency_hz``, non-magnetic half-space)
+
+    Gamma_TE = (cos t - sqrt(eta - sin^2 t)) / (cos t + sqrt(eta - sin^2 t))
+    Gamma_TM = (eta cos t - sqrt(eta - sin^2 t)) / (eta cos t + sqrt(eta - sin^2 t))
+
+(TM basis ``s x k`` before and after the bounce) and the arriving field is projected on the UE's
+antenna polarisation of the same kind. For LoS ``a = 1``; for vertical walls and horizontal paths
+with vertical polarisation ``a = Gamma_TE`` per bounce. Scattering: a polarisation-preserving
+point scatterer of radar cross section ``scatter_rcs_m2`` (bistatic radar equation):
+``gain = lambda sqrt(rcs) / ((4 pi)^(3/2) d1 d2) * exp(-j 2 pi f (d1 + d2) / c)``.
+
+Angles: ``aod`` (azimuth, elevation) [rad] of the departure direction in the BS's local frame
+(``BaseStation.rotation``); ``aoa`` of the direction from the UE towards the last interaction point
+(where the wave comes from) in the UE's local frame (``scene.ue_rotations``).
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .config import register_config
+from .facets import Facets, scene_facets
+from .geometry import angles_to_directions, directions_to_angles
+from .paths import ORDER_SCATTER, SPEED_OF_LIGHT, Paths
+from .raycast import RayCaster
+
+__all__ = ["TraceConfig", "Tracer", "trace", "fresnel_coefficients"]
+
+log = logging.getLogger(__name__)
+
+
+@register_config("trace")
+@dataclass
+class TraceConfig:
+    """Configuration of :class:`Tracer`.
+
+    Parameters
+    ----------
+    max_order : int
+        Highest number of specular reflections (0, 1 or 2).
+    include_los : bool
+        Trace the direct path.
+    scatter : bool
+        Trace single-bounce paths through the scene's explicit scatterers.
+    generate_scatterers : bool
+        Generate scatterers per UE sample by casting rays on an angular grid (see the module docstring).
+    scatter_azimuths : int
+        Number of azimuth bins of the grid (36 = 10 degrees apart).
+    scatter_elevation_rad : float
+        Elevation [rad] of the grid rays (0 = horizontal).
+    scatter_frame : str
+        ``"world"`` (azimuth from the world +x axis) or ``"ue"`` (from the UE heading).
+    scatter_max_range_m : float
+        Surface hits farther than this from the UE [m] are not used.
+    scatter_rcs_m2 : float
+        Radar cross section [m^2] of every point scatterer.
+    polarization : str
+        ``"vertical"`` or ``"horizontal"`` linear polarisation at both ends.
+    min_gain_db : float or None
+        Drop paths with ``20 log10 |gain|`` below this [dB]; None keeps all.
+    eps_m : float
+        Blockage tests ignore the first and last ``eps_m`` [m] of every segment.
+    side_tol_m : float
+        A point closer than this to a plane [m] is on neither side (no reflection).
+    inside_tol_m : float
+        A reflection point up to this far outside its facet [m] still counts as inside.
+    chunk : int
+        Number of (UE, candidate) pairs evaluated at once (memory bound).
+    nthreads : int
+        Open3D ray-casting threads (0 = all cores).
+    """
+
+    max_order: int = 2
+    include_los: bool = True
+    scatter: bool = True
+    generate_scatterers: bool = False
+    scatter_azimuths: int = 36
+    scatter_elevation_rad: float = 0.0
+    scatter_frame: str = "world"
+    scatter_max_range_m: float = float("inf")
+    scatter_rcs_m2: float = 1.0
+    polarization: str = "vertical"
+    min_gain_db: float | None = None
+    eps_m: float = 1e-3
+    side_tol_m: float = 1e-9
+    inside_tol_m: float = 1e-9
+    chunk: int = 1_000_000
+    nthreads: int = 0
+
+    def __post_init__(self) -> None:
+        if self.max_order not in (0, 1, 2):
+            raise ValueError(f"max_order must be 0, 1 or 2; got {self.max_order!r}")
+        if int(self.scatter_azimuths) < 1:
+            raise ValueError(f"scatter_azimuths must be >= 1; got {self.scatter_azimuths}")
+        if self.scatter_frame not in ("world", "ue"):
+            raise ValueError(f"scatter_frame must be 'world' or 'ue'; got {self.scatter_frame!r}")
+        if self.polarization not in ("vertical", "horizontal"):
+            raise ValueError(f"polarization must be 'vertical' or 'horizontal'; got {self.polarization!r}")
+        for name in ("eps_m", "side_tol_m", "inside_tol_m", "scatter_rcs_m2", "scatter_max_range_m"):
+            v = getattr(self, name)
+            if not v >= 0:
+                raise ValueError(f"{name} must be >= 0; got {v}")
+        if int(self.chunk) < 1000:
+            raise ValueError(f"chunk must be >= 1000; got {self.chunk}")
+
+
+def fresnel_coefficients(cos_theta: np.ndarray, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """TE and TM Fresnel reflection coefficients of a non-magnetic half-space.
+
+    Parameters
+    ----------
+    cos_theta : (N,) float
+        Cosine of the angle of incidence (from the normal), in [0, 1].
+    eta : (N,) complex
+        Complex relative permittivity ``eps_r' - j sigma / (eps_0 omega)``.
+
+    Returns
+    -------
+    gamma_te, gamma_tm : (N,) complex
+        Coefficients for the field perpendicular to / in the plane of incidence (TM basis ``s x k``).
+    """
+    c = np.asarray(cos_theta, dtype=np.float64)
+    eta = np.asarray(eta, dtype=np.complex128)
+    root = np.sqrt(eta - (1.0 - c * c))
+    return (c - root) / (c + root), (eta * c - root) / (eta * c + root)
+
+
+def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 0, n, 1.0), n[..., 0]
+
+
+def _pol_vector(k: np.ndarray, kind: str) -> np.ndarray:
+    """(N, 3) unit polarisation vectors perpendicular to the unit directions k (N, 3)."""
+    z = np.array([0.0, 0.0, 1.0])
+    if kind == "vertical":
+        e = z - (k @ z)[:, None] * k
+    else:
+        e = np.cross(z, k)
+    e, n = _unit(e)
+    bad = n < 1e-9  # propagation along z: use the world x axis projected
+    if bad.any():
+        x = np.array([1.0, 0.0, 0.0])
+        kb = k[bad]
+        e[bad] = _unit(x - (kb @ x)[:, None] * kb)[0]
+    return e
+
+
+@dataclass
+class _Rec:
+    """Raw paths of one kind before gains and angles are computed."""
+
+    bs: np.ndarray
+    ue: np.ndarray
+    order: np.ndarray
+    points: np.ndarray  # (N, 2, 3)
+    facets: np.ndarray  # (N, 2)
+    objects: np.ndarray  # (N, 2)
+    scatterer: np.ndarray
+    image: np.ndarray
+
+
+class Tracer:
+    """Configured exact image-method tracer.
+
+    Parameters
+    ----------
+    cfg : TraceConfig, optional
+        Settings (defaults: order <= 2, LoS on, explicit scatterers on, generated ones off).
+
+    Attributes (after a call)
+    -------------------------
+    n_rays : int
+        Rays handed to Open3D in the last call.
+    generated_scatterers : (S, 3) float64
+        Scatterer points generated in the last call (world frame).
+    generated_scatterer_ue : (S,) int64
+        UE sample each generated scatterer belongs to.
+    stats : dict
+        Counts and timings of the last call (facets, candidate pairs, seconds per stage).
+
+    Examples
+    --------
+    >>> tracer = Tracer(TraceConfig(max_order=2))
+    >>> paths = tracer(scene)
+    >>> paths.save("paths.npz")
+    """
+
+    def __init__(self, cfg: TraceConfig | None = None) -> None:
+        self.cfg = cfg or TraceConfig()
+        self.n_rays = 0
+        self.generated_scatterers = np.zeros((0, 3))
+        self.generated_scatterer_ue = np.zeros(0, dtype=np.int64)
+        self.stats: dict = {}
+
+    # ------------------------------------------------------------------ entry
+    def __call__(self, scene) -> Paths:
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        bs = scene.bs_positions
+        ue = scene.ue_positions
+        ue_rot = scene.ue_rotations
+        meta = dict(frequency_hz=scene.frequency_hz, bs_positions=bs,
+                    bs_rotations=np.array([b.rotation for b in scene.base_stations]).reshape(-1, 3, 3),
+                    ue_positions=ue, ue_rotations=ue_rot, ue_trajectory=scene.ue_trajectory_index,
+                    ue_times_s=scene.ue_times_s)
+        self.n_rays = 0
+        self.generated_scatterers = np.zeros((0, 3))
+        self.generated_scatterer_ue = np.zeros(0, dtype=np.int64)
+        self.stats = {"n_triangles": scene.n_triangles, "n_facets": 0, "pairs_order2": 0}
+        if len(bs) == 0 or len(ue) == 0:
+            return Paths(**meta)
+        fc = scene_facets(scene)
+        self.facets = fc
+        caster = RayCaster(fc.vertices, fc.triangles, nthreads=cfg.nthreads)
+        self.stats["n_facets"] = len(fc)
+        self.stats["t_setup_s"] = time.perf_counter() - t0
+        eta_obj = np.array([scene.material(o.material).complex_permittivity(scene.frequency_hz)
+                            for o in scene.objects], dtype=np.complex128).reshape(-1)
+        # UE side of every facet plane (U, K), shared by all BSs
+        side_ue = ue @ fc.normal.T - fc.offset if len(fc) else np.zeros((len(ue), 0))
+        recs: list[_Rec] = []
+        gen_pts = gen_ue = None
+        if cfg.generate_scatterers and fc.n_triangles:
+            gen_pts, gen_ue, gen_tri = self._grid_hits(ue, ue_rot, caster, fc)
+            self.generated_scatterers, self.generated_scatterer_ue = gen_pts, gen_ue
+        # explicit scatterers: UE-side visibility is shared by all BSs
+        sc = scene.scatterers if cfg.scatter else np.zeros((0, 3))
+        sc_ue_free = None
+        if len(sc):
+            su = np.repeat(np.arange(len(sc)), len(ue))
+            uu = np.tile(np.arange(len(ue)), len(sc))
+            sc_ue_free = ~caster.blocked(sc[su], ue[uu], cfg.eps_m).reshape(len(sc), len(ue))
+        t_stage = {"los": 0.0, "order1": 0.0, "order2": 0.0, "scatter": 0.0}
+        for b in range(len(bs)):
+            p = bs[b]
+            t = time.perf_counter()
+            if cfg.include_los:
+                recs.append(self._los(b, p, ue, caster))
+            t_stage["los"] += time.perf_counter() - t
+            t = time.perf_counter()
+            if cfg.max_order >= 1 and len(fc):
+                sd = fc.normal @ p - fc.offset
+                ok = (np.abs(sd) > cfg.side_tol_m) & (fc.two_sided | (sd > 0))
+                img = p - 2.0 * sd[:, None] * fc.normal
+                recs.append(self._order1(b, p, ue, fc, caster, sd, ok, img, side_ue))
+                t_stage["order1"] += time.perf_counter() - t
+                t = time.perf_counter()
+                if cfg.max_order >= 2:
+                    recs.append(self._order2(b, p, ue, fc, caster, sd, ok, img, side_ue))
+                t_stage["order2"] += time.perf_counter() - t
+            t = time.perf_counter()
+            if len(sc):
+                recs.append(self._explicit_scatter(b, p, ue, sc, sc_ue_free, caster))
+            if gen_pts is not None and len(gen_pts):
+                free = ~caster.blocked(np.broadcast_to(p, gen_pts.shape), gen_pts, cfg.eps_m)
+                k = np.flatnonzero(free)
+                n = len(k)
+                pts = np.full((n, 2, 3), np.nan)
+                pts[:, 0] = gen_pts[k]
+                fac = np.full((n, 2), -1, dtype=np.int64)
+                obj = np.full((n, 2), -1, dtype=np.int64)
+                fac[:, 0] = fc.tri_facet[gen_tri[k]]
+                obj[:, 0] = fc.tri_object[gen_tri[k]]
+                recs.append(_Rec(np.full(n, b), gen_ue[k], np.full(n, ORDER_SCATTER), pts, fac, obj,
+                                 len(sc) + k, gen_pts[k]))
+            t_stage["scatter"] += time.perf_counter() - t
+        recs = [r for r in recs if len(r.bs)]
+        t = time.perf_counter()
+        out = self._finish(recs, scene, fc, eta_obj, meta)
+        self.n_rays = caster.n_rays
+        self.stats.update({f"t_{k}_s": v for k, v in t_stage.items()})
+        self.stats.update(t_finish_s=time.perf_counter() - t, t_total_s=time.perf_counter() - t0, n_rays=self.n_rays,
+                          n_paths=len(out))
+        log.info("traced %d paths (%d BS x %d UE samples, %d facets) in %.3f s, %d rays", len(out), len(bs), len(ue),
+                 len(fc), self.stats["t_total_s"], self.n_rays)
+        return out
+
+    # ------------------------------------------------------------------ stages
+    @staticmethod
+    def _empty_rec() -> _Rec:
+        z = np.zeros(0, dtype=np.int64)
+        return _Rec(z, z, z, np.zeros((0, 2, 3)), np.zeros((0, 2), np.int64), np.zeros((0, 2), np.int64), z,
+                    np.zeros((0, 3)))
+
+    def _los(self, b: int, p: np.ndarray, ue: np.ndarray, caster: RayCaster) -> _Rec:
+        cfg = self.cfg
+        length = np.linalg.norm(ue - p, axis=1)
+        if np.any(length <= cfg.eps_m):
+            log.warning("BS %d coincides with %d UE samples: no LoS path for them", b, int((length <= cfg.eps_m).sum()))
+        free = ~caster.blocked(np.broadcast_to(p, ue.shape), ue, cfg.eps_m) & (length > cfg.eps_m)
+        u = np.flatnonzero(free)
+        n = len(u)
+        return _Rec(np.full(n, b), u, np.zeros(n, np.int64), np.full((n, 2, 3), np.nan), np.full((n, 2), -1, np.int64),
+                    np.full((n, 2), -1, np.int64), np.full(n, -1, np.int64), np.broadcast_to(p, (n, 3)).copy())
+
+    def _order1(self, b, p, ue, fc: Facets, caster, sd, ok, img, side_ue) -> _Rec:
+        cfg = self.cfg
+        fi_all = np.flatnonzero(ok)
+        if len(fi_all) == 0:
+            return self._empty_rec()
+        sgn = np.sign(sd[fi_all])
+        us, fs, pts = [], [], []
+        step = max(1, cfg.chunk // max(len(fi_all), 1))
+        for u0 in range(0, len(ue), step):
+            s = side_ue[u0:u0 + step][:, fi_all] * sgn  # > 0: UE on the BS side
+            uu, kk = np.nonzero(s > cfg.side_tol_m)
+            f = fi_all[kk]
+            uu = uu + u0
+            a = np.abs(sd[f])
+            t = a / (a + s[uu - u0, kk])
+            q = img[f] + t[:, None] * (ue[uu] - img[f])
+            inside = fc.contains(q, f, cfg.inside_tol_m)
+            us.append(uu[inside]), fs.append(f[inside]), pts.append(q[inside])
+        uu, f, q = np.concatenate(us), np.concatenate(fs), np.concatenate(pts)
+        n = len(uu)
+        blocked = caster.blocked(np.concatenate([np.broadcast_to(p, q.shape), q]), np.concatenate([q, ue[uu]]),
+                                 cfg.eps_m)
+        free = ~(blocked[:n] | blocked[n:])
+        uu, f, q = uu[free], f[free], q[free]
+        n = len(uu)
+        pts = np.full((n, 2, 3), np.nan)
+        pts[:, 0] = q
+        fac = np.full((n, 2), -1, np.int64)
+        fac[:, 0] = f
+        obj = np.full((n, 2), -1, np.int64)
+        obj[:, 0] = fc.object[f]
+        return _Rec(np.full(n, b), uu, np.ones(n, np.int64), pts, fac, obj, np.full(n, -1, np.int64), img[f])
+
+    def order2_pairs(self, p: np.ndarray, fc: Facets, sd: np.ndarray, ok: np.ndarray, img: np.ndarray):
+        """Candidate facet pairs (i, j) for second-order paths from a source at ``p`` (exact pruning).
+
+        Returns
+        -------
+        ii, jj : (Q,) int64
+            First and second facet of each candidate pair.
+        """
+        cfg = self.cfg
+        tol = cfg.side_tol_m
+        k = len(fc)
+        fi = np.flatnonzero(ok)
+        if len(fi) == 0 or k < 2:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        m = fc.hull.shape[1]
+        hull = fc.hull
+        # beam side planes of each first facet: through img_i and each hull edge, interior side positive
+        a = hull[fi] - img[fi][:, None, :]
+        cone = np.cross(a, np.roll(a, -1, axis=1))  # (F1, M, 3); padded edges give zero vectors
+        cone, cn = _unit(cone)
+        ctr = fc.center[fi] - img[fi]
+        sgn = np.sign(np.einsum("fmk,fk->fm", cone, ctr))
+        cone *= np.where(sgn == 0, 1.0, sgn)[:, :, None]
+        cone[cn < 1e-12] = 0.0
+        out_i, out_j = [], []
+        rows = max(1, cfg.chunk // max(k * max(m, 1), 1))
+        for r0 in range(0, len(fi), rows):
+            ri = fi[r0:r0 + rows]
+            s = img[ri] @ fc.normal.T - fc.offset  # (R, K): side of img_i w.r.t. plane j
+            good = (np.abs(s) > tol) & (fc.two_sided[None, :] | (s > 0))
+            good[np.arange(len(ri)), ri] = False
+            rr, jj = np.nonzero(good)
+            ii = ri[rr]
+            # facet j reaches into the half-space in front of facet i (where the reflected wave travels)
+            sg_i = np.sign(sd[ii])
+            vj = np.einsum("pmk,pk->pm", hull[jj], fc.normal[ii]) - fc.offset[ii][:, None]
+            keep = np.max(vj * sg_i[:, None], axis=1) > tol
+            ii, jj, rr = ii[keep], jj[keep], rr[keep]
+            # facet i reaches to the side of plane j that faces img_i
+            sg_j = np.sign(s[rr, jj])
+            vi = np.einsum("pmk,pk->pm", hull[ii], fc.normal[jj]) - fc.offset[jj][:, None]
+            keep = np.max(vi * sg_j[:, None], axis=1) > tol
+            ii, jj = ii[keep], jj[keep]
+            # beam test: facet j's hull not entirely outside one side plane of the cone img_i -> facet i
+            ci = np.searchsorted(fi, ii)
+            rel = hull[jj] - img[ii][:, None, :]  # (P, M, 3)
+            vals = np.einsum("pek,pmk->pem", cone[ci], rel)  # (P, E, M)
+            outside = np.any(np.all(vals < -1e-9 * np.linalg.norm(rel, axis=2)[:, None, :] - tol, axis=2), axis=1)
+            out_i.append(ii[~outside]), out_j.append(jj[~outside])
+        return np.concatenate(out_i), np.concatenate(out_j)
+
+    def _order2(self, b, p, ue, fc: Facets, caster, sd, ok, img, side_ue) -> _Rec:
+        cfg = self.cfg
+        tol = cfg.side_tol_m
+        ii, jj = self.order2_pairs(p, fc, sd, ok, img)
+        self.stats["pairs_order2"] = self.stats.get("pairs_order2", 0) + len(ii)
+        if len(ii) == 0:
+            return self._empty_rec()
+        i1 = img[ii]
+        s1 = np.einsum("pk,pk->p", i1, fc.normal[jj]) - fc.offset[jj]  # side of img_i w.r.t. plane j
+        i2 = i1 - 2.0 * s1[:, None] * fc.normal[jj]
+        sg_j = np.sign(s1)
+        sg_i = np.sign(sd[ii])
+        a_i = np.abs(sd[ii])
+        us, ks, pjs = [], [], []
+        pstep = max(1, min(len(ii), cfg.chunk))
+        ustep = max(1, cfg.chunk // pstep)
+        for k0 in range(0, len(ii), pstep):
+            ksl = slice(k0, k0 + pstep)
+            for u0 in range(0, len(ue), ustep):
+                s = side_ue[u0:u0 + ustep][:, jj[ksl]] * sg_j[ksl]
+                uu, kk = np.nonzero(s > tol)
+                su = s[uu, kk]
+                kk = kk + k0
+                uu = uu + u0
+                a = np.abs(s1[kk])
+                t = a / (a + su)
+                pj = i2[kk] + t[:, None] * (ue[uu] - i2[kk])
+                inside = fc.contains(pj, jj[kk], cfg.inside_tol_m)
+                us.append(uu[inside]), ks.append(kk[inside]), pjs.append(pj[inside])
+        uu, kk, pj = np.concatenate(us), np.concatenate(ks), np.concatenate(pjs)
+        # p_i on the segment img_i -> p_j
+        c = (np.einsum("pk,pk->p", pj, fc.normal[ii[kk]]) - fc.offset[ii[kk]]) * sg_i[kk]
+        keep = c > tol
+        uu, kk, pj, c = uu[keep], kk[keep], pj[keep], c[keep]
+        t = a_i[kk] / (a_i[kk] + c)
+        pi = i1[kk] + t[:, None] * (pj - i1[kk])
+        inside = fc.contains(pi, ii[kk], cfg.inside_tol_m)
+        uu, kk, pj, pi = uu[inside], kk[inside], pj[inside], pi[inside]
+        n = len(uu)
+        blocked = caster.blocked(np.concatenate([np.broadcast_to(p, pi.shape), pi, pj]),
+                                 np.concatenate([pi, pj, ue[uu]]), cfg.eps_m).reshape(3, n)
+        free = ~blocked.any(axis=0)
+        uu, kk, pj, pi = uu[free], kk[free], pj[free], pi[free]
+        n = len(uu)
+        pts = np.stack([pi, pj], axis=1)
+        fac = np.stack([ii[kk], jj[kk]], axis=1)
+        return _Rec(np.full(n, b), uu, np.full(n, 2, np.int64), pts, fac, fc.object[fac], np.full(n, -1, np.int64),
+                    i2[kk])
+
+    def _explicit_scatter(self, b, p, ue, sc, sc_ue_free, caster) -> _Rec:
+        cfg = self.cfg
+        bs_free = ~caster.blocked(np.broadcast_to(p, sc.shape), sc, cfg.eps_m)
+        ss, uu = np.nonzero(bs_free[:, None] & sc_ue_free)
+        n = len(ss)
+        pts = np.full((n, 2, 3), np.nan)
+        pts[:, 0] = sc[ss]
+        order = np.lexsort((ss, uu))
+        ss, uu, pts = ss[order], uu[order], pts[order]
+        return _Rec(np.full(n, b), uu, np.full(n, ORDER_SCATTER), pts, np.full((n, 2), -1, np.int64),
+                    np.full((n, 2), -1, np.int64), ss.astype(np.int64), sc[ss])
+
+    def _grid_hits(self, ue, ue_rot, caster: RayCaster, fc: Facets):
+        """First surface hit of every grid ray from every UE sample: points (S, 3), UE (S,), triangle (S,)."""
+        cfg = self.cfg
+        na = int(cfg.scatter_azimuths)
+        az = 2.0 * np.pi * np.arange(na) / na
+        d = angles_to_directions(az, np.full(na, cfg.scatter_elevation_rad))  # (A, 3)
+        if cfg.scatter_frame == "ue":
+            dirs = np.einsum("uij,aj->uai", ue_rot, d).reshape(-1, 3)
+        else:
+            dirs = np.tile(d, (len(ue), 1))
+        org = np.repeat(ue, na, axis=0)
+        dist, tri = caster.first_hit(org, dirs)
+        hit = (tri >= 0) & (dist <= cfg.scatter_max_range_m) & (dist > cfg.eps_m)
+        k = np.flatnonzero(hit)
+        pts = org[k] + dist[k, None] * dirs[k]
+        # snap onto the hit triangle's plane (Open3D's float32 distance is a few micrometres off)
+        f = fc.tri_facet[tri[k]]
+        pts -= (np.einsum("ij,ij->i", pts, fc.normal[f]) - fc.offset[f])[:, None] * fc.normal[f]
+        return pts, (k // na).astype(np.int64), tri[k]
+
+    # ------------------------------------------------------------------ gains, angles, output
+    def _finish(self, recs: list[_Rec], scene, fc: Facets, eta_obj: np.ndarray, meta: dict) -> Paths:
+        cfg = self.cfg
+        if not recs:
+            return Paths(**meta)
+        cat = {k: np.concatenate([getattr(r, k) for r in recs]) for k in _Rec.__dataclass_fields__}
+        bsi, uei, order, pts = cat["bs"], cat["ue"], cat["order"], cat["points"]
+        n = len(bsi)
+        bs_pos, ue_pos = meta["bs_positions"][bsi], meta["ue_positions"][uei]
+        nb = np.where(order > 0, order, np.where(order == ORDER_SCATTER, 1, 0))
+        first = np.where((nb > 0)[:, None], pts[:, 0], ue_pos)
+        last = np.where((nb == 2)[:, None], pts[:, 1], np.where((nb == 1)[:, None], pts[:, 0], bs_pos))
+        length = np.linalg.norm(first - bs_pos, axis=1)
+        length[nb > 0] += np.linalg.norm(ue_pos[nb > 0] - last[nb > 0], axis=1)
+        m2 = nb == 2
+        length[m2] += np.linalg.norm(pts[m2, 1] - pts[m2, 0], axis=1)
+        lam = SPEED_OF_LIGHT / scene.frequency_hz
+        gain = np.zeros(n, dtype=np.complex128)
+        spec = order >= 0
+        if spec.any():
+            gain[spec] = self._specular_amplitude(bs_pos[spec], ue_pos[spec], pts[spec], cat["facets"][spec],
+                                                  order[spec], fc, eta_obj) * lam / (4.0 * np.pi * length[spec])
+        scat = order == ORDER_SCATTER
+        if scat.any():
+            d1 = np.linalg.norm(pts[scat, 0] - bs_pos[scat], axis=1)
+            d2 = np.linalg.norm(ue_pos[scat] - pts[scat, 0], axis=1)
+            gain[scat] = lam * np.sqrt(cfg.scatter_rcs_m2) / ((4.0 * np.pi) ** 1.5 * d1 * d2)
+        gain *= np.exp(-2j * np.pi * length / lam)
+        rot_bs = meta["bs_rotations"][bsi]
+        rot_ue = meta["ue_rotations"][uei]
+        aod = directions_to_angles(first - bs_pos, rot_bs)
+        aoa = directions_to_angles(last - ue_pos, rot_ue)
+        out = Paths(bs=bsi, ue=uei, order=order, delay_s=length / SPEED_OF_LIGHT, length_m=length, points=pts,
+                    facets=cat["facets"], objects=cat["objects"], scatterer=cat["scatterer"], aod=aod, aoa=aoa,
+                    image=cat["image"], gain=gain, **meta)
+        if cfg.min_gain_db is not None:
+            with np.errstate(divide="ignore"):
+                out = out.select(20.0 * np.log10(np.abs(out.gain)) >= cfg.min_gain_db)
+        return out.sorted()
+
+    def _specular_amplitude(self, bs_pos, ue_pos, pts, facets, order, fc: Facets, eta_obj) -> np.ndarray:
+        """Polarisation factor (N,) complex of specular paths (1 for LoS), see the module docstring."""
+        n = len(order)
+        chain = np.concatenate([bs_pos[:, None], pts, ue_pos[:, None]], axis=1)  # (N, 4, 3) with NaN pads
+        # replace the NaN padding so that the chain ends at the UE after `order` bounces
+        chain = np.where((np.arange(4)[None, :] <= order[:, None])[:, :, None], chain,
+                         ue_pos[:, None, :])
+        k0 = _unit(chain[:, 1] - chain[:, 0])[0]
+        e = _pol_vector(k0, self.cfg.polarization).astype(np.complex128)
+        k_in = k0
+        for m in range(2):
+            active = order > m
+            if not active.any():
+                break
+            a = np.flatnonzero(active)
+            f = facets[a, m]
+            nrm = fc.normal[f]
+            ki = k_in[a]
+            ko = _unit(chain[a, m + 2] - chain[a, m + 1])[0]
+            cos_t = np.clip(np.abs(np.einsum("ij,ij->i", ki, nrm)), 0.0, 1.0)
+            s, sn = _unit(np.cross(ki, nrm))
+            bad = sn < 1e-12  # normal incidence: any direction perpendicular to k
+            if bad.any():
+                s[bad] = _pol_vector(ki[bad], "horizontal")
+            p_in = np.cross(s, ki)
+            p_out = np.cross(s, ko)
+            g_te, g_tm = fresnel_coefficients(cos_t, eta_obj[fc.object[f]])
+            ea = e[a]
+            es = np.einsum("ij,ij->i", ea, s)
+            ep = np.einsum("ij,ij->i", ea, p_in)
+            e[a] = (g_te * es)[:, None] * s + (g_tm * ep)[:, None] * p_out
+            k_in = k_in.copy()
+            k_in[a] = ko
+        last = np.take_along_axis(chain, (order + 1)[:, None, None].repeat(3, axis=2), axis=1)[:, 0]
+        prev = np.take_along_axis(chain, order[:, None, None].repeat(3, axis=2), axis=1)[:, 0]
+        k_last = _unit(last - prev)[0]
+        e_rx = _pol_vector(k_last, self.cfg.polarization)
+        return np.einsum("ij,ij->i", e, e_rx)
+
+
+def trace(scene, max_order: int | None = None, config: TraceConfig | None = None, **overrides) -> Paths:
+    """Trace every BS x UE-sample link of a scene (see the module docstring for the method).
+
+    Parameters
+    ----------
+    scene : radiomap.Scene
+        Scene with objects, base stations, trajectories and optional scatterers.
+    max_order : int, optional
+        Highest number of specular reflections (0, 1, 2); overrides ``config.max_order`` (default 2).
+    config : TraceConfig, optional
+        Settings; keyword ``overrides`` replace single fields (``trace(scene, generate_scatterers=True)``).
+
+    Returns
+    -------
+    Paths
+        Sorted by (bs, ue, delay); angles in the BS and UE local frames.
+    """
+    cfg = config or TraceConfig()
+    try:
+        if max_order is not None:
+            overrides["max_order"] = max_order
+        cfg = replace(cfg, **overrides)
+    except TypeError as e:
+        raise ValueError(f"unknown trace option: {e}") from None
+    return Tracer(cfg)(scene)
