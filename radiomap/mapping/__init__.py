@@ -5,3 +5,10 @@ from .cloud import CloudError, RadioCloud
 from .incidence import IncidenceResult, directions_from_bs_angles, incidence_points
 
 __all__ = ["RadioCloud", "CloudError", "incidence_points", "IncidenceResult", "directions_from_bs_angles"]
+from .clustering import dbscan, dbscan_kdtree, dbscan_open3d
+from .hulls import Hull, cluster_hulls, hull_of_points
+from .mapper import MapConfig, Mapper, MapResult
+from .occlusion import OcclusionResult, occlusion_mask
+
+__all__ += ["dbscan", "dbscan_kdtree", "dbscan_open3d", "Hull", "cluster_hulls", "hull_of_points", "MapConfig",
+            "Mapper", "MapResult", "OcclusionResult", "occlusion_mask"]
