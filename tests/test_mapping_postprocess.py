@@ -188,3 +188,36 @@ def test_mapper_without_devices_and_empty():
     assert e.n_clusters == 0 and e.kept.shape == (0,)
     noise = Mapper()(np.arange(20, dtype=float)[:, None] * [10.0, 0, 0])
     assert noise.n_clusters == 0 and noise.discard_rate == 1.0
+
+
+def test_map_metrics():
+    import radiomap as rm
+    from radiomap.mapping.hulls import Hull
+    from radiomap.metrics.maps import (building_footprints, distances_to_mesh, facade_coverage, facade_mesh,
+                                       hull_footprint_iou, outlier_precision_recall, within_distance)
+
+    scene = rm.Scene("t")
+    scene.add_box("b", center=(20, 0, 15), size=(10, 20, 30))
+    scene.add_ground((-50, 50, -50, 50))
+    v, t = facade_mesh(scene)
+    assert len(t) == 8  # 4 walls x 2 triangles, no roof, floor or ground
+    pts = np.array([[14.0, 0, 5], [15.0, 3, 10], [20, 0, 40], [0, 0, 1], [np.nan, 0, 0]])
+    d = distances_to_mesh(pts, v, t)
+    np.testing.assert_allclose(d[:4], [1.0, 0.0, np.sqrt(125.0), 15.0], atol=1e-4)  # roof is not a facade
+    assert np.isnan(d[4])
+    k, frac = within_distance(pts, v, t, 2.0)
+    assert k == 2 and frac == 2 / 5
+    p, r = outlier_precision_recall([True, True, False, False], [True, False, True, False])
+    assert p == 0.5 and r == 0.5
+    assert np.isnan(outlier_precision_recall([False], [False])[0])
+    # a hull covering the x = 15 wall (20 x 30 m) fully: coverage = its share of the facade area
+    wall = Hull(np.array([[15, -10, 0], [15, 10, 0], [15, 10, 30], [15, -10, 30.0]]), np.array([[0, 1, 2], [0, 2, 3]]),
+                "planar", 0.0, 600.0, 4)
+    cov = facade_coverage(v, t, [wall, None], threshold_m=0.5, n_samples=20000)
+    np.testing.assert_allclose(cov, 600 / 1800, atol=0.015)
+    assert facade_coverage(v, t, []) == 0.0
+    fp = building_footprints(scene)
+    assert len(fp) == 1 and abs(fp[0].area - 200) < 1e-9
+    box = Hull(np.array([[15, -10, 0], [25, -10, 0], [25, 0, 0], [15, 0, 5.0]]), np.zeros((0, 3), int), "3d", 0, 0, 4)
+    np.testing.assert_allclose(hull_footprint_iou([box], fp), 0.5)
+    assert hull_footprint_iou([], fp) == 0.0
