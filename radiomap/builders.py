@@ -194,7 +194,7 @@ def _triangulate_polygon(poly) -> tuple[np.ndarray, np.ndarray]:
     return xy, f
 
 
-def extrude_mesh(footprint, height: float, base_z: float = 0.0) -> TriMesh:
+def extrude_mesh(footprint, height: float, base_z: float = 0.0, levels: int = 1) -> TriMesh:
     """A closed prism from a 2D footprint (holes allowed), with outward normals.
 
     Parameters
@@ -206,30 +206,40 @@ def extrude_mesh(footprint, height: float, base_z: float = 0.0) -> TriMesh:
         Extrusion height [m] above ``base_z``.
     base_z : float
         Height [m] of the bottom cap.
+    levels : int
+        Number of equal-height rows each side quad is split into (>= 1): ``levels`` coplanar quads
+        per footprint edge. Together with a footprint densified along its edges (e.g.
+        ``shapely.segmentize``) this subdivides facades into grids of coplanar triangles.
 
     Returns
     -------
     TriMesh
-        Bottom and top caps triangulated (constrained Delaunay, no added vertices), one quad
-        (2 triangles) per footprint edge on the sides. Watertight.
+        Bottom and top caps triangulated (constrained Delaunay, no added vertices), ``levels`` quads
+        (2 triangles each) per footprint edge on the sides. Watertight.
     """
     height = _positive(height, "extrusion height")
+    if int(levels) != levels or levels < 1:
+        raise ValueError(f"levels must be an integer >= 1; got {levels}")
+    levels = int(levels)
+    z = base_z + height * np.arange(levels + 1) / levels
+    z[-1] = base_z + height
     meshes = []
     for poly in _polygons(footprint):
         xy, cap = _triangulate_polygon(poly)
         n = len(xy)
-        v = np.concatenate([np.column_stack([xy, np.full(n, base_z)]),
-                            np.column_stack([xy, np.full(n, base_z + height)])])
-        faces = [cap[:, [0, 2, 1]], cap + n]  # bottom faces -z, top +z
+        v = np.concatenate([np.column_stack([xy, np.full(n, zk)]) for zk in z])
+        faces = [cap[:, [0, 2, 1]], cap + levels * n]  # bottom faces -z, top +z
         start = 0
         rings = [_ring_xy(poly.exterior)] + [_ring_xy(r) for r in poly.interiors]
         for ring in rings:
             m = len(ring)
             i = start + np.arange(m)
             j = start + (np.arange(m) + 1) % m
-            # Exterior is CCW, holes CW (from orient): the outside of the solid is to the right of i -> j.
-            faces.append(np.column_stack([i, j, j + n]))
-            faces.append(np.column_stack([i, j + n, i + n]))
+            for k in range(levels):
+                ik, jk = i + k * n, j + k * n
+                # Exterior is CCW, holes CW (from orient): the outside of the solid is right of i -> j.
+                faces.append(np.column_stack([ik, jk, jk + n]))
+                faces.append(np.column_stack([ik, jk + n, ik + n]))
             start += m
         meshes.append(TriMesh(v, np.concatenate(faces)))
     return merge_meshes(meshes)[0]

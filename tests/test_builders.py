@@ -261,3 +261,21 @@ def test_waypoints_degenerate_and_bad():
         b.waypoints_trajectory(np.zeros((3, 2)), count=2)
     with pytest.raises(ValueError, match="finite"):
         b.waypoints_trajectory([[0, 0, np.nan], [1, 0, 0]], count=2)
+
+
+def test_extrusion_levels_and_densified_footprint_stay_watertight():
+    import shapely
+
+    p = Polygon([(0, 0), (20, 0), (20, 12), (0, 12)], [[(5, 3), (5, 8), (12, 8), (12, 3)]])
+    dense = shapely.segmentize(p, 2.0)
+    m = b.extrude_mesh(dense, 7.0, levels=4)
+    _check_closed(m, (240.0 - 35.0) * 7.0)
+    side = np.abs(m.normals()[:, 2]) < 1e-12
+    n_edges = len(dense.exterior.coords) - 1 + len(dense.interiors[0].coords) - 1
+    assert side.sum() == 2 * 4 * n_edges
+    # Side triangles of one facade are coplanar: all triangles at y = 0 have normal -y.
+    at_y0 = side & np.all(np.isclose(m.vertices[m.triangles][:, :, 1], 0.0), axis=1)
+    assert at_y0.sum() == 2 * 4 * 10
+    np.testing.assert_allclose(m.normals()[at_y0], [[0, -1, 0]] * int(at_y0.sum()), atol=1e-12)
+    with pytest.raises(ValueError, match="levels"):
+        b.extrude_mesh(p, 1.0, levels=0)
