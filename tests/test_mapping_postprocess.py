@@ -214,7 +214,7 @@ def test_map_metrics():
     wall = Hull(np.array([[15, -10, 0], [15, 10, 0], [15, 10, 30], [15, -10, 30.0]]), np.array([[0, 1, 2], [0, 2, 3]]),
                 "planar", 0.0, 600.0, 4)
     cov = facade_coverage(v, t, [wall, None], threshold_m=0.5, n_samples=20000)
-    np.testing.assert_allclose(cov, 600 / 1800, atol=0.015)
+    np.testing.assert_allclose(cov, (600 + 2 * 0.5 * 30) / 1800, atol=0.012)  # + strips of the side walls
     assert facade_coverage(v, t, []) == 0.0
     fp = building_footprints(scene)
     assert len(fp) == 1 and abs(fp[0].area - 200) < 1e-9
