@@ -1,0 +1,438 @@
+"""Tracer acceptance tests: closed forms (shoebox room, two buildings), invariants, blockage, facets, scattering."""
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import radiomap as rm
+from radiomap.facets import build_facets, object_is_closed, scene_facets
+from radiomap.mesh import TriMesh
+from radiomap.paths import SPEED_OF_LIGHT
+from radiomap.raycast import RayCaster, points_inside
+from radiomap.tracing import TraceConfig, Tracer, fresnel_coefficients, trace
+
+from test_tracing_reference import _box, random_city, seg_blocked
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+# ---------------------------------------------------------------------- scene helpers (independent of builders)
+def quad(p0, eu, ev, nu=1, nv=1):
+    """Planar parallelogram p0 + a eu + b ev, (a, b) in [0, 1]^2, as an nu x nv grid of quads (2 triangles each).
+
+    Cell (i, j) is split along its diagonal from (i, j) to (i + 1, j + 1).
+    """
+    p0, eu, ev = (np.asarray(x, float) for x in (p0, eu, ev))
+    a, b = np.meshgrid(np.arange(nu + 1) / nu, np.arange(nv + 1) / nv, indexing="ij")
+    v = p0 + a.reshape(-1, 1) * eu + b.reshape(-1, 1) * ev
+    idx = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
+    i00, i10, i11, i01 = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    f = np.concatenate([np.stack([i00, i10, i11], 1), np.stack([i00, i11, i01], 1)])
+    return v, f
+
+
+def room_scene(size=(10.0, 7.0, 4.0)):
+    v, f = _box(np.asarray(size) / 2, size)
+    sc = rm.Scene(name="room")
+    sc.add_mesh("room", (v, f[:, ::-1]), "concrete")  # inward normals
+    return sc
+
+
+def two_buildings_scene(n_ue=40):
+    sc = rm.Scene(name="two_buildings", frequency_hz=28e9)
+    sc.add_mesh("building1", quad((-45, 0, 0), (0, 110, 0), (0, 0, 30)), "concrete")
+    sc.add_mesh("building2", quad((40, 0, 0), (0, 110, 0), (0, 0, 30)), "concrete")
+    sc.add_base_station((0, 100, 1.5), orientation=(-np.pi / 2, 0, 0))
+    y = np.linspace(50, 10, n_ue)
+    sc.add_trajectory(np.stack([np.zeros(n_ue), y, np.full(n_ue, 1.5)], 1))
+    return sc
+
+
+def mirror_images_box(src, size, max_order=2):
+    """Closed-form images of a point in a box [0, L]^3 with at most ``max_order`` reflections: (N, 3), orders (N,)."""
+    per_axis = []
+    for x, L in zip(src, size):
+        per_axis.append({0: [x], 1: [-x, 2 * L - x], 2: [x - 2 * L, x + 2 * L]})
+    imgs, orders = [], []
+    for kx, ky, kz in itertools.product(range(3), repeat=3):
+        if kx + ky + kz > max_order:
+            continue
+        for X in per_axis[0][kx]:
+            for Y in per_axis[1][ky]:
+                for Z in per_axis[2][kz]:
+                    imgs.append((X, Y, Z))
+                    orders.append(kx + ky + kz)
+    return np.array(imgs), np.array(orders)
+
+
+def reflection_geometry_residuals(paths, fc):
+    """Max |angle of incidence - angle of reflection| and max out-of-plane component over all reflections."""
+    worst = 0.0
+    for k in range(len(paths)):
+        o = paths.order[k]
+        if o <= 0:
+            continue
+        chain = [paths.bs_positions[paths.bs[k]], *paths.points[k, :o], paths.ue_positions[paths.ue[k]]]
+        for m in range(o):
+            n = fc.normal[paths.facets[k, m]]
+            a = chain[m + 1] - chain[m]
+            b = chain[m + 2] - chain[m + 1]
+            a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+            worst = max(worst, abs(np.arccos(np.clip(abs(a @ n), 0, 1)) - np.arccos(np.clip(abs(b @ n), 0, 1))))
+            worst = max(worst, float(np.linalg.norm(b - (a - 2 * (a @ n) * n))))  # mirror law, same plane
+            # the point lies in the facet's plane
+            worst = max(worst, abs(n @ chain[m + 1] - fc.offset[paths.facets[k, m]]))
+    return worst
+
+
+# ---------------------------------------------------------------------- closed forms
+def test_shoebox_room_gives_25_paths_with_closed_form_delays():
+    size = np.array([10.0, 7.0, 4.0])
+    sc = room_scene(size)
+    src = np.array([2.3, 3.1, 1.7])
+    rcv = np.array([[7.2, 5.4, 1.1], [4.4, 1.3, 2.9], [8.9, 6.1, 0.6]])
+    sc.add_base_station(src)
+    sc.add_trajectory(rcv)
+    sc.check_devices_outside()  # a room (inward normals) does not contain its devices
+    p = trace(sc, max_order=2)
+    imgs, orders = mirror_images_box(src, size)
+    assert len(imgs) == 25
+    for u in range(len(rcv)):
+        link = p.link(0, u)
+        assert np.bincount(link.order).tolist() == [1, 6, 18]
+        for o in range(3):
+            expected = np.sort(np.linalg.norm(imgs[orders == o] - rcv[u], axis=1)) / SPEED_OF_LIGHT
+            np.testing.assert_allclose(np.sort(link.delay_s[link.order == o]), expected, rtol=1e-12)
+        # the virtual anchors are exactly the analytic images
+        for img in link.image:
+            assert np.min(np.linalg.norm(imgs - img, axis=1)) < 1e-9
+    assert reflection_geometry_residuals(p, scene_facets(sc)) < 1e-9
+
+
+def test_path_length_is_image_to_receiver_distance_and_reflection_law():
+    sc = random_city(1, n_boxes=4, n_ue=3, ground=True, extent=30.0)
+    p = trace(sc, max_order=2)
+    assert (p.order == 2).any()
+    spec = p.order >= 0
+    d = np.linalg.norm(p.image[spec] - p.ue_positions[p.ue[spec]], axis=1)
+    np.testing.assert_allclose(p.length_m[spec], d, rtol=1e-12)
+    np.testing.assert_allclose(p.delay_s, p.length_m / SPEED_OF_LIGHT, rtol=1e-15)
+    assert reflection_geometry_residuals(p, scene_facets(sc)) < 1e-9
+    # output order: (bs, ue, delay)
+    key = np.lexsort((p.delay_s, p.ue, p.bs))
+    assert np.array_equal(key, np.arange(len(p)))
+
+
+def test_two_buildings_hand_computed_delays():
+    sc = two_buildings_scene(40)
+    p = trace(sc, max_order=2)
+    y = sc.ue_positions[:, 1]
+    dy = 100.0 - y
+    fc = scene_facets(sc)
+    assert len(fc) == 2
+    fa, fb = fc.tri_facet[0], fc.tri_facet[2]
+    for u in range(40):
+        link = p.link(0, u)
+        assert link.order.tolist() == [0, 1, 1, 2, 2], (u, link.order)
+        expected = np.array([dy[u], np.hypot(80.0, dy[u]), np.hypot(90.0, dy[u]), np.hypot(170.0, dy[u]),
+                             np.hypot(170.0, dy[u])]) / SPEED_OF_LIGHT
+        np.testing.assert_allclose(link.delay_s, expected, rtol=1e-9)
+        assert link.facets[1, 0] == fb and link.facets[2, 0] == fa
+        assert {tuple(link.facets[3]), tuple(link.facets[4])} == {(fa, fb), (fb, fa)}
+        # all paths horizontal: points at z = 1.5, elevations zero
+        assert np.allclose(link.points[1:, 0, 2], 1.5) and np.allclose(link.aod[:, 1], 0) and np.allclose(
+            link.aoa[:, 1], 0)
+    # LoS departs straight ahead (BS yaw -90 deg looks along -y) and arrives from +y (UE heading -y: ahead)
+    los = p.select(p.order == 0)
+    np.testing.assert_allclose(los.aod[:, 0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(los.aoa[:, 0], np.pi, atol=1e-9)
+
+
+@pytest.mark.skipif(not (REPO / "scenes" / "two_buildings" / "scene.toml").exists(), reason="scene not shipped")
+def test_shipped_two_buildings_scene_matches_hand_computed_delays():
+    sc = rm.Scene.load(REPO / "scenes" / "two_buildings")
+    sc.check_devices_outside()
+    p = trace(sc, max_order=2, scatter=False)
+    ue = sc.ue_positions
+    b = sc.bs_positions[0]
+    for u in range(len(ue)):
+        link = p.link(0, u)
+        dy = b[1] - ue[u, 1]
+        assert link.order.tolist() == [0, 1, 1, 2, 2]
+        exp = np.array([dy, np.hypot(80, dy), np.hypot(90, dy), np.hypot(170, dy), np.hypot(170, dy)])
+        np.testing.assert_allclose(link.length_m, exp, rtol=1e-9)
+
+
+# ---------------------------------------------------------------------- blockage
+def test_blocker_removes_the_paths_it_cuts():
+    sc = two_buildings_scene(40)
+    u = int(np.argmin(np.abs(sc.ue_positions[:, 1] - 30.0)))
+    ue = sc.ue_positions[u]
+    # single bounce on the x = 40 wall for this UE: image (80, 100) -> reflection point at x = 40
+    img = np.array([80.0, 100.0, 1.5])
+    rp = img + (40 - img[0]) / (ue[0] - img[0]) * (ue - img)
+    free = trace(sc)
+    fb = scene_facets(sc).tri_facet[2]
+    link = free.link(0, u)
+    assert np.sum((link.order == 1) & (link.facets[:, 0] == fb)) == 1
+    blocked_sc = sc.copy()
+    blocked_sc.add_mesh("blocker", _box((rp[0] - 3, rp[1] - 2, 2.5), (2, 2, 5)), "metal")
+    p = trace(blocked_sc)
+    link = p.link(0, u)
+    assert np.sum((link.order == 1) & (link.facets[:, 0] == fb)) == 0
+    # LoS and the other wall's bounce survive
+    assert (link.order == 0).sum() == 1
+    # a box on the LoS removes it
+    los_sc = sc.copy()
+    los_sc.add_mesh("blocker", _box((0, 75, 2), (2, 2, 4)), "metal")
+    q = trace(los_sc, max_order=0)
+    assert set(q.ue.tolist()) == set()  # every UE (y <= 50) is behind the box at y = 75
+
+
+def test_los_blocked_matches_independent_segment_test():
+    sc = random_city(4, n_boxes=5, n_ue=6, ground=False, extent=25.0)
+    p = trace(sc, max_order=0)
+    mesh, _ = sc.merged_mesh()
+    tri = [mesh.vertices[mesh.triangles[:, k]] for k in range(3)]
+    b = sc.bs_positions[0]
+    exp = [u for u, r in enumerate(sc.ue_positions) if not seg_blocked(b, r, *tri)]
+    assert p.ue.tolist() == exp
+
+
+# ---------------------------------------------------------------------- facets
+def test_grid_wall_is_one_facet_and_traces_like_one_quad():
+    walls = []
+    for nu, nv in ((1, 1), (10, 10)):
+        sc = rm.Scene(name=f"grid{nu}")
+        sc.add_mesh("wall", quad((10, -10, 0), (0, 20, 0), (0, 0, 10), nu, nv), "brick")
+        sc.add_mesh("back", quad((-8, -10, 0), (0, 20, 0), (0, 0, 10)), "glass")
+        sc.add_base_station((0, -3, 1))
+        # reflection points on the wall at a grid vertex (y 2, z 1), on a cell diagonal (y 3, z 1.5) and generic
+        sc.add_trajectory([[0, 7, 1], [0, 9, 2], [1.3, 4.2, 3.7], [-5.5, 6.1, 0.4]])
+        walls.append((sc, trace(sc, max_order=2)))
+    (sc1, p1), (sc2, p2) = walls
+    fc2 = scene_facets(sc2)
+    assert len(fc2) == 2 and fc2.n_triangles == 202
+    assert len(p1) == len(p2) and len(p1) == 4 * 5
+    assert np.array_equal(p1.order, p2.order) and np.array_equal(p1.ue, p2.ue)
+    np.testing.assert_allclose(p1.delay_s, p2.delay_s, rtol=1e-13)
+    np.testing.assert_allclose(p1.points, p2.points, atol=1e-9)
+    # the vertex and diagonal cases really hit internal edges of the 10 x 10 grid
+    first = p2.select((p2.order == 1) & (p2.objects[:, 0] == 0))
+    np.testing.assert_allclose(first.points[:2, 0], [[10, 2, 1], [10, 3, 1.5]], atol=1e-12)
+
+
+def test_facets_of_boxes_and_closedness():
+    v, f = _box((0, 0, 5), (4, 6, 10))
+    m = TriMesh(v, f)
+    assert object_is_closed(m)
+    assert not object_is_closed(TriMesh(*quad((0, 0, 0), (1, 0, 0), (0, 1, 0))))
+    fc = build_facets([m, TriMesh(*quad((0, 0, 0), (1, 0, 0), (0, 1, 0), 3, 3))])
+    assert len(fc) == 7
+    assert fc.two_sided.tolist() == [False] * 6 + [True]
+    assert np.all(fc.convex)
+    np.testing.assert_allclose(np.sort(fc.area[:6]), np.sort([24, 24, 40, 40, 60, 60]))
+    # an L-shaped (non-convex) facet: a point in the notch is outside
+    vl = np.array([[0, 0, 0], [2, 0, 0], [2, 1, 0], [1, 1, 0], [1, 2, 0], [0, 2, 0]], float)
+    fl = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5]])
+    fcl = build_facets([TriMesh(vl, fl)])
+    assert len(fcl) == 1 and not fcl.convex[0]
+    inside = fcl.contains(np.array([[0.5, 0.5, 0], [1.5, 1.5, 0], [1.0, 1.5, 0], [1.5, 0.5, 0]]), np.zeros(4, int))
+    assert inside.tolist() == [True, False, True, True]
+
+
+# ---------------------------------------------------------------------- scattering
+def test_explicit_scatterer_paths():
+    sc = rm.Scene(name="scat")
+    sc.add_mesh("wall", quad((10, -10, 0), (0, 20, 0), (0, 0, 10)), "concrete")
+    sc.add_base_station((0, 0, 2))
+    sc.add_trajectory([[2, 5, 1.5], [3, -6, 1.5]])
+    s = np.array([[5.0, 1.0, 2.0], [12.0, 0.0, 2.0]])  # the second one is behind the wall
+    sc.add_scatterers(s)
+    p = trace(sc, max_order=0)
+    sp = p.select(p.order == -1)
+    assert sp.scatterer.tolist() == [0, 0]
+    b, ue = sc.bs_positions[0], sc.ue_positions
+    np.testing.assert_allclose(sp.length_m, np.linalg.norm(s[0] - b) + np.linalg.norm(ue - s[0], axis=1), rtol=1e-13)
+    np.testing.assert_allclose(sp.points[:, 0], s[[0, 0]])
+    lam = SPEED_OF_LIGHT / sc.frequency_hz
+    d1, d2 = np.linalg.norm(s[0] - b), np.linalg.norm(ue - s[0], axis=1)
+    np.testing.assert_allclose(np.abs(sp.gain), lam / ((4 * np.pi) ** 1.5 * d1 * d2), rtol=1e-12)
+    assert len(trace(sc, max_order=0, scatter=False)) == 2  # LoS only
+
+
+def test_generated_scatterers_on_grid_lie_on_visible_surfaces():
+    sc = two_buildings_scene(5)
+    tr = Tracer(TraceConfig(max_order=0, generate_scatterers=True, scatter_azimuths=36))
+    p = tr(sc)
+    sp = p.select(p.order == -1)
+    ue = sc.ue_positions
+    b = sc.bs_positions[0]
+    mesh, _ = sc.merged_mesh()
+    tri = [mesh.vertices[mesh.triangles[:, k]] for k in range(3)]
+    az_grid = np.arange(36) * 2 * np.pi / 36
+    for u in range(len(ue)):
+        link = sp.select(sp.ue == u)
+        # closed form: horizontal rays from (0, y) hit a wall where 0 <= y_hit <= 110
+        exp = []
+        for az in az_grid:
+            c, s = np.cos(az), np.sin(az)
+            if abs(c) < 1e-12:
+                continue
+            xw = 40.0 if c > 0 else -45.0
+            yh = ue[u, 1] + xw / c * s
+            if 0 <= yh <= 110:
+                exp.append((xw, yh))
+        assert len(link) == len(exp)
+        got = link.points[:, 0]
+        np.testing.assert_allclose(np.sort(got[:, 0] * 1000 + got[:, 1]), np.sort([x * 1000 + y for x, y in exp]),
+                                   atol=1e-6 * 1000)
+        np.testing.assert_allclose(got[:, 2], 1.5, atol=1e-9)
+        az = np.arctan2(got[:, 1] - ue[u, 1], got[:, 0] - ue[u, 0]) % (2 * np.pi)
+        bins = np.round(az / (2 * np.pi / 36)).astype(int) % 36
+        assert len(set(bins.tolist())) == len(bins)  # one per angular bin at most
+        np.testing.assert_allclose(az, bins * 2 * np.pi / 36, atol=1e-6)
+        for q in got:
+            assert not seg_blocked(b, q, *tri) and not seg_blocked(ue[u], q, *tri)
+    assert len(tr.generated_scatterers) == len(sp)
+    np.testing.assert_allclose(sp.length_m, np.linalg.norm(sp.points[:, 0] - b, axis=1)
+                               + np.linalg.norm(ue[sp.ue] - sp.points[:, 0], axis=1), rtol=1e-12)
+
+
+def test_generated_scatterers_need_bs_visibility():
+    sc = two_buildings_scene(3)
+    # a wall between the BS and the x = 40 facade hides it from the BS: no scatterer there
+    sc.add_mesh("screen", quad((20, 60, 0), (0, 50, 0), (0, 0, 30)), "metal")
+    p = trace(sc, max_order=0, generate_scatterers=True)
+    sp = p.select(p.order == -1)
+    mesh, _ = sc.merged_mesh()
+    tri = [mesh.vertices[mesh.triangles[:, k]] for k in range(3)]
+    for q in sp.points[:, 0]:
+        assert not seg_blocked(sc.bs_positions[0], q, *tri)
+    assert (sp.objects[:, 0] == 2).any()  # the screen itself scatters
+
+
+# ---------------------------------------------------------------------- gains and angles
+def test_los_gain_and_angles_in_device_frames():
+    sc = rm.Scene(name="empty", frequency_hz=10e9)
+    sc.add_base_station((0, 0, 10), orientation=(np.pi / 2, 0, 0))  # looks along +y
+    sc.add_trajectory([[30, 0, 10], [0, 40, 0]], headings=[np.pi, 0.0])
+    p = trace(sc)
+    assert p.order.tolist() == [0, 0]
+    d = np.array([30.0, np.hypot(40, 10)])
+    lam = SPEED_OF_LIGHT / 10e9
+    np.testing.assert_allclose(p.gain, lam / (4 * np.pi * d) * np.exp(-2j * np.pi * d / lam), rtol=1e-9)
+    np.testing.assert_allclose(p.aod[0], [-np.pi / 2, 0], atol=1e-12)  # +x world = right of a +y boresight
+    np.testing.assert_allclose(p.aoa[0], [0, 0], atol=1e-12)  # UE heading -x sees the BS straight ahead
+    np.testing.assert_allclose(p.aod[1], [0, -np.arctan2(10, 40)], atol=1e-12)
+    np.testing.assert_allclose(p.aoa[1], [-np.pi / 2, np.arctan2(10, 40)], atol=1e-12)
+
+
+def test_reflection_gains_follow_fresnel_te_on_walls_and_tm_on_ground():
+    sc = rm.Scene(name="g", frequency_hz=28e9)
+    sc.add_mesh("wall", quad((10, -50, 0), (0, 100, 0), (0, 0, 30)), "concrete")
+    sc.add_mesh("ground", quad((-50, -50, 0), (100, 0, 0), (0, 100, 0)), "medium_dry_ground")
+    sc.add_base_station((0, 0, 5))
+    sc.add_trajectory([[0, 20, 5], [3, -14, 5]])
+    p = trace(sc, max_order=1)
+    lam = SPEED_OF_LIGHT / 28e9
+    for k in np.flatnonzero(p.order == 1):
+        mat = sc.material(sc.objects[p.objects[k, 0]].material)
+        eta = mat.complex_permittivity(28e9)
+        b, q, r = p.bs_positions[0], p.points[k, 0], p.ue_positions[p.ue[k]]
+        n = np.array([1.0, 0, 0]) if p.objects[k, 0] == 0 else np.array([0, 0, 1.0])
+        cos_t = abs((q - b) @ n) / np.linalg.norm(q - b)
+        te, tm = fresnel_coefficients(np.array([cos_t]), np.array([eta]))
+        g = (te if p.objects[k, 0] == 0 else tm)[0]
+        L = p.length_m[k]
+        np.testing.assert_allclose(p.gain[k], g * lam / (4 * np.pi * L) * np.exp(-2j * np.pi * L / lam), rtol=1e-9)
+    # metal: |Gamma| -> 1
+    te, tm = fresnel_coefficients(np.array([0.3]), np.array([rm.ITU_MATERIALS["metal"].complex_permittivity(28e9)]))
+    assert abs(te[0] + 1) < 1e-2 and abs(tm[0] - 1) < 1e-2
+
+
+def test_reciprocity_swapping_bs_and_ue_keeps_lengths():
+    sc = random_city(0, n_boxes=4, n_ue=1, ground=True, extent=30.0)
+    a = trace(sc)
+    sw = sc.copy()
+    sw.base_stations[0].position, sw.trajectories[0].positions = (sc.ue_positions[0].copy(),
+                                                                  sc.bs_positions[0][None].copy())
+    b = trace(sw)
+    np.testing.assert_allclose(np.sort(a.length_m), np.sort(b.length_m), rtol=1e-12)
+    assert np.bincount(a.order) .tolist() == np.bincount(b.order).tolist()
+
+
+# ---------------------------------------------------------------------- degenerate inputs, files
+def test_empty_scene_gives_los_only_and_no_devices_give_empty_paths():
+    sc = rm.Scene(name="empty")
+    sc.add_base_station((0, 0, 1))
+    sc.add_trajectory([[5, 0, 1], [0, 7, 3]])
+    p = trace(sc, generate_scatterers=True)
+    assert p.order.tolist() == [0, 0]
+    no_ue = rm.Scene()
+    no_ue.add_base_station((0, 0, 0))
+    no_ue.add_mesh("w", quad((10, -1, 0), (0, 2, 0), (0, 0, 2)))
+    assert len(trace(no_ue)) == 0
+    no_bs = rm.Scene()
+    no_bs.add_trajectory([[1, 2, 3]])
+    e = trace(no_bs)
+    assert len(e) == 0 and e.n_ue == 1 and e.n_bs == 0
+
+
+def test_ue_inside_closed_box_raises_scene_error():
+    sc = rm.Scene()
+    sc.add_mesh("house", _box((0, 0, 5), (10, 10, 10)))
+    sc.add_mesh("wall", quad((20, -5, 0), (0, 10, 0), (0, 0, 5)))
+    sc.add_base_station((30, 0, 2))
+    sc.add_trajectory([[25, 0, 1], [1, 2, 3]])
+    with pytest.raises(rm.SceneError, match="UE sample 1 .* inside object 'house'"):
+        sc.check_devices_outside()
+    inside, obj = points_inside(sc, np.array([[1, 2, 3], [20, 0, 1], [0, 0, 11], [4.9, -4.9, 0.1]]))
+    assert inside.tolist() == [True, False, False, True] and obj.tolist() == [0, -1, -1, 0]
+
+
+def test_traced_paths_round_trip_exactly(tmp_path):
+    sc = random_city(1, n_boxes=3, n_ue=2, ground=True, extent=30.0)
+    sc.add_scatterers([[0.5, 0.5, 3.0]])
+    p = trace(sc, generate_scatterers=True)
+    f = p.save(tmp_path / "paths.npz")
+    q = rm.Paths.load(f)
+    assert q == p and len(q) > 0
+
+
+def test_config_validation_and_overrides():
+    with pytest.raises(ValueError, match="max_order"):
+        TraceConfig(max_order=3)
+    with pytest.raises(ValueError, match="unknown trace option"):
+        trace(rm.Scene(), bogus=1)
+    with pytest.raises(ValueError, match="scatter_frame"):
+        TraceConfig(scatter_frame="bs")
+
+
+def test_raycaster_counts_rays_and_first_hit():
+    v, f = _box((0, 0, 0), (2, 2, 2))
+    rc = RayCaster(v, f)
+    d, tri = rc.first_hit(np.array([[-5.0, 0.1, 0.2], [-5.0, 5.0, 0.0]]), np.array([[1.0, 0, 0], [1.0, 0, 0]]))
+    assert abs(d[0] - 4.0) < 1e-5 and np.isinf(d[1]) and tri[1] == -1 and tri[0] >= 0
+    assert rc.blocked(np.array([[-5.0, 0, 0]]), np.array([[5.0, 0, 0]])).tolist() == [True]
+    assert rc.n_rays == 3
+
+
+def test_cli_trace_writes_paths_and_nothing_on_error(tmp_path, capsys):
+    from radiomap.cli import main
+
+    sc = two_buildings_scene(4)
+    sc.save(tmp_path / "scene")
+    out = tmp_path / "p.npz"
+    assert main(["trace", str(tmp_path / "scene"), "-o", str(out), "--max-order", "1"]) == 0
+    p = rm.Paths.load(out)
+    assert np.bincount(p.order).tolist() == [4, 8]
+    assert "LoS" in capsys.readouterr().out
+    bad = tmp_path / "bad.npz"
+    sc.add_mesh("house", _box((0, 30, 5), (20, 40, 10)))
+    sc.save(tmp_path / "scene2")
+    assert main(["trace", str(tmp_path / "scene2"), "-o", str(bad)]) == 2
+    assert not bad.exists() and "inside object" in capsys.readouterr().err

@@ -1,0 +1,216 @@
+"""Naive, loop-based image-method reference for the tracer tests (independent of radiomap.tracing).
+
+Enumerates every triangle and every ordered pair of triangles, mirrors the source in the
+triangles' planes, computes the reflection points, checks them against the triangles with
+barycentric coordinates and checks every segment against every triangle with a float64
+Moller-Trumbore test (the first and last ``eps_m`` of each segment excluded). Reflection points on a
+shared edge of two coplanar triangles show up twice and are merged by position. Reflections on
+either side of every triangle are allowed (no back-face culling).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+SIDE_TOL = 1e-9
+BARY_TOL = 1e-9
+
+
+def seg_blocked(a: np.ndarray, b: np.ndarray, v0: np.ndarray, v1: np.ndarray, v2: np.ndarray,
+                eps_m: float = 1e-3) -> bool:
+    """Whether segment a -> b crosses one of the triangles (v0, v1, v2) (each (T, 3)) away from its ends."""
+    d = b - a
+    L = float(np.linalg.norm(d))
+    if L <= 2 * eps_m:
+        return False
+    e1, e2 = v1 - v0, v2 - v0
+    h = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, h)
+    ok = np.abs(det) > 1e-15
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = a - v0
+    u = inv * np.einsum("ij,ij->i", s, h)
+    q = np.cross(s, e1)
+    v = inv * (q @ d)
+    t = inv * np.einsum("ij,ij->i", e2, q)
+    lo, hi = eps_m / L, 1.0 - eps_m / L
+    return bool(np.any(ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > lo) & (t < hi)))
+
+
+def _plane(v0, v1, v2):
+    n = np.cross(v1 - v0, v2 - v0)
+    n = n / np.linalg.norm(n)
+    return n, float(n @ v0)
+
+
+def _in_tri(p, v0, v1, v2) -> bool:
+    e1, e2, w = v1 - v0, v2 - v0, p - v0
+    d00, d01, d11 = e1 @ e1, e1 @ e2, e2 @ e2
+    d20, d21 = w @ e1, w @ e2
+    den = d00 * d11 - d01 * d01
+    b1 = (d11 * d20 - d01 * d21) / den
+    b2 = (d00 * d21 - d01 * d20) / den
+    return b1 >= -BARY_TOL and b2 >= -BARY_TOL and b1 + b2 <= 1 + BARY_TOL
+
+
+def _mirror(x, n, d):
+    return x - 2.0 * (n @ x - d) * n
+
+
+def _cross_plane(a, b, n, d):
+    """Point where segment a -> b crosses plane (n, d), or None if both ends are not strictly on opposite sides."""
+    sa, sb = n @ a - d, n @ b - d
+    if not (sa * sb < 0 and abs(sa) > SIDE_TOL and abs(sb) > SIDE_TOL):
+        return None
+    t = sa / (sa - sb)
+    return a + t * (b - a)
+
+
+def reference_paths(vertices, triangles, bs, ue, max_order=2, eps_m=1e-3):
+    """All paths as a list of dicts: bs, ue, order, tris (tuple of triangle ids), points, length."""
+    V, T = np.asarray(vertices, float), np.asarray(triangles)
+    v0, v1, v2 = V[T[:, 0]], V[T[:, 1]], V[T[:, 2]]
+    planes = [_plane(v0[t], v1[t], v2[t]) for t in range(len(T))]
+    out = []
+
+    def free(a, b):
+        return not seg_blocked(a, b, v0, v1, v2, eps_m)
+
+    for bi, s in enumerate(np.asarray(bs, float)):
+        for ui, r in enumerate(np.asarray(ue, float)):
+            found = []
+            if free(s, r):
+                found.append((0, (), [], float(np.linalg.norm(r - s))))
+            if max_order >= 1:
+                for t in range(len(T)):
+                    n, d = planes[t]
+                    if not ((n @ s - d) * (n @ r - d) > 0 and abs(n @ s - d) > SIDE_TOL and abs(n @ r - d) > SIDE_TOL):
+                        continue
+                    im = _mirror(s, n, d)
+                    p = _cross_plane(im, r, n, d)
+                    if p is None or not _in_tri(p, v0[t], v1[t], v2[t]):
+                        continue
+                    if free(s, p) and free(p, r):
+                        found.append((1, (t,), [p], float(np.linalg.norm(p - s) + np.linalg.norm(r - p))))
+            if max_order >= 2:
+                for t1 in range(len(T)):
+                    n1, d1 = planes[t1]
+                    if abs(n1 @ s - d1) <= SIDE_TOL:
+                        continue
+                    im1 = _mirror(s, n1, d1)
+                    for t2 in range(len(T)):
+                        if t2 == t1:
+                            continue
+                        n2, d2 = planes[t2]
+                        if abs(n2 @ im1 - d2) <= SIDE_TOL:
+                            continue
+                        im2 = _mirror(im1, n2, d2)
+                        p2 = _cross_plane(im2, r, n2, d2)
+                        if p2 is None or not _in_tri(p2, v0[t2], v1[t2], v2[t2]):
+                            continue
+                        p1 = _cross_plane(im1, p2, n1, d1)
+                        if p1 is None or not _in_tri(p1, v0[t1], v1[t1], v2[t1]):
+                            continue
+                        # the real source must be on the same side of plane 1 as the reflected segment
+                        if (n1 @ s - d1) * (n1 @ p2 - d1) <= 0:
+                            continue
+                        if free(s, p1) and free(p1, p2) and free(p2, r):
+                            L = float(np.linalg.norm(p1 - s) + np.linalg.norm(p2 - p1) + np.linalg.norm(r - p2))
+                            found.append((2, (t1, t2), [p1, p2], L))
+            # merge duplicates (a point on an edge shared by two coplanar triangles)
+            kept = []
+            for f in found:
+                dup = False
+                for g in kept:
+                    if g[0] == f[0] and abs(g[3] - f[3]) <= 1e-9 * f[3] and all(
+                            np.linalg.norm(a - b) < 1e-7 for a, b in zip(g[2], f[2])):
+                        dup = True
+                        break
+                if not dup:
+                    kept.append(f)
+            for order, tris, pts, L in kept:
+                out.append(dict(bs=bi, ue=ui, order=order, tris=tris, points=pts, length=L))
+    return out
+
+
+# ---------------------------------------------------------------------- tests against the reference
+import pytest  # noqa: E402
+
+import radiomap as rm  # noqa: E402
+from radiomap.facets import scene_facets  # noqa: E402
+
+
+def _box(center, size, yaw=0.0):
+    """Closed box, outward normals (built here, independent of radiomap.builders)."""
+    sx, sy, sz = np.asarray(size, float) / 2
+    v = np.array([[-sx, -sy, -sz], [sx, -sy, -sz], [sx, sy, -sz], [-sx, sy, -sz],
+                  [-sx, -sy, sz], [sx, -sy, sz], [sx, sy, sz], [-sx, sy, sz]])
+    c, s = np.cos(yaw), np.sin(yaw)
+    v = v @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T + np.asarray(center, float)
+    f = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
+                  [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]])
+    return v, f
+
+
+def random_city(seed: int, n_boxes: int = 4, n_ue: int = 4, ground: bool = True, extent: float = 40.0):
+    """A small random scene: boxes with random sizes and yaws, optional ground, 1 BS and UE samples outside."""
+    rng = np.random.default_rng(seed)
+    sc = rm.Scene(name=f"city{seed}", frequency_hz=28e9)
+    boxes = []
+    for k in range(n_boxes):
+        c = rng.uniform(-extent / 2, extent / 2, 2)
+        size = rng.uniform(4, 12, 3)
+        yaw = rng.uniform(0, np.pi)
+        boxes.append((c, size, yaw))
+        sc.add_mesh(f"b{k}", _box((c[0], c[1], size[2] / 2), size, yaw), "concrete" if k % 2 else "brick")
+    if ground:
+        e = extent
+        sc.add_mesh("ground", (np.array([[-e, -e, 0], [e, -e, 0], [e, e, 0], [-e, e, 0]], float),
+                               np.array([[0, 1, 2], [0, 2, 3]])), "medium_dry_ground")
+
+    def outside(p):
+        for c, size, yaw in boxes:
+            d = p[:2] - c
+            cc, ss = np.cos(-yaw), np.sin(-yaw)
+            x, y = cc * d[0] - ss * d[1], ss * d[0] + cc * d[1]
+            if abs(x) < size[0] / 2 + 0.5 and abs(y) < size[1] / 2 + 0.5 and p[2] < size[2] + 0.5:
+                return False
+        return True
+
+    pts = []
+    while len(pts) < 1 + n_ue:
+        p = np.array([*rng.uniform(-extent / 2, extent / 2, 2), rng.uniform(1.0, 6.0)])
+        if outside(p):
+            pts.append(p)
+    sc.add_base_station(pts[0], orientation=(rng.uniform(-np.pi, np.pi), 0.1, 0.0))
+    sc.add_trajectory(np.array(pts[1:]))
+    return sc
+
+
+def compare_with_reference(scene, max_order=2):
+    paths = rm.trace(scene, max_order=max_order)
+    mesh, _ = scene.merged_mesh()
+    fc = scene_facets(scene)
+    ref = reference_paths(mesh.vertices, mesh.triangles, scene.bs_positions, scene.ue_positions, max_order)
+    ref_keys = sorted((r["bs"], r["ue"], r["order"], tuple(int(fc.tri_facet[t]) for t in r["tris"]), r["length"])
+                      for r in ref)
+    got_keys = sorted((int(b), int(u), int(o), tuple(int(x) for x in f[:o]), float(L))
+                      for b, u, o, f, L in zip(paths.bs, paths.ue, paths.order, paths.facets, paths.length_m))
+    assert [k[:4] for k in got_keys] == [k[:4] for k in ref_keys]
+    np.testing.assert_allclose([k[4] for k in got_keys], [k[4] for k in ref_keys], rtol=1e-9)
+    return paths, ref
+
+
+@pytest.mark.parametrize("seed,n_boxes,ground", [(0, 4, True), (1, 4, True), (4, 4, True), (1, 6, False),
+                                                 (5, 6, False)])
+def test_tracer_matches_brute_force_on_random_cities(seed, n_boxes, ground):
+    scene = random_city(seed, n_boxes=n_boxes, n_ue=3, ground=ground, extent=30.0)
+    paths, ref = compare_with_reference(scene)
+    assert len(ref) == len(paths)
+    assert (paths.order == 1).any() and (paths.order == 2).any()
+
+
+def test_reference_blockage_helper_sees_a_crossing():
+    v, f = _box((0, 0, 0), (2, 2, 2))
+    tri = [v[f[:, k]] for k in range(3)]
+    assert seg_blocked(np.array([-5.0, 0.1, 0.2]), np.array([5.0, 0.1, 0.2]), *tri)
+    assert not seg_blocked(np.array([-5.0, 3.0, 0.2]), np.array([5.0, 3.0, 0.2]), *tri)
