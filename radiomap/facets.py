@@ -68,6 +68,16 @@ class Facets:
         Facet area [m^2].
     center, radius : (K, 3), (K,) float64
         Hull-vertex centroid and bounding-sphere radius [m].
+    basis_u, basis_v : (K, 3) float64
+        Orthonormal in-plane axes; ``(basis_u, basis_v, normal)`` is right-handed. In-plane
+        coordinates of a point are ``(p . basis_u, p . basis_v)``.
+    edge_a, edge_b, edge_c : (K, M) float64
+        Hull edge lines in plane coordinates: inside iff ``a u + b v >= c`` for every edge (unit
+        ``(a, b)``; padded edges always pass).
+    bbox : (K, 4) float64
+        In-plane bounding box ``(umin, umax, vmin, vmax)`` [m].
+    rect : (K,) bool
+        Facet is exactly its bounding box (rectangle): the box test is the whole in-facet test.
     """
 
     vertices: np.ndarray
@@ -86,6 +96,13 @@ class Facets:
     area: np.ndarray
     center: np.ndarray
     radius: np.ndarray
+    basis_u: np.ndarray
+    basis_v: np.ndarray
+    edge_a: np.ndarray
+    edge_b: np.ndarray
+    edge_c: np.ndarray
+    bbox: np.ndarray
+    rect: np.ndarray
 
     def __len__(self) -> int:
         return int(len(self.offset))
@@ -114,17 +131,27 @@ class Facets:
         facet = np.asarray(facet, dtype=np.int64).reshape(-1)
         if len(points) != len(facet):
             raise ValueError(f"points and facet must have the same length; got {len(points)} and {len(facet)}")
-        if len(points) == 0:
-            return np.zeros(0, dtype=bool)
-        h = self.hull[facet]  # (N, M, 3)
-        e = np.roll(h, -1, axis=1) - h  # hull edges; padded ones are zero
-        n = self.normal[facet]
-        # ((b - a) x (p - a)) . n >= -tol |b - a|  for every edge
-        c = np.einsum("nmk,nk->nm", np.cross(e, points[:, None, :] - h), n)
-        inside = np.all(c >= -tol_m * np.linalg.norm(e, axis=2), axis=1)
-        todo = np.flatnonzero(inside & ~self.convex[facet])
+        u = np.einsum("ij,ij->i", points, self.basis_u[facet])
+        v = np.einsum("ij,ij->i", points, self.basis_v[facet])
+        return self.contains_uv(u, v, facet, tol_m)
+
+    def contains_uv(self, u: np.ndarray, v: np.ndarray, facet: np.ndarray, tol_m: float = 1e-9) -> np.ndarray:
+        """Like :meth:`contains` for in-plane coordinates ``u, v`` (N,) [m] (see ``basis_u``, ``basis_v``)."""
+        facet = np.asarray(facet, dtype=np.int64).reshape(-1)
+        bb = self.bbox[facet]
+        inside = (u >= bb[:, 0] - tol_m) & (u <= bb[:, 1] + tol_m) & (v >= bb[:, 2] - tol_m) & (v <= bb[:, 3] + tol_m)
+        todo = np.flatnonzero(inside & ~self.rect[facet])
+        if len(todo) == 0:
+            return inside
+        f = facet[todo]
+        ok = np.all(self.edge_a[f] * u[todo, None] + self.edge_b[f] * v[todo, None] >= self.edge_c[f] - tol_m, axis=1)
+        inside[todo] = ok
+        todo = todo[ok & ~self.convex[f]]
         if len(todo):
-            inside[todo] = self._in_triangles(points[todo], facet[todo], tol_m)
+            f = facet[todo]
+            p = (self.basis_u[f] * u[todo, None] + self.basis_v[f] * v[todo, None]
+                 + self.normal[f] * self.offset[f, None])
+            inside[todo] = self._in_triangles(p, f, tol_m)
         return inside
 
     def _in_triangles(self, points: np.ndarray, facet: np.ndarray, tol_m: float) -> np.ndarray:
@@ -162,19 +189,33 @@ def signed_volume(mesh: TriMesh) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
+def _closed_per_owner(wf: np.ndarray, owner: np.ndarray, n_owner: int) -> np.ndarray:
+    """(n_owner,) bool: every directed welded edge of the owner's triangles is used once and once reversed."""
+    closed = np.zeros(n_owner, dtype=bool)
+    if len(wf) == 0:
+        return closed
+    d = np.concatenate([wf[:, [0, 1]], wf[:, [1, 2]], wf[:, [2, 0]]])
+    o = np.tile(owner, 3)
+    keep = d[:, 0] != d[:, 1]
+    d, o = d[keep], o[keep]
+    nv = int(wf.max()) + 1
+    fwd = (o * nv + d[:, 0]) * nv + d[:, 1]
+    rev = (o * nv + d[:, 1]) * nv + d[:, 0]
+    fs = np.sort(fwd)
+    dup = np.zeros(len(fs), dtype=bool)
+    dup[1:] = fs[1:] == fs[:-1]
+    bad_owner = np.zeros(n_owner, dtype=bool)
+    bad_owner[(fs[dup] // (nv * nv)).astype(np.int64)] = True  # a directed edge used twice
+    pos = np.clip(np.searchsorted(fs, rev), 0, len(fs) - 1)
+    bad_owner[o[fs[pos] != rev]] = True  # an edge without its reverse (a border)
+    has = np.bincount(o, minlength=n_owner) > 0
+    return has & ~bad_owner
+
+
 def object_is_closed(mesh: TriMesh, weld_tol_m: float = 1e-6) -> bool:
     """Whether a mesh is closed and consistently oriented (every welded edge used once each way)."""
-    w = _weld(mesh.vertices, weld_tol_m)
-    f = w[mesh.triangles]
-    d = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    d = d[d[:, 0] != d[:, 1]]
-    if len(d) == 0:
-        return False
-    fwd = np.unique(d, axis=0, return_counts=True)
-    if np.any(fwd[1] != 1):
-        return False
-    rev = np.unique(d[:, ::-1], axis=0)
-    return bool(len(rev) == len(fwd[0]) and np.array_equal(rev, fwd[0]))
+    wf = _weld(mesh.vertices, weld_tol_m)[mesh.triangles]
+    return bool(_closed_per_owner(wf, np.zeros(len(wf), dtype=np.int64), 1)[0])
 
 
 def _hull_2d(p: np.ndarray) -> np.ndarray:
@@ -182,28 +223,23 @@ def _hull_2d(p: np.ndarray) -> np.ndarray:
     order = np.lexsort((p[:, 1], p[:, 0]))
     pts = p[order]
 
+    scale = float(np.ptp(pts, axis=0).max()) if len(pts) else 0.0
+    tol = 1e-12 * scale * scale  # drop (nearly) collinear points
+
     def cross(o, a, b):
         return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
 
     lower: list[int] = []
     for i in range(len(pts)):
-        while len(lower) >= 2 and cross(pts[lower[-2]], pts[lower[-1]], pts[i]) <= 0:
+        while len(lower) >= 2 and cross(pts[lower[-2]], pts[lower[-1]], pts[i]) <= tol:
             lower.pop()
         lower.append(i)
     upper: list[int] = []
     for i in range(len(pts) - 1, -1, -1):
-        while len(upper) >= 2 and cross(pts[upper[-2]], pts[upper[-1]], pts[i]) <= 0:
+        while len(upper) >= 2 and cross(pts[upper[-2]], pts[upper[-1]], pts[i]) <= tol:
             upper.pop()
         upper.append(i)
     return order[np.array(lower[:-1] + upper[:-1], dtype=np.int64)]
-
-
-def _plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors (K, 3) spanning the planes with normals n (K, 3), right-handed with n."""
-    ref = np.where(np.abs(n[:, 2:3]) < 0.9, np.array([[0.0, 0.0, 1.0]]), np.array([[1.0, 0.0, 0.0]]))
-    u = np.cross(ref, n)
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    return u, np.cross(n, u)
 
 
 def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m: float = 1e-6,
@@ -230,18 +266,20 @@ def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m:
     merged, owner = merge_meshes(list(meshes))
     v, f = merged.vertices, merged.triangles
     nt = len(f)
-    if closed is None:
-        closed = [object_is_closed(m, weld_tol_m) for m in meshes]
     if nt == 0:
         z3 = np.zeros((0, 3))
+        z1 = np.zeros((0, 1))
         return Facets(v, f, owner, np.zeros(0, np.int64), np.zeros(0, np.int64), z3, np.zeros(0), np.zeros(0, bool),
                       np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros((0, 1, 3)), np.zeros(0, np.int64),
-                      np.zeros(0, bool), np.zeros(0), z3, np.zeros(0))
+                      np.zeros(0, bool), np.zeros(0), z3, np.zeros(0), z3, z3, z1, z1, z1, np.zeros((0, 4)),
+                      np.zeros(0, bool))
     raw = merged.raw_normals()
     tri_area2 = np.linalg.norm(raw, axis=1)
     tn = raw / tri_area2[:, None]
     w = _weld(v, weld_tol_m)
     wf = w[f]
+    if closed is None:
+        closed = _closed_per_owner(wf, owner, len(meshes))
     # undirected edges with their triangle and the triangle's third vertex
     e = np.concatenate([wf[:, [0, 1]], wf[:, [1, 2]], wf[:, [2, 0]]])
     third = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
@@ -278,37 +316,58 @@ def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m:
     offset = np.bincount(tri_facet, weights=vd, minlength=k) / counts
     two_sided = ~np.asarray(closed, dtype=bool)[fobj]
 
-    # convex hulls in each facet's plane
-    bu, bv = _plane_basis(normal)
-    hulls: list[np.ndarray] = [None] * k  # type: ignore[list-item]
-    convex = np.zeros(k, dtype=bool)
-    single = np.flatnonzero(counts == 1)
-    for i in single:  # cheap path: one triangle (already counter-clockwise about its normal)
-        hulls[i] = v[f[order[indptr[i]]]]
-    convex[single] = True
-    for i in np.flatnonzero(counts > 1):
-        tris = f[order[indptr[i]:indptr[i + 1]]]
-        vid = np.unique(tris)
-        p3 = v[vid]
-        p2 = np.stack([p3 @ bu[i], p3 @ bv[i]], axis=1)
-        h = _hull_2d(p2)
-        hp = p2[h]
+    # in-plane axes: basis_u along the first edge of each facet's first triangle (rectangles align with it)
+    t0 = f[order[indptr[:-1]]]
+    e0 = v[t0[:, 1]] - v[t0[:, 0]]
+    e0 -= np.einsum("ij,ij->i", e0, normal)[:, None] * normal
+    bu = e0 / np.linalg.norm(e0, axis=1, keepdims=True)
+    bv = np.cross(normal, bu)
+    # per-facet 2D bounding boxes over the triangles' vertices
+    tv = v[f[order]]  # (T, 3, 3) in facet order
+    tf = tri_facet[order]
+    tu = np.einsum("tij,tj->ti", tv, bu[tf])
+    tw = np.einsum("tij,tj->ti", tv, bv[tf])
+    starts = indptr[:-1]
+    bbox = np.stack([np.minimum.reduceat(tu.min(axis=1), starts), np.maximum.reduceat(tu.max(axis=1), starts),
+                     np.minimum.reduceat(tw.min(axis=1), starts), np.maximum.reduceat(tw.max(axis=1), starts)], 1)
+    bb_area = (bbox[:, 1] - bbox[:, 0]) * (bbox[:, 3] - bbox[:, 2])
+    rect = (counts > 1) & (np.abs(bb_area - area) <= 1e-9 * np.maximum(area, 1e-12))
+    hulls2: list[np.ndarray] = [None] * k  # type: ignore[list-item]
+    convex = rect.copy()
+    for i in np.flatnonzero(rect):
+        hulls2[i] = bbox[i, [0, 1, 1, 0, 2, 2, 3, 3]].reshape(2, 4).T
+    for i in np.flatnonzero(counts == 1):  # one triangle: already counter-clockwise about its normal
+        hulls2[i] = np.stack([tu[indptr[i]], tw[indptr[i]]], axis=1)
+        convex[i] = True
+    for i in np.flatnonzero(~rect & (counts > 1)):
+        sl = slice(indptr[i], indptr[i + 1])
+        p2 = np.unique(np.stack([tu[sl].ravel(), tw[sl].ravel()], axis=1), axis=0)
+        hp = p2[_hull_2d(p2)]
         hull_area = 0.5 * abs(np.sum(hp[:, 0] * np.roll(hp[:, 1], -1) - np.roll(hp[:, 0], -1) * hp[:, 1]))
-        convex[i] = abs(hull_area - area[i]) <= 1e-9 * max(area[i], 1e-12) + 1e-12
-        hulls[i] = p3[h]
-    m = max(len(h) for h in hulls)
-    hull = np.empty((k, m, 3))
-    hull_count = np.array([len(h) for h in hulls], dtype=np.int64)
-    for i, h in enumerate(hulls):
-        hull[i, :len(h)] = h
-        hull[i, len(h):] = h[-1]
-    # project hull onto the plane exactly (removes the tolerance-level out-of-plane noise)
-    hull -= (np.einsum("kmj,kj->km", hull, normal) - offset[:, None])[:, :, None] * normal[:, None, :]
-    center = np.array([h.mean(axis=0) for h in hulls]).reshape(k, 3)
+        convex[i] = abs(hull_area - area[i]) <= 1e-9 * max(area[i], 1e-12)
+        hulls2[i] = hp
+    hull_count = np.array([len(h) for h in hulls2], dtype=np.int64)
+    m = int(hull_count.max())
+    h2 = np.empty((k, m, 2))
+    for i, h in enumerate(hulls2):
+        h2[i, :len(h)] = h
+        h2[i, len(h):] = h[-1]
+    hull = (h2[:, :, :1] * bu[:, None, :] + h2[:, :, 1:] * bv[:, None, :] + (offset[:, None] * normal)[:, None, :])
+    # edge lines: inward (left) unit normals of the counter-clockwise hull edges
+    ed = np.roll(h2, -1, axis=1) - h2
+    el = np.linalg.norm(ed, axis=2)
+    pad = el <= 1e-12 * (1.0 + np.abs(h2).max(axis=2))
+    el = np.where(pad, 1.0, el)
+    ea = -ed[:, :, 1] / el
+    eb = ed[:, :, 0] / el
+    ec = ea * h2[:, :, 0] + eb * h2[:, :, 1]
+    ea[pad], eb[pad], ec[pad] = 0.0, 0.0, -np.inf
+    center = np.array([h[:, 0].mean() for h in hulls2])[:, None] * bu + np.array(
+        [h[:, 1].mean() for h in hulls2])[:, None] * bv + offset[:, None] * normal
     radius = np.max(np.linalg.norm(hull - center[:, None, :], axis=2), axis=1)
     log.debug("facets: %d triangles -> %d facets (%d non-convex)", nt, k, int((~convex).sum()))
     return Facets(v, f, owner, tri_facet, fobj, normal, offset, two_sided, indptr, order.astype(np.int64), hull,
-                  hull_count, convex, area, center, radius)
+                  hull_count, convex, area, center, radius, bu, bv, ea, eb, ec, bbox, rect)
 
 
 def scene_facets(scene, **kwargs) -> Facets:

@@ -265,6 +265,7 @@ class Tracer:
                             for o in scene.objects], dtype=np.complex128).reshape(-1)
         # UE side of every facet plane (U, K), shared by all BSs
         side_ue = ue @ fc.normal.T - fc.offset if len(fc) else np.zeros((len(ue), 0))
+        self._ue_uv = (ue @ fc.basis_u.T, ue @ fc.basis_v.T)  # in-plane coordinates (U, K) of every UE sample
         recs: list[_Rec] = []
         gen_pts = gen_ue = None
         if cfg.generate_scatterers and fc.n_triangles:
@@ -346,6 +347,9 @@ class Tracer:
         if len(fi_all) == 0:
             return self._empty_rec()
         sgn = np.sign(sd[fi_all])
+        ue_u, ue_v = self._ue_uv
+        img_u = np.einsum("ij,ij->i", img, fc.basis_u)
+        img_v = np.einsum("ij,ij->i", img, fc.basis_v)
         us, fs, pts = [], [], []
         step = max(1, cfg.chunk // max(len(fi_all), 1))
         for u0 in range(0, len(ue), step):
@@ -355,9 +359,11 @@ class Tracer:
             uu = uu + u0
             a = np.abs(sd[f])
             t = a / (a + s[uu - u0, kk])
+            iu, iv = img_u[f], img_v[f]
+            inside = fc.contains_uv(iu + t * (ue_u[uu, f] - iu), iv + t * (ue_v[uu, f] - iv), f, cfg.inside_tol_m)
+            uu, f, t = uu[inside], f[inside], t[inside]
             q = img[f] + t[:, None] * (ue[uu] - img[f])
-            inside = fc.contains(q, f, cfg.inside_tol_m)
-            us.append(uu[inside]), fs.append(f[inside]), pts.append(q[inside])
+            us.append(uu), fs.append(f), pts.append(q)
         uu, f, q = np.concatenate(us), np.concatenate(fs), np.concatenate(pts)
         n = len(uu)
         blocked = caster.blocked(np.concatenate([np.broadcast_to(p, q.shape), q]), np.concatenate([q, ue[uu]]),
@@ -404,6 +410,11 @@ class Tracer:
             s = img[ri] @ fc.normal.T - fc.offset  # (R, K): side of img_i w.r.t. plane j
             good = (np.abs(s) > tol) & (fc.two_sided[None, :] | (s > 0))
             good[np.arange(len(ri)), ri] = False
+            # conservative bounding-sphere versions of the two reach tests below (cheap, on the full matrix)
+            cj = (fc.center @ fc.normal[ri].T - fc.offset[ri]).T * np.sign(sd[ri])[:, None]  # (R, K)
+            good &= cj + fc.radius[None, :] > tol
+            ci_ = (fc.center[ri] @ fc.normal.T - fc.offset) * np.sign(s)  # centre of i w.r.t. plane j
+            good &= ci_ + fc.radius[ri][:, None] > tol
             rr, jj = np.nonzero(good)
             ii = ri[rr]
             # facet j reaches into the half-space in front of facet i (where the reflected wave travels)
@@ -437,6 +448,9 @@ class Tracer:
         sg_j = np.sign(s1)
         sg_i = np.sign(sd[ii])
         a_i = np.abs(sd[ii])
+        ue_u, ue_v = self._ue_uv
+        i2u = np.einsum("ij,ij->i", i2, fc.basis_u[jj])
+        i2v = np.einsum("ij,ij->i", i2, fc.basis_v[jj])
         us, ks, pjs = [], [], []
         pstep = max(1, min(len(ii), cfg.chunk))
         ustep = max(1, cfg.chunk // pstep)
@@ -450,9 +464,12 @@ class Tracer:
                 uu = uu + u0
                 a = np.abs(s1[kk])
                 t = a / (a + su)
+                j = jj[kk]
+                iu, iv = i2u[kk], i2v[kk]
+                inside = fc.contains_uv(iu + t * (ue_u[uu, j] - iu), iv + t * (ue_v[uu, j] - iv), j, cfg.inside_tol_m)
+                uu, kk, t = uu[inside], kk[inside], t[inside]
                 pj = i2[kk] + t[:, None] * (ue[uu] - i2[kk])
-                inside = fc.contains(pj, jj[kk], cfg.inside_tol_m)
-                us.append(uu[inside]), ks.append(kk[inside]), pjs.append(pj[inside])
+                us.append(uu), ks.append(kk), pjs.append(pj)
         uu, kk, pj = np.concatenate(us), np.concatenate(ks), np.concatenate(pjs)
         # p_i on the segment img_i -> p_j
         c = (np.einsum("pk,pk->p", pj, fc.normal[ii[kk]]) - fc.offset[ii[kk]]) * sg_i[kk]
