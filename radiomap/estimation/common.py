@@ -1,0 +1,275 @@
+"""Shared pieces of the channel-parameter estimators: the result type, input checks, 1-D tone searches,
+least-squares gains with Kronecker structure, noise-floor estimate and the detection threshold.
+
+Model (pilot-based paper, eq. (2)), the tensor laid out (N_z, N_x, S):
+``Y[n_z, n_x, s] = sum_t rho_t exp(j 2 pi nu_z,t n_z) exp(j 2 pi nu_x,t n_x) exp(-j 2 pi s df tau_t) + N``
+with the spatial frequencies ``nu_z = d_z sin(el)``, ``nu_x = d_x cos(el) sin(az)`` (spacings in
+wavelengths, angles in the array frame, see :mod:`radiomap.arrays`) and ``df`` the spacing of the
+subcarriers in Y. Delays are returned in ``[0, 1/df)``, azimuths in [-pi/2, pi/2] (a y-z array
+cannot tell front from back), elevations in [-pi/2, pi/2].
+
+Detection rule (both estimators): a path is kept when its Wald statistic
+``|rho_t|^2 / (sigma^2 [(B^H B)^-1]_tt)`` (B the matrix of the paths' noiseless responses) exceeds
+``eta = ln(N_z N_x S / pfa)``: under noise only the statistic of the best of about ``N_z N_x S``
+resolution cells exceeds eta with probability about ``pfa``. ``sigma^2`` is the known noise variance
+or, when not given, ``median |F|^2 / ln 2`` over the cells of the unitary 3-D DFT F of Y (paths
+occupy few cells, noise cells are exponential with median ``sigma^2 ln 2``).
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..arrays import Array, array_from_dict
+from ..io import load_npz, save_npz
+
+__all__ = ["PathEstimates", "check_tensor", "tone_refine", "tone_grid", "gains_ls", "response_matrix",
+           "noise_floor", "detection_threshold", "nu_to_angles", "angles_to_nu", "SPEED_OF_LIGHT"]
+
+SPEED_OF_LIGHT = 299_792_458.0
+FORMAT = "radiomap.path_estimates"
+
+
+@dataclass
+class PathEstimates:
+    """Estimated paths, sorted by decreasing power (within each link when several are concatenated).
+
+    Attributes
+    ----------
+    delay_s : (K,) float64
+        Delay [s] in [0, 1/df).
+    azimuth, elevation : (K,) float64
+        Angles [rad] in the ARRAY frame of the receiving array (the device frame when the array is not
+        turned inside its device).
+    gain : (K,) complex128
+        Path amplitude (least squares).
+    bs, ue : (K,) int64
+        Link of each path (-1 when unknown).
+    noise_var : float
+        Noise variance used for the detection (per tensor entry).
+    """
+
+    delay_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    azimuth: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    elevation: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    gain: np.ndarray = field(default_factory=lambda: np.zeros(0, complex))
+    bs: np.ndarray | None = None
+    ue: np.ndarray | None = None
+    noise_var: float = float("nan")
+
+    def __post_init__(self) -> None:
+        self.delay_s = np.asarray(self.delay_s, dtype=np.float64).reshape(-1)
+        n = len(self.delay_s)
+        self.azimuth = np.asarray(self.azimuth, dtype=np.float64).reshape(-1)
+        self.elevation = np.asarray(self.elevation, dtype=np.float64).reshape(-1)
+        self.gain = np.asarray(self.gain, dtype=np.complex128).reshape(-1)
+        self.bs = np.full(n, -1, np.int64) if self.bs is None else np.asarray(self.bs, dtype=np.int64).reshape(-1)
+        self.ue = np.full(n, -1, np.int64) if self.ue is None else np.asarray(self.ue, dtype=np.int64).reshape(-1)
+        for name in ("azimuth", "elevation", "gain", "bs", "ue"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"PathEstimates.{name} must have {n} entries like delay_s; got {len(getattr(self, name))}")
+        self.noise_var = float(self.noise_var)
+
+    def __len__(self) -> int:
+        return int(len(self.delay_s))
+
+    @property
+    def power_db(self) -> np.ndarray:
+        """(K,) 20 log10 |gain| [dB]."""
+        with np.errstate(divide="ignore"):
+            return 20.0 * np.log10(np.abs(self.gain))
+
+    @property
+    def range_m(self) -> np.ndarray:
+        """(K,) c * delay [m]."""
+        return self.delay_s * SPEED_OF_LIGHT
+
+    def select(self, idx) -> "PathEstimates":
+        return PathEstimates(self.delay_s[idx], self.azimuth[idx], self.elevation[idx], self.gain[idx], self.bs[idx],
+                             self.ue[idx], self.noise_var)
+
+    def sorted(self) -> "PathEstimates":
+        """Sorted by (bs, ue, decreasing power)."""
+        return self.select(np.lexsort((-np.abs(self.gain), self.ue, self.bs)))
+
+    def link(self, bs: int, ue: int) -> "PathEstimates":
+        """The paths of one link."""
+        return self.select(np.flatnonzero((self.bs == bs) & (self.ue == ue)))
+
+    def with_link(self, bs: int, ue: int) -> "PathEstimates":
+        n = len(self)
+        return PathEstimates(self.delay_s, self.azimuth, self.elevation, self.gain, np.full(n, bs), np.full(n, ue),
+                             self.noise_var)
+
+    @classmethod
+    def concatenate(cls, items: list["PathEstimates"]) -> "PathEstimates":
+        if not items:
+            return cls()
+        return cls(*(np.concatenate([getattr(p, k) for p in items]) for k in
+                     ("delay_s", "azimuth", "elevation", "gain", "bs", "ue")),
+                   noise_var=float(np.nanmedian([p.noise_var for p in items])) if items else np.nan)
+
+    def save(self, path: str | os.PathLike):
+        """Atomic ``.npz`` (format tag ``radiomap.path_estimates``): delay_s, azimuth, elevation, gain, bs, ue
+        (K,) and noise_var ()."""
+        return save_npz(path, FORMAT, {"delay_s": self.delay_s, "azimuth": self.azimuth, "elevation": self.elevation,
+                                       "gain": self.gain, "bs": self.bs, "ue": self.ue, "noise_var": self.noise_var})
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "PathEstimates":
+        d = load_npz(path, FORMAT, required=("delay_s", "azimuth", "elevation", "gain", "bs", "ue"))
+        return cls(d["delay_s"], d["azimuth"], d["elevation"], d["gain"], d["bs"], d["ue"],
+                   float(d.get("noise_var", np.nan)))
+
+
+def check_tensor(Y, subcarrier_spacing_hz: float, array) -> tuple[np.ndarray, float, Array]:
+    """Validate ``Y`` (N_z, N_x, S) against the array and the spacing; returns complex128 Y."""
+    arr = array_from_dict(array)
+    if not arr.is_grid:
+        raise ValueError(f"the estimators need a URA or ULA; got array kind {arr.kind!r}")
+    y = np.asarray(Y)
+    if y.ndim != 3 or y.shape[:2] != (arr.nz, arr.nx) or y.shape[2] < 1:
+        raise ValueError(f"Y must be (N_z, N_x, S) = ({arr.nz}, {arr.nx}, S >= 1) for this array; got {y.shape}")
+    if not np.iscomplexobj(y) and not np.issubdtype(y.dtype, np.number):
+        raise ValueError(f"Y must be numeric; got dtype {y.dtype}")
+    y = y.astype(np.complex128, copy=False)
+    if not np.all(np.isfinite(y)):
+        raise ValueError(f"Y must be finite; got {int(np.sum(~np.isfinite(y)))} non-finite entries")
+    df = float(subcarrier_spacing_hz)
+    if not (np.isfinite(df) and df > 0):
+        raise ValueError(f"subcarrier_spacing_hz must be > 0; got {subcarrier_spacing_hz}")
+    return y, df, arr
+
+
+# ---------------------------------------------------------------------------------------------- tones
+def tone_grid(x: np.ndarray, oversample: int = 8) -> np.ndarray:
+    """Grid maximiser of ``|sum_n x[r, n] exp(-j 2 pi nu n)|^2`` over nu in [-0.5, 0.5), per row of (R, N) x."""
+    n = x.shape[-1]
+    L = int(max(16, oversample * n))
+    f = np.fft.fft(x, n=L, axis=-1)
+    k = np.argmax(np.abs(f) ** 2, axis=-1)
+    nu = k / L
+    return np.where(nu >= 0.5, nu - 1.0, nu)
+
+
+def _tone_power(x: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    n = np.arange(x.shape[-1])
+    return np.abs(np.sum(x * np.exp(-2j * np.pi * nu[:, None] * n), axis=-1)) ** 2
+
+
+def tone_refine(x: np.ndarray, nu0: np.ndarray, iters: int = 10) -> np.ndarray:
+    """Newton ascent of ``P(nu) = |sum_n x[r, n] exp(-j 2 pi nu n)|^2`` from ``nu0`` (R,), vectorised over rows.
+
+    Steps are limited to a quarter of the Rayleigh resolution ``1/N`` and only taken when they raise P.
+    """
+    x = np.atleast_2d(np.asarray(x, dtype=np.complex128))
+    nu = np.asarray(nu0, dtype=np.float64).reshape(-1).copy()
+    N = x.shape[-1]
+    if N < 2:
+        return nu
+    n = np.arange(N)
+    w1 = -2j * np.pi * n
+    w2 = -(2 * np.pi * n) ** 2
+    p_old = _tone_power(x, nu)
+    for _ in range(iters):
+        e = x * np.exp(-2j * np.pi * nu[:, None] * n)
+        c, c1, c2 = e.sum(-1), (e * w1).sum(-1), (e * w2).sum(-1)
+        g = 2 * np.real(np.conj(c) * c1)
+        h = 2 * (np.abs(c1) ** 2 + np.real(np.conj(c) * c2))
+        step = np.where(h < 0, -g / np.where(h < 0, h, -1.0), np.sign(g) * 0.05 / N)
+        step = np.clip(step, -0.25 / N, 0.25 / N)
+        cand = nu + step
+        p_new = _tone_power(x, cand)
+        ok = p_new >= p_old
+        nu = np.where(ok, cand, nu)
+        p_old = np.where(ok, p_new, p_old)
+        if np.all(np.abs(step) < 1e-13):
+            break
+    return nu
+
+
+def tone_estimate(x: np.ndarray, nu_init: np.ndarray | None = None, oversample: int = 8, iters: int = 12) -> np.ndarray:
+    """1-D search: grid (and optional initial guesses) then Newton; the best of the candidates per row."""
+    x = np.atleast_2d(x)
+    best = tone_refine(x, tone_grid(x, oversample), iters)
+    if nu_init is not None:
+        alt = tone_refine(x, nu_init, iters)
+        use = _tone_power(x, alt) > _tone_power(x, best) * (1 + 1e-12)
+        best = np.where(use, alt, best)
+    return best
+
+
+# ---------------------------------------------------------------------------------------------- angles
+def nu_to_angles(nu_z: np.ndarray, nu_x: np.ndarray, arr: Array) -> tuple[np.ndarray, np.ndarray]:
+    """Spatial frequencies -> (azimuth, elevation) [rad], array frame (front half-space)."""
+    if arr.nz > 1:
+        el = np.arcsin(np.clip(nu_z / arr.spacing_z_wl, -1.0, 1.0))
+    else:
+        el = np.zeros_like(nu_x)
+    if arr.nx > 1:
+        az = np.arcsin(np.clip(nu_x / (arr.spacing_x_wl * np.maximum(np.cos(el), 1e-12)), -1.0, 1.0))
+    else:
+        az = np.zeros_like(nu_z)
+    return az, el
+
+
+def angles_to_nu(az: np.ndarray, el: np.ndarray, arr: Array) -> tuple[np.ndarray, np.ndarray]:
+    return arr.spacing_z_wl * np.sin(el), arr.spacing_x_wl * np.cos(el) * np.sin(az)
+
+
+def _factors(nu_z, nu_x, nu_d, nz, nx, S):
+    az_ = np.exp(2j * np.pi * np.outer(np.arange(nz), nu_z))
+    ax_ = np.exp(2j * np.pi * np.outer(np.arange(nx), nu_x))
+    d_ = np.exp(2j * np.pi * np.outer(np.arange(S), nu_d))
+    return az_, ax_, d_
+
+
+def response_matrix(nu_z, nu_x, nu_d, shape) -> np.ndarray:
+    """(N_z N_x S, R) noiseless unit-gain responses, C-order over (N_z, N_x, S)."""
+    az_, ax_, d_ = _factors(nu_z, nu_x, nu_d, *shape)
+    return np.einsum("ir,jr,kr->ijkr", az_, ax_, d_).reshape(-1, len(np.atleast_1d(nu_z)))
+
+
+def gains_ls(Y: np.ndarray, nu_z, nu_x, nu_d, ridge: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares gains ``rho = B^+ vec(Y)`` using the Kronecker structure of B's columns.
+
+    ``nu_d = -df tau``. Returns (gain (R,), inverse Gram (R, R)). Cost O(N_z N_x S R) instead of forming B.
+    """
+    nz, nx, S = Y.shape
+    az_, ax_, d_ = _factors(np.atleast_1d(nu_z), np.atleast_1d(nu_x), np.atleast_1d(nu_d), nz, nx, S)
+    R = az_.shape[1]
+    if R == 0:
+        return np.zeros(0, complex), np.zeros((0, 0), complex)
+    gram = (az_.conj().T @ az_) * (ax_.conj().T @ ax_) * (d_.conj().T @ d_)
+    t = Y.reshape(nz * nx, S) @ d_.conj()  # (nz*nx, R)
+    t = t.reshape(nz, nx, R)
+    rhs = np.einsum("ijr,ir,jr->r", t, az_.conj(), ax_.conj())
+    gram = gram + ridge * np.real(np.trace(gram)) / R * np.eye(R)
+    inv = np.linalg.inv(gram)
+    return inv @ rhs, inv
+
+
+def synthesize(nu_z, nu_x, nu_d, gain, shape) -> np.ndarray:
+    """Noiseless tensor (N_z, N_x, S) of the given paths."""
+    az_, ax_, d_ = _factors(np.atleast_1d(nu_z), np.atleast_1d(nu_x), np.atleast_1d(nu_d), *shape)
+    return np.einsum("ir,jr,kr,r->ijk", az_, ax_, d_, np.atleast_1d(gain), optimize=True)
+
+
+def noise_floor(Y: np.ndarray) -> float:
+    """Robust noise variance per entry: ``median |F|^2 / ln 2`` of the unitary 3-D DFT ``F`` of Y."""
+    f = np.fft.fftn(Y, norm="ortho")
+    return float(np.median(np.abs(f) ** 2) / np.log(2.0))
+
+
+def detection_threshold(shape, pfa: float) -> float:
+    """``eta = ln(N_z N_x S / pfa)`` (see the module docstring)."""
+    if not (0 < pfa < 1):
+        raise ValueError(f"pfa must be in (0, 1); got {pfa}")
+    return float(np.log(np.prod(shape) / pfa))
+
+
+def nu_to_delay(nu_d: np.ndarray, df: float) -> np.ndarray:
+    """``nu_d = -df tau`` -> tau in [0, 1/df)."""
+    return np.mod(-np.asarray(nu_d), 1.0) / df

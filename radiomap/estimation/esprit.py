@@ -1,0 +1,427 @@
+"""The pilot-based paper's channel-parameter estimator (section III-A): spatial augmentation, CPD,
+shift-invariance delays, 1-D angle searches, least-squares gains.
+
+Steps for a tensor ``Y`` (N_z, N_x, S) (see :mod:`radiomap.estimation.common` for the model):
+
+1. Spatial augmentation (SA, paper eq. (3)-(4)): ``T[(n_z, k_z), (n_x, k_x), v] = Y[n_z, n_x, v + k_z + k_x]``
+   with ``k_z = 0..m_z``, ``k_x = 0..m_x``, ``v = 0..V-1``, ``V = S - m_z - m_x``: a tensor
+   ``N_z (m_z+1) x N_x (m_x+1) x V`` whose factors are ``a_z kron d[0:m_z+1]``, ``a_x kron d[0:m_x+1]``
+   and ``d[0:V]``. The smoothing ``(m_z, m_x)`` is the smallest that makes both spatial modes at least
+   ``max_paths`` long (``N (m+1) >= max_paths``), unless given.
+2. Model order: eigenvalues ``lambda`` of the mode-1 and mode-2 sample covariances of T (each column a
+   window of white noise, so the noise part has covariance ``sigma^2 I``); rule ``"noise"`` counts
+   ``lambda > sigma^2 (1 + sqrt(p / n))^2 (1 + margin)`` (the Marchenko-Pastur edge for dimension p and
+   n distinct columns, plus a margin), rule ``"mdl"`` uses Wax-Kailath MDL on the same eigenvalues;
+   the order is the larger of the two modes' counts, capped at ``max_paths``.
+3. CPD: Tucker compression of T to an ``R x R x R`` core (HOSVD bases of modes 1 and 2, a seeded
+   randomised range finder for mode 3), then complex CP-ALS on the core (CANDELINC), initialised by a
+   generalised eigenvalue decomposition (GEVD) of two seeded random slice mixtures along each mode
+   (the best of the three after a few sweeps is iterated to convergence).
+4. Parameters: delay from the shift invariance of the frequency factor (paper eq. (6a):
+   ``tau = -angle((J1 d)^H (J2 d)) / (2 pi df)``) refined by a 1-D search of ``|d^H d(tau)|^2``
+   (grid + Newton); elevation by the 1-D search of eq. (6b) on the mode-1 factor demodulated by the
+   delay, then azimuth by eq. (6c) on the mode-2 factor given the elevation.
+5. Gains by least squares on the original tensor (paper eq. (7)), then detection: paths whose Wald
+   statistic is below ``ln(N_z N_x S / pfa)`` are dropped (weakest first) and the gains recomputed.
+6. Order update (beyond the paper; ``order_passes = 2``): the eigenvalue rule is about 6 dB less
+   sensitive than the coherent matched filter, so the residual ``Y - Y_hat`` is searched for paths
+   by the beamspace SIC with the same test; if it finds k, the CPD is redone at the order kept + k
+   and its result is used when it keeps more paths.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import register_config
+from .common import (PathEstimates, angles_to_nu, check_tensor, detection_threshold, gains_ls, noise_floor,
+                     nu_to_angles, nu_to_delay, synthesize, tone_estimate)
+
+__all__ = ["EspritConfig", "EspritEstimator", "augment", "cp_als", "max_identifiable_paths", "smoothing_for"]
+
+log = logging.getLogger(__name__)
+
+
+@register_config("esprit")
+@dataclass
+class EspritConfig:
+    """Configuration of the SA-CPD (tensor ESPRIT) estimator.
+
+    Attributes
+    ----------
+    max_paths : int
+        Upper bound on the model order (50: the paper keeps 50 traced paths per link).
+    order_rule : str
+        ``"noise"`` (threshold from the known / estimated noise variance) or ``"mdl"``.
+    eig_margin : float
+        Relative margin above the Marchenko-Pastur edge for ``order_rule = "noise"``.
+    pfa : float
+        False-alarm probability of the final detection test (see :mod:`radiomap.estimation.common`).
+    smoothing_z, smoothing_x : int
+        SA smoothing ``m_z``, ``m_x``; -1 = smallest for ``max_paths``.
+    als_iters : int
+        Maximum CP-ALS sweeps on the core.
+    als_tol : float
+        Stop when the relative change of the core residual falls below this.
+    seed : int
+        Seed of the GEVD slice mixtures and of the randomised range finder.
+    order_passes : int
+        CPD passes: after the first, the order grows by the number of paths the residual still holds by
+        the matched-filter test (a beamspace SIC on the residual) and the CPD is redone (1 = eigenvalue
+        rule only).
+    """
+
+    max_paths: int = 50
+    order_rule: str = "noise"
+    eig_margin: float = 0.3
+    pfa: float = 1e-2
+    smoothing_z: int = -1
+    smoothing_x: int = -1
+    als_iters: int = 200
+    als_tol: float = 1e-10
+    seed: int = 0
+    order_passes: int = 2
+
+    def __post_init__(self) -> None:
+        if isinstance(self.max_paths, bool) or int(self.max_paths) != self.max_paths or self.max_paths < 1:
+            raise ValueError(f"esprit max_paths must be an integer >= 1; got {self.max_paths}")
+        if self.order_rule not in ("noise", "mdl"):
+            raise ValueError(f"esprit order_rule must be 'noise' or 'mdl'; got {self.order_rule!r}")
+        if not (0 < self.pfa < 1):
+            raise ValueError(f"esprit pfa must be in (0, 1); got {self.pfa}")
+        if self.eig_margin < 0:
+            raise ValueError(f"esprit eig_margin must be >= 0; got {self.eig_margin}")
+        if self.smoothing_z < -1 or self.smoothing_x < -1:
+            raise ValueError(f"esprit smoothing must be -1 (auto) or >= 0; got {self.smoothing_z}, {self.smoothing_x}")
+        if self.order_passes < 1:
+            raise ValueError(f"esprit order_passes must be >= 1; got {self.order_passes}")
+        if self.als_iters < 1:
+            raise ValueError(f"esprit als_iters must be >= 1; got {self.als_iters}")
+
+
+# ---------------------------------------------------------------------------------------------- SA
+def smoothing_for(n_paths: int, nz: int, nx: int) -> tuple[int, int]:
+    """Smallest (m_z, m_x) with ``N_z (m_z+1) >= n_paths`` and ``N_x (m_x+1) >= n_paths``."""
+    return max(math.ceil(n_paths / nz) - 1, 0), max(math.ceil(n_paths / nx) - 1, 0)
+
+
+def max_identifiable_paths(shape: tuple[int, int, int]) -> int:
+    """Largest R for which the minimal SA keeps every CPD mode at least R long (``V = S - m_z - m_x >= R``)."""
+    nz, nx, S = shape
+    r = np.arange(1, nz * nx * S + 1)
+    mz = np.maximum(np.ceil(r / nz) - 1, 0)
+    mx = np.maximum(np.ceil(r / nx) - 1, 0)
+    ok = S - mz - mx >= r
+    return int(r[ok].max()) if np.any(ok) else 0
+
+
+def augment(Y: np.ndarray, mz: int, mx: int) -> np.ndarray:
+    """Spatially augmented tensor (N_z (m_z+1), N_x (m_x+1), V), paper eq. (3)-(4)."""
+    nz, nx, S = Y.shape
+    V = S - mz - mx
+    if V < 1:
+        raise ValueError(f"smoothing ({mz}, {mx}) leaves no subcarrier (S = {S}); got V = {V}")
+    idx = np.arange(mz + 1)[:, None, None] + np.arange(mx + 1)[None, :, None] + np.arange(V)[None, None, :]
+    t = Y[:, :, idx]  # (nz, nx, mz+1, mx+1, V)
+    return t.transpose(0, 2, 1, 3, 4).reshape(nz * (mz + 1), nx * (mx + 1), V)
+
+
+# ---------------------------------------------------------------------------------------------- order
+def _mode_eigs(T: np.ndarray, mode: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Descending eigenvalues / eigenvectors of the mode-``mode`` sample covariance, and the column count."""
+    M = np.moveaxis(T, mode, 0).reshape(T.shape[mode], -1)
+    n = M.shape[1]
+    w, v = np.linalg.eigh(M @ M.conj().T / n)
+    return w[::-1].clip(min=0), v[:, ::-1], n
+
+
+def _count_noise(w: np.ndarray, sigma2: float, p: int, n_eff: int, margin: float) -> int:
+    edge = sigma2 * (1 + math.sqrt(p / max(n_eff, 1))) ** 2 * (1 + margin)
+    return int(np.sum(w > edge))
+
+
+def _count_mdl(w: np.ndarray, n_eff: int) -> int:
+    p = len(w)
+    w = np.maximum(w, 1e-300)
+    best, k_best = np.inf, 0
+    for k in range(p):  # p <= a few hundred: cheap
+        tail = w[k:]
+        geo = np.exp(np.mean(np.log(tail)))
+        ari = np.mean(tail)
+        mdl = -n_eff * (p - k) * math.log(max(geo / ari, 1e-300)) + 0.5 * k * (2 * p - k) * math.log(n_eff)
+        if mdl < best:
+            best, k_best = mdl, k
+    return k_best
+
+
+# ---------------------------------------------------------------------------------------------- CPD
+def _khatri_rao(b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Column-wise Kronecker (J K, R), row index j K + k."""
+    return (b[:, None, :] * c[None, :, :]).reshape(-1, b.shape[1])
+
+
+def _als_sweep(G: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray, ridge: float = 1e-12,
+               gnorm2: float | None = None):
+    """One ALS sweep (A, B, C in turn); returns the new factors and the residual norm ||G - [[A, B, C]]||."""
+    I, J, K = G.shape
+    g1 = G.reshape(I, J * K)
+    g2 = G.transpose(1, 0, 2).reshape(J, I * K)
+    g3 = G.transpose(2, 0, 1).reshape(K, I * J)
+
+    def upd(gm, X, Y_):
+        gram = (X.conj().T @ X) * (Y_.conj().T @ Y_)
+        rhs = gm @ _khatri_rao(X, Y_).conj()
+        gram_r = gram + ridge * np.real(np.trace(gram)) / len(gram) * np.eye(len(gram))
+        return np.linalg.solve(gram_r, rhs.T).T, gram, rhs  # (gm conj(M)) (M^T conj M)^-1
+
+    A, _, _ = upd(g1, B, C)
+    B, _, _ = upd(g2, A, C)
+    C, gram, rhs = upd(g3, A, B)
+    # residual^2 = ||G||^2 - 2 Re <C, rhs> + c^T gram c  (no reconstruction)
+    if gnorm2 is None:
+        gnorm2 = float(np.vdot(G, G).real)
+    fit = float(np.real(np.sum(C.conj() * rhs)))
+    model = float(np.real(np.einsum("kr,rs,ks->", C.conj(), gram.T, C)))
+    res = math.sqrt(max(gnorm2 - 2 * fit + model, 0.0))
+    # balance the column norms (scaling indeterminacy) into C
+    na, nb = np.linalg.norm(A, axis=0), np.linalg.norm(B, axis=0)
+    na, nb = np.where(na > 0, na, 1.0), np.where(nb > 0, nb, 1.0)
+    return A / na, B / nb, C * (na * nb), res
+
+
+def _residual(G, A, B, C) -> float:
+    return float(np.linalg.norm(G - np.einsum("ir,jr,kr->ijk", A, B, C)))
+
+
+def _gevd_init(G: np.ndarray, mode: int, rng: np.random.Generator):
+    """GEVD initialisation slicing along ``mode``; returns (A, B, C) or None when singular."""
+    Gm = np.moveaxis(G, mode, 2)  # slices along the last axis
+    w = rng.standard_normal((2, Gm.shape[2])) + 1j * rng.standard_normal((2, Gm.shape[2]))
+    S1, S2 = Gm @ w[0], Gm @ w[1]
+    try:
+        E = np.linalg.solve(S2.T, S1.T).T  # S1 S2^-1 = X diag X^-1
+        _, X = np.linalg.eig(E)
+        Xi = np.linalg.inv(X)
+    except np.linalg.LinAlgError:
+        return None
+    if not np.all(np.isfinite(Xi)):
+        return None
+    H = np.einsum("ri,ijk->rjk", Xi, Gm)  # H_r = y_r z_r^T
+    u, s, vh = np.linalg.svd(H)
+    Y_ = u[:, :, 0].T * s[:, 0]
+    Z_ = vh[:, 0, :].T
+    fac = [X, Y_, Z_]  # factors of the moved tensor (modes: other0, other1, mode)
+    others = [m for m in range(3) if m != mode]
+    out = [None, None, None]
+    out[others[0]], out[others[1]], out[mode] = fac
+    return tuple(out)
+
+
+def cp_als(G: np.ndarray, rank: int, iters: int = 200, tol: float = 1e-10, seed: int = 0):
+    """Complex CP decomposition of a (small) tensor by ALS, GEVD-initialised along each mode.
+
+    Parameters
+    ----------
+    G : (I, J, K) complex
+        Tensor (I, J >= rank for the GEVD initialisation; otherwise a seeded random start).
+    rank : int
+        Number of rank-1 terms.
+    iters, tol : int, float
+        ALS sweeps and relative-change stopping rule.
+    seed : int
+        Seed of the slice mixtures / random start.
+
+    Returns
+    -------
+    A, B, C : (I, R), (J, R), (K, R) complex
+        ``G ~ sum_r A[:, r] o B[:, r] o C[:, r]``.
+    """
+    rng = np.random.default_rng(seed)
+    cands = []
+    if rank == 1:
+        u, s, vh = np.linalg.svd(G.reshape(G.shape[0], -1), full_matrices=False)
+        cands.append((u[:, :1], np.ones((G.shape[1], 1), complex), np.ones((G.shape[2], 1), complex)))
+    for mode in range(3):
+        dims = [G.shape[m] for m in range(3) if m != mode]
+        if rank > 1 and min(dims) == rank and G.shape[mode] >= 2:
+            init = _gevd_init(G, mode, rng)
+            if init is not None:
+                cands.append(init)
+    if not cands:
+        cands.append(tuple(rng.standard_normal((n, rank)) + 1j * rng.standard_normal((n, rank)) for n in G.shape))
+    best, best_res = None, np.inf
+    g2 = float(np.vdot(G, G).real)
+    for A, B, C in cands:
+        for _ in range(5):
+            A, B, C, r = _als_sweep(G, A, B, C, gnorm2=g2)
+        if r < best_res:
+            best, best_res = (A, B, C), r
+    A, B, C = best
+    prev = best_res
+    gnorm = math.sqrt(g2) or 1.0
+    for _ in range(iters):
+        A, B, C, r = _als_sweep(G, A, B, C, gnorm2=g2)
+        if abs(prev - r) <= tol * max(prev, 1e-30 * gnorm) or r <= 1e-9 * gnorm:
+            break
+        prev = r
+    return A, B, C
+
+
+def _range_finder(M: np.ndarray, k: int, rng: np.random.Generator, power: int = 1) -> np.ndarray:
+    """Orthonormal (rows(M), k) basis of M's dominant column space (randomised, seeded)."""
+    k = min(k, min(M.shape))
+    om = rng.standard_normal((M.shape[1], k + 8)) + 1j * rng.standard_normal((M.shape[1], k + 8))
+    q, _ = np.linalg.qr(M @ om)
+    for _ in range(power):
+        q, _ = np.linalg.qr(M @ (M.conj().T @ q))
+    u, _, _ = np.linalg.svd(q.conj().T @ M, full_matrices=False)
+    return q @ u[:, :k]
+
+
+# ---------------------------------------------------------------------------------------------- estimator
+class EspritEstimator:
+    """SA-CPD estimator: ``est = EspritEstimator(cfg); res = est(Y, df, array)`` -> :class:`PathEstimates`."""
+
+    def __init__(self, cfg: EspritConfig | None = None) -> None:
+        self.cfg = cfg or EspritConfig()
+
+    def __call__(self, Y, subcarrier_spacing_hz: float, array, noise_var: float | None = None,
+                 max_paths: int | None = None, strict: bool = True) -> PathEstimates:
+        """Estimate the paths of one link.
+
+        Parameters
+        ----------
+        Y : (N_z, N_x, S) complex
+            Pilot tensor.
+        subcarrier_spacing_hz : float
+            Spacing of the subcarriers of Y [Hz] (``k df`` for a stride k).
+        array : Array or dict
+            Receiving URA/ULA (angles are returned in its frame).
+        noise_var : float, optional
+            Noise variance per entry; estimated from the data when None.
+        max_paths : int, optional
+            Overrides ``cfg.max_paths``.
+        strict : bool
+            Raise when ``max_paths`` exceeds what the tensor identifies (else cap it).
+        """
+        cfg = self.cfg
+        y, df, arr = check_tensor(Y, subcarrier_spacing_hz, array)
+        nz, nx, S = y.shape
+        rmax = int(cfg.max_paths if max_paths is None else max_paths)
+        if rmax < 1:
+            raise ValueError(f"max_paths must be >= 1; got {rmax}")
+        ident = max_identifiable_paths(y.shape)
+        if rmax > ident:
+            if strict:
+                raise ValueError(f"max_paths = {rmax} exceeds the {ident} paths a ({nz}, {nx}, {S}) tensor identifies "
+                                 f"after spatial augmentation; got max_paths = {rmax}")
+            rmax = ident
+        sigma2 = noise_floor(y) if noise_var is None else float(noise_var)
+        if not (np.isfinite(sigma2) and sigma2 >= 0):
+            raise ValueError(f"noise_var must be finite and >= 0; got {noise_var}")
+        if not np.any(y):
+            return PathEstimates(noise_var=sigma2)
+        mz, mx = smoothing_for(rmax, nz, nx)
+        if cfg.smoothing_z >= 0:
+            mz = cfg.smoothing_z
+        if cfg.smoothing_x >= 0:
+            mx = cfg.smoothing_x
+        if S - mz - mx < rmax:
+            raise ValueError(f"smoothing ({mz}, {mx}) leaves V = {S - mz - mx} < max_paths = {rmax}; got S = {S}")
+        T = augment(y, mz, mx)
+        p1, p2, V = T.shape
+        w1, U1, n1 = _mode_eigs(T, 0)
+        w2, U2, n2 = _mode_eigs(T, 1)
+        ne1, ne2 = nx * (S - mz), nz * (S - mx)  # distinct columns of the unfoldings
+        tiny = sigma2 <= 1e-30 * max(w1[0], 1e-300)
+        if cfg.order_rule == "mdl" and not tiny:
+            r = max(_count_mdl(w1, ne1), _count_mdl(w2, ne2))
+        else:
+            s2 = sigma2 if not tiny else max(w1[0], w2[0]) * 1e-10
+            r = max(_count_noise(w1, s2, p1, ne1, cfg.eig_margin), _count_noise(w2, s2, p2, ne2, cfg.eig_margin))
+        r = int(min(r, rmax, p1, p2, V))
+        log.debug("SA (%d, %d): tensor %s, order %d", mz, mx, T.shape, r)
+        if r == 0:
+            return PathEstimates(noise_var=sigma2)
+        nus = self._cpd_params(T, U1, U2, r, y.shape, mz, mx, arr)
+        keep, g = _prune(y, *nus, sigma2, cfg.pfa)
+        nus = tuple(n[keep] for n in nus)
+        for _ in range(cfg.order_passes - 1):
+            # order update: paths the residual still holds by the matched-filter test -> one more CPD pass
+            from .beamspace import BeamspaceConfig, BeamspaceEstimator
+
+            room = min(rmax, p1, p2, V) - len(keep)
+            if room <= 0 or sigma2 <= 0:
+                break
+            resid = y - synthesize(*nus, g, y.shape)
+            extra = BeamspaceEstimator(BeamspaceConfig(max_paths=room, pfa=cfg.pfa, refine_sweeps=1))(
+                resid, df, arr, noise_var=sigma2, strict=False)
+            if not len(extra):
+                break
+            r2 = len(keep) + len(extra)
+            log.debug("order update: %d kept + %d in the residual", len(keep), len(extra))
+            nus2 = self._cpd_params(T, U1, U2, r2, y.shape, mz, mx, arr)
+            keep2, g2 = _prune(y, *nus2, sigma2, cfg.pfa)
+            if len(keep2) <= len(keep):
+                break
+            keep, g, nus = keep2, g2, tuple(n[keep2] for n in nus2)
+        return _result(df, arr, *nus, g, sigma2)
+
+    def _cpd_params(self, T, U1, U2, r, shape, mz, mx, arr):
+        """CPD of the augmented tensor at rank r -> (nu_z, nu_x, nu_d) per component."""
+        cfg = self.cfg
+        nz, nx, S = shape
+        V = T.shape[2]
+        rng = np.random.default_rng(cfg.seed)
+        U1, U2 = U1[:, :r], U2[:, :r]
+        p1, p2 = T.shape[:2]
+        W = (U1.conj().T @ T.reshape(p1, p2 * V)).reshape(r, p2, V)
+        W = np.matmul(U2.conj().T[None], W)  # (r, r, V)
+        U3 = _range_finder(W.reshape(r * r, V).T, r, rng)
+        G = (W.reshape(r * r, V) @ U3.conj()).reshape(r, r, r)
+        A, B, C = cp_als(G, r, cfg.als_iters, cfg.als_tol, cfg.seed)
+        Af, Bf, Cf = U1 @ A, U2 @ B, U3 @ C
+        # --- delay: shift invariance (6a), refined by a 1-D search on the frequency factor
+        cols = Cf.T  # (r, V)
+        nu_d0 = np.angle(np.sum(cols[:, :-1].conj() * cols[:, 1:], axis=1)) / (2 * np.pi) if V > 1 else np.zeros(r)
+        nu_d = tone_estimate(cols, nu_d0, oversample=4)
+        # --- elevation (6b): demodulate the mode-1 factor by d(tau) over k_z, 1-D search over nu_z
+        dz = np.exp(2j * np.pi * np.outer(nu_d, np.arange(mz + 1)))  # (r, mz+1)
+        fz = np.einsum("rik,rk->ri", Af.T.reshape(r, nz, mz + 1), dz.conj())
+        nu_z = tone_estimate(fz, oversample=32) if nz > 1 else np.zeros(r)
+        # --- azimuth (6c) on the mode-2 factor, given the elevation (through nu_x = d_x cos(el) sin(az))
+        dx = np.exp(2j * np.pi * np.outer(nu_d, np.arange(mx + 1)))
+        fx = np.einsum("rik,rk->ri", Bf.T.reshape(r, nx, mx + 1), dx.conj())
+        nu_x = tone_estimate(fx, oversample=32) if nx > 1 else np.zeros(r)
+        az, el = nu_to_angles(nu_z, nu_x, arr)
+        nu_z, nu_x = angles_to_nu(az, el, arr)  # consistent with the clipped angles
+        return nu_z, nu_x, nu_d
+
+
+def _prune(y, nu_z, nu_x, nu_d, sigma2, pfa) -> tuple[np.ndarray, np.ndarray]:
+    """LS gains and Wald-test pruning (drop the weakest below the threshold, re-fit, repeat): (kept idx, gains)."""
+    eta = detection_threshold(y.shape, pfa)
+    keep = np.arange(len(nu_z))
+    g = np.zeros(0, complex)
+    while len(keep):
+        g, inv = gains_ls(y, nu_z[keep], nu_x[keep], nu_d[keep])
+        if sigma2 <= 0:
+            break
+        wald = np.abs(g) ** 2 / (sigma2 * np.maximum(np.real(np.diag(inv)), 1e-300))
+        worst = int(np.argmin(wald))
+        if wald[worst] >= eta:
+            break
+        keep = np.delete(keep, worst)
+        g = np.zeros(0, complex)
+    return keep, g
+
+
+def _result(df, arr, nu_z, nu_x, nu_d, g, sigma2) -> PathEstimates:
+    if not len(g):
+        return PathEstimates(noise_var=sigma2)
+    az, el = nu_to_angles(nu_z, nu_x, arr)
+    est = PathEstimates(nu_to_delay(nu_d, df), az, el, g, noise_var=sigma2)
+    return est.select(np.argsort(-np.abs(est.gain), kind="stable"))
