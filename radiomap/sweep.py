@@ -142,7 +142,7 @@ def run_sweep(fn: Callable[[Any], Any], run_ids: Iterable, out_dir: str | os.Pat
                         res, s = _timed(fn, r)
                     except Exception as e:  # keep going; report at the end
                         failures[r] = f"{type(e).__name__}: {e}"
-                        log.error("run %r failed: %s", r, failures[r])
+                        log.error("run %r failed: %s", r, failures[r], exc_info=True)
                     else:
                         _store(out, r, res, s)
                     bar.update(1)

@@ -98,10 +98,8 @@ class RadioCloud:
 
     @property
     def points(self) -> np.ndarray:
-        """(N, 3) float64 points [m] (a read-only view)."""
-        v = self._points.view()
-        v.flags.writeable = False
-        return v
+        """(N, 3) float64 points [m] (a copy: Open3D needs writeable arrays, and the cloud stays intact)."""
+        return self._points.copy()
 
     @property
     def attributes(self) -> list[str]:

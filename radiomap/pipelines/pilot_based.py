@@ -1,0 +1,652 @@
+"""Reproduction of the pilot-based positioning and mapping paper (Ge et al., GLOBECOM 2025) on t_junction.
+
+Pipeline (``radiomap reproduce pilot-based --out DIR``):
+
+1. once: load ``scenes/t_junction`` (the ground plane is dropped by default: the paper has three
+   buildings only, and its ground truth IPs all lie on facades), trace LoS + 1 + 2 bounces, keep
+   the links whose BS-UE distance is within the 70 m coverage;
+2. per Monte Carlo run (seed = ``seed + run``), as independent Dask tasks (:mod:`radiomap.sweep`):
+
+   * measurements, one of
+       - ``estimated`` (default): uplink OFDM pilot tensors (:func:`radiomap.channel.synthesise_ofdm`,
+         link budget of the paper: 10 dBm, -174 dBm/Hz, 8 dB, 400 MHz at 120 kHz, 12 symbols,
+         every ``subcarrier_stride``-th subcarrier) and the SA-CPD estimator
+         (:func:`radiomap.estimation.estimate_paths`). An 8 x 8 URA (a y-z array) cannot tell front
+         from back, so with ``multi_panel`` (default) each BS carries two back-to-back 8 x 8 panels,
+         each receiving the paths of its own half-space (ideal front-to-back ratio): the paper's
+         "multi-panel" BS;
+       - ``true-noisy``: the traced paths with Gaussian noise on delay (``sigma_delay_s``),
+         BS azimuth and elevation (``sigma_angle_rad``);
+   * LoS positioning (:mod:`radiomap.positioning.los`): the shortest path of each link, ML with the
+     UE height known, covariance diag(``los_sigma_*``)^2;
+   * IPs of all other paths (:mod:`radiomap.mapping.incidence`) with the link's estimated UE;
+   * fusion into a :class:`~radiomap.mapping.RadioCloud` and post-processing
+     (:class:`~radiomap.mapping.Mapper`: DBSCAN 3 m / 5, convex hulls, obstruction-based removal);
+   * metrics against the truth: the true order of each estimated path comes from matching it to
+     the traced paths of its link (normalised delay/angle distance); an IP is a *true* landmark when
+     its path is a single bounce, a false one otherwise (double bounce or no match).
+
+3. ``DIR/results.json`` (flat, pooled over runs), ``DIR/results.md`` (beside the paper's numbers),
+   ``DIR/fig3_ips_2d.png``, ``DIR/fig4_map_2d.png`` (run 0) and, when :mod:`radiomap.render` is
+   available, 3D renders; the per-run records in ``DIR/runs/`` make the sweep resumable.
+"""
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import logging
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..config import register_config
+from ..io import atomic_path, atomic_write_bytes
+from ..mapping import MapConfig, Mapper, RadioCloud, directions_from_bs_angles, incidence_points
+from ..metrics.maps import (building_footprints, chamfer_distance, facade_coverage, facade_mesh, hull_footprint_iou,
+                            outlier_precision_recall, within_distance)
+from ..metrics.position import mae, position_errors, rmse, submeter_rate
+from ..paths import Paths
+from ..positioning.los import LosConfig, locate_los, select_los
+
+__all__ = ["PilotBasedConfig", "Setup", "prepare", "run_once", "aggregate", "reproduce", "CLI_NAME", "CLI_HELP",
+           "add_arguments", "run_cli", "PAPER"]
+
+log = logging.getLogger(__name__)
+
+CLI_NAME = "pilot-based"
+CLI_HELP = ("Pilot-based positioning and mapping with extended landmarks (t_junction): LoS ML positioning, IPs, "
+            "DBSCAN + convex hulls + obstruction-based outlier removal, Monte Carlo on Dask")
+CLI_EPILOG = ("examples:\n  radiomap reproduce pilot-based --out out/pilot\n"
+              "  radiomap reproduce pilot-based --out out/pilot --runs 10 --measurements true-noisy\n"
+              "  radiomap reproduce pilot-based --out out/pilot --scheduler tcp://10.0.0.5:8786\n"
+              "A rerun with the same --out skips finished runs (delete DIR/runs to start over).")
+
+SPEED_OF_LIGHT = 299_792_458.0
+
+PAPER = {"submeter_rate": 0.959, "ue_mae_m": 0.21, "discard_rate": 0.431, "ips_total": 870,
+         "ips_within_2m_before": 379}
+
+
+@register_config("pilot_based")
+@dataclass
+class PilotBasedConfig:
+    """Settings of the pilot-based reproduction.
+
+    Attributes
+    ----------
+    scene : str
+        Scene folder.
+    drop_objects : tuple of str
+        Scene objects left out (default the ground plane, absent from the paper).
+    max_order : int
+        Tracing order.
+    coverage_m : float
+        A BS serves a UE sample within this 3D distance [m].
+    runs : int
+        Monte Carlo runs.
+    seed : int
+        Run r uses seed ``seed + r``.
+    measurements : str
+        ``"estimated"`` (OFDM + SA-CPD) or ``"true-noisy"``.
+    sigma_delay_s, sigma_angle_rad : float
+        ``true-noisy``: noise standard deviations on delay [s] and BS azimuth / elevation [rad].
+    subcarrier_stride : int
+        ``estimated``: keep every k-th of the 3333 subcarriers (1 = all; 8 keeps 417, 1.04 us range).
+    max_paths : int
+        ``estimated``: most paths per link (the paper keeps 50).
+    multi_panel : bool
+        ``estimated``: two back-to-back panels per BS (front/back ambiguity resolved).
+    los_sigma_delay_s, los_sigma_angle_rad : float
+        R of the LoS ML (measurement standard deviations assumed by the positioning).
+    ue_stride : int
+        Use every k-th UE sample (reduced runs).
+    match_gate : float
+        ``estimated``: an estimated path matches a traced one when the normalised distance
+        ``sqrt((dtau / 1 ns)^2 + (daz / 2 deg)^2 + (del / 2 deg)^2)`` is below this.
+    facade_band_m : tuple of float
+        z range [m] of the facade area used for the coverage (default the device heights).
+    map : MapConfig
+        Post-processing.
+    """
+
+    scene: str = "scenes/t_junction"
+    drop_objects: tuple = ("ground",)
+    max_order: int = 2
+    coverage_m: float = 70.0
+    runs: int = 100
+    seed: int = 0
+    measurements: str = "estimated"
+    sigma_delay_s: float = 0.1e-9
+    sigma_angle_rad: float = float(np.deg2rad(0.2))
+    subcarrier_stride: int = 8
+    max_paths: int = 50
+    multi_panel: bool = True
+    los_sigma_delay_s: float = 0.1e-9
+    los_sigma_angle_rad: float = float(np.deg2rad(0.2))
+    ue_stride: int = 1
+    match_gate: float = 3.0
+    facade_band_m: tuple = (1.5, 15.0)
+    map: MapConfig = field(default_factory=MapConfig)
+
+    def __post_init__(self) -> None:
+        if self.measurements not in ("estimated", "true-noisy"):
+            raise ValueError(f"measurements must be 'estimated' or 'true-noisy'; got {self.measurements!r}")
+        if int(self.runs) < 1:
+            raise ValueError(f"runs must be >= 1; got {self.runs}")
+        if int(self.ue_stride) < 1 or int(self.subcarrier_stride) < 1:
+            raise ValueError(f"ue_stride and subcarrier_stride must be >= 1; got {self.ue_stride}, "
+                             f"{self.subcarrier_stride}")
+        if isinstance(self.map, dict):
+            from ..config import config_from_dict
+
+            self.map = config_from_dict(MapConfig, self.map, "pilot_based.map")
+
+
+@dataclass
+class Setup:
+    """What every run shares (picklable): the traced paths of the served links and the truth."""
+
+    paths: Paths                 # paths of the served links only
+    links: np.ndarray            # (L, 2) (bs, ue)
+    ue_true: np.ndarray          # (L, 3) true UE position of each link
+    bs_positions: np.ndarray     # (B, 3)
+    bs_rotations: np.ndarray     # (B, 3, 3)
+    bs_arrays: list              # array dict per BS
+    facade_vertices: np.ndarray
+    facade_triangles: np.ndarray
+    footprints: list             # shapely polygons
+    true_ips: np.ndarray         # (G, 3) reflection points of the single-bounce paths of the served links
+    ue_times_s: np.ndarray       # (U,)
+    trace_seconds: float
+    n_los_blocked: int           # served links whose true LoS is blocked
+
+
+def prepare(cfg: PilotBasedConfig, scene=None) -> Setup:
+    """Load and trace the scene once; select the served links (within ``coverage_m``)."""
+    from ..scene import Scene
+    from ..tracing import trace
+
+    scene = scene if scene is not None else Scene.load(cfg.scene)
+    scene = scene.copy()
+    if cfg.drop_objects:
+        scene.objects = [o for o in scene.objects if o.name not in set(cfg.drop_objects)]
+    if int(cfg.ue_stride) > 1:
+        for t in scene.trajectories:
+            k = int(cfg.ue_stride)
+            t.positions, t.headings, t.times_s = t.positions[::k], t.headings[::k], t.times_s[::k]
+    t0 = time.perf_counter()
+    paths = trace(scene, max_order=cfg.max_order)
+    tsec = time.perf_counter() - t0
+    bsp, uep = scene.bs_positions, scene.ue_positions
+    bi, ui = np.meshgrid(np.arange(len(bsp)), np.arange(len(uep)), indexing="ij")
+    links = np.column_stack([bi.ravel(), ui.ravel()])
+    dist = np.linalg.norm(bsp[links[:, 0]] - uep[links[:, 1]], axis=1)
+    links = links[dist <= cfg.coverage_m]
+    served = np.zeros((len(bsp), len(uep)), dtype=bool)
+    served[links[:, 0], links[:, 1]] = True
+    paths = paths.select(served[paths.bs, paths.ue])
+    has_los = np.zeros_like(served)
+    los = paths.order == 0
+    has_los[paths.bs[los], paths.ue[los]] = True
+    blocked = int((served & ~has_los).sum())
+    if blocked:
+        log.warning("%d served links have no true LoS path", blocked)
+    fv, ft = facade_mesh(scene)
+    single = paths.order == 1
+    return Setup(paths, links, uep[links[:, 1]], bsp, np.stack([b.rotation for b in scene.base_stations]),
+                 [dict(b.array) for b in scene.base_stations], fv, ft, building_footprints(scene),
+                 paths.points[single, 0], scene.ue_times_s, tsec, blocked)
+
+
+# ------------------------------------------------------------------------------------------- measurements
+def _true_noisy(setup: Setup, cfg: PilotBasedConfig, rng: np.random.Generator) -> dict:
+    p = setup.paths
+    n = len(p)
+    return {"bs": p.bs.copy(), "ue": p.ue.copy(),
+            "delay_s": p.delay_s + rng.normal(0.0, cfg.sigma_delay_s, n),
+            "azimuth": p.aod[:, 0] + rng.normal(0.0, cfg.sigma_angle_rad, n),
+            "elevation": np.clip(p.aod[:, 1] + rng.normal(0.0, cfg.sigma_angle_rad, n), -np.pi / 2, np.pi / 2),
+            "power_db": p.power_db, "order": p.order.copy()}
+
+
+def _panel_paths(p: Paths, back: bool) -> Paths:
+    """Paths arriving in one panel's half-space, angles in that panel's frame (back panel: yaw + pi)."""
+    lx = np.cos(p.aod[:, 1]) * np.cos(p.aod[:, 0])
+    sel = p.select(lx < 0 if back else lx >= 0)
+    if back:
+        aod = sel.aod.copy()
+        aod[:, 0] = (aod[:, 0] - np.pi + np.pi) % (2 * np.pi) - np.pi
+        sel.aod = aod
+    return sel
+
+
+def _estimated(setup: Setup, cfg: PilotBasedConfig, rng: np.random.Generator, times: dict) -> dict:
+    from ..arrays import array_from_dict
+    from ..channel import OFDMConfig, synthesise_ofdm
+    from ..estimation import estimate_paths
+
+    ocfg = OFDMConfig(subcarrier_stride=int(cfg.subcarrier_stride))
+    panels = (False, True) if cfg.multi_panel else (False,)
+    out = {k: [] for k in ("bs", "ue", "delay_s", "azimuth", "elevation", "power_db")}
+    t_syn = t_est = 0.0
+    for b in np.unique(setup.links[:, 0]):
+        arr = array_from_dict(setup.bs_arrays[b])
+        lk = setup.links[setup.links[:, 0] == b]
+        pb = setup.paths.select(setup.paths.bs == b)
+        for back in panels:
+            pp = _panel_paths(pb, back) if cfg.multi_panel else pb
+            t0 = time.perf_counter()
+            obs = synthesise_ofdm(pp, arr, ocfg, rng=rng, links=lk, dtype=np.complex64)
+            t_syn += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            for i in range(len(lk)):
+                est = estimate_paths(obs.Y[i].astype(np.complex128), obs.subcarrier_spacing_hz, arr,
+                                     max_paths=int(cfg.max_paths), noise_var=float(obs.noise_var[i]))
+                k = len(est)
+                az = est.azimuth + (np.pi if back else 0.0)
+                out["bs"].append(np.full(k, lk[i, 0]))
+                out["ue"].append(np.full(k, lk[i, 1]))
+                out["delay_s"].append(est.delay_s)
+                out["azimuth"].append((az + np.pi) % (2 * np.pi) - np.pi)
+                out["elevation"].append(est.elevation)
+                out["power_db"].append(est.power_db)
+            t_est += time.perf_counter() - t0
+    times["synthesis"] = t_syn
+    times["estimation"] = t_est
+    m = {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
+    m["bs"] = m["bs"].astype(np.int64)
+    m["ue"] = m["ue"].astype(np.int64)
+    m["order"] = _match_orders(setup.paths, m, cfg.match_gate)
+    return m
+
+
+def _match_orders(paths: Paths, m: dict, gate: float) -> np.ndarray:
+    """True order of each estimated path: the nearest traced path of its link (-2 when none within ``gate``)."""
+    order = np.full(len(m["delay_s"]), -2, dtype=np.int64)
+    if len(paths) == 0 or len(order) == 0:
+        return order
+    key_p = paths.bs * (paths.ue.max() + 1) + paths.ue
+    key_m = m["bs"] * (paths.ue.max() + 1) + m["ue"]
+    srt = np.argsort(key_p, kind="stable")
+    lo = np.searchsorted(key_p[srt], key_m, "left")
+    hi = np.searchsorted(key_p[srt], key_m, "right")
+    width = int((hi - lo).max()) if len(lo) else 0
+    if width == 0:
+        return order
+    cand = lo[:, None] + np.arange(width)[None]
+    ok = cand < hi[:, None]
+    idx = srt[np.minimum(cand, len(srt) - 1)]
+    dt = (paths.delay_s[idx] - m["delay_s"][:, None]) / 1e-9
+    da = ((paths.aod[idx, 0] - m["azimuth"][:, None] + np.pi) % (2 * np.pi) - np.pi) / np.deg2rad(2.0)
+    de = (paths.aod[idx, 1] - m["elevation"][:, None]) / np.deg2rad(2.0)
+    d = np.where(ok, np.sqrt(dt ** 2 + da ** 2 + de ** 2), np.inf)
+    j = np.argmin(d, axis=1)
+    best = d[np.arange(len(d)), j]
+    hit = best < gate
+    order[hit] = paths.order[idx[np.arange(len(d)), j]][hit]
+    return order
+
+
+# ------------------------------------------------------------------------------------------- one run
+def run_once(setup: Setup, cfg: PilotBasedConfig, run_id: int, keep_arrays: bool | None = None) -> dict:
+    """One Monte Carlo run; returns flat metrics, stage times and (for run 0) the arrays for figures."""
+    rng = np.random.default_rng(int(cfg.seed) + int(run_id))
+    times: dict[str, float] = {}
+    t0 = time.perf_counter()
+    if cfg.measurements == "true-noisy":
+        m = _true_noisy(setup, cfg, rng)
+        times["synthesis"] = time.perf_counter() - t0
+        times["estimation"] = 0.0
+    else:
+        m = _estimated(setup, cfg, rng, times)
+    # positioning: shortest path of each link
+    t0 = time.perf_counter()
+    nue = int(setup.links[:, 1].max() + 1) if len(setup.links) else 0
+    link_of = np.full((len(setup.bs_positions), nue), -1, dtype=np.int64)
+    link_of[setup.links[:, 0], setup.links[:, 1]] = np.arange(len(setup.links))
+    lid = link_of[m["bs"], m["ue"]]
+    los = select_los(lid, m["delay_s"], len(setup.links))
+    has = los >= 0
+    z = np.full((len(setup.links), 3), np.nan)
+    z[has] = np.column_stack([m["delay_s"], m["azimuth"], m["elevation"]])[los[has]]
+    bs_of = setup.links[:, 0]
+    lcfg = LosConfig(sigma_delay_s=cfg.los_sigma_delay_s, sigma_azimuth_rad=cfg.los_sigma_angle_rad,
+                     sigma_elevation_rad=cfg.los_sigma_angle_rad)
+    loc = locate_los(z, setup.bs_positions[bs_of], setup.bs_rotations[bs_of], setup.ue_true[:, 2], lcfg)
+    err = position_errors(loc.position[:, :2], setup.ue_true[:, :2])
+    los_is_los = np.zeros(len(setup.links), dtype=bool)
+    los_is_los[has] = m["order"][los[has]] == 0
+    times["positioning"] = time.perf_counter() - t0
+    # incidence points of the other paths
+    t0 = time.perf_counter()
+    nlos = np.ones(len(lid), dtype=bool)
+    nlos[los[has]] = False
+    nlos &= lid >= 0
+    k = np.flatnonzero(nlos)
+    bsk = m["bs"][k]
+    u = directions_from_bs_angles(m["azimuth"][k], m["elevation"][k], setup.bs_rotations[bsk])
+    ue_est = loc.position[lid[k]]
+    ips = incidence_points(setup.bs_positions[bsk], ue_est, u, delay_s=m["delay_s"][k])
+    times["incidence"] = time.perf_counter() - t0
+    # fusion
+    t0 = time.perf_counter()
+    v = ips.valid
+    kv = k[v]
+    cloud = RadioCloud(ips.points[v], bs=m["bs"][kv], ue=m["ue"][kv], t=setup.ue_times_s[m["ue"][kv]],
+                       delay_s=m["delay_s"][kv], power_db=m["power_db"][kv], bs_position=setup.bs_positions[bsk[v]],
+                       ue_position=ue_est[v], order=m["order"][kv])
+    times["fusion"] = time.perf_counter() - t0
+    # post-processing
+    res = Mapper(cfg.map)(cloud)
+    for name, s in res.timings_s.items():
+        times[name] = s
+    # metrics
+    t0 = time.perf_counter()
+    pts = cloud.points
+    order = cloud.attr("order")[:, 0]
+    is_false = order != 1
+    n_before, _ = within_distance(pts, setup.facade_vertices, setup.facade_triangles, 2.0)
+    n_after, _ = within_distance(pts[res.kept], setup.facade_vertices, setup.facade_triangles, 2.0)
+    prec, rec = outlier_precision_recall(~res.kept, is_false)
+    occ_removed = (res.labels >= 0) & ~res.visible
+    clustered = res.labels >= 0
+    prec_occ, rec_occ = outlier_precision_recall(occ_removed[clustered], is_false[clustered])
+    gt = setup.true_ips
+    chamfer_before = chamfer_distance(pts, gt) if len(pts) and len(gt) else float("nan")
+    chamfer_after = chamfer_distance(pts[res.kept], gt) if res.kept.any() and len(gt) else float("nan")
+    cov = facade_coverage(setup.facade_vertices, setup.facade_triangles, res.final_hulls, 1.0, 20000,
+                          rng=int(run_id), z_range=tuple(cfg.facade_band_m))
+    iou = hull_footprint_iou(res.final_hulls, setup.footprints)
+    times["metrics"] = time.perf_counter() - t0
+    out = {
+        "run": int(run_id),
+        "n_links": int(len(setup.links)),
+        "n_measured_paths": int(len(m["delay_s"])),
+        "errors_m": err,
+        "los_is_true_los": los_is_los,
+        "ips_total": int(len(cloud)),
+        "ips_dropped": int(ips.n_dropped),
+        "ips_single_bounce": int(np.sum(order == 1)),
+        "ips_within_2m_before": int(n_before),
+        "ips_within_2m_after": int(n_after),
+        "ips_kept": int(res.kept.sum()),
+        "discard_rate": float(res.discard_rate) if len(cloud) else float("nan"),
+        "discard_dbscan_noise": int(np.sum(res.labels < 0)),
+        "discard_occluded": int(np.sum(occ_removed)),
+        "outlier_precision": prec, "outlier_recall": rec,
+        "occlusion_precision": prec_occ, "occlusion_recall": rec_occ,
+        "chamfer_before_m": chamfer_before, "chamfer_m": chamfer_after,
+        "facade_coverage": cov, "hull_iou": iou,
+        "n_clusters": res.n_clusters, "dbscan_backend": res.backend,
+        "times_s": times,
+    }
+    if keep_arrays if keep_arrays is not None else run_id == 0:
+        out["arrays"] = {"points": pts.copy(), "order": order, "labels": res.labels, "kept": res.kept,
+                         "ue_est": loc.position, "hulls": [None if h is None else (h.vertices, h.triangles)
+                                                           for h in res.final_hulls]}
+    return out
+
+
+def _task(run_id: int, setup: Setup, cfg: PilotBasedConfig) -> dict:
+    return run_once(setup, cfg, run_id)
+
+
+def aggregate(results: list[dict]) -> dict:
+    """Flat summary pooled over runs (errors pooled over links and runs; counts and rates averaged)."""
+    err = np.concatenate([r["errors_m"] for r in results])
+    los_ok = np.concatenate([r["los_is_true_los"] for r in results])
+
+    def mean(k):
+        v = np.array([r[k] for r in results], dtype=float)
+        return float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
+
+    def std(k):
+        v = np.array([r[k] for r in results], dtype=float)
+        return float(np.nanstd(v)) if np.isfinite(v).sum() > 1 else float("nan")
+
+    stages = sorted({k for r in results for k in r["times_s"]})
+    out = {
+        "runs": len(results),
+        "links_per_run": int(results[0]["n_links"]),
+        "submeter_rate": submeter_rate(err),
+        "ue_mae_m": mae(err),
+        "ue_rmse_m": rmse(err),
+        "los_selected_is_true_los": float(los_ok.mean()) if los_ok.size else float("nan"),
+        "measured_paths_per_run": mean("n_measured_paths"),
+    }
+    for k in ("ips_total", "ips_dropped", "ips_single_bounce", "ips_within_2m_before", "ips_within_2m_after",
+              "ips_kept", "discard_rate", "discard_dbscan_noise", "discard_occluded", "outlier_precision",
+              "outlier_recall", "occlusion_precision", "occlusion_recall", "chamfer_before_m", "chamfer_m",
+              "facade_coverage", "hull_iou", "n_clusters"):
+        out[k] = mean(k)
+        out[f"{k}_std"] = std(k)
+    for s in stages:
+        out[f"seconds_{s}"] = float(np.mean([r["times_s"].get(s, 0.0) for r in results]))
+    out["seconds_per_run"] = float(np.mean([sum(r["times_s"].values()) for r in results]))
+    return out
+
+
+# ------------------------------------------------------------------------------------------- outputs
+def _markdown(agg: dict, cfg: PilotBasedConfig, extra: dict) -> str:
+    def f(v, fmt="{:.3f}"):
+        return "n/a" if v is None or (isinstance(v, float) and not np.isfinite(v)) else fmt.format(v)
+
+    pct = lambda v: f(100 * v if v is not None else None, "{:.1f} %")
+    rows = [
+        ("sub-metre rate (LoS ML)", "95.9 %", pct(agg["submeter_rate"])),
+        ("UE MAE", "0.21 m", f(agg["ue_mae_m"], "{:.3f} m")),
+        ("IPs (per run)", "870", f(agg["ips_total"], "{:.1f}")),
+        ("IPs within 2 m of facades, before", "379 of 870 (43.6 %)",
+         f"{f(agg['ips_within_2m_before'], '{:.1f}')} of {f(agg['ips_total'], '{:.1f}')} "
+         f"({pct(agg['ips_within_2m_before'] / agg['ips_total'] if agg['ips_total'] else None)})"),
+        ("IPs within 2 m of facades, after", "n/a",
+         f"{f(agg['ips_within_2m_after'], '{:.1f}')} of {f(agg['ips_kept'], '{:.1f}')} kept "
+         f"({pct(agg['ips_within_2m_after'] / agg['ips_kept'] if agg['ips_kept'] else None)})"),
+        ("IPs discarded by post-processing", "43.1 %", pct(agg["discard_rate"])),
+        ("  of which DBSCAN noise / occluded (per run)", "n/a",
+         f"{f(agg['discard_dbscan_noise'], '{:.1f}')} / {f(agg['discard_occluded'], '{:.1f}')}"),
+        ("outlier removal precision (removed that are multi-bounce)", "n/a", pct(agg["outlier_precision"])),
+        ("outlier removal recall (multi-bounce that are removed)", "n/a", pct(agg["outlier_recall"])),
+        ("occlusion step alone: precision / recall", "n/a",
+         f"{pct(agg['occlusion_precision'])} / {pct(agg['occlusion_recall'])}"),
+        ("Chamfer to true single-bounce IPs, before -> after", "n/a",
+         f"{f(agg['chamfer_before_m'], '{:.2f}')} m -> {f(agg['chamfer_m'], '{:.2f}')} m"),
+        (f"facade coverage (facade z in {list(cfg.facade_band_m)} m within 1 m of a hull)", "n/a",
+         pct(agg["facade_coverage"])),
+        ("hull footprint IoU with buildings", "n/a", f(agg["hull_iou"])),
+    ]
+    lines = [f"# Pilot-based positioning and mapping (t_junction): radiomap vs paper", "",
+             f"{agg['runs']} Monte Carlo runs, measurements `{cfg.measurements}`, {agg['links_per_run']} BS-UE links "
+             f"per run (within {cfg.coverage_m:g} m), {f(agg['measured_paths_per_run'], '{:.0f}')} measured paths "
+             f"per run. Means over runs (positioning pooled over links and runs).", "",
+             "| metric | paper | radiomap |", "| --- | --- | --- |"]
+    lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    lines += ["", "Seconds per run and stage (mean):", "", "| stage | s |", "| --- | --- |"]
+    lines += [f"| {k[8:]} | {agg[k]:.3f} |" for k in sorted(agg) if k.startswith("seconds_") and k != "seconds_per_run"]
+    lines += [f"| **total per run** | {agg['seconds_per_run']:.3f} |", "",
+              f"Trace (once): {extra['trace_seconds']:.2f} s; wall time of the sweep: {extra['seconds']:.1f} s.", ""]
+    if cfg.measurements == "true-noisy":
+        lines.append(f"true-noisy: sigma_delay = {cfg.sigma_delay_s * 1e9:g} ns, sigma_angle = "
+                     f"{np.rad2deg(cfg.sigma_angle_rad):g} deg on the traced paths.")
+    else:
+        lines.append(f"estimated: OFDM (every {cfg.subcarrier_stride}-th of 3333 subcarriers, paper link budget) + "
+                     f"SA-CPD, max {cfg.max_paths} paths, multi-panel={cfg.multi_panel}.")
+    lines += ["", "Differences from the paper: radiomap's exact image-method tracer (specular LoS + 1 + 2 bounces, "
+                  "no diffraction or diffuse scattering) gives fewer paths per link than Wireless InSite's 50, so "
+                  "fewer IPs; the ground plane is left out as in the paper's scene.", ""]
+    return "\n".join(lines)
+
+
+def _figures(out: Path, setup: Setup, run0: dict, cfg: PilotBasedConfig) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from shapely.geometry import MultiPoint
+
+    a = run0["arrays"]
+    pts, order, kept, labels = a["points"], a["order"], a["kept"], a["labels"]
+    files = []
+
+    def base(ax):
+        for i, fp in enumerate(setup.footprints):
+            x, y = fp.exterior.xy
+            ax.plot(x, y, color="gold", lw=2.5, label="facades (GT)" if i == 0 else None, zorder=1)
+        ax.scatter(setup.bs_positions[:, 0], setup.bs_positions[:, 1], marker="^", s=80, c="k", label="BS", zorder=5)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_aspect("equal")
+        ax.set_xlim(-110, 110)
+        ax.set_ylim(-110, 110)
+        ax.grid(alpha=0.3)
+
+    fig, ax = plt.subplots(figsize=(8, 8))
+    base(ax)
+    ax.scatter(pts[:, 0], pts[:, 1], s=6, c="tab:blue", alpha=0.6, label=f"estimated IPs ({len(pts)})", zorder=3)
+    ax.scatter(setup.true_ips[:, 0], setup.true_ips[:, 1], s=14, marker="x", c="tab:red",
+               label=f"true single-bounce IPs ({len(setup.true_ips)})", zorder=4)
+    ax.set_title(f"Fig. 3 (radiomap): all estimated IPs, run 0, {cfg.measurements}")
+    ax.legend(loc="upper left", fontsize=8)
+    f = out / "fig3_ips_2d.png"
+    with atomic_path(f) as tmp:
+        fig.savefig(tmp, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    files.append(f)
+
+    fig, ax = plt.subplots(figsize=(8, 8))
+    base(ax)
+    ax.scatter(pts[~kept, 0], pts[~kept, 1], s=4, c="0.7", alpha=0.5, label=f"discarded ({int((~kept).sum())})",
+               zorder=2)
+    cmap = plt.get_cmap("tab20")
+    ax.scatter(pts[kept, 0], pts[kept, 1], s=7, c=[cmap(int(v) % 20) for v in labels[kept]],
+               label=f"kept IPs ({int(kept.sum())})", zorder=3)
+    first = True
+    for h in a["hulls"]:
+        if h is None:
+            continue
+        poly = MultiPoint(h[0][:, :2]).convex_hull
+        if poly.geom_type == "Polygon":
+            x, y = poly.exterior.xy
+        else:
+            x, y = np.asarray(poly.coords).T if hasattr(poly, "coords") else ([], [])
+        ax.plot(x, y, color="tab:green", lw=1.5, label="convex hulls" if first else None, zorder=4)
+        first = False
+    ax.set_title(f"Fig. 4 (radiomap): after post-processing, run 0, {cfg.measurements}")
+    ax.legend(loc="upper left", fontsize=8)
+    f = out / "fig4_map_2d.png"
+    with atomic_path(f) as tmp:
+        fig.savefig(tmp, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    files.append(f)
+    files += _render_3d(out, setup, run0)
+    return files
+
+
+def _render_3d(out: Path, setup: Setup, run0: dict) -> list[Path]:
+    """3D off-screen renders through radiomap.render when that module is available."""
+    try:
+        from .. import render
+    except ImportError:
+        log.info("radiomap.render not available: 3D figures skipped")
+        return []
+    fn = getattr(render, "render_map", None)
+    if fn is None:
+        log.info("radiomap.render has no render_map: 3D figures skipped")
+        return []
+    a = run0["arrays"]
+    files = []
+    try:
+        from ..mesh import TriMesh
+
+        facades = TriMesh(setup.facade_vertices, setup.facade_triangles)
+        hulls = [TriMesh(v, t) for v, t in (h for h in a["hulls"] if h is not None) if len(t)]
+        for name, pts, hl in (("fig3_ips_3d.png", a["points"], []),
+                              ("fig4_map_3d.png", a["points"][a["kept"]], hulls)):
+            f = out / name
+            fn(f, points=pts, meshes=[facades], hulls=hl, title=name[:-4])
+            files.append(f)
+    except (TypeError, ValueError, RuntimeError) as e:  # render API mismatch or no off-screen support
+        log.warning("3D render failed: %s", e)
+    return files
+
+
+def reproduce(cfg: PilotBasedConfig, out: str | os.PathLike, scheduler: str | None = None, n_workers: int = 2,
+              progress: bool = True, figures: bool = True) -> dict:
+    """Run the whole reproduction and write results.json, results.md and the figures into ``out``."""
+    from ..sweep import run_sweep
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    setup = prepare(cfg)
+    # per-run files are only valid for the same configuration: keep the config beside them
+    cfg_json = json.dumps({k: v for k, v in asdict(cfg).items() if k != "runs"}, sort_keys=True, default=list)
+    runs_dir = out / "runs"
+    stamp = runs_dir / "config.json"
+    if stamp.exists() and stamp.read_text() != cfg_json:
+        raise ValueError(f"{runs_dir} holds runs of another configuration; use another --out or delete {runs_dir}")
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(stamp, cfg_json.encode())
+    results = run_sweep(functools.partial(_task, setup=setup, cfg=cfg), list(range(int(cfg.runs))), runs_dir,
+                        scheduler=scheduler, n_workers=n_workers, progress=progress, desc="pilot-based runs")
+    seconds = time.perf_counter() - t0
+    agg = aggregate(results)
+    agg["seconds"] = seconds
+    agg["trace_seconds"] = setup.trace_seconds
+    agg["measurements"] = cfg.measurements
+    agg["n_los_blocked_links"] = setup.n_los_blocked
+    agg["paper"] = PAPER
+    atomic_write_bytes(out / "results.json", (json.dumps(agg, indent=2, default=float) + "\n").encode())
+    atomic_write_bytes(out / "results.md", _markdown(agg, cfg, agg).encode())
+    if figures:
+        run0 = results[0] if "arrays" in results[0] else run_once(setup, cfg, 0, keep_arrays=True)
+        agg["figures"] = [str(p) for p in _figures(out, setup, run0, cfg)]
+        atomic_write_bytes(out / "results.json", (json.dumps(agg, indent=2, default=float) + "\n").encode())
+    return agg
+
+
+# ------------------------------------------------------------------------------------------- CLI
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, help="output folder (results.json, results.md, figures, runs/)")
+    p.add_argument("--runs", type=int, default=100, help="Monte Carlo runs")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a local cluster; "
+                                                     "'sync' runs in-process)")
+    p.add_argument("--workers", type=int, default=2, help="workers of the local Dask cluster")
+    p.add_argument("--measurements", choices=("estimated", "true-noisy"), default="estimated",
+                   help="OFDM + SA-CPD estimates, or the traced paths with Gaussian noise")
+    p.add_argument("--config", default=None, help="TOML file with a [pilot_based] table (command-line flags win)")
+    p.add_argument("--seed", type=int, default=None, help="seed of run 0 (run r uses seed + r)")
+    p.add_argument("--ue-stride", type=int, default=None, help="use every k-th UE sample")
+    p.add_argument("--scene", default=None, help="scene folder (default scenes/t_junction)")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    from ..config import load_config
+
+    cfg = load_config(PilotBasedConfig, args.config)
+    over = {"runs": args.runs, "measurements": args.measurements}
+    if args.seed is not None:
+        over["seed"] = args.seed
+    if args.ue_stride is not None:
+        over["ue_stride"] = args.ue_stride
+    if args.scene is not None:
+        over["scene"] = args.scene
+    cfg = replace(cfg, **over)
+    from ..sweep import SweepError
+
+    try:
+        agg = reproduce(cfg, args.out, scheduler=args.scheduler, n_workers=args.workers,
+                        progress=not args.no_progress, figures=not args.no_figures)
+    except SweepError as e:
+        print(f"radiomap reproduce pilot-based: error: {e}", file=sys.stderr)
+        return 1
+    print((Path(args.out) / "results.md").read_text())
+    print(f"wrote {Path(args.out) / 'results.json'} ({agg['runs']} runs, {agg['seconds']:.1f} s)")
+    return 0
