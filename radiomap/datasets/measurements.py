@@ -9,7 +9,8 @@ field      shape   meaning
 bs_pose    (K, 3)  BS state per step: x [m], y [m], heading [rad] in the world frame
 step       (P,)    time-step index of every path, 0 <= step < K (paths of a step may be in any
                    order; steps without paths are allowed)
-range_m    (P,)    ToA expressed as a range, c * ToA [m]; it contains the UE clock bias
+range_m    (P,)    ToA expressed as a range, c * ToA [m]; it contains the UE clock bias (so it
+                   may be negative)
 aod_rad    (P,)    azimuth angle of departure in the BS frame [rad], |aod| <= pi
 aoa_rad    (P,)    azimuth angle of arrival in the UE frame [rad], |aoa| <= pi
 power_db   (P,)    path power [dB] (only differences matter: it weights the snapshot cost)
@@ -180,8 +181,6 @@ def validate_measurements(m: SlamMeasurements) -> SlamMeasurements:
         if np.any(bad):
             _fail(f"{name} must be in [-pi, pi] radians (degrees given?); got {arrs[name][bad][:5].tolist()} "
                   f"at paths {np.flatnonzero(bad)[:5].tolist()}")
-    if np.any(arrs["range_m"] <= 0):
-        _fail(f"range_m must be positive; got {arrs['range_m'][arrs['range_m'] <= 0][:5].tolist()}")
     if p and (step.min() < 0 or step.max() >= bs.shape[0]):
         _fail(f"step indices must be in [0, {bs.shape[0]}) (one BS pose per step); got range "
               f"[{step.min()}, {step.max()}]")

@@ -47,7 +47,7 @@ import numpy as np
 from ..config import register_config
 
 __all__ = ["SnapshotConfig", "SnapshotSLAM", "SnapshotResult", "snapshot_candidates", "estimate_landmarks",
-           "los_pathloss_test", "blas_threads", "SPEED_OF_LIGHT"]
+           "los_pathloss_test", "refine_joint", "blas_threads", "SPEED_OF_LIGHT"]
 
 log = logging.getLogger(__name__)
 SPEED_OF_LIGHT = 299_792_458.0
@@ -491,6 +491,115 @@ def estimate_landmarks(z: np.ndarray, bs_pose: np.ndarray, state: np.ndarray, pa
         cost = np.where(better, cost_n, cost)
         active = better & (rel >= convergence_threshold)
     return p
+
+
+def refine_joint(z: np.ndarray, bs_pose: np.ndarray, state: np.ndarray, landmarks: np.ndarray,
+                 landmark_paths: np.ndarray, channel_cov: np.ndarray, los_index: int = -1,
+                 max_iterations: int = 10, tol: float = 1e-6) -> tuple[np.ndarray, np.ndarray, float]:
+    """Joint maximum-likelihood refinement of the UE state and the landmarks (Gauss-Newton).
+
+    The grid search fixes the UE heading to the grid (1 degree) and solves the landmarks one by one;
+    this refines ``(x_UE, p_1..p_L)`` together on the (range, AoD, AoA) likelihood of the inlier paths
+    (and the LoS path when ``los_index >= 0``), using the block-arrow structure of the normal equations
+    (Schur complement on the UE block; O(L)). Steps that do not lower the cost are halved (up to 6
+    times); the input is returned unchanged if nothing improves.
+
+    Parameters
+    ----------
+    z : (N, 3) float
+        All paths ``(range_m, aod_rad, aoa_rad)`` of the step.
+    bs_pose : (3,) float
+        BS x, y [m], heading [rad].
+    state : (4,) float
+        Initial UE x, y [m], heading [rad], clock [m].
+    landmarks : (L, 2) float
+        Initial incidence points [m] of paths ``landmark_paths``.
+    landmark_paths : (L,) int
+        Path index of each landmark.
+    channel_cov : (3, 3) float
+        W, covariance of (range [m], AoD [rad], AoA [rad]).
+    los_index : int
+        LoS path (-1: none).
+    max_iterations : int
+        Gauss-Newton iterations.
+    tol : float
+        Stop when the relative cost decrease is below this.
+
+    Returns
+    -------
+    state : (4,) float64
+    landmarks : (L, 2) float64
+    cost : float
+        Final ``0.5 * sum nu^T W^-1 nu``.
+    """
+    from ..bounds.bistatic import bistatic_model, los_model
+
+    bs = np.asarray(bs_pose, dtype=np.float64)
+    x = np.asarray(state, dtype=np.float64).copy()
+    lm = np.asarray(landmarks, dtype=np.float64).reshape(-1, 2).copy()
+    zl = np.asarray(z, dtype=np.float64)[np.asarray(landmark_paths, dtype=np.int64)]
+    winv = np.linalg.inv(channel_cov)
+    zlos = np.asarray(z, dtype=np.float64)[los_index] if los_index >= 0 else None
+
+    def wrap(nu):
+        nu[..., 1:] = np.mod(nu[..., 1:] + np.pi, 2 * np.pi) - np.pi
+        return nu
+
+    def evaluate(x, lm):
+        try:
+            g, ju, jl = bistatic_model(bs, x, lm)
+        except ValueError:
+            return None
+        nu = wrap(zl - g)
+        cost = 0.5 * np.einsum("ni,ij,nj->", nu, winv, nu)
+        out = [nu, ju, jl, None, None]
+        if zlos is not None:
+            try:
+                g0, j0 = los_model(bs, x)
+            except ValueError:
+                return None
+            nu0 = wrap(zlos - g0)
+            cost += 0.5 * nu0 @ winv @ nu0
+            out[3], out[4] = nu0, j0
+        return float(cost), out
+
+    ev = evaluate(x, lm)
+    if ev is None or (len(lm) == 0 and zlos is None):
+        return x, lm, float("nan") if ev is None else ev[0]
+    cost, (nu, ju, jl, nu0, j0) = ev
+    for _ in range(max_iterations):
+        wju, wjl = winv @ ju, winv @ jl
+        auu = np.einsum("nki,nkj->ij", ju, wju)
+        bu = np.einsum("nki,nk->i", wju, nu)
+        if j0 is not None:
+            auu = auu + j0.T @ winv @ j0
+            bu = bu + j0.T @ winv @ nu0
+        aul = np.einsum("nki,nkj->nij", ju, wjl)              # (L, 4, 2)
+        all_ = np.einsum("nki,nkj->nij", jl, wjl)             # (L, 2, 2)
+        bl = np.einsum("nki,nk->ni", wjl, nu)                 # (L, 2)
+        try:
+            lin = np.linalg.inv(all_)
+            k = aul @ lin                                     # (L, 4, 2)
+            schur = auu - np.einsum("nij,nkj->ik", k, aul)
+            du = np.linalg.solve(schur, bu - np.einsum("nij,nj->i", k, bl))
+        except np.linalg.LinAlgError:
+            break
+        dl = np.einsum("nij,nj->ni", lin, bl - np.einsum("nji,j->ni", aul, du))
+        step = 1.0
+        for _ in range(7):
+            ev = evaluate(x + step * du, lm + step * dl)
+            if ev is not None and ev[0] < cost:
+                break
+            step *= 0.5
+        else:
+            break
+        x, lm = x + step * du, lm + step * dl
+        x[2] = np.mod(x[2] + np.pi, 2 * np.pi) - np.pi
+        rel = (cost - ev[0]) / max(cost, 1e-300)
+        cost, (nu, ju, jl, nu0, j0) = ev
+        if rel < tol:
+            break
+    return x, lm, cost
 
 
 class SnapshotSLAM:
