@@ -112,7 +112,7 @@ class LearnDataConfig:
     sampling_rate_hz: float = 245.76e6
     bandwidth_hz: float = 100e6
     n_samples: int = 400
-    ue_array: dict = field(default_factory=lambda: {"kind": "ue2x2", "spacing_wl": 0.5})
+    ue_array: dict = field(default_factory=lambda: {"kind": "ue2x2", "spacing_wl": 0.25})
     seed: int = 0
     workers: int = 2
     chunk_size: int = 250

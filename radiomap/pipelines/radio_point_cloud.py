@@ -1,0 +1,399 @@
+"""Radio point cloud positioning and mapping (Cha et al.): reproduce Figs. 2-3 and the 0.4 m / 0.25 m figures.
+
+Pipeline (``radiomap reproduce radio-point-cloud --out DIR [--preset cpu|paper] [--checkpoint F]``):
+
+1. training set from ``scenes/two_buildings`` (:mod:`radiomap.estimation.learned_data`): UE samples
+   uniform in x in [-40, 35] m, y in [5, 95] m except the strip |x| < 2 m around the evaluation
+   trajectory (the y axis), headings +-90 degrees +- 15 degrees; traced with the directional point
+   scatterers (36 UE-frame rays, 10 degrees apart); 2x2 CIRs (Z = 400, 245.76 MHz, 100 MHz) at 30 dB;
+2. train the range network (:mod:`radiomap.estimation.learned`, preset ``cpu`` or ``paper``) or
+   load ``--checkpoint``;
+3. the 40-step evaluation trajectory (0, 50) -> (0, 10) (its own noise seed); ranges -> UE positions
+   by alignment to the known BS with the heading known (eqs. 11-14) -> radio point cloud (eq. 15);
+   the same with the heading unknown (ICP against the BS and the map so far, heading RMSE);
+4. the CLEAN + beamforming baseline on the same CIRs (what the network adds);
+5. generalisation: the same model on a scene with a curved (cylindrical) Building 2 and on one with
+   both buildings moved (x = -50 m and x = 35 m instead of -45 m and 40 m).
+
+Metrics: UE RMSE over the 40 steps; Chamfer distance (:func:`radiomap.metrics.chamfer_distance`:
+0.5 x (mean NN distance est -> true + mean NN distance true -> est), not squared) of the map
+accumulated up to step t against the reference set = all true RPs of the 40 evaluation steps (the
+generated scatterer points, ground truth of eq. 19's M). The paper's eq. 19 as printed is the sum
+of the two means (twice ours); ``results.json`` also lists that (``*_sum_m``).
+
+Outputs in DIR: ``results.json``, ``results.md`` (table beside the paper's numbers),
+``fig2_errors.png`` (UE error and Chamfer per step), ``fig3_map.png`` (buildings, true and estimated
+trajectory, RPs), ``cloud.ply`` (the radio point cloud), ``model.pt`` (unless ``--checkpoint``),
+``train.npz`` (training set, reused when its configuration matches).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib.util
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+CLI_NAME = "radio-point-cloud"
+CLI_HELP = "radio point cloud paper: learned ranges, BS alignment, point cloud map (Figs. 2-3)"
+CLI_EPILOG = ("examples:\n  radiomap reproduce radio-point-cloud --out out/rpc --preset cpu\n"
+              "  radiomap reproduce radio-point-cloud --out out/rpc --checkpoint out/rpc/model.pt\n"
+              "  radiomap reproduce radio-point-cloud --out out/rpc --train-examples 2000 --epochs 2 --no-extras")
+
+PAPER = {"ue_rmse_m": 0.4, "chamfer_final_m": 0.25, "chamfer_first_m": 1.3}
+SCENE_DIR = Path(__file__).resolve().parents[2] / "scenes"
+
+
+# --------------------------------------------------------------------------- scenes
+def load_scene(where: str | Path):
+    """A scene folder (``scene.toml``) or a folder with ``build.py`` defining ``build() -> Scene``."""
+    from ..scene import Scene
+
+    p = Path(where)
+    if not p.exists() and (SCENE_DIR / str(where)).exists():
+        p = SCENE_DIR / str(where)
+    if (p / "scene.toml").exists():
+        return Scene.load(p)
+    if (p / "build.py").exists():
+        spec = importlib.util.spec_from_file_location(f"_scene_build_{p.name}", p / "build.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod.build()
+    raise ValueError(f"{p}: not a scene folder (no scene.toml or build.py)")
+
+
+def variant_scene(base, kind: str):
+    """``curved``: Building 2 replaced by a cylinder (radius 20 m, centre (60, 50): its face touches x = 40 at
+    y = 50); ``moved``: Building 1 at x = -50 m and Building 2 at x = 35 m (5 m from where they were trained)."""
+    sc = base.copy()
+    sc.objects = []
+    y0, y1, h = 0.0, 110.0, 30.0
+    if kind == "curved":
+        sc.add_walls("building1", [[[-45.0, y0], [-45.0, y1]]], h, material="concrete")
+        sc.add_cylinder("building2", (60.0, 50.0), 20.0, h, material="concrete", segments=64)
+    elif kind == "moved":
+        sc.add_walls("building1", [[[-50.0, y0], [-50.0, y1]]], h, material="concrete")
+        sc.add_walls("building2", [[[35.0, y1], [35.0, y0]]], h, material="concrete")
+    else:
+        raise ValueError(f"variant must be 'curved' or 'moved'; got {kind!r}")
+    sc.name = f"{base.name}_{kind}"
+    return sc
+
+
+# --------------------------------------------------------------------------- evaluation
+def evaluate_sequence(est, ds, align_cfg=None, with_icp: bool = True) -> dict:
+    """Positioning and mapping metrics of range estimates on a trajectory dataset.
+
+    Parameters
+    ----------
+    est : RangeEstimates
+        (T, M) estimates for the T steps of ``ds`` (in order).
+    ds : LearnDataset
+        The trajectory dataset (true poses, true RPs).
+    align_cfg : AlignConfig, optional
+    with_icp : bool
+        Also run the unknown-heading variant.
+
+    Returns
+    -------
+    dict
+        ``ue_errors_m`` (T,), ``ue_rmse_m``, ``chamfer_m`` (T,) of the map after each step,
+        ``chamfer_first_m``, ``chamfer_final_m``, their ``*_sum_m`` (eq. 19 as printed), ``n_points``,
+        the ``alignment`` result, and with ``with_icp`` the same under ``icp`` plus ``heading_errors_deg``
+        and ``heading_rmse_deg`` (steps 1..T-1; step 0 is the known start).
+    """
+    from ..metrics import chamfer_distance, position_errors, rmse
+    from ..positioning.alignment import align_known_heading, align_unknown_heading
+
+    ref = ds.true_map
+
+    def metrics(al) -> dict:
+        err = position_errors(al.ue_positions, ds.ue_positions)
+        ch = np.full(len(al), np.nan)
+        for t in range(len(al)):  # the map after step t (eq. 15 up to t)
+            m = al.map_points(t + 1)
+            if len(m) and len(ref):
+                ch[t] = chamfer_distance(m, ref)
+        fin = ch[np.isfinite(ch)]
+        out = {"ue_errors_m": err, "ue_rmse_m": rmse(err), "chamfer_m": ch,
+               "chamfer_first_m": float(fin[0]) if fin.size else float("nan"),
+               "chamfer_final_m": float(ch[-1]) if len(ch) else float("nan"),
+               "n_points": int(len(al.map_points())), "alignment": al}
+        out["chamfer_first_sum_m"] = 2 * out["chamfer_first_m"]
+        out["chamfer_final_sum_m"] = 2 * out["chamfer_final_m"]
+        return out
+
+    res = metrics(align_known_heading(est, ds.bs_position, ds.headings_rad))
+    if with_icp:
+        al = align_unknown_heading(est, ds.bs_position, float(ds.headings_rad[0]), align_cfg)
+        icp = metrics(al)
+        he = np.degrees(np.angle(np.exp(1j * (al.headings_rad - ds.headings_rad))))
+        icp["heading_errors_deg"] = he
+        icp["heading_rmse_deg"] = float(np.sqrt(np.mean(he[1:] ** 2))) if len(he) > 1 else float("nan")
+        res["icp"] = icp
+    return res
+
+
+def range_accuracy(est, ds) -> dict:
+    """Per-direction detection and range errors against the dataset labels."""
+    both = est.rp_valid & ds.rp_mask
+    fa = est.rp_valid & ~ds.rp_mask
+    miss = ~est.rp_valid & ds.rp_mask
+    bs_bin_ok = np.all(est.bs_valid == ds.bs_mask, axis=1)
+    d = np.abs(est.rp_range_m[both] - ds.rp_range_m[both])
+    bs_err = np.abs(np.sum(est.bs_range_m * est.bs_valid, 1) - np.sum(ds.bs_range_m * ds.bs_mask, 1))
+    return {"rp_detected": int(both.sum()), "rp_false_alarms": int(fa.sum()), "rp_missed": int(miss.sum()),
+            "rp_range_mae_m": float(d.mean()) if d.size else float("nan"),
+            "rp_range_median_m": float(np.median(d)) if d.size else float("nan"),
+            "bs_direction_correct": float(bs_bin_ok.mean()), "bs_range_mae_m": float(bs_err.mean())}
+
+
+def _jsonable(d):
+    if isinstance(d, dict):
+        return {k: _jsonable(v) for k, v in d.items() if k != "alignment"}
+    if isinstance(d, np.ndarray):
+        return [None if (isinstance(x, float) and not np.isfinite(x)) else x for x in d.tolist()]
+    if isinstance(d, float) and not np.isfinite(d):
+        return None
+    if isinstance(d, (np.floating, np.integer)):
+        return d.item()
+    return d
+
+
+# --------------------------------------------------------------------------- figures
+def _building_outlines(scene):
+    import shapely
+
+    out = []
+    for o in scene.objects:
+        xy = o.mesh.vertices[:, :2]
+        hull = shapely.MultiPoint([tuple(p) for p in xy]).convex_hull
+        if hull.geom_type == "Polygon":
+            out.append(np.asarray(hull.exterior.coords))
+        else:
+            out.append(np.asarray(hull.coords))
+    return out
+
+
+def plot_errors(path: Path, res: dict, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..io import atomic_path
+
+    t = np.arange(1, len(res["ue_errors_m"]) + 1)
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    ax[0].plot(t, res["ue_errors_m"], "o-", label="learned, heading known")
+    if "icp" in res:
+        ax[0].plot(t, res["icp"]["ue_errors_m"], "s--", ms=3, label="learned, heading by ICP")
+    if "baseline" in res:
+        ax[0].plot(t, res["baseline"]["ue_errors_m"], "x:", label="CLEAN baseline")
+    ax[0].axhline(PAPER["ue_rmse_m"], color="gray", lw=0.8, ls="--", label="paper RMSE 0.4 m")
+    ax[0].set(xlabel="time step", ylabel="UE position error [m]", title="UE positioning error")
+    ax[0].legend()
+    ax[1].plot(t, res["chamfer_m"], "o-", label="learned, heading known")
+    if "icp" in res:
+        ax[1].plot(t, res["icp"]["chamfer_m"], "s--", ms=3, label="learned, heading by ICP")
+    if "baseline" in res:
+        ax[1].plot(t, res["baseline"]["chamfer_m"], "x:", label="CLEAN baseline")
+    ax[1].axhline(PAPER["chamfer_final_m"], color="gray", lw=0.8, ls="--", label="paper final 0.25 m")
+    ax[1].set(xlabel="time step", ylabel="Chamfer distance [m]", title="RP map Chamfer distance (map up to t)")
+    ax[1].legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
+    plt.close(fig)
+
+
+def plot_map(path: Path, scene, ds, res: dict, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..io import atomic_path
+
+    fig, ax = plt.subplots(figsize=(7, 7))
+    for i, ol in enumerate(_building_outlines(scene)):
+        ax.plot(ol[:, 0], ol[:, 1], "k-", lw=3, label="buildings" if i == 0 else None)
+    ref = ds.true_map
+    ax.plot(ref[:, 0], ref[:, 1], ".", color="0.6", ms=3, label=f"true RPs ({len(ref)})")
+    m = res["alignment"].map_points()
+    ax.plot(m[:, 0], m[:, 1], "r.", ms=4, label=f"estimated RPs ({len(m)})")
+    ax.plot(ds.ue_positions[:, 0], ds.ue_positions[:, 1], "g-", lw=2, label="true trajectory")
+    e = res["alignment"].ue_positions
+    ax.plot(e[:, 0], e[:, 1], "b.", ms=5, label="estimated UE")
+    ax.plot(*ds.bs_position[:2], "k^", ms=10, label="BS")
+    ax.set(xlabel="x [m]", ylabel="y [m]", title=title)
+    ax.set_aspect("equal")
+    ax.legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------- runner
+def _train_or_load(args, scene, out: Path):
+    from ..config import config_to_dict
+    from ..estimation.learned import (LearnModelConfig, LearnTrainConfig, RangeEstimator, load_checkpoint,
+                                      model_config_from_checkpoint, train)
+    from ..estimation.learned_data import LearnDataConfig, LearnDataset, generate_dataset
+
+    dcfg = LearnDataConfig(n_examples=args.train_examples, seed=args.seed, snr_db=args.snr_db, workers=args.workers)
+    ck = Path(args.checkpoint) if args.checkpoint else out / "model.pt"
+    if args.checkpoint and ck.exists() and not args.resume:
+        if args.preset:
+            load_checkpoint(ck, LearnModelConfig.preset(args.preset))  # clear error if it was another config
+        ckd = load_checkpoint(ck)
+        info = ckd.get("data_info", {})
+        log.info("loaded %s (model %s)", ck, model_config_from_checkpoint(ck))
+        return RangeEstimator.from_checkpoint(ck, threads=args.threads), float(ckd["train_seconds"]), info
+    preset = args.preset or "cpu"
+    mcfg = LearnModelConfig.preset(preset)
+    over = {"threads": args.threads}
+    if args.epochs:
+        over["epochs"] = args.epochs
+    if args.max_train_seconds is not None:
+        over["max_seconds"] = args.max_train_seconds
+    tcfg = LearnTrainConfig.preset(preset, **over)
+    data_file = out / "train.npz"
+    ds = None
+    if data_file.exists():
+        ds = LearnDataset.load(data_file)
+        if config_to_dict(dataclasses.replace(ds.config, workers=dcfg.workers)) != config_to_dict(dcfg):
+            ds = None
+    if ds is None:
+        ds = generate_dataset(scene, dcfg, progress=args.progress)
+        ds.save(data_file)
+    res = train(ds, mcfg, tcfg, ck, resume=args.resume, progress=args.progress,
+                data_info={"learn_data": config_to_dict(dcfg), "n_examples": len(ds)})
+    return RangeEstimator.from_result(res, threads=args.threads), res.train_seconds, {"learn_data": config_to_dict(dcfg)}
+
+
+def run(args) -> dict:
+    """Run the reproduction (see the module docstring); returns the results dict written to results.json."""
+    import torch
+
+    from ..estimation.learned_baseline import CleanConfig, CleanEstimator
+    from ..estimation.learned_data import LearnDataConfig, generate_dataset
+    from ..positioning.alignment import AlignConfig
+
+    t0 = time.perf_counter()
+    torch.set_num_threads(max(1, args.threads))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    scene = load_scene(args.scene)
+    est, train_seconds, info = _train_or_load(args, scene, out)
+    dd = info.get("learn_data", {})
+    ecfg = LearnDataConfig(sampling="trajectory", seed=args.seed + 1000, snr_db=float(dd.get("snr_db", args.snr_db)),
+                           workers=1, scatter_rcs_m2=float(dd.get("scatter_rcs_m2", 1000.0)),
+                           ue_array=dict(dd.get("ue_array", {"kind": "ue2x2", "spacing_wl": 0.25})))
+    acfg = AlignConfig()
+    baseline = CleanEstimator(ecfg.ue_array, CleanConfig())
+    scenes = {"two_buildings": scene}
+    if not args.no_extras:
+        scenes["curved"] = variant_scene(scene, "curved")
+        scenes["moved"] = variant_scene(scene, "moved")
+    results: dict = {"preset": args.preset or "cpu", "train_seconds": train_seconds, "scenes": {}}
+    for name, sc in scenes.items():
+        ds = generate_dataset(sc, ecfg, progress=False)
+        r = est(ds.cir)
+        res = evaluate_sequence(r, ds, acfg)
+        res["ranges"] = range_accuracy(r, ds)
+        rb = baseline(ds.cir)
+        res["baseline"] = evaluate_sequence(rb, ds, acfg, with_icp=False)
+        res["baseline"]["ranges"] = range_accuracy(rb, ds)
+        res["reference_points"] = int(len(ds.true_map))
+        tag = "" if name == "two_buildings" else f"_{name}"
+        plot_errors(out / f"fig2_errors{tag}.png", res, f"Radio point cloud: {name} (preset {results['preset']})")
+        plot_map(out / f"fig3_map{tag}.png", sc, ds, res, f"UE positioning and radio point cloud: {name}")
+        res["alignment"].cloud(np.arange(len(ds), dtype=float)).save(out / f"cloud{tag}.ply")
+        results["scenes"][name] = _jsonable(res)
+    main = results["scenes"]["two_buildings"]
+    results.update({"ue_rmse_m": main["ue_rmse_m"], "chamfer_first_m": main["chamfer_first_m"],
+                    "chamfer_final_m": main["chamfer_final_m"], "heading_rmse_deg": main["icp"]["heading_rmse_deg"],
+                    "seconds": time.perf_counter() - t0, "paper": PAPER,
+                    "chamfer_reference": "all true RPs (generated scatterer points) of the 40 evaluation steps; "
+                                         "chamfer = 0.5 x (mean NN est->true + mean NN true->est); *_sum_m = eq. 19 "
+                                         "as printed (the sum)"})
+    from ..io import atomic_write_bytes
+
+    atomic_write_bytes(out / "results.json", json.dumps(results, indent=1).encode())
+    atomic_write_bytes(out / "results.md", results_markdown(results).encode())
+    return results
+
+
+def _f(x, nd=2) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{nd}f}"
+
+
+def results_markdown(r: dict) -> str:
+    """The reproduction table (Markdown)."""
+    m = r["scenes"]["two_buildings"]
+    lines = [f"# Radio point cloud positioning and mapping (preset `{r['preset']}`)", "",
+             f"Training time {r['train_seconds']:.0f} s; whole run {r['seconds']:.0f} s.", "",
+             "| metric | paper | learned (heading known) | learned (heading by ICP) | CLEAN baseline |",
+             "| --- | --- | --- | --- | --- |",
+             f"| UE RMSE over 40 steps [m] | 0.4 | {_f(m['ue_rmse_m'])} | {_f(m['icp']['ue_rmse_m'])} | "
+             f"{_f(m['baseline']['ue_rmse_m'])} |",
+             f"| Chamfer after step 1 [m] | about 1.3 | {_f(m['chamfer_first_m'])} | {_f(m['icp']['chamfer_first_m'])} | "
+             f"{_f(m['baseline']['chamfer_first_m'])} |",
+             f"| Chamfer after step 40 [m] | 0.25 | {_f(m['chamfer_final_m'])} | {_f(m['icp']['chamfer_final_m'])} | "
+             f"{_f(m['baseline']['chamfer_final_m'])} |",
+             f"| Chamfer after step 40, eq. 19 as printed (sum) [m] | | {_f(m['chamfer_final_sum_m'])} | "
+             f"{_f(m['icp']['chamfer_final_sum_m'])} | {_f(m['baseline']['chamfer_final_sum_m'])} |",
+             f"| heading RMSE [deg] | | (known) | {_f(m['icp']['heading_rmse_deg'])} | (known) |",
+             f"| map points (reference {m['reference_points']}) | | {m['n_points']} | {m['icp']['n_points']} | "
+             f"{m['baseline']['n_points']} |",
+             f"| RP range MAE on detected bins [m] | | {_f(m['ranges']['rp_range_mae_m'])} | | "
+             f"{_f(m['baseline']['ranges']['rp_range_mae_m'])} |",
+             f"| RP bins detected / false / missed | | {m['ranges']['rp_detected']} / {m['ranges']['rp_false_alarms']} / "
+             f"{m['ranges']['rp_missed']} | | {m['baseline']['ranges']['rp_detected']} / "
+             f"{m['baseline']['ranges']['rp_false_alarms']} / {m['baseline']['ranges']['rp_missed']} |", ""]
+    extra = [k for k in r["scenes"] if k != "two_buildings"]
+    if extra:
+        lines += ["Generalisation (same model, scenes it was not trained on):", "",
+                  "| scene | UE RMSE [m] | Chamfer first [m] | Chamfer final [m] | baseline Chamfer final [m] |",
+                  "| --- | --- | --- | --- | --- |"]
+        for k in extra:
+            s = r["scenes"][k]
+            lines.append(f"| {k} | {_f(s['ue_rmse_m'])} | {_f(s['chamfer_first_m'])} | {_f(s['chamfer_final_m'])} | "
+                         f"{_f(s['baseline']['chamfer_final_m'])} |")
+        lines.append("")
+    lines += ["Chamfer reference set: " + r["chamfer_reference"] + ".", ""]
+    return "\n".join(lines)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--preset", choices=["cpu", "paper"], default=None,
+                   help="model and training preset (default cpu; with --checkpoint the checkpoint's own)")
+    p.add_argument("--checkpoint", help="load this checkpoint if it exists, else train and save it here")
+    p.add_argument("--resume", action="store_true", help="continue training from --checkpoint (or DIR/model.pt)")
+    p.add_argument("--scene", default="two_buildings", help="scene folder or name under scenes/")
+    p.add_argument("--train-examples", type=int, default=8000, help="training samples")
+    p.add_argument("--epochs", type=int, default=0, help="override the preset's epochs (0 = preset)")
+    p.add_argument("--max-train-seconds", type=float, default=None, help="override the preset's time limit")
+    p.add_argument("--snr-db", type=float, default=30.0, help="CIR SNR [dB]")
+    p.add_argument("--seed", type=int, default=0, help="data seed (evaluation noise uses seed + 1000)")
+    p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--workers", type=int, default=2, help="dataset generation processes")
+    p.add_argument("--no-extras", action="store_true", help="skip the curved / moved generalisation scenes")
+    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    r = run(args)
+    print(results_markdown(r))
+    print(f"wrote {Path(args.out) / 'results.json'}")
+    return 0
