@@ -273,3 +273,77 @@ def detection_threshold(shape, pfa: float) -> float:
 def nu_to_delay(nu_d: np.ndarray, df: float) -> np.ndarray:
     """``nu_d = -df tau`` -> tau in [0, 1/df)."""
     return np.mod(-np.asarray(nu_d), 1.0) / df
+
+
+def refine_ml(Y: np.ndarray, nu_z, nu_x, nu_d, gain, iters: int = 8, fix_z: bool = False, fix_x: bool = False):
+    """Joint maximum-likelihood refinement (Levenberg-Marquardt on ``||Y - mu||^2``) of all paths at once.
+
+    Parameters per path: (nu_z, nu_x, nu_d, Re rho, Im rho); ``fix_z`` / ``fix_x`` keep a spatial frequency
+    (a dimension of length 1). Each column of the Jacobian is a Kronecker product of three factors, so
+    ``D^H D`` is a Hadamard product of three small Grams and ``D^H r`` a contraction: O(N R) per
+    iteration. A step is taken only when it lowers the cost, so the result is never worse than the start.
+
+    Returns
+    -------
+    nu_z, nu_x, nu_d : (R,) float
+    gain : (R,) complex
+    """
+    nz, nx, S = Y.shape
+    nu = [np.array(nu_z, dtype=float), np.array(nu_x, dtype=float), np.array(nu_d, dtype=float)]
+    g = np.array(gain, dtype=complex)
+    R = len(g)
+    if R == 0 or iters <= 0:
+        return (*nu, g)
+    free = [not fix_z, not fix_x, True]
+    idx = [np.arange(nz), np.arange(nx), np.arange(S)]
+
+    def cost(nu_, g_):
+        r = Y - synthesize(*nu_, g_, Y.shape)
+        return float(np.vdot(r, r).real), r
+
+    c, r = cost(nu, g)
+    lam = 1e-3
+    for _ in range(iters):
+        f = [np.exp(2j * np.pi * np.outer(idx[k], nu[k])) for k in range(3)]  # (n_k, R)
+        df_ = [f[k] * (2j * np.pi * idx[k][:, None]) for k in range(3)]
+        # columns: for each free nu_k: g * (df_k in mode k, f elsewhere); gain re: f f f; gain im: j f f f
+        cols = []
+        for k in range(3):
+            if free[k]:
+                fac = [f[0], f[1], f[2]]
+                fac[k] = df_[k]
+                cols.append((fac[0] * g, fac[1], fac[2]))
+        cols.append((f[0], f[1], f[2]))
+        cols.append((1j * f[0], f[1], f[2]))
+        Fz = np.concatenate([c_[0] for c_ in cols], axis=1)  # (nz, K R)
+        Fx = np.concatenate([c_[1] for c_ in cols], axis=1)
+        Fd = np.concatenate([c_[2] for c_ in cols], axis=1)
+        H = np.real((Fz.conj().T @ Fz) * (Fx.conj().T @ Fx) * (Fd.conj().T @ Fd))
+        t = (r.reshape(nz * nx, S) @ Fd.conj()).reshape(nz, nx, -1)
+        grad = np.real(np.einsum("ijr,ir,jr->r", t, Fz.conj(), Fx.conj()))
+        dH = np.diag(H).copy()
+        improved = False
+        for _ in range(6):
+            try:
+                step = np.linalg.solve(H + lam * np.diag(np.maximum(dH, 1e-300)), grad)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            st = step.reshape(-1, R)
+            j = 0
+            nu_new = [n.copy() for n in nu]
+            for k in range(3):
+                if free[k]:
+                    nu_new[k] = nu[k] + st[j]
+                    j += 1
+            g_new = g + st[j] + 1j * st[j + 1]
+            c_new, r_new = cost(nu_new, g_new)
+            if c_new < c:
+                nu, g, c, r = nu_new, g_new, c_new, r_new
+                lam = max(lam / 10, 1e-9)
+                improved = True
+                break
+            lam *= 10
+        if not improved or np.max(np.abs(st[:j])) < 1e-12:
+            break
+    return (*nu, g)

@@ -27,6 +27,11 @@ Steps for a tensor ``Y`` (N_z, N_x, S) (see :mod:`radiomap.estimation.common` fo
    sensitive than the coherent matched filter, so the residual ``Y - Y_hat`` is searched for paths
    by the beamspace SIC with the same test; if it finds k, the CPD is redone at the order kept + k
    and its result is used when it keeps more paths.
+7. Joint ML refinement (beyond the paper; ``ml_refine = True``): Levenberg-Marquardt on
+   ``||Y - sum_t rho_t a_z o a_x o d||^2`` over all paths' (nu_z, nu_x, nu_d, rho) from the CPD
+   estimates; a step is taken only when it lowers the cost. It brings multipath estimates to the CRLB
+   where the per-factor 1-D searches of eq. (6) are not efficient (paths leak into each other's factors
+   when the CPD is fitted to a noisy tensor).
 """
 from __future__ import annotations
 
@@ -38,7 +43,7 @@ import numpy as np
 
 from ..config import register_config
 from .common import (PathEstimates, angles_to_nu, check_tensor, detection_threshold, gains_ls, noise_floor,
-                     nu_to_angles, nu_to_delay, synthesize, tone_estimate)
+                     nu_to_angles, nu_to_delay, refine_ml, synthesize, tone_estimate)
 
 __all__ = ["EspritConfig", "EspritEstimator", "augment", "cp_als", "max_identifiable_paths", "smoothing_for"]
 
@@ -72,6 +77,11 @@ class EspritConfig:
         CPD passes: after the first, the order grows by the number of paths the residual still holds by
         the matched-filter test (a beamspace SIC on the residual) and the CPD is redone (1 = eigenvalue
         rule only).
+    ml_refine : bool
+        Refine all paths jointly by maximum likelihood (Levenberg-Marquardt on the original tensor, from
+        the CPD estimates) before the final gains; False = the paper's estimator as published.
+    ml_iters : int
+        Levenberg-Marquardt iterations.
     """
 
     max_paths: int = 50
@@ -84,6 +94,8 @@ class EspritConfig:
     als_tol: float = 1e-10
     seed: int = 0
     order_passes: int = 2
+    ml_refine: bool = True
+    ml_iters: int = 8
 
     def __post_init__(self) -> None:
         if isinstance(self.max_paths, bool) or int(self.max_paths) != self.max_paths or self.max_paths < 1:
@@ -368,6 +380,12 @@ class EspritEstimator:
             if len(keep2) <= len(keep):
                 break
             keep, g, nus = keep2, g2, tuple(n[keep2] for n in nus2)
+        if cfg.ml_refine and len(g):
+            nz_, nx_, nd_, g = refine_ml(y, *nus, g, iters=cfg.ml_iters, fix_z=nz == 1, fix_x=nx == 1)
+            az, el = nu_to_angles(nz_, nx_, arr)
+            nus = (*angles_to_nu(az, el, arr), nd_)
+            keep, g = _prune(y, *nus, sigma2, cfg.pfa)
+            nus = tuple(n[keep] for n in nus)
         return _result(df, arr, *nus, g, sigma2)
 
     def _cpd_params(self, T, U1, U2, r, shape, mz, mx, arr):
