@@ -258,3 +258,18 @@ def test_check_devices_outside():
     s.add_trajectory([[-10, 0, 1.5], [10, 0, 1.5]], count=3)  # middle sample at the box centre line
     with pytest.raises(SceneError, match="UE sample .* inside object 'b'"):
         s.check_devices_outside()
+
+
+def test_add_mesh_file_gltf_converted_and_transformed(tmp_path):
+    import trimesh
+
+    v = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [0.0, 3.0, 0.0]])  # y-up: "up" is +y
+    trimesh.Trimesh(v, [[0, 1, 2]], process=False).export(tmp_path / "t.glb")
+    s = rm.Scene()
+    t = np.eye(4)
+    t[:3, 3] = [10.0, 0.0, 0.0]
+    s.add_mesh_file("t", tmp_path / "t.glb", material="wood", transform=t)
+    got = {tuple(np.round(p, 9)) for p in s.objects[0].mesh.vertices}
+    assert got == {(10.0, 0.0, 0.0), (14.0, 0.0, 0.0), (10.0, 0.0, 3.0)}  # z-up after conversion
+    with pytest.raises(ValueError, match="nothing.ply"):
+        s.add_mesh_file("u", tmp_path / "nothing.ply")

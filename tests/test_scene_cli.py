@@ -108,3 +108,15 @@ def test_help_has_examples(capsys, sub):
         main(["scene", *sub, "--help"])
     assert e.value.code == 0
     assert "examples:" in capsys.readouterr().out
+
+
+def test_build_into_the_scripts_own_folder_keeps_the_script(in_tmp, capsys):
+    import shutil
+
+    shutil.copytree(SCENES / "two_buildings", in_tmp / "tb")
+    script = (in_tmp / "tb" / "build.py").read_text()
+    (in_tmp / "tb" / "meshes" / "old.ply").write_bytes(b"stale")
+    assert main(["scene", "build", "tb/build.py", "-o", "tb"]) == 0
+    assert (in_tmp / "tb" / "build.py").read_text() == script
+    assert sorted(p.name for p in (in_tmp / "tb" / "meshes").iterdir()) == ["building1.ply", "building2.ply"]
+    assert (in_tmp / "tb" / "scene.toml").read_bytes() == (SCENES / "two_buildings" / "scene.toml").read_bytes()
