@@ -6,7 +6,8 @@ Import (:func:`read_mitsuba`) understands
   (Sionna RT 1.x), ``<bsdf type="radio-material">`` with ``relative_permittivity`` and
   ``conductivity`` floats (a custom material, frequency-independent), and any other bsdf
   (e.g. Sionna 0.x / Blender's ``<bsdf type="twosided"><bsdf type="diffuse">``) whose id names the
-  material: ``mat-itu_brick`` -> ``brick`` (the ``mat-`` and ``itu_`` prefixes are dropped);
+  material: ``mat-itu_brick`` -> ``brick`` (the ``mat-`` and ``itu_`` prefixes and a Blender
+  duplicate suffix such as ``.001`` are dropped);
 * shapes: ``<shape type="ply">`` and ``type="obj"`` (plus ``stl``) with ``<string name="filename">``
   relative to the XML file, the ``rectangle`` and ``cube`` primitives, a material by
   ``<ref id="..."/>`` or a nested ``<bsdf>``, ``<boolean name="flip_normals">``, and a
@@ -270,6 +271,9 @@ def read_mitsuba(path: str | os.PathLike, frequency_hz: float = 28e9) -> Scene:
             name = _name_from_id(bid)
             if not name:
                 raise SceneError(f"{src}: {where}: a <bsdf type={kind!r}> without an id names no material")
+            base = re.sub(r"\.\d+$", "", name)  # Blender's duplicate suffix: itu_brick.001
+            if base != name and name not in scene.materials:
+                name = base
         key = name.lower()[4:] if name.lower().startswith("itu_") else name.lower()
         if key in SIONNA_EXTRA_ITU and name not in scene.materials and key not in ITU_MATERIALS:
             scene.add_material(SIONNA_EXTRA_ITU[key])

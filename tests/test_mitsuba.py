@@ -106,7 +106,7 @@ HAND_XML = """<?xml version="1.0"?>
     <float name="relative_permittivity" value="4.5"/>
     <float name="conductivity" value="0.25"/>
   </bsdf>
-  <bsdf type="twosided" id="mat-itu_marble"><bsdf type="diffuse"/></bsdf>
+  <bsdf type="twosided" id="mat-itu_marble.001"><bsdf type="diffuse"/></bsdf>
   <shape type="ply" id="mesh-translated">
     <string name="filename" value="meshes/tri.ply"/>
     <boolean name="face_normals" value="true"/>
@@ -138,7 +138,7 @@ HAND_XML = """<?xml version="1.0"?>
   </shape>
   <shape type="ply" id="mesh-stone">
     <string name="filename" value="meshes/tri.ply"/>
-    <ref id="mat-itu_marble" name="bsdf"/>
+    <ref id="mat-itu_marble.001" name="bsdf"/>
   </shape>
 </scene>
 """
@@ -211,7 +211,7 @@ def test_parse_transform_mirror_and_lookat():
     (lambda x: x.replace('<translate x="1" y="-2" z="3"/>', '<shear x="1"/>'), "unsupported transform"),
     (lambda x: x.replace('value="0 -1 0 5  1 0 0 6  0 0 2 7  0 0 0 1"', 'value="1 2 3"'), "16"),
     (lambda x: x.replace('<string name="type" value="concrete"/>', ''), "lacks"),
-    (lambda x: x.replace('<ref id="mat-itu_marble" name="bsdf"/>', ''), "has no material"),
+    (lambda x: x.replace('<ref id="mat-itu_marble.001" name="bsdf"/>', ''), "has no material"),
 ])
 def test_bad_xml_names_file_and_element(tmp_path, edit, match):
     xml = _hand_scene(tmp_path, edit(HAND_XML))
