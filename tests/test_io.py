@@ -50,3 +50,19 @@ def test_read_mesh_errors(tmp_path):
                                       "property float z\nend_header\n0 0 0\n1 1 1\n")
     with pytest.raises(ValueError, match="pts.ply"):
         read_mesh_ply(tmp_path / "pts.ply")
+
+
+def test_atomic_outputs_get_normal_permissions(tmp_path):
+    import os
+    import stat
+
+    mask = os.umask(0o022)
+    try:
+        with atomic_path(tmp_path / "f.txt") as tmp:
+            tmp.write_text("x")
+        with atomic_dir(tmp_path / "d"):
+            pass
+    finally:
+        os.umask(mask)
+    assert stat.S_IMODE((tmp_path / "f.txt").stat().st_mode) == 0o644
+    assert stat.S_IMODE((tmp_path / "d").stat().st_mode) == 0o755
