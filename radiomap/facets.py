@@ -78,6 +78,9 @@ class Facets:
         In-plane bounding box ``(umin, umax, vmin, vmax)`` [m].
     rect : (K,) bool
         Facet is exactly its bounding box (rectangle): the box test is the whole in-facet test.
+    object_convex : (n_objects,) bool
+        Object is closed, has outward normals and is convex (every vertex on the inner side of every
+        facet plane): a valid occluder for shadow tests.
     """
 
     vertices: np.ndarray
@@ -103,6 +106,7 @@ class Facets:
     edge_c: np.ndarray
     bbox: np.ndarray
     rect: np.ndarray
+    object_convex: np.ndarray
 
     def __len__(self) -> int:
         return int(len(self.offset))
@@ -272,7 +276,7 @@ def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m:
         return Facets(v, f, owner, np.zeros(0, np.int64), np.zeros(0, np.int64), z3, np.zeros(0), np.zeros(0, bool),
                       np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros((0, 1, 3)), np.zeros(0, np.int64),
                       np.zeros(0, bool), np.zeros(0), z3, np.zeros(0), z3, z3, z1, z1, z1, np.zeros((0, 4)),
-                      np.zeros(0, bool))
+                      np.zeros(0, bool), np.zeros(len(meshes), bool))
     raw = merged.raw_normals()
     tri_area2 = np.linalg.norm(raw, axis=1)
     tn = raw / tri_area2[:, None]
@@ -316,9 +320,10 @@ def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m:
     offset = np.bincount(tri_facet, weights=vd, minlength=k) / counts
     two_sided = ~np.asarray(closed, dtype=bool)[fobj]
 
-    # in-plane axes: basis_u along the first edge of each facet's first triangle (rectangles align with it)
+    # in-plane axes: basis_u along the shortest edge of each facet's first triangle (rectangles align with it)
     t0 = f[order[indptr[:-1]]]
-    e0 = v[t0[:, 1]] - v[t0[:, 0]]
+    te = np.stack([v[t0[:, 1]] - v[t0[:, 0]], v[t0[:, 2]] - v[t0[:, 1]], v[t0[:, 0]] - v[t0[:, 2]]], axis=1)
+    e0 = te[np.arange(k), np.argmin(np.linalg.norm(te, axis=2), axis=1)]  # shortest edge: a rectangle's side
     e0 -= np.einsum("ij,ij->i", e0, normal)[:, None] * normal
     bu = e0 / np.linalg.norm(e0, axis=1, keepdims=True)
     bv = np.cross(normal, bu)
@@ -334,8 +339,9 @@ def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m:
     rect = (counts > 1) & (np.abs(bb_area - area) <= 1e-9 * np.maximum(area, 1e-12))
     hulls2: list[np.ndarray] = [None] * k  # type: ignore[list-item]
     convex = rect.copy()
+    rect_h = bbox[:, [0, 1, 1, 0, 2, 2, 3, 3]].reshape(k, 2, 4).transpose(0, 2, 1)
     for i in np.flatnonzero(rect):
-        hulls2[i] = bbox[i, [0, 1, 1, 0, 2, 2, 3, 3]].reshape(2, 4).T
+        hulls2[i] = rect_h[i]
     for i in np.flatnonzero(counts == 1):  # one triangle: already counter-clockwise about its normal
         hulls2[i] = np.stack([tu[indptr[i]], tw[indptr[i]]], axis=1)
         convex[i] = True
@@ -362,12 +368,31 @@ def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m:
     eb = ed[:, :, 0] / el
     ec = ea * h2[:, :, 0] + eb * h2[:, :, 1]
     ea[pad], eb[pad], ec[pad] = 0.0, 0.0, -np.inf
-    center = np.array([h[:, 0].mean() for h in hulls2])[:, None] * bu + np.array(
-        [h[:, 1].mean() for h in hulls2])[:, None] * bv + offset[:, None] * normal
+    valid = np.arange(m)[None, :] < hull_count[:, None]
+    c2 = (h2 * valid[:, :, None]).sum(axis=1) / hull_count[:, None]
+    center = c2[:, :1] * bu + c2[:, 1:] * bv + offset[:, None] * normal
     radius = np.max(np.linalg.norm(hull - center[:, None, :], axis=2), axis=1)
+    # convex closed objects: max over the object's vertices of the facet-plane distance <= tol
+    n_obj = len(meshes)
+    closed_arr = np.asarray(closed, dtype=bool)
+    vstart = np.concatenate([[0], np.cumsum([len(mm.vertices) for mm in meshes])]).astype(np.int64)
+    nv_obj = np.diff(vstart)
+    fcnt = nv_obj[fobj]
+    fk = np.repeat(np.arange(k), fcnt)
+    vk = np.repeat(vstart[fobj], fcnt) + (np.arange(len(fk)) - np.repeat(np.cumsum(fcnt) - fcnt, fcnt))
+    dist = np.einsum("ij,ij->i", v[vk], normal[fk]) - offset[fk]
+    fmax = np.full(k, -np.inf)
+    np.maximum.at(fmax, fk, dist)
+    scale = np.ptp(v, axis=0).max() if len(v) else 1.0
+    bad = np.zeros(n_obj, dtype=bool)
+    bad[fobj[fmax > 1e-9 * max(scale, 1.0)]] = True
+    object_convex = closed_arr & ~bad
+    tv6 = np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])) / 6.0
+    vols = np.bincount(owner, weights=tv6, minlength=n_obj)
+    object_convex &= vols > 0
     log.debug("facets: %d triangles -> %d facets (%d non-convex)", nt, k, int((~convex).sum()))
     return Facets(v, f, owner, tri_facet, fobj, normal, offset, two_sided, indptr, order.astype(np.int64), hull,
-                  hull_count, convex, area, center, radius, bu, bv, ea, eb, ec, bbox, rect)
+                  hull_count, convex, area, center, radius, bu, bv, ea, eb, ec, bbox, rect, object_convex)
 
 
 def scene_facets(scene, **kwargs) -> Facets:

@@ -102,6 +102,32 @@ class RayCaster:
         out[todo] = hit.astype(bool)
         return out
 
+    def all_hits(self, origins: np.ndarray, directions: np.ndarray):
+        """Every triangle crossing of each ray (Open3D ``list_intersections``).
+
+        Parameters
+        ----------
+        origins, directions : (N, 3) float64
+            Rays [m], world frame; hit parameters ``t`` are in units of ``|direction|``.
+
+        Returns
+        -------
+        ray : (H,) int64
+            Ray index of each hit.
+        t : (H,) float64
+            Ray parameter of each hit.
+        triangle : (H,) int64
+            Triangle index of each hit.
+        """
+        origins = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+        directions = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+        if self._scene is None or len(origins) == 0:
+            z = np.zeros(0, dtype=np.int64)
+            return z, np.zeros(0), z
+        res = self._scene.list_intersections(self._rays(origins, directions), nthreads=self.nthreads)
+        return (res["ray_ids"].numpy().astype(np.int64), res["t_hit"].numpy().astype(np.float64),
+                res["primitive_ids"].numpy().astype(np.int64))
+
     def first_hit(self, origins: np.ndarray, directions: np.ndarray, tnear_m: float = 0.0):
         """First triangle hit by each ray.
 

@@ -110,6 +110,9 @@ class TraceConfig:
         A point closer than this to a plane [m] is on neither side (no reflection).
     inside_tol_m : float
         A reflection point up to this far outside its facet [m] still counts as inside.
+    shadow_prune : bool
+        Skip first reflectors that lie entirely in the shadow of one convex building seen from the BS
+        (exact: such a facet cannot be reached; see :meth:`Tracer._shadowed`).
     chunk : int
         Number of (UE, candidate) pairs evaluated at once (memory bound).
     nthreads : int
@@ -130,6 +133,7 @@ class TraceConfig:
     eps_m: float = 1e-3
     side_tol_m: float = 1e-9
     inside_tol_m: float = 1e-9
+    shadow_prune: bool = True
     chunk: int = 1_000_000
     nthreads: int = 0
 
@@ -290,6 +294,12 @@ class Tracer:
                 sd = fc.normal @ p - fc.offset
                 ok = (np.abs(sd) > cfg.side_tol_m) & (fc.two_sided | (sd > 0))
                 img = p - 2.0 * sd[:, None] * fc.normal
+                if cfg.shadow_prune and ok.any():
+                    cand = np.flatnonzero(ok)
+                    hidden = self._shadowed(p, cand, fc, caster)
+                    ok = ok.copy()
+                    ok[cand[hidden]] = False
+                    self.stats["facets_shadowed"] = self.stats.get("facets_shadowed", 0) + int(hidden.sum())
                 recs.append(self._order1(b, p, ue, fc, caster, sd, ok, img, side_ue))
                 t_stage["order1"] += time.perf_counter() - t
                 t = time.perf_counter()
@@ -415,6 +425,12 @@ class Tracer:
             good &= cj + fc.radius[None, :] > tol
             ci_ = (fc.center[ri] @ fc.normal.T - fc.offset) * np.sign(s)  # centre of i w.r.t. plane j
             good &= ci_ + fc.radius[ri][:, None] > tol
+            # conservative beam test on bounding spheres: facet j entirely outside one side plane of the cone
+            ci = np.searchsorted(fi, ri)
+            cr = cone[ci]  # (R, M, 3)
+            off = np.einsum("rmk,rk->rm", cr, img[ri])  # (R, M)
+            for e in range(m):
+                good &= (cr[:, e] @ fc.center.T) - off[:, e:e + 1] >= -fc.radius[None, :] - tol
             rr, jj = np.nonzero(good)
             ii = ri[rr]
             # facet j reaches into the half-space in front of facet i (where the reflected wave travels)
@@ -489,6 +505,35 @@ class Tracer:
         fac = np.stack([ii[kk], jj[kk]], axis=1)
         return _Rec(np.full(n, b), uu, np.full(n, 2, np.int64), pts, fac, fc.object[fac], np.full(n, -1, np.int64),
                     i2[kk])
+
+    def _shadowed(self, src: np.ndarray, cand: np.ndarray, fc: Facets, caster: RayCaster) -> np.ndarray:
+        """(C,) bool: facet ``cand[c]`` lies entirely in the shadow of one convex closed object seen from ``src``.
+
+        The shadow of a convex object seen from a point is convex, so a facet whose hull vertices are
+        all behind the same convex occluder (strictly, ``eps_m`` away from the vertex) is hidden
+        everywhere: no path can reflect on it first. Exact pruning; objects that are not convex never
+        prune.
+        """
+        cfg = self.cfg
+        n_obj = len(fc.object_convex)
+        if not fc.object_convex.any():
+            return np.zeros(len(cand), dtype=bool)
+        cnt = fc.hull_count[cand]
+        rf = np.repeat(np.arange(len(cand)), cnt)  # local facet of each ray
+        col = np.arange(len(rf)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        verts = fc.hull[cand[rf], col]
+        dirs = verts - src
+        length = np.linalg.norm(dirs, axis=1)
+        ray, t, tri = caster.all_hits(np.broadcast_to(src, dirs.shape), dirs)
+        ob = fc.tri_object[tri]
+        lim = cfg.eps_m / np.maximum(length[ray], 1e-300)
+        keep = (t > lim) & (t < 1.0 - lim) & fc.object_convex[ob] & (ob != fc.object[cand[rf[ray]]])
+        key = np.unique(ray[keep] * n_obj + ob[keep])  # distinct (ray, occluder)
+        fkey, n_blocked = np.unique(rf[key // n_obj] * n_obj + key % n_obj, return_counts=True)
+        full = n_blocked == cnt[fkey // n_obj]
+        hidden = np.zeros(len(cand), dtype=bool)
+        hidden[(fkey // n_obj)[full]] = True
+        return hidden
 
     def _explicit_scatter(self, b, p, ue, sc, sc_ue_free, caster) -> _Rec:
         cfg = self.cfg

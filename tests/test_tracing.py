@@ -436,3 +436,44 @@ def test_cli_trace_writes_paths_and_nothing_on_error(tmp_path, capsys):
     sc.save(tmp_path / "scene2")
     assert main(["trace", str(tmp_path / "scene2"), "-o", str(bad)]) == 2
     assert not bad.exists() and "inside object" in capsys.readouterr().err
+
+
+def test_shadow_pruning_is_exact_on_a_dense_block_grid():
+    sc = rm.Scene(name="grid")
+    k = 0
+    for i in range(4):
+        for j in range(4):
+            sc.add_mesh(f"b{k}", _box((i * 20.0, j * 20.0, 6 + 2 * ((i + j) % 3)), (12, 12, 12 + 4 * ((i + j) % 3))),
+                        "concrete")
+            k += 1
+    sc.add_mesh("ground", quad((-20, -20, 0), (100, 0, 0), (0, 100, 0)), "medium_dry_ground")
+    sc.add_base_station((10.0, 3.0, 8.0))
+    sc.add_trajectory([[10, 45, 1.5], [30, 50, 1.5], [50, 10, 1.5], [67, 30, 1.5], [-9, 61, 1.5]])
+    on, off = Tracer(TraceConfig(shadow_prune=True)), Tracer(TraceConfig(shadow_prune=False))
+    a, b = on(sc), off(sc)
+    assert on.stats["facets_shadowed"] >= 10
+    assert a == b and len(a) > 10
+
+
+def test_facet_contains_equals_union_of_triangles():
+    rng = np.random.default_rng(3)
+    v, f = quad((0, 0, 0), (4, 1, 0), (-1, 3, 2), 3, 2)  # a tilted parallelogram grid (convex, not a rectangle)
+    vl = np.array([[0, 0, 0], [2, 0, 0], [2, 1, 0], [1, 1, 0], [1, 2, 0], [0, 2, 0]], float) + [0, 0, 5]
+    fl = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5]])
+    fc = build_facets([TriMesh(v, f), TriMesh(vl, fl)])
+    assert len(fc) == 2
+    for k, (vv, ff) in enumerate(((v, f), (vl, fl))):
+        n = fc.normal[k]
+        a = rng.uniform(-0.2, 1.2, (400, 2))
+        lo, hi = vv.min(0), vv.max(0)
+        pts = lo + rng.uniform(-0.2, 1.2, (400, 3)) * (hi - lo)
+        pts -= ((pts @ n) - fc.offset[k])[:, None] * n  # into the plane
+        got = fc.contains(pts, np.full(len(pts), k))
+        exp = np.zeros(len(pts), bool)
+        for t in ff:
+            p0, p1, p2 = vv[t]
+            for i, q in enumerate(pts):
+                m = np.array([p1 - p0, p2 - p0]).T
+                uv = np.linalg.lstsq(m, q - p0, rcond=None)[0]
+                exp[i] |= uv[0] >= -1e-12 and uv[1] >= -1e-12 and uv.sum() <= 1 + 1e-12
+        assert np.array_equal(got, exp) and 0 < exp.sum() < len(exp)
