@@ -448,7 +448,7 @@ def test_shadow_pruning_is_exact_on_a_dense_block_grid():
             k += 1
     sc.add_mesh("ground", quad((-20, -20, 0), (100, 0, 0), (0, 100, 0)), "medium_dry_ground")
     sc.add_base_station((10.0, 3.0, 8.0))
-    sc.add_trajectory([[10, 45, 1.5], [30, 50, 1.5], [50, 10, 1.5], [67, 30, 1.5], [-9, 61, 1.5]])
+    sc.add_trajectory([[10, 25, 1.5], [10, 50, 1.5], [30, 10, 1.5], [50, 10.5, 1.5], [10, 70, 1.5]])
     on, off = Tracer(TraceConfig(shadow_prune=True)), Tracer(TraceConfig(shadow_prune=False))
     a, b = on(sc), off(sc)
     assert on.stats["facets_shadowed"] >= 10
