@@ -64,3 +64,16 @@ def test_los_adds_information_and_bad_inputs():
         bistatic_fim(BS, UE[:3], LM)
     with pytest.raises(ValueError, match="coincides"):
         bistatic_model(BS, UE, np.array([UE[:2]]))
+
+
+def test_conditional_landmark_covariances():
+    from radiomap.bounds.bistatic import conditional_landmark_covariances
+
+    r_ue, r_map = bistatic_covariances(BS, UE, LM)
+    np.testing.assert_allclose(conditional_landmark_covariances(BS, UE, LM, r_ue), r_map, rtol=1e-10, atol=1e-14)
+    # a perfectly known UE leaves only the path's own information J_ii^-1 (smaller than eq. 5)
+    r0 = conditional_landmark_covariances(BS, UE, LM, np.zeros((4, 4)))
+    _, _, jl = bistatic_model(BS, UE, LM)
+    jii = np.einsum("nki,kl,nlj->nij", jl, np.linalg.inv(default_channel_cov()), jl)
+    np.testing.assert_allclose(r0, np.linalg.inv(jii), rtol=1e-10)
+    assert np.all(np.linalg.eigvalsh(r_map - r0) > -1e-12)

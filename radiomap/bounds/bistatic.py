@@ -23,7 +23,7 @@ import logging
 import numpy as np
 
 __all__ = ["SPEED_OF_LIGHT", "default_channel_cov", "bistatic_model", "los_model", "bistatic_fim",
-           "bistatic_covariances"]
+           "bistatic_covariances", "conditional_landmark_covariances"]
 
 log = logging.getLogger(__name__)
 SPEED_OF_LIGHT = 299_792_458.0
@@ -221,3 +221,45 @@ def bistatic_covariances(bs_pose: np.ndarray, ue_state: np.ndarray, landmarks: n
     r_ue = 0.5 * (r_ue + r_ue.T)
     r_map = jll_inv + np.einsum("nia,ij,njb->nab", k, r_ue, k)
     return r_ue, 0.5 * (r_map + np.swapaxes(r_map, 1, 2))
+
+
+def conditional_landmark_covariances(bs_pose: np.ndarray, ue_state: np.ndarray, landmarks: np.ndarray,
+                                     ue_cov: np.ndarray, channel_cov: np.ndarray | None = None) -> np.ndarray:
+    """Landmark covariances when the UE state comes from elsewhere (e.g. a filter) with covariance ``ue_cov``.
+
+    A landmark estimated from its own path given the UE state has covariance ``J_ii^-1`` (the
+    path's information on it) plus the propagated UE uncertainty: ``R_i = J_ii^-1 + k_i^T P k_i`` with
+    ``k_i = J_ui J_ii^-1``. With ``P = R_UE`` of eq. 4 this is eq. 5 exactly.
+
+    Parameters
+    ----------
+    bs_pose : (3,) float
+        BS x, y [m], heading [rad].
+    ue_state : (4,) float
+        UE x, y [m], heading [rad], clock [m] the landmarks were computed with.
+    landmarks : (N, 2) float
+        Incidence points [m].
+    ue_cov : (4, 4) float
+        Covariance of ``ue_state`` (m, rad, m units).
+    channel_cov : (3, 3) or (N, 3, 3) float, optional
+        W (default :func:`default_channel_cov`).
+
+    Returns
+    -------
+    (N, 2, 2) float64
+    """
+    bs, ue, lm = _check(bs_pose, ue_state, landmarks)
+    p = np.asarray(ue_cov, dtype=np.float64)
+    if p.shape != (4, 4):
+        raise ValueError(f"ue_cov must be (4, 4); got {p.shape}")
+    n = lm.shape[0]
+    if n == 0:
+        return np.zeros((0, 2, 2))
+    _, ju, jl = bistatic_model(bs, ue, lm)
+    winv, _ = _info(channel_cov, n)
+    wjl = winv @ jl
+    jul = np.einsum("nki,nkj->nij", ju, wjl)
+    jll_inv = np.linalg.inv(np.einsum("nki,nkj->nij", jl, wjl))
+    k = jul @ jll_inv
+    r = jll_inv + np.einsum("nia,ij,njb->nab", k, p, k)
+    return 0.5 * (r + np.swapaxes(r, 1, 2))

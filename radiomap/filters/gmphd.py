@@ -192,23 +192,26 @@ def reduce_mixture(mix: GaussianMixture, prune_threshold: float, merge_threshold
     if w.size == 0:
         return GaussianMixture.empty()
     pinv = np.linalg.inv(p)
-    alive = np.ones(w.size, bool)
-    ow, om, op = [], [], []
-    while alive.any():  # one iteration per output component; each vectorised over the mixture
-        j = int(np.flatnonzero(alive)[np.argmax(w[alive])])
-        d = m - m[j]
-        maha = np.einsum("ni,nij,nj->n", d, pinv, d)
-        grp = alive & (maha <= merge_threshold)
-        wl = w[grp]
-        wt = wl.sum()
-        mu = (wl[:, None] * m[grp]).sum(axis=0) / wt
-        dm = m[grp] - mu
-        cov = (wl[:, None, None] * (p[grp] + dm[:, :, None] * dm[:, None, :])).sum(axis=0) / wt
-        ow.append(wt)
-        om.append(mu)
-        op.append(cov)
-        alive &= ~grp
-    w, m, p = np.array(ow), np.array(om), np.array(op)
+    d = m[None, :, :] - m[:, None, :]                                  # d[j, i] = m_i - m_j
+    maha = np.einsum("jia,iab,jib->ji", d, pinv, d)                    # in component i's covariance
+    close = maha <= merge_threshold
+    label = np.full(w.size, -1)
+    order = np.argsort(-w, kind="stable")
+    n_groups = 0
+    for j in order:  # greedy: heaviest unassigned component absorbs every unassigned one close to it
+        if label[j] >= 0:
+            continue
+        grp = close[j] & (label < 0)
+        grp[j] = True
+        label[grp] = n_groups
+        n_groups += 1
+    wt = np.bincount(label, weights=w, minlength=n_groups)
+    mu = np.stack([np.bincount(label, weights=w * m[:, a], minlength=n_groups) for a in range(2)], axis=1) / wt[:, None]
+    dm = m - mu[label]
+    spread = w[:, None, None] * (p + dm[:, :, None] * dm[:, None, :])
+    cov = np.zeros((n_groups, 2, 2))
+    np.add.at(cov, label, spread)
+    w, m, p = wt, mu, cov / wt[:, None, None]
     if w.size > max_components:
         top = np.argsort(-w, kind="stable")[:max_components]
         w, m, p = w[top], m[top], p[top]

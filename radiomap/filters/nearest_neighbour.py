@@ -154,7 +154,7 @@ class MultiHypothesisDetector:
             return idx
         c = res.theta_cost[idx]
         cmin = c.min()
-        idx = idx[c <= (1.0 + beta) * cmin] if np.isfinite(beta) else idx
+        idx = idx[c <= cmin + beta * abs(cmin)] if np.isfinite(beta) else idx
         idx = idx[np.argsort(res.theta_cost[idx], kind="stable")]
         if self.cfg.max_hypotheses > 0:
             idx = idx[:self.cfg.max_hypotheses]

@@ -344,17 +344,18 @@ def snapshot_candidates(z: np.ndarray, power_db: np.ndarray, bs_pose: np.ndarray
     px = (c00 * r0 + c01 * r1 + c02 * r2) / detf
     py = (c01 * r0 + c11 * r1 + c12 * r2) / detf
     gg, mm = np.divmod(idx, m_n)
-    # gamma of the subset's paths: eta . (q + s v) / (s |eta|^2), s = tau - b
-    si = subsets[mm]                                                    # (F0, n)
-    gcol = gg[:, None]
-    s = tau[si] - b[:, None]
-    exs, eys = ex[gcol, si], ey[gcol, si]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        gam = (exs * (px - bs[0])[:, None] + eys * (py - bs[1])[:, None]
-               + s * (exs * vx[gcol, si] + eys * vy[gcol, si])) / (s * e2[gcol, si])
-    ok_g = ((gam >= 0.0) & (gam <= 1.0)) | gamma_free[gcol, si]
-    feas = np.all(ok_g, axis=1) & np.isfinite(px) & np.isfinite(py)
-    gg, mm, px, py, b = gg[feas], mm[feas], px[feas], py[feas], b[feas]
+    # gamma of the subset's paths, 0 <= eta . (q + s v) / (s |eta|^2) <= 1 with s = tau - b >= 0, tested
+    # one subset position at a time on the surviving candidates (no division: 0 <= num <= s |eta|^2)
+    ok = np.isfinite(px) & np.isfinite(py)
+    gg, mm, px, py, b = gg[ok], mm[ok], px[ok], py[ok], b[ok]
+    exf, eyf, evf, e2f, freef = ex.ravel(), ey.ravel(), (ex * vx + ey * vy).ravel(), e2.ravel(), gamma_free.ravel()
+    for j in range(n_min):
+        col = subsets[mm, j]
+        fi = gg * n + col
+        s = tau[col] - b
+        num = exf[fi] * (px - bs[0]) + eyf[fi] * (py - bs[1]) + s * evf[fi]
+        ok = ((num >= 0.0) & (num <= s * e2f[fi])) | freef[fi]
+        gg, mm, px, py, b = gg[ok], mm[ok], px[ok], py[ok], b[ok]
     if gg.size == 0:
         return empty
 
@@ -366,7 +367,7 @@ def snapshot_candidates(z: np.ndarray, power_db: np.ndarray, bs_pose: np.ndarray
         qv = qx[:, None] * vxg + qy[:, None] * vyg
         ebr = ebxg * qx[:, None] + ebyg * qy[:, None] + s * ebv[g]
         r2 = (qx * qx + qy * qy)[:, None] + 2.0 * s * qv + s * s
-        return r2 - ebr * ebr, s, qx, qy
+        return np.maximum(r2 - ebr * ebr, 0.0), s, qx, qy  # a squared norm (no rounding below 0)
 
     nu2, _, _, _ = residuals(px, py, b, gg)
     inl = ~(nu2 > epsilon)
