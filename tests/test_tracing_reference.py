@@ -9,6 +9,8 @@ either side of every triangle are allowed (no back-face culling).
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 SIDE_TOL = 1e-9
@@ -214,3 +216,18 @@ def test_reference_blockage_helper_sees_a_crossing():
     tri = [v[f[:, k]] for k in range(3)]
     assert seg_blocked(np.array([-5.0, 0.1, 0.2]), np.array([5.0, 0.1, 0.2]), *tri)
     assert not seg_blocked(np.array([-5.0, 3.0, 0.2]), np.array([5.0, 3.0, 0.2]), *tri)
+
+
+@pytest.mark.skipif(not (Path(__file__).resolve().parents[1] / "scenes" / "t_junction" / "scene.toml").exists(),
+                    reason="scene not shipped")
+def test_tracer_matches_brute_force_on_shipped_t_junction_subset():
+    sc = rm.Scene.load(Path(__file__).resolve().parents[1] / "scenes" / "t_junction")
+    sub = rm.Scene(name="tj_subset", frequency_hz=sc.frequency_hz)
+    for o in sc.objects:
+        sub.add_mesh(o.name, o.mesh, o.material)
+    for b in sc.base_stations[:2]:
+        sub.add_base_station(b.position, b.orientation)
+    ue = sc.ue_positions
+    sub.add_trajectory(ue[np.linspace(0, len(ue) - 1, 5).astype(int)])
+    paths, ref = compare_with_reference(sub)
+    assert (paths.order == 2).any()
