@@ -222,6 +222,18 @@ def object_is_closed(mesh: TriMesh, weld_tol_m: float = 1e-6) -> bool:
     return bool(_closed_per_owner(wf, np.zeros(len(wf), dtype=np.int64), 1)[0])
 
 
+def _hull_indices(p: np.ndarray) -> np.ndarray:
+    """Counter-clockwise convex-hull vertex indices of 2D points (Qhull; monotone chain as a fallback)."""
+    if len(p) > 8:
+        try:
+            from scipy.spatial import ConvexHull, QhullError
+
+            return ConvexHull(p).vertices.astype(np.int64)  # 2D: counter-clockwise, extreme points only
+        except (QhullError, ValueError):
+            pass
+    return _hull_2d(p)
+
+
 def _hull_2d(p: np.ndarray) -> np.ndarray:
     """Indices of the convex hull of 2D points, counter-clockwise (Andrew's monotone chain)."""
     order = np.lexsort((p[:, 1], p[:, 0]))
@@ -348,7 +360,7 @@ def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m:
     for i in np.flatnonzero(~rect & (counts > 1)):
         sl = slice(indptr[i], indptr[i + 1])
         p2 = np.unique(np.stack([tu[sl].ravel(), tw[sl].ravel()], axis=1), axis=0)
-        hp = p2[_hull_2d(p2)]
+        hp = p2[_hull_indices(p2)]
         hull_area = 0.5 * abs(np.sum(hp[:, 0] * np.roll(hp[:, 1], -1) - np.roll(hp[:, 0], -1) * hp[:, 1]))
         convex[i] = abs(hull_area - area[i]) <= 1e-9 * max(area[i], 1e-12)
         hulls2[i] = hp
