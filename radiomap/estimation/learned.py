@@ -141,8 +141,8 @@ class LearnModelConfig:
         """``paper`` (Table I) or ``cpu`` (small: trains in minutes on 2 cores), with overrides."""
         presets = {
             "paper": dict(),
-            # 100 tokens of 4 samples, D 64, 2 + 2 layers: about 1/150 of the paper's compute.
-            "cpu": dict(patch=4, d_model=64, n_heads=4, n_encoder_layers=2, n_decoder_layers=2, ff_dim=128,
+            # 50 tokens of 8 samples, D 64, 2 + 2 layers: a few hundredths of the paper's compute.
+            "cpu": dict(patch=8, d_model=64, n_heads=4, n_encoder_layers=2, n_decoder_layers=2, ff_dim=128,
                         dropout=0.0),
             "tiny": dict(patch=8, d_model=16, n_heads=2, n_encoder_layers=1, n_decoder_layers=1, ff_dim=32,
                          dropout=0.0),
@@ -208,7 +208,7 @@ class LearnTrainConfig:
     def preset(cls, name: str, **overrides: Any) -> "LearnTrainConfig":
         presets = {
             "paper": dict(),
-            "cpu": dict(epochs=20, batch_size=64, lr=1e-3, warmup_epochs=1.0, max_seconds=840.0),
+            "cpu": dict(epochs=15, batch_size=64, lr=1e-3, warmup_epochs=1.0, max_seconds=840.0, threads=1),
             "tiny": dict(epochs=200, batch_size=8, lr=3e-3, warmup_epochs=0.0, schedule="constant",
                          val_fraction=0.0, grad_clip=0.0, weight_decay=0.0),
         }
