@@ -91,7 +91,9 @@ class SlamRun:
     snapshot_landmarks : list of (L_k, 2) float64
         Landmarks of the global-minimum snapshot solution per step.
     ms_per_step : dict
-        Mean time per step [ms] of each stage and ``total``.
+        Mean wall-clock time per step [ms] of each stage and ``total``.
+    cpu_ms_per_step : dict
+        The same in process CPU time (``time.process_time``; robust to other processes on the machine).
     """
 
     snapshot_state: np.ndarray
@@ -103,6 +105,7 @@ class SlamRun:
     map_estimates: list
     snapshot_landmarks: list
     ms_per_step: dict
+    cpu_ms_per_step: dict = field(default_factory=dict)
 
     def save(self, path: str | Path) -> Path:
         """Write an npz (format ``slam_run``): states, associations, and the ragged landmark lists as
@@ -151,6 +154,7 @@ class SnapshotFilterSLAM:
         assoc = np.full(k_n, -1, np.int64)
         hyps_all, maps, snap_lm = [], [], []
         t = np.zeros(4)
+        tc = np.zeros(4)
         it = range(k_n)
         if progress:
             from tqdm import tqdm
@@ -160,13 +164,17 @@ class SnapshotFilterSLAM:
             for k in it:
                 z, p = meas.step_paths(k)
                 bs = meas.bs_pose[k]
-                t0 = time.perf_counter()
-                res = self.slam(z, p, bs)
-                t1 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
+                res = self.slam(z, p, bs, map=False)  # the detector maps every hypothesis, the global minimum first
+                t1, c1 = time.perf_counter(), time.process_time()
                 hyps = self.detector(res, z, bs, self.slam)
-                t2 = time.perf_counter()
+                if hyps and res.ok and hyps[0].theta_index == int(np.argmin(res.theta_cost)):
+                    res.landmarks, res.landmark_paths = hyps[0].landmarks, hyps[0].landmark_paths
+                elif res.ok:
+                    res.landmarks, res.landmark_paths = self.slam.map(z, bs, res.state, res.inliers, res.los_index)
+                t2, c2 = time.perf_counter(), time.process_time()
                 post = nn.step(hyps, controls[k] if controls is not None else None)
-                t3 = time.perf_counter()
+                t3, c3 = time.perf_counter(), time.process_time()
                 phd.predict()
                 if post.association >= 0:
                     h = hyps[post.association]
@@ -177,16 +185,20 @@ class SnapshotFilterSLAM:
                 else:
                     phd.update(np.zeros((0, 2)), np.zeros((0, 2, 2)))
                 est = phd.estimate()
-                t4 = time.perf_counter()
+                t4, c4 = time.perf_counter(), time.process_time()
                 t += np.diff([t0, t1, t2, t3, t4])
+                tc += np.diff([c0, c1, c2, c3, c4])
                 snap[k], los[k] = res.state, res.los
                 snap_lm.append(res.landmarks)
                 fs[k], fc[k], assoc[k] = post.mean, post.cov, post.association
                 hyps_all.append(hyps)
                 maps.append(est)
-        ms = dict(zip(("snapshot", "detector", "nn_filter", "gmphd"), (1e3 * t / max(k_n, 1)).tolist()))
+        names = ("snapshot", "detector", "nn_filter", "gmphd")
+        ms = dict(zip(names, (1e3 * t / max(k_n, 1)).tolist()))
         ms["total"] = float(sum(ms.values()))
-        return SlamRun(snap, los, hyps_all, fs, fc, assoc, maps, snap_lm, ms)
+        cpu = dict(zip(names, (1e3 * tc / max(k_n, 1)).tolist()))
+        cpu["total"] = float(sum(cpu.values()))
+        return SlamRun(snap, los, hyps_all, fs, fc, assoc, maps, snap_lm, ms, cpu)
 
 
     def _remap(self, z, bs, post, h: UEMeasurement):
@@ -310,25 +322,38 @@ def run_kampusareena(seed: int = 0, beta: float = 0.1, n_seeds: int = 10, repeat
                                                     map_on_filtered_state=True,
                                                     phd=GMPHDConfig(average_covariance=False))}
     for name, cfg in variants.items():
-        times = []
-        for _ in range(max(1, repeats if name == "paper" else 1)):
+        times, cpus = [], []
+        for _ in range(max(1, repeats)):
             run = SnapshotFilterSLAM(cfg)(meas, ctrl, progress=progress and name == "paper" and not times)
             times.append(run.ms_per_step)
+            cpus.append(run.cpu_ms_per_step)
         runs[name] = run
-        med = {k: float(np.median([t[k] for t in times])) for k in times[0]}
-        res[f"{name}_ms_per_step"] = med["total"]
-        for k, v in med.items():
-            res[f"{name}_ms_per_step_{k}"] = v
+        for tag, tt in (("ms_per_step", times), ("cpu_ms_per_step", cpus)):
+            med = {k: float(np.median([t[k] for t in tt])) for k in tt[0]}
+            res[f"{name}_{tag}"] = med["total"]
+            for k, v in med.items():
+                if k != "total":
+                    res[f"{name}_{tag}_{k}"] = v
     res["ms_per_step"] = res["paper_ms_per_step"]
+    res["cpu_ms_per_step"] = res["paper_cpu_ms_per_step"]
+    try:
+        import os
+
+        res["load_average_1min"] = float(os.getloadavg()[0])
+        res["cpu_count"] = int(os.cpu_count() or 0)
+    except OSError:
+        pass
     paper = runs["paper"]
     res.update(_summary("snapshot", paper.snapshot_state, truth, los_truth))
     res["snapshot_ms_per_step"] = res["paper_ms_per_step_snapshot"]
+    res["snapshot_cpu_ms_per_step"] = res["paper_cpu_ms_per_step_snapshot"]
     # snapshot with LoS detection (the original repository's main.m)
     slam_auto = SnapshotSLAM(SnapshotConfig(mode="auto"))
     with blas_threads(1):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         auto = [slam_auto(*meas.step_paths(k), meas.bs_pose[k]) for k in range(meas.n_steps)]
         t_auto = (time.perf_counter() - t0) * 1e3 / meas.n_steps
+        c_auto = (time.process_time() - c0) * 1e3 / meas.n_steps
     a_state = np.array([r.state for r in auto])
     a_los = np.array([r.los for r in auto])
     res.update(_summary("snapshot_auto", a_state, truth, los_truth))
@@ -339,6 +364,7 @@ def run_kampusareena(seed: int = 0, beta: float = 0.1, n_seeds: int = 10, repeat
         res[f"snapshot_auto_{tag}_heading_rmse_deg"] = _rmse(e["heading"], mk)
         res[f"snapshot_auto_{tag}_clock_rmse_ns"] = _rmse(e["clock"], mk)
     res["snapshot_auto_ms_per_step"] = t_auto
+    res["snapshot_auto_cpu_ms_per_step"] = c_auto
     # filters on the paper pipeline's hypotheses
     for tag, cfg in (("filter_rw", NNFilterConfig.random_walk()), ("filter_rwc", NNFilterConfig.random_walk_control())):
         est, _ = _filter_states(paper.hypotheses, truth, cfg)
@@ -416,10 +442,11 @@ def _fig_beta(sweep: dict, path: Path) -> None:
                          ("weighted_average", "weighted average", "-"), ("filter_rw", "proposed filter, RW", "--"),
                          ("filter_rwc", "proposed filter, RW+C", "--")):
         ax.semilogx(x, sweep[key], st, marker="o", ms=3, label=lab)
-    ax.axvline(0.1, color="0.6", lw=0.8, ls=":")
+    ax.axvline(0.1, color="0.6", lw=0.8, ls=":", label="beta = 0.1 (used)")
+    ax.set_yscale("log")
     ax.set_xlabel("detection threshold beta")
     ax.set_ylabel("position RMSE [m]")
-    ax.set_title("Kampusareena 60 GHz: position RMSE vs detection threshold (paper Fig. 2)")
+    ax.set_title("Kampusareena 60 GHz: position RMSE vs beta (paper Fig. 2)", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -478,22 +505,25 @@ def _fmt(v, nd=2):
 def _markdown(r: dict) -> str:
     L = ["# Snapshot + filtering bistatic radio SLAM on Kampusareena (60 GHz)", "",
          f"Seed {r['seed']} (clock-bias random walk), beta = {r['beta']}, {r['n_steps']} steps, {r['n_paths']} paths. "
-         "Time per step: mean over the steps, median over repeats, single-threaded BLAS, this machine.", "",
+         "Time per step: mean over the steps, median over repeats, single-threaded BLAS, this machine "
+         f"({r.get('cpu_count', '?')} cores, 1-min load average {_fmt(r.get('load_average_1min'), 1)} during the run): "
+         "process CPU time, with the wall-clock time in parentheses (the paper: MATLAB + MEX on a PC).", "",
          "## Table I (paper) beside radiomap", "",
          "| method | model | pos. [m] | head. [deg] | clk [ns] | time [ms] | paper pos. / head. / clk / time |",
          "| --- | --- | --- | --- | --- | --- | --- |"]
     p = PAPER
     L.append(f"| BM1 (snapshot, NLoS every step) | - | {_fmt(r['snapshot_position_rmse_m'])} | "
              f"{_fmt(r['snapshot_heading_rmse_deg'])} | {_fmt(r['snapshot_clock_rmse_ns'])} | "
-             f"{_fmt(r['snapshot_ms_per_step'])} | {' / '.join(map(str, p['BM1']))} |")
+             f"{_fmt(r['snapshot_cpu_ms_per_step'])} ({_fmt(r['snapshot_ms_per_step'])}) | {' / '.join(map(str, p['BM1']))} |")
     for tag, model, key in (("filter_rw", "RW", "Proposed RW"), ("filter_rwc", "RW+C", "Proposed RW+C")):
         L.append(f"| Proposed (NN + GM-PHD) | {model} | {_fmt(r[f'{tag}_position_rmse_m'])} | "
                  f"{_fmt(r[f'{tag}_heading_rmse_deg'])} | {_fmt(r[f'{tag}_clock_rmse_ns'])} | "
-                 f"{_fmt(r['ms_per_step'])} | {' / '.join(map(str, p[key]))} |")
+                 f"{_fmt(r['cpu_ms_per_step'])} ({_fmt(r['ms_per_step'])}) | {' / '.join(map(str, p[key]))} |")
     for tag, model in (("ext_filter_rw", "RW"), ("ext_filter_rwc", "RW+C")):
         L.append(f"| radiomap extension: LoS detection + joint ML refinement | {model} | "
                  f"{_fmt(r[f'{tag}_position_rmse_m'])} | {_fmt(r[f'{tag}_heading_rmse_deg'])} | "
-                 f"{_fmt(r[f'{tag}_clock_rmse_ns'])} | {_fmt(r['auto_refine_ms_per_step'])} | - |")
+                 f"{_fmt(r[f'{tag}_clock_rmse_ns'])} | {_fmt(r['auto_refine_cpu_ms_per_step'])} "
+                 f"({_fmt(r['auto_refine_ms_per_step'])}) | - |")
     L += ["", "BM2 (RBPF PHD-SLAM, paper): RW 0.48 / 2.45 / 1.30 / 165 ms, RW+C 0.46 / 2.23 / 1.50 / 152 ms "
           "(not reimplemented).", ""]
     if "seed_spread_n" in r:
@@ -516,7 +546,7 @@ def _markdown(r: dict) -> str:
           f"{_fmt(r['snapshot_auto_detected_nlos_clock_rmse_ns'], 4)} | {' / '.join(map(str, rs['NLoS']))} |",
           f"| all | {r['n_steps']} | {_fmt(r['snapshot_auto_position_rmse_m'], 4)} | {_fmt(r['snapshot_auto_heading_rmse_deg'], 4)} | "
           f"{_fmt(r['snapshot_auto_clock_rmse_ns'], 4)} | {' / '.join(map(str, rs['all'][:4]))} |", "",
-          f"Time: {_fmt(r['snapshot_auto_ms_per_step'])} ms per step with mapping (README: 1.74 ms localisation + 0.11 ms "
+          f"Time: {_fmt(r['snapshot_auto_cpu_ms_per_step'])} ms CPU ({_fmt(r['snapshot_auto_ms_per_step'])} ms wall) per step with mapping (README: 1.74 ms localisation + 0.11 ms "
           "mapping, MATLAB + MEX).", "",
           "## LoS / NLoS split (by the data's LoS label) and maps", "",
           "| method | LoS-labelled steps pos. [m] | other steps pos. [m] |", "| --- | --- | --- |"]

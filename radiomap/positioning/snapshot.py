@@ -252,7 +252,7 @@ def _solve3(a, rhs):
 
 def snapshot_candidates(z: np.ndarray, power_db: np.ndarray, bs_pose: np.ndarray, theta: np.ndarray,
                         subsets: np.ndarray, los_index: int = -1, epsilon: float = 0.1,
-                        eta2_threshold: float = 0.1) -> dict[str, np.ndarray]:
+                        eta2_threshold: float = 0.1, _checked: bool = False) -> dict[str, np.ndarray]:
     """Consensus, refit and cost of every (heading, subset) candidate, vectorised.
 
     Parameters
@@ -279,7 +279,7 @@ def snapshot_candidates(z: np.ndarray, power_db: np.ndarray, bs_pose: np.ndarray
         ``g`` (F,) heading index and ``m`` (F,) subset index of the candidates that survived to a
         cost, ``cost`` (F,), ``x`` (F, 3) (x, y, clock [m]) and ``inliers`` (F, N) bool.
     """
-    z, power_db, bs = _check_inputs(z, power_db, bs_pose)
+    z, power_db, bs = (z, power_db, bs_pose) if _checked else _check_inputs(z, power_db, bs_pose)
     theta = np.atleast_1d(np.asarray(theta, dtype=np.float64))
     subsets = np.asarray(subsets, dtype=np.int64)
     n = z.shape[0]
@@ -617,12 +617,13 @@ class SnapshotSLAM:
         n = self.cfg.n_orientations
         self.theta_grid = -np.pi + 2 * np.pi * np.arange(n) / n
 
-    def solve(self, z: np.ndarray, power_db: np.ndarray, bs_pose: np.ndarray, los: bool) -> SnapshotResult:
+    def solve(self, z: np.ndarray, power_db: np.ndarray, bs_pose: np.ndarray, los: bool,
+              _checked: bool = False) -> SnapshotResult:
         """Solve with the shortest path as LoS (``los=True``) or as NLoS over the heading grid."""
         import time
 
         cfg = self.cfg
-        z, power_db, bs = _check_inputs(z, power_db, bs_pose)
+        z, power_db, bs = (z, power_db, bs_pose) if _checked else _check_inputs(z, power_db, bs_pose)
         n = z.shape[0]
         t0 = time.perf_counter()
         if los:
@@ -636,7 +637,7 @@ class SnapshotSLAM:
             theta = self.theta_grid
             subsets = _combos(n, 4)
         cand = snapshot_candidates(z, power_db, bs, theta, subsets, li, cfg.inlier_threshold_m2,
-                                   cfg.eta2_threshold)
+                                   cfg.eta2_threshold, _checked=True)
         g_n = theta.size
         theta_cost = np.full(g_n, np.inf)
         theta_state = np.full((g_n, 4), np.nan)
@@ -674,15 +675,16 @@ class SnapshotSLAM:
                                  cfg.max_iterations, cfg.convergence_threshold)
         return pts, paths
 
-    def __call__(self, z: np.ndarray, power_db: np.ndarray, bs_pose: np.ndarray) -> SnapshotResult:
-        """LoS attempt (``mode="auto"``) then NLoS, then mapping; returns the step's :class:`SnapshotResult`."""
+    def __call__(self, z: np.ndarray, power_db: np.ndarray, bs_pose: np.ndarray, map: bool = True) -> SnapshotResult:
+        """LoS attempt (``mode="auto"``) then NLoS, then mapping (skipped with ``map=False``: the landmarks
+        stay empty); returns the step's :class:`SnapshotResult`."""
         import time
 
         z, power_db, bs = _check_inputs(z, power_db, bs_pose)
         res = None
         t_los = 0.0
         if self.cfg.mode == "auto" and z.shape[0] >= 2:
-            res = self.solve(z, power_db, bs, los=True)
+            res = self.solve(z, power_db, bs, los=True, _checked=True)
             t_los = res.timings_s["localization"]
             accept = res.ok and int(res.inliers.sum()) != 2 and los_pathloss_test(
                 float(np.hypot(*(res.state[:2] - bs[:2]))), float(power_db[res.los_index]),
@@ -690,9 +692,10 @@ class SnapshotSLAM:
             if not accept:
                 res = None
         if res is None:
-            res = self.solve(z, power_db, bs, los=False)
+            res = self.solve(z, power_db, bs, los=False, _checked=True)
         res.timings_s["localization"] += t_los
         t0 = time.perf_counter()
-        res.landmarks, res.landmark_paths = self.map(z, bs, res.state, res.inliers, res.los_index)
+        if map:
+            res.landmarks, res.landmark_paths = self.map(z, bs, res.state, res.inliers, res.los_index)
         res.timings_s["mapping"] = time.perf_counter() - t0
         return res
