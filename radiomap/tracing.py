@@ -417,33 +417,36 @@ class Tracer:
         rows = max(1, cfg.chunk // max(k * max(m, 1), 1))
         for r0 in range(0, len(fi), rows):
             ri = fi[r0:r0 + rows]
-            s = img[ri] @ fc.normal.T - fc.offset  # (R, K): side of img_i w.r.t. plane j
-            good = (np.abs(s) > tol) & (fc.two_sided[None, :] | (s > 0))
-            good[np.arange(len(ri)), ri] = False
-            # conservative bounding-sphere versions of the two reach tests below (cheap, on the full matrix)
-            cj = (fc.center @ fc.normal[ri].T - fc.offset[ri]).T * np.sign(sd[ri])[:, None]  # (R, K)
-            good &= cj + fc.radius[None, :] > tol
-            ci_ = (fc.center[ri] @ fc.normal.T - fc.offset) * np.sign(s)  # centre of i w.r.t. plane j
-            good &= ci_ + fc.radius[ri][:, None] > tol
-            # conservative beam test on bounding spheres: facet j entirely outside one side plane of the cone
-            ci = np.searchsorted(fi, ri)
-            cr = cone[ci]  # (R, M, 3)
+            # 1. beam test on bounding spheres (the most selective test, on the full (R, K) matrix):
+            #    facet j entirely outside one side plane of the cone img_i -> facet i
+            cr = cone[r0:r0 + rows]  # (R, M, 3)
             off = np.einsum("rmk,rk->rm", cr, img[ri])  # (R, M)
+            good = np.ones((len(ri), k), dtype=bool)
             for e in range(m):
                 good &= (cr[:, e] @ fc.center.T) - off[:, e:e + 1] >= -fc.radius[None, :] - tol
+            good[np.arange(len(ri)), ri] = False
             rr, jj = np.nonzero(good)
             ii = ri[rr]
-            # facet j reaches into the half-space in front of facet i (where the reflected wave travels)
+            # 2. img_i on the reflecting side of plane j
+            s_ij = np.einsum("pk,pk->p", img[ii], fc.normal[jj]) - fc.offset[jj]
+            keep = (np.abs(s_ij) > tol) & (fc.two_sided[jj] | (s_ij > 0))
+            # 3. bounding-sphere versions of the reach tests below
+            sg_i = np.sign(sd[ii])
+            keep &= (np.einsum("pk,pk->p", fc.center[jj], fc.normal[ii]) - fc.offset[ii]) * sg_i + fc.radius[jj] > tol
+            keep &= (np.einsum("pk,pk->p", fc.center[ii], fc.normal[jj]) - fc.offset[jj]) * np.sign(s_ij) \
+                + fc.radius[ii] > tol
+            ii, jj, s_ij = ii[keep], jj[keep], s_ij[keep]
+            # 4. facet j reaches into the half-space in front of facet i (where the reflected wave travels)
             sg_i = np.sign(sd[ii])
             vj = np.einsum("pmk,pk->pm", hull[jj], fc.normal[ii]) - fc.offset[ii][:, None]
             keep = np.max(vj * sg_i[:, None], axis=1) > tol
-            ii, jj, rr = ii[keep], jj[keep], rr[keep]
-            # facet i reaches to the side of plane j that faces img_i
-            sg_j = np.sign(s[rr, jj])
+            ii, jj, s_ij = ii[keep], jj[keep], s_ij[keep]
+            # 5. facet i reaches to the side of plane j that faces img_i
+            sg_j = np.sign(s_ij)
             vi = np.einsum("pmk,pk->pm", hull[ii], fc.normal[jj]) - fc.offset[jj][:, None]
             keep = np.max(vi * sg_j[:, None], axis=1) > tol
             ii, jj = ii[keep], jj[keep]
-            # beam test: facet j's hull not entirely outside one side plane of the cone img_i -> facet i
+            # 6. exact beam test: facet j's hull not entirely outside one side plane of the cone
             ci = np.searchsorted(fi, ii)
             rel = hull[jj] - img[ii][:, None, :]  # (P, M, 3)
             vals = np.einsum("pek,pmk->pem", cone[ci], rel)  # (P, E, M)
@@ -512,26 +515,43 @@ class Tracer:
         The shadow of a convex object seen from a point is convex, so a facet whose hull vertices are
         all behind the same convex occluder (strictly, ``eps_m`` away from the vertex) is hidden
         everywhere: no path can reflect on it first. Exact pruning; objects that are not convex never
-        prune.
+        prune. Stage 1 uses the first hit of each vertex ray (cheap); stage 2 lists every hit of the
+        rays of the facets stage 1 kept.
         """
         cfg = self.cfg
         n_obj = len(fc.object_convex)
-        if not fc.object_convex.any():
-            return np.zeros(len(cand), dtype=bool)
+        hidden = np.zeros(len(cand), dtype=bool)
+        if not fc.object_convex.any() or len(cand) == 0:
+            return hidden
         cnt = fc.hull_count[cand]
         rf = np.repeat(np.arange(len(cand)), cnt)  # local facet of each ray
         col = np.arange(len(rf)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
         verts = fc.hull[cand[rf], col]
         dirs = verts - src
         length = np.linalg.norm(dirs, axis=1)
-        ray, t, tri = caster.all_hits(np.broadcast_to(src, dirs.shape), dirs)
+        own = fc.object[cand[rf]]
+        # stage 1: every vertex ray's first hit is the same convex occluder
+        dist, tri = caster.first_hit(np.broadcast_to(src, dirs.shape), dirs)
+        ob = np.where(tri >= 0, fc.tri_object[np.maximum(tri, 0)], -1)
+        valid = (tri >= 0) & (dist > cfg.eps_m) & (dist < length - cfg.eps_m)
+        valid &= fc.object_convex[np.maximum(ob, 0)] & (ob != own)
+        ob = np.where(valid, ob, -1)
+        first = ob[np.cumsum(cnt) - cnt]
+        same = np.ones(len(cand), dtype=bool)
+        np.logical_and.at(same, rf, ob == first[rf])
+        hidden = same & (first >= 0)
+        # stage 2: all hits, for the facets not yet known hidden
+        todo_ray = np.flatnonzero(~hidden[rf])
+        if len(todo_ray) == 0:
+            return hidden
+        ray, t, tri = caster.all_hits(np.broadcast_to(src, (len(todo_ray), 3)), dirs[todo_ray])
+        ray = todo_ray[ray]
         ob = fc.tri_object[tri]
         lim = cfg.eps_m / np.maximum(length[ray], 1e-300)
-        keep = (t > lim) & (t < 1.0 - lim) & fc.object_convex[ob] & (ob != fc.object[cand[rf[ray]]])
+        keep = (t > lim) & (t < 1.0 - lim) & fc.object_convex[ob] & (ob != own[ray])
         key = np.unique(ray[keep] * n_obj + ob[keep])  # distinct (ray, occluder)
         fkey, n_blocked = np.unique(rf[key // n_obj] * n_obj + key % n_obj, return_counts=True)
         full = n_blocked == cnt[fkey // n_obj]
-        hidden = np.zeros(len(cand), dtype=bool)
         hidden[(fkey // n_obj)[full]] = True
         return hidden
 
