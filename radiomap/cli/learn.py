@@ -1,0 +1,137 @@
+"""``radiomap learn dataset|train|eval``: datasets, training and evaluation of the learned range network."""
+from __future__ import annotations
+
+import argparse
+import json
+
+ORDER = 45
+
+
+def _data_cfg(args):
+    import dataclasses
+
+    from radiomap.config import load_config
+    from radiomap.estimation.learned_data import LearnDataConfig
+
+    cfg = load_config(LearnDataConfig, args.config)
+    over = {k: v for k, v in (("n_examples", args.n), ("seed", args.seed), ("workers", args.workers),
+                              ("snr_db", args.snr_db)) if v is not None}
+    if args.trajectory:
+        over["sampling"] = "trajectory"
+    return dataclasses.replace(cfg, **over)
+
+
+def _dataset(args: argparse.Namespace) -> int:
+    from radiomap.estimation.learned_data import generate_dataset
+    from radiomap.pipelines.radio_point_cloud import load_scene
+
+    cfg = _data_cfg(args)
+    ds = generate_dataset(load_scene(args.scene), cfg, progress=not args.quiet)
+    ds.save(args.output)
+    print(f"{len(ds)} examples ({cfg.sampling}), {ds.rp_mask.sum(1).mean():.1f} RP directions per example, "
+          f"CIRs {ds.cir.shape} -> {args.output}")
+    return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from radiomap.config import config_to_dict
+    from radiomap.estimation.learned import LearnModelConfig, LearnTrainConfig, train
+    from radiomap.estimation.learned_data import LearnDataset
+
+    mcfg = LearnModelConfig.preset(args.preset) if args.preset else LearnModelConfig()
+    tcfg = LearnTrainConfig.preset(args.preset) if args.preset else LearnTrainConfig()
+    if args.config:  # the TOML tables override the preset field by field
+        import tomllib
+        from pathlib import Path
+
+        from radiomap.config import config_from_dict
+
+        d = tomllib.loads(Path(args.config).read_text())
+        mcfg = config_from_dict(LearnModelConfig, {**config_to_dict(mcfg), **d.get("learn_model", {})},
+                                f"{args.config} [learn_model]")
+        tcfg = config_from_dict(LearnTrainConfig, {**config_to_dict(tcfg), **d.get("learn_train", {})},
+                                f"{args.config} [learn_train]")
+    if args.epochs:
+        tcfg = dataclasses.replace(tcfg, epochs=args.epochs)
+    if args.threads is not None:
+        tcfg = dataclasses.replace(tcfg, threads=args.threads)
+    ds = LearnDataset.load(args.data)
+    res = train(ds, mcfg, tcfg, args.output, resume=args.resume, progress=not args.quiet,
+                data_info={"learn_data": config_to_dict(ds.config), "n_examples": len(ds)})
+    last = res.history[-1] if res.history else {}
+    print(f"trained {len(res.history)} epochs in {res.train_seconds:.0f} s: train loss {last.get('train_loss', float('nan')):.4g}, "
+          f"val loss {last.get('val_loss', float('nan')):.4g}, detection threshold {res.valid_threshold_m:.1f} m "
+          f"-> {args.output}")
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from radiomap.estimation.learned import RangeEstimator
+    from radiomap.estimation.learned_data import LearnDataset
+    from radiomap.pipelines.radio_point_cloud import _jsonable, evaluate_sequence, range_accuracy
+
+    est = RangeEstimator.from_checkpoint(args.checkpoint, threads=args.threads or 1)
+    ds = LearnDataset.load(args.data)
+    r = est(ds.cir)
+    out = {"ranges": range_accuracy(r, ds)}
+    if ds.config.sampling == "trajectory":
+        res = evaluate_sequence(r, ds)
+        out.update({"ue_rmse_m": res["ue_rmse_m"], "chamfer_first_m": res["chamfer_first_m"],
+                    "chamfer_final_m": res["chamfer_final_m"], "icp_heading_rmse_deg": res["icp"]["heading_rmse_deg"],
+                    "icp_ue_rmse_m": res["icp"]["ue_rmse_m"]})
+    if args.output:
+        r.save(args.output)
+    print(json.dumps(_jsonable(out), indent=1))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from . import FORMATTER
+
+    p = sub.add_parser("learn", help="learned range network: datasets, training, evaluation", formatter_class=FORMATTER,
+                       description="Datasets, training and evaluation of the Transformer range network of the radio "
+                                   "point cloud paper (radiomap.estimation.learned).",
+                       epilog="examples:\n"
+                              "  radiomap learn dataset scenes/two_buildings -o train.npz -n 6000\n"
+                              "  radiomap learn dataset scenes/two_buildings -o eval.npz --trajectory --seed 1000\n"
+                              "  radiomap learn train train.npz -o model.pt --preset cpu\n"
+                              "  radiomap learn train train.npz -o model.pt --resume --epochs 30\n"
+                              "  radiomap learn eval model.pt eval.npz")
+    s = p.add_subparsers(dest="learn_command", metavar="ACTION")
+    d = s.add_parser("dataset", help="generate a training or trajectory dataset (npz)", formatter_class=FORMATTER,
+                     epilog="examples:\n  radiomap learn dataset scenes/two_buildings -o train.npz -n 6000 --workers 2\n"
+                            "  radiomap learn dataset scenes/two_buildings -o eval.npz --trajectory\n"
+                            "  radiomap learn dataset scenes/two_buildings -o d.npz --config learn.toml  # [learn_data]")
+    d.add_argument("scene", help="scene folder (scene.toml or build.py)")
+    d.add_argument("-o", "--output", required=True, help="dataset file (.npz)")
+    d.add_argument("--config", help="TOML file with a [learn_data] table")
+    d.add_argument("-n", type=int, default=None, help="number of training examples")
+    d.add_argument("--trajectory", action="store_true", help="the scene's own trajectory samples (evaluation set)")
+    d.add_argument("--seed", type=int, default=None)
+    d.add_argument("--snr-db", type=float, default=None)
+    d.add_argument("--workers", type=int, default=None, help="processes")
+    d.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    d.set_defaults(func=_dataset)
+    t = s.add_parser("train", help="train (or resume) the network", formatter_class=FORMATTER,
+                     epilog="examples:\n  radiomap learn train train.npz -o model.pt --preset cpu\n"
+                            "  radiomap learn train train.npz -o model.pt --config learn.toml  # [learn_model], [learn_train]\n"
+                            "  radiomap learn train train.npz -o model.pt --resume")
+    t.add_argument("data", help="training dataset (.npz)")
+    t.add_argument("-o", "--output", required=True, help="checkpoint file (.pt), written after every epoch")
+    t.add_argument("--preset", choices=["cpu", "paper", "tiny"], help="start from this preset (default: Table I)")
+    t.add_argument("--config", help="TOML file with [learn_model] and [learn_train] tables (override the preset)")
+    t.add_argument("--epochs", type=int, default=0, help="override the number of epochs")
+    t.add_argument("--threads", type=int, default=None, help="torch threads")
+    t.add_argument("--resume", action="store_true", help="continue from --output if it exists")
+    t.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=_train)
+    e = s.add_parser("eval", help="range accuracy (and, on a trajectory set, positioning and mapping)",
+                     formatter_class=FORMATTER,
+                     epilog="examples:\n  radiomap learn eval model.pt eval.npz\n  radiomap learn eval model.pt eval.npz -o ranges.npz")
+    e.add_argument("checkpoint", help="checkpoint (.pt)")
+    e.add_argument("data", help="dataset (.npz)")
+    e.add_argument("-o", "--output", help="write the range estimates (.npz)")
+    e.add_argument("--threads", type=int, default=None, help="torch threads")
+    e.set_defaults(func=_eval)
