@@ -282,6 +282,7 @@ class Tracer:
             su = np.repeat(np.arange(len(sc)), len(ue))
             uu = np.tile(np.arange(len(ue)), len(sc))
             sc_ue_free = ~caster.blocked(sc[su], ue[uu], cfg.eps_m).reshape(len(sc), len(ue))
+            sc_ue_free &= np.linalg.norm(sc[su] - ue[uu], axis=1).reshape(len(sc), len(ue)) > cfg.eps_m
         t_stage = {"los": 0.0, "order1": 0.0, "order2": 0.0, "scatter": 0.0}
         for b in range(len(bs)):
             p = bs[b]
@@ -558,6 +559,7 @@ class Tracer:
     def _explicit_scatter(self, b, p, ue, sc, sc_ue_free, caster) -> _Rec:
         cfg = self.cfg
         bs_free = ~caster.blocked(np.broadcast_to(p, sc.shape), sc, cfg.eps_m)
+        bs_free &= np.linalg.norm(sc - p, axis=1) > cfg.eps_m  # a scatterer on the BS gives no path
         ss, uu = np.nonzero(bs_free[:, None] & sc_ue_free)
         n = len(ss)
         pts = np.full((n, 2, 3), np.nan)

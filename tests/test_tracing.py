@@ -121,6 +121,19 @@ def test_path_length_is_image_to_receiver_distance_and_reflection_law():
     np.testing.assert_allclose(p.length_m[spec], d, rtol=1e-12)
     np.testing.assert_allclose(p.delay_s, p.length_m / SPEED_OF_LIGHT, rtol=1e-15)
     assert reflection_geometry_residuals(p, scene_facets(sc)) < 1e-9
+    # angles: departure towards the first point in the BS frame, arrival from the last point in the UE frame
+    bs_rot = sc.base_stations[0].rotation
+    ue_rot = sc.ue_rotations
+    for k in range(len(p)):
+        o = p.order[k]
+        u = p.ue[k]
+        first = p.points[k, 0] if o != 0 else p.ue_positions[u]
+        last = p.points[k, max(o, 1) - 1] if o != 0 else p.bs_positions[0]
+        d_bs = bs_rot.T @ (first - p.bs_positions[0])
+        d_ue = ue_rot[u].T @ (last - p.ue_positions[u])
+        for (az, el), d in ((p.aod[k], d_bs), (p.aoa[k], d_ue)):
+            np.testing.assert_allclose([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)],
+                                       d / np.linalg.norm(d), atol=1e-12)
     # output order: (bs, ue, delay)
     key = np.lexsort((p.delay_s, p.ue, p.bs))
     assert np.array_equal(key, np.arange(len(p)))
@@ -349,6 +362,15 @@ def test_reflection_gains_follow_fresnel_te_on_walls_and_tm_on_ground():
         g = (te if p.objects[k, 0] == 0 else tm)[0]
         L = p.length_m[k]
         np.testing.assert_allclose(p.gain[k], g * lam / (4 * np.pi * L) * np.exp(-2j * np.pi * L / lam), rtol=1e-9)
+    # horizontal polarisation: the field lies in the (horizontal) plane of incidence of the wall: TM
+    q = trace(sc, max_order=1, polarization="horizontal")
+    k = int(np.flatnonzero((q.order == 1) & (q.objects[:, 0] == 0))[0])
+    b, pt = q.bs_positions[0], q.points[k, 0]
+    cos_t = abs(pt[0] - b[0]) / np.linalg.norm(pt - b)
+    eta = sc.material("concrete").complex_permittivity(28e9)
+    tm = fresnel_coefficients(np.array([cos_t]), np.array([eta]))[1][0]
+    L = q.length_m[k]
+    np.testing.assert_allclose(q.gain[k], tm * lam / (4 * np.pi * L) * np.exp(-2j * np.pi * L / lam), rtol=1e-9)
     # metal: |Gamma| -> 1
     te, tm = fresnel_coefficients(np.array([0.3]), np.array([rm.ITU_MATERIALS["metal"].complex_permittivity(28e9)]))
     assert abs(te[0] + 1) < 1e-2 and abs(tm[0] - 1) < 1e-2
