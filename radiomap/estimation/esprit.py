@@ -25,8 +25,9 @@ Steps for a tensor ``Y`` (N_z, N_x, S) (see :mod:`radiomap.estimation.common` fo
    statistic is below ``ln(N_z N_x S / pfa)`` are dropped (weakest first) and the gains recomputed.
 6. Order update (beyond the paper; ``order_passes = 2``): the eigenvalue rule is about 6 dB less
    sensitive than the coherent matched filter, so the residual ``Y - Y_hat`` is searched for paths
-   by the beamspace SIC with the same test; if it finds k, the CPD is redone at the order kept + k
-   and its result is used when it keeps more paths.
+   by the beamspace SIC with the same test; the paths it finds join the CPD's, all are refined
+   jointly (step 7) and pruned (step 5), and the larger model is kept when its penalised cost
+   ``||Y - Y_hat||^2 / sigma^2 + eta K`` (K paths, eta the detection threshold) is lower.
 7. Joint ML refinement (beyond the paper; ``ml_refine = True``): Levenberg-Marquardt on
    ``||Y - sum_t rho_t a_z o a_x o d||^2`` over all paths' (nu_z, nu_x, nu_d, rho) from the CPD
    estimates; a step is taken only when it lowers the cost. It brings multipath estimates to the CRLB
@@ -74,9 +75,9 @@ class EspritConfig:
     seed : int
         Seed of the GEVD slice mixtures and of the randomised range finder.
     order_passes : int
-        CPD passes: after the first, the order grows by the number of paths the residual still holds by
-        the matched-filter test (a beamspace SIC on the residual) and the CPD is redone (1 = eigenvalue
-        rule only).
+        Passes: after the CPD, the paths the residual still holds by the matched-filter test (a beamspace
+        SIC on the residual) are added and refined jointly, while the penalised cost drops (1 = the
+        eigenvalue rule only).
     ml_refine : bool
         Refine all paths jointly by maximum likelihood (Levenberg-Marquardt on the original tensor, from
         the CPD estimates) before the final gains; False = the paper's estimator as published.
@@ -358,14 +359,16 @@ class EspritEstimator:
         log.debug("SA (%d, %d): tensor %s, order %d", mz, mx, T.shape, r)
         if r == 0:
             return PathEstimates(noise_var=sigma2)
+        eta = detection_threshold(y.shape, cfg.pfa)
         nus = self._cpd_params(T, U1, U2, r, y.shape, mz, mx, arr)
-        keep, g = _prune(y, *nus, sigma2, cfg.pfa)
-        nus = tuple(n[keep] for n in nus)
+        nus, g = self._polish(y, nus, arr, sigma2)
+        pen = _penalised_cost(y, nus, g, sigma2, eta)
         for _ in range(cfg.order_passes - 1):
-            # order update: paths the residual still holds by the matched-filter test -> one more CPD pass
+            # order update: paths the residual still holds by the matched-filter test join the CPD's,
+            # all are refined jointly, and the larger model is kept if its penalised cost is lower
             from .beamspace import BeamspaceConfig, BeamspaceEstimator
 
-            room = min(rmax, p1, p2, V) - len(keep)
+            room = min(rmax, p1, p2, V) - len(g)
             if room <= 0 or sigma2 <= 0:
                 break
             resid = y - synthesize(*nus, g, y.shape)
@@ -373,20 +376,30 @@ class EspritEstimator:
                 resid, df, arr, noise_var=sigma2, strict=False)
             if not len(extra):
                 break
-            r2 = len(keep) + len(extra)
-            log.debug("order update: %d kept + %d in the residual", len(keep), len(extra))
-            nus2 = self._cpd_params(T, U1, U2, r2, y.shape, mz, mx, arr)
-            keep2, g2 = _prune(y, *nus2, sigma2, cfg.pfa)
-            if len(keep2) <= len(keep):
+            ez, ex = angles_to_nu(extra.azimuth, extra.elevation, arr)
+            ed = -extra.delay_s * df
+            nus2 = tuple(np.concatenate([n, e]) for n, e in zip(nus, (ez, ex, ed)))
+            nus2, g2 = self._polish(y, nus2, arr, sigma2)
+            pen2 = _penalised_cost(y, nus2, g2, sigma2, eta)
+            log.debug("order update: %d + %d from the residual -> %d (penalised cost %.4g -> %.4g)", len(g),
+                      len(extra), len(g2), pen, pen2)
+            if pen2 >= pen:
                 break
-            keep, g, nus = keep2, g2, tuple(n[keep2] for n in nus2)
+            nus, g, pen = nus2, g2, pen2
+        return _result(df, arr, *nus, g, sigma2)
+
+    def _polish(self, y, nus, arr, sigma2):
+        """LS gains + Wald pruning, then (``ml_refine``) joint ML refinement and pruning again."""
+        cfg = self.cfg
+        keep, g = _prune(y, *nus, sigma2, cfg.pfa)
+        nus = tuple(n[keep] for n in nus)
         if cfg.ml_refine and len(g):
-            nz_, nx_, nd_, g = refine_ml(y, *nus, g, iters=cfg.ml_iters, fix_z=nz == 1, fix_x=nx == 1)
+            nz_, nx_, nd_, g = refine_ml(y, *nus, g, iters=cfg.ml_iters, fix_z=y.shape[0] == 1, fix_x=y.shape[1] == 1)
             az, el = nu_to_angles(nz_, nx_, arr)
             nus = (*angles_to_nu(az, el, arr), nd_)
             keep, g = _prune(y, *nus, sigma2, cfg.pfa)
             nus = tuple(n[keep] for n in nus)
-        return _result(df, arr, *nus, g, sigma2)
+        return nus, g
 
     def _cpd_params(self, T, U1, U2, r, shape, mz, mx, arr):
         """CPD of the augmented tensor at rank r -> (nu_z, nu_x, nu_d) per component."""
@@ -417,6 +430,12 @@ class EspritEstimator:
         az, el = nu_to_angles(nu_z, nu_x, arr)
         nu_z, nu_x = angles_to_nu(az, el, arr)  # consistent with the clipped angles
         return nu_z, nu_x, nu_d
+
+
+def _penalised_cost(y, nus, g, sigma2, eta) -> float:
+    """``||Y - Y_hat||^2 / sigma^2 + eta * (number of paths)``: each path must explain eta noise units."""
+    r = y - synthesize(*nus, g, y.shape) if len(g) else y
+    return float(np.vdot(r, r).real) / max(sigma2, 1e-300) + eta * len(g)
 
 
 def _prune(y, nu_z, nu_x, nu_d, sigma2, pfa) -> tuple[np.ndarray, np.ndarray]:

@@ -9,8 +9,12 @@ in the UE frame: M for the BS, M for reflection points) regresses one range per 
   400 x 4 input; its text does not say how the complex CIR becomes real. ``input_mode = "reim"``
   (the default) keeps phase: a token holds real and imaginary parts, 8 values, embedded 8 -> D;
   ``"real"`` is the paper's literal 4 -> D on the real part; ``"abs"`` uses magnitudes only (no
-  angle information across antennas, for ablations). Every CIR is scaled by its largest magnitude
-  first (per example), so the network never sees the absolute path loss.
+  angle information across antennas, for ablations); ``"cov"`` holds the per-sample antenna products
+  ``h_m h_n^*`` (4 powers and the real and imaginary parts of the 6 cross terms, 16 values): they
+  do not depend on the common carrier phase of a path and carry its direction directly. Every CIR
+  is scaled by its largest magnitude first (per example), so the network never sees the absolute
+  path loss, then optionally compressed in amplitude, ``h |h|^(gamma - 1)`` (``input_gamma``; phase
+  kept), so that RP paths 15-30 dB below the LoS are not lost next to it.
 * learnable positional embedding (Z x D), a pre-norm Transformer encoder (L layers, H heads,
   feed-forward F) and a Transformer decoder (eq. 8) whose queries are the 2 M direction queries.
 * regression heads (eq. 10) with a sigmoid output scaled to ``max_range_m``.
@@ -55,7 +59,7 @@ log = logging.getLogger(__name__)
 
 CHECKPOINT_FORMAT = "radiomap.learned"
 CHECKPOINT_VERSION = 1
-INPUT_MODES = ("reim", "real", "abs")
+INPUT_MODES = ("reim", "real", "abs", "cov")
 
 
 class CheckpointError(ValueError):
@@ -91,6 +95,11 @@ class LearnModelConfig:
         ``reim`` (real and imaginary parts, 8 features per token), ``real`` (the paper's 4), ``abs``.
     patch : int
         Consecutive delay samples per token (1 = one token per sample as in the paper).
+    input_gamma : float
+        Amplitude compression exponent (1 = none).
+    pos_init : str
+        Initialisation of the learnable positional embedding: ``sin`` (sinusoidal, the delay is
+        readable from the start) or ``random`` (N(0, 0.02)).
     d_model, n_heads, n_encoder_layers, n_decoder_layers, ff_dim : int
         Hidden width D, attention heads H, encoder layers L, decoder layers, feed-forward width F.
     dropout : float
@@ -104,6 +113,8 @@ class LearnModelConfig:
     n_directions: int = 36
     input_mode: str = "reim"
     patch: int = 1
+    input_gamma: float = 1.0
+    pos_init: str = "sin"
     d_model: int = 256
     n_heads: int = 8
     n_encoder_layers: int = 4
@@ -123,6 +134,10 @@ class LearnModelConfig:
             raise ValueError(f"patch must divide n_samples; got patch {self.patch} and n_samples {self.n_samples}")
         if self.d_model % self.n_heads:
             raise ValueError(f"n_heads must divide d_model; got {self.n_heads} and {self.d_model}")
+        if not 0 < self.input_gamma <= 1:
+            raise ValueError(f"input_gamma must be in (0, 1]; got {self.input_gamma}")
+        if self.pos_init not in ("sin", "random"):
+            raise ValueError(f"pos_init must be 'sin' or 'random'; got {self.pos_init!r}")
         if not self.max_range_m > 0:
             raise ValueError(f"max_range_m must be > 0; got {self.max_range_m}")
         if not 0.0 <= self.dropout < 1.0:
@@ -130,7 +145,8 @@ class LearnModelConfig:
 
     @property
     def features_per_sample(self) -> int:
-        return self.n_antennas * (2 if self.input_mode == "reim" else 1)
+        a = self.n_antennas
+        return {"reim": 2 * a, "real": a, "abs": a, "cov": a * a}[self.input_mode]
 
     @property
     def n_tokens(self) -> int:
@@ -245,13 +261,21 @@ def cir_features(cirs: np.ndarray, cfg: LearnModelConfig) -> np.ndarray:
     -------
     (N, Z / patch, patch * F) float32
         Per-example normalised (largest magnitude 1) features: F = 2A (re, im) for ``reim``,
-        A for ``real`` and ``abs``.
+        A for ``real`` and ``abs``, A^2 for ``cov`` (powers, then re and im of the cross products).
     """
     c = _check_cirs(cirs, cfg.n_samples, cfg.n_antennas)
     scale = np.abs(c).reshape(len(c), -1).max(axis=1)
     scale[scale == 0] = 1.0
     c = c / scale[:, None, None]
-    if cfg.input_mode == "reim":
+    if cfg.input_gamma != 1.0:
+        mag = np.abs(c)
+        c = c * np.where(mag > 0, mag, 1.0) ** (cfg.input_gamma - 1.0)
+    if cfg.input_mode == "cov":
+        a = c.shape[-1]
+        iu, ju = np.triu_indices(a, 1)
+        cross = c[..., iu] * np.conj(c[..., ju])
+        x = np.concatenate([np.abs(c) ** 2, cross.real, cross.imag], axis=-1)
+    elif cfg.input_mode == "reim":
         x = np.concatenate([c.real, c.imag], axis=-1)
     elif cfg.input_mode == "real":
         x = c.real
@@ -280,7 +304,15 @@ def _build_module_classes():
             self.cfg = cfg
             d = cfg.d_model
             self.embed = nn.Linear(cfg.patch * cfg.features_per_sample, d)
-            self.pos = nn.Parameter(torch.randn(1, cfg.n_tokens, d) * 0.02)
+            if cfg.pos_init == "sin":
+                pos = torch.arange(cfg.n_tokens, dtype=torch.float32)[:, None]
+                freq = torch.exp(-math.log(1e4) * torch.arange(0, d, 2, dtype=torch.float32) / d)
+                pe = torch.zeros(cfg.n_tokens, d)
+                pe[:, 0::2] = torch.sin(pos * freq)
+                pe[:, 1::2] = torch.cos(pos * freq)[:, : d // 2]
+                self.pos = nn.Parameter(pe[None])
+            else:
+                self.pos = nn.Parameter(torch.randn(1, cfg.n_tokens, d) * 0.02)
             enc = nn.TransformerEncoderLayer(d, cfg.n_heads, cfg.ff_dim, cfg.dropout, batch_first=True,
                                              norm_first=True)
             self.encoder = nn.TransformerEncoder(enc, cfg.n_encoder_layers, norm=nn.LayerNorm(d),

@@ -1,0 +1,86 @@
+"""Matching estimated paths to true ones (for accuracy figures and benchmarks)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from ..geometry import angles_to_directions
+from .common import SPEED_OF_LIGHT, PathEstimates
+
+__all__ = ["fold_front", "match_paths", "PathMatch"]
+
+
+def fold_front(azimuth: np.ndarray) -> np.ndarray:
+    """Map azimuths [rad] to the front half-space [-pi/2, pi/2] (``az -> pi - az`` behind the array): what a
+    y-z URA measures (it cannot tell front from back)."""
+    az = np.asarray(azimuth, dtype=np.float64)
+    folded = np.where(az > np.pi / 2, np.pi - az, np.where(az < -np.pi / 2, -np.pi - az, az))
+    return folded
+
+
+@dataclass
+class PathMatch:
+    """One-to-one assignment of true paths to estimates.
+
+    Attributes
+    ----------
+    est_index : (P,) int64
+        Matched estimate of each true path, -1 when none within the gates.
+    range_err_m, angle_err_rad, azimuth_err_rad, elevation_err_rad : (P,) float
+        Errors of the matched pairs (NaN when unmatched); ``angle_err`` is the great-circle angle.
+    """
+
+    est_index: np.ndarray
+    range_err_m: np.ndarray
+    angle_err_rad: np.ndarray
+    azimuth_err_rad: np.ndarray
+    elevation_err_rad: np.ndarray
+
+    @property
+    def recovered(self) -> np.ndarray:
+        return self.est_index >= 0
+
+
+def match_paths(est: PathEstimates, delay_s, azimuth, elevation, range_tol_m: float = 0.3,
+                angle_tol_rad: float = np.deg2rad(1.0), fold: bool = True) -> PathMatch:
+    """Optimal one-to-one matching (Hungarian) of true paths to estimates within range and angle gates.
+
+    Parameters
+    ----------
+    est : PathEstimates
+        Estimates of one link (angles in the array frame).
+    delay_s, azimuth, elevation : (P,) float
+        True delays [s] and angles [rad] in the same frame.
+    range_tol_m, angle_tol_rad : float
+        Gates: ``|c d_tau| <= range_tol_m`` and great-circle angle ``<= angle_tol_rad``.
+    fold : bool
+        Fold the true azimuths into the front half-space first (:func:`fold_front`).
+    """
+    tau = np.asarray(delay_s, dtype=np.float64).reshape(-1)
+    az = np.asarray(azimuth, dtype=np.float64).reshape(-1)
+    el = np.asarray(elevation, dtype=np.float64).reshape(-1)
+    if fold:
+        az = fold_front(az)
+    P, K = len(tau), len(est)
+    idx = np.full(P, -1, dtype=np.int64)
+    nan = np.full(P, np.nan)
+    if P == 0 or K == 0:
+        return PathMatch(idx, nan, nan.copy(), nan.copy(), nan.copy())
+    dr = (est.delay_s[None, :] - tau[:, None]) * SPEED_OF_LIGHT
+    u_t = angles_to_directions(az, el)
+    u_e = angles_to_directions(est.azimuth, est.elevation)
+    ang = np.arccos(np.clip(u_t @ u_e.T, -1.0, 1.0))
+    ok = (np.abs(dr) <= range_tol_m) & (ang <= angle_tol_rad)
+    cost = np.where(ok, (dr / range_tol_m) ** 2 + (ang / angle_tol_rad) ** 2, 1e6)
+    r, c = linear_sum_assignment(cost)
+    good = ok[r, c]
+    idx[r[good]] = c[good]
+    m = idx >= 0
+    rng, an, ea, ee = nan.copy(), nan.copy(), nan.copy(), nan.copy()
+    rng[m] = dr[m, idx[m]]
+    an[m] = ang[m, idx[m]]
+    ea[m] = est.azimuth[idx[m]] - az[m]
+    ee[m] = est.elevation[idx[m]] - el[m]
+    return PathMatch(idx, rng, an, ea, ee)
