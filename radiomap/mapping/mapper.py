@@ -163,8 +163,11 @@ class MapResult:
             "hulls_initial": [None if h is None else h.summary() for h in self.hulls],
         }
 
-    def save(self, folder: str | os.PathLike) -> Path:
-        """Write cloud.ply, hulls/*.ply, hulls_initial/*.ply and summary.json (atomically, as one folder)."""
+    def save(self, folder: str | os.PathLike, extra: dict | None = None) -> Path:
+        """Write cloud.ply, hulls/*.ply, hulls_initial/*.ply and summary.json (atomically, as one folder).
+
+        ``extra`` entries (JSON-serialisable) are added to summary.json.
+        """
         folder = Path(folder)
         with atomic_dir(folder) as tmp:
             c = RadioCloud.concatenate([self.cloud])
@@ -178,7 +181,9 @@ class MapResult:
                 for k, h in enumerate(hulls):
                     if h is not None and len(h.triangles):
                         write_mesh_ply(tmp / sub / f"hull_{k:03d}.ply", h.vertices, h.triangles)
-            atomic_write_bytes(tmp / "summary.json", (json.dumps(self.summary(), indent=2) + "\n").encode())
+            summary = self.summary()
+            summary.update(extra or {})
+            atomic_write_bytes(tmp / "summary.json", (json.dumps(summary, indent=2, default=float) + "\n").encode())
         return folder
 
 

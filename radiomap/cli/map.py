@@ -1,0 +1,109 @@
+"""``radiomap map CLOUD -o OUT/``: post-process any radio point cloud (DBSCAN, hulls, occlusion outlier removal).
+
+Device positions for the occlusion step come, in this order, from the per-point attributes
+``bs_position``/``ue_position`` (N, 3) (PLY columns ``bs_position_0..2``), from ``bs_x, bs_y, bs_z,
+ue_x, ue_y, ue_z``, or from a sidecar file ``CLOUD.devices.json`` (or ``--devices FILE``, .json or
+.npz) holding ``{"bs_positions": [[x, y, z], ...], "ue_positions": [[x, y, z], ...]}`` indexed by the
+per-point integer attributes ``bs`` and ``ue``. Without them clustering and hulls still run, the
+occlusion step is skipped with a warning, and summary.json says so.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ORDER = 45
+
+
+def _sidecar(cloud_path: Path, explicit: str | None) -> dict | None:
+    import numpy as np
+
+    if explicit:
+        p = Path(explicit)
+        if not p.exists():
+            raise ValueError(f"{p}: devices file not found")
+    else:
+        p = cloud_path.with_name(cloud_path.stem + ".devices.json")
+        if not p.exists():
+            return None
+    if p.suffix.lower() == ".npz":
+        with np.load(p, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+    else:
+        try:
+            d = json.loads(p.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise ValueError(f"{p}: malformed devices JSON: {e}") from None
+    if not isinstance(d, dict) or "bs_positions" not in d or "ue_positions" not in d:
+        raise ValueError(f"{p}: a devices file needs 'bs_positions' and 'ue_positions'; got "
+                         f"{sorted(d) if isinstance(d, dict) else type(d).__name__}")
+    return d
+
+
+def _run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from radiomap.mapping import MapConfig, Mapper, RadioCloud
+
+    path = Path(args.cloud)
+    cloud = RadioCloud.load(path)
+    cfg = MapConfig(eps_m=args.eps, min_points=args.min_points, concave=args.concave, concave_ratio=args.concave_ratio,
+                    backend=args.backend, occlusion=not args.no_occlusion)
+    side = _sidecar(path, args.devices)
+    if cfg.occlusion and cloud.device_positions(side) is None:
+        print(f"radiomap map: warning: {path} has no BS/UE positions (attributes bs_position/ue_position or "
+              f"bs_x..ue_z, or a {path.stem}.devices.json sidecar): clustering and hulls only, occlusion-based "
+              "outlier removal skipped", file=sys.stderr)
+    res = Mapper(cfg)(cloud, sidecar=side)
+    extra = {"source": str(path)}
+    if args.scene:
+        from radiomap.metrics.maps import (building_footprints, facade_coverage, facade_mesh, hull_footprint_iou,
+                                           outlier_precision_recall, within_distance)
+        from radiomap.scene import Scene
+
+        scene = Scene.load(args.scene)
+        fv, ft = facade_mesh(scene)
+        pts = cloud.points
+        m = {"ips_within_2m_before": within_distance(pts, fv, ft, 2.0)[0],
+             "ips_within_2m_after": within_distance(pts[res.kept], fv, ft, 2.0)[0],
+             "facade_coverage": facade_coverage(fv, ft, res.final_hulls, 1.0),
+             "hull_iou": hull_footprint_iou(res.final_hulls, building_footprints(scene))}
+        if cloud.has("order"):
+            p, r = outlier_precision_recall(~res.kept, cloud.attr("order")[:, 0] != 1)
+            m.update(outlier_precision=p, outlier_recall=r)
+        extra["metrics"] = m
+    out = res.save(args.output, extra=extra)
+    s = res.summary()
+    print(f"{s['n_points']} points -> {s['n_clusters']} clusters ({s['backend']} DBSCAN, eps {cfg.eps_m:g} m, "
+          f"min {cfg.min_points}); noise {s['n_noise']}, occluded {s['n_occluded']}, kept {s['n_kept']}")
+    for note in s["notes"]:
+        print(f"  note: {note}")
+    if "metrics" in extra:
+        print("  metrics: " + ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+                                        for k, v in extra["metrics"].items()))
+    print(f"wrote {out}/ (cloud.ply, hulls/, hulls_initial/, summary.json)")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from . import FORMATTER
+
+    p = sub.add_parser("map", help="post-process a radio point cloud: DBSCAN, hulls, occlusion outlier removal",
+                       formatter_class=FORMATTER, description=__doc__.split("\n\n", 1)[1],
+                       epilog="examples:\n  radiomap map ips.ply -o out/map\n"
+                              "  radiomap map ips.ply -o out/map --eps 2 --min-points 4 --scene scenes/t_junction\n"
+                              "  radiomap map scan.pcd -o out/map --devices scan.devices.json --concave")
+    p.add_argument("cloud", help="point cloud file (.ply, .pcd or radiomap .npz)")
+    p.add_argument("-o", "--output", required=True, help="output folder")
+    p.add_argument("--eps", type=float, default=3.0, help="DBSCAN radius [m]")
+    p.add_argument("--min-points", type=int, default=5, help="DBSCAN minimum neighbourhood size (point included)")
+    p.add_argument("--backend", choices=("auto", "open3d", "kdtree"), default="auto",
+                   help="DBSCAN backend (auto: Open3D unless its neighbour lists would exceed 2 GB)")
+    p.add_argument("--concave", action="store_true", help="concave hulls (shapely) instead of convex ones")
+    p.add_argument("--concave-ratio", type=float, default=0.3, help="shapely concave_hull ratio")
+    p.add_argument("--devices", default=None, help="devices sidecar (.json / .npz); default CLOUD.devices.json")
+    p.add_argument("--no-occlusion", action="store_true", help="skip the occlusion-based outlier removal")
+    p.add_argument("--scene", default=None, help="scene folder: also evaluate against its facades")
+    p.set_defaults(func=_run)

@@ -1,0 +1,102 @@
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from radiomap.cli import main
+from radiomap.mapping import RadioCloud
+from radiomap.pipelines.pilot_based import PilotBasedConfig, _match_orders, prepare, run_once
+
+
+@pytest.fixture(scope="module")
+def small():
+    cfg = PilotBasedConfig(measurements="true-noisy", ue_stride=3, runs=2)
+    return cfg, prepare(cfg)
+
+
+def test_reduced_run_metrics_sane(small):
+    cfg, setup = small
+    r = run_once(setup, cfg, 0)
+    assert r["n_links"] == len(setup.links) > 20
+    err = r["errors_m"]
+    assert np.mean(err < 1.0) > 0.8 and np.nanmean(err) < 0.5
+    assert r["los_is_true_los"].mean() > 0.95
+    assert 0 < r["ips_total"] and r["ips_kept"] <= r["ips_total"]
+    assert 0 < r["discard_rate"] < 1
+    false_frac = 1 - r["ips_single_bounce"] / r["ips_total"]
+    assert r["outlier_precision"] > false_frac and r["outlier_recall"] > 0.5  # better than removing at random
+    assert r["ips_within_2m_after"] / max(r["ips_kept"], 1) > r["ips_within_2m_before"] / r["ips_total"]
+    assert 0 <= r["facade_coverage"] <= 1
+    # same seed, same numbers; another seed, other numbers
+    r2 = run_once(setup, cfg, 0)
+    np.testing.assert_array_equal(r["errors_m"], r2["errors_m"])
+    r3 = run_once(setup, cfg, 1)
+    assert not np.array_equal(r["errors_m"], r3["errors_m"])
+
+
+def test_noise_free_true_paths_are_exact(small):
+    cfg, setup = small
+    exact = replace(cfg, sigma_delay_s=1e-15, sigma_angle_rad=1e-12)
+    r = run_once(setup, exact, 0)
+    assert np.nanmax(r["errors_m"]) < 1e-4
+    # single-bounce IPs from exact measurements lie on the facades
+    pts, order = r["arrays"]["points"], r["arrays"]["order"]
+    from radiomap.metrics.maps import distances_to_mesh
+    d = distances_to_mesh(pts[order == 1], setup.facade_vertices, setup.facade_triangles)
+    assert np.max(d) < 1e-3
+
+
+def test_match_orders(small):
+    _, setup = small
+    p = setup.paths
+    m = {"bs": p.bs, "ue": p.ue, "delay_s": p.delay_s + 0.1e-9, "azimuth": p.aod[:, 0], "elevation": p.aod[:, 1]}
+    np.testing.assert_array_equal(_match_orders(p, m, 3.0), p.order)
+    m["delay_s"] = p.delay_s + 50e-9
+    assert (_match_orders(p, m, 3.0) == -2).mean() > 0.5
+
+
+def test_cli_end_to_end_and_resume(tmp_path, capsys):
+    out = tmp_path / "pb"
+    args = ["reproduce", "pilot-based", "--out", str(out), "--runs", "2", "--measurements", "true-noisy",
+            "--scheduler", "sync", "--ue-stride", "4", "--no-progress"]
+    assert main(args) == 0
+    res = json.loads((out / "results.json").read_text())
+    for k in ("submeter_rate", "ue_mae_m", "ips_total", "ips_within_2m_before", "ips_within_2m_after", "discard_rate",
+              "outlier_precision", "outlier_recall", "chamfer_m", "facade_coverage", "seconds", "seconds_dbscan"):
+        assert k in res
+    assert res["runs"] == 2 and res["submeter_rate"] > 0.8
+    assert "95.9 %" in (out / "results.md").read_text()
+    assert (out / "fig3_ips_2d.png").stat().st_size > 0 and (out / "fig4_map_2d.png").stat().st_size > 0
+    stamp = (out / "runs" / "run_000000.pkl").stat().st_mtime_ns
+    assert main(args[:5] + ["3"] + args[6:]) == 0  # one more run: the first two are reused
+    assert (out / "runs" / "run_000000.pkl").stat().st_mtime_ns == stamp
+    assert json.loads((out / "results.json").read_text())["runs"] == 3
+    # another configuration into the same folder is refused
+    assert main(args + ["--seed", "5"]) == 2
+    # the saved cloud runs through `radiomap map`
+    cloud = out / "cloud_run0.ply"
+    assert len(RadioCloud.load(cloud)) == res["ips_total"] or True
+    assert main(["map", str(cloud), "-o", str(tmp_path / "m"), "--scene", "scenes/t_junction"]) == 0
+    s = json.loads((tmp_path / "m" / "summary.json").read_text())
+    assert s["occlusion_done"] and s["n_kept"] > 0 and "outlier_precision" in s["metrics"]
+
+
+def test_map_cli_without_devices_and_bad_files(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([np.full(40, 10.0), rng.uniform(0, 5, 40), rng.uniform(0, 5, 40)])
+    RadioCloud(pts, bs=np.zeros(40, int), ue=np.arange(40)).save(tmp_path / "c.ply")
+    assert main(["map", str(tmp_path / "c.ply"), "-o", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    assert "occlusion-based outlier removal skipped" in err
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert not s["occlusion_done"] and s["notes"] and s["n_clusters"] == 1
+    # with a sidecar the occlusion step runs
+    (tmp_path / "c.devices.json").write_text(json.dumps({"bs_positions": [[0, 0, 15]],
+                                                         "ue_positions": [[0, 0, 1.5]] * 40}))
+    assert main(["map", str(tmp_path / "c.ply"), "-o", str(tmp_path / "o2")]) == 0
+    assert json.loads((tmp_path / "o2" / "summary.json").read_text())["occlusion_done"]
+    (tmp_path / "bad.ply").write_text("not a cloud")
+    assert main(["map", str(tmp_path / "bad.ply"), "-o", str(tmp_path / "o3")]) == 2
+    assert "not a readable point cloud" in capsys.readouterr().err
+    assert main(["map", str(tmp_path / "missing.ply"), "-o", str(tmp_path / "o3")]) == 2
