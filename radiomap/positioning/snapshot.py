@@ -341,8 +341,9 @@ def snapshot_candidates(z: np.ndarray, power_db: np.ndarray, bs_pose: np.ndarray
     b = b[idx]
     c00, c01, c02, c11, c12, detf = c00[idx], c01[idx], c02[idx], (a00 * a22 - a02 * a02)[idx], c12[idx], det[idx]
     r0, r1, r2 = r0[idx], r1[idx], r2[idx]
-    px = (c00 * r0 + c01 * r1 + c02 * r2) / detf
-    py = (c01 * r0 + c11 * r1 + c12 * r2) / detf
+    with np.errstate(divide="ignore", invalid="ignore"):
+        px = (c00 * r0 + c01 * r1 + c02 * r2) / detf
+        py = (c01 * r0 + c11 * r1 + c12 * r2) / detf
     gg, mm = np.divmod(idx, m_n)
     # gamma of the subset's paths, 0 <= eta . (q + s v) / (s |eta|^2) <= 1 with s = tau - b >= 0, tested
     # one subset position at a time on the surviving candidates (no division: 0 <= num <= s |eta|^2)
