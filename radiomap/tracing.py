@@ -103,7 +103,12 @@ class TraceConfig:
     polarization : str
         ``"vertical"`` or ``"horizontal"`` linear polarisation at both ends.
     min_gain_db : float or None
-        Drop paths with ``20 log10 |gain|`` below this [dB]; None keeps all.
+        Drop paths with ``20 log10 |gain|`` below this [dB]; None keeps all. Since
+        ``|gain| <= lambda / (4 pi L)`` for specular paths, specular paths longer than
+        ``lambda / (4 pi 10^(min_gain_db / 20))`` are not even traced (exact pruning).
+    max_length_m : float
+        Trace only paths of length <= this [m] (every such path is still found: facets and facet
+        pairs that cannot carry a path this short are pruned by distance).
     eps_m : float
         Blockage tests ignore the first and last ``eps_m`` [m] of every segment.
     side_tol_m : float
@@ -130,6 +135,7 @@ class TraceConfig:
     scatter_rcs_m2: float = 1.0
     polarization: str = "vertical"
     min_gain_db: float | None = None
+    max_length_m: float = float("inf")
     eps_m: float = 1e-3
     side_tol_m: float = 1e-9
     inside_tol_m: float = 1e-9
@@ -146,7 +152,7 @@ class TraceConfig:
             raise ValueError(f"scatter_frame must be 'world' or 'ue'; got {self.scatter_frame!r}")
         if self.polarization not in ("vertical", "horizontal"):
             raise ValueError(f"polarization must be 'vertical' or 'horizontal'; got {self.polarization!r}")
-        for name in ("eps_m", "side_tol_m", "inside_tol_m", "scatter_rcs_m2", "scatter_max_range_m"):
+        for name in ("eps_m", "side_tol_m", "inside_tol_m", "scatter_rcs_m2", "scatter_max_range_m", "max_length_m"):
             v = getattr(self, name)
             if not v >= 0:
                 raise ValueError(f"{name} must be >= 0; got {v}")
@@ -284,6 +290,8 @@ class Tracer:
             sc_ue_free = ~caster.blocked(sc[su], ue[uu], cfg.eps_m).reshape(len(sc), len(ue))
             sc_ue_free &= np.linalg.norm(sc[su] - ue[uu], axis=1).reshape(len(sc), len(ue)) > cfg.eps_m
         t_stage = {"los": 0.0, "order1": 0.0, "order2": 0.0, "scatter": 0.0}
+        # pruning bound, a little loose so that rounding never drops a path; the exact filters run in _finish
+        self._lmax = self.specular_length_bound(scene.frequency_hz) * (1.0 + 1e-9) + 1e-9
         for b in range(len(bs)):
             p = bs[b]
             t = time.perf_counter()
@@ -294,6 +302,9 @@ class Tracer:
             if cfg.max_order >= 1 and len(fc):
                 sd = fc.normal @ p - fc.offset
                 ok = (np.abs(sd) > cfg.side_tol_m) & (fc.two_sided | (sd > 0))
+                # every path via facet f is at least as long as the distance from the BS to f
+                self._near = np.linalg.norm(fc.center - p, axis=1) - fc.radius <= self._lmax
+                ok &= self._near
                 img = p - 2.0 * sd[:, None] * fc.normal
                 if cfg.shadow_prune and ok.any():
                     cand = np.flatnonzero(ok)
@@ -334,6 +345,15 @@ class Tracer:
                  len(fc), self.stats["t_total_s"], self.n_rays)
         return out
 
+    def specular_length_bound(self, frequency_hz: float) -> float:
+        """Longest specular path [m] that can pass ``max_length_m`` and ``min_gain_db`` (inf if none)."""
+        cfg = self.cfg
+        lmax = float(cfg.max_length_m)
+        if cfg.min_gain_db is not None:
+            lam = SPEED_OF_LIGHT / frequency_hz
+            lmax = min(lmax, lam / (4.0 * np.pi * 10.0 ** (cfg.min_gain_db / 20.0)))
+        return lmax
+
     # ------------------------------------------------------------------ stages
     @staticmethod
     def _empty_rec() -> _Rec:
@@ -346,8 +366,8 @@ class Tracer:
         length = np.linalg.norm(ue - p, axis=1)
         if np.any(length <= cfg.eps_m):
             log.warning("BS %d coincides with %d UE samples: no LoS path for them", b, int((length <= cfg.eps_m).sum()))
-        free = ~caster.blocked(np.broadcast_to(p, ue.shape), ue, cfg.eps_m) & (length > cfg.eps_m)
-        u = np.flatnonzero(free)
+        u = np.flatnonzero((length > cfg.eps_m) & (length <= self._lmax))
+        u = u[~caster.blocked(np.broadcast_to(p, (len(u), 3)), ue[u], cfg.eps_m)]
         n = len(u)
         return _Rec(np.full(n, b), u, np.zeros(n, np.int64), np.full((n, 2, 3), np.nan), np.full((n, 2), -1, np.int64),
                     np.full((n, 2), -1, np.int64), np.full(n, -1, np.int64), np.broadcast_to(p, (n, 3)).copy())
@@ -368,6 +388,9 @@ class Tracer:
             uu, kk = np.nonzero(s > cfg.side_tol_m)
             f = fi_all[kk]
             uu = uu + u0
+            if np.isfinite(self._lmax):
+                near = np.einsum("ij,ij->i", img[f] - ue[uu], img[f] - ue[uu]) <= self._lmax ** 2
+                uu, kk, f = uu[near], kk[near], f[near]
             a = np.abs(sd[f])
             t = a / (a + s[uu - u0, kk])
             iu, iv = img_u[f], img_v[f]
@@ -415,19 +438,31 @@ class Tracer:
         cone *= np.where(sgn == 0, 1.0, sgn)[:, :, None]
         cone[cn < 1e-12] = 0.0
         out_i, out_j = [], []
-        rows = max(1, cfg.chunk // max(k * max(m, 1), 1))
+        # second facets: only those within reach of a path no longer than the length bound
+        lmax = getattr(self, "_lmax", float("inf"))
+        bounded = np.isfinite(lmax)
+        dist_bs = np.maximum(np.linalg.norm(fc.center - p, axis=1) - fc.radius, 0.0)
+        cols = np.flatnonzero(dist_bs <= lmax) if bounded else np.arange(k)
+        ctr_c, rad_c = fc.center[cols], fc.radius[cols]
+        rows = max(1, cfg.chunk // max(len(cols) * max(m, 1), 1))
         for r0 in range(0, len(fi), rows):
             ri = fi[r0:r0 + rows]
             # 1. beam test on bounding spheres (the most selective test, on the full (R, K) matrix):
             #    facet j entirely outside one side plane of the cone img_i -> facet i
             cr = cone[r0:r0 + rows]  # (R, M, 3)
             off = np.einsum("rmk,rk->rm", cr, img[ri])  # (R, M)
-            good = np.ones((len(ri), k), dtype=bool)
+            good = np.ones((len(ri), len(cols)), dtype=bool)
             for e in range(m):
-                good &= (cr[:, e] @ fc.center.T) - off[:, e:e + 1] >= -fc.radius[None, :] - tol
-            good[np.arange(len(ri)), ri] = False
+                good &= (cr[:, e] @ ctr_c.T) - off[:, e:e + 1] >= -rad_c[None, :] - tol
+            if bounded:  # |BS - p_i| + |p_i - p_j| <= lmax
+                gap = np.linalg.norm(fc.center[ri][:, None, :] - ctr_c[None, :, :], axis=2) - fc.radius[ri][:, None] \
+                    - rad_c[None, :]
+                good &= (dist_bs[ri][:, None] + np.maximum(gap, 0.0)) <= lmax
             rr, jj = np.nonzero(good)
             ii = ri[rr]
+            jj = cols[jj]
+            keep = ii != jj
+            ii, jj = ii[keep], jj[keep]
             # 2. img_i on the reflecting side of plane j
             s_ij = np.einsum("pk,pk->p", img[ii], fc.normal[jj]) - fc.offset[jj]
             keep = (np.abs(s_ij) > tol) & (fc.two_sided[jj] | (s_ij > 0))
@@ -482,6 +517,9 @@ class Tracer:
                 su = s[uu, kk]
                 kk = kk + k0
                 uu = uu + u0
+                if np.isfinite(self._lmax):  # the path length is |img_ij - UE|
+                    near = np.einsum("ij,ij->i", i2[kk] - ue[uu], i2[kk] - ue[uu]) <= self._lmax ** 2
+                    uu, kk, su = uu[near], kk[near], su[near]
                 a = np.abs(s1[kk])
                 t = a / (a + su)
                 j = jj[kk]
@@ -624,6 +662,8 @@ class Tracer:
         out = Paths(bs=bsi, ue=uei, order=order, delay_s=length / SPEED_OF_LIGHT, length_m=length, points=pts,
                     facets=cat["facets"], objects=cat["objects"], scatterer=cat["scatterer"], aod=aod, aoa=aoa,
                     image=cat["image"], gain=gain, **meta)
+        if np.isfinite(cfg.max_length_m):
+            out = out.select(out.length_m <= cfg.max_length_m)
         if cfg.min_gain_db is not None:
             with np.errstate(divide="ignore"):
                 out = out.select(20.0 * np.log10(np.abs(out.gain)) >= cfg.min_gain_db)

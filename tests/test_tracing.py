@@ -499,3 +499,20 @@ def test_facet_contains_equals_union_of_triangles():
                 uv = np.linalg.lstsq(m, q - p0, rcond=None)[0]
                 exp[i] |= uv[0] >= -1e-12 and uv[1] >= -1e-12 and uv.sum() <= 1 + 1e-12
         assert np.array_equal(got, exp) and 0 < exp.sum() < len(exp)
+
+
+def test_length_and_gain_bounds_prune_exactly():
+    sc = random_city(0, n_boxes=4, n_ue=3, ground=True, extent=30.0)
+    sc.add_scatterers([[1.0, 2.0, 3.0]])
+    full = trace(sc)
+    assert len(full) > 10
+    ls = np.sort(full.length_m)
+    L = float(ls[len(ls) // 2])  # exactly one path's length: kept (<=)
+    cut = trace(sc, max_length_m=L)
+    assert cut == full.select(full.length_m <= L) and 0 < len(cut) < len(full)
+    g = float(np.median(full.power_db))
+    weak = trace(sc, min_gain_db=g)
+    assert weak == full.select(full.power_db >= g) and 0 < len(weak) < len(full)
+    tr = Tracer(TraceConfig(min_gain_db=-60.0))
+    lam = SPEED_OF_LIGHT / sc.frequency_hz
+    np.testing.assert_allclose(tr.specular_length_bound(sc.frequency_hz), lam / (4 * np.pi * 1e-3))

@@ -4,7 +4,9 @@
 Rows: the shipped scenes (``scenes/two_buildings``, ``scenes/t_junction``, all their links) and seeded
 synthetic cities from :func:`radiomap.citygen.city_with_triangles` of about 1k, 10k and 40k
 triangles (facades cut into grids of coplanar quads), plus a 40k-triangle city of ~3300 plain box
-buildings (many facets: the hard case for second-order pairs). Each city has 1 BS x 100 UE samples
+buildings (many facets: the hard case for second-order pairs), also traced with
+``min_gain_db = -110`` (specular paths longer than lambda / (4 pi 10^(-110/20)) = 270 m at 28 GHz
+pruned exactly). Each city has 1 BS x 100 UE samples
 along a street route; the BS is moved to 12 m above the route's middle sample so that the links have
 paths (citygen puts it at an outer corner). Order <= 2, no scattering.
 
@@ -21,6 +23,7 @@ the tests (``tests/test_tracing_reference.py``) on a small citygen city.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import statistics
 import sys
@@ -143,12 +146,13 @@ def main() -> int:
         folder = REPO / "scenes" / sname
         if (folder / "scene.toml").exists():
             rows.append(bench(f"scenes/{sname}", rm.Scene.load(folder), args.repeats, cfg))
-    cities = [(f"citygen ~{t // 1000}k tri", dict(target=t)) for t in (1000, 10000, 40000)]
+    cities = [(f"citygen ~{t // 1000}k tri", dict(target=t), {}) for t in (1000, 10000, 40000)]
     if not args.quick:
-        cities.append(("citygen 3300 boxes", dict(target=None, boxes=3300)))
+        cities.append(("citygen 3300 boxes", dict(target=None, boxes=3300), {}))
+        cities.append(("  same, >= -110 dB", dict(target=None, boxes=3300), {"min_gain_db": -110.0}))
     base = None
-    for name, kw in cities:
-        r = bench(name, city(**kw), args.repeats, cfg)
+    for name, kw, over in cities:
+        r = bench(name, city(**kw), args.repeats, dataclasses.replace(cfg, **over))
         rows.append(r)
         if base is None:
             base = r["t"]
