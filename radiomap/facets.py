@@ -359,7 +359,7 @@ def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m:
         convex[i] = True
     for i in np.flatnonzero(~rect & (counts > 1)):
         sl = slice(indptr[i], indptr[i + 1])
-        p2 = np.unique(np.stack([tu[sl].ravel(), tw[sl].ravel()], axis=1), axis=0)
+        p2 = np.stack([tu[sl].ravel(), tw[sl].ravel()], axis=1)  # duplicates are harmless for the hull
         hp = p2[_hull_indices(p2)]
         hull_area = 0.5 * abs(np.sum(hp[:, 0] * np.roll(hp[:, 1], -1) - np.roll(hp[:, 0], -1) * hp[:, 1]))
         convex[i] = abs(hull_area - area[i]) <= 1e-9 * max(area[i], 1e-12)
