@@ -126,3 +126,27 @@ def test_gospa_brute_force_and_edges():
         gospa(x, y, c=0)
     with pytest.raises(ValueError, match=r"\(N, D\)"):
         gospa(x, np.zeros((2, 3)))
+
+
+def test_reduce_mixture_matches_naive_vo_ma():
+    rng = np.random.default_rng(5)
+    n = 25
+    mix = GaussianMixture(rng.uniform(1e-4, 1.0, n), rng.uniform(0, 4, (n, 2)),
+                          np.array([np.diag(rng.uniform(0.05, 0.4, 2)) for _ in range(n)]))
+    t, u = 1e-2, 2.0
+    # Vo & Ma Table II, written as plain loops
+    idx = [i for i in range(n) if mix.weights[i] > t]
+    out = []
+    while idx:
+        j = max(idx, key=lambda i: mix.weights[i])
+        grp = [i for i in idx if (mix.means[i] - mix.means[j]) @ np.linalg.solve(mix.covs[i], mix.means[i] - mix.means[j]) <= u]
+        w = sum(mix.weights[i] for i in grp)
+        mu = sum(mix.weights[i] * mix.means[i] for i in grp) / w
+        p = sum(mix.weights[i] * (mix.covs[i] + np.outer(mix.means[i] - mu, mix.means[i] - mu)) for i in grp) / w
+        out.append((w, mu, p))
+        idx = [i for i in idx if i not in grp]
+    red = reduce_mixture(mix, t, u, 100)
+    assert len(red) == len(out)
+    np.testing.assert_allclose(red.weights, [o[0] for o in out])
+    np.testing.assert_allclose(red.means, [o[1] for o in out])
+    np.testing.assert_allclose(red.covs, [o[2] for o in out])

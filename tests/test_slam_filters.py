@@ -72,3 +72,39 @@ def test_nn_filter_control_and_errors():
     # no measurement before initialisation: NaN state
     s = NearestNeighbourFilter(NNFilterConfig.random_walk()).step([])
     assert np.all(np.isnan(s.mean)) and s.association == -1
+
+
+def test_rts_smoother_equals_batch_least_squares():
+    from radiomap.filters.nearest_neighbour import rts_smooth
+
+    rng = np.random.default_rng(3)
+    k_n = 5
+    cfg = NNFilterConfig(control=True, process_noise=(0.2, 0.3, 0.01, 5.0), detection_probability=0.999,
+                         clutter_intensity=1e-12)
+    q = cfg.q
+    u = rng.normal(0, 0.5, (k_n, 2))
+    y = rng.normal(0, 0.3, (k_n, 4)) * [1, 1, 0.05, 1] + np.cumsum(np.c_[u, np.zeros((k_n, 2))], axis=0)
+    rs = [np.diag(rng.uniform(0.05, 0.5, 4)) for _ in range(k_n)]
+    f = NearestNeighbourFilter(cfg)
+    steps = [f.step([(y[k], rs[k], 1.0)], control=u[k]) for k in range(k_n)]
+    assert all(s.association == 0 for s in steps)
+    ms, _ = rts_smooth(steps)
+    # batch: min sum |y_k - x_k|^2_{R_k^-1} + sum_{k>0} |x_k - x_{k-1} - u_k|^2_{Q^-1}
+    n = 4 * k_n
+    a = np.zeros((n, n))
+    b = np.zeros(n)
+    qi = np.linalg.inv(q)
+    for k in range(k_n):
+        ri = np.linalg.inv(rs[k])
+        a[4 * k:4 * k + 4, 4 * k:4 * k + 4] += ri
+        b[4 * k:4 * k + 4] += ri @ y[k]
+        if k:
+            uk = np.r_[u[k], 0.0, 0.0]
+            i, j = slice(4 * k, 4 * k + 4), slice(4 * k - 4, 4 * k)
+            a[i, i] += qi
+            a[j, j] += qi
+            a[i, j] -= qi
+            a[j, i] -= qi
+            b[i] += qi @ uk
+            b[j] -= qi @ uk
+    np.testing.assert_allclose(ms, np.linalg.solve(a, b).reshape(k_n, 4), atol=1e-9)

@@ -116,3 +116,13 @@ def test_kampusareena_matches_published_snapshot():
     assert np.sqrt(np.mean(e[los] ** 2)) == pytest.approx(0.2882, abs=5e-4)
     assert np.sqrt(np.mean(e[~los] ** 2)) == pytest.approx(0.4886, abs=5e-4)
     assert np.sqrt(np.mean(e ** 2)) == pytest.approx(0.3578, abs=5e-4)
+
+
+def test_result_save(tmp_path):
+    from radiomap.io import load_npz
+
+    z, p = _paths()
+    res = SnapshotSLAM(SnapshotConfig(mode="nlos"))(z, p, BS)
+    d = load_npz(res.save(tmp_path / "r.npz"), "snapshot_result")
+    np.testing.assert_array_equal(d["state"], res.state)
+    np.testing.assert_array_equal(d["theta_cost"], res.theta_cost)

@@ -29,7 +29,7 @@ from ..bounds.bistatic import SPEED_OF_LIGHT, bistatic_covariances
 from ..config import register_config
 
 __all__ = ["DetectorConfig", "UEMeasurement", "MultiHypothesisDetector", "NNFilterConfig", "NearestNeighbourFilter",
-           "NNStep", "local_minima_circular"]
+           "NNStep", "local_minima_circular", "rts_smooth"]
 
 log = logging.getLogger(__name__)
 _NS_M = SPEED_OF_LIGHT * 1e-9
@@ -238,12 +238,15 @@ class NNFilterConfig:
 class NNStep:
     """Posterior of one NN filter step: ``mean`` (4,), ``cov`` (4, 4), ``association`` (index of the
     measurement kept, -1 for misdetection / no measurement), ``weights`` (m_k + 1,) normalised DA
-    probabilities (misdetection first)."""
+    probabilities (misdetection first), ``pred_mean`` (4,) / ``pred_cov`` (4, 4) the prediction (NaN
+    before initialisation; the initialising step's own measurement otherwise), for smoothing."""
 
     mean: np.ndarray
     cov: np.ndarray
     association: int
     weights: np.ndarray = field(default_factory=lambda: np.ones(1))
+    pred_mean: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+    pred_cov: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
 
 
 class NearestNeighbourFilter:
@@ -328,4 +331,39 @@ class NearestNeighbourFilter:
     def step(self, measurements, control: np.ndarray | None = None) -> NNStep:
         """Predict (with the control input for RW+C), then update."""
         self.predict(control)
-        return self.update(measurements)
+        pm = self.mean.copy() if self.mean is not None else None
+        pc = self.cov.copy() if self.cov is not None else None
+        post = self.update(measurements)
+        if pm is not None:
+            post.pred_mean, post.pred_cov = pm, pc
+        elif np.all(np.isfinite(post.mean)):
+            post.pred_mean, post.pred_cov = post.mean.copy(), post.cov.copy()
+        return post
+
+
+def rts_smooth(steps: list[NNStep]) -> tuple[np.ndarray, np.ndarray]:
+    """Rauch-Tung-Striebel smoother over a run of NN filter steps (offline; not part of the paper).
+
+    With ``F = I`` the backward pass is ``C_k = P_k P_{k+1|k}^-1``, ``m^s_k = m_k + C_k (m^s_{k+1} -
+    m_{k+1|k})``, ``P^s_k = P_k + C_k (P^s_{k+1} - P_{k+1|k}) C_k^T`` (heading differences wrapped). The
+    control input of RW+C is already inside ``m_{k+1|k}``. Steps before the initialisation stay NaN.
+
+    Returns
+    -------
+    means : (K, 4) float64
+    covs : (K, 4, 4) float64
+    """
+    k_n = len(steps)
+    ms = np.array([s.mean for s in steps], dtype=np.float64).reshape(k_n, 4)
+    ps = np.array([s.cov for s in steps], dtype=np.float64).reshape(k_n, 4, 4)
+    for k in range(k_n - 2, -1, -1):
+        nxt = steps[k + 1]
+        if not (np.all(np.isfinite(ms[k])) and np.all(np.isfinite(nxt.pred_mean))):
+            continue
+        c = ps[k] @ np.linalg.inv(nxt.pred_cov)
+        d = ms[k + 1] - nxt.pred_mean
+        d[2] = _wrap(d[2])
+        ms[k] = ms[k] + c @ d
+        ms[k, 2] = _wrap(ms[k, 2])
+        ps[k] = ps[k] + c @ (ps[k + 1] - nxt.pred_cov) @ c.T
+    return ms, ps

@@ -26,7 +26,7 @@ from ..config import register_config
 from ..datasets.measurements import SlamMeasurements
 from ..filters.gmphd import GMPHDConfig, GMPHDFilter
 from ..filters.nearest_neighbour import (DetectorConfig, MultiHypothesisDetector, NearestNeighbourFilter,
-                                         NNFilterConfig, UEMeasurement)
+                                         NNFilterConfig, UEMeasurement, rts_smooth)
 from ..io import atomic_path, atomic_write_bytes, save_npz
 from ..metrics.gospa import gospa
 from ..positioning.snapshot import SPEED_OF_LIGHT, SnapshotConfig, SnapshotSLAM, blas_threads
@@ -241,13 +241,18 @@ def _summary(prefix: str, est: np.ndarray, truth: np.ndarray, los_truth: np.ndar
     return out
 
 
-def _filter_states(hyps: list, truth: np.ndarray, cfg: NNFilterConfig) -> tuple[np.ndarray, np.ndarray]:
+def _filter_states(hyps: list, truth: np.ndarray, cfg: NNFilterConfig, smooth: bool = False
+                   ) -> tuple[np.ndarray, np.ndarray]:
     nn = NearestNeighbourFilter(cfg)
     ctrl = np.vstack([np.zeros((1, 2)), np.diff(truth[:, :2], axis=0)])
     out, assoc = np.full((len(hyps), 4), np.nan), np.full(len(hyps), -1)
+    steps = []
     for k, h in enumerate(hyps):
         post = nn.step(h, ctrl[k] if cfg.control else None)
         out[k], assoc[k] = post.mean, post.association
+        steps.append(post)
+    if smooth:
+        out = rts_smooth(steps)[0]
     return out, assoc
 
 
@@ -373,6 +378,10 @@ def run_kampusareena(seed: int = 0, beta: float = 0.1, n_seeds: int = 10, repeat
     res.update(_summary("ext_filter_rwc", ext.filter_state, truth, los_truth))
     est, _ = _filter_states(ext.hypotheses, truth, NNFilterConfig.random_walk())
     res.update(_summary("ext_filter_rw", est, truth, los_truth))
+    # offline RTS smoothing of the NN filter (not online; beyond the paper)
+    for tag, hy in (("smoother_rwc", paper.hypotheses), ("ext_smoother_rwc", ext.hypotheses)):
+        est, _ = _filter_states(hy, truth, NNFilterConfig.random_walk_control(), smooth=True)
+        res.update(_summary(tag, est, truth, los_truth))
     res["mean_hypotheses_per_step"] = float(np.mean([len(h) for h in paper.hypotheses]))
     # maps against the labelled incidence points
     for tag, maps in (("phd", paper.map_estimates), ("snapshot_landmarks", paper.snapshot_landmarks),
@@ -524,6 +533,10 @@ def _markdown(r: dict) -> str:
                  f"{_fmt(r[f'{tag}_position_rmse_m'])} | {_fmt(r[f'{tag}_heading_rmse_deg'])} | "
                  f"{_fmt(r[f'{tag}_clock_rmse_ns'])} | {_fmt(r['auto_refine_cpu_ms_per_step'])} "
                  f"({_fmt(r['auto_refine_ms_per_step'])}) | - |")
+    for tag, name in (("smoother_rwc", "offline RTS smoother on the proposed filter"),
+                      ("ext_smoother_rwc", "offline RTS smoother on the extension")):
+        L.append(f"| {name} (not online) | RW+C | {_fmt(r[f'{tag}_position_rmse_m'])} | "
+                 f"{_fmt(r[f'{tag}_heading_rmse_deg'])} | {_fmt(r[f'{tag}_clock_rmse_ns'])} | - | - |")
     L += ["", "BM2 (RBPF PHD-SLAM, paper): RW 0.48 / 2.45 / 1.30 / 165 ms, RW+C 0.46 / 2.23 / 1.50 / 152 ms "
           "(not reimplemented).", ""]
     if "seed_spread_n" in r:

@@ -41,6 +41,7 @@ import itertools
 import logging
 from dataclasses import dataclass, field
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
@@ -203,6 +204,16 @@ class SnapshotResult:
     def ok(self) -> bool:
         """Whether a feasible solution was found."""
         return bool(np.isfinite(self.cost))
+
+    def save(self, path) -> Path:
+        """Write the result atomically as an npz (format ``snapshot_result``)."""
+        from ..io import save_npz
+
+        return save_npz(path, "snapshot_result", {
+            "state": self.state, "cost": np.float64(self.cost), "inliers": self.inliers, "los": np.bool_(self.los),
+            "landmarks": self.landmarks, "landmark_paths": self.landmark_paths, "theta": self.theta,
+            "theta_cost": self.theta_cost, "theta_state": self.theta_state, "theta_inliers": self.theta_inliers,
+            "los_index": np.int64(self.los_index)})
 
 
 @lru_cache(maxsize=64)
