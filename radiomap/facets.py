@@ -167,11 +167,13 @@ class Facets:
         tri = self.tri_index[start + local]
         a, b, c = (self.vertices[self.triangles[tri, k]] for k in range(3))
         n = self.normal[facet[owner]]
+        # orient the test like each triangle's winding (open objects may mix windings in one facet)
+        n = n * np.sign(np.einsum("ij,ij->i", np.cross(b - a, c - a), n))[:, None]
         p = points[owner]
         ok = np.ones(len(owner), dtype=bool)
         for u, v in ((a, b), (b, c), (c, a)):
             e = v - u
-            # triangles of a facet are oriented like its normal, so the interior is on the left
+            # seen along the (re-oriented) normal, the triangle's interior is on the left of each edge
             ok &= np.einsum("ij,ij->i", np.cross(e, p - u), n) >= -tol_m * np.linalg.norm(e, axis=1)
         out = np.zeros(len(points), dtype=bool)
         np.logical_or.at(out, owner, ok)
@@ -306,7 +308,10 @@ def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m:
     same = np.all(e[1:] == e[:-1], axis=1) & (owner[tri[1:]] == owner[tri[:-1]])
     a, b = tri[:-1][same], tri[1:][same]
     cos_tol = np.cos(angle_tol_rad)
-    coplanar = np.einsum("ij,ij->i", tn[a], tn[b]) >= cos_tol
+    dot = np.einsum("ij,ij->i", tn[a], tn[b])
+    # same orientation, or (open objects only, whose triangles may be wound either way) opposite orientation
+    open_obj = ~np.asarray(closed, dtype=bool)
+    coplanar = (dot >= cos_tol) | ((dot <= -cos_tol) & open_obj[owner[a]])
     da = np.abs(np.einsum("ij,ij->i", tn[a], v[third[1:][same]] - v[f[a, 0]]))
     db = np.abs(np.einsum("ij,ij->i", tn[b], v[third[:-1][same]] - v[f[b, 0]]))
     coplanar &= (da <= dist_tol_m) & (db <= dist_tol_m)
@@ -323,8 +328,11 @@ def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m:
     counts = np.bincount(tri_facet, minlength=k)
     indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     fobj = owner[order[indptr[:-1]]]
+    # orient every triangle like its facet's first triangle (flips only happen in open objects)
+    ref = raw[order[indptr[:-1]]]
+    flip = np.einsum("ij,ij->i", raw, ref[tri_facet]) < 0
     nsum = np.zeros((k, 3))
-    np.add.at(nsum, tri_facet, raw)
+    np.add.at(nsum, tri_facet, np.where(flip[:, None], -raw, raw))
     normal = nsum / np.linalg.norm(nsum, axis=1, keepdims=True)
     area = np.bincount(tri_facet, weights=0.5 * tri_area2, minlength=k)
     # offset: mean over the facet's triangle vertices

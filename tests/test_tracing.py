@@ -516,3 +516,23 @@ def test_length_and_gain_bounds_prune_exactly():
     tr = Tracer(TraceConfig(min_gain_db=-60.0))
     lam = SPEED_OF_LIGHT / sc.frequency_hz
     np.testing.assert_allclose(tr.specular_length_bound(sc.frequency_hz), lam / (4 * np.pi * 1e-3))
+
+
+def test_open_wall_with_mixed_triangle_windings_reflects_once():
+    v, f = quad((10, -10, 0), (0, 20, 0), (0, 0, 10), 10, 10)
+    f = f.copy()
+    f[::3] = f[::3, ::-1]  # flip every third triangle: one facet still
+    res = []
+    for mesh in ((v, f), quad((10, -10, 0), (0, 20, 0), (0, 0, 10))):
+        sc = rm.Scene()
+        sc.add_mesh("wall", mesh, "brick")
+        sc.add_base_station((0, -3, 1))
+        sc.add_trajectory([[0, 7, 1], [0, 9, 2], [1.3, 4.2, 3.7]])
+        res.append((scene_facets(sc), trace(sc)))
+    (fa, pa), (fb, pb) = res
+    assert len(fa) == 1 and fa.two_sided[0]
+    assert len(pa) == len(pb) == 6
+    np.testing.assert_allclose(pa.delay_s, pb.delay_s, rtol=1e-13)
+    # the union-of-triangles test honours each triangle's own winding
+    pts = np.array([[10, 2, 1], [10, 3, 1.5], [10, -9.9, 0.1], [10, 10.5, 5]], float)
+    assert fa._in_triangles(pts, np.zeros(4, int), 1e-9).tolist() == [True, True, True, False]
