@@ -473,8 +473,11 @@ def _fig_map(arr: dict, path: Path, floorplan: bool = True) -> None:
     meas, truth, paper = arr["meas"], arr["truth"], arr["paper"]
     panels = [("(a) snapshot SLAM (BM1): global minimum, NLoS", paper.snapshot_state, paper.snapshot_landmarks),
               ("(b) proposed, RW: NN filter + GM-PHD map", arr["filter_rw_state"], paper.map_estimates),
-              ("(c) proposed, RW+C: NN filter + GM-PHD map", paper.filter_state, paper.map_estimates)]
-    fig, axes = plt.subplots(1, 3, figsize=(16, 5.4))
+              ("(c) proposed, RW+C: NN filter + GM-PHD map", paper.filter_state, paper.map_estimates),
+              ("(d) radiomap extension, RW+C: LoS detection, refinement,\nmap on the filtered UE state",
+               arr["ext"].filter_state, arr["ext"].map_estimates)]
+    fig, axes = plt.subplots(2, 2, figsize=(12.5, 11.5))
+    axes = axes.ravel()
     img = ext = None
     if floorplan:
         from ..datasets.kampusareena import load_kampusareena_floorplan
