@@ -125,3 +125,19 @@ def test_cov_features_ignore_the_common_phase():
     one[0, 0, 0], one[0, 2, 0] = 1.0, 0.01
     f = cir_features(one, cfg)
     assert f[0, 1, 0] == pytest.approx(0.01, rel=1e-5)
+
+
+def test_oracle_ranges_give_exact_map_and_paper_first_step_chamfer(scene):
+    """With the true ranges the pipeline is exact (UE error 0, final Chamfer 0); the map after step 1
+    against all 40 steps' RPs is about 1.3 m, the paper's starting value."""
+    from radiomap.estimation.learned import RangeEstimates
+    from radiomap.pipelines.radio_point_cloud import evaluate_sequence
+
+    ev = generate_dataset(scene, LearnDataConfig(sampling="trajectory", workers=1), progress=False)
+    est = RangeEstimates.from_ranges(ev.bs_range_m, ev.rp_range_m, 1.0)
+    r = evaluate_sequence(est, ev, with_icp=True)
+    assert r["ue_rmse_m"] < 1e-4
+    assert r["chamfer_final_m"] < 1e-4
+    assert 1.1 < r["chamfer_first_m"] < 1.6
+    assert np.all(np.diff(r["chamfer_m"]) <= 1e-9) or r["chamfer_m"][-1] < r["chamfer_m"][0]
+    assert r["icp"]["heading_rmse_deg"] < 1.0

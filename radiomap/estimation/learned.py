@@ -21,6 +21,19 @@ in the UE frame: M for the BS, M for reflection points) regresses one range per 
 * loss (eqs. 16-18): masked MSE over the valid BS and RP directions plus ``lambda`` times the mean
   squared prediction over the empty directions (``lambda = 0.5``); ranges enter the loss in units
   of ``max_range_m`` (the same objective up to a constant factor).
+* detection (not specified by the paper, which reconstructs "only directions with valid paths"):
+  the BS is the single direction with the largest BS range (eq. 11's single-BS case); an RP
+  direction is valid where its range exceeds a threshold chosen after training on the validation
+  split (largest F1 score of detection against the masks).
+
+Presets: ``paper`` is Table I (D 256, 8 heads, 4 + 4 layers, F 2048, one token per delay sample,
+``reim``; AdamW 5e-4, batch 128, 200 epochs): about 2 examples/s on one CPU core, so it cannot be
+trained on the 2-core machine this was written on. ``cpu`` trains in about 14 minutes on one
+shared core: 8 delay samples per token (50 tokens), the ``cov`` input with ``input_gamma = 0.5``,
+D 64, 4 heads, 2 + 2 layers, F 128, AdamW 2e-3 with batch 16 for 20 epochs (capped at 840 s).
+With the raw ``reim`` layout and batch 64 the RP ranges did not start to converge within that
+budget (the validation RP loss stayed at the predict-the-mean level for 5 epochs); ``cov`` and
+small batches did.
 
 Usage::
 
@@ -158,8 +171,8 @@ class LearnModelConfig:
         presets = {
             "paper": dict(),
             # 50 tokens of 8 samples, D 64, 2 + 2 layers: a few hundredths of the paper's compute.
-            "cpu": dict(patch=8, d_model=64, n_heads=4, n_encoder_layers=2, n_decoder_layers=2, ff_dim=128,
-                        dropout=0.0),
+            "cpu": dict(patch=8, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4, n_encoder_layers=2,
+                        n_decoder_layers=2, ff_dim=128, dropout=0.0),
             "tiny": dict(patch=8, d_model=16, n_heads=2, n_encoder_layers=1, n_decoder_layers=1, ff_dim=32,
                          dropout=0.0),
         }
@@ -224,7 +237,8 @@ class LearnTrainConfig:
     def preset(cls, name: str, **overrides: Any) -> "LearnTrainConfig":
         presets = {
             "paper": dict(),
-            "cpu": dict(epochs=15, batch_size=64, lr=1e-3, warmup_epochs=1.0, max_seconds=840.0, threads=1),
+            # small batches: on 2 cores the number of optimiser steps, not samples, limits convergence
+            "cpu": dict(epochs=20, batch_size=16, lr=2e-3, warmup_epochs=1.0, max_seconds=840.0, threads=1),
             "tiny": dict(epochs=200, batch_size=8, lr=3e-3, warmup_epochs=0.0, schedule="constant",
                          val_fraction=0.0, grad_clip=0.0, weight_decay=0.0),
         }

@@ -284,6 +284,7 @@ def run(args) -> dict:
     """Run the reproduction (see the module docstring); returns the results dict written to results.json."""
     import torch
 
+    from ..estimation.learned import RangeEstimates
     from ..estimation.learned_baseline import CleanConfig, CleanEstimator
     from ..estimation.learned_data import LearnDataConfig, generate_dataset
     from ..positioning.alignment import AlignConfig
@@ -314,6 +315,8 @@ def run(args) -> dict:
         res["baseline"] = evaluate_sequence(rb, ds, acfg, with_icp=False)
         res["baseline"]["ranges"] = range_accuracy(rb, ds)
         res["reference_points"] = int(len(ds.true_map))
+        ora = evaluate_sequence(RangeEstimates.from_ranges(ds.bs_range_m, ds.rp_range_m, 0.5), ds, acfg, with_icp=False)
+        res["oracle"] = {k: ora[k] for k in ("ue_rmse_m", "chamfer_first_m", "chamfer_final_m")}
         tag = "" if name == "two_buildings" else f"_{name}"
         plot_errors(out / f"fig2_errors{tag}.png", res, f"Radio point cloud: {name} (preset {results['preset']})")
         plot_map(out / f"fig3_map{tag}.png", sc, ds, res, f"UE positioning and radio point cloud: {name}")
@@ -370,6 +373,11 @@ def results_markdown(r: dict) -> str:
             lines.append(f"| {k} | {_f(s['ue_rmse_m'])} | {_f(s['chamfer_first_m'])} | {_f(s['chamfer_final_m'])} | "
                          f"{_f(s['baseline']['chamfer_final_m'])} |")
         lines.append("")
+    o = m.get("oracle")
+    if o:
+        lines += [f"With the true ranges (labels) in place of the network the same alignment gives UE RMSE "
+                  f"{_f(o['ue_rmse_m'], 3)} m and Chamfer {_f(o['chamfer_first_m'])} m after step 1, "
+                  f"{_f(o['chamfer_final_m'], 3)} m after step 40 (the paper's curve starts at about 1.3 m).", ""]
     lines += ["Chamfer reference set: " + r["chamfer_reference"] + ".", ""]
     return "\n".join(lines)
 
