@@ -5,7 +5,9 @@ internal edge) nor twice (the point lies in two triangles). The image method the
 facets, not triangles: every object's triangles are grouped by union-find over shared edges whose
 two triangles lie in the same plane (normals within ``angle_tol_rad``, the far vertex within
 ``dist_tol_m`` of the other triangle's plane). Vertices are welded (positions equal to
-``weld_tol_m``) first, so meshes with duplicated vertices group correctly.
+``weld_tol_m``) first, so meshes with duplicated vertices group correctly. In open objects,
+coplanar neighbours group whatever their winding (such meshes are often wound inconsistently);
+the facet takes the orientation of its first triangle.
 
 Each facet keeps its unit normal ``n`` and offset ``d`` (plane ``n . x = d``, world frame), its
 triangles, the convex hull of its vertices in its plane (counter-clockwise about ``n``), and whether

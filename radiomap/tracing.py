@@ -233,7 +233,10 @@ class Tracer:
     generated_scatterer_ue : (S,) int64
         UE sample each generated scatterer belongs to.
     stats : dict
-        Counts and timings of the last call (facets, candidate pairs, seconds per stage).
+        Counts and timings of the last call (facets, candidate pairs, shadowed facets, rays, seconds
+        per stage).
+    facets : Facets
+        Planar facets of the last traced scene (``Paths.facets`` indexes them).
 
     Examples
     --------
