@@ -126,3 +126,19 @@ def test_result_save(tmp_path):
     d = load_npz(res.save(tmp_path / "r.npz"), "snapshot_result")
     np.testing.assert_array_equal(d["state"], res.state)
     np.testing.assert_array_equal(d["theta_cost"], res.theta_cost)
+
+
+def test_los_only_steps():
+    ue = np.array([6.0, -4.0, 1.0, 2.0])
+    z, p = _paths(lm=LM[:2], ue=ue, los=True)        # LoS + two single-bounce paths
+    p[0] = -13.0 - 17.0 * np.log10(np.hypot(*(ue[:2] - BS[:2])))
+    slam = SnapshotSLAM(SnapshotConfig(mode="auto"))
+    res = slam(z, p, BS)
+    assert res.los and res.inliers.sum() == 3
+    np.testing.assert_allclose(res.state, ue, atol=1e-8)
+    # LoS + one path: the minimal pair has no redundancy, so the original's rule rejects it (and NLoS
+    # needs four paths): no solution
+    res2 = slam(z[:2], p[:2], BS)
+    assert not res2.ok
+    # the LoS path alone: nothing to solve
+    assert not slam(z[:1], p[:1], BS).ok
