@@ -277,8 +277,6 @@ class Tracer:
         eta_obj = np.array([scene.material(o.material).complex_permittivity(scene.frequency_hz)
                             for o in scene.objects], dtype=np.complex128).reshape(-1)
         # UE side of every facet plane (U, K), shared by all BSs
-        side_ue = ue @ fc.normal.T - fc.offset if len(fc) else np.zeros((len(ue), 0))
-        self._ue_uv = (ue @ fc.basis_u.T, ue @ fc.basis_v.T)  # in-plane coordinates (U, K) of every UE sample
         recs: list[_Rec] = []
         gen_pts = gen_ue = None
         if cfg.generate_scatterers and fc.n_triangles:
@@ -315,11 +313,11 @@ class Tracer:
                     ok = ok.copy()
                     ok[cand[hidden]] = False
                     self.stats["facets_shadowed"] = self.stats.get("facets_shadowed", 0) + int(hidden.sum())
-                recs.append(self._order1(b, p, ue, fc, caster, sd, ok, img, side_ue))
+                recs.append(self._order1(b, p, ue, fc, caster, sd, ok, img))
                 t_stage["order1"] += time.perf_counter() - t
                 t = time.perf_counter()
                 if cfg.max_order >= 2:
-                    recs.append(self._order2(b, p, ue, fc, caster, sd, ok, img, side_ue))
+                    recs.append(self._order2(b, p, ue, fc, caster, sd, ok, img))
                 t_stage["order2"] += time.perf_counter() - t
             t = time.perf_counter()
             if len(sc):
@@ -375,19 +373,18 @@ class Tracer:
         return _Rec(np.full(n, b), u, np.zeros(n, np.int64), np.full((n, 2, 3), np.nan), np.full((n, 2), -1, np.int64),
                     np.full((n, 2), -1, np.int64), np.full(n, -1, np.int64), np.broadcast_to(p, (n, 3)).copy())
 
-    def _order1(self, b, p, ue, fc: Facets, caster, sd, ok, img, side_ue) -> _Rec:
+    def _order1(self, b, p, ue, fc: Facets, caster, sd, ok, img) -> _Rec:
         cfg = self.cfg
         fi_all = np.flatnonzero(ok)
         if len(fi_all) == 0:
             return self._empty_rec()
         sgn = np.sign(sd[fi_all])
-        ue_u, ue_v = self._ue_uv
         img_u = np.einsum("ij,ij->i", img, fc.basis_u)
         img_v = np.einsum("ij,ij->i", img, fc.basis_v)
         us, fs, pts = [], [], []
         step = max(1, cfg.chunk // max(len(fi_all), 1))
         for u0 in range(0, len(ue), step):
-            s = side_ue[u0:u0 + step][:, fi_all] * sgn  # > 0: UE on the BS side
+            s = (ue[u0:u0 + step] @ fc.normal[fi_all].T - fc.offset[fi_all]) * sgn  # > 0: UE on the BS side
             uu, kk = np.nonzero(s > cfg.side_tol_m)
             f = fi_all[kk]
             uu = uu + u0
@@ -397,7 +394,9 @@ class Tracer:
             a = np.abs(sd[f])
             t = a / (a + s[uu - u0, kk])
             iu, iv = img_u[f], img_v[f]
-            inside = fc.contains_uv(iu + t * (ue_u[uu, f] - iu), iv + t * (ue_v[uu, f] - iv), f, cfg.inside_tol_m)
+            uu_u = np.einsum("ij,ij->i", ue[uu], fc.basis_u[f])
+            uu_v = np.einsum("ij,ij->i", ue[uu], fc.basis_v[f])
+            inside = fc.contains_uv(iu + t * (uu_u - iu), iv + t * (uu_v - iv), f, cfg.inside_tol_m)
             uu, f, t = uu[inside], f[inside], t[inside]
             q = img[f] + t[:, None] * (ue[uu] - img[f])
             us.append(uu), fs.append(f), pts.append(q)
@@ -493,7 +492,7 @@ class Tracer:
             out_i.append(ii[~outside]), out_j.append(jj[~outside])
         return np.concatenate(out_i), np.concatenate(out_j)
 
-    def _order2(self, b, p, ue, fc: Facets, caster, sd, ok, img, side_ue) -> _Rec:
+    def _order2(self, b, p, ue, fc: Facets, caster, sd, ok, img) -> _Rec:
         cfg = self.cfg
         tol = cfg.side_tol_m
         ii, jj = self.order2_pairs(p, fc, sd, ok, img)
@@ -506,7 +505,6 @@ class Tracer:
         sg_j = np.sign(s1)
         sg_i = np.sign(sd[ii])
         a_i = np.abs(sd[ii])
-        ue_u, ue_v = self._ue_uv
         i2u = np.einsum("ij,ij->i", i2, fc.basis_u[jj])
         i2v = np.einsum("ij,ij->i", i2, fc.basis_v[jj])
         us, ks, pjs = [], [], []
@@ -515,7 +513,7 @@ class Tracer:
         for k0 in range(0, len(ii), pstep):
             ksl = slice(k0, k0 + pstep)
             for u0 in range(0, len(ue), ustep):
-                s = side_ue[u0:u0 + ustep][:, jj[ksl]] * sg_j[ksl]
+                s = (ue[u0:u0 + ustep] @ fc.normal[jj[ksl]].T - fc.offset[jj[ksl]]) * sg_j[ksl]
                 uu, kk = np.nonzero(s > tol)
                 su = s[uu, kk]
                 kk = kk + k0
@@ -527,7 +525,9 @@ class Tracer:
                 t = a / (a + su)
                 j = jj[kk]
                 iu, iv = i2u[kk], i2v[kk]
-                inside = fc.contains_uv(iu + t * (ue_u[uu, j] - iu), iv + t * (ue_v[uu, j] - iv), j, cfg.inside_tol_m)
+                uu_u = np.einsum("ij,ij->i", ue[uu], fc.basis_u[j])
+                uu_v = np.einsum("ij,ij->i", ue[uu], fc.basis_v[j])
+                inside = fc.contains_uv(iu + t * (uu_u - iu), iv + t * (uu_v - iv), j, cfg.inside_tol_m)
                 uu, kk, t = uu[inside], kk[inside], t[inside]
                 pj = i2[kk] + t[:, None] * (ue[uu] - i2[kk])
                 us.append(uu), ks.append(kk), pjs.append(pj)
