@@ -276,7 +276,6 @@ class Tracer:
         self.stats["t_setup_s"] = time.perf_counter() - t0
         eta_obj = np.array([scene.material(o.material).complex_permittivity(scene.frequency_hz)
                             for o in scene.objects], dtype=np.complex128).reshape(-1)
-        # UE side of every facet plane (U, K), shared by all BSs
         recs: list[_Rec] = []
         gen_pts = gen_ue = None
         if cfg.generate_scatterers and fc.n_triangles:
@@ -304,8 +303,7 @@ class Tracer:
                 sd = fc.normal @ p - fc.offset
                 ok = (np.abs(sd) > cfg.side_tol_m) & (fc.two_sided | (sd > 0))
                 # every path via facet f is at least as long as the distance from the BS to f
-                self._near = np.linalg.norm(fc.center - p, axis=1) - fc.radius <= self._lmax
-                ok &= self._near
+                ok &= np.linalg.norm(fc.center - p, axis=1) - fc.radius <= self._lmax
                 img = p - 2.0 * sd[:, None] * fc.normal
                 if cfg.shadow_prune and ok.any():
                     cand = np.flatnonzero(ok)
