@@ -15,7 +15,8 @@ the Open3D scene build), paths per order, links per second, time relative to the
 the tracer handed to Open3D, the Open3D ray-casting rate measured on the same scene in the same run
 (500k random segments through ``RayCaster.blocked``), and the time those rays alone take at that rate
 (the ray-casting floor). A last check compares the tracer with the naive brute-force reference of
-the tests (``tests/test_tracing_reference.py``) on a small citygen city.
+the tests (``tests/test_tracing_reference.py``) on two small citygen cities (plain, and with
+non-convex footprints and facade grids).
 
     python tools/bench_trace.py              # full table
     python tools/bench_trace.py --quick      # without the 3300-building city
@@ -105,7 +106,7 @@ def bench(name: str, scene: rm.Scene, repeats: int, cfg: TraceConfig) -> dict:
                 pairs=tr.stats.get("pairs_order2", 0), shadowed=tr.stats.get("facets_shadowed", 0))
 
 
-def brute_force_check() -> str:
+def brute_force_check(facades: bool = False) -> str:
     sys.path.insert(0, str(REPO / "tests"))
     from test_tracing_reference import reference_paths  # noqa: E402
 
@@ -114,11 +115,18 @@ def brute_force_check() -> str:
     try:
         from radiomap import citygen
 
-        sc = citygen.synthetic_city(n_buildings=4, seed=1, n_ue=6, ue_spacing_m=12.0)
+        if facades:  # non-convex footprints, facades cut into grids: many triangles per facet
+            sc = citygen.synthetic_city(n_buildings=4, seed=5, kinds=("convex", "l_shape"), n_ue=3,
+                                        ue_spacing_m=15.0, facade_cell_m=12.0, height_range_m=(8.0, 20.0))
+        else:
+            sc = citygen.synthetic_city(n_buildings=4, seed=1, n_ue=6, ue_spacing_m=12.0)
     except ImportError:
+        if facades:
+            return "brute-force facade check skipped (no radiomap.citygen)"
         sc = local_city(4, 1)
     mid = sc.ue_positions[len(sc.ue_positions) // 2]
-    sc.base_stations[0].position = np.array([mid[0], mid[1], 12.0])
+    sc.base_stations[0].position = np.array([mid[0] + 3.0, mid[1] + 2.0, 10.0]) if facades else \
+        np.array([mid[0], mid[1], 12.0])
     p = rm.trace(sc, max_order=2)
     mesh, _ = sc.merged_mesh()
     fc = scene_facets(sc)
@@ -174,6 +182,7 @@ def main() -> int:
           "skipped as hidden behind one convex building; ray floor: rays / o3d rate.")
     if not args.no_check:
         print(brute_force_check())
+        print(brute_force_check(facades=True))
     return 0
 
 
