@@ -33,6 +33,9 @@ Steps for a tensor ``Y`` (N_z, N_x, S) (see :mod:`radiomap.estimation.common` fo
    estimates; a step is taken only when it lowers the cost. It brings multipath estimates to the CRLB
    where the per-factor 1-D searches of eq. (6) are not efficient (paths leak into each other's factors
    when the CPD is fitted to a noisy tensor).
+8. Merge moves (beyond the paper; ``merge_tries``): a local optimum can split one path in two while a
+   weaker neighbour goes unmodelled; dropping one of two estimates closer than a resolution cell and
+   refining is kept when the penalised cost drops.
 """
 from __future__ import annotations
 
@@ -83,6 +86,9 @@ class EspritConfig:
         the CPD estimates) before the final gains; False = the paper's estimator as published.
     ml_iters : int
         Levenberg-Marquardt iterations.
+    merge_tries : int
+        Backward moves after the order update: drop one of two paths closer than a resolution cell and
+        refine, kept when the penalised cost drops (0 = off; needs ``ml_refine``).
     """
 
     max_paths: int = 50
@@ -97,6 +103,7 @@ class EspritConfig:
     order_passes: int = 2
     ml_refine: bool = True
     ml_iters: int = 8
+    merge_tries: int = 3
 
     def __post_init__(self) -> None:
         if isinstance(self.max_paths, bool) or int(self.max_paths) != self.max_paths or self.max_paths < 1:
@@ -357,11 +364,12 @@ class EspritEstimator:
             r = max(_count_noise(w1, s2, p1, ne1, cfg.eig_margin), _count_noise(w2, s2, p2, ne2, cfg.eig_margin))
         r = int(min(r, rmax, p1, p2, V))
         log.debug("SA (%d, %d): tensor %s, order %d", mz, mx, T.shape, r)
-        if r == 0:
-            return PathEstimates(noise_var=sigma2)
         eta = detection_threshold(y.shape, cfg.pfa)
-        nus = self._cpd_params(T, U1, U2, r, y.shape, mz, mx, arr)
-        nus, g = self._polish(y, nus, arr, sigma2)
+        if r > 0:
+            nus = self._cpd_params(T, U1, U2, r, y.shape, mz, mx, arr)
+            nus, g = self._polish(y, nus, arr, sigma2)
+        else:  # the eigenvalue rule found nothing: the order update below may still find paths
+            nus, g = (np.zeros(0), np.zeros(0), np.zeros(0)), np.zeros(0, complex)
         pen = _penalised_cost(y, nus, g, sigma2, eta)
         for _ in range(cfg.order_passes - 1):
             # order update: paths the residual still holds by the matched-filter test join the CPD's,
@@ -386,6 +394,8 @@ class EspritEstimator:
             if pen2 >= pen:
                 break
             nus, g, pen = nus2, g2, pen2
+        if cfg.merge_tries > 0 and cfg.ml_refine and len(g) > 1 and sigma2 > 0:
+            nus, g, pen = self._merge(y, nus, g, pen, arr, sigma2, eta)
         return _result(df, arr, *nus, g, sigma2)
 
     def _polish(self, y, nus, arr, sigma2):
@@ -400,6 +410,31 @@ class EspritEstimator:
             keep, g = _prune(y, *nus, sigma2, cfg.pfa)
             nus = tuple(n[keep] for n in nus)
         return nus, g
+
+    def _merge(self, y, nus, g, pen, arr, sigma2, eta):
+        """Backward moves: drop one of two paths closer than a resolution cell, refine, keep if the penalised
+        cost drops (undoes a path split in two by a local optimum). Weakest candidates first."""
+        nz, nx, S = y.shape
+        for _ in range(self.cfg.merge_tries):
+            scale = np.array([max(nz, 1) if nz > 1 else 0.0, max(nx, 1) if nx > 1 else 0.0, S])
+            X = np.stack(nus, 1) * scale  # distances in resolution cells
+            dist = np.linalg.norm(X[:, None, :] - X[None, :, :], axis=2)
+            np.fill_diagonal(dist, np.inf)
+            close = np.flatnonzero(dist.min(axis=1) < 1.0)
+            if not len(close):
+                break
+            improved = False
+            for j in close[np.argsort(np.abs(g[close]))][:2]:
+                keep = np.delete(np.arange(len(g)), j)
+                nus2, g2 = self._polish(y, tuple(n[keep] for n in nus), arr, sigma2)
+                pen2 = _penalised_cost(y, nus2, g2, sigma2, eta)
+                if pen2 < pen:
+                    log.debug("merge: dropped a path, penalised cost %.4g -> %.4g", pen, pen2)
+                    nus, g, pen, improved = nus2, g2, pen2, True
+                    break
+            if not improved or len(g) < 2:
+                break
+        return nus, g, pen
 
     def _cpd_params(self, T, U1, U2, r, shape, mz, mx, arr):
         """CPD of the augmented tensor at rank r -> (nu_z, nu_x, nu_d) per component."""
