@@ -29,7 +29,7 @@ from ..config import register_config
 from ..paths import SPEED_OF_LIGHT
 from .learned import RangeEstimates, direction_grid
 
-__all__ = ["CleanConfig", "CleanEstimator"]
+__all__ = ["CleanConfig", "CleanEstimator", "RefineConfig", "refine_ranges"]
 
 
 @register_config("learn_baseline")
@@ -154,3 +154,114 @@ class CleanEstimator:
         est = RangeEstimates.from_ranges(bs_r, rp_r, 0.0)
         est.bs_valid = bs_r > 0
         return est
+
+
+@register_config("learn_refine")
+@dataclass
+class RefineConfig:
+    """Model-based refinement of the network's ranges on the CIR (beyond the paper).
+
+    Attributes
+    ----------
+    sampling_rate_hz, bandwidth_hz : float
+        As the CIR synthesis [Hz].
+    bs_window_m : float
+        The LoS delay is searched within +- this of the network's BS range [m].
+    rp_window_m : float
+        A CLEAN path is matched to a network RP if its length is within +- this of the length
+        implied by the network's RP range [m] ...
+    rp_angle_window_deg : float
+        ... and its azimuth within +- this of the RP's direction bin [deg].
+    delay_step : float
+        Fine delay grid step [samples].
+    """
+
+    sampling_rate_hz: float = 245.76e6
+    bandwidth_hz: float = 100e6
+    bs_window_m: float = 6.0
+    rp_window_m: float = 4.0
+    rp_angle_window_deg: float = 20.0
+    delay_step: float = 0.02
+
+
+def refine_ranges(est: RangeEstimates, cirs: np.ndarray, array, cfg: RefineConfig | None = None) -> RangeEstimates:
+    """Refine network ranges on the CIR: the network detects and associates, the CIR gives the precision.
+
+    Per example: the LoS delay is the matched-filter peak (sinc pulse, energy over the antennas) within
+    ``bs_window_m`` of the network's BS range; the fitted LoS is subtracted; then for every detected
+    RP bin ``i`` the CIR is beamformed towards ``theta_i`` (UE frame) and the path length is the
+    matched-filter peak within ``rp_window_m`` of ``L = r + |b - r u_i|`` (``r`` the network's RP
+    range, ``b`` the UE-frame BS); the range follows from the ellipse
+    ``r = (L^2 - |b|^2) / (2 (L - b . u_i))``. Detections and directions are the network's.
+
+    Parameters
+    ----------
+    est : RangeEstimates
+        Network output for the N CIRs.
+    cirs : (N, Z, A) complex
+        The CIRs.
+    array : Array or dict
+        The UE array.
+    cfg : RefineConfig
+
+    Returns
+    -------
+    RangeEstimates
+        Same detections, refined ``bs_range_m`` and ``rp_range_m``.
+    """
+    from ..arrays import array_from_dict
+
+    cfg = cfg or RefineConfig()
+    arr = array_from_dict(array)
+    c = np.asarray(cirs, dtype=np.complex128)
+    if c.ndim != 3 or len(c) != len(est) or c.shape[2] != arr.n_elements:
+        raise ValueError(f"cirs must be ({len(est)}, Z, {arr.n_elements}) complex; got {c.shape}")
+    n, z, a = c.shape
+    fs, bw = cfg.sampling_rate_hz, cfg.bandwidth_hz
+    t = np.arange(z) / fs
+    th = est.directions_rad
+    steer = arr.steering(th, np.zeros_like(th))  # (M, A)
+    bs_r = est.bs_range_m.copy()
+    rp_r = est.rp_range_m.copy()
+    c_light = SPEED_OF_LIGHT
+    clean = CleanEstimator(arr, CleanConfig(sampling_rate_hz=fs, bandwidth_hz=bw, n_directions=len(th)))
+
+    def pulses(l_lo: float, l_hi: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        k0 = np.floor(max(l_lo, 0.0) / c_light * fs)
+        k1 = np.ceil(max(l_hi, 0.0) / c_light * fs)
+        tau = np.arange(k0, k1 + 1e-9, cfg.delay_step) / fs
+        s = np.sinc(bw * (t[None, :] - tau[:, None]))
+        return tau, s, np.sum(s * s, axis=1)
+
+    for k in range(n):  # per example: windows depend on that example's network output
+        i_bs = int(np.argmax(np.where(est.bs_valid[k], est.bs_range_m[k], -np.inf))) if est.bs_valid[k].any() else -1
+        if i_bs < 0:
+            continue
+        r0 = est.bs_range_m[k, i_bs]
+        tau, s, nrm = pulses(r0 - cfg.bs_window_m, r0 + cfg.bs_window_m)
+        g = (s @ c[k]) / nrm[:, None]                      # (F, A) LS amplitudes
+        j = int(np.argmax(np.sum(np.abs(g) ** 2, axis=1) * nrm))
+        bs_r[k, i_bs] = tau[j] * c_light
+        res = c[k] - np.outer(s[j], g[j])                  # LoS removed
+        b = bs_r[k, i_bs] * np.array([np.cos(th[i_bs]), np.sin(th[i_bs])])
+        rp_bins = np.flatnonzero(est.rp_valid[k])
+        if len(rp_bins) == 0:
+            continue
+        paths = clean.extract(res)                           # (P, 3): delay, azimuth, |alpha| of the residual
+        if len(paths) == 0:
+            continue
+        u = np.stack([np.cos(th[rp_bins]), np.sin(th[rp_bins])], axis=1)    # (K, 2)
+        r = est.rp_range_m[k, rp_bins]
+        l_hat = r + np.linalg.norm(b[None] - r[:, None] * u, axis=1)       # implied path lengths (K,)
+        lp = paths[:, 0] * c_light
+        dl = np.abs(lp[None, :] - l_hat[:, None])                           # (K, P)
+        dang = np.abs(np.angle(np.exp(1j * (paths[None, :, 1] - th[rp_bins][:, None]))))
+        ok = (dl <= cfg.rp_window_m) & (dang <= np.radians(cfg.rp_angle_window_deg)) & (lp[None, :] > bs_r[k, i_bs])
+        best = np.argmin(np.where(ok, dl, np.inf), axis=1)
+        has = ok[np.arange(len(rp_bins)), best]
+        ln = lp[best[has]]
+        den = 2 * (ln - u[has] @ b)
+        good = den > 0
+        rp_r[k, rp_bins[has][good]] = np.maximum((ln[good] ** 2 - b @ b) / den[good], 0.0)
+    out = RangeEstimates(bs_r, rp_r, est.bs_valid.copy(), est.rp_valid.copy(), est.directions_rad, est.threshold_m)
+    return out

@@ -194,14 +194,19 @@ def plot_errors(path: Path, res: dict, title: str) -> None:
     ax[0].plot(t, res["ue_errors_m"], "o-", label="learned, heading known")
     if "icp" in res:
         ax[0].plot(t, res["icp"]["ue_errors_m"], "s--", ms=3, label="learned, heading by ICP")
+    if "refined" in res:
+        ax[0].plot(t, res["refined"]["ue_errors_m"], "d-", ms=3, label="learned + CIR refinement")
     if "baseline" in res:
         ax[0].plot(t, res["baseline"]["ue_errors_m"], "x:", label="CLEAN baseline")
     ax[0].axhline(PAPER["ue_rmse_m"], color="gray", lw=0.8, ls="--", label="paper RMSE 0.4 m")
     ax[0].set(xlabel="time step", ylabel="UE position error [m]", title="UE positioning error")
+    ax[0].set_yscale("log")
     ax[0].legend()
     ax[1].plot(t, res["chamfer_m"], "o-", label="learned, heading known")
     if "icp" in res:
         ax[1].plot(t, res["icp"]["chamfer_m"], "s--", ms=3, label="learned, heading by ICP")
+    if "refined" in res:
+        ax[1].plot(t, res["refined"]["chamfer_m"], "d-", ms=3, label="learned + CIR refinement")
     if "baseline" in res:
         ax[1].plot(t, res["baseline"]["chamfer_m"], "x:", label="CLEAN baseline")
     ax[1].axhline(PAPER["chamfer_final_m"], color="gray", lw=0.8, ls="--", label="paper final 0.25 m")
@@ -285,7 +290,7 @@ def run(args) -> dict:
     import torch
 
     from ..estimation.learned import RangeEstimates
-    from ..estimation.learned_baseline import CleanConfig, CleanEstimator
+    from ..estimation.learned_baseline import CleanConfig, CleanEstimator, RefineConfig, refine_ranges
     from ..estimation.learned_data import LearnDataConfig, generate_dataset
     from ..positioning.alignment import AlignConfig
 
@@ -311,6 +316,9 @@ def run(args) -> dict:
         r = est(ds.cir)
         res = evaluate_sequence(r, ds, acfg)
         res["ranges"] = range_accuracy(r, ds)
+        rr = refine_ranges(r, ds.cir, ecfg.ue_array, RefineConfig())
+        res["refined"] = evaluate_sequence(rr, ds, acfg)
+        res["refined"]["ranges"] = range_accuracy(rr, ds)
         rb = baseline(ds.cir)
         res["baseline"] = evaluate_sequence(rb, ds, acfg, with_icp=False)
         res["baseline"]["ranges"] = range_accuracy(rb, ds)
@@ -325,6 +333,10 @@ def run(args) -> dict:
     main = results["scenes"]["two_buildings"]
     results.update({"ue_rmse_m": main["ue_rmse_m"], "chamfer_first_m": main["chamfer_first_m"],
                     "chamfer_final_m": main["chamfer_final_m"], "heading_rmse_deg": main["icp"]["heading_rmse_deg"],
+                    "refined_ue_rmse_m": main["refined"]["ue_rmse_m"],
+                    "refined_chamfer_final_m": main["refined"]["chamfer_final_m"],
+                    "baseline_ue_rmse_m": main["baseline"]["ue_rmse_m"],
+                    "baseline_chamfer_final_m": main["baseline"]["chamfer_final_m"],
                     "seconds": time.perf_counter() - t0, "paper": PAPER,
                     "chamfer_reference": "all true RPs (generated scatterer points) of the 40 evaluation steps; "
                                          "chamfer = 0.5 x (mean NN est->true + mean NN true->est); *_sum_m = eq. 19 "
@@ -345,33 +357,39 @@ def results_markdown(r: dict) -> str:
     m = r["scenes"]["two_buildings"]
     lines = [f"# Radio point cloud positioning and mapping (preset `{r['preset']}`)", "",
              f"Training time {r['train_seconds']:.0f} s; whole run {r['seconds']:.0f} s.", "",
-             "| metric | paper | learned (heading known) | learned (heading by ICP) | CLEAN baseline |",
-             "| --- | --- | --- | --- | --- |",
-             f"| UE RMSE over 40 steps [m] | 0.4 | {_f(m['ue_rmse_m'])} | {_f(m['icp']['ue_rmse_m'])} | "
-             f"{_f(m['baseline']['ue_rmse_m'])} |",
-             f"| Chamfer after step 1 [m] | about 1.3 | {_f(m['chamfer_first_m'])} | {_f(m['icp']['chamfer_first_m'])} | "
-             f"{_f(m['baseline']['chamfer_first_m'])} |",
-             f"| Chamfer after step 40 [m] | 0.25 | {_f(m['chamfer_final_m'])} | {_f(m['icp']['chamfer_final_m'])} | "
-             f"{_f(m['baseline']['chamfer_final_m'])} |",
-             f"| Chamfer after step 40, eq. 19 as printed (sum) [m] | | {_f(m['chamfer_final_sum_m'])} | "
-             f"{_f(m['icp']['chamfer_final_sum_m'])} | {_f(m['baseline']['chamfer_final_sum_m'])} |",
-             f"| heading RMSE [deg] | | (known) | {_f(m['icp']['heading_rmse_deg'])} | (known) |",
-             f"| map points (reference {m['reference_points']}) | | {m['n_points']} | {m['icp']['n_points']} | "
-             f"{m['baseline']['n_points']} |",
-             f"| RP range MAE on detected bins [m] | | {_f(m['ranges']['rp_range_mae_m'])} | | "
-             f"{_f(m['baseline']['ranges']['rp_range_mae_m'])} |",
-             f"| RP bins detected / false / missed | | {m['ranges']['rp_detected']} / {m['ranges']['rp_false_alarms']} / "
-             f"{m['ranges']['rp_missed']} | | {m['baseline']['ranges']['rp_detected']} / "
-             f"{m['baseline']['ranges']['rp_false_alarms']} / {m['baseline']['ranges']['rp_missed']} |", ""]
+             "| metric | paper | learned (heading known) | learned (heading by ICP) | learned + CIR refinement "
+             "| refined, heading by ICP | CLEAN baseline |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    cols = [m, m["icp"], m["refined"], m["refined"]["icp"], m["baseline"]]
+
+    def row(label: str, paper: str, key: str, nd: int = 2, sub: str | None = None) -> str:
+        vals = []
+        for c in cols:
+            v = (c.get(sub) or {}).get(key) if sub else c.get(key)
+            vals.append(_f(v, nd) if v is not None else "")
+        return f"| {label} | {paper} | " + " | ".join(vals) + " |"
+
+    lines += [row("UE RMSE over 40 steps [m]", "0.4", "ue_rmse_m"),
+              row("Chamfer after step 1 [m]", "about 1.3", "chamfer_first_m"),
+              row("Chamfer after step 40 [m]", "0.25", "chamfer_final_m"),
+              row("Chamfer after step 40, eq. 19 as printed (sum) [m]", "", "chamfer_final_sum_m"),
+              row("heading RMSE, steps 2-40 [deg] (ICP columns)", "", "heading_rmse_deg"),
+              row("map points (reference " + str(m["reference_points"]) + ")", "", "n_points", 0),
+              row("RP range MAE on detected bins [m]", "", "rp_range_mae_m", 2, "ranges"),
+              row("RP bins detected (true bins: the reference count)", "", "rp_detected", 0, "ranges"),
+              row("RP false alarms (bins)", "", "rp_false_alarms", 0, "ranges"),
+              row("BS range MAE [m]", "", "bs_range_mae_m", 2, "ranges"), ""]
     extra = [k for k in r["scenes"] if k != "two_buildings"]
     if extra:
-        lines += ["Generalisation (same model, scenes it was not trained on):", "",
-                  "| scene | UE RMSE [m] | Chamfer first [m] | Chamfer final [m] | baseline Chamfer final [m] |",
-                  "| --- | --- | --- | --- | --- |"]
+        lines += ["Generalisation (same model, scenes it was not trained on; heading known):", "",
+                  "| scene | UE RMSE [m] | Chamfer first [m] | Chamfer final [m] | refined UE RMSE [m] | "
+                  "refined Chamfer final [m] | baseline UE RMSE [m] | baseline Chamfer final [m] |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- |"]
         for k in extra:
             s = r["scenes"][k]
             lines.append(f"| {k} | {_f(s['ue_rmse_m'])} | {_f(s['chamfer_first_m'])} | {_f(s['chamfer_final_m'])} | "
-                         f"{_f(s['baseline']['chamfer_final_m'])} |")
+                         f"{_f(s['refined']['ue_rmse_m'])} | {_f(s['refined']['chamfer_final_m'])} | "
+                         f"{_f(s['baseline']['ue_rmse_m'])} | {_f(s['baseline']['chamfer_final_m'])} |")
         lines.append("")
     o = m.get("oracle")
     if o:
