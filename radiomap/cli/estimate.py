@@ -28,7 +28,6 @@ def _estimate(args: argparse.Namespace) -> int:
     import dataclasses
     import time
 
-    import numpy as np
     from tqdm import tqdm
 
     from radiomap.arrays import array_from_dict
