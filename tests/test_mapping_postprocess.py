@@ -51,7 +51,7 @@ def _blobs(seed=0):
                           + [rng.uniform(-30, 30, (40, 3))])
 
 
-@pytest.mark.parametrize("fn", [dbscan_open3d, dbscan_kdtree, lambda p, e, m: dbscan_kdtree(p, e, m, chunk_size=7)])
+@pytest.mark.parametrize("fn", [dbscan_open3d, dbscan_kdtree, lambda p, e, m: dbscan_kdtree(p, e, m, max_pairs_per_chunk=50)])
 @pytest.mark.parametrize("eps,min_points", [(3.0, 5), (1.5, 3), (2.0, 1)])
 def test_dbscan_matches_naive(fn, eps, min_points):
     p = _blobs()

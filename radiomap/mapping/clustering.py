@@ -9,10 +9,10 @@ everything else is noise, label -1):
   point's full neighbour list at once (about 12 bytes per neighbour pair), so memory grows with
   N times the mean neighbour count: dense clouds of 1e6 points need tens of GB.
 * ``"kdtree"``: a memory-bounded implementation on :class:`scipy.spatial.cKDTree`: neighbour
-  *counts* (no lists) for the core test, then core-core neighbour lists in chunks of
-  ``chunk_size`` points, each chunk reduced to a spanning forest before the next one, and one
-  final connected-components pass (scipy.sparse.csgraph). Peak memory is O(N + chunk_size x mean
-  neighbours).
+  *counts* (no lists) for the core test, then core-core neighbour pairs in chunks of at most
+  ``max_pairs_per_chunk`` pairs, each chunk reduced to a spanning forest before the next one, and
+  one final connected-components pass (scipy.sparse.csgraph). Peak memory is
+  O(N + max_pairs_per_chunk).
 * ``"auto"`` (default): counts the neighbour pairs first (cheap) and picks Open3D while its
   estimated neighbour-list memory stays below ``memory_budget_bytes``, else the KD-tree backend.
 
@@ -85,8 +85,15 @@ def dbscan_open3d(points: np.ndarray, eps: float = 3.0, min_points: int = 5) -> 
     return relabel(lab)
 
 
-def dbscan_kdtree(points: np.ndarray, eps: float = 3.0, min_points: int = 5, chunk_size: int = 5000) -> np.ndarray:
-    """Memory-bounded DBSCAN labels (N,) int64 (-1 noise) on a KD-tree, see the module docstring."""
+def dbscan_kdtree(points: np.ndarray, eps: float = 3.0, min_points: int = 5, max_pairs_per_chunk: int = 4_000_000
+                  ) -> np.ndarray:
+    """Memory-bounded DBSCAN labels (N,) int64 (-1 noise) on a KD-tree, see the module docstring.
+
+    The core points are processed in chunks holding at most about ``max_pairs_per_chunk``
+    neighbour pairs (sized from the neighbour counts); each chunk's pairs come from
+    ``cKDTree.sparse_distance_matrix`` (no Python lists) and are reduced to a spanning forest
+    before the next chunk, so peak memory is O(N + max_pairs_per_chunk).
+    """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
@@ -105,32 +112,49 @@ def dbscan_kdtree(points: np.ndarray, eps: float = 3.0, min_points: int = 5, chu
     cq = q[core]
     ctree = cKDTree(cq)
     m = len(cq)
+    # chunk boundaries: at most ~max_pairs_per_chunk pairs (counts bound the core-core pairs)
+    cum = np.cumsum(counts[core])
+    bounds = [0]
+    while bounds[-1] < m:
+        start = bounds[-1]
+        base = cum[start - 1] if start else 0
+        stop = int(np.searchsorted(cum, base + max(int(max_pairs_per_chunk), 1), side="right"))
+        bounds.append(min(max(stop, start + 1), m))
     kept_r, kept_c = [np.arange(m)], [np.arange(m)]
-    for s in range(0, m, chunk_size):
-        nb = ctree.query_ball_point(cq[s:s + chunk_size], eps)
-        lens = np.fromiter((len(x) for x in nb), dtype=np.int64, count=len(nb))
-        cols = np.fromiter((j for x in nb for j in x), dtype=np.int64, count=int(lens.sum()))
-        rows = np.repeat(np.arange(s, s + len(nb)), lens)
+    mark = np.zeros(m, dtype=bool)
+    lut = np.zeros(m, dtype=np.int64)
+    for s0, s1 in zip(bounds[:-1], bounds[1:]):
+        sub = cKDTree(cq[s0:s1])
+        sp = sub.sparse_distance_matrix(ctree, eps, output_type="ndarray")
+        rows = sp["i"].astype(np.int64) + s0
+        cols = sp["j"].astype(np.int64)
+        if rows.size == 0:
+            continue
         # reduce the chunk's edges to a forest: every touched node -> its component's smallest node
-        nodes, inv = np.unique(np.concatenate([rows, cols]), return_inverse=True)
+        mark[:] = False
+        mark[rows] = True
+        mark[cols] = True
+        nodes = np.flatnonzero(mark)
         k = len(nodes)
-        g = coo_matrix((np.ones(len(rows), dtype=np.int8), (inv[:len(rows)], inv[len(rows):])), shape=(k, k))
+        lut[nodes] = np.arange(k)
+        g = coo_matrix((np.ones(len(rows), dtype=np.int8), (lut[rows], lut[cols])), shape=(k, k))
         _, comp = connected_components(g, directed=False)
         rep = np.full(comp.max() + 1, np.iinfo(np.int64).max)
         np.minimum.at(rep, comp, nodes)
         kept_r.append(nodes)
         kept_c.append(rep[comp])
+        del sp, rows, cols, g
     r, c = np.concatenate(kept_r), np.concatenate(kept_c)
     g = coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(m, m))
     _, comp = connected_components(g, directed=False)
-    sub = np.full(len(q), -1, dtype=np.int64)
-    sub[core] = comp
+    sub_lab = np.full(len(q), -1, dtype=np.int64)
+    sub_lab[core] = comp
     border = np.flatnonzero(counts < min_points)
     if border.size:
         d, j = ctree.query(q[border], k=1, distance_upper_bound=eps)
         ok = np.isfinite(d) & (d <= eps)
-        sub[border[ok]] = comp[j[ok]]
-    lab[fin_idx] = sub
+        sub_lab[border[ok]] = comp[j[ok]]
+    lab[fin_idx] = sub_lab
     return relabel(lab)
 
 
