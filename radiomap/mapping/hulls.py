@@ -156,9 +156,9 @@ def hull_of_points(points: np.ndarray, concave: bool = False, concave_ratio: flo
         return None
     c = p.mean(axis=0)
     x = p - c
-    _, s, vt = np.linalg.svd(x, full_matrices=True)
-    s = np.concatenate([s, np.zeros(3 - len(s))]) / np.sqrt(n)
-    e1, e2, e3 = vt[0], vt[1], vt[2]
+    w, v = np.linalg.eigh(x.T @ x / n)  # principal axes from the 3 x 3 scatter matrix (O(N) memory)
+    s = np.sqrt(np.maximum(w[::-1], 0.0))
+    e1, e2, e3 = v[:, 2], v[:, 1], v[:, 0]
     if s[0] <= planar_tol_m:
         return Hull(c[None].copy(), np.zeros((0, 3), dtype=np.int64), "point", 0.0, 0.0, n)
     if s[1] <= planar_tol_m:
