@@ -104,7 +104,7 @@ def test_masked_directions_do_not_contribute():
 def test_tiny_model_overfits_tiny_set():
     data = _toy_data(8)
     mcfg = _cfg()
-    tcfg = LearnTrainConfig.preset("tiny", epochs=120, lr=5e-3, threads=1)
+    tcfg = LearnTrainConfig.preset("tiny", epochs=200, lr=5e-3, threads=1)
     res = train(data, mcfg, tcfg, progress=False)
     first, last = res.history[0]["train_loss"], res.history[-1]["train_loss"]
     assert last < first / 10

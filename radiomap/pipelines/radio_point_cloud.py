@@ -22,7 +22,7 @@ generated scatterer points, ground truth of eq. 19's M). The paper's eq. 19 as p
 of the two means (twice ours); ``results.json`` also lists that (``*_sum_m``).
 
 Outputs in DIR: ``results.json``, ``results.md`` (table beside the paper's numbers),
-``fig2_errors.png`` (UE error and Chamfer per step), ``fig3_map.png`` (buildings, true and estimated
+``fig2_errors.png`` (UE error and Chamfer per step; ``*_curved``, ``*_moved`` for the variants), ``fig3_map.png`` (buildings, true and estimated
 trajectory, RPs), ``cloud.ply`` (the radio point cloud), ``model.pt`` (unless ``--checkpoint``),
 ``train.npz`` (training set, reused when its configuration matches).
 """
@@ -125,6 +125,11 @@ def evaluate_sequence(est, ds, align_cfg=None, with_icp: bool = True) -> dict:
                "chamfer_first_m": float(fin[0]) if fin.size else float("nan"),
                "chamfer_final_m": float(ch[-1]) if len(ch) else float("nan"),
                "n_points": int(len(al.map_points())), "alignment": al}
+        final = al.map_points()
+        if len(final) > 10 and len(ref):
+            kept = statistical_outlier_filter(final)
+            out["chamfer_final_filtered_m"] = chamfer_distance(final[kept], ref)
+            out["n_points_filtered"] = int(kept.sum())
         out["chamfer_first_sum_m"] = 2 * out["chamfer_first_m"]
         out["chamfer_final_sum_m"] = 2 * out["chamfer_final_m"]
         return out
@@ -138,6 +143,18 @@ def evaluate_sequence(est, ds, align_cfg=None, with_icp: bool = True) -> dict:
         icp["heading_rmse_deg"] = float(np.sqrt(np.mean(he[1:] ** 2))) if len(he) > 1 else float("nan")
         res["icp"] = icp
     return res
+
+
+def statistical_outlier_filter(points: np.ndarray, nb_neighbors: int = 10, std_ratio: float = 1.0) -> np.ndarray:
+    """(N,) bool: points kept by Open3D's statistical outlier removal (mean distance to ``nb_neighbors``
+    neighbours within ``std_ratio`` standard deviations of the cloud's average)."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    _, idx = pcd.remove_statistical_outlier(nb_neighbors=nb_neighbors, std_ratio=std_ratio)
+    keep = np.zeros(len(points), dtype=bool)
+    keep[np.asarray(idx, dtype=np.int64)] = True
+    return keep
 
 
 def range_accuracy(est, ds) -> dict:
@@ -201,7 +218,7 @@ def plot_errors(path: Path, res: dict, title: str) -> None:
     ax[0].axhline(PAPER["ue_rmse_m"], color="gray", lw=0.8, ls="--", label="paper RMSE 0.4 m")
     ax[0].set(xlabel="time step", ylabel="UE position error [m]", title="UE positioning error")
     ax[0].set_yscale("log")
-    ax[0].legend()
+    ax[0].legend(fontsize=7, loc="upper left")
     ax[1].plot(t, res["chamfer_m"], "o-", label="learned, heading known")
     if "icp" in res:
         ax[1].plot(t, res["icp"]["chamfer_m"], "s--", ms=3, label="learned, heading by ICP")
@@ -211,7 +228,7 @@ def plot_errors(path: Path, res: dict, title: str) -> None:
         ax[1].plot(t, res["baseline"]["chamfer_m"], "x:", label="CLEAN baseline")
     ax[1].axhline(PAPER["chamfer_final_m"], color="gray", lw=0.8, ls="--", label="paper final 0.25 m")
     ax[1].set(xlabel="time step", ylabel="Chamfer distance [m]", title="RP map Chamfer distance (map up to t)")
-    ax[1].legend()
+    ax[1].legend(fontsize=7)
     fig.suptitle(title)
     fig.tight_layout()
     with atomic_path(path) as tmp:
@@ -335,6 +352,7 @@ def run(args) -> dict:
                     "chamfer_final_m": main["chamfer_final_m"], "heading_rmse_deg": main["icp"]["heading_rmse_deg"],
                     "refined_ue_rmse_m": main["refined"]["ue_rmse_m"],
                     "refined_chamfer_final_m": main["refined"]["chamfer_final_m"],
+                    "chamfer_final_filtered_m": main.get("chamfer_final_filtered_m"),
                     "baseline_ue_rmse_m": main["baseline"]["ue_rmse_m"],
                     "baseline_chamfer_final_m": main["baseline"]["chamfer_final_m"],
                     "seconds": time.perf_counter() - t0, "paper": PAPER,
@@ -373,6 +391,7 @@ def results_markdown(r: dict) -> str:
               row("Chamfer after step 1 [m]", "about 1.3", "chamfer_first_m"),
               row("Chamfer after step 40 [m]", "0.25", "chamfer_final_m"),
               row("Chamfer after step 40, eq. 19 as printed (sum) [m]", "", "chamfer_final_sum_m"),
+              row("Chamfer after step 40, statistical outlier removal [m]", "", "chamfer_final_filtered_m"),
               row("heading RMSE, steps 2-40 [deg] (ICP columns)", "", "heading_rmse_deg"),
               row("map points (reference " + str(m["reference_points"]) + ")", "", "n_points", 0),
               row("RP range MAE on detected bins [m]", "", "rp_range_mae_m", 2, "ranges"),
