@@ -13,8 +13,14 @@ Generation (``generate_dataset(scene, cfg)``):
    first surface hit on each of the 36 rays, if the BS sees it) and specular paths up to
    ``max_order`` (0 by default: the paper's CIR holds the LoS path and the RP paths only).
 3. Synthesise the 2x2 CIR (:func:`radiomap.channel.synthesise_cir`, eqs. 2-3) at the UE array
-   (``ue2x2`` horizontal square, 0.5 wavelengths) with white noise at ``snr_db`` (total received
-   power at one element over the noise power of one sample).
+   (``ue2x2`` horizontal square) with white noise at ``snr_db`` (total received power at one
+   element over the noise power of one sample). Choices the paper leaves open: the element spacing
+   is 0.25 wavelengths, because at 0.5 the square array's steering vectors at azimuths theta and
+   theta + 180 degrees along an array axis differ only by a common phase (the BS straight behind
+   the UE on the evaluation track would be indistinguishable from straight ahead); each RP is a
+   point scatterer of radar cross section ``scatter_rcs_m2 = 1000 m^2`` (with 1 m^2 the RP paths
+   would lie about 40 dB below the LoS, under the noise at 30 dB; with 1000 m^2 they are 15 to 30
+   dB below it); the SNR is 30 dB.
 4. Labels per direction bin ``i`` (UE frame, bin centre ``10 i`` degrees, bins +-5 degrees wide):
    ``bs_range_m[i]`` = |BS - UE| and ``bs_mask[i]`` for the bin holding the LoS arrival direction
    (no bin when the LoS is blocked); ``rp_range_m[i]`` = |RP - UE| and ``rp_mask[i]`` where a
