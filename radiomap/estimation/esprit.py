@@ -89,6 +89,8 @@ class EspritConfig:
     merge_tries : int
         Backward moves after the order update: drop one of two paths closer than a resolution cell and
         refine, kept when the penalised cost drops (0 = off; needs ``ml_refine``).
+    merge_candidates : int
+        Close paths tried per merge round (weakest first).
     """
 
     max_paths: int = 50
@@ -103,7 +105,8 @@ class EspritConfig:
     order_passes: int = 2
     ml_refine: bool = True
     ml_iters: int = 8
-    merge_tries: int = 3
+    merge_tries: int = 5
+    merge_candidates: int = 8
 
     def __post_init__(self) -> None:
         if isinstance(self.max_paths, bool) or int(self.max_paths) != self.max_paths or self.max_paths < 1:
@@ -424,7 +427,7 @@ class EspritEstimator:
             if not len(close):
                 break
             improved = False
-            for j in close[np.argsort(np.abs(g[close]))][:2]:
+            for j in close[np.argsort(np.abs(g[close]))][:self.cfg.merge_candidates]:
                 keep = np.delete(np.arange(len(g)), j)
                 nus2, g2 = self._polish(y, tuple(n[keep] for n in nus), arr, sigma2)
                 pen2 = _penalised_cost(y, nus2, g2, sigma2, eta)
