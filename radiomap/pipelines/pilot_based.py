@@ -164,6 +164,7 @@ class Setup:
     ue_times_s: np.ndarray       # (U,)
     trace_seconds: float
     n_los_blocked: int           # served links whose true LoS is blocked
+    scene: object = None         # the traced scene (for the 3D renders)
 
 
 def prepare(cfg: PilotBasedConfig, scene=None) -> Setup:
@@ -200,7 +201,7 @@ def prepare(cfg: PilotBasedConfig, scene=None) -> Setup:
     single = paths.order == 1
     return Setup(paths, links, uep[links[:, 1]], bsp, np.stack([b.rotation for b in scene.base_stations]),
                  [dict(b.array) for b in scene.base_stations], fv, ft, building_footprints(scene),
-                 paths.points[single, 0], scene.ue_times_s, tsec, blocked)
+                 paths.points[single, 0], scene.ue_times_s, tsec, blocked, scene)
 
 
 # ------------------------------------------------------------------------------------------- measurements
@@ -543,35 +544,72 @@ def _figures(out: Path, setup: Setup, run0: dict, cfg: PilotBasedConfig) -> list
         fig.savefig(tmp, dpi=120, bbox_inches="tight")
     plt.close(fig)
     files.append(f)
-    files += _render_3d(out, setup, run0)
+    files += _render_3d_isolated(out, setup, run0)
     return files
 
 
+def _render_3d_isolated(out: Path, setup: Setup, run0: dict, timeout_s: float = 900.0) -> list[Path]:
+    """Run :func:`_render_3d` in a child process: an off-screen renderer that aborts cannot take the
+    reproduction down with it, and a hung one is stopped after ``timeout_s``."""
+    import pickle
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        job = Path(tmp) / "render.pkl"
+        small = {"arrays": {k: run0["arrays"][k] for k in ("points", "order", "kept", "hulls")}}
+        job.write_bytes(pickle.dumps((str(out), setup, small)))
+        code = "import sys; from radiomap.pipelines.pilot_based import _render_child; _render_child(sys.argv[1])"
+        try:
+            r = subprocess.run([sys.executable, "-c", code, str(job)], capture_output=True, text=True,
+                               timeout=timeout_s)
+            if r.returncode != 0:
+                log.warning("3D render process exited with %d: %s", r.returncode, r.stderr.strip()[-500:])
+        except subprocess.TimeoutExpired:
+            log.warning("3D render process took longer than %.0f s: stopped", timeout_s)
+    return [f for f in (out / "fig3_ips_3d.png", out / "fig4_map_3d.png") if f.exists()]
+
+
+def _render_child(job: str) -> None:
+    import pickle
+
+    out, setup, run0 = pickle.loads(Path(job).read_bytes())
+    _render_3d(Path(out), setup, run0)
+
+
 def _render_3d(out: Path, setup: Setup, run0: dict) -> list[Path]:
-    """3D off-screen renders through radiomap.render when that module is available."""
+    """3D off-screen renders (Open3D, through :mod:`radiomap.render`) of run 0: Fig. 3 and Fig. 4 in 3D."""
     try:
         from .. import render
-    except ImportError:
-        log.info("radiomap.render not available: 3D figures skipped")
-        return []
-    fn = getattr(render, "render_map", None)
-    if fn is None:
-        log.info("radiomap.render has no render_map: 3D figures skipped")
+    except ImportError as e:
+        log.warning("radiomap.render not importable (%s): 3D figures skipped", e)
         return []
     a = run0["arrays"]
+    pts, order, kept = a["points"], a["order"], a["kept"]
+    hulls = [h for h in a["hulls"] if h is not None and len(h[1])]
     files = []
-    try:
-        from ..mesh import TriMesh
+    cases = (("fig3_ips_3d.png", "Fig. 3 in 3D: all estimated IPs (blue) and true single-bounce IPs (red)",
+              {"estimated IPs": (pts, "#1f77b4"), "true single-bounce IPs": (setup.true_ips, "#d62728")}, None),
+             ("fig4_map_3d.png", "Fig. 4 in 3D: kept IPs and convex hulls after post-processing",
+              {"kept IPs": (pts[kept], "#1f77b4"), "discarded IPs": (pts[~kept], "#bbbbbb")}, hulls))
+    # buildings drawn as 0.5 m tall footprints: full-height blocks would hide the facade IPs and the ghosts behind
+    flat = setup.scene.copy()
+    from ..mesh import TriMesh
 
-        facades = TriMesh(setup.facade_vertices, setup.facade_triangles)
-        hulls = [TriMesh(v, t) for v, t in (h for h in a["hulls"] if h is not None) if len(t)]
-        for name, pts, hl in (("fig3_ips_3d.png", a["points"], []),
-                              ("fig4_map_3d.png", a["points"][a["kept"]], hulls)):
-            f = out / name
-            fn(f, points=pts, meshes=[facades], hulls=hl, title=name[:-4])
-            files.append(f)
-    except (TypeError, ValueError, RuntimeError) as e:  # render API mismatch or no off-screen support
-        log.warning("3D render failed: %s", e)
+    for o in flat.objects:
+        v = o.mesh.vertices.copy()
+        v[:, 2] = np.minimum(v[:, 2], 0.5)
+        o.mesh = TriMesh(v, o.mesh.triangles)
+    for name, title, clouds, hl in cases:
+        try:
+            fig = render.figure_3d(flat, clouds=clouds, hulls=hl, title=title,
+                                   subtitle="buildings drawn as 0.5 m footprints so that the IPs stay visible",
+                                   point_size=5.0)
+            render.save_figure(fig, out / name)
+            files.append(out / name)
+        except (RuntimeError, ValueError, TypeError) as e:  # no off-screen renderer, or an API mismatch
+            log.warning("3D render %s failed: %s", name, e)
+            break
     return files
 
 
