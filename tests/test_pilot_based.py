@@ -59,7 +59,7 @@ def test_match_orders(small):
 def test_cli_end_to_end_and_resume(tmp_path, capsys):
     out = tmp_path / "pb"
     args = ["reproduce", "pilot-based", "--out", str(out), "--runs", "2", "--measurements", "true-noisy",
-            "--scheduler", "sync", "--ue-stride", "4", "--no-progress"]
+            "--scheduler", "sync", "--ue-stride", "4", "--no-progress", "--no-3d"]
     assert main(args) == 0
     res = json.loads((out / "results.json").read_text())
     for k in ("submeter_rate", "ue_mae_m", "ips_total", "ips_within_2m_before", "ips_within_2m_after", "discard_rate",

@@ -483,7 +483,7 @@ def _markdown(agg: dict, cfg: PilotBasedConfig, extra: dict) -> str:
     return "\n".join(lines)
 
 
-def _figures(out: Path, setup: Setup, run0: dict, cfg: PilotBasedConfig) -> list[Path]:
+def _figures(out: Path, setup: Setup, run0: dict, cfg: PilotBasedConfig, render_3d: bool = True) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -544,7 +544,8 @@ def _figures(out: Path, setup: Setup, run0: dict, cfg: PilotBasedConfig) -> list
         fig.savefig(tmp, dpi=120, bbox_inches="tight")
     plt.close(fig)
     files.append(f)
-    files += _render_3d_isolated(out, setup, run0)
+    if render_3d:
+        files += _render_3d_isolated(out, setup, run0)
     return files
 
 
@@ -614,7 +615,7 @@ def _render_3d(out: Path, setup: Setup, run0: dict) -> list[Path]:
 
 
 def reproduce(cfg: PilotBasedConfig, out: str | os.PathLike, scheduler: str | None = None, n_workers: int = 2,
-              progress: bool = True, figures: bool = True) -> dict:
+              progress: bool = True, figures: bool = True, render_3d: bool = True) -> dict:
     """Run the whole reproduction and write results.json, results.md and the figures into ``out``."""
     from ..sweep import run_sweep
 
@@ -644,7 +645,7 @@ def reproduce(cfg: PilotBasedConfig, out: str | os.PathLike, scheduler: str | No
     if figures:
         run0 = results[0] if "arrays" in results[0] else run_once(setup, cfg, 0, keep_arrays=True)
         run0["arrays"]["cloud"].save(out / "cloud_run0.ply")  # input for `radiomap map`
-        agg["figures"] = [str(p) for p in _figures(out, setup, run0, cfg)]
+        agg["figures"] = [str(p) for p in _figures(out, setup, run0, cfg, render_3d)]
         atomic_write_bytes(out / "results.json", (json.dumps(agg, indent=2, default=float) + "\n").encode())
     return agg
 
@@ -663,6 +664,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ue-stride", type=int, default=None, help="use every k-th UE sample")
     p.add_argument("--scene", default=None, help="scene folder (default scenes/t_junction)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--no-3d", action="store_true", help="skip the 3D off-screen renders (2D figures only)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -682,7 +684,7 @@ def run_cli(args: argparse.Namespace) -> int:
 
     try:
         agg = reproduce(cfg, args.out, scheduler=args.scheduler, n_workers=args.workers,
-                        progress=not args.no_progress, figures=not args.no_figures)
+                        progress=not args.no_progress, figures=not args.no_figures, render_3d=not args.no_3d)
     except SweepError as e:
         print(f"radiomap reproduce pilot-based: error: {e}", file=sys.stderr)
         return 1
