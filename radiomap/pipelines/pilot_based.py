@@ -417,6 +417,8 @@ def aggregate(results: list[dict]) -> dict:
         "submeter_rate": submeter_rate(err),
         "ue_mae_m": mae(err),
         "ue_rmse_m": rmse(err),
+        "ue_median_error_m": float(np.nanmedian(err)) if err.size else float("nan"),
+        "ue_mae_true_los_m": mae(err[los_ok]),
         "los_selected_is_true_los": float(los_ok.mean()) if los_ok.size else float("nan"),
         "measured_paths_per_run": mean("n_measured_paths"),
     }
@@ -441,6 +443,9 @@ def _markdown(agg: dict, cfg: PilotBasedConfig, extra: dict) -> str:
     rows = [
         ("sub-metre rate (LoS ML)", "95.9 %", pct(agg["submeter_rate"])),
         ("UE MAE", "0.21 m", f(agg["ue_mae_m"], "{:.3f} m")),
+        ("UE median error / MAE where the shortest path is the true LoS", "n/a",
+         f"{f(agg['ue_median_error_m'], '{:.3f} m')} / {f(agg['ue_mae_true_los_m'], '{:.3f} m')} "
+         f"({pct(agg['los_selected_is_true_los'])} of links)"),
         ("IPs (per run)", "870", f(agg["ips_total"], "{:.1f}")),
         ("IPs within 2 m of facades, before", "379 of 870 (43.6 %)",
          f"{f(agg['ips_within_2m_before'], '{:.1f}')} of {f(agg['ips_total'], '{:.1f}')} "
