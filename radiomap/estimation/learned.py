@@ -64,7 +64,7 @@ import numpy as np
 from ..config import config_from_dict, config_to_dict, register_config
 from ..io import atomic_path, load_npz, save_npz
 
-__all__ = ["LearnModelConfig", "LearnTrainConfig", "RangeNet", "range_loss", "cir_features", "train",
+__all__ = ["excess_labels", "excess_to_range", "LearnModelConfig", "LearnTrainConfig", "RangeNet", "range_loss", "cir_features", "train",
            "TrainResult", "RangeEstimator", "RangeEstimates", "load_checkpoint", "CheckpointError",
            "direction_grid", "CHECKPOINT_FORMAT"]
 
@@ -73,6 +73,7 @@ log = logging.getLogger(__name__)
 CHECKPOINT_FORMAT = "radiomap.learned"
 CHECKPOINT_VERSION = 1
 INPUT_MODES = ("reim", "real", "abs", "cov")
+RP_TARGETS = ("range", "excess")
 
 
 class CheckpointError(ValueError):
@@ -119,6 +120,11 @@ class LearnModelConfig:
         Dropout in the Transformer layers.
     max_range_m : float
         Sigmoid output scale [m]: ranges lie in (0, max_range_m).
+    rp_target : str
+        What the RP head regresses: ``range`` (the paper's eq. 10: the UE-RP range) or ``excess``
+        (the bistatic excess path length ``|RP - UE| + |BS - RP| - |BS - UE|`` [m], read off the CIR as
+        the RP delay minus the LoS delay; converted to the range on the UE-BS ellipse with the
+        predicted BS, :func:`excess_to_range`).
     """
 
     n_samples: int = 400
@@ -135,8 +141,11 @@ class LearnModelConfig:
     ff_dim: int = 2048
     dropout: float = 0.1
     max_range_m: float = 160.0
+    rp_target: str = "range"
 
     def __post_init__(self) -> None:
+        if self.rp_target not in RP_TARGETS:
+            raise ValueError(f"rp_target must be one of {RP_TARGETS}; got {self.rp_target!r}")
         if self.input_mode not in INPUT_MODES:
             raise ValueError(f"input_mode must be one of {INPUT_MODES}; got {self.input_mode!r}")
         for k in ("n_samples", "n_antennas", "n_directions", "patch", "d_model", "n_heads", "n_encoder_layers",
@@ -205,6 +214,10 @@ class LearnTrainConfig:
         ``torch.set_num_threads`` during training (0 = leave as is).
     max_seconds : float
         Stop after the epoch during which this wall time is passed (0 = no limit).
+    anneal_by_time : bool
+        With ``max_seconds``: the cosine schedule advances by the larger of the step share and the
+        wall-time share, so the learning rate is annealed when the time limit stops training early
+        (on a loaded machine). Makes the result depend on the machine's speed.
     """
 
     epochs: int = 200
@@ -220,6 +233,7 @@ class LearnTrainConfig:
     seed: int = 0
     threads: int = 2
     max_seconds: float = 0.0
+    anneal_by_time: bool = False
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1:
@@ -348,12 +362,20 @@ def _build_module_classes():
             m = self.cfg.n_directions
             r_bs = self.head_bs(h[:, :m]).squeeze(-1)
             r_rp = self.head_rp(h[:, m:]).squeeze(-1)
-            return torch.sigmoid(torch.stack([r_bs, r_rp], dim=1)) * self.cfg.max_range_m
+            scale = torch.tensor(output_scales(self.cfg), dtype=r_bs.dtype)[None, :, None]
+            return torch.sigmoid(torch.stack([r_bs, r_rp], dim=1)) * scale
 
     return _RangeNet
 
 
 _CLASSES: dict[str, type] = {}
+
+
+def output_scales(cfg: LearnModelConfig) -> tuple[float, float]:
+    """Sigmoid output scales [m] of the (BS, RP) heads: ``max_range_m``, and for the RP head with
+    ``rp_target = "excess"`` twice that (the excess ``|p - u| + |b - p| - |b - u|`` is at most ``2 |p - u|``)."""
+    m = float(cfg.max_range_m)
+    return (m, 2.0 * m if cfg.rp_target == "excess" else m)
 
 
 def RangeNet(cfg: LearnModelConfig):  # noqa: N802 (factory keeps torch import lazy)
@@ -378,8 +400,8 @@ def range_loss(pred, target, mask, max_range_m: float, empty_weight: float = 0.5
         are ignored (they may be anything finite or NaN).
     mask : (B, 2, M) torch.BoolTensor
         True where a BS / RP path exists in that direction.
-    max_range_m : float
-        Ranges are divided by this before squaring.
+    max_range_m : float or (2,) float
+        Ranges are divided by this (per channel BS, RP) before squaring.
     empty_weight : float
         ``lambda``.
 
@@ -393,8 +415,10 @@ def range_loss(pred, target, mask, max_range_m: float, empty_weight: float = 0.5
         raise ValueError(f"pred, target and mask must all be (B, 2, M); got {tuple(pred.shape)}, "
                          f"{tuple(target.shape)}, {tuple(mask.shape)}")
     mask = mask.bool()
-    p = pred / max_range_m
-    t = torch.where(mask, target, torch.zeros_like(target)) / max_range_m
+    sc = torch.as_tensor(np.broadcast_to(np.asarray(max_range_m, dtype=np.float64), (2,)).copy(),
+                         dtype=pred.dtype)[None, :, None]
+    p = pred / sc
+    t = torch.where(mask, target, torch.zeros_like(target)) / sc
     sq_valid = torch.where(mask, (p - t) ** 2, torch.zeros_like(p))
     sq_empty = torch.where(mask, torch.zeros_like(p), p ** 2)
     n_valid = mask.sum(dim=(0, 2)).clamp(min=1)
@@ -415,7 +439,8 @@ def _dataset_arrays(data: Any) -> dict[str, np.ndarray]:
 
         data = LearnDataset.load(data)
     if hasattr(data, "arrays"):
-        data = data.arrays()
+        geo = {"bs_position": data.bs_position} if hasattr(data, "bs_position") else {}
+        data = data.arrays() | geo
     need = ("cir", "bs_range_m", "bs_mask", "rp_range_m", "rp_mask")
     missing = [k for k in need if k not in data]
     if missing:
@@ -438,10 +463,67 @@ def _targets(data: dict[str, np.ndarray], cfg: LearnModelConfig) -> tuple[np.nda
     target = np.stack([data["bs_range_m"], data["rp_range_m"]], axis=1).astype(np.float32)
     mask = np.stack([data["bs_mask"], data["rp_mask"]], axis=1).astype(bool)
     target = np.where(mask, np.nan_to_num(target, nan=0.0), 0.0).astype(np.float32)
-    if np.any(target[mask] >= cfg.max_range_m):
-        raise ValueError(f"dataset ranges reach {float(target[mask].max()):.1f} m, not below max_range_m "
-                         f"{cfg.max_range_m} m: raise learn_model.max_range_m")
+    if cfg.rp_target == "excess":
+        target[:, 1] = np.where(mask[:, 1], excess_labels(data), 0.0)
+    for ch, sc in enumerate(output_scales(cfg)):
+        if np.any(target[:, ch][mask[:, ch]] >= sc):
+            raise ValueError(f"dataset ranges reach {float(target[:, ch][mask[:, ch]].max()):.1f} m, not below the "
+                             f"output scale {sc} m (max_range_m {cfg.max_range_m} m): raise learn_model.max_range_m")
     return target, mask
+
+
+def excess_labels(data: dict[str, np.ndarray]) -> np.ndarray:
+    """(N, M) float32 bistatic excess path lengths ``|p - u| + |b - p| - |b - u|`` [m] of the labelled RPs.
+
+    ``data`` needs ``rp_points`` (N, M, 3) (NaN where no RP), ``ue_positions`` (N, 3) and ``bs_position``
+    (3,), world frame [m]; 0 where there is no RP.
+    """
+    missing = [k for k in ("rp_points", "ue_positions", "bs_position") if k not in data]
+    if missing:
+        raise ValueError(f"rp_target 'excess' needs the dataset geometry {missing}; got arrays {sorted(data)}")
+    p = np.asarray(data["rp_points"], dtype=np.float64)
+    u = np.asarray(data["ue_positions"], dtype=np.float64)
+    b = np.asarray(data["bs_position"], dtype=np.float64).reshape(3)
+    if p.ndim != 3 or p.shape[2] != 3 or u.shape != (len(p), 3):
+        raise ValueError(f"rp_points must be (N, M, 3) and ue_positions (N, 3); got {p.shape} and {u.shape}")
+    ex = (np.linalg.norm(p - u[:, None], axis=2) + np.linalg.norm(b - p, axis=2)
+          - np.linalg.norm(b - u, axis=1)[:, None])
+    return np.where(np.isfinite(ex), np.maximum(ex, 0.0), 0.0).astype(np.float32)
+
+
+def excess_to_range(bs_range_m: np.ndarray, bs_valid: np.ndarray, excess_m: np.ndarray,
+                    directions_rad: np.ndarray) -> np.ndarray:
+    """RP ranges [m] from bistatic excess lengths (the ellipse with foci UE and BS).
+
+    With the UE-frame BS ``b = r_BS (cos theta*, sin theta*)`` (the valid BS bin, eq. 11), path length
+    ``L = |b| + excess`` and direction ``u_i``: ``r = (L^2 - |b|^2) / (2 (L - b . u_i))``.
+
+    Parameters
+    ----------
+    bs_range_m, excess_m : (N, M) float
+    bs_valid : (N, M) bool
+        One True per row (rows without one give range = excess / 2, the BS at the UE).
+    directions_rad : (M,) float
+
+    Returns
+    -------
+    (N, M) float64, >= 0
+    """
+    bs = np.asarray(bs_range_m, dtype=np.float64)
+    ex = np.maximum(np.asarray(excess_m, dtype=np.float64), 0.0)
+    th = np.asarray(directions_rad, dtype=np.float64)
+    if bs.ndim != 2 or ex.shape != bs.shape or np.shape(bs_valid) != bs.shape or th.shape != (bs.shape[1],):
+        raise ValueError(f"bs_range_m, bs_valid, excess_m must be (N, M) and directions (M,); got {bs.shape}, "
+                         f"{np.shape(bs_valid)}, {ex.shape}, {th.shape}")
+    d = np.sum(np.where(bs_valid, bs, 0.0), axis=1)                     # (N,)
+    c = np.sum(np.where(bs_valid, np.cos(th), 0.0), axis=1)
+    s_ = np.sum(np.where(bs_valid, np.sin(th), 0.0), axis=1)
+    bu = d[:, None] * (c[:, None] * np.cos(th)[None] + s_[:, None] * np.sin(th)[None])   # b . u_i
+    L = d[:, None] + ex
+    den = 2.0 * (L - bu)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(den > 1e-9, (L ** 2 - d[:, None] ** 2) / den, 0.0)
+    return np.maximum(r, 0.0)
 
 
 # --------------------------------------------------------------------------- checkpoints
@@ -471,7 +553,8 @@ def load_checkpoint(path: str | os.PathLike, model_config: LearnModelConfig | No
         got = ck.get("format") if isinstance(ck, dict) else type(ck).__name__
         raise CheckpointError(f"{p}: expected a {CHECKPOINT_FORMAT!r} checkpoint; got {got!r}")
     if model_config is not None:
-        diff = _cfg_diff(ck["model_config"], config_to_dict(model_config))
+        saved = config_to_dict(config_from_dict(LearnModelConfig, ck["model_config"], f"{p} model_config"))
+        diff = _cfg_diff(saved, config_to_dict(model_config))
         if diff:
             raise CheckpointError(f"{p}: checkpoint was trained with another model configuration: " + "; ".join(diff))
     return ck
@@ -510,14 +593,16 @@ class TrainResult:
     checkpoint: Path | None = None
 
 
-def _lr_factor(step: int, steps_per_epoch: int, tcfg: LearnTrainConfig) -> float:
+def _lr_factor(step: int, steps_per_epoch: int, tcfg: LearnTrainConfig, time_fraction: float = 0.0) -> float:
+    """Warm-up then cosine factor; with ``time_fraction`` (share of ``max_seconds`` spent) the cosine
+    progress is the larger of the step and the time shares (``anneal_by_time``)."""
     warm = tcfg.warmup_epochs * steps_per_epoch
     if warm > 0 and step < warm:
         return (step + 1) / warm
     if tcfg.schedule == "constant":
         return 1.0
     total = max(1, tcfg.epochs * steps_per_epoch - warm)
-    prog = min(1.0, (step - warm) / total)
+    prog = min(1.0, max((step - warm) / total, time_fraction))
     return tcfg.min_lr_ratio + (1 - tcfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * prog))
 
 
@@ -597,7 +682,14 @@ def train(data: Any, model_config: LearnModelConfig | None = None, train_config:
         model = RangeNet(mcfg)
         opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
         steps_per_epoch = max(1, math.ceil(len(tr_idx) / tcfg.batch_size))
-        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _lr_factor(s, steps_per_epoch, tcfg))
+        clock = {"t0": time.perf_counter(), "spent": 0.0}
+
+        def time_fraction() -> float:
+            if not (tcfg.anneal_by_time and tcfg.max_seconds):
+                return 0.0
+            return (clock["spent"] + time.perf_counter() - clock["t0"]) / tcfg.max_seconds
+
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _lr_factor(s, steps_per_epoch, tcfg, time_fraction()))
         start_epoch, history, spent = 0, [], 0.0
         ck_path = Path(checkpoint) if checkpoint is not None else None
         if resume and ck_path is not None and ck_path.exists():
@@ -613,12 +705,13 @@ def train(data: Any, model_config: LearnModelConfig | None = None, train_config:
         yt = torch.from_numpy(y_all)
         mt = torch.from_numpy(m_all)
         t0 = time.perf_counter()
+        clock.update(t0=t0, spent=spent)
         bar = None
         if progress:
             from tqdm.auto import tqdm
 
             bar = tqdm(total=tcfg.epochs, initial=start_epoch, desc="train", unit="epoch", leave=False)
-        threshold = 0.05 * mcfg.max_range_m
+        threshold = 0.05 * output_scales(mcfg)[1]
 
         def state(epoch: int) -> dict:
             return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
@@ -637,7 +730,7 @@ def train(data: Any, model_config: LearnModelConfig | None = None, train_config:
             tot, cnt = 0.0, 0
             for i in range(0, len(order), tcfg.batch_size):
                 b = order[i:i + tcfg.batch_size]
-                loss, _ = range_loss(model(xt[b]), yt[b], mt[b], mcfg.max_range_m, tcfg.empty_weight)
+                loss, _ = range_loss(model(xt[b]), yt[b], mt[b], output_scales(mcfg), tcfg.empty_weight)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if tcfg.grad_clip > 0:
@@ -649,11 +742,11 @@ def train(data: Any, model_config: LearnModelConfig | None = None, train_config:
             entry = {"epoch": epoch + 1, "train_loss": tot / cnt, "lr": float(opt.param_groups[0]["lr"])}
             if len(val_idx):
                 pv = _predict(model, x_all[val_idx])
-                vl, parts = range_loss(torch.from_numpy(pv), yt[val_idx], mt[val_idx], mcfg.max_range_m,
+                vl, parts = range_loss(torch.from_numpy(pv), yt[val_idx], mt[val_idx], output_scales(mcfg),
                                        tcfg.empty_weight)
                 entry["val_loss"] = float(vl)
                 entry.update({f"val_{k}": v for k, v in parts.items()})
-                threshold = _choose_threshold(pv, m_all[val_idx], mcfg.max_range_m)
+                threshold = _choose_threshold(pv, m_all[val_idx], output_scales(mcfg)[1])
                 entry["valid_threshold_m"] = threshold
             entry["seconds"] = time.perf_counter() - te
             history.append(entry)
@@ -672,7 +765,7 @@ def train(data: Any, model_config: LearnModelConfig | None = None, train_config:
         if bar is not None:
             bar.close()
         if not len(val_idx) and history:
-            threshold = _choose_threshold(_predict(model, x_all), m_all, mcfg.max_range_m)
+            threshold = _choose_threshold(_predict(model, x_all), m_all, output_scales(mcfg)[1])
         final = state(len(history))
         if ck_path is not None:
             _save_checkpoint(ck_path, final)
@@ -773,7 +866,10 @@ class RangeEstimator:
 
     def __call__(self, cirs: np.ndarray) -> RangeEstimates:
         raw = self.predict_raw(cirs)
-        return RangeEstimates.from_ranges(raw[:, 0], raw[:, 1], self.threshold_m)
+        est = RangeEstimates.from_ranges(raw[:, 0], raw[:, 1], self.threshold_m)
+        if self.cfg.rp_target == "excess":  # detection on the excess length, then the ellipse range
+            est.rp_range_m = excess_to_range(est.bs_range_m, est.bs_valid, raw[:, 1], est.directions_rad)
+        return est
 
 
 def model_config_from_checkpoint(path: str | os.PathLike) -> LearnModelConfig:

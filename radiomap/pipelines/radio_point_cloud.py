@@ -213,6 +213,8 @@ def plot_errors(path: Path, res: dict, title: str) -> None:
         ax[0].plot(t, res["icp"]["ue_errors_m"], "s--", ms=3, label="learned, heading by ICP")
     if "refined" in res:
         ax[0].plot(t, res["refined"]["ue_errors_m"], "d-", ms=3, label="learned + CIR refinement")
+    if "snapped_cut" in res:
+        ax[0].plot(t, res["snapped_cut"]["ue_errors_m"], "^-", ms=3, label="learned + RP snap + SNR cut")
     if "baseline" in res:
         ax[0].plot(t, res["baseline"]["ue_errors_m"], "x:", label="CLEAN baseline")
     ax[0].axhline(PAPER["ue_rmse_m"], color="gray", lw=0.8, ls="--", label="paper RMSE 0.4 m")
@@ -224,6 +226,8 @@ def plot_errors(path: Path, res: dict, title: str) -> None:
         ax[1].plot(t, res["icp"]["chamfer_m"], "s--", ms=3, label="learned, heading by ICP")
     if "refined" in res:
         ax[1].plot(t, res["refined"]["chamfer_m"], "d-", ms=3, label="learned + CIR refinement")
+    if "snapped_cut" in res:
+        ax[1].plot(t, res["snapped_cut"]["chamfer_m"], "^-", ms=3, label="learned + RP snap + SNR cut")
     if "baseline" in res:
         ax[1].plot(t, res["baseline"]["chamfer_m"], "x:", label="CLEAN baseline")
     ax[1].axhline(PAPER["chamfer_final_m"], color="gray", lw=0.8, ls="--", label="paper final 0.25 m")
@@ -266,7 +270,7 @@ def plot_map(path: Path, scene, ds, res: dict, title: str) -> None:
 
 # --------------------------------------------------------------------------- runner
 def _train_or_load(args, scene, out: Path):
-    from ..config import config_to_dict
+    from ..config import config_from_dict, config_to_dict
     from ..estimation.learned import (LearnModelConfig, LearnTrainConfig, RangeEstimator, load_checkpoint,
                                       model_config_from_checkpoint, train)
     from ..estimation.learned_data import LearnDataConfig, LearnDataset, generate_dataset
@@ -279,7 +283,14 @@ def _train_or_load(args, scene, out: Path):
         ckd = load_checkpoint(ck)
         info = ckd.get("data_info", {})
         log.info("loaded %s (model %s)", ck, model_config_from_checkpoint(ck))
-        return RangeEstimator.from_checkpoint(ck, threads=args.threads), float(ckd["train_seconds"]), info
+        val = None
+        data_file = ck.parent / "train.npz"
+        if data_file.exists():  # the validation split of the data it was trained on, for the snap cut
+            ds = LearnDataset.load(data_file)
+            if len(ds) == int(info.get("n_examples", -1)):
+                tc = config_from_dict(LearnTrainConfig, ckd["train_config"], f"{ck} train_config")
+                val = (ds, _val_indices(len(ds), tc))
+        return RangeEstimator.from_checkpoint(ck, threads=args.threads), float(ckd["train_seconds"]), info, val
     preset = args.preset or "cpu"
     mcfg = LearnModelConfig.preset(preset)
     over = {"threads": args.threads}
@@ -299,7 +310,30 @@ def _train_or_load(args, scene, out: Path):
         ds.save(data_file)
     res = train(ds, mcfg, tcfg, ck, resume=args.resume, progress=args.progress,
                 data_info={"learn_data": config_to_dict(dcfg), "n_examples": len(ds)})
-    return RangeEstimator.from_result(res, threads=args.threads), res.train_seconds, {"learn_data": config_to_dict(dcfg)}
+    return (RangeEstimator.from_result(res, threads=args.threads), res.train_seconds,
+            {"learn_data": config_to_dict(dcfg)}, (ds, _val_indices(len(ds), tcfg)))
+
+
+def _val_indices(n: int, tcfg) -> np.ndarray:
+    """The validation split :func:`radiomap.estimation.learned.train` held out (same seed and rule)."""
+    perm = np.random.default_rng(tcfg.seed).permutation(n)
+    return np.sort(perm[:int(round(tcfg.val_fraction * n)) if n > 1 else 0])
+
+
+def choose_snap_cut(est, val, n_max: int, snap_cfg) -> tuple[float, dict]:
+    """SNR cut of the snap post-step chosen on (at most ``n_max`` of) the validation split, never the
+    evaluation trajectory; the default of ``snap_cfg`` when no validation data is at hand."""
+    from ..estimation.learned_baseline import choose_snr_cut, snap_rp_ranges
+
+    if val is None or len(val[1]) == 0 or n_max <= 0:
+        return float(snap_cfg.min_snr_db), {"source": "default (no validation data)"}
+    ds, idx = val
+    v = ds.subset(idx[:n_max])
+    r = est(v.cir)
+    sr = snap_rp_ranges(r, v.cir, v.config.ue_array, dataclasses.replace(snap_cfg, min_snr_db=float("-inf")))
+    cut, table = choose_snr_cut(sr, v.rp_range_m, v.rp_mask)
+    table.update({"source": f"validation split ({len(v)} examples)", "cut_db": cut})
+    return cut, table
 
 
 def run(args) -> dict:
@@ -307,7 +341,8 @@ def run(args) -> dict:
     import torch
 
     from ..estimation.learned import RangeEstimates
-    from ..estimation.learned_baseline import CleanConfig, CleanEstimator, RefineConfig, refine_ranges
+    from ..estimation.learned_baseline import (CleanConfig, CleanEstimator, RefineConfig, SnapConfig, refine_ranges,
+                                               snap_rp_ranges)
     from ..estimation.learned_data import LearnDataConfig, generate_dataset
     from ..positioning.alignment import AlignConfig
 
@@ -316,18 +351,23 @@ def run(args) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     scene = load_scene(args.scene)
-    est, train_seconds, info = _train_or_load(args, scene, out)
+    est, train_seconds, info, val = _train_or_load(args, scene, out)
     dd = info.get("learn_data", {})
     ecfg = LearnDataConfig(sampling="trajectory", seed=args.seed + 1000, snr_db=float(dd.get("snr_db", args.snr_db)),
                            workers=1, scatter_rcs_m2=float(dd.get("scatter_rcs_m2", 1000.0)),
                            ue_array=dict(dd.get("ue_array", {"kind": "ue2x2", "spacing_wl": 0.25})))
     acfg = AlignConfig()
+    snap_cfg = SnapConfig()
+    cut, cut_table = choose_snap_cut(est, val, args.snap_val_examples, snap_cfg)
+    snap_cfg = dataclasses.replace(snap_cfg, min_snr_db=cut)
+    log.info("snap SNR cut %.1f dB (%s)", cut, cut_table.get("source"))
     baseline = CleanEstimator(ecfg.ue_array, CleanConfig())
     scenes = {"two_buildings": scene}
     if not args.no_extras:
         scenes["curved"] = variant_scene(scene, "curved")
         scenes["moved"] = variant_scene(scene, "moved")
-    results: dict = {"preset": args.preset or "cpu", "train_seconds": train_seconds, "scenes": {}}
+    results: dict = {"preset": args.preset or "cpu", "train_seconds": train_seconds, "scenes": {},
+                     "snap": {"config": dataclasses.asdict(snap_cfg), "cut": cut_table}}
     for name, sc in scenes.items():
         ds = generate_dataset(sc, ecfg, progress=False)
         r = est(ds.cir)
@@ -336,6 +376,14 @@ def run(args) -> dict:
         rr = refine_ranges(r, ds.cir, ecfg.ue_array, RefineConfig())
         res["refined"] = evaluate_sequence(rr, ds, acfg)
         res["refined"]["ranges"] = range_accuracy(rr, ds)
+        snap0 = snap_rp_ranges(r, ds.cir, ecfg.ue_array, dataclasses.replace(snap_cfg, min_snr_db=float("-inf")))
+        res["snapped"] = evaluate_sequence(snap0.estimates, ds, acfg)
+        res["snapped"]["ranges"] = range_accuracy(snap0.estimates, ds)
+        sc_est = snap0.estimates
+        sc_est = type(sc_est)(sc_est.bs_range_m, sc_est.rp_range_m, sc_est.bs_valid,
+                              sc_est.rp_valid & (snap0.rp_snr_db >= cut), sc_est.directions_rad, sc_est.threshold_m)
+        res["snapped_cut"] = evaluate_sequence(sc_est, ds, acfg)
+        res["snapped_cut"]["ranges"] = range_accuracy(sc_est, ds)
         rb = baseline(ds.cir)
         res["baseline"] = evaluate_sequence(rb, ds, acfg, with_icp=False)
         res["baseline"]["ranges"] = range_accuracy(rb, ds)
@@ -352,6 +400,12 @@ def run(args) -> dict:
                     "chamfer_final_m": main["chamfer_final_m"], "heading_rmse_deg": main["icp"]["heading_rmse_deg"],
                     "refined_ue_rmse_m": main["refined"]["ue_rmse_m"],
                     "refined_chamfer_final_m": main["refined"]["chamfer_final_m"],
+                    "snapped_ue_rmse_m": main["snapped"]["ue_rmse_m"],
+                    "snapped_chamfer_first_m": main["snapped"]["chamfer_first_m"],
+                    "snapped_chamfer_final_m": main["snapped"]["chamfer_final_m"],
+                    "snapped_cut_ue_rmse_m": main["snapped_cut"]["ue_rmse_m"],
+                    "snapped_cut_chamfer_first_m": main["snapped_cut"]["chamfer_first_m"],
+                    "snapped_cut_chamfer_final_m": main["snapped_cut"]["chamfer_final_m"],
                     "chamfer_final_filtered_m": main.get("chamfer_final_filtered_m"),
                     "baseline_ue_rmse_m": main["baseline"]["ue_rmse_m"],
                     "baseline_chamfer_final_m": main["baseline"]["chamfer_final_m"],
@@ -375,10 +429,16 @@ def results_markdown(r: dict) -> str:
     m = r["scenes"]["two_buildings"]
     lines = [f"# Radio point cloud positioning and mapping (preset `{r['preset']}`)", "",
              f"Training time {r['train_seconds']:.0f} s; whole run {r['seconds']:.0f} s.", "",
+             "Columns: the network alone (the paper's method; heading known or by ICP); + CIR refinement (LoS "
+             "delay, RPs matched to CLEAN paths); + RP snap (joint parametric CIR fit of the RP ranges around the "
+             "network's); + snap + SNR cut (snapped bins below an SNR cut chosen on the validation split, "
+             f"{_f(r.get('snap', {}).get('config', {}).get('min_snr_db'), 1)} dB, dropped); the CLEAN baseline.", "",
              "| metric | paper | learned (heading known) | learned (heading by ICP) | learned + CIR refinement "
-             "| refined, heading by ICP | CLEAN baseline |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
-    cols = [m, m["icp"], m["refined"], m["refined"]["icp"], m["baseline"]]
+             "| refined, heading by ICP | learned + RP snap | learned + snap + SNR cut | snap + cut, heading by ICP "
+             "| CLEAN baseline |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    cols = [m, m["icp"], m["refined"], m["refined"]["icp"], m["snapped"], m["snapped_cut"], m["snapped_cut"]["icp"],
+            m["baseline"]]
 
     def row(label: str, paper: str, key: str, nd: int = 2, sub: str | None = None) -> str:
         vals = []
@@ -402,12 +462,14 @@ def results_markdown(r: dict) -> str:
     if extra:
         lines += ["Generalisation (same model, scenes it was not trained on; heading known):", "",
                   "| scene | UE RMSE [m] | Chamfer first [m] | Chamfer final [m] | refined UE RMSE [m] | "
-                  "refined Chamfer final [m] | baseline UE RMSE [m] | baseline Chamfer final [m] |",
-                  "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+                  "refined Chamfer final [m] | snap + cut UE RMSE [m] | snap + cut Chamfer final [m] | "
+                  "baseline UE RMSE [m] | baseline Chamfer final [m] |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for k in extra:
             s = r["scenes"][k]
             lines.append(f"| {k} | {_f(s['ue_rmse_m'])} | {_f(s['chamfer_first_m'])} | {_f(s['chamfer_final_m'])} | "
                          f"{_f(s['refined']['ue_rmse_m'])} | {_f(s['refined']['chamfer_final_m'])} | "
+                         f"{_f(s['snapped_cut']['ue_rmse_m'])} | {_f(s['snapped_cut']['chamfer_final_m'])} | "
                          f"{_f(s['baseline']['ue_rmse_m'])} | {_f(s['baseline']['chamfer_final_m'])} |")
         lines.append("")
     o = m.get("oracle")
@@ -433,6 +495,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="data seed (evaluation noise uses seed + 1000)")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--workers", type=int, default=2, help="dataset generation processes")
+    p.add_argument("--snap-val-examples", type=int, default=120,
+                   help="validation examples used to choose the snap SNR cut (0 = the SnapConfig default)")
     p.add_argument("--no-extras", action="store_true", help="skip the curved / moved generalisation scenes")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
 
