@@ -252,7 +252,8 @@ class LearnTrainConfig:
         presets = {
             "paper": dict(),
             # small batches: on 2 cores the number of optimiser steps, not samples, limits convergence
-            "cpu": dict(epochs=20, batch_size=16, lr=2e-3, warmup_epochs=1.0, max_seconds=840.0, threads=1),
+            "cpu": dict(epochs=20, batch_size=16, lr=2e-3, warmup_epochs=1.0, max_seconds=840.0, threads=1,
+                        anneal_by_time=True),
             "tiny": dict(epochs=200, batch_size=8, lr=3e-3, warmup_epochs=0.0, schedule="constant",
                          val_fraction=0.0, grad_clip=0.0, weight_decay=0.0),
         }

@@ -280,14 +280,16 @@ class SnapConfig:
     bs_window_m : float
         The LoS delay is searched within +- this of the network's BS range [m].
     rp_window_m : float
-        Each RP range is searched within +- this of the network's range [m].
+        Each RP range is searched within +- this of the network's range [m] (3 m: the best of 2, 3 and
+        5 m by the mean per-example Chamfer on 120 validation examples of the ``cpu`` model).
     range_step_m : float
         Range grid step of the search [m].
     n_iter : int
         Alternations of (per-path delay search on its own residual, joint least squares of all amplitudes).
     min_snr_db : float
         Detected RP bins whose fitted path has a matched-filter SNR below this are dropped (false-alarm
-        cut; ``-inf`` keeps all). Choose it on validation data (:func:`choose_snr_cut`).
+        cut; ``-inf`` keeps all). Choose it on validation data (:func:`choose_snr_cut`); the default 4 dB
+        is what that chose on 120 validation examples of the ``cpu`` model.
     ridge : float
         Relative Tikhonov regularisation of the joint least squares (columns of nearly equal steering
         and delay are otherwise ill-conditioned).
@@ -296,10 +298,10 @@ class SnapConfig:
     sampling_rate_hz: float = 245.76e6
     bandwidth_hz: float = 100e6
     bs_window_m: float = 6.0
-    rp_window_m: float = 5.0
+    rp_window_m: float = 3.0
     range_step_m: float = 0.05
     n_iter: int = 4
-    min_snr_db: float = float("-inf")
+    min_snr_db: float = 4.0
     ridge: float = 1e-3
 
 
