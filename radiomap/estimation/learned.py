@@ -30,7 +30,11 @@ Presets: ``paper`` is Table I (D 256, 8 heads, 4 + 4 layers, F 2048, one token p
 ``reim``; AdamW 5e-4, batch 128, 200 epochs): about 2 examples/s on one CPU core, so it cannot be
 trained on the 2-core machine this was written on. ``cpu`` trains in about 14 minutes on one
 shared core: 8 delay samples per token (50 tokens), the ``cov`` input with ``input_gamma = 0.5``,
-D 64, 4 heads, 2 + 2 layers, F 128, AdamW 2e-3 with batch 16 for 20 epochs (capped at 840 s).
+D 64, 4 heads, 2 + 2 layers, F 128, AdamW 2e-3 with batch 16 for 20 epochs (capped at 840 s; the cosine
+schedule follows the larger of the step and wall-time shares, so a loaded machine still anneals).
+``rp_target = "excess"`` (regress the RP's bistatic excess path length, the RP delay minus the LoS
+delay, and convert it on the UE-BS ellipse) was tried for ``cpu`` and is not used by any preset:
+after the same 840 s its validation RP range MAE was 6.6 m against 4.2 m for the plain range.
 With the raw ``reim`` layout and batch 64 the RP ranges did not start to converge within that
 budget (the validation RP loss stayed at the predict-the-mean level for 5 epochs); ``cov`` and
 small batches did.
