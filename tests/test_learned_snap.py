@@ -73,7 +73,7 @@ def test_snap_recovers_rp_ranges_from_perturbed_network_output():
     rp_r[0, bins] = r + np.array([2.0, -1.5, 1.2, -2.4])        # network's RP ranges off by up to 2.4 m
     rp_r[0, 2] = 30.0                                           # a false alarm (no RP in bin 2)
     est = RangeEstimates.from_ranges(bs_r, rp_r, 1.0)
-    out = snap_rp_ranges(est, cir, ARRAY, SnapConfig(rp_window_m=3.0, range_step_m=0.02))
+    out = snap_rp_ranges(est, cir, ARRAY, SnapConfig(rp_window_m=3.0, range_step_m=0.02, min_snr_db=-np.inf))
     assert isinstance(out, SnapResult)
     np.testing.assert_allclose(out.estimates.bs_range_m[0, 5], 60.0, atol=0.03)
     np.testing.assert_allclose(out.estimates.rp_range_m[0, bins], r, atol=0.06)
