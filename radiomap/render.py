@@ -44,7 +44,7 @@ __all__ = [
     "BACKGROUND_COLOR", "order_color", "order_name", "material_color", "to_rgb", "select_display_paths",
     "path_segments", "object_footprints", "Footprint", "plot_top_view", "figure_top_view", "save_figure",
     "RendererUnavailable", "RENDER_PACKAGES", "check_renderer", "Render3D", "render_3d", "render_scene_3d",
-    "figure_3d", "figure_to_array",
+    "figure_3d", "figure_to_array", "feature_edges",
 ]
 
 log = logging.getLogger(__name__)
@@ -730,48 +730,164 @@ def check_renderer() -> str:
                               "`sudo apt-get install libvulkan1 mesa-vulkan-drivers`.")
 
 
-_RENDERER_LOCK = threading.Lock()
-_RENDERER: dict[str, Any] = {}
+_RENDER_TIMEOUT_S = 180.0
 
 
-def _renderer(width: int, height: int):
-    """The process's Open3D OffscreenRenderer of this size (one at a time; reused; geometry cleared)."""
-    check_renderer()
+def _render_timeout_s() -> float:
+    v = os.environ.get("RADIOMAP_RENDER_TIMEOUT")
+    try:
+        return float(v) if v else _RENDER_TIMEOUT_S
+    except ValueError:
+        raise ValueError(f"RADIOMAP_RENDER_TIMEOUT must be a number of seconds; got {v!r}") from None
+
+
+@dataclass
+class _Prim:
+    """One drawable: ``kind`` mesh / lines / points, pure numpy (sent to the render process)."""
+
+    name: str
+    kind: str  # "mesh", "lines", "points"
+    vertices: np.ndarray  # mesh: (V, 3); lines: (S, 2, 3); points: (N, 3)
+    color: np.ndarray  # (3,) or (N, 3)
+    triangles: np.ndarray | None = None
+    shader: str = "defaultLit"  # defaultLit, defaultUnlit, unlitLine, defaultLitTransparency
+    width: float = 1.0  # line width or point size [px]
+    alpha: float = 1.0
+
+
+def _o3d_geometry(p: _Prim):
+    import open3d as o3d
+
+    if p.kind == "mesh":
+        f = np.concatenate([p.triangles, p.triangles[:, ::-1]])  # two-sided (walls, ground seen from below)
+        v = p.vertices[f].reshape(-1, 3)  # unshared vertices: flat shading
+        g = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v),
+                                      o3d.utility.Vector3iVector(np.arange(len(v), dtype=np.int32).reshape(-1, 3)))
+        g.compute_vertex_normals()
+        g.paint_uniform_color(p.color[:3])
+        return g
+    if p.kind == "lines":
+        seg = p.vertices.reshape(-1, 2, 3)
+        g = o3d.geometry.LineSet(o3d.utility.Vector3dVector(seg.reshape(-1, 3)),
+                                 o3d.utility.Vector2iVector(np.arange(2 * len(seg), dtype=np.int32).reshape(-1, 2)))
+        g.paint_uniform_color(p.color[:3])
+        return g
+    g = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p.vertices))
+    g.colors = o3d.utility.Vector3dVector(np.broadcast_to(p.color, p.vertices.shape).astype(np.float64))
+    return g
+
+
+def _render_prims(size: tuple[int, int], prims: list[_Prim], camera: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Render primitives with Open3D in this process: (H, W, 3) uint8 image, view and projection matrices."""
     try:
         import open3d as o3d  # noqa: F401
         from open3d.visualization import rendering
     except ImportError as e:
         raise RendererUnavailable(f"Open3D's rendering module cannot be imported: {e}; install open3d (or "
                                   f"open3d-cpu) and the Debian packages {RENDER_PACKAGES}") from None
-    r = _RENDERER.get("r")
-    if r is not None and _RENDERER.get("size") == (width, height):
-        r.scene.clear_geometry()
-        return r
-    if r is not None:
-        _RENDERER.clear()
-        del r
+    w, h = size
     try:
-        r = rendering.OffscreenRenderer(int(width), int(height))
+        r = rendering.OffscreenRenderer(int(w), int(h))
     except Exception as e:  # Open3D raises RuntimeError or a plain Exception from C++
         raise RendererUnavailable(f"Open3D's off-screen renderer failed to start: {e}. Install the Debian packages "
                                   f"{RENDER_PACKAGES}") from None
-    _RENDERER.update(r=r, size=(width, height))
-    return r
+    for p in prims:
+        m = rendering.MaterialRecord()
+        m.shader = p.shader
+        m.base_color = [1.0, 1.0, 1.0, float(p.alpha)] if p.shader != "defaultLitTransparency" else \
+            [*np.asarray(p.color, float)[:3].tolist(), float(p.alpha)]
+        if p.shader == "defaultLit":
+            m.base_roughness = 0.9
+        if p.kind == "lines":
+            m.line_width = float(p.width)
+        if p.kind == "points":
+            m.point_size = float(p.width)
+        r.scene.add_geometry(p.name, _o3d_geometry(p), m)
+    r.scene.set_lighting(rendering.Open3DScene.LightingProfile.NO_SHADOWS, np.array([0.45, 0.75, -0.5]))
+    r.scene.show_skybox(False)
+    r.scene.set_background([1.0, 1.0, 1.0, 1.0])
+    r.scene.view.set_post_processing(False)  # exact colours; tone mapping and AA passes are slow on llvmpipe
+    cam = r.scene.camera
+    if camera["projection"] == "ortho":
+        cam.set_projection(rendering.Camera.Projection.Ortho, *camera["frustum"])
+    else:
+        cam.set_projection(camera["fov_deg"], w / h, camera["near"], camera["far"], rendering.Camera.FovType.Vertical)
+    cam.look_at(camera["centre"], camera["eye"], camera["up"])
+    img = np.asarray(r.render_to_image()).copy()
+    view, proj = (np.asarray(cam.get_view_matrix(), np.float64).copy(),
+                  np.asarray(cam.get_projection_matrix(), np.float64).copy())
+    del r
+    return img, view, proj
 
 
-def _flat_mesh(vertices: np.ndarray, triangles: np.ndarray, color, two_sided: bool = True):
-    """Legacy Open3D mesh with unshared vertices (flat shading), optionally with back faces added."""
-    import open3d as o3d
+def _child_main() -> None:  # entry point of the render child process (python -c ...)
+    import pickle
+    import sys
 
-    f = triangles
-    if two_sided:
-        f = np.concatenate([f, f[:, ::-1]])
-    v = vertices[f].reshape(-1, 3)
-    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v),
-                                  o3d.utility.Vector3iVector(np.arange(len(v), dtype=np.int32).reshape(-1, 3)))
-    m.compute_vertex_normals()
-    m.paint_uniform_color(np.asarray(color, dtype=np.float64)[:3])
-    return m
+    size, prims, camera = pickle.load(sys.stdin.buffer)
+    out = sys.stdout.buffer
+    sys.stdout = sys.stderr  # keep driver chatter out of the result stream
+    try:
+        result = ("ok", _render_prims(size, prims, camera))
+    except BaseException as e:  # report everything; the parent decides
+        result = ("error", (type(e).__name__, str(e)))
+    pickle.dump(result, out, protocol=pickle.HIGHEST_PROTOCOL)
+    out.flush()
+
+
+def _render_isolated(size, prims, camera, timeout_s: float):
+    """Render in a fresh Python child process: a crash or a stall of the driver cannot take the caller down."""
+    import pickle
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    payload = pickle.dumps((size, prims, camera), protocol=pickle.HIGHEST_PROTOCOL)
+    try:
+        cp = subprocess.run([sys.executable, "-c", "from radiomap.render import _child_main; _child_main()"],
+                            input=payload, capture_output=True, timeout=timeout_s, env=env)
+    except subprocess.TimeoutExpired:
+        raise RendererUnavailable(f"Open3D's off-screen renderer did not finish within {timeout_s:g} s (set "
+                                  "RADIOMAP_RENDER_TIMEOUT to allow more; the first render on a machine compiles "
+                                  "shaders)") from None
+    try:
+        status, result = pickle.loads(cp.stdout)
+    except Exception:
+        tail = cp.stderr.decode(errors="replace").strip().splitlines()[-3:]
+        raise RendererUnavailable(f"Open3D's off-screen renderer crashed (exit code {cp.returncode}: "
+                                  f"{' | '.join(tail)}); install the Debian packages {RENDER_PACKAGES}") from None
+    if status == "error":
+        name, msg = result
+        if name == "RendererUnavailable":
+            raise RendererUnavailable(msg)
+        raise RuntimeError(f"3D rendering failed: {name}: {msg}")
+    return result
+
+
+def _run_render(size, prims, camera, isolate: bool | None = None):
+    check_renderer()
+    if isolate is None:
+        isolate = not os.environ.get("RADIOMAP_RENDER_IN_PROCESS")
+    if not isolate:
+        with _RENDER_LOCK:
+            return _render_prims(size, prims, camera)
+    return _render_isolated(size, prims, camera, _render_timeout_s())
+
+
+_RENDER_LOCK = threading.Lock()
+
+
+def _mesh_prim(name, vertices, triangles, color, shader="defaultLit", alpha=1.0) -> _Prim:
+    return _Prim(name, "mesh", np.asarray(vertices, np.float64), to_rgb(color) if isinstance(color, str) else
+                 np.asarray(color, np.float64), np.asarray(triangles, np.int64), shader, alpha=alpha)
+
+
+def _line_prim(name, segments, color, width) -> _Prim:
+    return _Prim(name, "lines", np.asarray(segments, np.float64).reshape(-1, 2, 3),
+                 to_rgb(color) if isinstance(color, str) else np.asarray(color, np.float64), None, "unlitLine", width)
 
 
 def feature_edges(vertices: np.ndarray, triangles: np.ndarray, angle_rad: float = np.deg2rad(20.0)) -> np.ndarray:
@@ -811,29 +927,33 @@ def feature_edges(vertices: np.ndarray, triangles: np.ndarray, angle_rad: float 
     return np.stack([uniq[ed[:, 0]], uniq[ed[:, 1]]], axis=1)
 
 
-def _lineset(segments: np.ndarray, color):
-    import open3d as o3d
+def _sphere_mesh(resolution: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Unit UV sphere: (V, 3) vertices, (F, 3) triangles (outward)."""
+    n_lat, n_lon = max(resolution, 3), max(2 * resolution, 6)
+    th = np.linspace(0.0, np.pi, n_lat + 1)[1:-1]
+    ph = np.linspace(0.0, 2 * np.pi, n_lon, endpoint=False)
+    t, p = np.meshgrid(th, ph, indexing="ij")
+    ring = np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], axis=-1).reshape(-1, 3)
+    v = np.concatenate([[[0.0, 0.0, 1.0]], ring, [[0.0, 0.0, -1.0]]])
+    j = np.arange(n_lon)
+    jn = (j + 1) % n_lon
+    top = np.stack([np.zeros(n_lon, int), 1 + j, 1 + jn], axis=1)
+    bottom_base = 1 + (n_lat - 2) * n_lon
+    bottom = np.stack([np.full(n_lon, len(v) - 1), bottom_base + jn, bottom_base + j], axis=1)
+    i = np.arange(n_lat - 2)[:, None]
+    a, b = 1 + i * n_lon + j, 1 + i * n_lon + jn
+    c, d = a + n_lon, b + n_lon
+    mid = np.concatenate([np.stack([a, c, b], -1).reshape(-1, 3), np.stack([b, c, d], -1).reshape(-1, 3)])
+    return v, np.concatenate([top, mid, bottom]).astype(np.int64)
 
-    seg = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
-    ls = o3d.geometry.LineSet(o3d.utility.Vector3dVector(seg.reshape(-1, 3)),
-                              o3d.utility.Vector2iVector(np.arange(2 * len(seg), dtype=np.int32).reshape(-1, 2)))
-    ls.paint_uniform_color(np.asarray(color, dtype=np.float64)[:3])
-    return ls
 
-
-def _spheres(centres: np.ndarray, radius: float, color, resolution: int = 10):
-    """One mesh holding a sphere at each centre (N, 3)."""
-    import open3d as o3d
-
-    s = o3d.geometry.TriangleMesh.create_sphere(radius=radius, resolution=resolution)
-    sv, sf = np.asarray(s.vertices), np.asarray(s.triangles)
+def _spheres(centres: np.ndarray, radius: float, resolution: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """One mesh holding a sphere of ``radius`` at each centre (N, 3): (V, 3) vertices, (F, 3) triangles."""
+    sv, sf = _sphere_mesh(resolution)
     c = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
-    v = (c[:, None, :] + sv[None]).reshape(-1, 3)
+    v = (c[:, None, :] + radius * sv[None]).reshape(-1, 3)
     f = (sf[None] + (np.arange(len(c)) * len(sv))[:, None, None]).reshape(-1, 3)
-    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f.astype(np.int32)))
-    m.compute_vertex_normals()
-    m.paint_uniform_color(np.asarray(color, dtype=np.float64)[:3])
-    return m
+    return v, f
 
 
 @dataclass
@@ -909,8 +1029,12 @@ def _camera_oblique(lo, hi, aspect: float, fov_deg: float, azimuth_deg: float, e
 def render_3d(scene, paths=None, clouds=None, hulls=None, view: str = "oblique", size: tuple[int, int] = (1280, 960),
               max_paths: int | None = 400, hull_style: str = "transparent", azimuth_deg: float = -120.0,
               elevation_deg: float = 35.0, fov_deg: float = 40.0, path_width: float = 1.5,
-              point_size: float = 4.0, show_ground: bool = True) -> Render3D:
+              point_size: float = 4.0, show_ground: bool = True, isolate: bool | None = None) -> Render3D:
     """Render a scene off-screen with Open3D; see :func:`render_scene_3d` for the parameters.
+
+    The geometry is assembled here (numpy); Open3D renders it in a fresh child process (``isolate``,
+    default on unless ``RADIOMAP_RENDER_IN_PROCESS`` is set) so that a driver crash or stall cannot
+    take the caller down; it is stopped after ``RADIOMAP_RENDER_TIMEOUT`` seconds (default 180).
 
     Returns
     -------
@@ -920,7 +1044,7 @@ def render_3d(scene, paths=None, clouds=None, hulls=None, view: str = "oblique",
     Raises
     ------
     RendererUnavailable
-        If Open3D's renderer cannot start (names the Debian packages to install).
+        If Open3D's renderer cannot start, crashes or stalls (names the Debian packages to install).
     """
     if view not in ("oblique", "top"):
         raise ValueError(f"view must be 'oblique' or 'top'; got {view!r}")
@@ -931,23 +1055,6 @@ def render_3d(scene, paths=None, clouds=None, hulls=None, view: str = "oblique",
     hull_layers = _as_hull_layers(hulls)
     shown = select_display_paths(paths, max_paths) if paths is not None else None
 
-    r = _renderer(w, h)
-    from open3d.visualization import rendering
-
-    lit = rendering.MaterialRecord()
-    lit.shader = "defaultLit"
-    lit.base_color = [1.0, 1.0, 1.0, 1.0]
-    lit.base_roughness = 0.9
-    unlit = rendering.MaterialRecord()
-    unlit.shader = "defaultUnlit"
-    unlit.point_size = float(point_size)
-
-    def line_mat(width: float):
-        m = rendering.MaterialRecord()
-        m.shader = "unlitLine"
-        m.line_width = float(width)
-        return m
-
     lo, hi = scene.bounds()
     extra = [a for a in [*(lay.points for lay in cloud_layers), *(lay.points for lay in hull_layers)] if len(a)]
     if shown is not None and len(shown):
@@ -957,28 +1064,25 @@ def render_3d(scene, paths=None, clouds=None, hulls=None, view: str = "oblique",
         allp = np.concatenate([lo[None], hi[None], *extra])
         lo, hi = allp.min(axis=0), allp.max(axis=0)
     diag = max(float(np.linalg.norm(hi - lo)), 1.0)
+    prims: list[_Prim] = []
     legend: list = []
     labels: list = []
 
-    # Objects, by material, with dark crease edges.
-    seen = {}
+    # Objects coloured by material, with dark crease edges.
+    seen: dict[str, np.ndarray] = {}
     edges = []
-    fps = {fp.name: fp for fp in object_footprints(scene)} if scene.objects else {}
+    fps = {fp.name: fp for fp in object_footprints(scene)}
     for i, o in enumerate(scene.objects):
         ground = fps[o.name].is_ground
         if ground and not show_ground:
             continue
         col = _lighten(material_color(o.material), 0.45) if ground else to_rgb(material_color(o.material))
-        r.scene.add_geometry(f"obj{i}", _flat_mesh(o.mesh.vertices, o.mesh.triangles, col), lit)
+        prims.append(_mesh_prim(f"obj{i}", o.mesh.vertices, o.mesh.triangles, col))
         edges.append(feature_edges(o.mesh.vertices, o.mesh.triangles))
-        key = ("ground: " if ground else "") + o.material
-        seen.setdefault(key, ("patch", col))
-    for key, (kind, col) in seen.items():
-        legend.append((key, kind, col))
-    if edges:
-        e = np.concatenate(edges)
-        if len(e):
-            r.scene.add_geometry("edges", _lineset(e, to_rgb(EDGE_COLOR)), line_mat(1.0))
+        seen.setdefault(("ground: " if ground else "") + o.material, col)
+    legend.extend((key, "patch", col) for key, col in seen.items())
+    if edges and sum(len(e) for e in edges):
+        prims.append(_line_prim("edges", np.concatenate(edges), EDGE_COLOR, 1.0))
 
     if shown is not None and len(shown):
         seg, pidx = path_segments(shown, *_device_positions(scene, shown))
@@ -986,7 +1090,7 @@ def render_3d(scene, paths=None, clouds=None, hulls=None, view: str = "oblique",
         for o in sorted(set(shown.order.tolist()), key=lambda k: (k < 0, k)):
             m = orders == o
             if m.any():
-                r.scene.add_geometry(f"paths{o}", _lineset(seg[m], to_rgb(order_color(o))), line_mat(path_width))
+                prims.append(_line_prim(f"paths{o}", seg[m], order_color(o), path_width))
             legend.append((f"{order_name(o)} ({int((shown.order == o).sum())} paths)", "line", to_rgb(order_color(o))))
         if len(shown) < len(paths):
             legend.append((f"showing {len(shown)} of {len(paths)} paths", "note", None))
@@ -994,44 +1098,36 @@ def render_3d(scene, paths=None, clouds=None, hulls=None, view: str = "oblique",
     rb = 0.009 * diag
     bs = scene.bs_positions
     if len(bs):
-        r.scene.add_geometry("bs", _spheres(bs, rb, to_rgb(BS_COLOR), 14), lit)
-        yaw_pitch = [(b.rotation[:, 0]) for b in scene.base_stations]
-        bore = np.stack([bs, bs + 3.5 * rb * np.array(yaw_pitch)], axis=1)
-        r.scene.add_geometry("bs_boresight", _lineset(bore, to_rgb(BS_COLOR)), line_mat(3.0))
+        prims.append(_mesh_prim("bs", *_spheres(bs, rb, 8), BS_COLOR))
+        bore = np.stack([bs, bs + 3.5 * rb * np.array([b.rotation[:, 0] for b in scene.base_stations])], axis=1)
+        prims.append(_line_prim("bs_boresight", bore, BS_COLOR, 3.0))
         legend.append(("base station (tick: boresight)", "marker", to_rgb(BS_COLOR)))
         labels.extend((b.name, b.position) for b in scene.base_stations)
     for i, t in enumerate(scene.trajectories):
         col = to_rgb(TRAJECTORY_COLORS[i % len(TRAJECTORY_COLORS)])
         p = t.positions
         if len(p) > 1:
-            r.scene.add_geometry(f"traj{i}", _lineset(np.stack([p[:-1], p[1:]], axis=1), col), line_mat(3.0))
-        r.scene.add_geometry(f"traj{i}_samples", _spheres(p, 0.35 * rb, col, 6), lit)
+            prims.append(_line_prim(f"traj{i}", np.stack([p[:-1], p[1:]], axis=1), col, 3.0))
+        prims.append(_mesh_prim(f"traj{i}_samples", *_spheres(p, 0.35 * rb, 4), col))
         legend.append((f"UE {t.name} ({len(t)} samples)", "line", col))
         labels.append((t.name, p[0]))
 
-    import open3d as o3d
-
     for i, layer in enumerate(cloud_layers):
-        if not len(layer.points):
-            legend.append((f"{layer.label} (0 points)", "marker", layer.color if layer.color.ndim == 1 else None))
-            continue
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(layer.points))
-        pc.colors = o3d.utility.Vector3dVector(np.broadcast_to(layer.color, layer.points.shape).copy())
-        r.scene.add_geometry(f"cloud{i}", pc, unlit)
-        legend.append((f"{layer.label} ({len(layer.points)} points)", "marker",
+        n = len(layer.points)
+        legend.append((f"{layer.label} ({n} points)", "marker",
                        layer.color if layer.color.ndim == 1 else np.array([0.3, 0.3, 0.3])))
+        if n:
+            prims.append(_Prim(f"cloud{i}", "points", layer.points, layer.color, None, "defaultUnlit", point_size))
     for i, layer in enumerate(hull_layers):
         if hull_style == "transparent":
-            tm = rendering.MaterialRecord()
-            tm.shader = "defaultLitTransparency"
-            tm.base_color = [*layer.color, 0.35]
-            r.scene.add_geometry(f"hull{i}", _flat_mesh(layer.points, layer.triangles, layer.color), tm)
+            prims.append(_mesh_prim(f"hull{i}", layer.points, layer.triangles, layer.color, "defaultLitTransparency",
+                                    alpha=0.35))
         e = feature_edges(layer.points, layer.triangles)
         if len(e):
-            r.scene.add_geometry(f"hull{i}_edges", _lineset(e, layer.color), line_mat(1.5))
+            prims.append(_line_prim(f"hull{i}_edges", e, layer.color, 1.5))
         legend.append((layer.label, "patch" if hull_style == "transparent" else "line", layer.color))
 
-    # Scale bar on the ground along x, in front of the scene.
+    # Scale bar on the ground along x, at the front-left of the scene.
     span = float(hi[0] - lo[0]) if hi[0] > lo[0] else diag
     bar = _nice_length(0.25 * span)
     z0 = float(lo[2]) + 0.001 * diag
@@ -1039,34 +1135,25 @@ def render_3d(scene, paths=None, clouds=None, hulls=None, view: str = "oblique",
     x0 = float(lo[0]) + 0.03 * span
     bar_pts = np.array([[x0, y_bar, z0], [x0 + bar, y_bar, z0]])
     ticks = np.array([[[x, y_bar - 0.01 * diag, z0], [x, y_bar + 0.01 * diag, z0]] for x in (x0, x0 + bar)])
-    r.scene.add_geometry("scale_bar", _lineset(np.concatenate([bar_pts[None], ticks]), (0, 0, 0)), line_mat(4.0))
+    prims.append(_line_prim("scale_bar", np.concatenate([bar_pts[None], ticks]), "#000000", 4.0))
 
-    r.scene.set_background([1.0, 1.0, 1.0, 1.0])
-    r.scene.show_skybox(False)
-    r.scene.set_lighting(rendering.Open3DScene.LightingProfile.NO_SHADOWS, np.array([0.45, 0.75, -0.5]))
-    r.scene.set_background([1.0, 1.0, 1.0, 1.0])
-    cam = r.scene.camera
     centre = 0.5 * (lo + hi)
     extent = None
     if view == "top":
-        half = 0.5 * (hi[:2] - lo[:2]) * 1.06 + 0.01 * diag
+        half = 0.5 * (hi[:2] - lo[:2]) * 1.04 + 0.01 * diag
         aspect = w / h
         hw, hh = max(half[0], half[1] * aspect), max(half[1], half[0] / aspect)
         eye_h = float(hi[2] - centre[2]) + diag
-        cam.set_projection(rendering.Camera.Projection.Ortho, -hw, hw, -hh, hh, 0.01 * diag,
-                           eye_h + float(centre[2] - lo[2]) + diag)
-        cam.look_at(centre, centre + np.array([0.0, 0.0, eye_h]), np.array([0.0, 1.0, 0.0]))
+        camera = {"projection": "ortho", "frustum": (-hw, hw, -hh, hh, 0.01 * diag,
+                                                     eye_h + float(centre[2] - lo[2]) + diag),
+                  "centre": centre, "eye": centre + np.array([0.0, 0.0, eye_h]), "up": np.array([0.0, 1.0, 0.0])}
         extent = np.array([centre[0] - hw, centre[0] + hw, centre[1] - hh, centre[1] + hh])
     else:
         eye, ctr, up, far = _camera_oblique(lo, hi, w / h, fov_deg, azimuth_deg, elevation_deg)
-        cam.set_projection(fov_deg, w / h, max(0.002 * diag, 0.01), far, rendering.Camera.FovType.Vertical)
-        cam.look_at(ctr, eye, up)
-    img = np.asarray(r.render_to_image()).copy()
-    res = Render3D(img, view, np.asarray(cam.get_view_matrix(), dtype=np.float64),
-                   np.asarray(cam.get_projection_matrix(), dtype=np.float64), extent, legend, labels,
-                   (bar, bar_pts))
-    r.scene.clear_geometry()
-    return res
+        camera = {"projection": "perspective", "fov_deg": float(fov_deg), "near": max(0.002 * diag, 0.01),
+                  "far": far, "centre": ctr, "eye": eye, "up": up}
+    img, view_m, proj_m = _run_render((w, h), prims, camera, isolate)
+    return Render3D(img, view, view_m, proj_m, extent, legend, labels, (bar, bar_pts))
 
 
 def render_scene_3d(scene, paths=None, clouds=None, hulls=None, view: str = "oblique",
@@ -1103,19 +1190,18 @@ def render_scene_3d(scene, paths=None, clouds=None, hulls=None, view: str = "obl
     Returns
     -------
     (H, W, 3) uint8
-        The rendered image (without legend).
+        The rendered image (without legend); with ``out``, the pixels of the composed PNG.
 
     Raises
     ------
     RendererUnavailable
         If the renderer cannot start (no Vulkan/EGL driver); the message names the packages.
     """
-    res = render_3d(scene, paths=paths, clouds=clouds, hulls=hulls, view=view, size=size, **kwargs)
-    if out is not None:
-        fig = figure_3d(scene, paths=paths, clouds=clouds, hulls=hulls, view=view, size=size, title=title,
-                        **kwargs)
-        save_figure(fig, out)
-    return res.image
+    if out is None:
+        return render_3d(scene, paths=paths, clouds=clouds, hulls=hulls, view=view, size=size, **kwargs).image
+    fig = figure_3d(scene, paths=paths, clouds=clouds, hulls=hulls, view=view, size=size, title=title, **kwargs)
+    save_figure(fig, out)
+    return figure_to_array(fig)
 
 
 def figure_3d(scene, paths=None, clouds=None, hulls=None, view: str = "oblique", size: tuple[int, int] = (1280, 960),
