@@ -44,7 +44,7 @@ __all__ = [
     "BACKGROUND_COLOR", "order_color", "order_name", "material_color", "to_rgb", "select_display_paths",
     "path_segments", "object_footprints", "Footprint", "plot_top_view", "figure_top_view", "save_figure",
     "RendererUnavailable", "RENDER_PACKAGES", "check_renderer", "Render3D", "render_3d", "render_scene_3d",
-    "figure_3d", "figure_to_array", "feature_edges",
+    "figure_3d", "figure_to_array", "feature_edges", "shade_faces", "LIGHT_DIRECTION",
 ]
 
 log = logging.getLogger(__name__)
@@ -764,7 +764,10 @@ def _o3d_geometry(p: _Prim):
         g = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v),
                                       o3d.utility.Vector3iVector(np.arange(len(v), dtype=np.int32).reshape(-1, 3)))
         g.compute_vertex_normals()
-        g.paint_uniform_color(p.color[:3])
+        if p.color.ndim == 2:  # per-triangle colours (baked shading), same on both sides
+            g.vertex_colors = o3d.utility.Vector3dVector(np.repeat(np.concatenate([p.color, p.color]), 3, axis=0))
+        else:
+            g.paint_uniform_color(p.color[:3])
         return g
     if p.kind == "lines":
         seg = p.vertices.reshape(-1, 2, 3)
@@ -799,7 +802,9 @@ def _render_prims(size: tuple[int, int], prims: list[_Prim], camera: dict) -> tu
         if p.shader == "defaultLit":
             m.base_roughness = 0.9
         if p.kind == "lines":
-            m.line_width = float(p.width)
+            # Filament's thick lines scale with the field of view (calibrated at 60 degrees vertical).
+            fov = camera.get("fov_deg", 60.0)
+            m.line_width = float(p.width) * float(np.tan(np.deg2rad(fov) / 2) / np.tan(np.deg2rad(30.0)))
         if p.kind == "points":
             m.point_size = float(p.width)
         r.scene.add_geometry(p.name, _o3d_geometry(p), m)
@@ -825,14 +830,17 @@ def _child_main() -> None:  # entry point of the render child process (python -c
     import sys
 
     size, prims, camera = pickle.load(sys.stdin.buffer)
-    out = sys.stdout.buffer
-    sys.stdout = sys.stderr  # keep driver chatter out of the result stream
+    # Keep driver chatter (C-level writes to fd 1) out of the result stream: fd 1 -> stderr.
+    sys.stdout.flush()
+    out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
     try:
         result = ("ok", _render_prims(size, prims, camera))
     except BaseException as e:  # report everything; the parent decides
         result = ("error", (type(e).__name__, str(e)))
     pickle.dump(result, out, protocol=pickle.HIGHEST_PROTOCOL)
-    out.flush()
+    out.close()
 
 
 def _render_isolated(size, prims, camera, timeout_s: float):
@@ -880,9 +888,31 @@ def _run_render(size, prims, camera, isolate: bool | None = None):
 _RENDER_LOCK = threading.Lock()
 
 
-def _mesh_prim(name, vertices, triangles, color, shader="defaultLit", alpha=1.0) -> _Prim:
-    return _Prim(name, "mesh", np.asarray(vertices, np.float64), to_rgb(color) if isinstance(color, str) else
-                 np.asarray(color, np.float64), np.asarray(triangles, np.int64), shader, alpha=alpha)
+LIGHT_DIRECTION = np.array([-0.35, -0.55, 0.76]) / np.linalg.norm([-0.35, -0.55, 0.76])
+"""Unit vector towards the light used to shade 3D renders (from the south-west, high)."""
+AMBIENT = 0.45
+
+
+def shade_faces(vertices: np.ndarray, triangles: np.ndarray, color) -> np.ndarray:
+    """(F, 3) per-triangle RGB: ``color`` times ``AMBIENT + (1 - AMBIENT) |n . l|`` (two-sided Lambert).
+
+    Shading is baked into the colours and drawn with Open3D's unlit shader: deterministic colours,
+    roofs close to the material colour, and few shader variants to compile on llvmpipe.
+    """
+    tri = vertices[triangles]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nn = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.divide(n, nn, out=np.zeros_like(n), where=nn > 0)
+    f = AMBIENT + (1.0 - AMBIENT) * np.abs(n @ LIGHT_DIRECTION)
+    base = to_rgb(color) if isinstance(color, str) else np.asarray(color, np.float64)[:3]
+    return np.clip(f[:, None] * base[None, :], 0.0, 1.0)
+
+
+def _mesh_prim(name, vertices, triangles, color, shader="defaultUnlit", alpha=1.0) -> _Prim:
+    v, f = np.asarray(vertices, np.float64), np.asarray(triangles, np.int64)
+    col = shade_faces(v, f, color) if shader == "defaultUnlit" else (
+        to_rgb(color) if isinstance(color, str) else np.asarray(color, np.float64))
+    return _Prim(name, "mesh", v, col, f, shader, alpha=alpha)
 
 
 def _line_prim(name, segments, color, width) -> _Prim:
@@ -1143,10 +1173,14 @@ def render_3d(scene, paths=None, clouds=None, hulls=None, view: str = "oblique",
         half = 0.5 * (hi[:2] - lo[:2]) * 1.04 + 0.01 * diag
         aspect = w / h
         hw, hh = max(half[0], half[1] * aspect), max(half[1], half[0] / aspect)
-        eye_h = float(hi[2] - centre[2]) + diag
-        camera = {"projection": "ortho", "frustum": (-hw, hw, -hh, hh, 0.01 * diag,
-                                                     eye_h + float(centre[2] - lo[2]) + diag),
-                  "centre": centre, "eye": centre + np.array([0.0, 0.0, eye_h]), "up": np.array([0.0, 1.0, 0.0])}
+        # Open3D's thick lines vanish under its orthographic projection, so the top view is a
+        # telephoto perspective (1 degree field of view) from far above: scale error < 0.5 % over
+        # the scene's height; the extent holds at the mid-height plane.
+        fov_top = 1.0
+        dist = hh / np.tan(np.deg2rad(fov_top) / 2.0)
+        zr = float(hi[2] - lo[2]) + 0.01 * diag
+        camera = {"projection": "perspective", "fov_deg": fov_top, "near": max(dist - zr, 1e-3), "far": dist + zr,
+                  "centre": centre, "eye": centre + np.array([0.0, 0.0, dist]), "up": np.array([0.0, 1.0, 0.0])}
         extent = np.array([centre[0] - hw, centre[0] + hw, centre[1] - hh, centre[1] + hh])
     else:
         eye, ctr, up, far = _camera_oblique(lo, hi, w / h, fov_deg, azimuth_deg, elevation_deg)
@@ -1175,8 +1209,9 @@ def render_scene_3d(scene, paths=None, clouds=None, hulls=None, view: str = "obl
         Hull meshes, semi-transparent with edges (``hull_style="transparent"``) or edges only
         (``"wireframe"``).
     view : {"oblique", "top"}
-        Perspective view from ``azimuth_deg`` / ``elevation_deg`` framing the whole scene, or an
-        orthographic top view (x right, y up; exact scale).
+        Perspective view from ``azimuth_deg`` / ``elevation_deg`` framing the whole scene, or a
+        top view (x right, y up) through a 1-degree telephoto from far above (near-orthographic:
+        scale error below 0.5 % over the scene's height).
     size : (width, height)
         Image size [px] of the returned render; also the size of the PNG written to ``out``.
     out : path, optional
@@ -1234,7 +1269,7 @@ def figure_3d(scene, paths=None, clouds=None, hulls=None, view: str = "oblique",
         ax.imshow(res.image, extent=tuple(res.extent), origin="upper", interpolation="antialiased")
         ax.set_xlabel("x (east) [m]")
         ax.set_ylabel("y (north) [m]")
-        note = f"orthographic top view; axes in metres; black bar = {bar:g} m"
+        note = f"top view (near-orthographic telephoto); axes in metres at mid-height; black bar = {bar:g} m"
     else:
         ax.imshow(res.image, interpolation="antialiased")
         ax.set_axis_off()

@@ -131,8 +131,16 @@ def test_render_3d_assembles_materials_paths_devices_clouds_and_hulls(monkeypatc
                            size=(200, 150))
     assert res.image.shape == (150, 200, 3)
     names = {q.name: q for q in cap.prims}
-    assert np.allclose(names["obj0"].color, render.to_rgb(render.MATERIAL_COLORS["glass"]))
-    assert np.all(names["obj1"].color > render.to_rgb(render.MATERIAL_COLORS["medium_dry_ground"]))  # ground lighter
+    glass = render.to_rgb(render.MATERIAL_COLORS["glass"])
+    box = s.objects[0].mesh
+    up = box.normals()[:, 2] > 0.99
+    assert names["obj0"].color.shape == (12, 3)
+    want_roof = glass * (render.AMBIENT + (1 - render.AMBIENT) * render.LIGHT_DIRECTION[2])
+    assert np.allclose(names["obj0"].color[up], want_roof)  # baked two-sided Lambert shading
+    assert np.all(names["obj0"].color <= glass + 1e-12) and np.all(names["obj0"].color >= render.AMBIENT * glass - 1e-12)
+    g = s.objects[1].mesh
+    assert np.all(names["obj1"].color > render.shade_faces(g.vertices, g.triangles, render.MATERIAL_COLORS[
+        "medium_dry_ground"]))  # ground lighter than its material
     assert np.allclose(names["paths0"].color, render.to_rgb(render.ORDER_COLORS[0]))
     assert names["paths0"].vertices.shape == (1, 2, 3) and names["paths1"].vertices.shape == (2, 2, 3)
     assert np.allclose(names["paths-1"].color, render.to_rgb(render.ORDER_COLORS[-1]))
@@ -144,9 +152,12 @@ def test_render_3d_assembles_materials_paths_devices_clouds_and_hulls(monkeypatc
                  "RPs (1 points)", "hull (1)".replace("hull", "hulls")):
         assert want in labels
     assert [t for t, _ in res.labels] == ["bs0", "ue0"]
-    # Top view: orthographic, extent covers the content with the image's aspect ratio.
+    # Top view: telephoto straight down, extent covers the content with the image's aspect ratio.
     res = render.render_3d(s, view="top", size=(200, 100))
-    assert cap.camera["projection"] == "ortho"
+    cam = cap.camera
+    assert cam["fov_deg"] <= 1.0 and np.allclose(cam["eye"][:2], cam["centre"][:2]) and cam["eye"][2] > 1000
+    half_h = np.tan(np.deg2rad(cam["fov_deg"] / 2)) * (cam["eye"][2] - cam["centre"][2])
+    assert res.extent[3] - res.extent[2] == pytest.approx(2 * half_h)
     x0, x1, y0, y1 = res.extent
     assert (x1 - x0) / (y1 - y0) == pytest.approx(2.0)
     lo, hi = s.bounds()
