@@ -201,7 +201,9 @@ def test_real_top_render_shows_box_and_los_line():
     res = render.render_3d(s, paths=p, view="top", size=(320, 240))
     img = res.image.astype(float)
     assert res.image.shape == (240, 320, 3) and img.std() > 5
-    (c, r), _ = res.project(np.array([[20.0, 10.0, 10.0]]))
+    px, front = res.project(np.array([[20.0, 10.0, 10.0]]))
+    assert front[0]
+    c, r = px[0]
     roof = img[int(r) - 2:int(r) + 3, int(c) - 2:int(c) + 3].reshape(-1, 3).mean(axis=0)
     palette = {k: render.to_rgb(v) * 255 for k, v in render.MATERIAL_COLORS.items()}
     assert min(palette, key=lambda k: np.linalg.norm(palette[k] - roof)) == "metal"
