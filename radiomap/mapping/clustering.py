@@ -57,7 +57,7 @@ def relabel(labels: np.ndarray) -> np.ndarray:
     return out
 
 
-def neighbour_counts(points: np.ndarray, eps: float, chunk_size: int = 20000) -> np.ndarray:
+def neighbour_counts(points: np.ndarray, eps: float, chunk_size: int = 5000) -> np.ndarray:
     """(N,) number of points within ``eps`` of each point (itself included), without storing lists."""
     from scipy.spatial import cKDTree
 
@@ -109,6 +109,10 @@ def dbscan_kdtree(points: np.ndarray, eps: float = 3.0, min_points: int = 5, max
     core = np.flatnonzero(counts >= min_points)
     if core.size == 0:
         return lab
+    # spatially sorted core points (cells of 4 eps): a chunk's rows then share most neighbours, so the
+    # nodes a chunk touches stay close to the chunk size instead of growing with the pair count
+    cell = np.floor((q[core] - q[core].min(axis=0)) / (4.0 * eps)).astype(np.int64)
+    core = core[np.lexsort((cell[:, 2], cell[:, 1], cell[:, 0]))]
     cq = q[core]
     ctree = cKDTree(cq)
     m = len(cq)
@@ -121,6 +125,7 @@ def dbscan_kdtree(points: np.ndarray, eps: float = 3.0, min_points: int = 5, max
         stop = int(np.searchsorted(cum, base + max(int(max_pairs_per_chunk), 1), side="right"))
         bounds.append(min(max(stop, start + 1), m))
     kept_r, kept_c = [np.arange(m)], [np.arange(m)]
+    kept_n = m
     mark = np.zeros(m, dtype=bool)
     lut = np.zeros(m, dtype=np.int64)
     for s0, s1 in zip(bounds[:-1], bounds[1:]):
@@ -143,7 +148,15 @@ def dbscan_kdtree(points: np.ndarray, eps: float = 3.0, min_points: int = 5, max
         np.minimum.at(rep, comp, nodes)
         kept_r.append(nodes)
         kept_c.append(rep[comp])
+        kept_n += len(nodes)
         del sp, rows, cols, g
+        if kept_n > 4 * m:  # compress the forest collected so far to one edge per node: O(m) memory
+            r, c = np.concatenate(kept_r), np.concatenate(kept_c)
+            _, comp_all = connected_components(coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(m, m)),
+                                               directed=False)
+            rep_all = np.full(comp_all.max() + 1, np.iinfo(np.int64).max)
+            np.minimum.at(rep_all, comp_all, np.arange(m))
+            kept_r, kept_c, kept_n = [np.arange(m)], [rep_all[comp_all]], m
     r, c = np.concatenate(kept_r), np.concatenate(kept_c)
     g = coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(m, m))
     _, comp = connected_components(g, directed=False)
