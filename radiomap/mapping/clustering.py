@@ -10,9 +10,11 @@ everything else is noise, label -1):
   N times the mean neighbour count: dense clouds of 1e6 points need tens of GB.
 * ``"kdtree"``: a memory-bounded implementation on :class:`scipy.spatial.cKDTree`: neighbour
   *counts* (no lists) for the core test, then core-core neighbour pairs in chunks of at most
-  ``max_pairs_per_chunk`` pairs, each chunk reduced to a spanning forest before the next one, and
-  one final connected-components pass (scipy.sparse.csgraph). Peak memory is
-  O(N + max_pairs_per_chunk).
+  ``max_pairs_per_chunk`` pairs (core points sorted by 4-eps cells so that a chunk is spatially
+  compact), each chunk reduced to a spanning forest, the forests compressed to one edge per point
+  whenever they pass 4 N entries, and one final connected-components pass (scipy.sparse.csgraph).
+  Peak memory is O(N + max_pairs_per_chunk), independent of the total pair count; time is
+  O(pairs), like Open3D's.
 * ``"auto"`` (default): counts the neighbour pairs first (cheap) and picks Open3D while its
   estimated neighbour-list memory stays below ``memory_budget_bytes``, else the KD-tree backend.
 
