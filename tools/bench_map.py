@@ -138,7 +138,9 @@ def main(argv=None) -> int:
         pred = f"{r['pairs'] * 12 / 1e6:.0f} MB" if r.get("pairs") is not None else "?"
         if "times" in r:
             t = r["times"]
-            ratio = f"{t['total'] / base_total[r['n']]:.2f}x" if r["n"] in base_total else "open3d failed"
+            ran = any(q["n"] == r["n"] and q["backend"] == "open3d" for q in rows)
+            ratio = (f"{t['total'] / base_total[r['n']]:.2f}x" if r["n"] in base_total
+                     else ("open3d failed" if ran else "n/a"))
             inc = r["peak_rss_mb"] - r["base_rss_mb"]
             print(f"| {r['n']:.0e} | {r['backend']} | {r['pairs']:.3g} | {pred} | {t['dbscan']:.3f} | {t['hulls']:.3f} | "
                   f"{t.get('occlusion', float('nan')):.3f} | {t['total']:.3f} | {ratio} | {r['peak_rss_mb']:.0f} | "
