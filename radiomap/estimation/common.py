@@ -347,3 +347,39 @@ def refine_ml(Y: np.ndarray, nu_z, nu_x, nu_d, gain, iters: int = 8, fix_z: bool
         if not improved or np.max(np.abs(st[:j])) < 1e-12:
             break
     return (*nu, g)
+
+
+def prepare_link(Y, subcarrier_spacing_hz: float, array, default_max_paths: int, max_paths: int | None,
+                 noise_var: float | None, strict: bool):
+    """Validate one link's tensor and the shared estimator arguments.
+
+    Returns
+    -------
+    y : (N_z, N_x, S) complex
+        The checked tensor.
+    df : float
+        Subcarrier spacing [Hz].
+    array
+        The receiving array.
+    rmax : int
+        Number of paths to look for at most (capped at what the tensor identifies unless ``strict``).
+    sigma2 : float
+        Noise variance per entry (estimated from the data when ``noise_var`` is None).
+    """
+    from .esprit import max_identifiable_paths  # esprit imports this module
+
+    y, df, arr = check_tensor(Y, subcarrier_spacing_hz, array)
+    nz, nx, S = y.shape
+    rmax = int(default_max_paths if max_paths is None else max_paths)
+    if rmax < 1:
+        raise ValueError(f"max_paths must be >= 1; got {rmax}")
+    ident = max_identifiable_paths(y.shape)
+    if rmax > ident:
+        if strict:
+            raise ValueError(f"max_paths = {rmax} exceeds the {ident} paths a ({nz}, {nx}, {S}) tensor identifies "
+                             f"after spatial augmentation; got max_paths = {rmax}")
+        rmax = ident
+    sigma2 = noise_floor(y) if noise_var is None else float(noise_var)
+    if not (np.isfinite(sigma2) and sigma2 >= 0):
+        raise ValueError(f"noise_var must be finite and >= 0; got {noise_var}")
+    return y, df, arr, rmax, sigma2

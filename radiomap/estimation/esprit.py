@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import register_config
-from .common import (PathEstimates, angles_to_nu, check_tensor, detection_threshold, gains_ls, noise_floor,
+from .common import (PathEstimates, prepare_link, angles_to_nu, detection_threshold, gains_ls,
                      nu_to_angles, nu_to_delay, refine_ml, synthesize, tone_estimate)
 
 __all__ = ["EspritConfig", "EspritEstimator", "augment", "cp_als", "max_identifiable_paths", "smoothing_for"]
@@ -331,20 +331,9 @@ class EspritEstimator:
             Raise when ``max_paths`` exceeds what the tensor identifies (else cap it).
         """
         cfg = self.cfg
-        y, df, arr = check_tensor(Y, subcarrier_spacing_hz, array)
+        y, df, arr, rmax, sigma2 = prepare_link(Y, subcarrier_spacing_hz, array, cfg.max_paths, max_paths,
+                                                noise_var, strict)
         nz, nx, S = y.shape
-        rmax = int(cfg.max_paths if max_paths is None else max_paths)
-        if rmax < 1:
-            raise ValueError(f"max_paths must be >= 1; got {rmax}")
-        ident = max_identifiable_paths(y.shape)
-        if rmax > ident:
-            if strict:
-                raise ValueError(f"max_paths = {rmax} exceeds the {ident} paths a ({nz}, {nx}, {S}) tensor identifies "
-                                 f"after spatial augmentation; got max_paths = {rmax}")
-            rmax = ident
-        sigma2 = noise_floor(y) if noise_var is None else float(noise_var)
-        if not (np.isfinite(sigma2) and sigma2 >= 0):
-            raise ValueError(f"noise_var must be finite and >= 0; got {noise_var}")
         if not np.any(y):
             return PathEstimates(noise_var=sigma2)
         mz, mx = smoothing_for(rmax, nz, nx)
