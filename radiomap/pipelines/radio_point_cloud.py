@@ -11,7 +11,12 @@ Pipeline (``radiomap reproduce radio-point-cloud --out DIR [--preset cpu|paper] 
 3. the 40-step evaluation trajectory (0, 50) -> (0, 10) (its own noise seed); ranges -> UE positions
    by alignment to the known BS with the heading known (eqs. 11-14) -> radio point cloud (eq. 15);
    the same with the heading unknown (ICP against the BS and the map so far, heading RMSE);
-4. the CLEAN + beamforming baseline on the same CIRs (what the network adds);
+4. post-steps beyond the paper, each reported in its own column: the CIR refinement
+   (:func:`radiomap.estimation.learned_baseline.refine_ranges`), the RP snap (joint parametric CIR
+   fit of the RP ranges within 3 m of the network's, :func:`~radiomap.estimation.learned_baseline.snap_rp_ranges`)
+   and the snap with an SNR cut chosen on 120 examples of the training run's validation split
+   (``--snap-val-examples``; never on the evaluation trajectory); and the CLEAN + beamforming
+   baseline on the same CIRs (what the network adds);
 5. generalisation: the same model on a scene with a curved (cylindrical) Building 2 and on one with
    both buildings moved (x = -50 m and x = 35 m instead of -45 m and 40 m).
 
