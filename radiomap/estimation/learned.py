@@ -28,13 +28,14 @@ in the UE frame: M for the BS, M for reflection points) regresses one range per 
 
 Presets: ``paper`` is Table I (D 256, 8 heads, 4 + 4 layers, F 2048, one token per delay sample,
 ``reim``; AdamW 5e-4, batch 128, 200 epochs): about 2 examples/s on one CPU core, so it cannot be
-trained on the 2-core machine this was written on. ``cpu`` trains in about 14 minutes on one
-shared core: 8 delay samples per token (50 tokens), the ``cov`` input with ``input_gamma = 0.5``,
-D 64, 4 heads, 2 + 2 layers, F 128, AdamW 2e-3 with batch 16 for up to 40 epochs, capped at 840 s; the
-cosine schedule follows the larger of the step and wall-time shares, so it is annealed at the cap
-however loaded the machine is (38 epochs in 845 s in the run that chose it: mean per-example
-validation Chamfer after the snap post-step 2.89 m, against 3.50 m for 20 epochs without time
-annealing and 3.91 m for 20 epochs with it).
+trained on the 2-core machine this was written on. ``cpu`` trains in about 10 minutes on one
+idle core (558 s measured): 8 delay samples per token (50 tokens), the ``cov`` input with ``input_gamma = 0.5``,
+D 64, 4 heads, 2 + 2 layers, F 128, AdamW 2e-3 with batch 16 for 38 epochs with a cosine schedule.
+The preset was chosen with a wall-clock cap of 840 s and time-based annealing (38 epochs in 845 s:
+mean per-example validation Chamfer after the snap post-step 2.89 m, against 3.50 m for 20 epochs
+without time annealing and 3.91 m for 20 epochs with it); it now trains for a fixed 38 epochs so
+that the same seed gives the same model on any machine (``max_seconds`` and ``anneal_by_time``
+remain available as options).
 ``rp_target = "excess"`` (regress the RP's bistatic excess path length, the RP delay minus the LoS
 delay, and convert it on the UE-BS ellipse) was tried for ``cpu`` and is not used by any preset:
 after the same 840 s its validation RP range MAE was 6.6 m against 4.2 m for the plain range.
@@ -259,8 +260,9 @@ class LearnTrainConfig:
         presets = {
             "paper": dict(),
             # small batches: on 2 cores the number of optimiser steps, not samples, limits convergence
-            "cpu": dict(epochs=40, batch_size=16, lr=2e-3, warmup_epochs=1.0, max_seconds=840.0, threads=1,
-                        anneal_by_time=True),
+            # a fixed epoch count (no wall-clock cap) so that the same seed gives the same model on any
+            # machine; 38 epochs is what the time-capped run that chose this preset reached in 845 s
+            "cpu": dict(epochs=38, batch_size=16, lr=2e-3, warmup_epochs=1.0, threads=1),
             "tiny": dict(epochs=200, batch_size=8, lr=3e-3, warmup_epochs=0.0, schedule="constant",
                          val_fraction=0.0, grad_clip=0.0, weight_decay=0.0),
         }
