@@ -216,6 +216,34 @@ class _Rec:
     image: np.ndarray
 
 
+def _crossing_in_facet(fc: Facets, src: np.ndarray, src_u: np.ndarray, src_v: np.ndarray, dst: np.ndarray,
+                       t: np.ndarray, f: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where segments src -> dst cross the planes of facets ``f`` at fraction ``t``, and whether inside.
+
+    Parameters
+    ----------
+    src, dst : (K, 3) float
+        Segment ends [m] (an image and a UE sample).
+    src_u, src_v : (K,) float
+        ``src`` in facet ``f``'s in-plane coordinates.
+    t : (K,) float
+        Fraction along the segment at which it meets the plane.
+    f : (K,) int
+        Facet ids.
+
+    Returns
+    -------
+    inside : (K,) bool
+        The crossing lies inside its facet (within ``tol`` [m]).
+    points : (M, 3) float
+        The crossing points of the segments that are inside.
+    """
+    dst_u = np.einsum("ij,ij->i", dst, fc.basis_u[f])
+    dst_v = np.einsum("ij,ij->i", dst, fc.basis_v[f])
+    inside = fc.contains_uv(src_u + t * (dst_u - src_u), src_v + t * (dst_v - src_v), f, tol)
+    return inside, src[inside] + t[inside, None] * (dst[inside] - src[inside])
+
+
 class Tracer:
     """Configured exact image-method tracer.
 
@@ -391,12 +419,8 @@ class Tracer:
                 uu, kk, f = uu[near], kk[near], f[near]
             a = np.abs(sd[f])
             t = a / (a + s[uu - u0, kk])
-            iu, iv = img_u[f], img_v[f]
-            uu_u = np.einsum("ij,ij->i", ue[uu], fc.basis_u[f])
-            uu_v = np.einsum("ij,ij->i", ue[uu], fc.basis_v[f])
-            inside = fc.contains_uv(iu + t * (uu_u - iu), iv + t * (uu_v - iv), f, cfg.inside_tol_m)
-            uu, f, t = uu[inside], f[inside], t[inside]
-            q = img[f] + t[:, None] * (ue[uu] - img[f])
+            inside, q = _crossing_in_facet(fc, img[f], img_u[f], img_v[f], ue[uu], t, f, cfg.inside_tol_m)
+            uu, f = uu[inside], f[inside]
             us.append(uu), fs.append(f), pts.append(q)
         uu, f, q = np.concatenate(us), np.concatenate(fs), np.concatenate(pts)
         n = len(uu)
@@ -522,12 +546,8 @@ class Tracer:
                 a = np.abs(s1[kk])
                 t = a / (a + su)
                 j = jj[kk]
-                iu, iv = i2u[kk], i2v[kk]
-                uu_u = np.einsum("ij,ij->i", ue[uu], fc.basis_u[j])
-                uu_v = np.einsum("ij,ij->i", ue[uu], fc.basis_v[j])
-                inside = fc.contains_uv(iu + t * (uu_u - iu), iv + t * (uu_v - iv), j, cfg.inside_tol_m)
-                uu, kk, t = uu[inside], kk[inside], t[inside]
-                pj = i2[kk] + t[:, None] * (ue[uu] - i2[kk])
+                inside, pj = _crossing_in_facet(fc, i2[kk], i2u[kk], i2v[kk], ue[uu], t, j, cfg.inside_tol_m)
+                uu, kk = uu[inside], kk[inside]
                 us.append(uu), ks.append(kk), pjs.append(pj)
         uu, kk, pj = np.concatenate(us), np.concatenate(ks), np.concatenate(pjs)
         # p_i on the segment img_i -> p_j
@@ -672,7 +692,6 @@ class Tracer:
 
     def _specular_amplitude(self, bs_pos, ue_pos, pts, facets, order, fc: Facets, eta_obj) -> np.ndarray:
         """Polarisation factor (N,) complex of specular paths (1 for LoS), see the module docstring."""
-        n = len(order)
         chain = np.concatenate([bs_pos[:, None], pts, ue_pos[:, None]], axis=1)  # (N, 4, 3) with NaN pads
         # replace the NaN padding so that the chain ends at the UE after `order` bounces
         chain = np.where((np.arange(4)[None, :] <= order[:, None])[:, :, None], chain,
