@@ -113,7 +113,7 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     links = all_links[np.sort(rng.choice(len(all_links), min(args.links, len(all_links)), replace=False))]
     n_per = [len(paths.link(int(b), int(u))) for b, u in links]
-    print(f"t_junction defaults: 8x8 URA, 400 MHz, 120 kHz (3333 subcarriers), link-budget noise; one thread")
+    print("t_junction defaults: 8x8 URA, 400 MHz, 120 kHz (3333 subcarriers), link-budget noise; one thread")
     print(f"traced links: {len(links)} of {len(all_links)} from {src}, {min(n_per)}..{max(n_per)} paths per link; "
           f"plus one hand-built 50-path link")
     syn = fifty_path_link()

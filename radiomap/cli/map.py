@@ -43,8 +43,6 @@ def _sidecar(cloud_path: Path, explicit: str | None) -> dict | None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from radiomap.mapping import MapConfig, Mapper, RadioCloud
 
     path = Path(args.cloud)

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..config import register_config
 from ..paths import SPEED_OF_LIGHT
-from .learned import RangeEstimates, direction_grid
+from .learned import RangeEstimates
 
 __all__ = ["CleanConfig", "CleanEstimator", "RefineConfig", "refine_ranges", "SnapConfig", "SnapResult", "snap_rp_ranges",
            "per_example_chamfer", "choose_snr_cut"]
@@ -221,7 +221,6 @@ def refine_ranges(est: RangeEstimates, cirs: np.ndarray, array, cfg: RefineConfi
     fs, bw = cfg.sampling_rate_hz, cfg.bandwidth_hz
     t = np.arange(z) / fs
     th = est.directions_rad
-    steer = arr.steering(th, np.zeros_like(th))  # (M, A)
     bs_r = est.bs_range_m.copy()
     rp_r = est.rp_range_m.copy()
     c_light = SPEED_OF_LIGHT

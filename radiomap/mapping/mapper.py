@@ -23,7 +23,7 @@ from ..config import register_config
 from ..io import atomic_dir, atomic_write_bytes, write_mesh_ply
 from .cloud import RadioCloud
 from .clustering import dbscan
-from .hulls import Hull, cluster_hulls
+from .hulls import cluster_hulls
 from .occlusion import occlusion_mask
 
 __all__ = ["MapConfig", "MapResult", "Mapper"]

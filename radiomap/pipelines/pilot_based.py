@@ -466,7 +466,7 @@ def _markdown(agg: dict, cfg: PilotBasedConfig, extra: dict) -> str:
          pct(agg["facade_coverage"])),
         ("hull footprint IoU with buildings", "n/a", f(agg["hull_iou"])),
     ]
-    lines = [f"# Pilot-based positioning and mapping (t_junction): radiomap vs paper", "",
+    lines = ["# Pilot-based positioning and mapping (t_junction): radiomap vs paper", "",
              f"{agg['runs']} Monte Carlo runs, measurements `{cfg.measurements}`, {agg['links_per_run']} BS-UE links "
              f"per run (within {cfg.coverage_m:g} m), {f(agg['measured_paths_per_run'], '{:.0f}')} measured paths "
              f"per run. Means over runs (positioning pooled over links and runs).", "",
@@ -496,7 +496,7 @@ def _figures(out: Path, setup: Setup, run0: dict, cfg: PilotBasedConfig, render_
     from shapely.geometry import MultiPoint
 
     a = run0["arrays"]
-    pts, order, kept, labels = a["points"], a["order"], a["kept"], a["labels"]
+    pts, kept, labels = a["points"], a["kept"], a["labels"]
     files = []
 
     def base(ax):
@@ -591,7 +591,7 @@ def _render_3d(out: Path, setup: Setup, run0: dict) -> list[Path]:
         log.warning("radiomap.render not importable (%s): 3D figures skipped", e)
         return []
     a = run0["arrays"]
-    pts, order, kept = a["points"], a["order"], a["kept"]
+    pts, kept = a["points"], a["kept"]
     hulls = [h for h in a["hulls"] if h is not None and len(h[1])]
     files = []
     cases = (("fig3_ips_3d.png", "Fig. 3 in 3D: all estimated IPs (blue) and true single-bounce IPs (red)",

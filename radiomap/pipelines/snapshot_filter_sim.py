@@ -161,7 +161,7 @@ def run_simulated(out: Path, seed: int = 0, beta: float = 0.1, progress: bool = 
     Returns the flat results and the Markdown report.
     """
     from .. import trace
-    from .snapshot_filter import (SnapshotFilterConfig, SnapshotFilterSLAM, _errors, _map_metrics, _rmse,
+    from .snapshot_filter import (SnapshotFilterConfig, SnapshotFilterSLAM, _map_metrics,
                                   _summary)
 
     scene, segs = build_indoor_scene()
