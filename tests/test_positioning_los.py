@@ -85,3 +85,17 @@ def test_select_los_shortest():
     np.testing.assert_array_equal(select_los(link, d, 4), [1, 4, -1, 5])
     with pytest.raises(ValueError):
         select_los(link, d[:3])
+
+
+def test_select_los_dynamic_range_skips_weak_early_false_alarm():
+    # link 0: a noise-level false alarm (-133 dB) before the LoS (-91 dB), as seen on t_junction
+    link = np.array([0, 0, 0, 1, 1])
+    d = np.array([89e-9, 110e-9, 132e-9, 50e-9, 60e-9])
+    p = np.array([-133.0, -91.0, -99.0, -100.0, -95.0])
+    np.testing.assert_array_equal(select_los(link, d, 2), [0, 3])  # paper rule: the shortest
+    np.testing.assert_array_equal(select_los(link, d, 2, power_db=p, dynamic_range_db=20.0), [1, 3])
+    np.testing.assert_array_equal(select_los(link, d, 2, power_db=p, dynamic_range_db=4.0), [1, 4])
+    with pytest.raises(ValueError, match="needs power_db"):
+        select_los(link, d, 2, dynamic_range_db=20.0)
+    with pytest.raises(ValueError, match="same length"):
+        select_los(link, d, 2, power_db=p[:2], dynamic_range_db=20.0)

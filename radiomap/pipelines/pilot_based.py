@@ -17,8 +17,9 @@ Pipeline (``radiomap reproduce pilot-based --out DIR``):
          "multi-panel" BS;
        - ``true-noisy``: the traced paths with Gaussian noise on delay (``sigma_delay_s``),
          BS azimuth and elevation (``sigma_angle_rad``);
-   * LoS positioning (:mod:`radiomap.positioning.los`): the shortest path of each link, ML with the
-     UE height known, covariance diag(``los_sigma_*``)^2;
+   * LoS positioning (:mod:`radiomap.positioning.los`): the shortest path of each link among those
+     within ``los_dynamic_range_db`` of its strongest, ML with the UE height known, covariance
+     diag(``los_sigma_*``)^2;
    * IPs of all other paths (:mod:`radiomap.mapping.incidence`) with the link's estimated UE;
    * fusion into a :class:`~radiomap.mapping.RadioCloud` and post-processing
      (:class:`~radiomap.mapping.Mapper`: DBSCAN 3 m / 5, convex hulls, obstruction-based removal);
@@ -103,6 +104,11 @@ class PilotBasedConfig:
         ``estimated``: two back-to-back panels per BS (front/back ambiguity resolved).
     los_sigma_delay_s, los_sigma_angle_rad : float
         R of the LoS ML (measurement standard deviations assumed by the positioning).
+    los_dynamic_range_db : float
+        The LoS of a link is its shortest path among those within this many dB of the link's strongest
+        (beyond the paper, whose rule is the shortest of all; ``inf`` restores it). Without it a detector
+        false alarm at the noise floor that falls before the LoS (about 3 % of links at the default
+        ``pfa``) is taken for the LoS and misplaces the UE by tens of metres.
     ue_stride : int
         Use every k-th UE sample (reduced runs).
     match_gate : float
@@ -128,6 +134,7 @@ class PilotBasedConfig:
     multi_panel: bool = True
     los_sigma_delay_s: float = 0.1e-9
     los_sigma_angle_rad: float = float(np.deg2rad(0.2))
+    los_dynamic_range_db: float = 20.0
     ue_stride: int = 1
     match_gate: float = 3.0
     facade_band_m: tuple = (1.5, 15.0)
@@ -305,13 +312,14 @@ def run_once(setup: Setup, cfg: PilotBasedConfig, run_id: int, keep_arrays: bool
         times["estimation"] = 0.0
     else:
         m = _estimated(setup, cfg, rng, times)
-    # positioning: shortest path of each link
+    # positioning: shortest strong path of each link
     t0 = time.perf_counter()
     nue = int(setup.links[:, 1].max() + 1) if len(setup.links) else 0
     link_of = np.full((len(setup.bs_positions), nue), -1, dtype=np.int64)
     link_of[setup.links[:, 0], setup.links[:, 1]] = np.arange(len(setup.links))
     lid = link_of[m["bs"], m["ue"]]
-    los = select_los(lid, m["delay_s"], len(setup.links))
+    los = select_los(lid, m["delay_s"], len(setup.links), power_db=m["power_db"],
+                     dynamic_range_db=cfg.los_dynamic_range_db)
     has = los >= 0
     z = np.full((len(setup.links), 3), np.nan)
     z[has] = np.column_stack([m["delay_s"], m["azimuth"], m["elevation"]])[los[has]]
@@ -443,7 +451,7 @@ def _markdown(agg: dict, cfg: PilotBasedConfig, extra: dict) -> str:
     rows = [
         ("sub-metre rate (LoS ML)", "95.9 %", pct(agg["submeter_rate"])),
         ("UE MAE", "0.21 m", f(agg["ue_mae_m"], "{:.3f} m")),
-        ("UE median error / MAE where the shortest path is the true LoS", "n/a",
+        ("UE median error / MAE where the path taken for the LoS is the true LoS", "n/a",
          f"{f(agg['ue_median_error_m'], '{:.3f} m')} / {f(agg['ue_mae_true_los_m'], '{:.3f} m')} "
          f"({pct(agg['los_selected_is_true_los'])} of links)"),
         ("IPs (per run)", "870", f(agg["ips_total"], "{:.1f}")),

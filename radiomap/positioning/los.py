@@ -275,8 +275,9 @@ class LosPositioner:
         return locate_los(measurement, bs_position, bs_rotation, ue_height_m, self.config)
 
 
-def select_los(link: np.ndarray, delay_s: np.ndarray, n_links: int | None = None) -> np.ndarray:
-    """Index of the LoS path of each link: the shortest delay (the paper's rule).
+def select_los(link: np.ndarray, delay_s: np.ndarray, n_links: int | None = None, power_db: np.ndarray | None = None,
+               dynamic_range_db: float | None = None) -> np.ndarray:
+    """Index of the LoS path of each link: the shortest delay (the paper's rule), optionally among strong paths.
 
     Parameters
     ----------
@@ -286,6 +287,12 @@ def select_los(link: np.ndarray, delay_s: np.ndarray, n_links: int | None = None
         Path delays [s]; non-finite delays are never chosen.
     n_links : int, optional
         Number of links (default ``link.max() + 1``).
+    power_db : (P,) float, optional
+        Path powers [dB] (needed with ``dynamic_range_db``).
+    dynamic_range_db : float, optional
+        Only paths within this many dB of their link's strongest path are LoS candidates (a first-path
+        detector's relative threshold: a false alarm at the noise level that happens to lie before the
+        LoS is then not taken for it). None = the paper's rule, the shortest of all paths.
 
     Returns
     -------
@@ -301,6 +308,18 @@ def select_los(link: np.ndarray, delay_s: np.ndarray, n_links: int | None = None
         raise ValueError(f"link indices must lie in [0, {n}); got {link.min()}..{link.max()}")
     out = np.full(n, -1, dtype=np.int64)
     fin = np.isfinite(d)
+    if dynamic_range_db is not None:
+        if power_db is None:
+            raise ValueError("select_los: dynamic_range_db needs power_db; got power_db=None")
+        p = np.asarray(power_db, dtype=np.float64).reshape(-1)
+        if p.shape != d.shape:
+            raise ValueError(f"power_db must have the same length as delay_s; got {p.shape} and {d.shape}")
+        if not dynamic_range_db >= 0:
+            raise ValueError(f"dynamic_range_db must be >= 0; got {dynamic_range_db}")
+        ok = fin & np.isfinite(p)
+        strongest = np.full(n, -np.inf)
+        np.maximum.at(strongest, link[ok], p[ok])
+        fin = ok & (p >= strongest[link] - float(dynamic_range_db))
     idx = np.flatnonzero(fin)
     if idx.size == 0:
         return out
