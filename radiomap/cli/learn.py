@@ -94,14 +94,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Datasets, training and evaluation of the Transformer range network of the radio "
                                    "point cloud paper (radiomap.estimation.learned).",
                        epilog="examples:\n"
-                              "  radiomap learn dataset scenes/two_buildings -o train.npz -n 6000\n"
+                              "  radiomap learn dataset scenes/two_buildings -o train.npz -n 24000\n"
                               "  radiomap learn dataset scenes/two_buildings -o eval.npz --trajectory --seed 1000\n"
                               "  radiomap learn train train.npz -o model.pt --preset cpu\n"
                               "  radiomap learn train train.npz -o model.pt --resume --epochs 30\n"
                               "  radiomap learn eval model.pt eval.npz")
     s = p.add_subparsers(dest="learn_command", metavar="ACTION")
     d = s.add_parser("dataset", help="generate a training or trajectory dataset (npz)", formatter_class=FORMATTER,
-                     epilog="examples:\n  radiomap learn dataset scenes/two_buildings -o train.npz -n 6000 --workers 2\n"
+                     epilog="examples:\n  radiomap learn dataset scenes/two_buildings -o train.npz -n 24000 --workers 2\n"
                             "  radiomap learn dataset scenes/two_buildings -o eval.npz --trajectory\n"
                             "  radiomap learn dataset scenes/two_buildings -o d.npz --config learn.toml  # [learn_data]")
     d.add_argument("scene", help="scene folder (scene.toml or build.py)")

@@ -28,14 +28,17 @@ in the UE frame: M for the BS, M for reflection points) regresses one range per 
 
 Presets: ``paper`` is Table I (D 256, 8 heads, 4 + 4 layers, F 2048, one token per delay sample,
 ``reim``; AdamW 5e-4, batch 128, 200 epochs): about 2 examples/s on one CPU core, so it cannot be
-trained on the 2-core machine this was written on. ``cpu`` trains in about 10 minutes on one
-idle core (558 s measured): 8 delay samples per token (50 tokens), the ``cov`` input with ``input_gamma = 0.5``,
-D 64, 4 heads, 2 + 2 layers, F 128, AdamW 2e-3 with batch 16 for 38 epochs with a cosine schedule.
-The preset was chosen with a wall-clock cap of 840 s and time-based annealing (38 epochs in 845 s:
-mean per-example validation Chamfer after the snap post-step 2.89 m, against 3.50 m for 20 epochs
-without time annealing and 3.91 m for 20 epochs with it); it now trains for a fixed 38 epochs so
-that the same seed gives the same model on any machine (``max_seconds`` and ``anneal_by_time``
-remain available as options).
+trained on the 2-core machine this was written on. ``cpu`` trains in about 14 minutes on 2 idle
+cores (838 s measured, 24000 examples): 8 delay samples per token (50 tokens), the ``cov`` input with
+``input_gamma = 0.5``, D 64, 4 heads, 2 + 2 layers, F 128, AdamW 2e-3 with batch 16 for 16 epochs with
+a cosine schedule, 2 torch threads. The shape was chosen with a wall-clock cap of 840 s on 6000
+examples (38 epochs); that model overfitted (validation loss 0.0109 against 0.0037 on the training
+split, validation BS loss rising after epoch 21). Data is cheap (24000 examples in 6 s), so the
+preset now sees 4 x the examples for fewer epochs: validation loss 0.0061 after 10 epochs (no gap to
+the training loss), and on the evaluation trajectory UE RMSE 1.15 -> 0.72 m and final Chamfer 2.02
+-> 1.72 m after 16 epochs. A fixed epoch count (no wall-clock cap) makes the same seed give the same
+model on any machine with the same thread count (``max_seconds`` and ``anneal_by_time`` remain
+available as options).
 ``rp_target = "excess"`` (regress the RP's bistatic excess path length, the RP delay minus the LoS
 delay, and convert it on the UE-BS ellipse) was tried for ``cpu`` and is not used by any preset:
 after the same 840 s its validation RP range MAE was 6.6 m against 4.2 m for the plain range.
@@ -261,8 +264,8 @@ class LearnTrainConfig:
             "paper": dict(),
             # small batches: on 2 cores the number of optimiser steps, not samples, limits convergence
             # a fixed epoch count (no wall-clock cap) so that the same seed gives the same model on any
-            # machine; 38 epochs is what the time-capped run that chose this preset reached in 845 s
-            "cpu": dict(epochs=38, batch_size=16, lr=2e-3, warmup_epochs=1.0, threads=1),
+            # machine; 16 epochs of 24000 examples (21600 trained on) take 838 s on 2 idle cores
+            "cpu": dict(epochs=16, batch_size=16, lr=2e-3, warmup_epochs=1.0, threads=2),
             "tiny": dict(epochs=200, batch_size=8, lr=3e-3, warmup_epochs=0.0, schedule="constant",
                          val_fraction=0.0, grad_clip=0.0, weight_decay=0.0),
         }

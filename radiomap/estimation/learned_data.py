@@ -102,7 +102,7 @@ class LearnDataConfig:
         Samples per task.
     """
 
-    n_examples: int = 6000
+    n_examples: int = 24000
     sampling: str = "train"
     x_range_m: tuple = (-40.0, 35.0)
     y_range_m: tuple = (5.0, 95.0)
