@@ -27,7 +27,7 @@ in the UE frame: M for the BS, M for reflection points) regresses one range per 
   split (largest F1 score of detection against the masks).
 
 Presets: ``paper`` is Table I (D 256, 8 heads, 4 + 4 layers, F 2048, one token per delay sample,
-``reim``; AdamW 5e-4, batch 128, 200 epochs): about 2 examples/s on one CPU core, so it cannot be
+``reim``; AdamW 5e-4, batch 128, 200 epochs): 2.3 examples/s on 2 threads (``tools/bench_learn.py``), so it cannot be
 trained on the 2-core machine this was written on. ``cpu`` trains in about 14 minutes on 2 idle
 cores (838 s measured, 24000 examples): 8 delay samples per token (50 tokens), the ``cov`` input with
 ``input_gamma = 0.5``, D 64, 4 heads, 2 + 2 layers, F 128, AdamW 2e-3 with batch 16 for 16 epochs with
