@@ -6,7 +6,8 @@ import pytest
 
 from radiomap.cli import main
 from radiomap.mapping import RadioCloud
-from radiomap.pipelines.pilot_based import PilotBasedConfig, _match_orders, prepare, run_once
+from radiomap.pipelines.pilot_based import (PilotBasedConfig, _match_orders, _panel_paths, panel_of, panel_yaws,
+                                             prepare, run_once)
 
 
 @pytest.fixture(scope="module")
@@ -100,3 +101,24 @@ def test_map_cli_without_devices_and_bad_files(tmp_path, capsys):
     assert main(["map", str(tmp_path / "bad.ply"), "-o", str(tmp_path / "o3")]) == 2
     assert "not a readable point cloud" in capsys.readouterr().err
     assert main(["map", str(tmp_path / "missing.ply"), "-o", str(tmp_path / "o3")]) == 2
+
+
+def test_panels_partition_paths_and_convert_azimuths(small):
+    _, setup = small
+    p = setup.paths
+    az = p.aod[:, 0]
+    # two panels: exactly the half-space test cos(az) >= 0 -> front
+    np.testing.assert_array_equal(panel_of(az, 2), (np.cos(az) < 0).astype(int))
+    np.testing.assert_array_equal(panel_of(np.array([0.0, np.pi / 2, -np.pi / 2, np.pi]), 2), [0, 0, 0, 1])
+    for n in (1, 2, 3, 4):
+        parts = [_panel_paths(p, k, n) for k in range(n)]
+        assert sum(len(q) for q in parts) == len(p)            # every path in exactly one panel
+        for k, q in enumerate(parts):
+            # in its panel's frame every azimuth is within pi / n of the boresight
+            assert np.all(np.abs(q.aod[:, 0]) <= np.pi / n + 1e-12)
+            back = (q.aod[:, 0] + panel_yaws(n)[k] + np.pi) % (2 * np.pi) - np.pi
+            orig = p.select(panel_of(az, n) == k).aod[:, 0]
+            np.testing.assert_allclose(np.cos(back - orig), 1.0, atol=1e-12)
+            np.testing.assert_array_equal(q.aod[:, 1], p.select(panel_of(az, n) == k).aod[:, 1])
+    with pytest.raises(ValueError, match="n_panels"):
+        PilotBasedConfig(n_panels=0)

@@ -101,7 +101,13 @@ class PilotBasedConfig:
     max_paths : int
         ``estimated``: most paths per link (the paper keeps 50).
     multi_panel : bool
-        ``estimated``: two back-to-back panels per BS (front/back ambiguity resolved).
+        ``estimated``: ``n_panels`` panels per BS (front/back ambiguity resolved).
+    n_panels : int
+        With ``multi_panel``: panels evenly spaced in yaw about the BS's z axis (panel k at yaw
+        ``2 pi k / n_panels`` in the BS frame); each path is received by the panel whose boresight is
+        closest to its azimuth (ideal isolation between panels). 2 = back to back (default): paths near
+        the panels' common plane arrive near endfire, where an 8 x 8 y-z panel resolves azimuth poorly;
+        4 = one panel per side, every path within 45 deg of a boresight (twice the tensors to estimate).
     los_sigma_delay_s, los_sigma_angle_rad : float
         R of the LoS ML (measurement standard deviations assumed by the positioning).
     los_dynamic_range_db : float
@@ -132,6 +138,7 @@ class PilotBasedConfig:
     subcarrier_stride: int = 8
     max_paths: int = 50
     multi_panel: bool = True
+    n_panels: int = 2
     los_sigma_delay_s: float = 0.1e-9
     los_sigma_angle_rad: float = float(np.deg2rad(0.2))
     los_dynamic_range_db: float = 20.0
@@ -143,6 +150,8 @@ class PilotBasedConfig:
     def __post_init__(self) -> None:
         if self.measurements not in ("estimated", "true-noisy"):
             raise ValueError(f"measurements must be 'estimated' or 'true-noisy'; got {self.measurements!r}")
+        if isinstance(self.n_panels, bool) or int(self.n_panels) != self.n_panels or self.n_panels < 1:
+            raise ValueError(f"n_panels must be an integer >= 1; got {self.n_panels}")
         if int(self.runs) < 1:
             raise ValueError(f"runs must be >= 1; got {self.runs}")
         if int(self.ue_stride) < 1 or int(self.subcarrier_stride) < 1:
@@ -222,13 +231,30 @@ def _true_noisy(setup: Setup, cfg: PilotBasedConfig, rng: np.random.Generator) -
             "power_db": p.power_db, "order": p.order.copy()}
 
 
-def _panel_paths(p: Paths, back: bool) -> Paths:
-    """Paths arriving in one panel's half-space, angles in that panel's frame (back panel: yaw + pi)."""
-    lx = np.cos(p.aod[:, 1]) * np.cos(p.aod[:, 0])
-    sel = p.select(lx < 0 if back else lx >= 0)
-    if back:
+def panel_yaws(n_panels: int) -> np.ndarray:
+    """Yaw [rad] of each panel's boresight in the BS frame: ``2 pi k / n_panels``, k = 0 .. n_panels - 1."""
+    return 2.0 * np.pi * np.arange(int(n_panels)) / int(n_panels)
+
+
+def panel_of(azimuth: np.ndarray, n_panels: int) -> np.ndarray:
+    """Index of the panel whose boresight is closest to each azimuth [rad] (BS frame); ties to the lower index.
+
+    For two panels this is the front panel (0) for ``cos(az) >= 0`` and the back panel (1) otherwise.
+    """
+    az = np.asarray(azimuth, dtype=np.float64).reshape(-1)
+    if int(n_panels) == 2:  # exactly the half-space test cos(az) >= 0 (no rounding of cos(az - pi) at +-90 deg)
+        return (np.cos(az) < 0).astype(np.int64)
+    c = np.cos(az[:, None] - panel_yaws(n_panels)[None, :])
+    return np.argmax(c, axis=1).astype(np.int64)
+
+
+def _panel_paths(p: Paths, k: int, n_panels: int) -> Paths:
+    """Paths received by panel ``k`` of ``n_panels``, azimuths in that panel's frame (yaw ``2 pi k / n``)."""
+    sel = p.select(panel_of(p.aod[:, 0], n_panels) == k)
+    yaw = float(panel_yaws(n_panels)[k])
+    if yaw != 0.0:
         aod = sel.aod.copy()
-        aod[:, 0] = (aod[:, 0] - np.pi + np.pi) % (2 * np.pi) - np.pi
+        aod[:, 0] = (aod[:, 0] - yaw + np.pi) % (2 * np.pi) - np.pi
         sel.aod = aod
     return sel
 
@@ -239,15 +265,16 @@ def _estimated(setup: Setup, cfg: PilotBasedConfig, rng: np.random.Generator, ti
     from ..estimation import estimate_paths
 
     ocfg = OFDMConfig(subcarrier_stride=int(cfg.subcarrier_stride))
-    panels = (False, True) if cfg.multi_panel else (False,)
+    n_panels = int(cfg.n_panels) if cfg.multi_panel else 1
+    yaws = panel_yaws(n_panels)
     out = {k: [] for k in ("bs", "ue", "delay_s", "azimuth", "elevation", "power_db")}
     t_syn = t_est = 0.0
     for b in np.unique(setup.links[:, 0]):
         arr = array_from_dict(setup.bs_arrays[b])
         lk = setup.links[setup.links[:, 0] == b]
         pb = setup.paths.select(setup.paths.bs == b)
-        for back in panels:
-            pp = _panel_paths(pb, back) if cfg.multi_panel else pb
+        for panel in range(n_panels):
+            pp = _panel_paths(pb, panel, n_panels) if cfg.multi_panel else pb
             t0 = time.perf_counter()
             obs = synthesise_ofdm(pp, arr, ocfg, rng=rng, links=lk, dtype=np.complex64)
             t_syn += time.perf_counter() - t0
@@ -256,7 +283,7 @@ def _estimated(setup: Setup, cfg: PilotBasedConfig, rng: np.random.Generator, ti
                 est = estimate_paths(obs.Y[i].astype(np.complex128), obs.subcarrier_spacing_hz, arr,
                                      max_paths=int(cfg.max_paths), noise_var=float(obs.noise_var[i]))
                 k = len(est)
-                az = est.azimuth + (np.pi if back else 0.0)
+                az = est.azimuth + yaws[panel]
                 out["bs"].append(np.full(k, lk[i, 0]))
                 out["ue"].append(np.full(k, lk[i, 1]))
                 out["delay_s"].append(est.delay_s)
@@ -489,7 +516,7 @@ def _markdown(agg: dict, cfg: PilotBasedConfig, extra: dict) -> str:
                      f"{np.rad2deg(cfg.sigma_angle_rad):g} deg on the traced paths.")
     else:
         lines.append(f"estimated: OFDM (every {cfg.subcarrier_stride}-th of 3333 subcarriers, paper link budget) + "
-                     f"SA-CPD, max {cfg.max_paths} paths, multi-panel={cfg.multi_panel}.")
+                     f"SA-CPD, max {cfg.max_paths} paths, multi-panel={cfg.multi_panel} ({cfg.n_panels if cfg.multi_panel else 1} panels per BS).")
     lines += ["", "Differences from the paper: radiomap's exact image-method tracer (specular LoS + 1 + 2 bounces, "
                   "no diffraction or diffuse scattering) gives fewer paths per link than Wireless InSite's 50, so "
                   "fewer IPs; the ground plane is left out as in the paper's scene.", ""]
@@ -675,6 +702,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None, help="TOML file with a [pilot_based] table (command-line flags win)")
     p.add_argument("--seed", type=int, default=None, help="seed of run 0 (run r uses seed + r)")
     p.add_argument("--ue-stride", type=int, default=None, help="use every k-th UE sample")
+    p.add_argument("--panels", type=int, default=None,
+                   help="estimated: panels per BS, evenly spaced in yaw (default 2, back to back; 4 = one per side)")
     p.add_argument("--scene", default=None, help="scene folder (default scenes/t_junction)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--no-3d", action="store_true", help="skip the 3D off-screen renders (2D figures only)")
@@ -692,6 +721,8 @@ def run_cli(args: argparse.Namespace) -> int:
         over["ue_stride"] = args.ue_stride
     if args.scene is not None:
         over["scene"] = args.scene
+    if args.panels is not None:
+        over["n_panels"] = args.panels
     cfg = replace(cfg, **over)
     from ..sweep import SweepError
 
