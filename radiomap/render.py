@@ -647,10 +647,12 @@ def figure_top_view(scene, paths=None, clouds=None, hulls=None, size: tuple[int,
     return fig
 
 
-def save_figure(fig, path: str | os.PathLike, dpi: float | None = None) -> os.PathLike:
+def save_figure(fig, path: str | os.PathLike, dpi: float | None = None,
+                bbox_inches: str | None = None) -> os.PathLike:
     """Write a matplotlib figure as PNG atomically (temporary file, then rename).
 
-    The image has exactly the figure's size in pixels (no tight bounding box).
+    The image has exactly the figure's size in pixels unless ``bbox_inches = "tight"`` (crop to the
+    drawn content, as matplotlib's ``savefig``).
     """
     from pathlib import Path
 
@@ -662,7 +664,7 @@ def save_figure(fig, path: str | os.PathLike, dpi: float | None = None) -> os.Pa
 
         FigureCanvasAgg(fig)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=dpi or fig.dpi, facecolor=fig.get_facecolor())
+        fig.savefig(tmp, format="png", dpi=dpi or fig.dpi, facecolor=fig.get_facecolor(), bbox_inches=bbox_inches)
     return path
 
 

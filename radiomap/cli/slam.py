@@ -97,6 +97,8 @@ def _plot(meas, run, path) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from radiomap.render import save_figure
+
     fig, ax = plt.subplots(figsize=(7, 6))
     lm = np.concatenate([np.asarray(p).reshape(-1, 2) for p in run.map_estimates]) if run.map_estimates else \
         np.zeros((0, 2))
@@ -114,7 +116,7 @@ def _plot(meas, run, path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 

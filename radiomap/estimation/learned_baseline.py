@@ -149,9 +149,11 @@ class CleanEstimator:
                 r = (ln ** 2 - r0 ** 2) / (2 * (ln - u @ b))
             ok = np.isfinite(r) & (r > 0) & (ln > r0 + cfg.min_excess_m)
             bins = np.round(others[:, 1] / width).astype(np.int64) % m
-            for k in np.flatnonzero(ok)[np.argsort(others[ok, 2])]:  # weakest first: the strongest per bin wins
-                rp_r[n, bins[k]] = r[k]
-                rp_p[n, bins[k]] = others[k, 2]
+            cand = np.flatnonzero(ok)[np.argsort(-others[ok, 2], kind="stable")]  # strongest first
+            _, first = np.unique(bins[cand], return_index=True)  # the strongest path of each bin
+            win = cand[first]
+            rp_r[n, bins[win]] = r[win]
+            rp_p[n, bins[win]] = others[win, 2]
         est = RangeEstimates.from_ranges(bs_r, rp_r, 0.0)
         est.bs_valid = bs_r > 0
         return est

@@ -46,7 +46,8 @@ from pathlib import Path
 import numpy as np
 
 from ..config import register_config
-from ..io import atomic_path, atomic_write_bytes
+from ..io import atomic_write_bytes
+from ..render import save_figure
 from ..mapping import MapConfig, Mapper, RadioCloud, directions_from_bs_angles, incidence_points
 from ..metrics.maps import (building_footprints, chamfer_distance, facade_coverage, facade_mesh, hull_footprint_iou,
                             outlier_precision_recall, within_distance)
@@ -239,13 +240,16 @@ def panel_yaws(n_panels: int) -> np.ndarray:
 def panel_of(azimuth: np.ndarray, n_panels: int) -> np.ndarray:
     """Index of the panel whose boresight is closest to each azimuth [rad] (BS frame); ties to the lower index.
 
-    For two panels this is the front panel (0) for ``cos(az) >= 0`` and the back panel (1) otherwise.
+    For two panels this is the front panel (0) for ``cos(az) >= 0`` and the back panel (1) otherwise
+    (exactly: the boresight components are rounded to 0 where they are zero up to rounding, so the
+    score of the back panel is exactly ``-cos(az)``).
     """
     az = np.asarray(azimuth, dtype=np.float64).reshape(-1)
-    if int(n_panels) == 2:  # exactly the half-space test cos(az) >= 0 (no rounding of cos(az - pi) at +-90 deg)
-        return (np.cos(az) < 0).astype(np.int64)
-    c = np.cos(az[:, None] - panel_yaws(n_panels)[None, :])
-    return np.argmax(c, axis=1).astype(np.int64)
+    yaw = panel_yaws(n_panels)
+    bx, by = np.cos(yaw), np.sin(yaw)
+    bx[np.abs(bx) < 1e-12], by[np.abs(by) < 1e-12] = 0.0, 0.0
+    score = np.cos(az)[:, None] * bx[None, :] + np.sin(az)[:, None] * by[None, :]  # cos(az - yaw_k)
+    return np.argmax(score, axis=1).astype(np.int64)
 
 
 def _panel_paths(p: Paths, k: int, n_panels: int) -> Paths:
@@ -554,8 +558,7 @@ def _figures(out: Path, setup: Setup, run0: dict, cfg: PilotBasedConfig, render_
     ax.set_title(f"Fig. 3 (radiomap): all estimated IPs, run 0, {cfg.measurements}")
     ax.legend(loc="upper left", fontsize=8)
     f = out / "fig3_ips_2d.png"
-    with atomic_path(f) as tmp:
-        fig.savefig(tmp, dpi=120, bbox_inches="tight")
+    save_figure(fig, f, dpi=120, bbox_inches="tight")
     plt.close(fig)
     files.append(f)
 
@@ -580,8 +583,7 @@ def _figures(out: Path, setup: Setup, run0: dict, cfg: PilotBasedConfig, render_
     ax.set_title(f"Fig. 4 (radiomap): after post-processing, run 0, {cfg.measurements}")
     ax.legend(loc="upper left", fontsize=8)
     f = out / "fig4_map_2d.png"
-    with atomic_path(f) as tmp:
-        fig.savefig(tmp, dpi=120, bbox_inches="tight")
+    save_figure(fig, f, dpi=120, bbox_inches="tight")
     plt.close(fig)
     files.append(f)
     if render_3d:

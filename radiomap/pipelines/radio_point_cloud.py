@@ -209,39 +209,27 @@ def plot_errors(path: Path, res: dict, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..io import atomic_path
+    from ..render import save_figure
 
     t = np.arange(1, len(res["ue_errors_m"]) + 1)
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
-    ax[0].plot(t, res["ue_errors_m"], "o-", label="learned, heading known")
-    if "icp" in res:
-        ax[0].plot(t, res["icp"]["ue_errors_m"], "s--", ms=3, label="learned, heading by ICP")
-    if "refined" in res:
-        ax[0].plot(t, res["refined"]["ue_errors_m"], "d-", ms=3, label="learned + CIR refinement")
-    if "snapped_cut" in res:
-        ax[0].plot(t, res["snapped_cut"]["ue_errors_m"], "^-", ms=3, label="learned + RP snap + SNR cut")
-    if "baseline" in res:
-        ax[0].plot(t, res["baseline"]["ue_errors_m"], "x:", label="CLEAN baseline")
+    series = [(None, "o-", {}, "learned, heading known"), ("icp", "s--", {"ms": 3}, "learned, heading by ICP"),
+              ("refined", "d-", {"ms": 3}, "learned + CIR refinement"),
+              ("snapped_cut", "^-", {"ms": 3}, "learned + RP snap + SNR cut"), ("baseline", "x:", {}, "CLEAN baseline")]
+    for axis, key in zip(ax, ("ue_errors_m", "chamfer_m")):
+        for variant, style, kw, label in series:
+            if variant is None or variant in res:
+                axis.plot(t, (res if variant is None else res[variant])[key], style, label=label, **kw)
     ax[0].axhline(PAPER["ue_rmse_m"], color="gray", lw=0.8, ls="--", label="paper RMSE 0.4 m")
     ax[0].set(xlabel="time step", ylabel="UE position error [m]", title="UE positioning error")
     ax[0].set_yscale("log")
     ax[0].legend(fontsize=7, loc="upper left")
-    ax[1].plot(t, res["chamfer_m"], "o-", label="learned, heading known")
-    if "icp" in res:
-        ax[1].plot(t, res["icp"]["chamfer_m"], "s--", ms=3, label="learned, heading by ICP")
-    if "refined" in res:
-        ax[1].plot(t, res["refined"]["chamfer_m"], "d-", ms=3, label="learned + CIR refinement")
-    if "snapped_cut" in res:
-        ax[1].plot(t, res["snapped_cut"]["chamfer_m"], "^-", ms=3, label="learned + RP snap + SNR cut")
-    if "baseline" in res:
-        ax[1].plot(t, res["baseline"]["chamfer_m"], "x:", label="CLEAN baseline")
     ax[1].axhline(PAPER["chamfer_final_m"], color="gray", lw=0.8, ls="--", label="paper final 0.25 m")
     ax[1].set(xlabel="time step", ylabel="Chamfer distance [m]", title="RP map Chamfer distance (map up to t)")
     ax[1].legend(fontsize=7)
     fig.suptitle(title)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -251,7 +239,7 @@ def plot_map(path: Path, scene, ds, res: dict, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..io import atomic_path
+    from ..render import save_figure
 
     fig, ax = plt.subplots(figsize=(7, 7))
     for i, ol in enumerate(_building_outlines(scene)):
@@ -268,8 +256,7 @@ def plot_map(path: Path, scene, ds, res: dict, title: str) -> None:
     ax.set_aspect("equal")
     ax.legend(loc="lower left", fontsize=8)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 

@@ -27,7 +27,8 @@ from ..datasets.measurements import SlamMeasurements
 from ..filters.gmphd import GMPHDConfig, GMPHDFilter
 from ..filters.nearest_neighbour import (DetectorConfig, MultiHypothesisDetector, NearestNeighbourFilter,
                                          NNFilterConfig, UEMeasurement, rts_smooth)
-from ..io import atomic_path, atomic_write_bytes, save_npz
+from ..io import atomic_write_bytes, save_npz
+from ..render import save_figure
 from ..metrics.gospa import gospa
 from ..positioning.snapshot import SPEED_OF_LIGHT, SnapshotConfig, SnapshotSLAM, blas_threads
 
@@ -459,8 +460,7 @@ def _fig_beta(sweep: dict, path: Path) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=130)
+    save_figure(fig, path, dpi=130)
     plt.close(fig)
 
 
@@ -505,8 +505,7 @@ def _fig_map(arr: dict, path: Path, floorplan: bool = True) -> None:
     axes[0].legend(loc="lower left", fontsize=7)
     fig.suptitle("Kampusareena 60 GHz bistatic radio SLAM over the floor plan (paper Fig. 3)")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 

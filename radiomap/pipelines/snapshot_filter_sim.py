@@ -22,7 +22,7 @@ import numpy as np
 from ..datasets.measurements import SlamMeasurements
 from ..filters.gmphd import GMPHDConfig
 from ..filters.nearest_neighbour import DetectorConfig, NNFilterConfig
-from ..io import atomic_path
+from ..render import save_figure
 from ..positioning.snapshot import SPEED_OF_LIGHT, SnapshotConfig
 
 __all__ = ["build_indoor_scene", "simulate_measurements", "run_simulated"]
@@ -150,8 +150,7 @@ def _fig(path: Path, segs, meas, runs: dict) -> None:
     np.atleast_1d(axes)[0].legend(loc="upper right", fontsize=7)
     fig.suptitle("Simulated indoor hall (traced, max order 2): snapshot + NN + GM-PHD SLAM")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
