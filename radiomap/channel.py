@@ -46,7 +46,7 @@ import numpy as np
 
 from .arrays import Array, array_from_dict
 from .config import register_config
-from .paths import Paths
+from .paths import SPEED_OF_LIGHT, Paths
 
 __all__ = ["CIRConfig", "OFDMConfig", "CIRObservations", "OFDMObservations", "synthesise_cir", "synthesise_ofdm",
            "ofdm_link", "cir_link", "ofdm_tensor", "cir_response", "link_budget_noise_var", "dbm_to_w", "links_of"]
@@ -616,7 +616,7 @@ def paths_from_parameters(delay_s: Sequence[float], azimuth: Sequence[float], el
         raise ValueError(f"delay_s, azimuth, elevation, gain must have the same length; got {len(tau)}, {len(ang)}, {len(g)}")
     P = len(tau)
     return Paths(bs=np.zeros(P, np.int64), ue=np.zeros(P, np.int64), order=np.zeros(P, np.int64), delay_s=tau,
-                 length_m=tau * 299_792_458.0, aod=ang, aoa=ang, gain=g, frequency_hz=frequency_hz,
+                 length_m=tau * SPEED_OF_LIGHT, aod=ang, aoa=ang, gain=g, frequency_hz=frequency_hz,
                  points=np.full((P, 2, 3), np.nan), facets=np.full((P, 2), -1), objects=np.full((P, 2), -1),
                  scatterer=np.full(P, -1), image=np.full((P, 3), np.nan))
 

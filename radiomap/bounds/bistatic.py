@@ -22,11 +22,12 @@ import logging
 
 import numpy as np
 
+from ..paths import SPEED_OF_LIGHT
+
 __all__ = ["SPEED_OF_LIGHT", "default_channel_cov", "bistatic_model", "los_model", "bistatic_fim",
            "bistatic_covariances", "conditional_landmark_covariances"]
 
 log = logging.getLogger(__name__)
-SPEED_OF_LIGHT = 299_792_458.0
 
 
 def default_channel_cov(toa_std_s: float = 1e-9, aod_std_rad: float = 3 * np.pi / 180,

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..arrays import array_from_dict
+from ..paths import SPEED_OF_LIGHT
 
 __all__ = ["ofdm_fim", "ofdm_crlb", "ofdm_jacobian", "SignalCRLB", "PARAMS_PER_PATH"]
 
@@ -113,7 +114,7 @@ class SignalCRLB:
 
     @property
     def range_std_m(self) -> np.ndarray:
-        return self.delay_std_s * 299_792_458.0
+        return self.delay_std_s * SPEED_OF_LIGHT
 
 
 def ofdm_crlb(delay_s, azimuth, elevation, gain, array, subcarrier_spacing_hz: float, noise_var: float,

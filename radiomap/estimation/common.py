@@ -24,11 +24,11 @@ import numpy as np
 
 from ..arrays import Array, array_from_dict
 from ..io import load_npz, save_npz
+from ..paths import SPEED_OF_LIGHT
 
 __all__ = ["PathEstimates", "check_tensor", "tone_refine", "tone_grid", "gains_ls", "response_matrix",
            "noise_floor", "detection_threshold", "nu_to_angles", "angles_to_nu", "SPEED_OF_LIGHT"]
 
-SPEED_OF_LIGHT = 299_792_458.0
 FORMAT = "radiomap.path_estimates"
 
 

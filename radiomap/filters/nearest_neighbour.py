@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..bounds.bistatic import SPEED_OF_LIGHT, bistatic_covariances
+from ..bounds.bistatic import SPEED_OF_LIGHT, bistatic_covariances, default_channel_cov
 from ..config import register_config
 
 __all__ = ["DetectorConfig", "UEMeasurement", "MultiHypothesisDetector", "NNFilterConfig", "NearestNeighbourFilter",
@@ -76,8 +76,7 @@ class DetectorConfig:
     @property
     def channel_cov(self) -> np.ndarray:
         """(3, 3) W in (m^2, rad^2, rad^2)."""
-        return np.diag([(SPEED_OF_LIGHT * self.toa_std_s) ** 2, np.deg2rad(self.aod_std_deg) ** 2,
-                        np.deg2rad(self.aoa_std_deg) ** 2])
+        return default_channel_cov(self.toa_std_s, np.deg2rad(self.aod_std_deg), np.deg2rad(self.aoa_std_deg))
 
 
 @dataclass

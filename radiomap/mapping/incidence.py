@@ -19,12 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import angles_to_directions
+from ..paths import SPEED_OF_LIGHT
 
 __all__ = ["IncidenceResult", "incidence_points", "directions_from_bs_angles"]
 
 log = logging.getLogger(__name__)
 
-SPEED_OF_LIGHT = 299_792_458.0
 
 
 @dataclass

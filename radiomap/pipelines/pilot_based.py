@@ -68,7 +68,6 @@ CLI_EPILOG = ("examples:\n  radiomap reproduce pilot-based --out out/pilot\n"
               "  radiomap reproduce pilot-based --out out/pilot --scheduler tcp://10.0.0.5:8786\n"
               "A rerun with the same --out skips finished runs (delete DIR/runs to start over).")
 
-SPEED_OF_LIGHT = 299_792_458.0
 
 PAPER = {"submeter_rate": 0.959, "ue_mae_m": 0.21, "discard_rate": 0.431, "ips_total": 870,
          "ips_within_2m_before": 379}

@@ -24,13 +24,13 @@ import numpy as np
 
 from ..config import register_config
 from ..geometry import angles_to_directions, wrap_angle
+from ..paths import SPEED_OF_LIGHT
 
 __all__ = ["LosConfig", "LosResult", "LosPositioner", "los_measurement", "los_jacobian", "locate_los",
            "select_los", "SPEED_OF_LIGHT"]
 
 log = logging.getLogger(__name__)
 
-SPEED_OF_LIGHT = 299_792_458.0
 
 
 @register_config("los")

@@ -45,13 +45,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ..bounds.bistatic import default_channel_cov
 from ..config import register_config
+from ..paths import SPEED_OF_LIGHT
 
 __all__ = ["SnapshotConfig", "SnapshotSLAM", "SnapshotResult", "snapshot_candidates", "estimate_landmarks",
            "los_pathloss_test", "refine_joint", "blas_threads", "SPEED_OF_LIGHT"]
 
 log = logging.getLogger(__name__)
-SPEED_OF_LIGHT = 299_792_458.0
 
 
 @contextlib.contextmanager
@@ -152,8 +153,7 @@ class SnapshotConfig:
     @property
     def channel_cov(self) -> np.ndarray:
         """(3, 3) covariance of (range [m], AoD [rad], AoA [rad])."""
-        return np.diag([(SPEED_OF_LIGHT * self.toa_std_s) ** 2, np.deg2rad(self.aod_std_deg) ** 2,
-                        np.deg2rad(self.aoa_std_deg) ** 2])
+        return default_channel_cov(self.toa_std_s, np.deg2rad(self.aod_std_deg), np.deg2rad(self.aoa_std_deg))
 
 
 @dataclass
