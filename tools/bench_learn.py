@@ -25,7 +25,7 @@ import numpy as np  # noqa: E402
 def _time_preset(name: str, steps: int, threads: int | None) -> dict:
     import torch
 
-    from radiomap.estimation.learned import LearnModelConfig, LearnTrainConfig, RangeNet, output_scales, range_loss
+    from radiomap.estimation.learned import LearnModelConfig, LearnTrainConfig, RangeNet, train_step
 
     mcfg, tcfg = LearnModelConfig.preset(name), LearnTrainConfig.preset(name)
     nthreads = threads if threads is not None else (tcfg.threads or torch.get_num_threads())
@@ -42,12 +42,7 @@ def _time_preset(name: str, steps: int, threads: int | None) -> dict:
     times = []
     for i in range(steps + 1):
         t0 = time.perf_counter()
-        opt.zero_grad(set_to_none=True)
-        loss, _ = range_loss(model(x), y, mask, output_scales(mcfg), tcfg.empty_weight)
-        loss.backward()
-        if tcfg.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
-        opt.step()
+        train_step(model, opt, x, y, mask, mcfg, tcfg)
         if i:  # the first step allocates and is not counted
             times.append(time.perf_counter() - t0)
     s = float(np.median(times))

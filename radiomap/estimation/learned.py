@@ -77,7 +77,7 @@ from ..io import atomic_path, load_npz, save_npz
 
 __all__ = ["excess_labels", "excess_to_range", "LearnModelConfig", "LearnTrainConfig", "RangeNet", "range_loss", "cir_features", "train",
            "TrainResult", "RangeEstimator", "RangeEstimates", "load_checkpoint", "CheckpointError",
-           "direction_grid", "CHECKPOINT_FORMAT"]
+           "direction_grid", "CHECKPOINT_FORMAT", "train_step"]
 
 log = logging.getLogger(__name__)
 
@@ -644,6 +644,36 @@ def _predict(model, x: np.ndarray, batch_size: int = 256) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros((0, 2, model.cfg.n_directions), np.float32)
 
 
+
+def train_step(model, opt, x, target, mask, mcfg: LearnModelConfig, tcfg: LearnTrainConfig):
+    """One optimiser step on a batch: eqs. 16-18 loss, backward, gradient-norm clip, ``opt.step()``.
+
+    Parameters
+    ----------
+    model : torch.nn.Module
+        From :func:`RangeNet`.
+    opt : torch.optim.Optimizer
+    x : (B, Z / patch, patch * F) torch.Tensor
+        Features (:func:`cir_features`).
+    target, mask : (B, 2, M) torch.Tensor
+        Ranges [m] and validity (see :func:`range_loss`).
+    mcfg, tcfg : LearnModelConfig, LearnTrainConfig
+
+    Returns
+    -------
+    torch scalar
+        The batch loss before the step.
+    """
+    torch = _torch()
+    loss, _ = range_loss(model(x), target, mask, output_scales(mcfg), tcfg.empty_weight)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if tcfg.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
+    opt.step()
+    return loss
+
+
 def train(data: Any, model_config: LearnModelConfig | None = None, train_config: LearnTrainConfig | None = None,
           checkpoint: str | os.PathLike | None = None, resume: bool = False,
           progress: bool = True, on_epoch: Callable[[dict], None] | None = None,
@@ -743,12 +773,7 @@ def train(data: Any, model_config: LearnModelConfig | None = None, train_config:
             tot, cnt = 0.0, 0
             for i in range(0, len(order), tcfg.batch_size):
                 b = order[i:i + tcfg.batch_size]
-                loss, _ = range_loss(model(xt[b]), yt[b], mt[b], output_scales(mcfg), tcfg.empty_weight)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                if tcfg.grad_clip > 0:
-                    torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
-                opt.step()
+                loss = train_step(model, opt, xt[b], yt[b], mt[b], mcfg, tcfg)
                 sched.step()
                 tot += float(loss.detach()) * len(b)
                 cnt += len(b)
