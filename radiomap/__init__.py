@@ -8,19 +8,13 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-from .materials import ITU_MATERIALS, Material
-from .mesh import TriMesh
-from .paths import Paths
-from .scene import BaseStation, Scene, SceneError, Trajectory
+from .compat import install as _install_old_import_paths
+
+_install_old_import_paths()
+
+from .geometry.mesh import TriMesh  # noqa: E402
+from .scene import ITU_MATERIALS, BaseStation, Material, Scene, SceneError, Trajectory  # noqa: E402
+from .tracing import Paths, trace  # noqa: E402
 
 __all__ = ["Scene", "SceneError", "BaseStation", "Trajectory", "Material", "ITU_MATERIALS", "TriMesh", "Paths",
            "trace", "__version__"]
-
-
-def __getattr__(name: str):
-    # Lazy: importing radiomap does not import Open3D until tracing is used.
-    if name == "trace":
-        from .tracing import trace
-
-        return trace
-    raise AttributeError(f"module 'radiomap' has no attribute {name!r}")

@@ -16,8 +16,49 @@ def _umask() -> int:
     return mask
 
 
-__all__ = ["atomic_write_bytes", "atomic_path", "atomic_dir", "write_mesh_ply", "read_mesh_ply", "save_npz",
-           "load_npz"]
+__all__ = ["atomic_write_bytes", "atomic_path", "atomic_dir", "preserve_entry", "write_mesh_ply", "read_mesh_ply",
+           "save_npz", "load_npz", "jsonable"]
+
+
+def _link_or_copy(src: str, dst: str) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
+def preserve_entry(src: Path, dst: Path) -> None:
+    """Hard-link (or copy) ``src`` to ``dst``: files, symlinks and folders.
+
+    Used when a folder is rewritten atomically, to carry over the entries radiomap did not write.
+    """
+    src, dst = Path(src), Path(dst)
+    if src.is_symlink():
+        os.symlink(os.readlink(src), dst)
+    elif src.is_dir():
+        shutil.copytree(src, dst, symlinks=True, copy_function=_link_or_copy)
+    else:
+        _link_or_copy(str(src), str(dst))
+
+
+def jsonable(obj, drop: tuple[str, ...] = ()):
+    """``obj`` with numpy scalars and arrays as Python values and non-finite floats as ``None``.
+
+    Parameters
+    ----------
+    obj : nested dict / list / array / scalar
+    drop : tuple of str
+        Dictionary keys left out at every level.
+    """
+    if isinstance(obj, dict):
+        return {k: jsonable(v, drop) for k, v in obj.items() if k not in drop}
+    if isinstance(obj, np.ndarray):
+        return [None if (isinstance(x, float) and not np.isfinite(x)) else x for x in obj.tolist()]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    return obj
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:

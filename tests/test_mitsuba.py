@@ -9,7 +9,7 @@ import trimesh
 
 import radiomap as rm
 from radiomap.io import write_mesh_ply
-from radiomap.mitsuba import DEVICES_FILE, SIONNA_EXTRA_ITU, parse_transform, read_mitsuba, write_mitsuba
+from radiomap.scene.mitsuba import DEVICES_FILE, SIONNA_EXTRA_ITU, parse_transform, write_mitsuba
 from radiomap.scene import SceneError
 
 from test_scene import assert_scenes_equal, rich_scene
@@ -31,7 +31,7 @@ def test_round_trip_rich_scene_exact(tmp_path):
 @pytest.mark.parametrize("name", ["two_buildings", "t_junction"])
 def test_round_trip_shipped_scenes(tmp_path, name):
     s = rm.Scene.load(SCENES / name)
-    r = read_mitsuba(write_mitsuba(s, tmp_path / name))
+    r = rm.Scene.from_mitsuba(write_mitsuba(s, tmp_path / name))
     assert_scenes_equal(s, r, exact=True)
     # And back to a scene folder: identical to the original folder's content.
     r.save(tmp_path / "again")
@@ -66,7 +66,7 @@ def test_without_side_file_geometry_and_materials_survive(tmp_path):
     s = rich_scene()
     write_mitsuba(s, tmp_path / "mx")
     (tmp_path / "mx" / DEVICES_FILE).unlink()
-    r = read_mitsuba(tmp_path / "mx", frequency_hz=s.frequency_hz)
+    r = rm.Scene.from_mitsuba(tmp_path / "mx", frequency_hz=s.frequency_hz)
     assert r.name == "mx" and r.frequency_hz == s.frequency_hz
     assert not r.base_stations and not r.trajectories
     for oa, ob in zip(s.objects, r.objects):
@@ -155,7 +155,7 @@ def _hand_scene(folder: Path, xml: str = HAND_XML) -> Path:
 
 
 def test_hand_written_sionna_xml_with_transforms(tmp_path):
-    s = read_mitsuba(_hand_scene(tmp_path), frequency_hz=3.5e9)
+    s = rm.Scene.from_mitsuba(_hand_scene(tmp_path), frequency_hz=3.5e9)
     assert [o.name for o in s.objects] == ["translated", "composed", "matrixed", "floor", "stone"]
     assert [o.material for o in s.objects] == ["brick", "concrete", "custom", "wood", "marble"]
     assert s.frequency_hz == 3.5e9 and s.name == tmp_path.name
@@ -216,7 +216,7 @@ def test_parse_transform_mirror_and_lookat():
 def test_bad_xml_names_file_and_element(tmp_path, edit, match):
     xml = _hand_scene(tmp_path, edit(HAND_XML))
     with pytest.raises(SceneError, match=match) as e:
-        read_mitsuba(xml)
+        rm.Scene.from_mitsuba(xml)
     assert "scene.xml" in str(e.value)
 
 
@@ -225,24 +225,24 @@ def test_bad_mesh_files(tmp_path):
     tri = tmp_path / "meshes" / "tri.ply"
     tri.write_bytes(b"")
     with pytest.raises(SceneError, match=r"shape 'mesh-translated'.*tri.ply.*empty"):
-        read_mitsuba(xml)
+        rm.Scene.from_mitsuba(xml)
     tri.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
                    "property float z\nend_header\n0 0 0\n1 0 0\n0 1 0\n")
     with pytest.raises(SceneError, match="tri.ply"):
-        read_mitsuba(xml)
+        rm.Scene.from_mitsuba(xml)
     _ply(tri, [[0, 0, 0], [1, np.nan, 0], [0, 1, 0]], [[0, 1, 2]])
     with pytest.raises(SceneError, match="tri.ply.*(NaN|finite)"):
-        read_mitsuba(xml)
+        rm.Scene.from_mitsuba(xml)
 
 
 def test_missing_xml_and_ambiguous_folder(tmp_path):
     with pytest.raises(SceneError, match="not found"):
-        read_mitsuba(tmp_path / "none.xml")
+        rm.Scene.from_mitsuba(tmp_path / "none.xml")
     (tmp_path / "a.xml").write_text("<scene/>")
     (tmp_path / "b.xml").write_text("<scene/>")
     with pytest.raises(SceneError, match="one Mitsuba .xml"):
-        read_mitsuba(tmp_path)
-    assert read_mitsuba(tmp_path / "a.xml").n_triangles == 0
+        rm.Scene.from_mitsuba(tmp_path)
+    assert rm.Scene.from_mitsuba(tmp_path / "a.xml").n_triangles == 0
 
 
 def test_failed_export_writes_nothing(tmp_path, monkeypatch):
@@ -267,7 +267,7 @@ def test_export_keeps_other_files(tmp_path):
 def test_round_trip_gives_same_paths(tmp_path):
     pytest.importorskip("radiomap.tracing")
     s = rm.Scene.load(SCENES / "t_junction")
-    r = read_mitsuba(write_mitsuba(s, tmp_path / "tj"))
+    r = rm.Scene.from_mitsuba(write_mitsuba(s, tmp_path / "tj"))
     pa, pb = rm.trace(s, max_order=2), rm.trace(r, max_order=2)
     assert len(pa.delay_s) == len(pb.delay_s) > 0
     for f in ("delay_s", "order", "bs", "ue", "points", "aod", "aoa", "gain"):

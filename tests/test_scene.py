@@ -96,7 +96,7 @@ def test_save_keeps_other_files_and_replaces_meshes(tmp_path):
 
 
 def test_failed_save_writes_nothing(tmp_path, monkeypatch):
-    import radiomap.scene as scene_mod
+    import radiomap.scene.scene as scene_mod
 
     s = rm.Scene()
     s.add_box("a", (0, 0, 5), (1, 1, 10))

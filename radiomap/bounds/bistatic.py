@@ -22,7 +22,7 @@ import logging
 
 import numpy as np
 
-from ..paths import SPEED_OF_LIGHT
+from ..constants import SPEED_OF_LIGHT
 
 __all__ = ["SPEED_OF_LIGHT", "default_channel_cov", "bistatic_model", "los_model", "bistatic_fim",
            "bistatic_covariances", "conditional_landmark_covariances"]

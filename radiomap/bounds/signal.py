@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..arrays import array_from_dict
-from ..paths import SPEED_OF_LIGHT
+from ..constants import SPEED_OF_LIGHT
 
 __all__ = ["ofdm_fim", "ofdm_crlb", "ofdm_jacobian", "SignalCRLB", "PARAMS_PER_PATH"]
 

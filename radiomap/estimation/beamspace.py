@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import register_config
-from .common import (PathEstimates, prepare_link, _factors, angles_to_nu, detection_threshold, gains_ls,
-                     nu_to_angles, nu_to_delay, synthesize, tone_refine)
+from .common import (PathEstimates, angles_to_nu, detection_threshold, gains_ls, nu_to_angles, nu_to_delay,
+                     prepare_link, steering_factors, synthesize, tone_refine)
 
 __all__ = ["BeamspaceConfig", "BeamspaceEstimator"]
 
@@ -126,7 +126,7 @@ class BeamspaceEstimator:
         """Coordinate-wise 1-D Newton refinement of one path's (nu_z, nu_x, nu_d) on the residual."""
         nz, nx, S = r.shape
         for _ in range(self.cfg.refine_sweeps):
-            az_, ax_, d_ = _factors(np.array([nu_z]), np.array([nu_x]), np.array([nu_d]), nz, nx, S)
+            az_, ax_, d_ = steering_factors(np.array([nu_z]), np.array([nu_x]), np.array([nu_d]), nz, nx, S)
             if nz > 1:
                 xz = np.einsum("ijk,j,k->i", r, ax_[:, 0].conj(), d_[:, 0].conj())
                 nu_z = float(tone_refine(xz[None], np.array([nu_z]))[0])

@@ -18,16 +18,18 @@ occupy few cells, noise cells are exponential with median ``sigma^2 ln 2``).
 from __future__ import annotations
 
 import os
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..arrays import Array, array_from_dict
+from ..channel.arrays import Array, array_from_dict
+from ..constants import SPEED_OF_LIGHT
 from ..io import load_npz, save_npz
-from ..paths import SPEED_OF_LIGHT
 
-__all__ = ["PathEstimates", "check_tensor", "tone_refine", "tone_grid", "gains_ls", "response_matrix",
-           "noise_floor", "detection_threshold", "nu_to_angles", "angles_to_nu", "SPEED_OF_LIGHT"]
+__all__ = ["PathEstimates", "check_tensor", "prepare_link", "tone_refine", "tone_grid", "gains_ls", "response_matrix",
+           "steering_factors", "synthesize", "noise_floor", "detection_threshold", "nu_to_angles", "angles_to_nu",
+           "smoothing_for", "max_identifiable_paths", "SPEED_OF_LIGHT"]
 
 FORMAT = "radiomap.path_estimates"
 
@@ -215,11 +217,31 @@ def nu_to_angles(nu_z: np.ndarray, nu_x: np.ndarray, arr: Array) -> tuple[np.nda
     return az, el
 
 
+# ---------------------------------------------------------------------------------------------- model
+def smoothing_for(n_paths: int, nz: int, nx: int) -> tuple[int, int]:
+    """Smallest (m_z, m_x) with ``N_z (m_z+1) >= n_paths`` and ``N_x (m_x+1) >= n_paths``."""
+    return max(math.ceil(n_paths / nz) - 1, 0), max(math.ceil(n_paths / nx) - 1, 0)
+
+
+def max_identifiable_paths(shape: tuple[int, int, int]) -> int:
+    """Largest R for which the minimal SA keeps every CPD mode at least R long (``V = S - m_z - m_x >= R``)."""
+    nz, nx, S = shape
+    r = np.arange(1, nz * nx * S + 1)
+    mz = np.maximum(np.ceil(r / nz) - 1, 0)
+    mx = np.maximum(np.ceil(r / nx) - 1, 0)
+    ok = S - mz - mx >= r
+    return int(r[ok].max()) if np.any(ok) else 0
+
+
 def angles_to_nu(az: np.ndarray, el: np.ndarray, arr: Array) -> tuple[np.ndarray, np.ndarray]:
     return arr.spacing_z_wl * np.sin(el), arr.spacing_x_wl * np.cos(el) * np.sin(az)
 
 
-def _factors(nu_z, nu_x, nu_d, nz, nx, S):
+def steering_factors(nu_z, nu_x, nu_d, nz: int, nx: int, S: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The three CPD factor matrices of unit-gain paths: (N_z, R), (N_x, R), (S, R) complex.
+
+    ``[a_z]_n = exp(j 2 pi n nu_z)``, likewise for ``nu_x`` and the delay phase ``nu_d = -df tau``.
+    """
     az_ = np.exp(2j * np.pi * np.outer(np.arange(nz), nu_z))
     ax_ = np.exp(2j * np.pi * np.outer(np.arange(nx), nu_x))
     d_ = np.exp(2j * np.pi * np.outer(np.arange(S), nu_d))
@@ -228,7 +250,7 @@ def _factors(nu_z, nu_x, nu_d, nz, nx, S):
 
 def response_matrix(nu_z, nu_x, nu_d, shape) -> np.ndarray:
     """(N_z N_x S, R) noiseless unit-gain responses, C-order over (N_z, N_x, S)."""
-    az_, ax_, d_ = _factors(nu_z, nu_x, nu_d, *shape)
+    az_, ax_, d_ = steering_factors(nu_z, nu_x, nu_d, *shape)
     return np.einsum("ir,jr,kr->ijkr", az_, ax_, d_).reshape(-1, len(np.atleast_1d(nu_z)))
 
 
@@ -238,7 +260,7 @@ def gains_ls(Y: np.ndarray, nu_z, nu_x, nu_d, ridge: float = 1e-12) -> tuple[np.
     ``nu_d = -df tau``. Returns (gain (R,), inverse Gram (R, R)). Cost O(N_z N_x S R) instead of forming B.
     """
     nz, nx, S = Y.shape
-    az_, ax_, d_ = _factors(np.atleast_1d(nu_z), np.atleast_1d(nu_x), np.atleast_1d(nu_d), nz, nx, S)
+    az_, ax_, d_ = steering_factors(np.atleast_1d(nu_z), np.atleast_1d(nu_x), np.atleast_1d(nu_d), nz, nx, S)
     R = az_.shape[1]
     if R == 0:
         return np.zeros(0, complex), np.zeros((0, 0), complex)
@@ -253,7 +275,7 @@ def gains_ls(Y: np.ndarray, nu_z, nu_x, nu_d, ridge: float = 1e-12) -> tuple[np.
 
 def synthesize(nu_z, nu_x, nu_d, gain, shape) -> np.ndarray:
     """Noiseless tensor (N_z, N_x, S) of the given paths."""
-    az_, ax_, d_ = _factors(np.atleast_1d(nu_z), np.atleast_1d(nu_x), np.atleast_1d(nu_d), *shape)
+    az_, ax_, d_ = steering_factors(np.atleast_1d(nu_z), np.atleast_1d(nu_x), np.atleast_1d(nu_d), *shape)
     return np.einsum("ir,jr,kr,r->ijk", az_, ax_, d_, np.atleast_1d(gain), optimize=True)
 
 
@@ -366,7 +388,6 @@ def prepare_link(Y, subcarrier_spacing_hz: float, array, default_max_paths: int,
     sigma2 : float
         Noise variance per entry (estimated from the data when ``noise_var`` is None).
     """
-    from .esprit import max_identifiable_paths  # esprit imports this module
 
     y, df, arr = check_tensor(Y, subcarrier_spacing_hz, array)
     nz, nx, S = y.shape

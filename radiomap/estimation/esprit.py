@@ -46,8 +46,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import register_config
-from .common import (PathEstimates, prepare_link, angles_to_nu, detection_threshold, gains_ls,
-                     nu_to_angles, nu_to_delay, refine_ml, synthesize, tone_estimate)
+from .common import (PathEstimates, angles_to_nu, detection_threshold, gains_ls, max_identifiable_paths, nu_to_angles,
+                     nu_to_delay, prepare_link, refine_ml, smoothing_for, synthesize, tone_estimate)
 
 __all__ = ["EspritConfig", "EspritEstimator", "augment", "cp_als", "max_identifiable_paths", "smoothing_for"]
 
@@ -126,21 +126,6 @@ class EspritConfig:
 
 
 # ---------------------------------------------------------------------------------------------- SA
-def smoothing_for(n_paths: int, nz: int, nx: int) -> tuple[int, int]:
-    """Smallest (m_z, m_x) with ``N_z (m_z+1) >= n_paths`` and ``N_x (m_x+1) >= n_paths``."""
-    return max(math.ceil(n_paths / nz) - 1, 0), max(math.ceil(n_paths / nx) - 1, 0)
-
-
-def max_identifiable_paths(shape: tuple[int, int, int]) -> int:
-    """Largest R for which the minimal SA keeps every CPD mode at least R long (``V = S - m_z - m_x >= R``)."""
-    nz, nx, S = shape
-    r = np.arange(1, nz * nx * S + 1)
-    mz = np.maximum(np.ceil(r / nz) - 1, 0)
-    mx = np.maximum(np.ceil(r / nx) - 1, 0)
-    ok = S - mz - mx >= r
-    return int(r[ok].max()) if np.any(ok) else 0
-
-
 def augment(Y: np.ndarray, mz: int, mx: int) -> np.ndarray:
     """Spatially augmented tensor (N_z (m_z+1), N_x (m_x+1), V), paper eq. (3)-(4)."""
     nz, nx, S = Y.shape

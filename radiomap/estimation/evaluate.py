@@ -6,8 +6,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from ..geometry import angles_to_directions
-from .common import SPEED_OF_LIGHT, PathEstimates
+from ..geometry.frames import angles_to_directions
+from ..constants import SPEED_OF_LIGHT
+from .common import PathEstimates
 
 __all__ = ["fold_front", "match_paths", "PathMatch"]
 

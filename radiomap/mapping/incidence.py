@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import angles_to_directions
-from ..paths import SPEED_OF_LIGHT
+from ..constants import SPEED_OF_LIGHT
 
 __all__ = ["IncidenceResult", "incidence_points", "directions_from_bs_angles"]
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..config import register_config
 from ..geometry import angles_to_directions, wrap_angle
-from ..paths import SPEED_OF_LIGHT
+from ..constants import SPEED_OF_LIGHT
 
 __all__ = ["LosConfig", "LosResult", "LosPositioner", "los_measurement", "los_jacobian", "locate_los",
            "select_los", "SPEED_OF_LIGHT"]

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import logging
 import os
-import shutil
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,10 +19,11 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from .geometry import pose_matrix, rotation_from_ypr
-from .io import atomic_dir, atomic_write_bytes, read_mesh_ply, write_mesh_ply
+from ..geometry.frames import pose_matrix, rotation_from_ypr
+from ..io import atomic_dir, atomic_write_bytes, preserve_entry, read_mesh_ply, write_mesh_ply
 from .materials import ITU_MATERIALS, Material, get_material
-from .mesh import TriMesh
+from ..geometry.mesh import TriMesh
+from .errors import SceneError
 
 __all__ = ["Scene", "SceneObject", "BaseStation", "Trajectory", "SceneError"]
 
@@ -31,10 +31,6 @@ log = logging.getLogger(__name__)
 
 SCENE_FILE = "scene.toml"
 FORMAT_VERSION = 1
-
-
-class SceneError(ValueError):
-    """A scene file or scene argument is invalid; the message names the file and field."""
 
 
 def _vec(x: Any, n: int, what: str) -> np.ndarray:
@@ -132,23 +128,6 @@ def headings_from_positions(positions: np.ndarray) -> np.ndarray:
     d = np.diff(p[:, :2], axis=0)
     h = np.arctan2(d[:, 1], d[:, 0])
     return np.concatenate([h, h[-1:]])
-
-
-def _link_or_copy(src: str, dst: str) -> None:
-    try:
-        os.link(src, dst)
-    except OSError:
-        shutil.copy2(src, dst)
-
-
-def _preserve(src: Path, dst: Path) -> None:
-    """Hard-link (or copy) ``src`` to ``dst`` (files, symlinks and folders)."""
-    if src.is_symlink():
-        os.symlink(os.readlink(src), dst)
-    elif src.is_dir():
-        shutil.copytree(src, dst, symlinks=True, copy_function=_link_or_copy)
-    else:
-        _link_or_copy(str(src), str(dst))
 
 
 class Scene:
@@ -361,7 +340,7 @@ class Scene:
 
     def merged_mesh(self) -> tuple[TriMesh, np.ndarray]:
         """All objects in one mesh, and the (F,) object index of each triangle."""
-        from .mesh import merge_meshes
+        from ..geometry.mesh import merge_meshes
 
         return merge_meshes([o.mesh for o in self.objects])
 
@@ -403,7 +382,7 @@ class Scene:
         Inside-ness is decided by Open3D's occupancy query on closed (watertight) objects; open
         surfaces such as walls and ground planes cannot contain a device.
         """
-        from .raycast import points_inside
+        from ..geometry.raycast import points_inside
 
         for label, pts in (("base station", self.bs_positions), ("UE sample", self.ue_positions)):
             if len(pts) == 0:
@@ -460,7 +439,7 @@ class Scene:
                 # only scene.toml and meshes/ are replaced.
                 for entry in folder.iterdir():
                     if entry.name not in (SCENE_FILE, "meshes"):
-                        _preserve(entry, tmp / entry.name)
+                        preserve_entry(entry, tmp / entry.name)
         return folder
 
     @classmethod
@@ -579,7 +558,7 @@ class Scene:
         """Import a Mitsuba XML scene (Sionna RT's format: ``<shape type="ply">`` + ``itu-radio-material``)."""
         from .mitsuba import read_mitsuba
 
-        return read_mitsuba(path, frequency_hz=frequency_hz)
+        return read_mitsuba(path, cls, frequency_hz=frequency_hz)
 
     def to_mitsuba(self, folder: str | os.PathLike) -> Path:
         """Export meshes and materials as Mitsuba XML + PLY (for cross-checks in Sionna RT)."""

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .geometry import angles_to_directions, directions_to_angles, rotation_from_ypr
+from ..geometry.frames import angles_to_directions, directions_to_angles, rotation_from_ypr
 
 __all__ = ["Array", "ura", "ula", "ue_2x2", "array_from_dict", "steering_x", "steering_z"]
 

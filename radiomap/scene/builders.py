@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .mesh import TriMesh, merge_meshes
+from ..geometry.mesh import TriMesh, merge_meshes
 
 __all__ = ["box_mesh", "walls_mesh", "extrude_mesh", "cylinder_mesh", "ground_mesh", "load_mesh_file",
            "waypoints_trajectory", "subdivide_quad_grid"]

@@ -2,7 +2,7 @@
 
 Method
 ------
-Reflectors are planar *facets* (:mod:`radiomap.facets`): a wall cut into many coplanar triangles
+Reflectors are planar *facets* (:mod:`radiomap.geometry.facets`): a wall cut into many coplanar triangles
 reflects once. For each BS the images are computed once and reused for every UE sample:
 
 * order 1: the image ``I_i`` of the BS in the plane of facet ``i``; for a UE sample ``u`` on the same
@@ -16,7 +16,7 @@ reflects once. For each BS the images are computed once and reused for every UE 
   segment ``I_ij -> u`` must lie in facet ``j``, then the point ``p_i`` on ``I_i -> p_j`` in facet
   ``i``;
 * every segment of every candidate path is tested for blockage with Open3D's ``RaycastingScene``
-  (:class:`radiomap.raycast.RayCaster`), stepping ``eps_m`` off the segment's own end points.
+  (:class:`radiomap.geometry.raycast.RayCaster`), stepping ``eps_m`` off the segment's own end points.
 
 Nothing is sampled: every geometrically valid, unblocked path of order <= ``max_order`` is found
 (up to the tolerances of :class:`TraceConfig`). Facets of closed objects reflect only on their
@@ -34,23 +34,7 @@ angular bin). This is how the radio point cloud paper places its reflection poin
 points are listed in :attr:`Tracer.generated_scatterers`; ``Paths.scatterer`` indexes explicit
 scatterers first, then generated ones.
 
-Gains and polarisation
-----------------------
-Specular paths: ``gain = lambda / (4 pi L) * a * exp(-j 2 pi f L / c)`` with ``L`` the unfolded path
-length and ``a`` the polarisation factor: the BS transmits a linearly polarised field (``vertical``:
-the world z axis projected perpendicular to the departure direction; ``horizontal``: z x k), at every
-bounce the field is split into its TE (perpendicular to the plane of incidence) and TM components,
-multiplied by the Fresnel coefficients of the facet's material (ITU-R P.2040 complex permittivity
-at ``scene.frequency_hz``, non-magnetic half-space)
-
-    Gamma_TE = (cos t - sqrt(eta - sin^2 t)) / (cos t + sqrt(eta - sin^2 t))
-    Gamma_TM = (eta cos t - sqrt(eta - sin^2 t)) / (eta cos t + sqrt(eta - sin^2 t))
-
-(TM basis ``s x k`` before and after the bounce) and the arriving field is projected on the UE's
-antenna polarisation of the same kind. For LoS ``a = 1``; for vertical walls and horizontal paths
-with vertical polarisation ``a = Gamma_TE`` per bounce. Scattering: a polarisation-preserving
-point scatterer of radar cross section ``scatter_rcs_m2`` (bistatic radar equation):
-``gain = lambda sqrt(rcs) / ((4 pi)^(3/2) d1 d2) * exp(-j 2 pi f (d1 + d2) / c)``.
+Gains and polarisation: :mod:`radiomap.tracing.gains`.
 
 Angles: ``aod`` (azimuth, elevation) [rad] of the departure direction in the BS's local frame
 (``BaseStation.rotation``); ``aoa`` of the direction from the UE towards the last interaction point
@@ -64,142 +48,17 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .config import register_config
-from .facets import Facets, scene_facets
-from .geometry import angles_to_directions, directions_to_angles
-from .paths import ORDER_SCATTER, SPEED_OF_LIGHT, Paths
-from .raycast import RayCaster
+from ..constants import SPEED_OF_LIGHT
+from ..geometry.facets import Facets, scene_facets
+from ..geometry.frames import angles_to_directions, directions_to_angles
+from ..geometry.raycast import RayCaster
+from .config import TraceConfig
+from .gains import specular_polarisation_factor, unit_vectors
+from .paths import ORDER_SCATTER, Paths
 
-__all__ = ["TraceConfig", "Tracer", "trace", "fresnel_coefficients"]
+__all__ = ["Tracer", "trace"]
 
 log = logging.getLogger(__name__)
-
-
-@register_config("trace")
-@dataclass
-class TraceConfig:
-    """Configuration of :class:`Tracer`.
-
-    Parameters
-    ----------
-    max_order : int
-        Highest number of specular reflections (0, 1 or 2).
-    include_los : bool
-        Trace the direct path.
-    scatter : bool
-        Trace single-bounce paths through the scene's explicit scatterers.
-    generate_scatterers : bool
-        Generate scatterers per UE sample by casting rays on an angular grid (see the module docstring).
-    scatter_azimuths : int
-        Number of azimuth bins of the grid (36 = 10 degrees apart).
-    scatter_elevation_rad : float
-        Elevation [rad] of the grid rays (0 = horizontal).
-    scatter_frame : str
-        ``"world"`` (azimuth from the world +x axis) or ``"ue"`` (from the UE heading).
-    scatter_max_range_m : float
-        Surface hits farther than this from the UE [m] are not used.
-    scatter_rcs_m2 : float
-        Radar cross section [m^2] of every point scatterer.
-    polarization : str
-        ``"vertical"`` or ``"horizontal"`` linear polarisation at both ends.
-    min_gain_db : float or None
-        Drop paths with ``20 log10 |gain|`` below this [dB]; None keeps all. Since
-        ``|gain| <= lambda / (4 pi L)`` for specular paths, specular paths longer than
-        ``lambda / (4 pi 10^(min_gain_db / 20))`` are not even traced (exact pruning).
-    max_length_m : float
-        Trace only paths of length <= this [m] (every such path is still found: facets and facet
-        pairs that cannot carry a path this short are pruned by distance).
-    eps_m : float
-        Blockage tests ignore the first and last ``eps_m`` [m] of every segment.
-    side_tol_m : float
-        A point closer than this to a plane [m] is on neither side (no reflection).
-    inside_tol_m : float
-        A reflection point up to this far outside its facet [m] still counts as inside.
-    shadow_prune : bool
-        Skip first reflectors that lie entirely in the shadow of one convex building seen from the BS
-        (exact: such a facet cannot be reached; see :meth:`Tracer._shadowed`).
-    chunk : int
-        Number of (UE, candidate) pairs evaluated at once (memory bound).
-    nthreads : int
-        Open3D ray-casting threads (0 = all cores).
-    """
-
-    max_order: int = 2
-    include_los: bool = True
-    scatter: bool = True
-    generate_scatterers: bool = False
-    scatter_azimuths: int = 36
-    scatter_elevation_rad: float = 0.0
-    scatter_frame: str = "world"
-    scatter_max_range_m: float = float("inf")
-    scatter_rcs_m2: float = 1.0
-    polarization: str = "vertical"
-    min_gain_db: float | None = None
-    max_length_m: float = float("inf")
-    eps_m: float = 1e-3
-    side_tol_m: float = 1e-9
-    inside_tol_m: float = 1e-9
-    shadow_prune: bool = True
-    chunk: int = 1_000_000
-    nthreads: int = 0
-
-    def __post_init__(self) -> None:
-        if self.max_order not in (0, 1, 2):
-            raise ValueError(f"max_order must be 0, 1 or 2; got {self.max_order!r}")
-        if int(self.scatter_azimuths) < 1:
-            raise ValueError(f"scatter_azimuths must be >= 1; got {self.scatter_azimuths}")
-        if self.scatter_frame not in ("world", "ue"):
-            raise ValueError(f"scatter_frame must be 'world' or 'ue'; got {self.scatter_frame!r}")
-        if self.polarization not in ("vertical", "horizontal"):
-            raise ValueError(f"polarization must be 'vertical' or 'horizontal'; got {self.polarization!r}")
-        for name in ("eps_m", "side_tol_m", "inside_tol_m", "scatter_rcs_m2", "scatter_max_range_m", "max_length_m"):
-            v = getattr(self, name)
-            if not v >= 0:
-                raise ValueError(f"{name} must be >= 0; got {v}")
-        if int(self.chunk) < 1000:
-            raise ValueError(f"chunk must be >= 1000; got {self.chunk}")
-
-
-def fresnel_coefficients(cos_theta: np.ndarray, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """TE and TM Fresnel reflection coefficients of a non-magnetic half-space.
-
-    Parameters
-    ----------
-    cos_theta : (N,) float
-        Cosine of the angle of incidence (from the normal), in [0, 1].
-    eta : (N,) complex
-        Complex relative permittivity ``eps_r' - j sigma / (eps_0 omega)``.
-
-    Returns
-    -------
-    gamma_te, gamma_tm : (N,) complex
-        Coefficients for the field perpendicular to / in the plane of incidence (TM basis ``s x k``).
-    """
-    c = np.asarray(cos_theta, dtype=np.float64)
-    eta = np.asarray(eta, dtype=np.complex128)
-    root = np.sqrt(eta - (1.0 - c * c))
-    return (c - root) / (c + root), (eta * c - root) / (eta * c + root)
-
-
-def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    return v / np.where(n > 0, n, 1.0), n[..., 0]
-
-
-def _pol_vector(k: np.ndarray, kind: str) -> np.ndarray:
-    """(N, 3) unit polarisation vectors perpendicular to the unit directions k (N, 3)."""
-    z = np.array([0.0, 0.0, 1.0])
-    if kind == "vertical":
-        e = z - (k @ z)[:, None] * k
-    else:
-        e = np.cross(z, k)
-    e, n = _unit(e)
-    bad = n < 1e-9  # propagation along z: use the world x axis projected
-    if bad.any():
-        x = np.array([1.0, 0.0, 0.0])
-        kb = k[bad]
-        e[bad] = _unit(x - (kb @ x)[:, None] * kb)[0]
-    return e
 
 
 @dataclass
@@ -456,7 +315,7 @@ class Tracer:
         # beam side planes of each first facet: through img_i and each hull edge, interior side positive
         a = hull[fi] - img[fi][:, None, :]
         cone = np.cross(a, np.roll(a, -1, axis=1))  # (F1, M, 3); padded edges give zero vectors
-        cone, cn = _unit(cone)
+        cone, cn = unit_vectors(cone)
         ctr = fc.center[fi] - img[fi]
         sgn = np.sign(np.einsum("fmk,fk->fm", cone, ctr))
         cone *= np.where(sgn == 0, 1.0, sgn)[:, :, None]
@@ -668,8 +527,8 @@ class Tracer:
         gain = np.zeros(n, dtype=np.complex128)
         spec = order >= 0
         if spec.any():
-            gain[spec] = self._specular_amplitude(bs_pos[spec], ue_pos[spec], pts[spec], cat["facets"][spec],
-                                                  order[spec], fc, eta_obj) * lam / (4.0 * np.pi * length[spec])
+            gain[spec] = specular_polarisation_factor(bs_pos[spec], ue_pos[spec], pts[spec], cat["facets"][spec],
+                                                            order[spec], fc, eta_obj, cfg.polarization) * lam / (4.0 * np.pi * length[spec])
         scat = order == ORDER_SCATTER
         if scat.any():
             d1 = np.linalg.norm(pts[scat, 0] - bs_pos[scat], axis=1)
@@ -689,45 +548,6 @@ class Tracer:
             with np.errstate(divide="ignore"):
                 out = out.select(20.0 * np.log10(np.abs(out.gain)) >= cfg.min_gain_db)
         return out.sorted()
-
-    def _specular_amplitude(self, bs_pos, ue_pos, pts, facets, order, fc: Facets, eta_obj) -> np.ndarray:
-        """Polarisation factor (N,) complex of specular paths (1 for LoS), see the module docstring."""
-        chain = np.concatenate([bs_pos[:, None], pts, ue_pos[:, None]], axis=1)  # (N, 4, 3) with NaN pads
-        # replace the NaN padding so that the chain ends at the UE after `order` bounces
-        chain = np.where((np.arange(4)[None, :] <= order[:, None])[:, :, None], chain,
-                         ue_pos[:, None, :])
-        k0 = _unit(chain[:, 1] - chain[:, 0])[0]
-        e = _pol_vector(k0, self.cfg.polarization).astype(np.complex128)
-        k_in = k0
-        for m in range(2):
-            active = order > m
-            if not active.any():
-                break
-            a = np.flatnonzero(active)
-            f = facets[a, m]
-            nrm = fc.normal[f]
-            ki = k_in[a]
-            ko = _unit(chain[a, m + 2] - chain[a, m + 1])[0]
-            cos_t = np.clip(np.abs(np.einsum("ij,ij->i", ki, nrm)), 0.0, 1.0)
-            s, sn = _unit(np.cross(ki, nrm))
-            bad = sn < 1e-12  # normal incidence: any direction perpendicular to k
-            if bad.any():
-                s[bad] = _pol_vector(ki[bad], "horizontal")
-            p_in = np.cross(s, ki)
-            p_out = np.cross(s, ko)
-            g_te, g_tm = fresnel_coefficients(cos_t, eta_obj[fc.object[f]])
-            ea = e[a]
-            es = np.einsum("ij,ij->i", ea, s)
-            ep = np.einsum("ij,ij->i", ea, p_in)
-            e[a] = (g_te * es)[:, None] * s + (g_tm * ep)[:, None] * p_out
-            k_in = k_in.copy()
-            k_in[a] = ko
-        last = np.take_along_axis(chain, (order + 1)[:, None, None].repeat(3, axis=2), axis=1)[:, 0]
-        prev = np.take_along_axis(chain, order[:, None, None].repeat(3, axis=2), axis=1)[:, 0]
-        k_last = _unit(last - prev)[0]
-        e_rx = _pol_vector(k_last, self.cfg.polarization)
-        return np.einsum("ij,ij->i", e, e_rx)
-
 
 def trace(scene, max_order: int | None = None, config: TraceConfig | None = None, **overrides) -> Paths:
     """Trace every BS x UE-sample link of a scene (see the module docstring for the method).

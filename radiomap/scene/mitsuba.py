@@ -1,6 +1,6 @@
 """Mitsuba XML scenes as used by Sionna RT: import and export.
 
-Import (:func:`read_mitsuba`) understands
+Import (:func:`read_mitsuba`, called by :meth:`radiomap.Scene.from_mitsuba`) understands
 
 * materials: ``<bsdf type="itu-radio-material">`` with ``<string name="type" value="concrete"/>``
   (Sionna RT 1.x), ``<bsdf type="radio-material">`` with ``relative_permittivity`` and
@@ -35,14 +35,16 @@ import re
 import tomllib
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import tomli_w
 
-from .io import atomic_dir, atomic_write_bytes, write_mesh_ply
+from ..geometry.mesh import TriMesh
+from ..io import atomic_dir, atomic_write_bytes, preserve_entry, write_mesh_ply
+from .builders import box_mesh, load_mesh_file
+from .errors import SceneError
 from .materials import ITU_MATERIALS, Material
-from .mesh import TriMesh
-from .scene import Scene, SceneError
 
 __all__ = ["read_mitsuba", "write_mitsuba", "parse_transform", "DEVICES_FILE", "SIONNA_EXTRA_ITU"]
 
@@ -199,13 +201,113 @@ def _resolve_xml(path: Path) -> Path:
     return path
 
 
-def read_mitsuba(path: str | os.PathLike, frequency_hz: float = 28e9) -> Scene:
+def _parse_root(src: Path) -> ET.Element:
+    """The ``<scene>`` root of ``src`` with ``$name`` defaults substituted."""
+    if not src.exists():
+        raise SceneError(f"{src}: Mitsuba XML file not found")
+    try:
+        root = ET.parse(src).getroot()
+    except (ET.ParseError, OSError, UnicodeDecodeError) as e:
+        raise SceneError(f"{src}: malformed XML: {e}") from None
+    if root.tag != "scene":
+        raise SceneError(f"{src}: root element must be <scene>; got <{root.tag}>")
+    _substitute(root)
+    return root
+
+
+def _new_scene(scene_type: type, src: Path, frequency_hz: float) -> tuple[Any, dict[str, Any]]:
+    """An empty scene from the device side file beside ``src`` (or named after the file), and the side
+    file's object-name -> material-name table."""
+    folder = src.parent
+    side_path = folder / DEVICES_FILE
+    if side_path.exists():
+        try:
+            side = tomllib.loads(side_path.read_text())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError) as e:
+            raise SceneError(f"{side_path}: malformed TOML: {e}") from None
+        side_objects = side.pop("objects", [])
+        scene = scene_type.from_dict({"objects": [], **side, "format_version": side.get("format_version", 1)},
+                                     folder, source=str(side_path))
+    else:
+        side_objects = []
+        stem = src.stem if src.name != XML_FILE else folder.name
+        scene = scene_type(name=stem or "scene", frequency_hz=frequency_hz, description=f"imported from {src.name}")
+    return scene, {o.get("name"): o.get("material") for o in side_objects if isinstance(o, dict)}
+
+
+def _bsdf_material(scene, bsdf: ET.Element, src: Path, where: str) -> str:
+    """The scene material a bsdf names (custom and Sionna-only ITU materials are added to ``scene``)."""
+    kind = bsdf.attrib.get("type", "")
+    bid = bsdf.attrib.get("id", "")
+    props = _props(bsdf)
+    if kind == "itu-radio-material":
+        name = props.get("type")
+        if not name:
+            raise SceneError(f"{src}: {where}: itu-radio-material {bid!r} lacks <string name=\"type\">")
+    elif kind == "radio-material":
+        name = _name_from_id(bid) or f"material_{len(scene.materials)}"
+        if name not in scene.materials:  # the side file has the exact ITU-style coefficients
+            try:
+                eps = float(props.get("relative_permittivity", props.get("eta_r", "1.0")))
+                sigma = float(props.get("conductivity", props.get("sigma", "0.0")))
+                scene.add_material(Material(name, a=eps, c=sigma))
+            except ValueError as e:
+                raise SceneError(f"{src}: {where}: radio-material {bid!r}: {e}") from None
+    else:
+        name = _name_from_id(bid)
+        if not name:
+            raise SceneError(f"{src}: {where}: a <bsdf type={kind!r}> without an id names no material")
+        base = re.sub(r"\.\d+$", "", name)  # Blender's duplicate suffix: itu_brick.001
+        if base != name and name not in scene.materials:
+            name = base
+    key = name.lower()[4:] if name.lower().startswith("itu_") else name.lower()
+    if key in SIONNA_EXTRA_ITU and name not in scene.materials and key not in ITU_MATERIALS:
+        scene.add_material(SIONNA_EXTRA_ITU[key])
+        name = key
+    try:
+        return scene.material(name).name if name not in scene.materials else name
+    except SceneError as e:
+        raise SceneError(f"{src}: {where}: bsdf {bid!r}: {e}") from None
+
+
+def _shape_mesh(shape: ET.Element, props: dict[str, str], src: Path, where: str) -> TriMesh:
+    """A shape's triangles in the world frame (its file or primitive, its transform, flipped normals)."""
+    kind = shape.attrib.get("type", "")
+    if kind in ("ply", "obj", "stl"):
+        fname = props.get("filename")
+        if not fname:
+            raise SceneError(f"{src}: {where}: missing <string name=\"filename\">")
+        try:
+            mesh = load_mesh_file(src.parent / fname, y_up=False)
+        except ValueError as e:
+            raise SceneError(f"{src}: {where}: {e}") from None
+    elif kind == "rectangle":
+        mesh = TriMesh([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], [[0, 1, 2], [0, 2, 3]])
+    elif kind == "cube":
+        mesh = box_mesh((0, 0, 0), (2, 2, 2))
+    else:
+        raise SceneError(f"{src}: {where}: unsupported shape type {kind!r} (expected ply, obj, stl, "
+                         f"rectangle or cube)")
+    tr = shape.find("transform")
+    if tr is not None:
+        mesh = mesh.transformed(parse_transform(tr, f"{src}: {where}"))
+    if props.get("flip_normals", "false").lower() == "true":
+        mesh = TriMesh(mesh.vertices, mesh.triangles[:, [0, 2, 1]])
+    return mesh
+
+
+def read_mitsuba(path: str | os.PathLike, scene_type: type, frequency_hz: float = 28e9) -> Any:
     """Import a Mitsuba XML scene (Sionna RT format) with its PLY/OBJ meshes.
+
+    Users call :meth:`radiomap.Scene.from_mitsuba`, which passes itself as ``scene_type`` (this module
+    does not import the scene model, so the two never import each other).
 
     Parameters
     ----------
     path : str or PathLike
         The XML file, or a folder holding ``scene.xml`` (or exactly one ``.xml`` file).
+    scene_type : type
+        The scene class to build (:class:`radiomap.scene.Scene`).
     frequency_hz : float
         Carrier [Hz] of the new scene (a ``radiomap_devices.toml`` side file overrides it).
 
@@ -223,99 +325,15 @@ def read_mitsuba(path: str | os.PathLike, frequency_hz: float = 28e9) -> Scene:
         non-triangle mesh file, an unknown material, an unsupported shape type or transform.
     """
     src = _resolve_xml(Path(path))
-    if not src.exists():
-        raise SceneError(f"{src}: Mitsuba XML file not found")
-    try:
-        root = ET.parse(src).getroot()
-    except (ET.ParseError, OSError, UnicodeDecodeError) as e:
-        raise SceneError(f"{src}: malformed XML: {e}") from None
-    if root.tag != "scene":
-        raise SceneError(f"{src}: root element must be <scene>; got <{root.tag}>")
-    _substitute(root)
-    folder = src.parent
-
-    side_path = folder / DEVICES_FILE
-    side: dict = {}
-    if side_path.exists():
-        try:
-            side = tomllib.loads(side_path.read_text())
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError) as e:
-            raise SceneError(f"{side_path}: malformed TOML: {e}") from None
-        side_objects = side.pop("objects", [])
-        scene = Scene.from_dict({"objects": [], **side, "format_version": side.get("format_version", 1)},
-                                folder, source=str(side_path))
-    else:
-        side_objects = []
-        stem = src.stem if src.name != XML_FILE else folder.name
-        scene = Scene(name=stem or "scene", frequency_hz=frequency_hz, description=f"imported from {src.name}")
-    side_material = {o.get("name"): o.get("material") for o in side_objects if isinstance(o, dict)}
-
-    def material_of(bsdf: ET.Element, where: str) -> str:
-        kind = bsdf.attrib.get("type", "")
-        bid = bsdf.attrib.get("id", "")
-        props = _props(bsdf)
-        if kind == "itu-radio-material":
-            name = props.get("type")
-            if not name:
-                raise SceneError(f"{src}: {where}: itu-radio-material {bid!r} lacks <string name=\"type\">")
-        elif kind == "radio-material":
-            name = _name_from_id(bid) or f"material_{len(scene.materials)}"
-            if name not in scene.materials:  # the side file has the exact ITU-style coefficients
-                try:
-                    eps = float(props.get("relative_permittivity", props.get("eta_r", "1.0")))
-                    sigma = float(props.get("conductivity", props.get("sigma", "0.0")))
-                    scene.add_material(Material(name, a=eps, c=sigma))
-                except ValueError as e:
-                    raise SceneError(f"{src}: {where}: radio-material {bid!r}: {e}") from None
-        else:
-            name = _name_from_id(bid)
-            if not name:
-                raise SceneError(f"{src}: {where}: a <bsdf type={kind!r}> without an id names no material")
-            base = re.sub(r"\.\d+$", "", name)  # Blender's duplicate suffix: itu_brick.001
-            if base != name and name not in scene.materials:
-                name = base
-        key = name.lower()[4:] if name.lower().startswith("itu_") else name.lower()
-        if key in SIONNA_EXTRA_ITU and name not in scene.materials and key not in ITU_MATERIALS:
-            scene.add_material(SIONNA_EXTRA_ITU[key])
-            name = key
-        try:
-            return scene.material(name).name if name not in scene.materials else name
-        except SceneError as e:
-            raise SceneError(f"{src}: {where}: bsdf {bid!r}: {e}") from None
-
+    root = _parse_root(src)
+    scene, side_material = _new_scene(scene_type, src, frequency_hz)
     bsdfs = {b.attrib["id"]: b for b in root.findall("bsdf") if "id" in b.attrib}
     resolved: dict[str, str] = {}
-
     for k, shape in enumerate(root.findall("shape")):
-        kind = shape.attrib.get("type", "")
         sid = shape.attrib.get("id") or shape.attrib.get("name") or f"shape_{k}"
         name = sid[5:] if sid.startswith("mesh-") and len(sid) > 5 else sid
         where = f"shape {sid!r}"
-        props = _props(shape)
-        if kind in ("ply", "obj", "stl"):
-            fname = props.get("filename")
-            if not fname:
-                raise SceneError(f"{src}: {where}: missing <string name=\"filename\">")
-            from .builders import load_mesh_file
-
-            try:
-                mesh = load_mesh_file(folder / fname, y_up=False)
-            except ValueError as e:
-                raise SceneError(f"{src}: {where}: {e}") from None
-        elif kind == "rectangle":
-            mesh = TriMesh([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], [[0, 1, 2], [0, 2, 3]])
-        elif kind == "cube":
-            from .builders import box_mesh
-
-            mesh = box_mesh((0, 0, 0), (2, 2, 2))
-        else:
-            raise SceneError(f"{src}: {where}: unsupported shape type {kind!r} (expected ply, obj, stl, "
-                             f"rectangle or cube)")
-        tr = shape.find("transform")
-        if tr is not None:
-            mesh = mesh.transformed(parse_transform(tr, f"{src}: {where}"))
-        if props.get("flip_normals", "false").lower() == "true":
-            mesh = TriMesh(mesh.vertices, mesh.triangles[:, [0, 2, 1]])
+        mesh = _shape_mesh(shape, _props(shape), src, where)
         ref = shape.find("ref")
         inline = shape.find("bsdf")
         if ref is not None:
@@ -323,10 +341,10 @@ def read_mitsuba(path: str | os.PathLike, frequency_hz: float = 28e9) -> Scene:
             if rid not in bsdfs:
                 raise SceneError(f"{src}: {where}: refers to unknown bsdf id {rid!r}; got {sorted(bsdfs)}")
             if rid not in resolved:
-                resolved[rid] = material_of(bsdfs[rid], f"bsdf {rid!r}")
+                resolved[rid] = _bsdf_material(scene, bsdfs[rid], src, f"bsdf {rid!r}")
             material = resolved[rid]
         elif inline is not None:
-            material = material_of(inline, where)
+            material = _bsdf_material(scene, inline, src, where)
         else:
             raise SceneError(f"{src}: {where}: has no material (<ref id=...> or a nested <bsdf>)")
         alt = side_material.get(name)
@@ -352,7 +370,7 @@ def _fmt(x: float) -> str:
     return repr(float(x))
 
 
-def write_mitsuba(scene: Scene, folder: str | os.PathLike) -> Path:
+def write_mitsuba(scene: Any, folder: str | os.PathLike) -> Path:
     """Export a scene as Sionna RT / Mitsuba XML, PLY meshes and a device side file, atomically.
 
     Parameters
@@ -375,7 +393,6 @@ def write_mitsuba(scene: Scene, folder: str | os.PathLike) -> Path:
     ``conductivity`` evaluated at the scene frequency (their frequency laws go to the side file).
     Shapes get id ``mesh-<object>``.
     """
-    from .scene import _preserve
 
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
@@ -417,5 +434,5 @@ def write_mitsuba(scene: Scene, folder: str | os.PathLike) -> Path:
         if folder.is_dir():
             for entry in folder.iterdir():
                 if entry.name not in (XML_FILE, "meshes", DEVICES_FILE):
-                    _preserve(entry, tmp / entry.name)
+                    preserve_entry(entry, tmp / entry.name)
     return folder / XML_FILE

@@ -14,13 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import load_npz, save_npz
+from ..constants import SPEED_OF_LIGHT
+from ..io import load_npz, save_npz
 
-__all__ = ["Paths", "PATH_FIELDS", "ORDER_LOS", "ORDER_SCATTER"]
+__all__ = ["Paths", "PATH_FIELDS", "ORDER_LOS", "ORDER_SCATTER", "SPEED_OF_LIGHT"]
 
 ORDER_LOS = 0
 ORDER_SCATTER = -1
-SPEED_OF_LIGHT = 299_792_458.0
 
 # name: (trailing shape, dtype, fill)
 PATH_FIELDS: dict[str, tuple[tuple[int, ...], str, object]] = {

@@ -1,0 +1,93 @@
+"""Configuration of the exact tracer (``[trace]`` in a TOML config)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..config import register_config
+
+__all__ = ["TraceConfig"]
+
+
+@register_config("trace")
+@dataclass
+class TraceConfig:
+    """Configuration of :class:`Tracer`.
+
+    Parameters
+    ----------
+    max_order : int
+        Highest number of specular reflections (0, 1 or 2).
+    include_los : bool
+        Trace the direct path.
+    scatter : bool
+        Trace single-bounce paths through the scene's explicit scatterers.
+    generate_scatterers : bool
+        Generate scatterers per UE sample by casting rays on an angular grid (see :mod:`radiomap.tracing.tracer`).
+    scatter_azimuths : int
+        Number of azimuth bins of the grid (36 = 10 degrees apart).
+    scatter_elevation_rad : float
+        Elevation [rad] of the grid rays (0 = horizontal).
+    scatter_frame : str
+        ``"world"`` (azimuth from the world +x axis) or ``"ue"`` (from the UE heading).
+    scatter_max_range_m : float
+        Surface hits farther than this from the UE [m] are not used.
+    scatter_rcs_m2 : float
+        Radar cross section [m^2] of every point scatterer.
+    polarization : str
+        ``"vertical"`` or ``"horizontal"`` linear polarisation at both ends.
+    min_gain_db : float or None
+        Drop paths with ``20 log10 |gain|`` below this [dB]; None keeps all. Since
+        ``|gain| <= lambda / (4 pi L)`` for specular paths, specular paths longer than
+        ``lambda / (4 pi 10^(min_gain_db / 20))`` are not even traced (exact pruning).
+    max_length_m : float
+        Trace only paths of length <= this [m] (every such path is still found: facets and facet
+        pairs that cannot carry a path this short are pruned by distance).
+    eps_m : float
+        Blockage tests ignore the first and last ``eps_m`` [m] of every segment.
+    side_tol_m : float
+        A point closer than this to a plane [m] is on neither side (no reflection).
+    inside_tol_m : float
+        A reflection point up to this far outside its facet [m] still counts as inside.
+    shadow_prune : bool
+        Skip first reflectors that lie entirely in the shadow of one convex building seen from the BS
+        (exact: such a facet cannot be reached; see :meth:`Tracer._shadowed`).
+    chunk : int
+        Number of (UE, candidate) pairs evaluated at once (memory bound).
+    nthreads : int
+        Open3D ray-casting threads (0 = all cores).
+    """
+
+    max_order: int = 2
+    include_los: bool = True
+    scatter: bool = True
+    generate_scatterers: bool = False
+    scatter_azimuths: int = 36
+    scatter_elevation_rad: float = 0.0
+    scatter_frame: str = "world"
+    scatter_max_range_m: float = float("inf")
+    scatter_rcs_m2: float = 1.0
+    polarization: str = "vertical"
+    min_gain_db: float | None = None
+    max_length_m: float = float("inf")
+    eps_m: float = 1e-3
+    side_tol_m: float = 1e-9
+    inside_tol_m: float = 1e-9
+    shadow_prune: bool = True
+    chunk: int = 1_000_000
+    nthreads: int = 0
+
+    def __post_init__(self) -> None:
+        if self.max_order not in (0, 1, 2):
+            raise ValueError(f"max_order must be 0, 1 or 2; got {self.max_order!r}")
+        if int(self.scatter_azimuths) < 1:
+            raise ValueError(f"scatter_azimuths must be >= 1; got {self.scatter_azimuths}")
+        if self.scatter_frame not in ("world", "ue"):
+            raise ValueError(f"scatter_frame must be 'world' or 'ue'; got {self.scatter_frame!r}")
+        if self.polarization not in ("vertical", "horizontal"):
+            raise ValueError(f"polarization must be 'vertical' or 'horizontal'; got {self.polarization!r}")
+        for name in ("eps_m", "side_tol_m", "inside_tol_m", "scatter_rcs_m2", "scatter_max_range_m", "max_length_m"):
+            v = getattr(self, name)
+            if not v >= 0:
+                raise ValueError(f"{name} must be >= 0; got {v}")
+        if int(self.chunk) < 1000:
+            raise ValueError(f"chunk must be >= 1000; got {self.chunk}")
