@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import importlib
 import importlib.abc
-import importlib.machinery
 import importlib.util
 import sys
 import types
 import warnings
+from pathlib import Path
 
 __all__ = ["MOVED", "install", "new_home"]
 
@@ -35,16 +35,21 @@ MOVED: dict[str, tuple[str, ...]] = {
     "radiomap.paths": ("radiomap.tracing.paths",),
     "radiomap.arrays": ("radiomap.channel.arrays",),
     # SLAM
-    "radiomap.positioning.snapshot": ("radiomap.slam.snapshot",),
+    "radiomap.positioning.snapshot": ("radiomap.slam.snapshot", "radiomap.slam.candidates",
+                                      "radiomap.slam.refinement", "radiomap.slam.blas", "radiomap.constants"),
     "radiomap.filters": ("radiomap.slam",),
     "radiomap.filters.gmphd": ("radiomap.slam.gmphd",),
-    "radiomap.filters.nearest_neighbour": ("radiomap.slam.nearest_neighbour",),
+    "radiomap.filters.nearest_neighbour": ("radiomap.slam.nearest_neighbour", "radiomap.slam.detector"),
+    "radiomap.pipelines.snapshot_filter_sim": ("radiomap.datasets.simulated", "radiomap.pipelines.snapshot_filter"),
     # the learned model
-    "radiomap.estimation.learned": ("radiomap.learning",),
+    "radiomap.estimation.learned": ("radiomap.learning", "radiomap.learning.config", "radiomap.learning.checkpoint",
+                                    "radiomap.learning.training", "radiomap.learning.estimates"),
     "radiomap.estimation.learned_data": ("radiomap.learning.data",),
-    "radiomap.estimation.learned_baseline": ("radiomap.learning",),
+    "radiomap.estimation.learned_baseline": ("radiomap.learning", "radiomap.learning.snap"),
 }
 """Old module name -> the new module(s) its names now live in (searched in order)."""
+
+_ROOT = Path(__file__).parent
 
 
 def new_home(old: str) -> tuple[str, ...]:
@@ -97,11 +102,15 @@ class _Loader(importlib.abc.Loader):
 
 class _Finder(importlib.abc.MetaPathFinder):
     def find_spec(self, fullname, path, target=None):
-        if fullname not in MOVED:
+        if fullname not in MOVED or _old_file_exists(fullname):
             return None
-        if importlib.machinery.PathFinder.find_spec(fullname, path) is not None:
-            return None  # the old module still exists as a file (a move in progress)
         return importlib.util.spec_from_loader(fullname, _Loader())
+
+
+def _old_file_exists(name: str) -> bool:
+    """Whether the old module is still a file of the package (then it is imported as it is, not aliased)."""
+    rel = Path(*name.split(".")[1:])
+    return (_ROOT / rel).with_suffix(".py").is_file() or (_ROOT / rel / "__init__.py").is_file()
 
 
 _FINDER = _Finder()

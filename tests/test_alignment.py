@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from radiomap.estimation.learned import RangeEstimates, direction_grid
+from radiomap.learning import RangeEstimates, direction_grid
 from radiomap.positioning.alignment import (AlignConfig, align_known_heading, align_unknown_heading, to_world,
                                             ue_centric_bs, ue_centric_points, ue_positions_from_bs, yaw_rotations)
 

@@ -4,7 +4,7 @@ import itertools
 import numpy as np
 import pytest
 
-from radiomap.filters.gmphd import GaussianMixture, GMPHDConfig, GMPHDFilter, gmphd_update, reduce_mixture
+from radiomap.slam.gmphd import GaussianMixture, GMPHDConfig, GMPHDFilter, gmphd_update, reduce_mixture
 from radiomap.metrics.gospa import gospa
 
 

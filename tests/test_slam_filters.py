@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from radiomap.filters.nearest_neighbour import (DetectorConfig, MultiHypothesisDetector, NearestNeighbourFilter,
-                                                NNFilterConfig, local_minima_circular)
+from radiomap.slam import (DetectorConfig, MultiHypothesisDetector, NearestNeighbourFilter, NNFilterConfig,
+                           local_minima_circular)
 
 
 def test_local_minima_circular():
@@ -75,7 +75,7 @@ def test_nn_filter_control_and_errors():
 
 
 def test_rts_smoother_equals_batch_least_squares():
-    from radiomap.filters.nearest_neighbour import rts_smooth
+    from radiomap.slam import rts_smooth
 
     rng = np.random.default_rng(3)
     k_n = 5

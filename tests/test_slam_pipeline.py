@@ -6,9 +6,7 @@ import pytest
 
 from radiomap.bounds.bistatic import bistatic_model
 from radiomap.datasets import SlamMeasurements, save_measurements
-from radiomap.filters.gmphd import GMPHDConfig
-from radiomap.filters.nearest_neighbour import NNFilterConfig
-from radiomap.pipelines.snapshot_filter import SnapshotFilterConfig, SnapshotFilterSLAM
+from radiomap.slam import GMPHDConfig, NNFilterConfig, SnapshotFilterConfig, SnapshotFilterSLAM
 
 GRID = -np.pi + 2 * np.pi * np.arange(360) / 360
 BS = np.array([0.0, 0.0, 0.3])

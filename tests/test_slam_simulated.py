@@ -6,7 +6,8 @@ from radiomap.bounds.bistatic import bistatic_model, los_model
 
 def test_simulated_measurements_match_geometry():
     from radiomap import trace
-    from radiomap.pipelines.snapshot_filter_sim import build_indoor_scene, simulate_measurements
+    from radiomap.datasets import simulate_measurements
+    from radiomap.pipelines.snapshot_filter import build_indoor_scene
 
     scene, segs = build_indoor_scene()
     paths = trace(scene, max_order=2)

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 from radiomap.bounds.bistatic import bistatic_model, los_model
-from radiomap.positioning.snapshot import (SnapshotConfig, SnapshotSLAM, estimate_landmarks, los_pathloss_test,
-                                           snapshot_candidates)
+from radiomap.slam import (SnapshotConfig, SnapshotSLAM, estimate_landmarks, los_pathloss_test,
+                           snapshot_candidates)
 
 BS = np.array([0.0, 0.0, 0.3])
 GRID = -np.pi + 2 * np.pi * np.arange(360) / 360

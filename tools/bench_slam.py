@@ -24,10 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from radiomap.datasets import load_kampusareena  # noqa: E402
-from radiomap.filters.nearest_neighbour import DetectorConfig  # noqa: E402
-from radiomap.pipelines.snapshot_filter import SnapshotFilterConfig, SnapshotFilterSLAM  # noqa: E402
-from radiomap.positioning.snapshot import (SnapshotConfig, SnapshotSLAM, _combos, blas_threads,  # noqa: E402
-                                           snapshot_candidates)
+from radiomap.slam import (DetectorConfig, SnapshotConfig, SnapshotFilterConfig, SnapshotFilterSLAM,  # noqa: E402
+                           SnapshotSLAM, blas_threads, controls_from_track, path_subsets, snapshot_candidates)
 
 
 def _pipeline(cfg, meas, ctrl, repeats):
@@ -46,7 +44,7 @@ def _per_heading_snapshot(meas, repeats):
         t0, c0 = time.perf_counter(), time.process_time()
         for k in range(meas.n_steps):
             z, p = meas.step_paths(k)
-            sub = _combos(len(z), 4)
+            sub = path_subsets(len(z), 4)
             for th in slam.theta_grid:
                 snapshot_candidates(z, p, meas.bs_pose[k], np.array([th]), sub, -1, cfg.inlier_threshold_m2,
                                     cfg.eta2_threshold)
@@ -74,7 +72,7 @@ def main() -> int:
     args = ap.parse_args()
     meas = load_kampusareena(seed=0)
     truth = meas.ue_state
-    ctrl = np.vstack([np.zeros((1, 2)), np.diff(truth[:, :2], axis=0)])
+    ctrl = controls_from_track(truth)
     paper = SnapshotFilterConfig()
     ext = SnapshotFilterConfig(snapshot=SnapshotConfig(mode="auto"), detector=DetectorConfig(refine=True),
                                map_on_filtered_state=True)

@@ -34,9 +34,9 @@ def _run(args: argparse.Namespace) -> int:
 
     from radiomap.config import load_config
     from radiomap.datasets.measurements import load_measurements
-    from radiomap.filters.nearest_neighbour import NNFilterConfig
     from radiomap.io import atomic_dir, atomic_write_bytes
-    from radiomap.pipelines.snapshot_filter import SnapshotFilterConfig, SnapshotFilterSLAM, _errors, _rmse
+    from radiomap.metrics import rmse, ue_state_errors
+    from radiomap.slam import NNFilterConfig, SnapshotFilterConfig, SnapshotFilterSLAM
 
     meas = load_measurements(args.input)
     cfg = load_config(SnapshotFilterConfig, args.config) if args.config else SnapshotFilterConfig()
@@ -75,10 +75,10 @@ def _run(args: argparse.Namespace) -> int:
                    "mean_hypotheses_per_step": float(np.mean([len(h) for h in run.hypotheses]))}
         if meas.ue_state is not None:
             for tag, est in (("filter", run.filter_state), ("snapshot", run.snapshot_state)):
-                e = _errors(est, meas.ue_state)
-                summary[f"{tag}_position_rmse_m"] = _rmse(e["position"])
-                summary[f"{tag}_heading_rmse_deg"] = _rmse(e["heading"])
-                summary[f"{tag}_clock_rmse_ns"] = _rmse(e["clock"])
+                e = ue_state_errors(est, meas.ue_state)
+                summary[f"{tag}_position_rmse_m"] = rmse(e["position"])
+                summary[f"{tag}_heading_rmse_deg"] = rmse(e["heading"])
+                summary[f"{tag}_clock_rmse_ns"] = rmse(e["clock"])
         atomic_write_bytes(tmp / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
         _plot(meas, run, tmp / "map.png")
     print(f"{meas.n_steps} steps, {meas.n_paths} paths -> {out}/ (trajectory.csv, landmarks.csv, run.npz, "

@@ -1,48 +1,51 @@
-"""Integrated snapshot and filtering-based bistatic radio SLAM (Kaltiokallio et al., SPAWC 2024).
+"""Reproduction of Kaltiokallio et al., "Integrated snapshot and filtering-based bistatic radio SLAM in
+mmWave networks" (SPAWC 2024): ``radiomap reproduce snapshot-filter``.
 
-Per time step: robust snapshot SLAM over the UE-heading grid (:mod:`radiomap.positioning.snapshot`),
-the multi-hypothesis detector (every local minimum of the cost over heading with cost <= (1 + beta)
-times the global minimum) with FIM covariances, the nearest-neighbour UE filter, and the GM-PHD map
-filter fed with the landmark measurements of the hypothesis the NN filter kept
-(:mod:`radiomap.filters`).
+On the Kampusareena 60 GHz measurements (:func:`radiomap.datasets.load_kampusareena`): Table I (the
+snapshot benchmark BM1 and the proposed NN + GM-PHD filter, RW and RW+C, beside radiomap's extension
+with LoS detection and joint refinement), the spread over clock-bias seeds, the LoS-detecting snapshot
+of the original repository's README, the beta sweep (Fig. 2) and the map (Fig. 3). With
+``--simulated``: the same pipeline on a traced indoor hall with known landmarks (:func:`build_indoor_scene`;
+measurements by :func:`radiomap.datasets.simulate_measurements`); the map accuracy is measured per step
+against the true single-bounce reflection points of that step: GOSPA (c = 1 m, p = 2) and the fraction
+recovered within 0.5 m.
 
-``SnapshotFilterSLAM(cfg)(measurements, controls)`` runs it on any
-:class:`~radiomap.datasets.measurements.SlamMeasurements`; ``radiomap reproduce snapshot-filter``
-reproduces the paper's experiment on the Kampusareena 60 GHz data (Table I, Figs. 2 and 3), and with
-``--simulated`` runs the same pipeline on a traced indoor scene with known landmarks.
+The method is :class:`radiomap.slam.SnapshotFilterSLAM`; the errors are :mod:`radiomap.metrics.slam`.
 """
 from __future__ import annotations
 
 import argparse
 import json
-import logging
+import os
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..config import register_config
+from ..constants import SPEED_OF_LIGHT
+from ..datasets.simulated import simulate_measurements
+from ..datasets.kampusareena import load_kampusareena, load_kampusareena_floorplan
 from ..datasets.measurements import SlamMeasurements
-from ..filters.gmphd import GMPHDConfig, GMPHDFilter
-from ..filters.nearest_neighbour import (DetectorConfig, MultiHypothesisDetector, NearestNeighbourFilter,
-                                         NNFilterConfig, UEMeasurement, rts_smooth)
-from ..io import atomic_write_bytes, save_npz
+from ..io import atomic_write_bytes
+from ..metrics.position import rmse
+from ..metrics.slam import landmark_map_metrics, ue_state_errors, ue_state_rmse_summary
 from ..render import save_figure
-from ..metrics.gospa import gospa
-from ..positioning.snapshot import SPEED_OF_LIGHT, SnapshotConfig, SnapshotSLAM, blas_threads
+from ..scene import Scene
+from ..scene.builders import waypoints_trajectory
+from ..slam import (DetectorConfig, GMPHDConfig, MultiHypothesisDetector, NNFilterConfig, SlamRun, SnapshotConfig,
+                    SnapshotFilterConfig, SnapshotFilterSLAM, SnapshotSLAM, beta_sweep, blas_threads,
+                    controls_from_track, filter_hypotheses)
+from ..tracing import trace
 
-__all__ = ["SnapshotFilterConfig", "SnapshotFilterSLAM", "SlamRun", "run_kampusareena", "CLI_NAME", "CLI_HELP",
-           "add_arguments", "run_cli"]
+__all__ = ["run_kampusareena", "run_simulated", "build_indoor_scene", "CLI_NAME", "CLI_HELP", "add_arguments",
+           "run_cli"]
 
-log = logging.getLogger(__name__)
 CLI_NAME = "snapshot-filter"
 CLI_HELP = ("Snapshot + NN/GM-PHD filtering bistatic radio SLAM (SPAWC 2024) on the Kampusareena 60 GHz "
             "measurements: Table I, the beta sweep (Fig. 2) and the map (Fig. 3)")
 CLI_EPILOG = ("examples:\n  radiomap reproduce snapshot-filter --out out/slam\n"
               "  radiomap reproduce snapshot-filter --out out/slam --seed 3 --seeds 20\n"
               "  radiomap reproduce snapshot-filter --out out/slam_sim --simulated")
-_NS_M = SPEED_OF_LIGHT * 1e-9
 # Published figures (paper Table I; the original repository's README for the LoS-detecting snapshot)
 PAPER = {"BM1": (1.47, 4.62, 4.95, 6.00), "BM2 RW": (0.48, 2.45, 1.30, 165.13), "BM2 RW+C": (0.46, 2.23, 1.50, 152.02),
          "Proposed RW": (0.40, 2.28, 1.34, 6.44), "Proposed RW+C": (0.28, 2.09, 0.94, 6.40)}
@@ -50,283 +53,85 @@ README_SNAPSHOT = {"LoS": (32, 0.2882, 1.9456, 1.0554), "NLoS": (13, 0.4886, 2.2
                    "all": (45, 0.3578, 2.0447, 1.4485, 1.74 + 0.11)}
 
 
-@register_config("snapshot_filter")
-@dataclass
-class SnapshotFilterConfig:
-    """The whole pipeline: snapshot solver, detector, NN UE filter, GM-PHD map filter.
-
-    Defaults are the paper's: snapshot in NLoS mode at every step, beta = 0.1, RW+C NN filter (use
-    ``nn = NNFilterConfig.random_walk()`` without a control input), GM-PHD with P_D 0.9, clutter 1e-6.
-
-    ``map_on_filtered_state`` (not in the paper): recompute the kept hypothesis's landmarks given the NN
-    filter's posterior UE mean, with covariances ``J_ii^-1 + k_i^T P k_i`` that propagate the posterior
-    covariance P (:func:`radiomap.bounds.bistatic.conditional_landmark_covariances`) instead of the
-    snapshot's R_i (eq. 5), so the map inherits the filter's accuracy rather than the snapshot's.
-    """
-
-    snapshot: SnapshotConfig = field(default_factory=lambda: SnapshotConfig(mode="nlos"))
-    detector: DetectorConfig = field(default_factory=DetectorConfig)
-    nn: NNFilterConfig = field(default_factory=NNFilterConfig.random_walk_control)
-    phd: GMPHDConfig = field(default_factory=GMPHDConfig)
-    map_on_filtered_state: bool = False
-
-
-@dataclass
-class SlamRun:
-    """Results of a run over K steps (world frame, metres, radians; clock as a range [m]).
-
-    Attributes
-    ----------
-    snapshot_state : (K, 4) float64
-        Global-minimum snapshot estimate per step (NaN where none).
-    snapshot_los : (K,) bool
-        Step solved as LoS.
-    hypotheses : list of list of UEMeasurement
-        Detector output per step.
-    filter_state : (K, 4) float64
-        NN filter posterior mean; ``filter_cov`` (K, 4, 4) its covariance.
-    association : (K,) int64
-        Hypothesis kept by the NN filter (-1: misdetection / none).
-    map_estimates : list of (L_k, 2) float64
-        GM-PHD landmark estimates after each step.
-    snapshot_landmarks : list of (L_k, 2) float64
-        Landmarks of the global-minimum snapshot solution per step.
-    ms_per_step : dict
-        Mean wall-clock time per step [ms] of each stage and ``total``.
-    cpu_ms_per_step : dict
-        The same in process CPU time (``time.process_time``; robust to other processes on the machine).
-    """
-
-    snapshot_state: np.ndarray
-    snapshot_los: np.ndarray
-    hypotheses: list
-    filter_state: np.ndarray
-    filter_cov: np.ndarray
-    association: np.ndarray
-    map_estimates: list
-    snapshot_landmarks: list
-    ms_per_step: dict
-    cpu_ms_per_step: dict = field(default_factory=dict)
-
-    def save(self, path: str | Path) -> Path:
-        """Write an npz (format ``slam_run``): states, associations, and the ragged landmark lists as
-        flat (L, 2) arrays with a step index."""
-        def flat(lst):
-            pts = np.concatenate([np.asarray(p).reshape(-1, 2) for p in lst]) if lst else np.zeros((0, 2))
-            idx = np.concatenate([np.full(len(p), k) for k, p in enumerate(lst)]) if lst else np.zeros(0, int)
-            return pts, idx.astype(np.int64)
-
-        mp, mi = flat(self.map_estimates)
-        sp, si = flat(self.snapshot_landmarks)
-        nh = np.array([len(h) for h in self.hypotheses], dtype=np.int64)
-        return save_npz(path, "slam_run", {"snapshot_state": self.snapshot_state, "snapshot_los": self.snapshot_los,
-                                           "filter_state": self.filter_state, "filter_cov": self.filter_cov,
-                                           "association": self.association, "n_hypotheses": nh,
-                                           "map_points": mp, "map_step": mi, "snapshot_landmarks": sp,
-                                           "snapshot_landmark_step": si})
-
-
-class SnapshotFilterSLAM:
-    """``run = SnapshotFilterSLAM(cfg)(measurements, controls=None)``.
-
-    ``controls`` (K, 2) [m] are the per-step 2D translations for the RW+C model (row k moves the UE
-    from step k-1 to k; row 0 unused); required when ``cfg.nn.control``.
-    """
-
-    def __init__(self, cfg: SnapshotFilterConfig | None = None):
-        self.cfg = cfg or SnapshotFilterConfig()
-        self.slam = SnapshotSLAM(self.cfg.snapshot)
-        self.detector = MultiHypothesisDetector(self.cfg.detector)
-
-    def __call__(self, meas: SlamMeasurements, controls: np.ndarray | None = None, progress: bool = False) -> SlamRun:
-        k_n = meas.n_steps
-        if self.cfg.nn.control:
-            if controls is None:
-                raise ValueError("the RW+C filter needs controls (K, 2) of 2D translations [m]; got None "
-                                 "(use a random-walk NN config without control instead)")
-            controls = np.asarray(controls, dtype=np.float64)
-            if controls.shape != (k_n, 2):
-                raise ValueError(f"controls must be ({k_n}, 2); got {controls.shape}")
-        nn = NearestNeighbourFilter(self.cfg.nn)
-        phd = GMPHDFilter(self.cfg.phd)
-        snap = np.full((k_n, 4), np.nan)
-        los = np.zeros(k_n, bool)
-        fs, fc = np.full((k_n, 4), np.nan), np.full((k_n, 4, 4), np.nan)
-        assoc = np.full(k_n, -1, np.int64)
-        hyps_all, maps, snap_lm = [], [], []
-        t = np.zeros(4)
-        tc = np.zeros(4)
-        it = range(k_n)
-        if progress:
-            from tqdm import tqdm
-
-            it = tqdm(it, desc="snapshot-filter", unit="step")
-        with blas_threads(1):
-            for k in it:
-                z, p = meas.step_paths(k)
-                bs = meas.bs_pose[k]
-                t0, c0 = time.perf_counter(), time.process_time()
-                res = self.slam(z, p, bs, map=False)  # the detector maps every hypothesis, the global minimum first
-                t1, c1 = time.perf_counter(), time.process_time()
-                hyps = self.detector(res, z, bs, self.slam)
-                if hyps and res.ok and hyps[0].theta_index == int(np.argmin(res.theta_cost)):
-                    res.landmarks, res.landmark_paths = hyps[0].landmarks, hyps[0].landmark_paths
-                elif res.ok:
-                    res.landmarks, res.landmark_paths = self.slam.map(z, bs, res.state, res.inliers, res.los_index)
-                t2, c2 = time.perf_counter(), time.process_time()
-                post = nn.step(hyps, controls[k] if controls is not None else None)
-                t3, c3 = time.perf_counter(), time.process_time()
-                phd.predict()
-                if post.association >= 0:
-                    h = hyps[post.association]
-                    lm, rm = h.landmarks, h.r_map
-                    if self.cfg.map_on_filtered_state and len(lm):
-                        lm, rm = self._remap(z, bs, post, h)
-                    phd.update(lm, rm)
-                else:
-                    phd.update(np.zeros((0, 2)), np.zeros((0, 2, 2)))
-                est = phd.estimate()
-                t4, c4 = time.perf_counter(), time.process_time()
-                t += np.diff([t0, t1, t2, t3, t4])
-                tc += np.diff([c0, c1, c2, c3, c4])
-                snap[k], los[k] = res.state, res.los
-                snap_lm.append(res.landmarks)
-                fs[k], fc[k], assoc[k] = post.mean, post.cov, post.association
-                hyps_all.append(hyps)
-                maps.append(est)
-        names = ("snapshot", "detector", "nn_filter", "gmphd")
-        ms = dict(zip(names, (1e3 * t / max(k_n, 1)).tolist()))
-        ms["total"] = float(sum(ms.values()))
-        cpu = dict(zip(names, (1e3 * tc / max(k_n, 1)).tolist()))
-        cpu["total"] = float(sum(cpu.values()))
-        return SlamRun(snap, los, hyps_all, fs, fc, assoc, maps, snap_lm, ms, cpu)
-
-
-    def _remap(self, z, bs, post, h: UEMeasurement):
-        from ..bounds.bistatic import conditional_landmark_covariances
-
-        paths = h.landmark_paths
-        inl = np.zeros(len(z), bool)
-        inl[paths] = True
-        lm, paths2 = self.slam.map(z, bs, post.mean, inl, -1)
-        try:
-            rm = conditional_landmark_covariances(bs, post.mean, lm, post.cov, self.cfg.detector.channel_cov)
-        except (ValueError, np.linalg.LinAlgError):
-            return h.landmarks, h.r_map
-        return lm, rm
-
-
-# --------------------------------------------------------------------------------------------------
-# evaluation helpers
-
-def _errors(est: np.ndarray, truth: np.ndarray) -> dict[str, np.ndarray]:
-    pos = np.linalg.norm(est[:, :2] - truth[:, :2], axis=1)
-    head = np.rad2deg(np.mod(est[:, 2] - truth[:, 2] + np.pi, 2 * np.pi) - np.pi)
-    clk = (est[:, 3] - truth[:, 3]) / _NS_M
-    return {"position": pos, "heading": head, "clock": clk}
-
-
-def _rmse(e: np.ndarray, mask: np.ndarray | None = None) -> float:
-    e = np.asarray(e, float) if mask is None else np.asarray(e, float)[mask]
-    e = e[np.isfinite(e)]
-    return float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan")
-
-
-def _summary(prefix: str, est: np.ndarray, truth: np.ndarray, los_truth: np.ndarray) -> dict[str, float]:
-    e = _errors(est, truth)
-    out = {f"{prefix}_position_rmse_m": _rmse(e["position"]), f"{prefix}_heading_rmse_deg": _rmse(e["heading"]),
-           f"{prefix}_clock_rmse_ns": _rmse(e["clock"]),
-           f"{prefix}_los_position_rmse_m": _rmse(e["position"], los_truth),
-           f"{prefix}_nlos_position_rmse_m": _rmse(e["position"], ~los_truth),
-           f"{prefix}_missing_steps": int(np.sum(~np.isfinite(e["position"])))}
-    return out
-
-
-def _filter_states(hyps: list, truth: np.ndarray, cfg: NNFilterConfig, smooth: bool = False
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    nn = NearestNeighbourFilter(cfg)
-    ctrl = np.vstack([np.zeros((1, 2)), np.diff(truth[:, :2], axis=0)])
-    out, assoc = np.full((len(hyps), 4), np.nan), np.full(len(hyps), -1)
-    steps = []
-    for k, h in enumerate(hyps):
-        post = nn.step(h, ctrl[k] if cfg.control else None)
-        out[k], assoc[k] = post.mean, post.association
-        steps.append(post)
-    if smooth:
-        out = rts_smooth(steps)[0]
-    return out, assoc
-
-
-def _beta_sweep(all_hyps: list, truth: np.ndarray, betas: np.ndarray) -> dict[str, list]:
-    """Global minimum, oracle, weighted average and filter position RMSE per beta (paper Fig. 2, eq. 22)."""
-    out = {k: [] for k in ("beta", "global_min", "oracle", "weighted_average", "filter_rw", "filter_rwc",
-                           "mean_hypotheses")}
-    for beta in betas:
-        sel = []
-        for h in all_hyps:
-            if not h:
-                sel.append([])
-                continue
-            c = np.array([x.cost for x in h])
-            sel.append([x for x in h if x.cost <= (1 + beta) * c.min()])
-        e_g, e_o, e_w = [], [], []
-        for k, h in enumerate(sel):
-            if not h:
-                continue
-            p = np.array([x.state[:2] for x in h])
-            c = np.array([x.cost for x in h])
-            e = np.sum((p - truth[k, :2]) ** 2, axis=1)
-            e_g.append(e[np.argmin(c)])
-            e_o.append(e.min())
-            w = 1.0 / np.maximum(c, 1e-300)
-            e_w.append(np.sum(w / w.sum() * e))
-        out["beta"].append(float(beta))
-        out["global_min"].append(float(np.sqrt(np.mean(e_g))))
-        out["oracle"].append(float(np.sqrt(np.mean(e_o))))
-        out["weighted_average"].append(float(np.sqrt(np.mean(e_w))))
-        out["mean_hypotheses"].append(float(np.mean([len(h) for h in sel])))
-        for name, cfg in (("filter_rw", NNFilterConfig.random_walk()), ("filter_rwc", NNFilterConfig.random_walk_control())):
-            est, _ = _filter_states(sel, truth, cfg)
-            out[name].append(_rmse(_errors(est, truth)["position"]))
-    return out
-
-
-def _map_metrics(meas: SlamMeasurements, maps: list, c: float = 1.0, radius_m: float = 0.5) -> dict[str, float]:
-    """Per-step GOSPA (c, p = 2) of a landmark estimate against the step's labelled true incidence points,
-    and the fraction of true IPs with an estimate within ``radius_m``."""
-    g, rec, n_true = [], 0, 0
-    for k, est in enumerate(maps):
-        i = meas.indices(k)
-        ip = meas.incidence_points[i]
-        ip = ip[np.all(np.isfinite(ip), axis=1)]
-        est = np.asarray(est).reshape(-1, 2)
-        g.append(gospa(est, ip, c=c).distance)
-        if len(ip) and len(est):
-            d = np.linalg.norm(ip[:, None] - est[None], axis=2).min(axis=1)
-            rec += int(np.sum(d <= radius_m))
-        n_true += len(ip)
-    return {"gospa_mean_m": float(np.mean(g)), "ip_recovered_fraction": rec / max(n_true, 1),
-            "landmarks_per_step": float(np.mean([len(m) for m in maps]))}
+def _los_steps(meas: SlamMeasurements) -> np.ndarray:
+    """(K,) bool: steps with a path labelled LoS."""
+    return np.array([meas.is_los[meas.indices(k)].any() for k in range(meas.n_steps)])
 
 
 def run_kampusareena(seed: int = 0, beta: float = 0.1, n_seeds: int = 10, repeats: int = 3,
                      betas: np.ndarray | None = None, progress: bool = False) -> dict:
-    """The paper's experiment on the Kampusareena data; returns the flat results and the arrays for figures."""
-    from ..datasets.kampusareena import load_kampusareena
+    """The paper's experiment on the Kampusareena data; returns the flat results and the arrays for figures.
 
+    Parameters
+    ----------
+    seed : int
+        Seed of the clock-bias random walk added to the data.
+    beta : float
+        Detection threshold of the multi-hypothesis detector.
+    n_seeds : int
+        Also report the spread over the clock-bias seeds ``0..n_seeds - 1`` (when > 1).
+    repeats : int
+        Timing repeats of each pipeline variant (median).
+    betas : (B,) float, optional
+        Thresholds of the beta sweep (default 0 and 19 values log-spaced in [1e-5, 10]).
+    progress : bool
+        Progress bars.
+
+    Returns
+    -------
+    dict
+        ``results``: flat JSON-ready metrics; ``arrays``: the measurements, truth, runs and sweep.
+    """
     meas = load_kampusareena(seed=seed)
     truth = meas.ue_state
-    los_truth = np.array([meas.is_los[meas.indices(k)].any() for k in range(meas.n_steps)])
-    ctrl = np.vstack([np.zeros((1, 2)), np.diff(truth[:, :2], axis=0)])
+    los_truth = _los_steps(meas)
+    ctrl = controls_from_track(truth)
     res: dict = {"seed": seed, "beta": beta, "n_steps": meas.n_steps, "n_paths": meas.n_paths,
                  "los_steps_labelled": int(los_truth.sum())}
-    runs = {}
-    # --- the paper's pipeline (NLoS snapshot at every step), timed over repeats (median)
+    runs, timing = _timed_variants(meas, ctrl, beta, repeats, progress)
+    res.update(timing)
+    res["ms_per_step"] = res["paper_ms_per_step"]
+    res["cpu_ms_per_step"] = res["paper_cpu_ms_per_step"]
+    try:
+        res["load_average_1min"] = float(os.getloadavg()[0])
+        res["cpu_count"] = int(os.cpu_count() or 0)
+    except OSError:
+        pass
+    paper, ext = runs["paper"], runs["auto_refine"]
+    res.update(ue_state_rmse_summary("snapshot", paper.snapshot_state, truth, los_truth))
+    res["snapshot_ms_per_step"] = res["paper_ms_per_step_snapshot"]
+    res["snapshot_cpu_ms_per_step"] = res["paper_cpu_ms_per_step_snapshot"]
+    auto, auto_res = _snapshot_with_los_detection(meas, truth, los_truth)
+    res.update(auto_res)
+    res.update(_filter_summaries(paper, ext, truth, los_truth))
+    # maps against the labelled incidence points
+    for tag, maps in (("phd", paper.map_estimates), ("snapshot_landmarks", paper.snapshot_landmarks),
+                      ("ext_phd", ext.map_estimates)):
+        for k, v in landmark_map_metrics(meas, maps).items():
+            res[f"{tag}_{k}"] = v
+    if n_seeds > 1:
+        res.update(_seed_spread(beta, n_seeds, progress))
+    # beta sweep: every local minimum once, then thresholds
+    betas = np.r_[0.0, np.logspace(-5, 1, 19)] if betas is None else np.asarray(betas, float)
+    sweep = beta_sweep(_every_local_minimum(meas), truth, betas)
+    arrays = {"meas": meas, "truth": truth, "paper": paper, "ext": ext, "auto": auto, "sweep": sweep,
+              "filter_rw_state": filter_hypotheses(paper.hypotheses, NNFilterConfig.random_walk(), ctrl)[0]}
+    return {"results": res, "arrays": arrays}
+
+
+def _timed_variants(meas: SlamMeasurements, ctrl: np.ndarray, beta: float, repeats: int, progress: bool
+                    ) -> tuple[dict[str, SlamRun], dict[str, float]]:
+    """The paper's pipeline (NLoS snapshot at every step) and the extension, each run ``repeats`` times.
+
+    Returns the last run of each (``paper``, ``auto_refine``) and the median times per step: ``{name}_ms_per_step``
+    and ``{name}_cpu_ms_per_step`` (totals) with ``_{stage}`` keys per stage.
+    """
     variants = {"paper": SnapshotFilterConfig(snapshot=SnapshotConfig(mode="nlos"), detector=DetectorConfig(beta=beta)),
                 "auto_refine": SnapshotFilterConfig(snapshot=SnapshotConfig(mode="auto"),
                                                     detector=DetectorConfig(beta=beta, refine=True),
                                                     map_on_filtered_state=True,
                                                     phd=GMPHDConfig(average_covariance=False))}
+    runs, out = {}, {}
     for name, cfg in variants.items():
         times, cpus = [], []
         for _ in range(max(1, repeats)):
@@ -336,24 +141,20 @@ def run_kampusareena(seed: int = 0, beta: float = 0.1, n_seeds: int = 10, repeat
         runs[name] = run
         for tag, tt in (("ms_per_step", times), ("cpu_ms_per_step", cpus)):
             med = {k: float(np.median([t[k] for t in tt])) for k in tt[0]}
-            res[f"{name}_{tag}"] = med["total"]
+            out[f"{name}_{tag}"] = med["total"]
             for k, v in med.items():
                 if k != "total":
-                    res[f"{name}_{tag}_{k}"] = v
-    res["ms_per_step"] = res["paper_ms_per_step"]
-    res["cpu_ms_per_step"] = res["paper_cpu_ms_per_step"]
-    try:
-        import os
+                    out[f"{name}_{tag}_{k}"] = v
+    return runs, out
 
-        res["load_average_1min"] = float(os.getloadavg()[0])
-        res["cpu_count"] = int(os.cpu_count() or 0)
-    except OSError:
-        pass
-    paper = runs["paper"]
-    res.update(_summary("snapshot", paper.snapshot_state, truth, los_truth))
-    res["snapshot_ms_per_step"] = res["paper_ms_per_step_snapshot"]
-    res["snapshot_cpu_ms_per_step"] = res["paper_cpu_ms_per_step_snapshot"]
-    # snapshot with LoS detection (the original repository's main.m)
+
+def _snapshot_with_los_detection(meas: SlamMeasurements, truth: np.ndarray, los_truth: np.ndarray
+                                 ) -> tuple[list, dict]:
+    """Snapshot SLAM with LoS detection at every step (the original repository's ``main.m``).
+
+    Returns the per-step results and the ``snapshot_auto_*`` metrics (overall, on the steps detected
+    as LoS / NLoS, and the time per step).
+    """
     slam_auto = SnapshotSLAM(SnapshotConfig(mode="auto"))
     with blas_threads(1):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -362,66 +163,75 @@ def run_kampusareena(seed: int = 0, beta: float = 0.1, n_seeds: int = 10, repeat
         c_auto = (time.process_time() - c0) * 1e3 / meas.n_steps
     a_state = np.array([r.state for r in auto])
     a_los = np.array([r.los for r in auto])
-    res.update(_summary("snapshot_auto", a_state, truth, los_truth))
-    e = _errors(a_state, truth)
+    res = ue_state_rmse_summary("snapshot_auto", a_state, truth, los_truth)
+    e = ue_state_errors(a_state, truth)
     res["snapshot_auto_los_detected"] = int(a_los.sum())
     for tag, mk in (("detected_los", a_los), ("detected_nlos", ~a_los)):
-        res[f"snapshot_auto_{tag}_position_rmse_m"] = _rmse(e["position"], mk)
-        res[f"snapshot_auto_{tag}_heading_rmse_deg"] = _rmse(e["heading"], mk)
-        res[f"snapshot_auto_{tag}_clock_rmse_ns"] = _rmse(e["clock"], mk)
+        res[f"snapshot_auto_{tag}_position_rmse_m"] = rmse(e["position"][mk])
+        res[f"snapshot_auto_{tag}_heading_rmse_deg"] = rmse(e["heading"][mk])
+        res[f"snapshot_auto_{tag}_clock_rmse_ns"] = rmse(e["clock"][mk])
     res["snapshot_auto_ms_per_step"] = t_auto
     res["snapshot_auto_cpu_ms_per_step"] = c_auto
-    # filters on the paper pipeline's hypotheses
+    return auto, res
+
+
+def _filter_summaries(paper: SlamRun, ext: SlamRun, truth: np.ndarray, los_truth: np.ndarray) -> dict:
+    """RMSE summaries of the RW / RW+C filters and the offline RTS smoother on the hypotheses of the
+    paper's pipeline and of the extension, and the mean hypothesis count of the paper's."""
+    res = {}
+    ctrl = controls_from_track(truth)
     for tag, cfg in (("filter_rw", NNFilterConfig.random_walk()), ("filter_rwc", NNFilterConfig.random_walk_control())):
-        est, _ = _filter_states(paper.hypotheses, truth, cfg)
-        res.update(_summary(tag, est, truth, los_truth))
-    ext = runs["auto_refine"]
-    res.update(_summary("ext_filter_rwc", ext.filter_state, truth, los_truth))
-    est, _ = _filter_states(ext.hypotheses, truth, NNFilterConfig.random_walk())
-    res.update(_summary("ext_filter_rw", est, truth, los_truth))
+        est, _ = filter_hypotheses(paper.hypotheses, cfg, ctrl)
+        res.update(ue_state_rmse_summary(tag, est, truth, los_truth))
+    res.update(ue_state_rmse_summary("ext_filter_rwc", ext.filter_state, truth, los_truth))
+    est, _ = filter_hypotheses(ext.hypotheses, NNFilterConfig.random_walk(), ctrl)
+    res.update(ue_state_rmse_summary("ext_filter_rw", est, truth, los_truth))
     # offline RTS smoothing of the NN filter (not online; beyond the paper)
     for tag, hy in (("smoother_rwc", paper.hypotheses), ("ext_smoother_rwc", ext.hypotheses)):
-        est, _ = _filter_states(hy, truth, NNFilterConfig.random_walk_control(), smooth=True)
-        res.update(_summary(tag, est, truth, los_truth))
+        est, _ = filter_hypotheses(hy, NNFilterConfig.random_walk_control(), ctrl, smooth=True)
+        res.update(ue_state_rmse_summary(tag, est, truth, los_truth))
     res["mean_hypotheses_per_step"] = float(np.mean([len(h) for h in paper.hypotheses]))
-    # maps against the labelled incidence points
-    for tag, maps in (("phd", paper.map_estimates), ("snapshot_landmarks", paper.snapshot_landmarks),
-                      ("ext_phd", ext.map_estimates)):
-        for k, v in _map_metrics(meas, maps).items():
-            res[f"{tag}_{k}"] = v
-    # seed spread of the clock-bias random walk (the original used an unseeded MATLAB randn)
-    if n_seeds > 1:
-        rows = []
-        det = MultiHypothesisDetector(DetectorConfig(beta=beta))
-        slam = SnapshotSLAM(SnapshotConfig(mode="nlos"))
-        it = range(n_seeds)
-        if progress:
-            from tqdm import tqdm
+    return res
 
-            it = tqdm(it, desc="seeds", unit="seed")
-        with blas_threads(1):
-            for s in it:
-                m = load_kampusareena(seed=s)
-                hy = []
-                for k in range(m.n_steps):
-                    z, p = m.step_paths(k)
-                    r = slam(z, p, m.bs_pose[k])
-                    hy.append(det(r, z, m.bs_pose[k], slam))
-                row = []
-                for cfg in (NNFilterConfig.random_walk(), NNFilterConfig.random_walk_control()):
-                    e = _errors(_filter_states(hy, m.ue_state, cfg)[0], m.ue_state)
-                    row += [_rmse(e["position"]), _rmse(e["heading"]), _rmse(e["clock"])]
-                rows.append(row)
-        rows = np.array(rows)
-        names = ["filter_rw_position_rmse_m", "filter_rw_heading_rmse_deg", "filter_rw_clock_rmse_ns",
-                 "filter_rwc_position_rmse_m", "filter_rwc_heading_rmse_deg", "filter_rwc_clock_rmse_ns"]
-        res["seed_spread_n"] = int(n_seeds)
-        for j, nme in enumerate(names):
-            res[f"{nme}_seeds_mean"] = float(rows[:, j].mean())
-            res[f"{nme}_seeds_min"] = float(rows[:, j].min())
-            res[f"{nme}_seeds_max"] = float(rows[:, j].max())
-    # beta sweep: every local minimum once, then thresholds
-    betas = np.r_[0.0, np.logspace(-5, 1, 19)] if betas is None else np.asarray(betas, float)
+
+def _seed_spread(beta: float, n_seeds: int, progress: bool) -> dict:
+    """Mean, min and max over clock-bias seeds ``0..n_seeds - 1`` of the RW and RW+C filter RMSEs (the
+    original used an unseeded MATLAB randn)."""
+    rows = []
+    det = MultiHypothesisDetector(DetectorConfig(beta=beta))
+    slam = SnapshotSLAM(SnapshotConfig(mode="nlos"))
+    it = range(n_seeds)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc="seeds", unit="seed")
+    with blas_threads(1):
+        for s in it:
+            m = load_kampusareena(seed=s)
+            hy = []
+            for k in range(m.n_steps):
+                z, p = m.step_paths(k)
+                r = slam(z, p, m.bs_pose[k])
+                hy.append(det(r, z, m.bs_pose[k], slam))
+            row = []
+            ctrl = controls_from_track(m.ue_state)
+            for cfg in (NNFilterConfig.random_walk(), NNFilterConfig.random_walk_control()):
+                e = ue_state_errors(filter_hypotheses(hy, cfg, ctrl)[0], m.ue_state)
+                row += [rmse(e["position"]), rmse(e["heading"]), rmse(e["clock"])]
+            rows.append(row)
+    rows = np.array(rows)
+    names = ["filter_rw_position_rmse_m", "filter_rw_heading_rmse_deg", "filter_rw_clock_rmse_ns",
+             "filter_rwc_position_rmse_m", "filter_rwc_heading_rmse_deg", "filter_rwc_clock_rmse_ns"]
+    res = {"seed_spread_n": int(n_seeds)}
+    for j, nme in enumerate(names):
+        res[f"{nme}_seeds_mean"] = float(rows[:, j].mean())
+        res[f"{nme}_seeds_min"] = float(rows[:, j].min())
+        res[f"{nme}_seeds_max"] = float(rows[:, j].max())
+    return res
+
+
+def _every_local_minimum(meas: SlamMeasurements) -> list:
+    """Per step, the hypotheses of every local minimum of the NLoS snapshot cost (beta = inf)."""
     det_all = MultiHypothesisDetector(DetectorConfig(beta=np.inf))
     slam = SnapshotSLAM(SnapshotConfig(mode="nlos"))
     with blas_threads(1):
@@ -430,14 +240,168 @@ def run_kampusareena(seed: int = 0, beta: float = 0.1, n_seeds: int = 10, repeat
             z, p = meas.step_paths(k)
             r = slam(z, p, meas.bs_pose[k])
             all_h.append(det_all(r, z, meas.bs_pose[k], slam))
-    sweep = _beta_sweep(all_h, truth, betas)
-    arrays = {"meas": meas, "truth": truth, "paper": paper, "ext": ext, "auto": auto, "sweep": sweep,
-              "filter_rw_state": _filter_states(paper.hypotheses, truth, NNFilterConfig.random_walk())[0]}
-    return {"results": res, "arrays": arrays}
+    return all_h
 
 
 # --------------------------------------------------------------------------------------------------
-# figures and report
+# the simulated counterpart (--simulated)
+
+HEIGHT_M = 2.0
+"""Height [m] of the BS and of the UE walk in the indoor hall (the walls are 4 m tall)."""
+
+
+def _segments_of_polyline(pts):
+    """(S, 2, 2) segments between consecutive points of a (P, 2) polyline."""
+    pts = np.asarray(pts, dtype=np.float64)
+    return np.stack([pts[:-1], pts[1:]], axis=1)
+
+
+def build_indoor_scene(frequency_hz: float = 60e9) -> tuple[Scene, np.ndarray]:
+    """The indoor hall (20 m x 14 m) with BS and a 0.5-m-spaced UE walk; returns (scene, wall_segments).
+
+    Outer walls (concrete); a short interior wall (y = 7.5, x in [5, 8]) that blocks the BS's LoS for
+    UE positions x < 6.2 of the last leg; 1 m square pillars at (17.5, 11.5) and (2, 12), a round
+    pillar (radius 0.5 m, 16 facets) at (18, 6.5); a concave curved glass wall cutting the corner at
+    (20, 0) (quarter circle of radius 3 m about (17, 3), 12 segments). BS at (10, 12.5), heading -pi/2;
+    UE walk (11, 9.5) -> (16, 9) -> (16, 3) -> (2, 3) at 2 m height with a constant heading of 0.3 rad
+    (the array held in one orientation, as in the Kampusareena measurements).
+
+    Returns
+    -------
+    scene : Scene
+        The hall at ``frequency_hz`` [Hz] with its BS and UE trajectory.
+    wall_segments : (S, 2, 2) float64
+        The outer (with the curved) and interior walls as 2D segments [m] (for figures; the pillars
+        are not included).
+    """
+    sc = Scene("indoor_slam", frequency_hz=frequency_hz,
+               description="indoor hall for snapshot + filtering SLAM: walls, pillars, curved wall")
+    arc_t = np.linspace(-0.5 * np.pi, 0.0, 13)
+    arc_pts = np.column_stack([17.0 + 3.0 * np.cos(arc_t), 3.0 + 3.0 * np.sin(arc_t)])   # (17, 0) .. (20, 3)
+    outer = _segments_of_polyline(np.vstack([[[0, 0], [17, 0]], arc_pts[1:-1], [[20, 3], [20, 14], [0, 14], [0, 0]]]))
+    outer = outer[np.linalg.norm(outer[:, 1] - outer[:, 0], axis=1) > 0]
+    is_arc = np.zeros(len(outer), bool)
+    is_arc[1:1 + 12] = True
+    interior = np.array([[[5.0, 7.5], [8.0, 7.5]]])
+    sc.add_walls("outer_walls", outer[~is_arc], 4.0, material="concrete")
+    sc.add_walls("curved_wall", outer[is_arc], 4.0, material="glass")
+    sc.add_walls("interior_wall", interior, 4.0, material="concrete")
+    sc.add_box("pillar_a", (17.5, 11.5, 2.0), (1.0, 1.0, 4.0), material="concrete")
+    sc.add_box("pillar_b", (2.0, 12.0, 2.0), (1.0, 1.0, 4.0), material="concrete")
+    sc.add_cylinder("round_pillar", (18.0, 6.5), 0.5, 4.0, material="concrete", segments=16)
+    sc.add_base_station((10.0, 12.5, HEIGHT_M), orientation=(-0.5 * np.pi, 0.0, 0.0))
+    way = np.array([[11.0, 9.5, HEIGHT_M], [16.0, 9.0, HEIGHT_M], [16.0, 3.0, HEIGHT_M], [2.0, 3.0, HEIGHT_M]])
+    pos = waypoints_trajectory(way, spacing_m=0.5)
+    sc.add_trajectory(pos, headings=np.full(len(pos), 0.3))
+    segs = np.concatenate([outer, interior])
+    return sc, segs
+
+
+def run_simulated(out: Path, seed: int = 0, beta: float = 0.1, progress: bool = True) -> tuple[dict, str]:
+    """Trace, simulate, run the paper's and the extended pipeline; write ``map_simulated.png``.
+
+    Returns the flat results and the Markdown report.
+    """
+    scene, segs = build_indoor_scene()
+    paths = trace(scene, max_order=2)
+    rng = np.random.default_rng(seed)
+    meas = simulate_measurements(paths, rng)
+    truth = meas.ue_state
+    ctrl = controls_from_track(truth)
+    los_truth = _los_steps(meas)
+    lam = SPEED_OF_LIGHT / scene.frequency_hz
+    # LoS test calibrated to free space at the carrier: power = 20 log10(lambda / 4 pi) - 20 log10(d)
+    pl = (20 * np.log10(lam / (4 * np.pi)), -2.0, 1.8 ** 2)
+    variants = {
+        "paper": SnapshotFilterConfig(snapshot=SnapshotConfig(mode="nlos"), detector=DetectorConfig(beta=beta)),
+        "extension": SnapshotFilterConfig(snapshot=SnapshotConfig(mode="auto", pathloss_theta=pl),
+                                          detector=DetectorConfig(beta=beta, refine=True),
+                                          phd=GMPHDConfig(average_covariance=False), map_on_filtered_state=True)}
+    res = {"seed": seed, "beta": beta, "n_steps": meas.n_steps, "n_paths": meas.n_paths,
+           "los_steps": int(los_truth.sum()), "single_bounce_paths": int(meas.is_single_bounce.sum()),
+           "multi_bounce_paths": int(np.sum(paths.order == 2)),
+           "false_paths": int(meas.n_paths - np.sum(paths.order >= 0))}
+    runs = {}
+    for name, cfg in variants.items():
+        run = SnapshotFilterSLAM(cfg)(meas, ctrl, progress=progress)
+        runs[name] = run
+        res.update(ue_state_rmse_summary(f"{name}_snapshot", run.snapshot_state, truth, los_truth))
+        res.update(ue_state_rmse_summary(f"{name}_filter_rwc", run.filter_state, truth, los_truth))
+        cfg_rw = SnapshotFilterConfig(snapshot=cfg.snapshot, detector=cfg.detector, nn=NNFilterConfig.random_walk(),
+                                      phd=cfg.phd, map_on_filtered_state=cfg.map_on_filtered_state)
+        run_rw = SnapshotFilterSLAM(cfg_rw)(meas, None)
+        res.update(ue_state_rmse_summary(f"{name}_filter_rw", run_rw.filter_state, truth, los_truth))
+        for tag, maps in (("phd", run.map_estimates), ("snapshot_landmarks", run.snapshot_landmarks)):
+            for k, v in landmark_map_metrics(meas, maps).items():
+                res[f"{name}_{tag}_{k}"] = v
+        res[f"{name}_cpu_ms_per_step"] = run.cpu_ms_per_step["total"]
+    _fig_simulated(Path(out) / "map_simulated.png", segs, meas, {"paper configuration": runs["paper"],
+                                                                 "radiomap extension": runs["extension"]})
+    return res, _markdown_simulated(res, list(variants), seed)
+
+
+def _markdown_simulated(res: dict, names: list[str], seed: int) -> str:
+    """The Markdown report of the simulated run: one table row per configuration in ``names``."""
+    f = lambda v: "n/a" if v is None or not np.isfinite(v) else f"{v:.2f}"  # noqa: E731
+    md = ["# Snapshot + filtering SLAM on a simulated indoor hall (traced, known landmarks)", "",
+          f"{res['n_steps']} steps ({res['los_steps']} with a LoS path), {res['n_paths']} paths: "
+          f"{res['single_bounce_paths']} single-bounce, {res['multi_bounce_paths']} double-bounce (outliers), "
+          f"{res['false_paths']} false; errors 0.05 m range, 0.5 deg angles; clock random walk; seed {seed}.", "",
+          "| configuration | snapshot pos. [m] | RW pos. [m] | RW+C pos. / head. [deg] / clk [ns] | "
+          "map GOSPA [m] | IPs recovered | snapshot-landmark GOSPA [m] / recovered | CPU ms/step |",
+          "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name in names:
+        md.append(f"| {name} | {f(res[f'{name}_snapshot_position_rmse_m'])} | {f(res[f'{name}_filter_rw_position_rmse_m'])} | "
+                  f"{f(res[f'{name}_filter_rwc_position_rmse_m'])} / {f(res[f'{name}_filter_rwc_heading_rmse_deg'])} / "
+                  f"{f(res[f'{name}_filter_rwc_clock_rmse_ns'])} | {f(res[f'{name}_phd_gospa_mean_m'])} | "
+                  f"{100 * res[f'{name}_phd_ip_recovered_fraction']:.1f} % | "
+                  f"{f(res[f'{name}_snapshot_landmarks_gospa_mean_m'])} / "
+                  f"{100 * res[f'{name}_snapshot_landmarks_ip_recovered_fraction']:.1f} % | "
+                  f"{f(res[f'{name}_cpu_ms_per_step'])} |")
+    md += ["", "Map metrics per step against that step's true single-bounce reflection points (GOSPA c = 1 m, "
+           "p = 2; recovered: an estimate within 0.5 m), averaged over the steps. Figure: `map_simulated.png`.", ""]
+    return "\n".join(md)
+
+
+def _fig_simulated(path: Path, segs: np.ndarray, meas: SlamMeasurements, runs: dict) -> None:
+    """Top view of the hall: walls ``segs`` (S, 2, 2), pillars, true IPs, the GM-PHD landmarks and the
+    filtered track of each run in ``runs`` (title -> SlamRun), one panel each."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    truth = meas.ue_state
+    ip = meas.incidence_points[np.all(np.isfinite(meas.incidence_points), axis=1)]
+    fig, axes = plt.subplots(1, len(runs), figsize=(7.5 * len(runs), 6))
+    for ax, (title, run) in zip(np.atleast_1d(axes), runs.items()):
+        for s in segs:
+            ax.plot(s[:, 0], s[:, 1], "k-", lw=2)
+        for c, r in (((17.5, 11.5), 0.5), ((2.0, 12.0), 0.5)):
+            ax.add_patch(plt.Rectangle((c[0] - r, c[1] - r), 2 * r, 2 * r, color="k"))
+        ax.add_patch(plt.Circle((18.0, 6.5), 0.5, color="k"))
+        ax.plot(ip[:, 0], ip[:, 1], ".", color="0.6", ms=4, label="true single-bounce IPs")
+        lm = np.concatenate([np.asarray(x).reshape(-1, 2) for x in run.map_estimates])
+        ax.plot(lm[:, 0], lm[:, 1], "r+", ms=6, label="GM-PHD landmarks (all steps)")
+        ax.plot(truth[:, 0], truth[:, 1], "b-", lw=2, label="true UE track")
+        ax.plot(run.filter_state[:, 0], run.filter_state[:, 1], "kx", ms=6, label="NN filter (RW+C)")
+        ax.plot(*meas.bs_pose[0, :2], "bv", ms=11, label="BS")
+        e = np.linalg.norm(run.filter_state[:, :2] - truth[:, :2], axis=1)
+        ax.set_title(f"{title}: position RMSE {np.sqrt(np.nanmean(e ** 2)):.2f} m", fontsize=10)
+        ax.set_xlim(-1, 21)
+        ax.set_ylim(-1, 15)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+    np.atleast_1d(axes)[0].legend(loc="upper right", fontsize=7)
+    fig.suptitle("Simulated indoor hall (traced, max order 2): snapshot + NN + GM-PHD SLAM")
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------------------------------
+# figures and report of the Kampusareena experiment
 
 def _fig_beta(sweep: dict, path: Path) -> None:
     import matplotlib
@@ -480,8 +444,6 @@ def _fig_map(arr: dict, path: Path, floorplan: bool = True) -> None:
     axes = axes.ravel()
     img = ext = None
     if floorplan:
-        from ..datasets.kampusareena import load_kampusareena_floorplan
-
         img, ext = load_kampusareena_floorplan()
     ip = meas.incidence_points[np.all(np.isfinite(meas.incidence_points), axis=1)]
     for ax, (title, est, lms) in zip(axes, panels):
@@ -611,8 +573,6 @@ def run_cli(args: argparse.Namespace) -> int:
     if args.seeds < 0 or args.repeats < 1:
         raise ValueError(f"--seeds must be >= 0 and --repeats >= 1; got {args.seeds} and {args.repeats}")
     if args.simulated:
-        from .snapshot_filter_sim import run_simulated
-
         res, md = run_simulated(out, seed=args.seed, beta=args.beta, progress=not args.no_progress)
         _write_json(out / "results.json", res)
         atomic_write_bytes(out / "results.md", md.encode())

@@ -1,2 +1,2 @@
-"""UE positioning: LoS maximum likelihood (``los``), alignment to a known BS (``alignment``), robust
-snapshot SLAM (``snapshot``)."""
+"""UE positioning: LoS maximum likelihood (``los``), alignment to a known BS (``alignment``). Robust
+snapshot SLAM moved to :mod:`radiomap.slam`."""
