@@ -6,7 +6,7 @@ import pytest
 
 import radiomap as rm
 from radiomap import render
-from radiomap.paths import PATH_FIELDS
+from radiomap.tracing.paths import PATH_FIELDS
 
 
 def make_paths(bs_positions, ue_positions, rows) -> rm.Paths:

@@ -14,6 +14,7 @@ import pytest
 
 import radiomap as rm
 from radiomap import render
+from radiomap.render import offscreen, scene3d
 from test_render_2d import box_scene, make_paths
 
 REAL_3D = bool(os.environ.get("RADIOMAP_TEST_3D"))
@@ -23,7 +24,7 @@ def test_missing_libraries_raise_clear_error(monkeypatch):
     def missing(name):
         raise OSError(f"{name}: cannot open shared object file")
 
-    monkeypatch.setattr(render, "_load_library", missing)
+    monkeypatch.setattr(offscreen, "_load_library", missing)
     with pytest.raises(render.RendererUnavailable, match="libvulkan1 mesa-vulkan-drivers") as e:
         render.check_renderer()
     assert isinstance(e.value, RuntimeError)
@@ -34,8 +35,8 @@ def test_missing_libraries_raise_clear_error(monkeypatch):
 
 def test_no_icd_falls_back_to_egl_or_raises(monkeypatch):
     loaded = []
-    monkeypatch.setattr(render, "_load_library", lambda name: loaded.append(name))
-    monkeypatch.setattr(render, "_vulkan_icds", lambda: [])
+    monkeypatch.setattr(offscreen, "_load_library", lambda name: loaded.append(name))
+    monkeypatch.setattr(offscreen, "_vulkan_icds", lambda: [])
     assert render.check_renderer() == "egl"
     assert loaded == ["libvulkan.so.1", "libEGL.so.1"]
     monkeypatch.setenv("RADIOMAP_NO_3D", "1")
@@ -47,7 +48,7 @@ def test_renderer_crash_and_timeout_become_renderer_unavailable(monkeypatch):
     """The child process's failures are reported as RendererUnavailable (so the CLI can fall back)."""
     import subprocess
 
-    monkeypatch.setattr(render, "check_renderer", lambda: "vulkan")
+    monkeypatch.setattr(offscreen, "check_renderer", lambda: "vulkan")
 
     class Done:
         returncode, stdout, stderr = -11, b"", b"Segmentation fault\n"
@@ -65,8 +66,34 @@ def test_renderer_crash_and_timeout_become_renderer_unavailable(monkeypatch):
         render.render_3d(box_scene(), size=(128, 96))
 
 
+def test_child_process_protocol_is_exact_and_refuses_pickle():
+    """Requests and answers of the render child travel as .npz (no pickle), bit for bit."""
+    import pickle
+
+    prims = [offscreen.Primitive("m", "mesh", np.random.default_rng(0).normal(size=(4, 3)), np.array([0.1, 0.2, 0.3]),
+                                 np.array([[0, 1, 2], [1, 2, 3]]), "defaultUnlit", 1.5, 0.35),
+             offscreen.Primitive("p", "points", np.zeros((0, 3)), np.zeros((0, 3)), None, "defaultUnlit", 4.0)]
+    camera = {"projection": "perspective", "fov_deg": 40.0, "near": np.float64(0.1) / 3, "far": 1e3 / 7,
+              "centre": np.array([1.0, 2.0, 3.0]) / 3, "eye": np.ones(3), "up": np.array([0.0, 0.0, 1.0])}
+    size, back, cam = offscreen._decode_request(offscreen._encode_request((200, 100), prims, camera))
+    assert size == (200, 100) and cam.keys() == camera.keys() and cam["projection"] == "perspective"
+    for k in ("fov_deg", "near", "far", "centre", "eye", "up"):
+        assert np.array_equal(cam[k], camera[k])
+    for a, b in zip(prims, back):
+        assert (a.name, a.kind, a.shader, a.width, a.alpha) == (b.name, b.kind, b.shader, b.width, b.alpha)
+        assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.color, b.color)
+        assert (a.triangles is None and b.triangles is None) or np.array_equal(a.triangles, b.triangles)
+    img = np.arange(24, dtype=np.uint8).reshape(2, 4, 3)
+    status, (i2, v2, p2) = offscreen._decode_result(offscreen._encode_result((img, np.eye(4), 2 * np.eye(4))))
+    assert status == "ok" and i2.dtype == np.uint8 and np.array_equal(i2, img) and np.array_equal(p2, 2 * np.eye(4))
+    err = offscreen._decode_result(offscreen._encode_result(error=offscreen.RendererUnavailable("no driver")))
+    assert err == ("error", ("RendererUnavailable", "no driver"))
+    with pytest.raises(ValueError, match="pickle"):
+        offscreen._decode_request(pickle.dumps(((200, 100), prims, camera)))
+
+
 def test_feature_edges_of_a_box_and_a_quad():
-    from radiomap.builders import box_mesh, ground_mesh
+    from radiomap.scene.builders import box_mesh, ground_mesh
 
     b = box_mesh((0, 0, 0), (2, 4, 6))
     e = render.feature_edges(b.vertices, b.triangles)
@@ -78,7 +105,7 @@ def test_feature_edges_of_a_box_and_a_quad():
 
 
 def test_sphere_mesh_is_closed_and_round():
-    v, f = render._sphere_mesh(8)
+    v, f = scene3d._sphere_mesh(8)
     assert np.allclose(np.linalg.norm(v, axis=1), 1.0)
     e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
     _, counts = np.unique(e, axis=0, return_counts=True)
@@ -86,7 +113,7 @@ def test_sphere_mesh_is_closed_and_round():
     tri = v[f]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     assert np.all(np.einsum("ij,ij->i", n, tri.mean(axis=1)) > 0)  # outward
-    vs, fs = render._spheres(np.array([[1.0, 2.0, 3.0], [10, 0, 0]]), 0.5, 8)
+    vs, fs = scene3d._spheres(np.array([[1.0, 2.0, 3.0], [10, 0, 0]]), 0.5, 8)
     assert len(vs) == 2 * len(v) and len(fs) == 2 * len(f)
     assert np.allclose(np.linalg.norm(vs[: len(v)] - [1, 2, 3], axis=1), 0.5)
 
@@ -94,7 +121,7 @@ def test_sphere_mesh_is_closed_and_round():
 def test_oblique_camera_frames_every_corner():
     lo, hi = np.array([-100.0, -100, 0]), np.array([100.0, 100, 30])
     for az, el in [(-120, 35), (0, 10), (45, 80)]:
-        eye, ctr, up, far = render._camera_oblique(lo, hi, 4 / 3, 40.0, az, el)
+        eye, ctr, up, far = scene3d._camera_oblique(lo, hi, 4 / 3, 40.0, az, el)
         fwd = (ctr - eye) / np.linalg.norm(ctr - eye)
         right = np.cross(fwd, up)
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
@@ -123,10 +150,12 @@ class _Capture:
 
 def test_render_3d_assembles_materials_paths_devices_clouds_and_hulls(monkeypatch):
     cap = _Capture()
-    monkeypatch.setattr(render, "_run_render", cap)
+    monkeypatch.setattr(scene3d, "run_render", cap)
     s = box_scene("glass", with_ground=True)
     p = make_paths(s.bs_positions, s.ue_positions, [(0, 0, 0), (0, 1, 1, [20.0, 7.0, 1.0]), (0, 2, -1, [9.0, 9.0, 9.0])])
-    hull = rm.builders.box_mesh((20, 10, 5), (12, 8, 10))
+    from radiomap.scene.builders import box_mesh
+
+    hull = box_mesh((20, 10, 5), (12, 8, 10))
     res = render.render_3d(s, paths=p, clouds={"RPs": np.array([[1.0, 2, 3], [np.nan, 0, 0]])}, hulls=[hull],
                            size=(200, 150))
     assert res.image.shape == (150, 200, 3)
@@ -167,7 +196,7 @@ def test_render_3d_assembles_materials_paths_devices_clouds_and_hulls(monkeypatc
 
 
 def test_figure_3d_has_requested_size_and_legend(monkeypatch, tmp_path):
-    monkeypatch.setattr(render, "_run_render", _Capture())
+    monkeypatch.setattr(scene3d, "run_render", _Capture())
     s = box_scene()
     out = tmp_path / "f.png"
     img = render.render_scene_3d(s, size=(640, 480), out=out, title="my title")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import radiomap as rm
-from radiomap import render
+from radiomap.render import offscreen
 from radiomap.cli import main
 from test_render_2d import box_scene, make_paths
 
@@ -58,7 +58,7 @@ def test_render_falls_back_to_2d_without_renderer(scene_dir, tmp_path, capsys, m
     def missing(name):
         raise OSError(name)
 
-    monkeypatch.setattr(render, "_load_library", missing)
+    monkeypatch.setattr(offscreen, "_load_library", missing)
     out = tmp_path / "fb.png"
     assert main(["render", str(folder), "-o", str(out), "--size", "400x300"]) == 0
     cap = capsys.readouterr()
