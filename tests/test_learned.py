@@ -7,9 +7,9 @@ import pytest
 torch = pytest.importorskip("torch")
 torch.set_num_threads(1)
 
-from radiomap.estimation.learned import (CheckpointError, LearnModelConfig, LearnTrainConfig,  # noqa: E402
-                                         RangeEstimates, RangeEstimator, RangeNet, cir_features, load_checkpoint,
-                                         range_loss, train)
+from radiomap.learning import (CheckpointError, LearnModelConfig, LearnTrainConfig,  # noqa: E402
+                               RangeEstimates, RangeEstimator, RangeNet, cir_features, load_checkpoint, range_loss,
+                               train)
 
 Z, M = 32, 8
 

@@ -4,8 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from radiomap.estimation.learned_data import (LearnDataConfig, LearnDataset, generate_dataset, labels_from_paths,
-                                              sample_ue_poses)
+from radiomap.learning import LearnDataConfig, LearnDataset, generate_dataset, labels_from_paths, sample_ue_poses
 from radiomap.pipelines.radio_point_cloud import load_scene, variant_scene
 
 
@@ -89,14 +88,14 @@ def test_trajectory_set_and_variants(scene):
 
 
 def test_labels_from_empty_paths():
-    from radiomap.paths import Paths
+    from radiomap.tracing.paths import Paths
 
     lab = labels_from_paths(Paths(), 3, 0, 36)
     assert lab["bs_mask"].shape == (3, 36) and not lab["bs_mask"].any() and not lab["rp_mask"].any()
 
 
 def test_clean_baseline_on_noise_free_trajectory(scene):
-    from radiomap.estimation.learned_baseline import CleanEstimator
+    from radiomap.learning import CleanEstimator
     from radiomap.positioning.alignment import align_known_heading
 
     ev = generate_dataset(scene, LearnDataConfig(sampling="trajectory", workers=1, snr_db=60.0), progress=False)
@@ -112,7 +111,7 @@ def test_clean_baseline_on_noise_free_trajectory(scene):
 
 
 def test_cov_features_ignore_the_common_phase():
-    from radiomap.estimation.learned import LearnModelConfig, cir_features
+    from radiomap.learning import LearnModelConfig, cir_features
 
     cfg = LearnModelConfig(n_samples=8, input_mode="cov", input_gamma=0.5, patch=2, d_model=8, n_heads=2)
     rng = np.random.default_rng(0)
@@ -130,8 +129,7 @@ def test_cov_features_ignore_the_common_phase():
 def test_oracle_ranges_give_exact_map_and_paper_first_step_chamfer(scene):
     """With the true ranges the pipeline is exact (UE error 0, final Chamfer 0); the map after step 1
     against all 40 steps' RPs is about 1.3 m, the paper's starting value."""
-    from radiomap.estimation.learned import RangeEstimates
-    from radiomap.pipelines.radio_point_cloud import evaluate_sequence
+    from radiomap.learning import RangeEstimates, evaluate_sequence
 
     ev = generate_dataset(scene, LearnDataConfig(sampling="trajectory", workers=1), progress=False)
     est = RangeEstimates.from_ranges(ev.bs_range_m, ev.rp_range_m, 1.0)

@@ -5,11 +5,10 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from radiomap.arrays import array_from_dict
-from radiomap.estimation.learned import RangeEstimates, direction_grid, excess_labels, excess_to_range
-from radiomap.estimation.learned_baseline import (SnapConfig, SnapResult, choose_snr_cut, per_example_chamfer,
-                                                  snap_rp_ranges)
-from radiomap.paths import SPEED_OF_LIGHT
+from radiomap.channel.arrays import array_from_dict
+from radiomap.learning import (RangeEstimates, SnapConfig, SnapResult, choose_snr_cut, direction_grid, excess_labels,
+                               excess_to_range, per_example_chamfer, snap_rp_ranges)
+from radiomap.tracing.paths import SPEED_OF_LIGHT
 
 M = 36
 TH = direction_grid(M)

@@ -25,7 +25,7 @@ import numpy as np  # noqa: E402
 def _time_preset(name: str, steps: int, threads: int | None) -> dict:
     import torch
 
-    from radiomap.estimation.learned import LearnModelConfig, LearnTrainConfig, RangeNet, train_step
+    from radiomap.learning import LearnModelConfig, LearnTrainConfig, RangeNet, train_step
 
     mcfg, tcfg = LearnModelConfig.preset(name), LearnTrainConfig.preset(name)
     nthreads = threads if threads is not None else (tcfg.threads or torch.get_num_threads())

@@ -11,7 +11,7 @@ def _data_cfg(args):
     import dataclasses
 
     from radiomap.config import load_config
-    from radiomap.estimation.learned_data import LearnDataConfig
+    from radiomap.learning import LearnDataConfig
 
     cfg = load_config(LearnDataConfig, args.config)
     over = {k: v for k, v in (("n_examples", args.n), ("seed", args.seed), ("workers", args.workers),
@@ -22,7 +22,7 @@ def _data_cfg(args):
 
 
 def _dataset(args: argparse.Namespace) -> int:
-    from radiomap.estimation.learned_data import generate_dataset
+    from radiomap.learning import generate_dataset
     from radiomap.pipelines.radio_point_cloud import load_scene
 
     cfg = _data_cfg(args)
@@ -37,8 +37,7 @@ def _train(args: argparse.Namespace) -> int:
     import dataclasses
 
     from radiomap.config import config_to_dict
-    from radiomap.estimation.learned import LearnModelConfig, LearnTrainConfig, train
-    from radiomap.estimation.learned_data import LearnDataset
+    from radiomap.learning import LearnDataset, LearnModelConfig, LearnTrainConfig, train
 
     mcfg = LearnModelConfig.preset(args.preset) if args.preset else LearnModelConfig()
     tcfg = LearnTrainConfig.preset(args.preset) if args.preset else LearnTrainConfig()
@@ -68,9 +67,8 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from radiomap.estimation.learned import RangeEstimator
-    from radiomap.estimation.learned_data import LearnDataset
-    from radiomap.pipelines.radio_point_cloud import _jsonable, evaluate_sequence, range_accuracy
+    from radiomap.io import jsonable
+    from radiomap.learning import LearnDataset, RangeEstimator, evaluate_sequence, range_accuracy
 
     est = RangeEstimator.from_checkpoint(args.checkpoint, threads=args.threads or 1)
     ds = LearnDataset.load(args.data)
@@ -83,7 +81,7 @@ def _eval(args: argparse.Namespace) -> int:
                     "icp_ue_rmse_m": res["icp"]["ue_rmse_m"]})
     if args.output:
         r.save(args.output)
-    print(json.dumps(_jsonable(out), indent=1))
+    print(json.dumps(jsonable(out, drop=("alignment",)), indent=1))
     return 0
 
 
@@ -92,7 +90,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("learn", help="learned range network: datasets, training, evaluation", formatter_class=FORMATTER,
                        description="Datasets, training and evaluation of the Transformer range network of the radio "
-                                   "point cloud paper (radiomap.estimation.learned).",
+                                   "point cloud paper (radiomap.learning).",
                        epilog="examples:\n"
                               "  radiomap learn dataset scenes/two_buildings -o train.npz -n 24000\n"
                               "  radiomap learn dataset scenes/two_buildings -o eval.npz --trajectory --seed 1000\n"

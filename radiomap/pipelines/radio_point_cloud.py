@@ -2,28 +2,28 @@
 
 Pipeline (``radiomap reproduce radio-point-cloud --out DIR [--preset cpu|paper] [--checkpoint F]``):
 
-1. training set from ``scenes/two_buildings`` (:mod:`radiomap.estimation.learned_data`): UE samples
+1. training set from ``scenes/two_buildings`` (:mod:`radiomap.learning.data`): UE samples
    uniform in x in [-40, 35] m, y in [5, 95] m except the strip |x| < 2 m around the evaluation
    trajectory (the y axis), headings +-90 degrees +- 15 degrees; traced with the directional point
    scatterers (36 UE-frame rays, 10 degrees apart); 2x2 CIRs (Z = 400, 245.76 MHz, 100 MHz) at 30 dB;
-2. train the range network (:mod:`radiomap.estimation.learned`, preset ``cpu`` or ``paper``) or
+2. train the range network (:mod:`radiomap.learning`, preset ``cpu`` or ``paper``) or
    load ``--checkpoint``;
 3. the 40-step evaluation trajectory (0, 50) -> (0, 10) (its own noise seed); ranges -> UE positions
    by alignment to the known BS with the heading known (eqs. 11-14) -> radio point cloud (eq. 15);
    the same with the heading unknown (ICP against the BS and the map so far, heading RMSE);
 4. post-steps beyond the paper, each reported in its own column: the CIR refinement
-   (:func:`radiomap.estimation.learned_baseline.refine_ranges`), the RP snap (joint parametric CIR
-   fit of the RP ranges within 3 m of the network's, :func:`~radiomap.estimation.learned_baseline.snap_rp_ranges`)
+   (:func:`radiomap.learning.snap.refine_ranges`), the RP snap (joint parametric CIR
+   fit of the RP ranges within 3 m of the network's, :func:`~radiomap.learning.snap.snap_rp_ranges`)
    and the snap with an SNR cut chosen on 120 examples of the training run's validation split
    (``--snap-val-examples``; never on the evaluation trajectory); and the CLEAN + beamforming
    baseline on the same CIRs (what the network adds);
 5. generalisation: the same model on a scene with a curved (cylindrical) Building 2 and on one with
    both buildings moved (x = -50 m and x = 35 m instead of -45 m and 40 m).
 
-Metrics: UE RMSE over the 40 steps; Chamfer distance (:func:`radiomap.metrics.chamfer_distance`:
-0.5 x (mean NN distance est -> true + mean NN distance true -> est), not squared) of the map
-accumulated up to step t against the reference set = all true RPs of the 40 evaluation steps (the
-generated scatterer points, ground truth of eq. 19's M). The paper's eq. 19 as printed is the sum
+Metrics (:mod:`radiomap.learning.evaluate`): UE RMSE over the 40 steps; Chamfer distance
+(:func:`radiomap.metrics.chamfer_distance`: 0.5 x (mean NN distance est -> true + mean NN distance
+true -> est), not squared) of the map accumulated up to step t against the reference set = all true
+RPs of the 40 evaluation steps (the generated scatterer points, ground truth of eq. 19's M). The paper's eq. 19 as printed is the sum
 of the two means (twice ours); ``results.json`` also lists that (``*_sum_m``).
 
 Outputs in DIR: ``results.json``, ``results.md`` (table beside the paper's numbers),
@@ -42,6 +42,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from ..io import jsonable
+from ..learning import evaluate_sequence, range_accuracy, validation_split
 
 log = logging.getLogger(__name__)
 
@@ -91,101 +94,8 @@ def variant_scene(base, kind: str):
     return sc
 
 
-# --------------------------------------------------------------------------- evaluation
-def evaluate_sequence(est, ds, align_cfg=None, with_icp: bool = True) -> dict:
-    """Positioning and mapping metrics of range estimates on a trajectory dataset.
-
-    Parameters
-    ----------
-    est : RangeEstimates
-        (T, M) estimates for the T steps of ``ds`` (in order).
-    ds : LearnDataset
-        The trajectory dataset (true poses, true RPs).
-    align_cfg : AlignConfig, optional
-    with_icp : bool
-        Also run the unknown-heading variant.
-
-    Returns
-    -------
-    dict
-        ``ue_errors_m`` (T,), ``ue_rmse_m``, ``chamfer_m`` (T,) of the map after each step,
-        ``chamfer_first_m``, ``chamfer_final_m``, their ``*_sum_m`` (eq. 19 as printed), ``n_points``,
-        the ``alignment`` result, and with ``with_icp`` the same under ``icp`` plus ``heading_errors_deg``
-        and ``heading_rmse_deg`` (steps 1..T-1; step 0 is the known start).
-    """
-    from ..metrics import chamfer_distance, position_errors, rmse
-    from ..positioning.alignment import align_known_heading, align_unknown_heading
-
-    ref = ds.true_map
-
-    def metrics(al) -> dict:
-        err = position_errors(al.ue_positions, ds.ue_positions)
-        ch = np.full(len(al), np.nan)
-        for t in range(len(al)):  # the map after step t (eq. 15 up to t)
-            m = al.map_points(t + 1)
-            if len(m) and len(ref):
-                ch[t] = chamfer_distance(m, ref)
-        fin = ch[np.isfinite(ch)]
-        out = {"ue_errors_m": err, "ue_rmse_m": rmse(err), "chamfer_m": ch,
-               "chamfer_first_m": float(fin[0]) if fin.size else float("nan"),
-               "chamfer_final_m": float(ch[-1]) if len(ch) else float("nan"),
-               "n_points": int(len(al.map_points())), "alignment": al}
-        final = al.map_points()
-        if len(final) > 10 and len(ref):
-            kept = statistical_outlier_filter(final)
-            out["chamfer_final_filtered_m"] = chamfer_distance(final[kept], ref)
-            out["n_points_filtered"] = int(kept.sum())
-        out["chamfer_first_sum_m"] = 2 * out["chamfer_first_m"]
-        out["chamfer_final_sum_m"] = 2 * out["chamfer_final_m"]
-        return out
-
-    res = metrics(align_known_heading(est, ds.bs_position, ds.headings_rad))
-    if with_icp:
-        al = align_unknown_heading(est, ds.bs_position, float(ds.headings_rad[0]), align_cfg)
-        icp = metrics(al)
-        he = np.degrees(np.angle(np.exp(1j * (al.headings_rad - ds.headings_rad))))
-        icp["heading_errors_deg"] = he
-        icp["heading_rmse_deg"] = float(np.sqrt(np.mean(he[1:] ** 2))) if len(he) > 1 else float("nan")
-        res["icp"] = icp
-    return res
-
-
-def statistical_outlier_filter(points: np.ndarray, nb_neighbors: int = 10, std_ratio: float = 1.0) -> np.ndarray:
-    """(N,) bool: points kept by Open3D's statistical outlier removal (mean distance to ``nb_neighbors``
-    neighbours within ``std_ratio`` standard deviations of the cloud's average)."""
-    import open3d as o3d
-
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    _, idx = pcd.remove_statistical_outlier(nb_neighbors=nb_neighbors, std_ratio=std_ratio)
-    keep = np.zeros(len(points), dtype=bool)
-    keep[np.asarray(idx, dtype=np.int64)] = True
-    return keep
-
-
-def range_accuracy(est, ds) -> dict:
-    """Per-direction detection and range errors against the dataset labels."""
-    both = est.rp_valid & ds.rp_mask
-    fa = est.rp_valid & ~ds.rp_mask
-    miss = ~est.rp_valid & ds.rp_mask
-    bs_bin_ok = np.all(est.bs_valid == ds.bs_mask, axis=1)
-    d = np.abs(est.rp_range_m[both] - ds.rp_range_m[both])
-    bs_err = np.abs(np.sum(est.bs_range_m * est.bs_valid, 1) - np.sum(ds.bs_range_m * ds.bs_mask, 1))
-    return {"rp_detected": int(both.sum()), "rp_false_alarms": int(fa.sum()), "rp_missed": int(miss.sum()),
-            "rp_range_mae_m": float(d.mean()) if d.size else float("nan"),
-            "rp_range_median_m": float(np.median(d)) if d.size else float("nan"),
-            "bs_direction_correct": float(bs_bin_ok.mean()), "bs_range_mae_m": float(bs_err.mean())}
-
-
 def _jsonable(d):
-    if isinstance(d, dict):
-        return {k: _jsonable(v) for k, v in d.items() if k != "alignment"}
-    if isinstance(d, np.ndarray):
-        return [None if (isinstance(x, float) and not np.isfinite(x)) else x for x in d.tolist()]
-    if isinstance(d, float) and not np.isfinite(d):
-        return None
-    if isinstance(d, (np.floating, np.integer)):
-        return d.item()
-    return d
+    return jsonable(d, drop=("alignment",))
 
 
 # --------------------------------------------------------------------------- figures
@@ -263,9 +173,8 @@ def plot_map(path: Path, scene, ds, res: dict, title: str) -> None:
 # --------------------------------------------------------------------------- runner
 def _train_or_load(args, scene, out: Path):
     from ..config import config_from_dict, config_to_dict
-    from ..estimation.learned import (LearnModelConfig, LearnTrainConfig, RangeEstimator, load_checkpoint,
-                                      model_config_from_checkpoint, train)
-    from ..estimation.learned_data import LearnDataConfig, LearnDataset, generate_dataset
+    from ..learning import (LearnDataConfig, LearnDataset, LearnModelConfig, LearnTrainConfig, RangeEstimator,
+                            generate_dataset, load_checkpoint, model_config_from_checkpoint, train)
 
     dcfg = LearnDataConfig(n_examples=args.train_examples, seed=args.seed, snr_db=args.snr_db, workers=args.workers)
     ck = Path(args.checkpoint) if args.checkpoint else out / "model.pt"
@@ -307,15 +216,14 @@ def _train_or_load(args, scene, out: Path):
 
 
 def _val_indices(n: int, tcfg) -> np.ndarray:
-    """The validation split :func:`radiomap.estimation.learned.train` held out (same seed and rule)."""
-    perm = np.random.default_rng(tcfg.seed).permutation(n)
-    return np.sort(perm[:int(round(tcfg.val_fraction * n)) if n > 1 else 0])
+    """The validation split :func:`radiomap.learning.train` held out, sorted."""
+    return np.sort(validation_split(n, tcfg)[0])
 
 
 def choose_snap_cut(est, val, n_max: int, snap_cfg) -> tuple[float, dict]:
     """SNR cut of the snap post-step chosen on (at most ``n_max`` of) the validation split, never the
     evaluation trajectory; the default of ``snap_cfg`` when no validation data is at hand."""
-    from ..estimation.learned_baseline import choose_snr_cut, snap_rp_ranges
+    from ..learning import choose_snr_cut, snap_rp_ranges
 
     if val is None or len(val[1]) == 0 or n_max <= 0:
         return float(snap_cfg.min_snr_db), {"source": "default (no validation data)"}
@@ -332,10 +240,8 @@ def run(args) -> dict:
     """Run the reproduction (see the module docstring); returns the results dict written to results.json."""
     import torch
 
-    from ..estimation.learned import RangeEstimates
-    from ..estimation.learned_baseline import (CleanConfig, CleanEstimator, RefineConfig, SnapConfig, refine_ranges,
-                                               snap_rp_ranges)
-    from ..estimation.learned_data import LearnDataConfig, generate_dataset
+    from ..learning import (CleanConfig, CleanEstimator, LearnDataConfig, RangeEstimates, RefineConfig, SnapConfig,
+                            generate_dataset, refine_ranges, snap_rp_ranges)
     from ..positioning.alignment import AlignConfig
 
     t0 = time.perf_counter()

@@ -1,23 +1,20 @@
-"""Non-learned baseline for the range network: CLEAN path extraction with 2x2 beamforming.
+"""Post-steps on the network's ranges using the CIR itself (beyond the paper), and how to score them.
 
-On the same multi-antenna CIRs (N, Z, A) as :mod:`radiomap.estimation.learned`, for each CIR:
+The network detects directions and gives coarse ranges; these steps keep its detections and
+directions and take the precision from the CIR:
 
-1. noise variance ``sigma^2`` per entry from the median of ``|h|^2`` (most samples hold noise only:
-   ``median = sigma^2 ln 2`` for circular Gaussian noise);
-2. CLEAN (matching pursuit with the known sinc pulse): the strongest residual sample gives a coarse
-   delay, refined on a ``delay_step`` (fraction of a sample) grid by maximising the pulse-matched
-   energy summed over the antennas; the antenna vector ``g`` at that delay is beamformed over a
-   1-degree azimuth grid (``|a(theta)^H g|``, UE frame, the array of the data); the path
-   ``alpha a(theta) sinc(B (t - tau))`` is subtracted; stop after ``max_paths`` paths or when the
-   strongest residual sample is below ``detect_db`` over the noise (per sample, all antennas);
-3. the strongest path is the LoS: BS range ``c tau_0`` in its direction (UE frame) ``theta_0``;
-4. every other path of length ``L = c tau`` arriving from ``u`` lies on the ellipse with foci UE
-   and BS: its reflection point is at range ``r = (L^2 - |b|^2) / (2 (L - b . u))`` from the UE
-   (``b`` the UE-frame BS position); it is put in the 10-degree bin of its azimuth (the strongest
-   path per bin is kept).
+* :func:`refine_ranges` (``[learn_refine]``): the LoS delay by a matched filter around the network's
+  BS range, then each detected RP bin takes the length of a CLEAN path
+  (:meth:`radiomap.learning.clean.CleanEstimator.extract`) of the LoS-free residual that matches the
+  network's RP in length and azimuth; the range follows from the UE-BS ellipse.
+* :func:`snap_rp_ranges` (``[learn_snap]``): a joint parametric fit of the LoS and every detected RP
+  path to the CIR, each RP range searched around the network's, and a matched-filter SNR per bin
+  that an SNR cut (``min_snr_db``) uses to drop false alarms.
+* :func:`per_example_chamfer` and :func:`choose_snr_cut`: the per-example UE-frame Chamfer distance of
+  RP ranges against labels, and the SNR cut that minimises its mean on validation examples.
 
-The output is a :class:`radiomap.estimation.learned.RangeEstimates`, so the same alignment and
-mapping code (:mod:`radiomap.positioning.alignment`) runs on it.
+Both configurations share :class:`CirSearchConfig` (CIR sampling and the search windows); their TOML
+sections keep their own keys, defaults and order.
 """
 from __future__ import annotations
 
@@ -26,143 +23,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import register_config
-from ..paths import SPEED_OF_LIGHT
-from .learned import RangeEstimates
+from ..constants import SPEED_OF_LIGHT
+from .clean import CleanConfig, CleanEstimator
+from .estimates import RangeEstimates
 
-__all__ = ["CleanConfig", "CleanEstimator", "RefineConfig", "refine_ranges", "SnapConfig", "SnapResult", "snap_rp_ranges",
+__all__ = ["CirSearchConfig", "RefineConfig", "refine_ranges", "SnapConfig", "SnapResult", "snap_rp_ranges",
            "per_example_chamfer", "choose_snr_cut"]
 
 
-@register_config("learn_baseline")
 @dataclass
-class CleanConfig:
-    """CLEAN + beamforming baseline settings.
-
-    Attributes
-    ----------
-    sampling_rate_hz, bandwidth_hz : float
-        As the CIR synthesis [Hz].
-    n_directions : int
-        Output bins M (UE frame).
-    max_paths : int
-        Paths extracted per CIR.
-    detect_db : float
-        Stop when the strongest residual sample is less than this over the noise [dB].
-    delay_step : float
-        Fine delay grid step [samples].
-    azimuth_step_deg : float
-        Beamforming grid step [deg].
-    min_excess_m : float
-        RP paths must be at least this much longer than the LoS [m].
-    """
-
-    sampling_rate_hz: float = 245.76e6
-    bandwidth_hz: float = 100e6
-    n_directions: int = 36
-    max_paths: int = 40
-    detect_db: float = 12.0
-    delay_step: float = 0.02
-    azimuth_step_deg: float = 1.0
-    min_excess_m: float = 1.0
-
-
-class CleanEstimator:
-    """Configured callable: CIRs (N, Z, A) complex -> RangeEstimates (see the module docstring).
-
-    Parameters
-    ----------
-    array : radiomap.arrays.Array or dict
-        The UE array the CIRs were received with (its steering in the UE frame).
-    cfg : CleanConfig
-    """
-
-    def __init__(self, array, cfg: CleanConfig | None = None) -> None:
-        from ..arrays import array_from_dict
-
-        self.cfg = cfg or CleanConfig()
-        self.array = array_from_dict(array)
-        self.az = np.radians(np.arange(0.0, 360.0, self.cfg.azimuth_step_deg))
-        self.steer = self.array.steering(self.az, np.zeros_like(self.az))  # (G, A)
-
-    def extract(self, cir: np.ndarray) -> np.ndarray:
-        """Paths of one CIR (Z, A): (K, 3) rows (delay [s], azimuth [rad] UE frame, |alpha|), strongest first."""
-        cfg = self.cfg
-        h = np.asarray(cir, dtype=np.complex128)
-        z, a = h.shape
-        fs, bw = cfg.sampling_rate_hz, cfg.bandwidth_hz
-        t = np.arange(z) / fs
-        sigma2 = float(np.median(np.abs(h) ** 2) / np.log(2.0))
-        thr = a * max(sigma2, 1e-300) * 10 ** (cfg.detect_db / 10)
-        frac = np.arange(-1.0, 1.0 + 1e-9, cfg.delay_step)
-        res = h.copy()
-        out = []
-        for _ in range(cfg.max_paths):  # greedy extraction: each path depends on the previous subtraction
-            p = np.sum(np.abs(res) ** 2, axis=1)
-            k = int(np.argmax(p))
-            if p[k] < thr:
-                break
-            tau = (k + frac) / fs
-            s = np.sinc(bw * (t[None, :] - tau[:, None]))  # (F, Z)
-            nrm = np.sum(s * s, axis=1)
-            g = (s @ res) / nrm[:, None]                    # (F, A) LS amplitude per antenna
-            j = int(np.argmax(np.sum(np.abs(g) ** 2, axis=1) * nrm))
-            gj = g[j]
-            bf = np.abs(self.steer.conj() @ gj)
-            i = int(np.argmax(bf))
-            az = self.az[i]
-            n_g = len(self.az)
-            y0, y1, y2 = bf[(i - 1) % n_g], bf[i], bf[(i + 1) % n_g]
-            den = y0 - 2 * y1 + y2
-            if den < 0:
-                az = az + 0.5 * (y0 - y2) / den * np.radians(cfg.azimuth_step_deg)
-            av = self.array.steering(np.array([az]), np.zeros(1))[0]
-            alpha = np.vdot(av, gj) / a
-            res = res - alpha * np.outer(s[j], av)
-            out.append((tau[j], az, abs(alpha)))
-        return np.array(out, dtype=np.float64).reshape(-1, 3)
-
-    def __call__(self, cirs: np.ndarray) -> RangeEstimates:
-        cfg = self.cfg
-        c = np.asarray(cirs)
-        if c.ndim != 3 or c.shape[2] != self.array.n_elements or not np.iscomplexobj(c):
-            raise ValueError(f"CIRs must be (N, Z, {self.array.n_elements}) complex; got {c.shape} {c.dtype}")
-        m = cfg.n_directions
-        width = 2 * np.pi / m
-        bs_r = np.zeros((len(c), m))
-        rp_r = np.zeros((len(c), m))
-        rp_p = np.zeros((len(c), m))
-        for n in range(len(c)):
-            paths = self.extract(c[n])
-            if len(paths) == 0:
-                continue
-            los = int(np.argmax(paths[:, 2]))
-            r0 = paths[los, 0] * SPEED_OF_LIGHT
-            th0 = paths[los, 1]
-            bs_r[n, int(np.round(th0 / width)) % m] = r0
-            b = r0 * np.array([np.cos(th0), np.sin(th0)])
-            others = np.delete(paths, los, axis=0)
-            if len(others) == 0:
-                continue
-            ln = others[:, 0] * SPEED_OF_LIGHT
-            u = np.stack([np.cos(others[:, 1]), np.sin(others[:, 1])], axis=1)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                r = (ln ** 2 - r0 ** 2) / (2 * (ln - u @ b))
-            ok = np.isfinite(r) & (r > 0) & (ln > r0 + cfg.min_excess_m)
-            bins = np.round(others[:, 1] / width).astype(np.int64) % m
-            cand = np.flatnonzero(ok)[np.argsort(-others[ok, 2], kind="stable")]  # strongest first
-            _, first = np.unique(bins[cand], return_index=True)  # the strongest path of each bin
-            win = cand[first]
-            rp_r[n, bins[win]] = r[win]
-            rp_p[n, bins[win]] = others[win, 2]
-        est = RangeEstimates.from_ranges(bs_r, rp_r, 0.0)
-        est.bs_valid = bs_r > 0
-        return est
-
-
-@register_config("learn_refine")
-@dataclass
-class RefineConfig:
-    """Model-based refinement of the network's ranges on the CIR (beyond the paper).
+class CirSearchConfig:
+    """CIR sampling and the search windows around the network's ranges, shared by :class:`RefineConfig`
+    and :class:`SnapConfig` (the fields they start with, in this order).
 
     Attributes
     ----------
@@ -170,6 +42,27 @@ class RefineConfig:
         As the CIR synthesis [Hz].
     bs_window_m : float
         The LoS delay is searched within +- this of the network's BS range [m].
+    rp_window_m : float
+        Each RP is searched within +- this of the network's RP [m] (in path length for the
+        refinement, in range for the snap; each subclass sets its default).
+    """
+
+    sampling_rate_hz: float = 245.76e6
+    bandwidth_hz: float = 100e6
+    bs_window_m: float = 6.0
+    rp_window_m: float = 4.0
+
+
+# --------------------------------------------------------------------------- refinement
+@register_config("learn_refine")
+@dataclass
+class RefineConfig(CirSearchConfig):
+    """Model-based refinement of the network's ranges on the CIR (beyond the paper).
+
+    Attributes
+    ----------
+    sampling_rate_hz, bandwidth_hz, bs_window_m : float
+        See :class:`CirSearchConfig`.
     rp_window_m : float
         A CLEAN path is matched to a network RP if its length is within +- this of the length
         implied by the network's RP range [m] ...
@@ -179,9 +72,6 @@ class RefineConfig:
         Fine delay grid step [samples].
     """
 
-    sampling_rate_hz: float = 245.76e6
-    bandwidth_hz: float = 100e6
-    bs_window_m: float = 6.0
     rp_window_m: float = 4.0
     rp_angle_window_deg: float = 20.0
     delay_step: float = 0.02
@@ -191,11 +81,13 @@ def refine_ranges(est: RangeEstimates, cirs: np.ndarray, array, cfg: RefineConfi
     """Refine network ranges on the CIR: the network detects and associates, the CIR gives the precision.
 
     Per example: the LoS delay is the matched-filter peak (sinc pulse, energy over the antennas) within
-    ``bs_window_m`` of the network's BS range; the fitted LoS is subtracted; then for every detected
-    RP bin ``i`` the CIR is beamformed towards ``theta_i`` (UE frame) and the path length is the
-    matched-filter peak within ``rp_window_m`` of ``L = r + |b - r u_i|`` (``r`` the network's RP
-    range, ``b`` the UE-frame BS); the range follows from the ellipse
-    ``r = (L^2 - |b|^2) / (2 (L - b . u_i))``. Detections and directions are the network's.
+    ``bs_window_m`` of the network's BS range; the fitted LoS is subtracted and CLEAN
+    (:meth:`~radiomap.learning.clean.CleanEstimator.extract`) lists the paths of the residual; every
+    detected RP bin ``i`` takes, among the paths longer than the LoS whose length is within
+    ``rp_window_m`` of ``L = r + |b - r u_i|`` (``r`` the network's RP range, ``b`` the UE-frame BS)
+    and whose azimuth is within ``rp_angle_window_deg`` of ``theta_i`` (UE frame), the one nearest in
+    length; the range follows from the ellipse ``r = (L^2 - |b|^2) / (2 (L - b . u_i))`` (bins without
+    such a path keep the network's range). Detections and directions are the network's.
 
     Parameters
     ----------
@@ -212,7 +104,7 @@ def refine_ranges(est: RangeEstimates, cirs: np.ndarray, array, cfg: RefineConfi
     RangeEstimates
         Same detections, refined ``bs_range_m`` and ``rp_range_m``.
     """
-    from ..arrays import array_from_dict
+    from ..channel.arrays import array_from_dict
 
     cfg = cfg or RefineConfig()
     arr = array_from_dict(array)
@@ -269,17 +161,16 @@ def refine_ranges(est: RangeEstimates, cirs: np.ndarray, array, cfg: RefineConfi
     return out
 
 
+# --------------------------------------------------------------------------- snap
 @register_config("learn_snap")
 @dataclass
-class SnapConfig:
+class SnapConfig(CirSearchConfig):
     """Joint CIR fit of the network's RP ranges ("snap" post-step, beyond the paper).
 
     Attributes
     ----------
-    sampling_rate_hz, bandwidth_hz : float
-        As the CIR synthesis [Hz].
-    bs_window_m : float
-        The LoS delay is searched within +- this of the network's BS range [m].
+    sampling_rate_hz, bandwidth_hz, bs_window_m : float
+        See :class:`CirSearchConfig`.
     rp_window_m : float
         Each RP range is searched within +- this of the network's range [m] (3 m: the best of 2, 3 and
         5 m by the mean per-example Chamfer on 120 validation examples of the ``cpu`` model).
@@ -296,9 +187,6 @@ class SnapConfig:
         and delay are otherwise ill-conditioned).
     """
 
-    sampling_rate_hz: float = 245.76e6
-    bandwidth_hz: float = 100e6
-    bs_window_m: float = 6.0
     rp_window_m: float = 3.0
     range_step_m: float = 0.05
     n_iter: int = 4
@@ -326,6 +214,122 @@ class SnapResult:
 def _ellipse_length(r: np.ndarray, u: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Path length ``r + |b - r u|`` [m] for ranges r (..., C) along unit vectors u (..., 2), UE-frame BS b (2,)."""
     return r + np.hypot(b[0] - r * u[..., 0:1], b[1] - r * u[..., 1:2])
+
+
+@dataclass
+class _SnapGrids:
+    """What the fit of every CIR shares: sample times, bin directions and steering, search offsets."""
+
+    t: np.ndarray          # (Z,) sample times [s]
+    th: np.ndarray         # (M,) bin centres [rad], UE frame
+    steer: np.ndarray      # (M, A) steering vectors of the bin centres
+    uu: np.ndarray         # (M, 2) unit vectors of the bin centres
+    off_rp: np.ndarray     # (C,) RP range offsets [m] within +- rp_window_m
+    off_bs: np.ndarray     # LoS length offsets [m] within +- bs_window_m
+    bs_off: np.ndarray     # (41,) LoS azimuth offsets [rad] within its bin
+    bw: float
+
+    @classmethod
+    def make(cls, th: np.ndarray, n_samples: int, arr, cfg: SnapConfig) -> "_SnapGrids":
+        t = np.arange(n_samples) / cfg.sampling_rate_hz
+        steer = arr.steering(th, np.zeros_like(th))                      # (M, A)
+        uu = np.stack([np.cos(th), np.sin(th)], axis=1)                  # (M, 2)
+        off_rp = np.arange(-cfg.rp_window_m, cfg.rp_window_m + 1e-9, cfg.range_step_m)
+        off_bs = np.arange(-cfg.bs_window_m, cfg.bs_window_m + 1e-9, cfg.range_step_m)
+        half = np.pi / len(th)
+        bs_off = np.linspace(-half, half, 41)                           # LoS azimuth grid within its bin
+        return cls(t, th, steer, uu, off_rp, off_bs, bs_off, cfg.bandwidth_hz)
+
+    def pulse(self, length_m: np.ndarray) -> np.ndarray:
+        """(..., Z) sinc pulses of paths of lengths ``length_m`` (...) [m]."""
+        return np.sinc(self.bw * (self.t - length_m[..., None] / SPEED_OF_LIGHT))
+
+
+@dataclass
+class _JointFit:
+    """The joint least-squares fit of one CIR for given path lengths."""
+
+    s_all: np.ndarray      # (1 + K, Z) pulses: LoS, then the K RP paths
+    alpha: np.ndarray      # (K,) complex RP amplitudes
+    fit_los: np.ndarray    # (Z, A) fitted LoS
+    res: np.ndarray        # (Z, A) CIR minus all fitted paths
+
+
+def _matched_peak(candidates_m: np.ndarray, pulses: np.ndarray, y: np.ndarray) -> float:
+    """The candidate length [m] whose pulse (C, Z) carries most energy of ``y`` (Z, A), summed over antennas."""
+    e = np.sum(np.abs(pulses @ y) ** 2, axis=1) / np.sum(pulses * pulses, axis=1)
+    return candidates_m[int(np.argmax(e))]
+
+
+def _los_direction(h: np.ndarray, l0: float, i_bs: int, arr, g: _SnapGrids) -> np.ndarray:
+    """(2,) UE-frame unit vector of the LoS: beamforming of the LoS antenna vector within the BS bin.
+
+    Only the ellipse uses it; the bin centre itself stays the reported direction (eq. 11).
+    """
+    bs_steer = arr.steering(g.th[i_bs] + g.bs_off, np.zeros_like(g.bs_off))
+    gv = g.pulse(np.array([l0]))[0] @ h
+    bf = np.abs(bs_steer.conj() @ gv)                                # (G,)
+    return np.array([np.cos(g.th[i_bs] + g.bs_off[np.argmax(bf)]), np.sin(g.th[i_bs] + g.bs_off[np.argmax(bf)])])
+
+
+def _joint_fit(h: np.ndarray, l0: float, r: np.ndarray, u_bs: np.ndarray, u: np.ndarray, av: np.ndarray,
+               g: _SnapGrids, ridge: float) -> _JointFit:
+    """Joint least squares of the free LoS antenna vector and every RP amplitude for LoS length ``l0``
+    and RP ranges ``r`` (K,) along ``u`` (K, 2) with steering ``av`` (K, A): columns ``s_0 x e_m`` and
+    ``s_k x a_k``."""
+    z, a = h.shape
+    b = l0 * u_bs
+    lk = _ellipse_length(r[:, None], u, b)[:, 0]
+    s_all = g.pulse(np.concatenate([[l0], lk]))                # (1 + K, Z)
+    cols = np.concatenate([(s_all[0][:, None, None] * np.eye(a)[None]).reshape(z * a, a),
+                           (s_all[1:, :, None] * av[:, None, :]).reshape(len(av), z * a).T], axis=1)
+    gram = cols.conj().T @ cols
+    gram += ridge * np.mean(np.real(np.diag(gram))) * np.eye(len(gram))
+    coef = np.linalg.solve(gram, cols.conj().T @ h.reshape(-1))
+    g0, alpha = coef[:a], coef[a:]
+    fit_rp = s_all[1:, :, None] * (alpha[:, None] * av)[:, None, :]       # (K, Z, A)
+    fit_los = np.outer(s_all[0], g0)
+    res = h - fit_los - fit_rp.sum(0)
+    return _JointFit(s_all, alpha, fit_los, res)
+
+
+def _rp_search(fit: _JointFit, av: np.ndarray, rc: np.ndarray, u: np.ndarray, b: np.ndarray,
+               g: _SnapGrids) -> np.ndarray:
+    """(K,) best candidate ranges ``rc`` (K, C) [m]: every RP's own residual (the CIR minus all other
+    fitted paths), beamformed towards its bin, matched-filtered along its ellipse (UE-frame BS ``b``)."""
+    a = av.shape[1]
+    yk = np.einsum("za,ka->kz", fit.res, av.conj()) / a + fit.alpha[:, None] * np.sum(np.abs(av) ** 2, 1)[:, None] / a \
+        * fit.s_all[1:]                                                     # (K, Z)
+    sc = g.pulse(_ellipse_length(rc, u, b))                                 # (K, C, Z)
+    e = np.abs(np.einsum("kcz,kz->kc", sc, yk)) ** 2 / np.sum(sc * sc, axis=2)
+    return rc[np.arange(len(rc)), np.argmax(e, axis=1)]
+
+
+def _snap_example(h: np.ndarray, r_bs: float, i_bs: int, r0: np.ndarray, bins: np.ndarray, arr, g: _SnapGrids,
+                  cfg: SnapConfig) -> tuple[float, np.ndarray, np.ndarray]:
+    """Fit one CIR (Z, A): (LoS length [m], RP ranges (K,) [m], RP SNRs (K,) [dB]) for the detected RP
+    bins ``bins`` (K,) with network ranges ``r0``, the BS bin ``i_bs`` with network range ``r_bs``."""
+    a = h.shape[1]
+    sigma2 = max(float(np.median(np.abs(h) ** 2) / np.log(2.0)), 1e-300)
+    # LoS: matched filter with a free antenna vector
+    l0c = np.maximum(r_bs + g.off_bs, 0.0)
+    s0 = g.pulse(l0c)
+    l0 = _matched_peak(l0c, s0, h)
+    if len(bins) == 0:
+        return l0, r0, np.zeros(0)
+    u_bs = _los_direction(h, l0, i_bs, arr, g)
+    av = g.steer[bins]                                               # (K, A)
+    u = g.uu[bins]
+    rc = np.maximum(r0[:, None] + g.off_rp[None], 0.0)               # (K, C) candidate ranges
+    r = r0.copy()
+    fit = _joint_fit(h, l0, r, u_bs, u, av, g, cfg.ridge)
+    for _ in range(cfg.n_iter):  # alternations: each depends on the previous fit
+        l0 = _matched_peak(l0c, s0, fit.res + fit.fit_los)           # LoS delay on its own residual
+        r = _rp_search(fit, av, rc, u, l0 * u_bs, g)
+        fit = _joint_fit(h, l0, r, u_bs, u, av, g, cfg.ridge)
+    nrm = np.sum(fit.s_all[1:] ** 2, axis=1)
+    snr = 10 * np.log10(np.maximum(np.abs(fit.alpha) ** 2 * a * nrm / sigma2, 1e-300))
+    return l0, r, snr
 
 
 def snap_rp_ranges(est: RangeEstimates, cirs: np.ndarray, array, cfg: SnapConfig | None = None) -> SnapResult:
@@ -356,7 +360,7 @@ def snap_rp_ranges(est: RangeEstimates, cirs: np.ndarray, array, cfg: SnapConfig
     -------
     SnapResult
     """
-    from ..arrays import array_from_dict
+    from ..channel.arrays import array_from_dict
 
     cfg = cfg or SnapConfig()
     arr = array_from_dict(array)
@@ -365,82 +369,19 @@ def snap_rp_ranges(est: RangeEstimates, cirs: np.ndarray, array, cfg: SnapConfig
         raise ValueError(f"cirs must be ({len(est)}, Z, {arr.n_elements}) complex; got {c.shape}")
     if not (cfg.rp_window_m >= 0 and cfg.bs_window_m >= 0 and cfg.range_step_m > 0 and cfg.n_iter >= 0):
         raise ValueError(f"windows must be >= 0, range_step_m > 0 and n_iter >= 0; got {cfg}")
-    n, z, a = c.shape
-    fs, bw, cl = cfg.sampling_rate_hz, cfg.bandwidth_hz, SPEED_OF_LIGHT
-    t = np.arange(z) / fs
-    th = est.directions_rad
-    steer = arr.steering(th, np.zeros_like(th))                      # (M, A)
-    uu = np.stack([np.cos(th), np.sin(th)], axis=1)                  # (M, 2)
+    g = _SnapGrids.make(est.directions_rad, c.shape[1], arr, cfg)
     bs_r = est.bs_range_m.copy()
     rp_r = est.rp_range_m.copy()
     snr = np.full(rp_r.shape, -np.inf)
-    off_rp = np.arange(-cfg.rp_window_m, cfg.rp_window_m + 1e-9, cfg.range_step_m)
-    off_bs = np.arange(-cfg.bs_window_m, cfg.bs_window_m + 1e-9, cfg.range_step_m)
-    half = np.pi / len(th)
-    bs_off = np.linspace(-half, half, 41)                           # LoS azimuth grid within its bin
-
-    def pulse(length_m: np.ndarray) -> np.ndarray:
-        return np.sinc(bw * (t - length_m[..., None] / cl))          # (..., Z)
-
-    for k in range(n):  # per CIR: its own windows and fit
-        if est.bs_valid[k].any():
-            i_bs0 = int(np.argmax(np.where(est.bs_valid[k], est.bs_range_m[k], -np.inf)))
-            bs_steer = arr.steering(th[i_bs0] + bs_off, np.zeros_like(bs_off))
+    for k in range(len(c)):  # per CIR: its own windows and fit
         if not est.bs_valid[k].any():
             continue
         i_bs = int(np.argmax(np.where(est.bs_valid[k], est.bs_range_m[k], -np.inf)))
-        h = c[k]
-        sigma2 = max(float(np.median(np.abs(h) ** 2) / np.log(2.0)), 1e-300)
-        # LoS: matched filter with a free antenna vector
-        l0c = np.maximum(est.bs_range_m[k, i_bs] + off_bs, 0.0)
-        s0 = pulse(l0c)
-        e0 = np.sum(np.abs(s0 @ h) ** 2, axis=1) / np.sum(s0 * s0, axis=1)
-        l0 = l0c[int(np.argmax(e0))]
         bins = np.flatnonzero(est.rp_valid[k])
-        if len(bins) == 0:
-            bs_r[k, i_bs] = l0
-            continue
-        # LoS direction for the ellipse: beamforming of the LoS antenna vector within the BS bin
-        # (the bin centre itself stays the reported direction, eq. 11)
-        g = pulse(np.array([l0]))[0] @ h
-        bf = np.abs(bs_steer.conj() @ g)                             # (G,)
-        u_bs = np.array([np.cos(th[i_bs] + bs_off[np.argmax(bf)]), np.sin(th[i_bs] + bs_off[np.argmax(bf)])])
-        av = steer[bins]                                             # (K, A)
-        u = uu[bins]
-        r0 = est.rp_range_m[k, bins]
-        rc = np.maximum(r0[:, None] + off_rp[None], 0.0)             # (K, C) candidate ranges
-        r = r0.copy()
-        for _ in range(cfg.n_iter + 1):  # alternations: each depends on the previous fit
-            b = l0 * u_bs
-            lk = _ellipse_length(r[:, None], u, b)[:, 0]
-            s_all = pulse(np.concatenate([[l0], lk]))                # (1 + K, Z)
-            # joint LS: columns s0 x e_m (A of them), s_k x a_k
-            cols = np.concatenate([(s_all[0][:, None, None] * np.eye(a)[None]).reshape(z * a, a),
-                                   (s_all[1:, :, None] * av[:, None, :]).reshape(len(bins), z * a).T], axis=1)
-            gram = cols.conj().T @ cols
-            gram += cfg.ridge * np.mean(np.real(np.diag(gram))) * np.eye(len(gram))
-            coef = np.linalg.solve(gram, cols.conj().T @ h.reshape(-1))
-            g0, alpha = coef[:a], coef[a:]
-            fit_rp = s_all[1:, :, None] * (alpha[:, None] * av)[:, None, :]       # (K, Z, A)
-            fit_los = np.outer(s_all[0], g0)
-            res = h - fit_los - fit_rp.sum(0)
-            nrm = np.sum(s_all[1:] ** 2, axis=1)
-            snr[k, bins] = 10 * np.log10(np.maximum(np.abs(alpha) ** 2 * a * nrm / sigma2, 1e-300))
-            if _ == cfg.n_iter:
-                break
-            # LoS delay on its own residual
-            y0 = res + fit_los
-            e0 = np.sum(np.abs(s0 @ y0) ** 2, axis=1) / np.sum(s0 * s0, axis=1)
-            l0 = l0c[int(np.argmax(e0))]
-            b = l0 * u_bs
-            # every RP on its own residual, beamformed towards its bin
-            yk = np.einsum("za,ka->kz", res, av.conj()) / a + alpha[:, None] * np.sum(np.abs(av) ** 2, 1)[:, None] / a \
-                * s_all[1:]                                                         # (K, Z)
-            sc = pulse(_ellipse_length(rc, u, b))                                   # (K, C, Z)
-            e = np.abs(np.einsum("kcz,kz->kc", sc, yk)) ** 2 / np.sum(sc * sc, axis=2)
-            r = rc[np.arange(len(bins)), np.argmax(e, axis=1)]
+        l0, r, snr_k = _snap_example(c[k], est.bs_range_m[k, i_bs], i_bs, est.rp_range_m[k, bins], bins, arr, g, cfg)
         bs_r[k, i_bs] = l0
         rp_r[k, bins] = r
+        snr[k, bins] = snr_k
     valid = est.rp_valid & (snr >= cfg.min_snr_db)
     out = RangeEstimates(bs_r, rp_r, est.bs_valid.copy(), valid, est.directions_rad, est.threshold_m)
     return SnapResult(out, snr)

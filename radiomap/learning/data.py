@@ -164,13 +164,16 @@ class LearnDataset:
         return int(len(self.cir))
 
     def arrays(self) -> dict[str, np.ndarray]:
+        """The per-example arrays by name (``cir`` ... ``headings_rad``; not ``bs_position``)."""
         return {k: getattr(self, k) for k in _FIELDS}
 
     def subset(self, idx) -> "LearnDataset":
+        """The examples ``idx`` (any numpy index) with the same BS and config."""
         return LearnDataset(**{k: getattr(self, k)[idx] for k in _FIELDS}, bs_position=self.bs_position,
                             config=self.config)
 
     def save(self, path: str | os.PathLike) -> Path:
+        """Write the dataset (npz tagged ``radiomap.learn_dataset``, atomically; see the module docstring)."""
         import tomli_w
 
         arrays = self.arrays() | {"bs_position": self.bs_position,
@@ -179,6 +182,7 @@ class LearnDataset:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "LearnDataset":
+        """Read a dataset written by :meth:`save`."""
         import tomllib
 
         d = load_npz(path, DATASET_FORMAT, _FIELDS + ("bs_position", "config_toml"))
@@ -282,6 +286,7 @@ def _chunk(scene, positions: np.ndarray, headings: np.ndarray, cfg: LearnDataCon
 
 
 def _chunk_star(args):
+    """:func:`_chunk` on one task tuple (for ``Pool.imap``)."""
     return _chunk(*args)
 
 
@@ -348,4 +353,5 @@ def generate_dataset(scene, cfg: LearnDataConfig | None = None, progress: bool =
 
 
 def with_config(cfg: LearnDataConfig, **kw: Any) -> LearnDataConfig:
+    """``dataclasses.replace`` for a :class:`LearnDataConfig`."""
     return dataclasses.replace(cfg, **kw)

@@ -1,0 +1,215 @@
+"""Configurations of the learned range network: its shape (:class:`LearnModelConfig`, TOML ``[learn_model]``)
+and its training loop (:class:`LearnTrainConfig`, ``[learn_train]``), each with named presets.
+
+Presets: ``paper`` is Table I (D 256, 8 heads, 4 + 4 layers, F 2048, one token per delay sample,
+``reim``; AdamW 5e-4, batch 128, 200 epochs): 2.3 examples/s on 2 threads (``tools/bench_learn.py``), so it cannot be
+trained on the 2-core machine this was written on. ``cpu`` trains in about 14 minutes on 2 idle
+cores (838 s measured, 24000 examples): 8 delay samples per token (50 tokens), the ``cov`` input with
+``input_gamma = 0.5``, D 64, 4 heads, 2 + 2 layers, F 128, AdamW 2e-3 with batch 16 for 16 epochs with
+a cosine schedule, 2 torch threads. The shape was chosen with a wall-clock cap of 840 s on 6000
+examples (38 epochs); that model overfitted (validation loss 0.0109 against 0.0037 on the training
+split, validation BS loss rising after epoch 21). Data is cheap (24000 examples in 6 s), so the
+preset now sees 4 x the examples for fewer epochs: validation loss 0.0061 after 10 epochs (no gap to
+the training loss), and on the evaluation trajectory UE RMSE 1.15 -> 0.72 m and final Chamfer 2.02
+-> 1.72 m after 16 epochs. A fixed epoch count (no wall-clock cap) makes the same seed give the same
+model on any machine with the same thread count (``max_seconds`` and ``anneal_by_time`` remain
+available as options). ``tiny`` is for tests.
+``rp_target = "excess"`` (regress the RP's bistatic excess path length, the RP delay minus the LoS
+delay, and convert it on the UE-BS ellipse) was tried for ``cpu`` and is not used by any preset:
+after the same 840 s its validation RP range MAE was 6.6 m against 4.2 m for the plain range.
+With the raw ``reim`` layout and batch 64 the RP ranges did not start to converge within that
+budget (the validation RP loss stayed at the predict-the-mean level for 5 epochs); ``cov`` and
+small batches did.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from ..config import register_config
+from .features import INPUT_MODES, features_per_sample
+
+__all__ = ["LearnModelConfig", "LearnTrainConfig", "RP_TARGETS", "replace"]
+
+RP_TARGETS = ("range", "excess")
+"""What the RP head may regress (``LearnModelConfig.rp_target``)."""
+
+
+@register_config("learn_model")
+@dataclass
+class LearnModelConfig:
+    """Network shape (Table I defaults: D 256, 8 heads, 4 + 4 layers, F 2048, sigmoid output).
+
+    Attributes
+    ----------
+    n_samples : int
+        CIR length Z (delay samples).
+    n_antennas : int
+        UE antenna elements (2 x 2 = 4).
+    n_directions : int
+        Azimuth bins M (36 = 10 degree spacing), UE frame.
+    input_mode : str
+        One of :data:`radiomap.learning.features.INPUT_MODES`: ``reim`` (real and imaginary parts, 8
+        features per sample), ``real`` (the paper's 4), ``abs`` (magnitudes), ``cov`` (antenna products, 16).
+    patch : int
+        Consecutive delay samples per token (1 = one token per sample as in the paper).
+    input_gamma : float
+        Amplitude compression exponent (1 = none).
+    pos_init : str
+        Initialisation of the learnable positional embedding: ``sin`` (sinusoidal, the delay is
+        readable from the start) or ``random`` (N(0, 0.02)).
+    d_model, n_heads, n_encoder_layers, n_decoder_layers, ff_dim : int
+        Hidden width D, attention heads H, encoder layers L, decoder layers, feed-forward width F.
+    dropout : float
+        Dropout in the Transformer layers.
+    max_range_m : float
+        Sigmoid output scale [m]: ranges lie in (0, max_range_m).
+    rp_target : str
+        What the RP head regresses: ``range`` (the paper's eq. 10: the UE-RP range) or ``excess``
+        (the bistatic excess path length ``|RP - UE| + |BS - RP| - |BS - UE|`` [m], read off the CIR as
+        the RP delay minus the LoS delay; converted to the range on the UE-BS ellipse with the
+        predicted BS, :func:`excess_to_range`).
+    """
+
+    n_samples: int = 400
+    n_antennas: int = 4
+    n_directions: int = 36
+    input_mode: str = "reim"
+    patch: int = 1
+    input_gamma: float = 1.0
+    pos_init: str = "sin"
+    d_model: int = 256
+    n_heads: int = 8
+    n_encoder_layers: int = 4
+    n_decoder_layers: int = 4
+    ff_dim: int = 2048
+    dropout: float = 0.1
+    max_range_m: float = 160.0
+    rp_target: str = "range"
+
+    def __post_init__(self) -> None:
+        if self.rp_target not in RP_TARGETS:
+            raise ValueError(f"rp_target must be one of {RP_TARGETS}; got {self.rp_target!r}")
+        if self.input_mode not in INPUT_MODES:
+            raise ValueError(f"input_mode must be one of {INPUT_MODES}; got {self.input_mode!r}")
+        for k in ("n_samples", "n_antennas", "n_directions", "patch", "d_model", "n_heads", "n_encoder_layers",
+                  "n_decoder_layers", "ff_dim"):
+            if int(getattr(self, k)) < 1:
+                raise ValueError(f"{k} must be >= 1; got {getattr(self, k)}")
+        if self.n_samples % self.patch:
+            raise ValueError(f"patch must divide n_samples; got patch {self.patch} and n_samples {self.n_samples}")
+        if self.d_model % self.n_heads:
+            raise ValueError(f"n_heads must divide d_model; got {self.n_heads} and {self.d_model}")
+        if not 0 < self.input_gamma <= 1:
+            raise ValueError(f"input_gamma must be in (0, 1]; got {self.input_gamma}")
+        if self.pos_init not in ("sin", "random"):
+            raise ValueError(f"pos_init must be 'sin' or 'random'; got {self.pos_init!r}")
+        if not self.max_range_m > 0:
+            raise ValueError(f"max_range_m must be > 0; got {self.max_range_m}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1); got {self.dropout}")
+
+    @property
+    def features_per_sample(self) -> int:
+        """Input values per delay sample (:func:`radiomap.learning.features.features_per_sample`)."""
+        return features_per_sample(self.input_mode, self.n_antennas)
+
+    @property
+    def n_tokens(self) -> int:
+        """Tokens per CIR: ``n_samples / patch``."""
+        return self.n_samples // self.patch
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> "LearnModelConfig":
+        """``paper`` (Table I), ``cpu`` (small: trains in minutes on 2 cores) or ``tiny`` (tests), with overrides."""
+        presets = {
+            "paper": dict(),
+            # 50 tokens of 8 samples, D 64, 2 + 2 layers: a few hundredths of the paper's compute.
+            "cpu": dict(patch=8, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4, n_encoder_layers=2,
+                        n_decoder_layers=2, ff_dim=128, dropout=0.0),
+            "tiny": dict(patch=8, d_model=16, n_heads=2, n_encoder_layers=1, n_decoder_layers=1, ff_dim=32,
+                         dropout=0.0),
+        }
+        if name not in presets:
+            raise ValueError(f"unknown model preset {name!r}; expected one of {sorted(presets)}")
+        return cls(**{**presets[name], **overrides})
+
+
+@register_config("learn_train")
+@dataclass
+class LearnTrainConfig:
+    """Training loop (Table I defaults: AdamW, 5e-4, batch 128, 200 epochs; lambda 0.5).
+
+    Attributes
+    ----------
+    epochs, batch_size : int
+    lr, weight_decay : float
+        AdamW learning rate and weight decay.
+    warmup_epochs : float
+        Linear warm-up, then cosine decay to ``lr * min_lr_ratio`` (``schedule = "cosine"``) or constant.
+    empty_weight : float
+        ``lambda`` of eq. 16.
+    grad_clip : float
+        Gradient-norm clip (0 = off).
+    val_fraction : float
+        Share of the dataset held out for validation (and for choosing the validity threshold).
+    seed : int
+        Seeds the split, the shuffling and the initialisation.
+    threads : int
+        ``torch.set_num_threads`` during training (0 = leave as is).
+    max_seconds : float
+        Stop after the epoch during which this wall time is passed (0 = no limit).
+    anneal_by_time : bool
+        With ``max_seconds``: the cosine schedule advances by the larger of the step share and the
+        wall-time share, so the learning rate is annealed when the time limit stops training early
+        (on a loaded machine). Makes the result depend on the machine's speed.
+    """
+
+    epochs: int = 200
+    batch_size: int = 128
+    lr: float = 5e-4
+    weight_decay: float = 0.01
+    warmup_epochs: float = 2.0
+    schedule: str = "cosine"
+    min_lr_ratio: float = 0.02
+    empty_weight: float = 0.5
+    grad_clip: float = 1.0
+    val_fraction: float = 0.1
+    seed: int = 0
+    threads: int = 2
+    max_seconds: float = 0.0
+    anneal_by_time: bool = False
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError(f"epochs and batch_size must be >= 1; got {self.epochs} and {self.batch_size}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0; got {self.lr}")
+        if self.schedule not in ("cosine", "constant"):
+            raise ValueError(f"schedule must be 'cosine' or 'constant'; got {self.schedule!r}")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in [0, 1); got {self.val_fraction}")
+        if self.empty_weight < 0:
+            raise ValueError(f"empty_weight must be >= 0; got {self.empty_weight}")
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> "LearnTrainConfig":
+        """``paper`` (Table I), ``cpu`` (16 epochs of batch 16, 2 threads) or ``tiny`` (tests), with overrides."""
+        presets = {
+            "paper": dict(),
+            # small batches: on 2 cores the number of optimiser steps, not samples, limits convergence
+            # a fixed epoch count (no wall-clock cap) so that the same seed gives the same model on any
+            # machine; 16 epochs of 24000 examples (21600 trained on) take 838 s on 2 idle cores
+            "cpu": dict(epochs=16, batch_size=16, lr=2e-3, warmup_epochs=1.0, threads=2),
+            "tiny": dict(epochs=200, batch_size=8, lr=3e-3, warmup_epochs=0.0, schedule="constant",
+                         val_fraction=0.0, grad_clip=0.0, weight_decay=0.0),
+        }
+        if name not in presets:
+            raise ValueError(f"unknown training preset {name!r}; expected one of {sorted(presets)}")
+        return cls(**{**presets[name], **overrides})
+
+
+def replace(cfg: Any, **kw: Any) -> Any:
+    """``dataclasses.replace`` re-export for configs."""
+    return dataclasses.replace(cfg, **kw)

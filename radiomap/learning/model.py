@@ -1,0 +1,239 @@
+"""The range network (radio point cloud paper, section III-A, Table I), its outputs and its loss.
+
+A Transformer encoder reads a multi-antenna CIR (Z delay samples x 4 antennas of the UE's 2x2
+array, as tokens from :func:`radiomap.learning.features.cir_features`) and a decoder with ``2 M``
+learnable direction queries (M = 36 azimuths, 10 degrees apart, in the UE frame: M for the BS, M for
+reflection points) regresses one range per query:
+
+* a linear input embedding (eqs. 4-6), a learnable positional embedding (Z x D), a pre-norm
+  Transformer encoder (L layers, H heads, feed-forward F) and a Transformer decoder (eq. 8) whose
+  queries are the 2 M direction queries.
+* regression heads (eq. 10) with a sigmoid output scaled to ``max_range_m``
+  (:func:`output_scales`).
+* loss (eqs. 16-18, :func:`range_loss`): masked MSE over the valid BS and RP directions plus
+  ``lambda`` times the mean squared prediction over the empty directions (``lambda = 0.5``); ranges
+  enter the loss in units of ``max_range_m`` (the same objective up to a constant factor).
+* ``rp_target = "excess"``: the RP head regresses the bistatic excess path length instead of the
+  range (:func:`excess_labels` makes the labels, :func:`excess_to_range` converts predictions back).
+
+torch is imported only when a function here needs it (importing this module does not).
+"""
+from __future__ import annotations
+
+import math
+from contextlib import contextmanager
+from typing import Iterator
+
+import numpy as np
+
+from .config import LearnModelConfig
+
+__all__ = ["RangeNet", "output_scales", "range_loss", "predict", "torch_threads", "excess_labels", "excess_to_range"]
+
+
+def _build_module_classes():
+    import torch
+
+    nn = torch.nn
+
+    class _RangeNet(nn.Module):
+        """Encoder-decoder range network; ``forward(x (B, T, F)) -> (B, 2, M)`` ranges [m] (BS, RP)."""
+
+        def __init__(self, cfg: LearnModelConfig) -> None:
+            super().__init__()
+            self.cfg = cfg
+            d = cfg.d_model
+            self.embed = nn.Linear(cfg.patch * cfg.features_per_sample, d)
+            if cfg.pos_init == "sin":
+                pos = torch.arange(cfg.n_tokens, dtype=torch.float32)[:, None]
+                freq = torch.exp(-math.log(1e4) * torch.arange(0, d, 2, dtype=torch.float32) / d)
+                pe = torch.zeros(cfg.n_tokens, d)
+                pe[:, 0::2] = torch.sin(pos * freq)
+                pe[:, 1::2] = torch.cos(pos * freq)[:, : d // 2]
+                self.pos = nn.Parameter(pe[None])
+            else:
+                self.pos = nn.Parameter(torch.randn(1, cfg.n_tokens, d) * 0.02)
+            enc = nn.TransformerEncoderLayer(d, cfg.n_heads, cfg.ff_dim, cfg.dropout, batch_first=True,
+                                             norm_first=True)
+            self.encoder = nn.TransformerEncoder(enc, cfg.n_encoder_layers, norm=nn.LayerNorm(d),
+                                                 enable_nested_tensor=False)
+            dec = nn.TransformerDecoderLayer(d, cfg.n_heads, cfg.ff_dim, cfg.dropout, batch_first=True,
+                                             norm_first=True)
+            self.decoder = nn.TransformerDecoder(dec, cfg.n_decoder_layers, norm=nn.LayerNorm(d))
+            self.queries = nn.Parameter(torch.randn(2 * cfg.n_directions, d) * 0.02)
+            self.head_bs = nn.Linear(d, 1)
+            self.head_rp = nn.Linear(d, 1)
+
+        def forward(self, x):
+            if x.ndim != 3 or x.shape[1:] != (self.cfg.n_tokens, self.embed.in_features):
+                raise ValueError(f"input must be (B, {self.cfg.n_tokens}, {self.embed.in_features}); "
+                                 f"got {tuple(x.shape)}")
+            e = self.encoder(self.embed(x) + self.pos)
+            q = self.queries.unsqueeze(0).expand(x.shape[0], -1, -1)
+            h = self.decoder(q, e)  # (B, 2M, D)
+            m = self.cfg.n_directions
+            r_bs = self.head_bs(h[:, :m]).squeeze(-1)
+            r_rp = self.head_rp(h[:, m:]).squeeze(-1)
+            scale = torch.tensor(output_scales(self.cfg), dtype=r_bs.dtype)[None, :, None]
+            return torch.sigmoid(torch.stack([r_bs, r_rp], dim=1)) * scale
+
+    return _RangeNet
+
+
+_CLASSES: dict[str, type] = {}
+"""The torch module class, built on first use (so that importing this module does not import torch)."""
+
+
+def output_scales(cfg: LearnModelConfig) -> tuple[float, float]:
+    """Sigmoid output scales [m] of the (BS, RP) heads: ``max_range_m``, and for the RP head with
+    ``rp_target = "excess"`` twice that (the excess ``|p - u| + |b - p| - |b - u|`` is at most ``2 |p - u|``)."""
+    m = float(cfg.max_range_m)
+    return (m, 2.0 * m if cfg.rp_target == "excess" else m)
+
+
+def RangeNet(cfg: LearnModelConfig):  # noqa: N802 (factory keeps torch import lazy)
+    """Build the range network (a ``torch.nn.Module``) for ``cfg``.
+
+    ``module(x)`` takes features (B, Z / patch, patch * F) from
+    :func:`radiomap.learning.features.cir_features` and returns (B, 2, M) ranges [m]: ``[:, 0]`` towards
+    the BS, ``[:, 1]`` towards a reflection point, for the M directions of
+    :func:`radiomap.learning.features.direction_grid` (UE frame).
+    """
+    if "net" not in _CLASSES:
+        _CLASSES["net"] = _build_module_classes()
+    return _CLASSES["net"](cfg)
+
+
+def range_loss(pred, target, mask, max_range_m: float, empty_weight: float = 0.5):
+    """Eqs. 16-18: masked MSE plus ``lambda`` x empty-direction penalty.
+
+    Parameters
+    ----------
+    pred, target : (B, 2, M) torch.Tensor
+        Predicted and true ranges [m]; channel 0 = BS, 1 = RP. Targets at masked-out directions
+        are ignored (they may be anything finite or NaN).
+    mask : (B, 2, M) torch.BoolTensor
+        True where a BS / RP path exists in that direction.
+    max_range_m : float or (2,) float
+        Ranges are divided by this (per channel BS, RP) before squaring.
+    empty_weight : float
+        ``lambda``.
+
+    Returns
+    -------
+    total : torch scalar
+    parts : dict of floats ``bs``, ``rp``, ``empty_bs``, ``empty_rp`` (each a masked mean; 0 when empty).
+    """
+    import torch
+
+    if pred.shape != target.shape or pred.shape != mask.shape or pred.ndim != 3 or pred.shape[1] != 2:
+        raise ValueError(f"pred, target and mask must all be (B, 2, M); got {tuple(pred.shape)}, "
+                         f"{tuple(target.shape)}, {tuple(mask.shape)}")
+    mask = mask.bool()
+    sc = torch.as_tensor(np.broadcast_to(np.asarray(max_range_m, dtype=np.float64), (2,)).copy(),
+                         dtype=pred.dtype)[None, :, None]
+    p = pred / sc
+    t = torch.where(mask, target, torch.zeros_like(target)) / sc
+    sq_valid = torch.where(mask, (p - t) ** 2, torch.zeros_like(p))
+    sq_empty = torch.where(mask, torch.zeros_like(p), p ** 2)
+    n_valid = mask.sum(dim=(0, 2)).clamp(min=1)
+    n_empty = (~mask).sum(dim=(0, 2)).clamp(min=1)
+    reg = sq_valid.sum(dim=(0, 2)) / n_valid      # (2,) BS, RP
+    emp = sq_empty.sum(dim=(0, 2)) / n_empty
+    total = reg.sum() + empty_weight * emp.sum()
+    r, e = reg.detach(), emp.detach()
+    parts = {"bs": float(r[0]), "rp": float(r[1]), "empty_bs": float(e[0]), "empty_rp": float(e[1])}
+    return total, parts
+
+
+def predict(model, x: np.ndarray, batch_size: int = 256) -> np.ndarray:
+    """Run the network in eval mode without gradients, ``batch_size`` examples at a time.
+
+    Parameters
+    ----------
+    model : torch.nn.Module
+        From :func:`RangeNet` (left in eval mode).
+    x : (N, Z / patch, patch * F) float32
+        Features (:func:`radiomap.learning.features.cir_features`).
+
+    Returns
+    -------
+    (N, 2, M) float32
+        Ranges [m] (BS, RP) per direction bin.
+    """
+    import torch
+
+    model.eval()
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(x), batch_size):
+            out.append(model(torch.from_numpy(x[i:i + batch_size])).numpy())
+    return np.concatenate(out) if out else np.zeros((0, 2, model.cfg.n_directions), np.float32)
+
+
+@contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """``torch.set_num_threads(threads)`` for the ``with`` block (0 = leave as is), restored afterwards."""
+    import torch
+
+    old = torch.get_num_threads()
+    if threads:
+        torch.set_num_threads(int(threads))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
+def excess_labels(data: dict[str, np.ndarray]) -> np.ndarray:
+    """(N, M) float32 bistatic excess path lengths ``|p - u| + |b - p| - |b - u|`` [m] of the labelled RPs.
+
+    ``data`` needs ``rp_points`` (N, M, 3) (NaN where no RP), ``ue_positions`` (N, 3) and ``bs_position``
+    (3,), world frame [m]; 0 where there is no RP.
+    """
+    missing = [k for k in ("rp_points", "ue_positions", "bs_position") if k not in data]
+    if missing:
+        raise ValueError(f"rp_target 'excess' needs the dataset geometry {missing}; got arrays {sorted(data)}")
+    p = np.asarray(data["rp_points"], dtype=np.float64)
+    u = np.asarray(data["ue_positions"], dtype=np.float64)
+    b = np.asarray(data["bs_position"], dtype=np.float64).reshape(3)
+    if p.ndim != 3 or p.shape[2] != 3 or u.shape != (len(p), 3):
+        raise ValueError(f"rp_points must be (N, M, 3) and ue_positions (N, 3); got {p.shape} and {u.shape}")
+    ex = (np.linalg.norm(p - u[:, None], axis=2) + np.linalg.norm(b - p, axis=2)
+          - np.linalg.norm(b - u, axis=1)[:, None])
+    return np.where(np.isfinite(ex), np.maximum(ex, 0.0), 0.0).astype(np.float32)
+
+
+def excess_to_range(bs_range_m: np.ndarray, bs_valid: np.ndarray, excess_m: np.ndarray,
+                    directions_rad: np.ndarray) -> np.ndarray:
+    """RP ranges [m] from bistatic excess lengths (the ellipse with foci UE and BS).
+
+    With the UE-frame BS ``b = r_BS (cos theta*, sin theta*)`` (the valid BS bin, eq. 11), path length
+    ``L = |b| + excess`` and direction ``u_i``: ``r = (L^2 - |b|^2) / (2 (L - b . u_i))``.
+
+    Parameters
+    ----------
+    bs_range_m, excess_m : (N, M) float
+    bs_valid : (N, M) bool
+        One True per row (rows without one give range = excess / 2, the BS at the UE).
+    directions_rad : (M,) float
+
+    Returns
+    -------
+    (N, M) float64, >= 0
+    """
+    bs = np.asarray(bs_range_m, dtype=np.float64)
+    ex = np.maximum(np.asarray(excess_m, dtype=np.float64), 0.0)
+    th = np.asarray(directions_rad, dtype=np.float64)
+    if bs.ndim != 2 or ex.shape != bs.shape or np.shape(bs_valid) != bs.shape or th.shape != (bs.shape[1],):
+        raise ValueError(f"bs_range_m, bs_valid, excess_m must be (N, M) and directions (M,); got {bs.shape}, "
+                         f"{np.shape(bs_valid)}, {ex.shape}, {th.shape}")
+    d = np.sum(np.where(bs_valid, bs, 0.0), axis=1)                     # (N,)
+    c = np.sum(np.where(bs_valid, np.cos(th), 0.0), axis=1)
+    s_ = np.sum(np.where(bs_valid, np.sin(th), 0.0), axis=1)
+    bu = d[:, None] * (c[:, None] * np.cos(th)[None] + s_[:, None] * np.sin(th)[None])   # b . u_i
+    L = d[:, None] + ex
+    den = 2.0 * (L - bu)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(den > 1e-9, (L ** 2 - d[:, None] ** 2) / den, 0.0)
+    return np.maximum(r, 0.0)

@@ -1,0 +1,384 @@
+"""Training of the range network: the validation split, one optimiser step, the epoch loop, resuming.
+
+:func:`train` turns a dataset (:class:`~radiomap.learning.data.LearnDataset`, a mapping of arrays or an
+npz path) into a trained network (:class:`TrainResult`): features and targets, a seeded validation split
+(:func:`validation_split`), the network seeded with ``LearnTrainConfig.seed``, AdamW with a warm-up then
+cosine (or constant) schedule, per-epoch shuffling from its own seeded generator, mini-batch steps
+(:func:`train_step`: the eqs. 16-18 loss, gradient clip, step), validation losses and the RP detection
+threshold (largest F1 score on the validation split; on the training data when there is none), and a
+checkpoint after every epoch (:mod:`radiomap.learning.checkpoint`) from which a run resumes with the same
+optimiser, schedule and RNG state. With a fixed epoch count the same seed and thread count give the
+same model.
+
+torch is imported only when training runs.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..config import config_to_dict
+from .checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
+from .config import LearnModelConfig, LearnTrainConfig
+from .data import LearnDataset
+from .features import cir_features
+from .model import RangeNet, excess_labels, output_scales, predict, range_loss, torch_threads
+
+__all__ = ["TrainResult", "train", "train_step", "validation_split"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TrainResult:
+    """Outcome of :func:`train`.
+
+    Attributes
+    ----------
+    model : torch.nn.Module
+        Trained network (eval mode).
+    model_config, train_config : LearnModelConfig, LearnTrainConfig
+        The configurations it was trained with.
+    history : list of dict
+        Per epoch: ``epoch``, ``train_loss``, ``val_loss``, ``lr``, ``seconds``.
+    train_seconds : float
+        Wall time spent training, summed over resumed runs [s].
+    valid_threshold_m : float
+        Range above which a direction counts as detected (chosen on the validation split).
+    checkpoint : Path or None
+    """
+
+    model: Any
+    model_config: LearnModelConfig
+    train_config: LearnTrainConfig
+    history: list = field(default_factory=list)
+    train_seconds: float = 0.0
+    valid_threshold_m: float = 0.0
+    checkpoint: Path | None = None
+
+
+# --------------------------------------------------------------------------- data
+def _dataset_arrays(data: Any) -> dict[str, np.ndarray]:
+    """Accept a dataset object (``.arrays()``), a mapping or an npz path; return the needed arrays."""
+    if isinstance(data, (str, os.PathLike)):
+        data = LearnDataset.load(data)
+    if hasattr(data, "arrays"):
+        geo = {"bs_position": data.bs_position} if hasattr(data, "bs_position") else {}
+        data = data.arrays() | geo
+    need = ("cir", "bs_range_m", "bs_mask", "rp_range_m", "rp_mask")
+    missing = [k for k in need if k not in data]
+    if missing:
+        raise ValueError(f"dataset is missing arrays {missing}; got {sorted(data)}")
+    n = len(data["cir"])
+    if n == 0:
+        raise ValueError("dataset is empty: 0 examples; got cir of shape "
+                         f"{np.shape(data['cir'])}")
+    for k in need[1:]:
+        if np.shape(data[k])[0] != n:
+            raise ValueError(f"dataset arrays disagree in length: cir has {n}, {k} has {np.shape(data[k])[0]}")
+    return data
+
+
+def _targets(data: dict[str, np.ndarray], cfg: LearnModelConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2, M) float32 targets [m] (BS, RP; 0 where masked, the RP excess for ``rp_target = "excess"``)
+    and (N, 2, M) bool masks, checked against the output scales."""
+    m = cfg.n_directions
+    for k in ("bs_range_m", "rp_range_m", "bs_mask", "rp_mask"):
+        if np.shape(data[k])[1:] != (m,):
+            raise ValueError(f"dataset {k} must be (N, {m}) for {m} directions; got {np.shape(data[k])}")
+    target = np.stack([data["bs_range_m"], data["rp_range_m"]], axis=1).astype(np.float32)
+    mask = np.stack([data["bs_mask"], data["rp_mask"]], axis=1).astype(bool)
+    target = np.where(mask, np.nan_to_num(target, nan=0.0), 0.0).astype(np.float32)
+    if cfg.rp_target == "excess":
+        target[:, 1] = np.where(mask[:, 1], excess_labels(data), 0.0)
+    for ch, sc in enumerate(output_scales(cfg)):
+        if np.any(target[:, ch][mask[:, ch]] >= sc):
+            raise ValueError(f"dataset ranges reach {float(target[:, ch][mask[:, ch]].max()):.1f} m, not below the "
+                             f"output scale {sc} m (max_range_m {cfg.max_range_m} m): raise learn_model.max_range_m")
+    return target, mask
+
+
+def validation_split(n: int, tcfg: LearnTrainConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The examples :func:`train` holds out for validation and those it trains on.
+
+    Parameters
+    ----------
+    n : int
+        Number of examples.
+    tcfg : LearnTrainConfig
+        ``seed`` and ``val_fraction`` (``round(val_fraction n)`` examples held out; none when ``n = 1``).
+
+    Returns
+    -------
+    val_idx, train_idx : (n_val,) and (n - n_val,) int64
+        Disjoint indices, in the order of one seeded permutation (not sorted).
+    """
+    rng = np.random.default_rng(tcfg.seed)
+    perm = rng.permutation(n)
+    n_val = int(round(tcfg.val_fraction * n)) if n > 1 else 0
+    return perm[:n_val], perm[n_val:]
+
+
+# --------------------------------------------------------------------------- schedule and threshold
+def _lr_factor(step: int, steps_per_epoch: int, tcfg: LearnTrainConfig, time_fraction: float = 0.0) -> float:
+    """Warm-up then cosine factor; with ``time_fraction`` (share of ``max_seconds`` spent) the cosine
+    progress is the larger of the step and the time shares (``anneal_by_time``)."""
+    warm = tcfg.warmup_epochs * steps_per_epoch
+    if warm > 0 and step < warm:
+        return (step + 1) / warm
+    if tcfg.schedule == "constant":
+        return 1.0
+    total = max(1, tcfg.epochs * steps_per_epoch - warm)
+    prog = min(1.0, max((step - warm) / total, time_fraction))
+    return tcfg.min_lr_ratio + (1 - tcfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * prog))
+
+
+def _choose_threshold(pred: np.ndarray, mask: np.ndarray, max_range_m: float) -> float:
+    """Threshold [m] maximising the F1 score of ``pred > thr`` against ``mask`` (RP channel)."""
+    p = pred[:, 1].ravel()
+    m = mask[:, 1].ravel()
+    if m.all() or not m.any():
+        return 0.05 * max_range_m
+    cands = np.linspace(0.01, 0.5, 50) * max_range_m
+    det = p[None, :] > cands[:, None]
+    tp = (det & m).sum(1)
+    fp = (det & ~m).sum(1)
+    fn = (~det & m).sum(1)
+    f1 = 2 * tp / np.maximum(2 * tp + fp + fn, 1)
+    return float(cands[int(np.argmax(f1))])
+
+
+# --------------------------------------------------------------------------- one step, one epoch
+def train_step(model, opt, x, target, mask, mcfg: LearnModelConfig, tcfg: LearnTrainConfig):
+    """One optimiser step on a batch: eqs. 16-18 loss, backward, gradient-norm clip, ``opt.step()``.
+
+    Parameters
+    ----------
+    model : torch.nn.Module
+        From :func:`~radiomap.learning.model.RangeNet`.
+    opt : torch.optim.Optimizer
+    x : (B, Z / patch, patch * F) torch.Tensor
+        Features (:func:`~radiomap.learning.features.cir_features`).
+    target, mask : (B, 2, M) torch.Tensor
+        Ranges [m] and validity (see :func:`~radiomap.learning.model.range_loss`).
+    mcfg, tcfg : LearnModelConfig, LearnTrainConfig
+
+    Returns
+    -------
+    torch scalar
+        The batch loss before the step.
+    """
+    import torch
+
+    loss, _ = range_loss(model(x), target, mask, output_scales(mcfg), tcfg.empty_weight)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if tcfg.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
+    opt.step()
+    return loss
+
+
+class _TrainClock:
+    """Wall time spent training [s], summed over resumed runs; its share of ``max_seconds`` for
+    ``anneal_by_time`` (0 otherwise)."""
+
+    def __init__(self, tcfg: LearnTrainConfig) -> None:
+        self.tcfg = tcfg
+        self.t0 = time.perf_counter()
+        self.spent = 0.0
+
+    def restart(self, spent: float) -> None:
+        """Start this run's clock now, after ``spent`` seconds of earlier runs."""
+        self.t0 = time.perf_counter()
+        self.spent = spent
+
+    def seconds(self) -> float:
+        return self.spent + (time.perf_counter() - self.t0)
+
+    def time_fraction(self) -> float:
+        if not (self.tcfg.anneal_by_time and self.tcfg.max_seconds):
+            return 0.0
+        return (self.spent + time.perf_counter() - self.t0) / self.tcfg.max_seconds
+
+
+@dataclass
+class _Session:
+    """What a training run updates: network, optimiser, learning-rate schedule and clock."""
+
+    model: Any
+    opt: Any
+    sched: Any
+    clock: _TrainClock
+    mcfg: LearnModelConfig
+    tcfg: LearnTrainConfig
+    data_info: dict | None
+
+    @classmethod
+    def start(cls, mcfg: LearnModelConfig, tcfg: LearnTrainConfig, n_train: int, data_info: dict | None) -> "_Session":
+        """A freshly initialised network (seeded), AdamW and the warm-up / cosine schedule."""
+        import torch
+
+        torch.manual_seed(tcfg.seed)
+        model = RangeNet(mcfg)
+        opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+        steps_per_epoch = max(1, math.ceil(n_train / tcfg.batch_size))
+        clock = _TrainClock(tcfg)
+        sched = torch.optim.lr_scheduler.LambdaLR(
+            opt, lambda s: _lr_factor(s, steps_per_epoch, tcfg, clock.time_fraction()))
+        return cls(model, opt, sched, clock, mcfg, tcfg, data_info)
+
+    def resume(self, path: Path) -> tuple[int, list, float]:
+        """Restore network, optimiser, schedule and torch RNG from a checkpoint.
+
+        Returns the epochs done, the history so far and the training seconds spent."""
+        import torch
+
+        ck = load_checkpoint(path, self.mcfg)
+        self.model.load_state_dict(ck["model"])
+        self.opt.load_state_dict(ck["optimizer"])
+        self.sched.load_state_dict(ck["scheduler"])
+        start_epoch, history, spent = int(ck["epoch"]), list(ck["history"]), float(ck["train_seconds"])
+        if ck.get("rng") is not None:
+            torch.set_rng_state(ck["rng"])
+        log.info("resuming from %s at epoch %d", path, start_epoch)
+        return start_epoch, history, spent
+
+    def state(self, epoch: int, history: list, threshold: float) -> dict:
+        """The checkpoint dict after ``epoch`` epochs (format: :mod:`radiomap.learning.checkpoint`)."""
+        import torch
+
+        return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+                "model_config": config_to_dict(self.mcfg), "train_config": config_to_dict(self.tcfg),
+                "data_info": dict(self.data_info or {}), "model": self.model.state_dict(),
+                "optimizer": self.opt.state_dict(), "scheduler": self.sched.state_dict(), "epoch": epoch,
+                "history": history, "valid_threshold_m": threshold, "rng": torch.get_rng_state(),
+                "train_seconds": self.clock.seconds()}
+
+    def train_epoch(self, epoch: int, tr_idx: np.ndarray, xt, yt, mt) -> dict:
+        """One pass over the training examples in this epoch's seeded order; the history entry so far."""
+        import torch
+
+        tcfg = self.tcfg
+        self.model.train()
+        g = torch.Generator().manual_seed(tcfg.seed * 1000003 + epoch)
+        order = torch.from_numpy(tr_idx)[torch.randperm(len(tr_idx), generator=g)]
+        tot, cnt = 0.0, 0
+        for i in range(0, len(order), tcfg.batch_size):
+            b = order[i:i + tcfg.batch_size]
+            loss = train_step(self.model, self.opt, xt[b], yt[b], mt[b], self.mcfg, tcfg)
+            self.sched.step()
+            tot += float(loss.detach()) * len(b)
+            cnt += len(b)
+        return {"epoch": epoch + 1, "train_loss": tot / cnt, "lr": float(self.opt.param_groups[0]["lr"])}
+
+    def validate(self, entry: dict, x_val: np.ndarray, y_val, m_val, mask_val: np.ndarray) -> float:
+        """Validation losses into ``entry`` and the RP detection threshold [m] chosen on them."""
+        import torch
+
+        pv = predict(self.model, x_val)
+        vl, parts = range_loss(torch.from_numpy(pv), y_val, m_val, output_scales(self.mcfg), self.tcfg.empty_weight)
+        entry["val_loss"] = float(vl)
+        entry.update({f"val_{k}": v for k, v in parts.items()})
+        threshold = _choose_threshold(pv, mask_val, output_scales(self.mcfg)[1])
+        entry["valid_threshold_m"] = threshold
+        return threshold
+
+
+def _report(entry: dict, on_epoch: Callable[[dict], None] | None, bar) -> None:
+    """Hand an epoch's history entry to ``on_epoch``, the log and the progress bar."""
+    if on_epoch is not None:
+        on_epoch(entry)
+    log.info("epoch %d: %s", entry["epoch"], {k: round(v, 6) if isinstance(v, float) else v for k, v in entry.items()})
+    if bar is not None:
+        bar.update(1)
+        bar.set_postfix(loss=f"{entry['train_loss']:.4g}", val=f"{entry.get('val_loss', float('nan')):.4g}")
+
+
+# --------------------------------------------------------------------------- the loop
+def train(data: Any, model_config: LearnModelConfig | None = None, train_config: LearnTrainConfig | None = None,
+          checkpoint: str | os.PathLike | None = None, resume: bool = False,
+          progress: bool = True, on_epoch: Callable[[dict], None] | None = None,
+          data_info: dict | None = None) -> TrainResult:
+    """Train the range network on a dataset.
+
+    Parameters
+    ----------
+    data : LearnDataset, mapping or path
+        Arrays ``cir`` (N, Z, A) complex, ``bs_range_m``/``rp_range_m`` (N, M) [m] and
+        ``bs_mask``/``rp_mask`` (N, M) bool (see :mod:`radiomap.learning.data`).
+    model_config, train_config : configs (defaults: Table I)
+    checkpoint : path, optional
+        Written atomically after every epoch (and at the end).
+    resume : bool
+        Continue from ``checkpoint`` if it exists (its model config must equal ``model_config``;
+        optimiser, schedule, RNG state and history are restored).
+    progress : bool
+        tqdm bar over epochs.
+    on_epoch : callable, optional
+        Called with each epoch's history entry.
+    data_info : dict, optional
+        Stored in the checkpoint (e.g. the data configuration used).
+
+    Returns
+    -------
+    TrainResult
+    """
+    import torch
+
+    mcfg = model_config or LearnModelConfig()
+    tcfg = train_config or LearnTrainConfig()
+    arrays = _dataset_arrays(data)
+    x_all = cir_features(arrays["cir"], mcfg)
+    y_all, m_all = _targets(arrays, mcfg)
+    n = len(x_all)
+    val_idx, tr_idx = validation_split(n, tcfg)
+    if len(tr_idx) == 0:
+        raise ValueError(f"no training examples left after the validation split; got {n} examples and "
+                         f"val_fraction {tcfg.val_fraction}")
+
+    with torch_threads(tcfg.threads):
+        s = _Session.start(mcfg, tcfg, len(tr_idx), data_info)
+        start_epoch, history, spent = 0, [], 0.0
+        ck_path = Path(checkpoint) if checkpoint is not None else None
+        if resume and ck_path is not None and ck_path.exists():
+            start_epoch, history, spent = s.resume(ck_path)
+        xt = torch.from_numpy(x_all)
+        yt = torch.from_numpy(y_all)
+        mt = torch.from_numpy(m_all)
+        s.clock.restart(spent)
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=tcfg.epochs, initial=start_epoch, desc="train", unit="epoch", leave=False)
+        threshold = 0.05 * output_scales(mcfg)[1]
+        for epoch in range(start_epoch, tcfg.epochs):
+            te = time.perf_counter()
+            entry = s.train_epoch(epoch, tr_idx, xt, yt, mt)
+            if len(val_idx):
+                threshold = s.validate(entry, x_all[val_idx], yt[val_idx], mt[val_idx], m_all[val_idx])
+            entry["seconds"] = time.perf_counter() - te
+            history.append(entry)
+            _report(entry, on_epoch, bar)
+            if ck_path is not None:
+                save_checkpoint(ck_path, s.state(epoch + 1, history, threshold))
+            if tcfg.max_seconds and s.clock.seconds() > tcfg.max_seconds:
+                log.warning("stopping after epoch %d: max_seconds %.0f reached", epoch + 1, tcfg.max_seconds)
+                break
+        if bar is not None:
+            bar.close()
+        if not len(val_idx) and history:
+            threshold = _choose_threshold(predict(s.model, x_all), m_all, output_scales(mcfg)[1])
+        final = s.state(len(history), history, threshold)
+        if ck_path is not None:
+            save_checkpoint(ck_path, final)
+        s.model.eval()
+        return TrainResult(s.model, mcfg, tcfg, history, float(final["train_seconds"]), threshold, ck_path)
