@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from radiomap.arrays import ula, ura
+from radiomap.channel.arrays import ula, ura
 from radiomap.bounds import ofdm_crlb, ofdm_fim, ofdm_jacobian
 from radiomap.channel import ofdm_tensor
 

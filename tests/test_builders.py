@@ -6,7 +6,7 @@ import pytest
 import trimesh
 from shapely.geometry import MultiPolygon, Polygon
 
-from radiomap import builders as b
+from radiomap.scene import builders as b
 
 
 def _tm(m):

@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from radiomap.arrays import Array, array_from_dict, steering_x, steering_z, ue_2x2, ula, ura
+from radiomap.channel.arrays import Array, array_from_dict, steering_x, steering_z, ue_2x2, ula, ura
 from radiomap.channel import (CIRConfig, OFDMConfig, link_budget_noise_var, links_of, ofdm_link, paths_from_parameters,
                               synthesise_cir, synthesise_ofdm)
 from radiomap.geometry import angles_to_directions, rotation_from_ypr
-from radiomap.paths import Paths
+from radiomap.tracing.paths import Paths
 
 C = 299_792_458.0
 

@@ -8,7 +8,7 @@ import trimesh
 from shapely.geometry import Point, Polygon
 
 import radiomap as rm
-from radiomap.citygen import FOOTPRINT_KINDS, city_with_triangles, synthetic_city
+from radiomap.scene.citygen import FOOTPRINT_KINDS, city_with_triangles, synthetic_city
 
 from test_scene import assert_scenes_equal
 
@@ -103,7 +103,7 @@ def test_devices_on_streets_never_inside_buildings():
 
 
 def test_devices_outside_by_raycast():
-    pytest.importorskip("radiomap.raycast")
+    pytest.importorskip("radiomap.geometry.raycast")
     s = synthetic_city(n_buildings=9, seed=7, n_ue=50, n_bs=3)
     s.check_devices_outside()
     c = _footprint_of(s.objects[4].mesh).representative_point()  # a point inside building 4's footprint

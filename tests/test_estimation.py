@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from radiomap.arrays import ue_2x2, ula, ura
+from radiomap.channel.arrays import ue_2x2, ula, ura
 from radiomap.bounds import ofdm_crlb
 from radiomap.channel import OFDMConfig, paths_from_parameters, synthesise_ofdm
 from radiomap.estimation import EspritConfig, PathEstimates, estimate_paths

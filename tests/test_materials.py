@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from radiomap.materials import EPS0, ITU_MATERIALS, Material, get_material
+from radiomap.scene.materials import EPS0, ITU_MATERIALS, Material, get_material
 
 
 def test_itu_values_at_28ghz():

@@ -246,7 +246,7 @@ def test_missing_xml_and_ambiguous_folder(tmp_path):
 
 
 def test_failed_export_writes_nothing(tmp_path, monkeypatch):
-    import radiomap.mitsuba as mod
+    import radiomap.scene.mitsuba as mod
 
     def boom(*a, **k):
         raise OSError("disk full")

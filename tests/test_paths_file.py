@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from radiomap.io import save_npz
-from radiomap.paths import PATH_FIELDS, Paths
+from radiomap.tracing.paths import PATH_FIELDS, Paths
 
 
 def _random_paths(n=7, seed=0):

@@ -6,8 +6,9 @@ import pytest
 
 from radiomap.cli import main
 from radiomap.mapping import RadioCloud
-from radiomap.pipelines.pilot_based import (PilotBasedConfig, _match_orders, _panel_paths, panel_of, panel_yaws,
-                                             prepare, run_once)
+from radiomap.channel.panels import panel_of, panel_paths, panel_yaws
+from radiomap.estimation.evaluate import match_true_orders
+from radiomap.pipelines.pilot_based import PilotBasedConfig, prepare, run_once
 
 
 @pytest.fixture(scope="module")
@@ -48,13 +49,13 @@ def test_noise_free_true_paths_are_exact(small):
     assert np.max(d) < 1e-3
 
 
-def test_match_orders(small):
+def testmatch_true_orders(small):
     _, setup = small
     p = setup.paths
     m = {"bs": p.bs, "ue": p.ue, "delay_s": p.delay_s + 0.1e-9, "azimuth": p.aod[:, 0], "elevation": p.aod[:, 1]}
-    np.testing.assert_array_equal(_match_orders(p, m, 3.0), p.order)
+    np.testing.assert_array_equal(match_true_orders(p, m, 3.0), p.order)
     m["delay_s"] = p.delay_s + 50e-9
-    assert (_match_orders(p, m, 3.0) == -2).mean() > 0.5
+    assert (match_true_orders(p, m, 3.0) == -2).mean() > 0.5
 
 
 def test_cli_end_to_end_and_resume(tmp_path, capsys):
@@ -111,7 +112,7 @@ def test_panels_partition_paths_and_convert_azimuths(small):
     np.testing.assert_array_equal(panel_of(az, 2), (np.cos(az) < 0).astype(int))
     np.testing.assert_array_equal(panel_of(np.array([0.0, np.pi / 2, -np.pi / 2, np.pi]), 2), [0, 0, 0, 1])
     for n in (1, 2, 3, 4):
-        parts = [_panel_paths(p, k, n) for k in range(n)]
+        parts = [panel_paths(p, k, n) for k in range(n)]
         assert sum(len(q) for q in parts) == len(p)            # every path in exactly one panel
         for k, q in enumerate(parts):
             # in its panel's frame every azimuth is within pi / n of the boresight

@@ -167,7 +167,7 @@ def test_top_view_clouds_hulls_and_degenerate_inputs(tmp_path):
     cloud = rng.uniform([14, 6, 0], [26, 14, 10], size=(50, 3))
     cloud[3] = np.nan  # dropped, not drawn
     hull = rm.TriMesh(*(lambda m: (m.vertices, m.triangles))(
-        __import__("radiomap.builders", fromlist=["box_mesh"]).box_mesh((20, 10, 5), (12, 8, 10))))
+        __import__("radiomap.scene.builders", fromlist=["box_mesh"]).box_mesh((20, 10, 5), (12, 8, 10))))
     fig = render.figure_top_view(s, clouds={"estimated": (cloud, "magenta")}, hulls=[hull, None], size=(800, 600))
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert "estimated (49 points)" in labels and "hulls (1)" in labels and "ground: medium_dry_ground" in labels

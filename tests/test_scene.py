@@ -9,7 +9,7 @@ from shapely.geometry import Polygon
 
 import radiomap as rm
 from radiomap.io import write_mesh_ply
-from radiomap.materials import Material
+from radiomap.scene.materials import Material
 from radiomap.scene import SceneError
 
 
@@ -243,7 +243,7 @@ def test_scene_argument_errors():
 
 # ------------------------------------------------------------------------- device checks
 def test_check_devices_outside():
-    pytest.importorskip("radiomap.raycast")
+    pytest.importorskip("radiomap.geometry.raycast")
     s = rm.Scene()
     s.add_box("b", (0, 0, 15), (10, 10, 30))
     s.add_walls("w", [[[20, -5], [20, 5]]], 10.0)

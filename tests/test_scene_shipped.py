@@ -91,7 +91,7 @@ def test_t_junction_geometry_and_devices_on_streets():
 
 
 def test_shipped_devices_outside_raycast():
-    pytest.importorskip("radiomap.raycast")
+    pytest.importorskip("radiomap.geometry.raycast")
     for name in ("two_buildings", "t_junction"):
         rm.Scene.load(SCENES / name).check_devices_outside()
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import radiomap as rm
-from radiomap.facets import build_facets, object_is_closed, scene_facets
-from radiomap.mesh import TriMesh
-from radiomap.paths import SPEED_OF_LIGHT
-from radiomap.raycast import RayCaster, points_inside
+from radiomap.geometry.facets import build_facets, object_is_closed, scene_facets
+from radiomap.geometry.mesh import TriMesh
+from radiomap.tracing.paths import SPEED_OF_LIGHT
+from radiomap.geometry.raycast import RayCaster, points_inside
 from radiomap.tracing import TraceConfig, Tracer, fresnel_coefficients, trace
 
 from test_tracing_reference import _box, random_city, seg_blocked

@@ -138,11 +138,11 @@ def reference_paths(vertices, triangles, bs, ue, max_order=2, eps_m=1e-3):
 import pytest  # noqa: E402
 
 import radiomap as rm  # noqa: E402
-from radiomap.facets import scene_facets  # noqa: E402
+from radiomap.geometry.facets import scene_facets  # noqa: E402
 
 
 def _box(center, size, yaw=0.0):
-    """Closed box, outward normals (built here, independent of radiomap.builders)."""
+    """Closed box, outward normals (built here, independent of radiomap.scene.builders)."""
     sx, sy, sz = np.asarray(size, float) / 2
     v = np.array([[-sx, -sy, -sz], [sx, -sy, -sz], [sx, sy, -sz], [-sx, sy, -sz],
                   [-sx, -sy, sz], [sx, -sy, sz], [sx, sy, sz], [-sx, sy, sz]])

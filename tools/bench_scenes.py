@@ -31,7 +31,7 @@ def main() -> None:
     import trimesh
 
     import radiomap as rm
-    from radiomap.citygen import city_with_triangles
+    from radiomap.scene.citygen import city_with_triangles
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--targets", type=int, nargs="+", default=[1000, 10000, 40000])

@@ -2,7 +2,7 @@
 """Benchmark of the exact image-method tracer (``radiomap.tracing``); prints a table, asserts nothing.
 
 Rows: the shipped scenes (``scenes/two_buildings``, ``scenes/t_junction``, all their links) and seeded
-synthetic cities from :func:`radiomap.citygen.city_with_triangles` of about 1k, 10k and 40k
+synthetic cities from :func:`radiomap.scene.citygen.city_with_triangles` of about 1k, 10k and 40k
 triangles (facades cut into grids of coplanar quads), plus a 40k-triangle city of ~3300 plain box
 buildings (many facets: the hard case for second-order pairs), also traced with
 ``min_gain_db = -110`` (specular paths longer than lambda / (4 pi 10^(-110/20)) = 270 m at 28 GHz
@@ -37,12 +37,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import radiomap as rm  # noqa: E402
-from radiomap.raycast import RayCaster  # noqa: E402
+from radiomap.geometry.raycast import RayCaster  # noqa: E402
 from radiomap.tracing import TraceConfig, Tracer  # noqa: E402
 
 
 def local_city(n_buildings: int, seed: int, cell: float | None = None) -> rm.Scene:
-    """Fallback when radiomap.citygen is missing: random boxes on a street grid (no facade grids)."""
+    """Fallback when radiomap.scene.citygen is missing: random boxes on a street grid (no facade grids)."""
     rng = np.random.default_rng(seed)
     cols = int(np.ceil(np.sqrt(n_buildings)))
     sc = rm.Scene(name=f"boxes{n_buildings}")
@@ -63,7 +63,7 @@ def local_city(n_buildings: int, seed: int, cell: float | None = None) -> rm.Sce
 
 def city(target: int | None, seed: int = 0, boxes: int | None = None) -> rm.Scene:
     try:
-        from radiomap import citygen
+        from radiomap.scene import citygen
     except ImportError:
         return local_city(max(4, (target or 12 * boxes) // 12), seed)
     if boxes:
@@ -110,10 +110,10 @@ def brute_force_check(facades: bool = False) -> str:
     sys.path.insert(0, str(REPO / "tests"))
     from test_tracing_reference import reference_paths  # noqa: E402
 
-    from radiomap.facets import scene_facets
+    from radiomap.geometry.facets import scene_facets
 
     try:
-        from radiomap import citygen
+        from radiomap.scene import citygen
 
         if facades:  # non-convex footprints, facades cut into grids: many triangles per facet
             sc = citygen.synthetic_city(n_buildings=4, seed=5, kinds=("convex", "l_shape"), n_ue=3,
@@ -122,7 +122,7 @@ def brute_force_check(facades: bool = False) -> str:
             sc = citygen.synthetic_city(n_buildings=4, seed=1, n_ue=6, ue_spacing_m=12.0)
     except ImportError:
         if facades:
-            return "brute-force facade check skipped (no radiomap.citygen)"
+            return "brute-force facade check skipped (no radiomap.scene.citygen)"
         sc = local_city(4, 1)
     mid = sc.ue_positions[len(sc.ue_positions) // 2]
     sc.base_stations[0].position = np.array([mid[0] + 3.0, mid[1] + 2.0, 10.0]) if facades else \

@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from radiomap import Paths  # noqa: E402
-from radiomap.arrays import ura  # noqa: E402
+from radiomap.channel.arrays import ura  # noqa: E402
 from radiomap.bounds import ofdm_crlb  # noqa: E402
 from radiomap.channel import OFDMConfig, paths_from_parameters, synthesise_ofdm  # noqa: E402
 from radiomap.estimation import estimate_paths  # noqa: E402

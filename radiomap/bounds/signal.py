@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..arrays import array_from_dict
+from ..channel.arrays import array_from_dict
 from ..constants import SPEED_OF_LIGHT
 
 __all__ = ["ofdm_fim", "ofdm_crlb", "ofdm_jacobian", "SignalCRLB", "PARAMS_PER_PATH"]

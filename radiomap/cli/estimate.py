@@ -30,7 +30,7 @@ def _estimate(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from radiomap.arrays import array_from_dict
+    from radiomap.channel.arrays import array_from_dict
     from radiomap.config import load_config
     from radiomap.estimation import BeamspaceConfig, EspritConfig, PathEstimates, estimate_paths
     from radiomap.io import load_npz

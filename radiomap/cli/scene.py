@@ -94,7 +94,7 @@ def _check(scene, enabled: bool) -> None:
     if not enabled:
         return
     try:
-        import radiomap.raycast  # noqa: F401
+        import radiomap.geometry.raycast  # noqa: F401
     except ImportError:
         return
     scene.check_devices_outside()
@@ -124,7 +124,7 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _city(args: argparse.Namespace) -> int:
-    from radiomap.citygen import city_with_triangles, synthetic_city
+    from radiomap.scene.citygen import city_with_triangles, synthetic_city
 
     out = _safe_output(args.output)
     kw = dict(seed=args.seed, block_m=args.block_m, street_m=args.street_m,
@@ -245,7 +245,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.set_defaults(func=_build)
 
     c = s.add_parser("city", help="generate a synthetic city", formatter_class=FORMATTER,
-                     description="A seeded synthetic city on a street grid (radiomap.citygen): random footprints "
+                     description="A seeded synthetic city on a street grid (radiomap.scene.citygen): random footprints "
                                  "(rectangles, L-shapes, convex polygons, courtyards) and heights, BSs at street "
                                  "corners, UE trajectories along the streets.",
                      epilog="examples:\n  radiomap scene city -o out/city\n"

@@ -51,7 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "trace", help="trace a scene (exact image method) into a paths file", formatter_class=FORMATTER,
         description="Trace every BS x UE-sample link of a scene folder: line of sight, specular reflections up to "
                     "--max-order (exact image method on planar facets, blockage by Open3D ray casting) and point "
-                    "scattering. Writes a radiomap paths .npz (see radiomap.paths) atomically.",
+                    "scattering. Writes a radiomap paths .npz (see radiomap.tracing.paths) atomically.",
         epilog="examples:\n  radiomap trace scenes/two_buildings -o out/paths.npz\n"
                "  radiomap trace scenes/t_junction -o out/tj.npz --max-order 1\n"
                "  radiomap trace scenes/two_buildings -o out/rp.npz --scatter-grid 36\n"

@@ -31,7 +31,7 @@ def estimate_paths(Y, subcarrier_spacing_hz: float, array, max_paths: int | None
         Pilot tensor after pilot removal (see :mod:`radiomap.channel`).
     subcarrier_spacing_hz : float
         Spacing of Y's subcarriers [Hz] (> 0); delays come back in [0, 1/spacing).
-    array : radiomap.arrays.Array or dict
+    array : radiomap.channel.arrays.Array or dict
         The receiving URA/ULA; angles come back in its frame.
     max_paths : int, optional
         Most paths to return (default the config's, 50). Asking more than the tensor identifies

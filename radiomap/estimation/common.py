@@ -4,7 +4,7 @@ least-squares gains with Kronecker structure, noise-floor estimate and the detec
 Model (pilot-based paper, eq. (2)), the tensor laid out (N_z, N_x, S):
 ``Y[n_z, n_x, s] = sum_t rho_t exp(j 2 pi nu_z,t n_z) exp(j 2 pi nu_x,t n_x) exp(-j 2 pi s df tau_t) + N``
 with the spatial frequencies ``nu_z = d_z sin(el)``, ``nu_x = d_x cos(el) sin(az)`` (spacings in
-wavelengths, angles in the array frame, see :mod:`radiomap.arrays`) and ``df`` the spacing of the
+wavelengths, angles in the array frame, see :mod:`radiomap.channel.arrays`) and ``df`` the spacing of the
 subcarriers in Y. Delays are returned in ``[0, 1/df)``, azimuths in [-pi/2, pi/2] (a y-z array
 cannot tell front from back), elevations in [-pi/2, pi/2].
 

@@ -10,7 +10,7 @@ from ..geometry.frames import angles_to_directions
 from ..constants import SPEED_OF_LIGHT
 from .common import PathEstimates
 
-__all__ = ["fold_front", "match_paths", "PathMatch"]
+__all__ = ["fold_front", "match_paths", "PathMatch", "match_true_orders"]
 
 
 def fold_front(azimuth: np.ndarray) -> np.ndarray:
@@ -85,3 +85,46 @@ def match_paths(est: PathEstimates, delay_s, azimuth, elevation, range_tol_m: fl
     ea[m] = est.azimuth[idx[m]] - az[m]
     ee[m] = est.elevation[idx[m]] - el[m]
     return PathMatch(idx, rng, an, ea, ee)
+
+
+def match_true_orders(paths, m: dict, gate: float) -> np.ndarray:
+    """True order of each estimated path: that of the nearest traced path of its link.
+
+    Parameters
+    ----------
+    paths : radiomap.Paths
+        The traced (true) paths.
+    m : dict
+        Estimated paths as arrays of one length: ``bs``, ``ue`` (int), ``delay_s`` [s], ``azimuth``,
+        ``elevation`` [rad] (BS frame, as ``paths.aod``).
+    gate : float
+        Largest normalised distance ``sqrt((dt / 1 ns)^2 + (daz / 2 deg)^2 + (del / 2 deg)^2)`` of a match.
+
+    Returns
+    -------
+    (N,) int64
+        ``paths.order`` of the match, -2 when no traced path of the link is within ``gate``.
+    """
+    order = np.full(len(m["delay_s"]), -2, dtype=np.int64)
+    if len(paths) == 0 or len(order) == 0:
+        return order
+    key_p = paths.bs * (paths.ue.max() + 1) + paths.ue
+    key_m = m["bs"] * (paths.ue.max() + 1) + m["ue"]
+    srt = np.argsort(key_p, kind="stable")
+    lo = np.searchsorted(key_p[srt], key_m, "left")
+    hi = np.searchsorted(key_p[srt], key_m, "right")
+    width = int((hi - lo).max()) if len(lo) else 0
+    if width == 0:
+        return order
+    cand = lo[:, None] + np.arange(width)[None]
+    ok = cand < hi[:, None]
+    idx = srt[np.minimum(cand, len(srt) - 1)]
+    dt = (paths.delay_s[idx] - m["delay_s"][:, None]) / 1e-9
+    da = ((paths.aod[idx, 0] - m["azimuth"][:, None] + np.pi) % (2 * np.pi) - np.pi) / np.deg2rad(2.0)
+    de = (paths.aod[idx, 1] - m["elevation"][:, None]) / np.deg2rad(2.0)
+    d = np.where(ok, np.sqrt(dt ** 2 + da ** 2 + de ** 2), np.inf)
+    j = np.argmin(d, axis=1)
+    best = d[np.arange(len(d)), j]
+    hit = best < gate
+    order[hit] = paths.order[idx[np.arange(len(d)), j]][hit]
+    return order

@@ -262,44 +262,11 @@ def _hull_2d(p: np.ndarray) -> np.ndarray:
     return order[np.array(lower[:-1] + upper[:-1], dtype=np.int64)]
 
 
-def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m: float = 1e-6,
-                 weld_tol_m: float = 1e-6, closed: list[bool] | None = None) -> Facets:
-    """Group the triangles of each mesh into planar facets.
-
-    Parameters
-    ----------
-    meshes : list of TriMesh
-        One mesh per scene object (world frame, metres).
-    angle_tol_rad : float
-        Largest angle between the normals of two adjacent triangles of one facet [rad].
-    dist_tol_m : float
-        Largest distance of a triangle's far vertex from its neighbour's plane [m].
-    weld_tol_m : float
-        Vertices closer than this (on a grid) are one vertex when finding shared edges [m].
-    closed : list of bool, optional
-        Per object, whether it is closed (default: :func:`object_is_closed`).
-
-    Returns
-    -------
-    Facets
-    """
-    merged, owner = merge_meshes(list(meshes))
-    v, f = merged.vertices, merged.triangles
+def _coplanar_groups(v: np.ndarray, f: np.ndarray, owner: np.ndarray, tn: np.ndarray, wf: np.ndarray,
+                     closed: np.ndarray, angle_tol_rad: float, dist_tol_m: float) -> np.ndarray:
+    """(T,) facet id of each triangle: union-find over shared welded edges of coplanar neighbours of one object,
+    numbered in order of each facet's first triangle (stable ids)."""
     nt = len(f)
-    if nt == 0:
-        z3 = np.zeros((0, 3))
-        z1 = np.zeros((0, 1))
-        return Facets(v, f, owner, np.zeros(0, np.int64), np.zeros(0, np.int64), z3, np.zeros(0), np.zeros(0, bool),
-                      np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros((0, 1, 3)), np.zeros(0, np.int64),
-                      np.zeros(0, bool), np.zeros(0), z3, np.zeros(0), z3, z3, z1, z1, z1, np.zeros((0, 4)),
-                      np.zeros(0, bool), np.zeros(len(meshes), bool))
-    raw = merged.raw_normals()
-    tri_area2 = np.linalg.norm(raw, axis=1)
-    tn = raw / tri_area2[:, None]
-    w = _weld(v, weld_tol_m)
-    wf = w[f]
-    if closed is None:
-        closed = _closed_per_owner(wf, owner, len(meshes))
     # undirected edges with their triangle and the triangle's third vertex
     e = np.concatenate([wf[:, [0, 1]], wf[:, [1, 2]], wf[:, [2, 0]]])
     third = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
@@ -312,7 +279,7 @@ def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m:
     cos_tol = np.cos(angle_tol_rad)
     dot = np.einsum("ij,ij->i", tn[a], tn[b])
     # same orientation, or (open objects only, whose triangles may be wound either way) opposite orientation
-    open_obj = ~np.asarray(closed, dtype=bool)
+    open_obj = ~closed
     coplanar = (dot >= cos_tol) | ((dot <= -cos_tol) & open_obj[owner[a]])
     da = np.abs(np.einsum("ij,ij->i", tn[a], v[third[1:][same]] - v[f[a, 0]]))
     db = np.abs(np.einsum("ij,ij->i", tn[b], v[third[:-1][same]] - v[f[b, 0]]))
@@ -320,16 +287,17 @@ def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m:
     a, b = a[coplanar], b[coplanar]
     g = coo_matrix((np.ones(len(a)), (a, b)), shape=(nt, nt))
     _, label = connected_components(g, directed=False)
-    # renumber facets in order of their first triangle (stable ids)
     _, first = np.unique(label, return_index=True)
     rank = np.empty(len(first), dtype=np.int64)
     rank[np.argsort(first)] = np.arange(len(first))
-    tri_facet = rank[label].astype(np.int64)
-    k = int(tri_facet.max()) + 1
-    order = np.argsort(tri_facet, kind="stable")
-    counts = np.bincount(tri_facet, minlength=k)
-    indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    fobj = owner[order[indptr[:-1]]]
+    return rank[label].astype(np.int64)
+
+
+def _facet_planes(v: np.ndarray, f: np.ndarray, raw: np.ndarray, tri_area2: np.ndarray, tri_facet: np.ndarray,
+                  order: np.ndarray, indptr: np.ndarray, counts: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit normal (k, 3), offset (k,) [m] and area (k,) [m^2] of each facet."""
+    k = len(counts)
     # orient every triangle like its facet's first triangle (flips only happen in open objects)
     ref = raw[order[indptr[:-1]]]
     flip = np.einsum("ij,ij->i", raw, ref[tri_facet]) < 0
@@ -340,16 +308,28 @@ def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m:
     # offset: mean over the facet's triangle vertices
     vd = np.einsum("tij,tj->ti", v[f], normal[tri_facet]).mean(axis=1)
     offset = np.bincount(tri_facet, weights=vd, minlength=k) / counts
-    two_sided = ~np.asarray(closed, dtype=bool)[fobj]
+    return normal, offset, area
 
-    # in-plane axes: basis_u along the shortest edge of each facet's first triangle (rectangles align with it)
+
+def _facet_axes(v: np.ndarray, f: np.ndarray, order: np.ndarray, indptr: np.ndarray, normal: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """In-plane unit axes (k, 3): ``basis_u`` along the shortest edge of each facet's first triangle (rectangles
+    align with it), ``basis_v = normal x basis_u``."""
+    k = len(normal)
     t0 = f[order[indptr[:-1]]]
     te = np.stack([v[t0[:, 1]] - v[t0[:, 0]], v[t0[:, 2]] - v[t0[:, 1]], v[t0[:, 0]] - v[t0[:, 2]]], axis=1)
     e0 = te[np.arange(k), np.argmin(np.linalg.norm(te, axis=2), axis=1)]  # shortest edge: a rectangle's side
     e0 -= np.einsum("ij,ij->i", e0, normal)[:, None] * normal
     bu = e0 / np.linalg.norm(e0, axis=1, keepdims=True)
-    bv = np.cross(normal, bu)
-    # per-facet 2D bounding boxes over the triangles' vertices
+    return bu, np.cross(normal, bu)
+
+
+def _facet_polygons(v: np.ndarray, f: np.ndarray, tri_facet: np.ndarray, order: np.ndarray, indptr: np.ndarray,
+                    counts: np.ndarray, area: np.ndarray, normal: np.ndarray, offset: np.ndarray, bu: np.ndarray,
+                    bv: np.ndarray) -> dict[str, np.ndarray]:
+    """Each facet's in-plane bounding box, convex hull (padded to a common length), hull edge lines, centre and
+    radius, and whether it is a rectangle / convex (see :class:`Facets`)."""
+    k = len(counts)
     tv = v[f[order]]  # (T, 3, 3) in facet order
     tf = tri_facet[order]
     tu = np.einsum("tij,tj->ti", tv, bu[tf])
@@ -394,9 +374,16 @@ def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m:
     c2 = (h2 * valid[:, :, None]).sum(axis=1) / hull_count[:, None]
     center = c2[:, :1] * bu + c2[:, 1:] * bv + offset[:, None] * normal
     radius = np.max(np.linalg.norm(hull - center[:, None, :], axis=2), axis=1)
-    # convex closed objects: max over the object's vertices of the facet-plane distance <= tol
+    return {"bbox": bbox, "rect": rect, "hull": hull, "hull_count": hull_count, "convex": convex, "ea": ea, "eb": eb,
+            "ec": ec, "center": center, "radius": radius}
+
+
+def _convex_objects(meshes: list[TriMesh], v: np.ndarray, f: np.ndarray, owner: np.ndarray, closed: np.ndarray,
+                    fobj: np.ndarray, normal: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """(n_objects,) bool: closed objects with positive volume whose every vertex lies on or behind every one of
+    their facet planes (within 1e-9 of the scene size)."""
+    k = len(normal)
     n_obj = len(meshes)
-    closed_arr = np.asarray(closed, dtype=bool)
     vstart = np.concatenate([[0], np.cumsum([len(mm.vertices) for mm in meshes])]).astype(np.int64)
     nv_obj = np.diff(vstart)
     fcnt = nv_obj[fobj]
@@ -408,13 +395,64 @@ def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m:
     scale = np.ptp(v, axis=0).max() if len(v) else 1.0
     bad = np.zeros(n_obj, dtype=bool)
     bad[fobj[fmax > 1e-9 * max(scale, 1.0)]] = True
-    object_convex = closed_arr & ~bad
+    object_convex = closed & ~bad
     tv6 = np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])) / 6.0
     vols = np.bincount(owner, weights=tv6, minlength=n_obj)
-    object_convex &= vols > 0
-    log.debug("facets: %d triangles -> %d facets (%d non-convex)", nt, k, int((~convex).sum()))
-    return Facets(v, f, owner, tri_facet, fobj, normal, offset, two_sided, indptr, order.astype(np.int64), hull,
-                  hull_count, convex, area, center, radius, bu, bv, ea, eb, ec, bbox, rect, object_convex)
+    return object_convex & (vols > 0)
+
+
+def build_facets(meshes: list[TriMesh], angle_tol_rad: float = 1e-6, dist_tol_m: float = 1e-6,
+                 weld_tol_m: float = 1e-6, closed: list[bool] | None = None) -> Facets:
+    """Group the triangles of each mesh into planar facets.
+
+    Parameters
+    ----------
+    meshes : list of TriMesh
+        One mesh per scene object (world frame, metres).
+    angle_tol_rad : float
+        Largest angle between the normals of two adjacent triangles of one facet [rad].
+    dist_tol_m : float
+        Largest distance of a triangle's far vertex from its neighbour's plane [m].
+    weld_tol_m : float
+        Vertices closer than this (on a grid) are one vertex when finding shared edges [m].
+    closed : list of bool, optional
+        Per object, whether it is closed (default: :func:`object_is_closed`).
+
+    Returns
+    -------
+    Facets
+    """
+    merged, owner = merge_meshes(list(meshes))
+    v, f = merged.vertices, merged.triangles
+    nt = len(f)
+    if nt == 0:
+        z3 = np.zeros((0, 3))
+        z1 = np.zeros((0, 1))
+        return Facets(v, f, owner, np.zeros(0, np.int64), np.zeros(0, np.int64), z3, np.zeros(0), np.zeros(0, bool),
+                      np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros((0, 1, 3)), np.zeros(0, np.int64),
+                      np.zeros(0, bool), np.zeros(0), z3, np.zeros(0), z3, z3, z1, z1, z1, np.zeros((0, 4)),
+                      np.zeros(0, bool), np.zeros(len(meshes), bool))
+    raw = merged.raw_normals()
+    tri_area2 = np.linalg.norm(raw, axis=1)
+    w = _weld(v, weld_tol_m)
+    if closed is None:
+        closed = _closed_per_owner(w[f], owner, len(meshes))
+    closed_arr = np.asarray(closed, dtype=bool)
+    tri_facet = _coplanar_groups(v, f, owner, raw / tri_area2[:, None], w[f], closed_arr, angle_tol_rad, dist_tol_m)
+    k = int(tri_facet.max()) + 1
+    order = np.argsort(tri_facet, kind="stable")
+    counts = np.bincount(tri_facet, minlength=k)
+    indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    fobj = owner[order[indptr[:-1]]]
+    normal, offset, area = _facet_planes(v, f, raw, tri_area2, tri_facet, order, indptr, counts)
+    two_sided = ~closed_arr[fobj]
+    bu, bv = _facet_axes(v, f, order, indptr, normal)
+    poly = _facet_polygons(v, f, tri_facet, order, indptr, counts, area, normal, offset, bu, bv)
+    object_convex = _convex_objects(meshes, v, f, owner, closed_arr, fobj, normal, offset)
+    log.debug("facets: %d triangles -> %d facets (%d non-convex)", nt, k, int((~poly["convex"]).sum()))
+    return Facets(v, f, owner, tri_facet, fobj, normal, offset, two_sided, indptr, order.astype(np.int64),
+                  poly["hull"], poly["hull_count"], poly["convex"], area, poly["center"], poly["radius"], bu, bv,
+                  poly["ea"], poly["eb"], poly["ec"], poly["bbox"], poly["rect"], object_convex)
 
 
 def scene_facets(scene, **kwargs) -> Facets:

@@ -72,7 +72,7 @@ class CleanEstimator:
 
     Parameters
     ----------
-    array : radiomap.arrays.Array or dict
+    array : radiomap.channel.arrays.Array or dict
         The UE array the CIRs were received with (its steering in the UE frame).
     cfg : CleanConfig
     """

@@ -30,6 +30,11 @@ Pipeline (``radiomap reproduce pilot-based --out DIR``):
 3. ``DIR/results.json`` (flat, pooled over runs), ``DIR/results.md`` (beside the paper's numbers),
    ``DIR/fig3_ips_2d.png``, ``DIR/fig4_map_2d.png`` (run 0) and, when :mod:`radiomap.render` is
    available, 3D renders; the per-run records in ``DIR/runs/`` make the sweep resumable.
+
+Long module: the reproduction's configuration (every field documented), one run, the pooled table,
+its Markdown report and its figures read best together; what is reusable lives in the library
+(:mod:`radiomap.channel.panels`, :func:`radiomap.estimation.evaluate.match_true_orders`,
+:mod:`radiomap.positioning.los`, :mod:`radiomap.mapping`, :mod:`radiomap.metrics`).
 """
 from __future__ import annotations
 
@@ -45,18 +50,20 @@ from pathlib import Path
 
 import numpy as np
 
+from ..channel.panels import panel_of, panel_paths, panel_yaws
 from ..config import register_config
+from ..estimation.evaluate import match_true_orders
 from ..io import atomic_write_bytes
-from ..render import save_figure
 from ..mapping import MapConfig, Mapper, RadioCloud, directions_from_bs_angles, incidence_points
 from ..metrics.maps import (building_footprints, chamfer_distance, facade_coverage, facade_mesh, hull_footprint_iou,
                             outlier_precision_recall, within_distance)
 from ..metrics.position import mae, position_errors, rmse, submeter_rate
-from ..paths import Paths
 from ..positioning.los import LosConfig, locate_los, select_los
+from ..render import save_figure
+from ..tracing.paths import Paths
 
 __all__ = ["PilotBasedConfig", "Setup", "prepare", "run_once", "aggregate", "reproduce", "CLI_NAME", "CLI_HELP",
-           "add_arguments", "run_cli", "PAPER"]
+           "add_arguments", "run_cli", "PAPER", "panel_of", "panel_yaws"]
 
 log = logging.getLogger(__name__)
 
@@ -231,40 +238,8 @@ def _true_noisy(setup: Setup, cfg: PilotBasedConfig, rng: np.random.Generator) -
             "power_db": p.power_db, "order": p.order.copy()}
 
 
-def panel_yaws(n_panels: int) -> np.ndarray:
-    """Yaw [rad] of each panel's boresight in the BS frame: ``2 pi k / n_panels``, k = 0 .. n_panels - 1."""
-    return 2.0 * np.pi * np.arange(int(n_panels)) / int(n_panels)
-
-
-def panel_of(azimuth: np.ndarray, n_panels: int) -> np.ndarray:
-    """Index of the panel whose boresight is closest to each azimuth [rad] (BS frame); ties to the lower index.
-
-    For two panels this is the front panel (0) for ``cos(az) >= 0`` and the back panel (1) otherwise
-    (exactly: the boresight components are rounded to 0 where they are zero up to rounding, so the
-    score of the back panel is exactly ``-cos(az)``).
-    """
-    az = np.asarray(azimuth, dtype=np.float64).reshape(-1)
-    yaw = panel_yaws(n_panels)
-    bx, by = np.cos(yaw), np.sin(yaw)
-    bx[np.abs(bx) < 1e-12], by[np.abs(by) < 1e-12] = 0.0, 0.0
-    score = np.cos(az)[:, None] * bx[None, :] + np.sin(az)[:, None] * by[None, :]  # cos(az - yaw_k)
-    return np.argmax(score, axis=1).astype(np.int64)
-
-
-def _panel_paths(p: Paths, k: int, n_panels: int) -> Paths:
-    """Paths received by panel ``k`` of ``n_panels``, azimuths in that panel's frame (yaw ``2 pi k / n``)."""
-    sel = p.select(panel_of(p.aod[:, 0], n_panels) == k)
-    yaw = float(panel_yaws(n_panels)[k])
-    if yaw != 0.0:
-        aod = sel.aod.copy()
-        aod[:, 0] = (aod[:, 0] - yaw + np.pi) % (2 * np.pi) - np.pi
-        sel.aod = aod
-    return sel
-
-
 def _estimated(setup: Setup, cfg: PilotBasedConfig, rng: np.random.Generator, times: dict) -> dict:
-    from ..arrays import array_from_dict
-    from ..channel import OFDMConfig, synthesise_ofdm
+    from ..channel import OFDMConfig, array_from_dict, synthesise_ofdm
     from ..estimation import estimate_paths
 
     ocfg = OFDMConfig(subcarrier_stride=int(cfg.subcarrier_stride))
@@ -277,7 +252,7 @@ def _estimated(setup: Setup, cfg: PilotBasedConfig, rng: np.random.Generator, ti
         lk = setup.links[setup.links[:, 0] == b]
         pb = setup.paths.select(setup.paths.bs == b)
         for panel in range(n_panels):
-            pp = _panel_paths(pb, panel, n_panels) if cfg.multi_panel else pb
+            pp = panel_paths(pb, panel, n_panels) if cfg.multi_panel else pb
             t0 = time.perf_counter()
             obs = synthesise_ofdm(pp, arr, ocfg, rng=rng, links=lk, dtype=np.complex64)
             t_syn += time.perf_counter() - t0
@@ -299,51 +274,14 @@ def _estimated(setup: Setup, cfg: PilotBasedConfig, rng: np.random.Generator, ti
     m = {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
     m["bs"] = m["bs"].astype(np.int64)
     m["ue"] = m["ue"].astype(np.int64)
-    m["order"] = _match_orders(setup.paths, m, cfg.match_gate)
+    m["order"] = match_true_orders(setup.paths, m, cfg.match_gate)
     return m
 
 
-def _match_orders(paths: Paths, m: dict, gate: float) -> np.ndarray:
-    """True order of each estimated path: the nearest traced path of its link (-2 when none within ``gate``)."""
-    order = np.full(len(m["delay_s"]), -2, dtype=np.int64)
-    if len(paths) == 0 or len(order) == 0:
-        return order
-    key_p = paths.bs * (paths.ue.max() + 1) + paths.ue
-    key_m = m["bs"] * (paths.ue.max() + 1) + m["ue"]
-    srt = np.argsort(key_p, kind="stable")
-    lo = np.searchsorted(key_p[srt], key_m, "left")
-    hi = np.searchsorted(key_p[srt], key_m, "right")
-    width = int((hi - lo).max()) if len(lo) else 0
-    if width == 0:
-        return order
-    cand = lo[:, None] + np.arange(width)[None]
-    ok = cand < hi[:, None]
-    idx = srt[np.minimum(cand, len(srt) - 1)]
-    dt = (paths.delay_s[idx] - m["delay_s"][:, None]) / 1e-9
-    da = ((paths.aod[idx, 0] - m["azimuth"][:, None] + np.pi) % (2 * np.pi) - np.pi) / np.deg2rad(2.0)
-    de = (paths.aod[idx, 1] - m["elevation"][:, None]) / np.deg2rad(2.0)
-    d = np.where(ok, np.sqrt(dt ** 2 + da ** 2 + de ** 2), np.inf)
-    j = np.argmin(d, axis=1)
-    best = d[np.arange(len(d)), j]
-    hit = best < gate
-    order[hit] = paths.order[idx[np.arange(len(d)), j]][hit]
-    return order
-
-
 # ------------------------------------------------------------------------------------------- one run
-def run_once(setup: Setup, cfg: PilotBasedConfig, run_id: int, keep_arrays: bool | None = None) -> dict:
-    """One Monte Carlo run; returns flat metrics, stage times and (for run 0) the arrays for figures."""
-    rng = np.random.default_rng(int(cfg.seed) + int(run_id))
-    times: dict[str, float] = {}
-    t0 = time.perf_counter()
-    if cfg.measurements == "true-noisy":
-        m = _true_noisy(setup, cfg, rng)
-        times["synthesis"] = time.perf_counter() - t0
-        times["estimation"] = 0.0
-    else:
-        m = _estimated(setup, cfg, rng, times)
-    # positioning: shortest strong path of each link
-    t0 = time.perf_counter()
+def _locate(setup: Setup, cfg: PilotBasedConfig, m: dict):
+    """LoS positioning: the link of each measured path, the chosen LoS path of each link (-1: none) and the
+    LoS ML fix of each link (:func:`radiomap.positioning.los.locate_los`)."""
     nue = int(setup.links[:, 1].max() + 1) if len(setup.links) else 0
     link_of = np.full((len(setup.bs_positions), nue), -1, dtype=np.int64)
     link_of[setup.links[:, 0], setup.links[:, 1]] = np.arange(len(setup.links))
@@ -357,22 +295,22 @@ def run_once(setup: Setup, cfg: PilotBasedConfig, run_id: int, keep_arrays: bool
     lcfg = LosConfig(sigma_delay_s=cfg.los_sigma_delay_s, sigma_azimuth_rad=cfg.los_sigma_angle_rad,
                      sigma_elevation_rad=cfg.los_sigma_angle_rad)
     loc = locate_los(z, setup.bs_positions[bs_of], setup.bs_rotations[bs_of], setup.ue_true[:, 2], lcfg)
-    err = position_errors(loc.position[:, :2], setup.ue_true[:, :2])
-    los_is_los = np.zeros(len(setup.links), dtype=bool)
-    los_is_los[has] = m["order"][los[has]] == 0
-    times["positioning"] = time.perf_counter() - t0
-    # incidence points of the other paths
+    return lid, los, loc
+
+
+def _radio_cloud(setup: Setup, m: dict, lid: np.ndarray, los: np.ndarray, ue_fix: np.ndarray, times: dict):
+    """Incidence points of every non-LoS measured path with its link's UE fix, fused into a RadioCloud."""
     t0 = time.perf_counter()
+    has = los >= 0
     nlos = np.ones(len(lid), dtype=bool)
     nlos[los[has]] = False
     nlos &= lid >= 0
     k = np.flatnonzero(nlos)
     bsk = m["bs"][k]
     u = directions_from_bs_angles(m["azimuth"][k], m["elevation"][k], setup.bs_rotations[bsk])
-    ue_est = loc.position[lid[k]]
+    ue_est = ue_fix[lid[k]]
     ips = incidence_points(setup.bs_positions[bsk], ue_est, u, delay_s=m["delay_s"][k])
     times["incidence"] = time.perf_counter() - t0
-    # fusion
     t0 = time.perf_counter()
     v = ips.valid
     kv = k[v]
@@ -380,12 +318,12 @@ def run_once(setup: Setup, cfg: PilotBasedConfig, run_id: int, keep_arrays: bool
                        delay_s=m["delay_s"][kv], power_db=m["power_db"][kv], bs_position=setup.bs_positions[bsk[v]],
                        ue_position=ue_est[v], order=m["order"][kv])
     times["fusion"] = time.perf_counter() - t0
-    # post-processing
-    res = Mapper(cfg.map)(cloud)
-    for name, s in res.timings_s.items():
-        times[name] = s
-    # metrics
-    t0 = time.perf_counter()
+    return cloud, ips
+
+
+def _map_scores(setup: Setup, cfg: PilotBasedConfig, cloud: RadioCloud, res, run_id: int) -> dict:
+    """The map against the truth: IPs near facades, outlier precision / recall (a single bounce is a true
+    landmark), Chamfer to the true single-bounce IPs, facade coverage and footprint IoU."""
     pts = cloud.points
     order = cloud.attr("order")[:, 0]
     is_false = order != 1
@@ -401,7 +339,39 @@ def run_once(setup: Setup, cfg: PilotBasedConfig, run_id: int, keep_arrays: bool
     cov = facade_coverage(setup.facade_vertices, setup.facade_triangles, res.final_hulls, 1.0, 20000,
                           rng=int(run_id), z_range=tuple(cfg.facade_band_m))
     iou = hull_footprint_iou(res.final_hulls, setup.footprints)
+    return {"ips_within_2m_before": int(n_before), "ips_within_2m_after": int(n_after),
+            "discard_occluded": int(np.sum(occ_removed)), "outlier_precision": prec, "outlier_recall": rec,
+            "occlusion_precision": prec_occ, "occlusion_recall": rec_occ, "chamfer_before_m": chamfer_before,
+            "chamfer_m": chamfer_after, "facade_coverage": cov, "hull_iou": iou}
+
+
+def run_once(setup: Setup, cfg: PilotBasedConfig, run_id: int, keep_arrays: bool | None = None) -> dict:
+    """One Monte Carlo run; returns flat metrics, stage times and (for run 0) the arrays for figures."""
+    rng = np.random.default_rng(int(cfg.seed) + int(run_id))
+    times: dict[str, float] = {}
+    t0 = time.perf_counter()
+    if cfg.measurements == "true-noisy":
+        m = _true_noisy(setup, cfg, rng)
+        times["synthesis"] = time.perf_counter() - t0
+        times["estimation"] = 0.0
+    else:
+        m = _estimated(setup, cfg, rng, times)
+    t0 = time.perf_counter()
+    lid, los, loc = _locate(setup, cfg, m)
+    has = los >= 0
+    err = position_errors(loc.position[:, :2], setup.ue_true[:, :2])
+    los_is_los = np.zeros(len(setup.links), dtype=bool)
+    los_is_los[has] = m["order"][los[has]] == 0
+    times["positioning"] = time.perf_counter() - t0
+    cloud, ips = _radio_cloud(setup, m, lid, los, loc.position, times)
+    res = Mapper(cfg.map)(cloud)
+    for name, s in res.timings_s.items():
+        times[name] = s
+    t0 = time.perf_counter()
+    scores = _map_scores(setup, cfg, cloud, res, run_id)
     times["metrics"] = time.perf_counter() - t0
+    pts = cloud.points
+    order = cloud.attr("order")[:, 0]
     out = {
         "run": int(run_id),
         "n_links": int(len(setup.links)),
@@ -411,16 +381,16 @@ def run_once(setup: Setup, cfg: PilotBasedConfig, run_id: int, keep_arrays: bool
         "ips_total": int(len(cloud)),
         "ips_dropped": int(ips.n_dropped),
         "ips_single_bounce": int(np.sum(order == 1)),
-        "ips_within_2m_before": int(n_before),
-        "ips_within_2m_after": int(n_after),
+        "ips_within_2m_before": scores["ips_within_2m_before"],
+        "ips_within_2m_after": scores["ips_within_2m_after"],
         "ips_kept": int(res.kept.sum()),
         "discard_rate": float(res.discard_rate) if len(cloud) else float("nan"),
         "discard_dbscan_noise": int(np.sum(res.labels < 0)),
-        "discard_occluded": int(np.sum(occ_removed)),
-        "outlier_precision": prec, "outlier_recall": rec,
-        "occlusion_precision": prec_occ, "occlusion_recall": rec_occ,
-        "chamfer_before_m": chamfer_before, "chamfer_m": chamfer_after,
-        "facade_coverage": cov, "hull_iou": iou,
+        "discard_occluded": scores["discard_occluded"],
+        "outlier_precision": scores["outlier_precision"], "outlier_recall": scores["outlier_recall"],
+        "occlusion_precision": scores["occlusion_precision"], "occlusion_recall": scores["occlusion_recall"],
+        "chamfer_before_m": scores["chamfer_before_m"], "chamfer_m": scores["chamfer_m"],
+        "facade_coverage": scores["facade_coverage"], "hull_iou": scores["hull_iou"],
         "n_clusters": res.n_clusters, "dbscan_backend": res.backend,
         "times_s": times,
     }
@@ -586,41 +556,18 @@ def _figures(out: Path, setup: Setup, run0: dict, cfg: PilotBasedConfig, render_
     plt.close(fig)
     files.append(f)
     if render_3d:
-        files += _render_3d_isolated(out, setup, run0)
+        files += _render_3d(out, setup, run0)
     return files
 
 
-def _render_3d_isolated(out: Path, setup: Setup, run0: dict, timeout_s: float = 900.0) -> list[Path]:
-    """Run :func:`_render_3d` in a child process: an off-screen renderer that aborts cannot take the
-    reproduction down with it, and a hung one is stopped after ``timeout_s``."""
-    import pickle
-    import subprocess
-    import tempfile
-
-    with tempfile.TemporaryDirectory() as tmp:
-        job = Path(tmp) / "render.pkl"
-        small = {"arrays": {k: run0["arrays"][k] for k in ("points", "order", "kept", "hulls")}}
-        job.write_bytes(pickle.dumps((str(out), setup, small)))
-        code = "import sys; from radiomap.pipelines.pilot_based import _render_child; _render_child(sys.argv[1])"
-        try:
-            r = subprocess.run([sys.executable, "-c", code, str(job)], capture_output=True, text=True,
-                               timeout=timeout_s)
-            if r.returncode != 0:
-                log.warning("3D render process exited with %d: %s", r.returncode, r.stderr.strip()[-500:])
-        except subprocess.TimeoutExpired:
-            log.warning("3D render process took longer than %.0f s: stopped", timeout_s)
-    return [f for f in (out / "fig3_ips_3d.png", out / "fig4_map_3d.png") if f.exists()]
-
-
-def _render_child(job: str) -> None:
-    import pickle
-
-    out, setup, run0 = pickle.loads(Path(job).read_bytes())
-    _render_3d(Path(out), setup, run0)
-
-
 def _render_3d(out: Path, setup: Setup, run0: dict) -> list[Path]:
-    """3D off-screen renders (Open3D, through :mod:`radiomap.render`) of run 0: Fig. 3 and Fig. 4 in 3D."""
+    """3D off-screen renders (Open3D, through :mod:`radiomap.render`) of run 0: Fig. 3 and Fig. 4 in 3D.
+
+    Each render runs in radiomap.render's child process (``isolate=True``, whatever
+    ``RADIOMAP_RENDER_IN_PROCESS`` says): an off-screen renderer that aborts cannot take the
+    reproduction down with it, and a hung one is stopped after ``RADIOMAP_RENDER_TIMEOUT`` seconds.
+    A failure is logged and skips the remaining 3D figures.
+    """
     try:
         from .. import render
     except ImportError as e:
@@ -636,7 +583,7 @@ def _render_3d(out: Path, setup: Setup, run0: dict) -> list[Path]:
               {"kept IPs": (pts[kept], "#1f77b4"), "discarded IPs": (pts[~kept], "#bbbbbb")}, hulls))
     # buildings drawn as 0.5 m tall footprints: full-height blocks would hide the facade IPs and the ghosts behind
     flat = setup.scene.copy()
-    from ..mesh import TriMesh
+    from ..geometry.mesh import TriMesh
 
     for o in flat.objects:
         v = o.mesh.vertices.copy()
@@ -646,10 +593,10 @@ def _render_3d(out: Path, setup: Setup, run0: dict) -> list[Path]:
         try:
             fig = render.figure_3d(flat, clouds=clouds, hulls=hl, title=title,
                                    subtitle="buildings drawn as 0.5 m footprints so that the IPs stay visible",
-                                   point_size=5.0)
+                                   point_size=5.0, isolate=True)
             render.save_figure(fig, out / name)
             files.append(out / name)
-        except (RuntimeError, ValueError, TypeError) as e:  # no off-screen renderer, or an API mismatch
+        except Exception as e:  # no off-screen renderer, a crash or stall of it (RendererUnavailable), or a bug
             log.warning("3D render %s failed: %s", name, e)
             break
     return files

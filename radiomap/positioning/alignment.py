@@ -2,7 +2,7 @@
 eqs. 11-15), with an ICP variant for an unknown UE heading.
 
 Frames: the UE frame has +x along the UE heading, +y to its left, z up; direction bin ``i`` is the
-azimuth ``theta_i`` counter-clockwise from +x in that frame (:func:`radiomap.estimation.learned.direction_grid`).
+azimuth ``theta_i`` counter-clockwise from +x in that frame (:func:`radiomap.learning.direction_grid`).
 The scenario is 2D (all devices and reflection points at the same height), so UE-centric points are
 ``(r cos theta, r sin theta, 0)`` and the UE rotation is a yaw ``R_t = Rz(heading_t)``.
 

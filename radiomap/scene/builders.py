@@ -1,6 +1,6 @@
 """Geometry builders for scene scripts: boxes, walls, extruded footprints, cylinders, ground, mesh files.
 
-Every builder returns a :class:`radiomap.mesh.TriMesh` in the world frame (ENU, z up, metres)
+Every builder returns a :class:`radiomap.geometry.mesh.TriMesh` in the world frame (ENU, z up, metres)
 with triangles ordered counter-clockwise seen from outside, so normals point outwards. Closed
 solids (boxes, extrusions, cylinders) are watertight: neighbouring faces share vertices.
 

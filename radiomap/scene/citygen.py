@@ -159,10 +159,41 @@ def synthetic_city(n_buildings: int = 16, seed: int | np.random.Generator = 0, b
         Objects ``building_000`` ... (and ``ground``), ``n_bs`` BSs, ``n_trajectories`` trajectories;
         ``scene.metadata["citygen"]`` records the arguments and each building's footprint kind.
     """
-    import shapely
+    _check_city_args(n_buildings, block_m, street_m, bs_height_m, ue_height_m, ue_spacing_m, height_range_m,
+                     facade_cell_m, n_ue, n_bs, n_trajectories, kinds, materials)
+    lo, hi = (float(x) for x in height_range_m)
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    n = int(n_buildings)
+    cols = int(math.ceil(math.sqrt(n)))
+    rows = int(math.ceil(n / cols))
+    pitch = block_m + street_m
+    scene = Scene(name=name or f"city_{n}", frequency_hz=frequency_hz,
+                  description=(f"synthetic city: {n} buildings on a {cols} x {rows} grid of {block_m:g} m blocks, "
+                               f"{street_m:g} m streets"))
+    for mat in materials:
+        scene.material(mat)  # unknown names fail before any work
+    drawn_kinds = _add_buildings(scene, rng, n, cols, pitch, block_m, (lo, hi), facade_cell_m, kinds, materials)
+    half = street_m / 2.0
+    if ground:
+        scene.add_ground((-street_m, cols * pitch, -street_m, rows * pitch), z=0.0, material=ground_material)
+    _add_base_stations(scene, rng, int(n_bs), cols, rows, pitch, street_m, bs_height_m, bs_array)
+    for k in range(int(n_trajectories)):
+        wp = _street_walk(rng, cols, rows, max(int(n_ue) * ue_spacing_m, pitch), pitch, half)
+        wp3 = np.column_stack([wp, np.full(len(wp), ue_height_m)])
+        scene.add_trajectory(wp3, count=int(n_ue), array=ue_array, name=f"ue{k}")
+    scene.metadata = {"citygen": {
+        "n_buildings": n, "block_m": float(block_m), "street_m": float(street_m),
+        "height_range_m": [lo, hi], "facade_cell_m": facade_cell_m if facade_cell_m is None else float(facade_cell_m),
+        "kinds": drawn_kinds, "grid": [cols, rows],
+    }}
+    if facade_cell_m is None:
+        del scene.metadata["citygen"]["facade_cell_m"]  # TOML has no null
+    return scene
 
-    from .builders import extrude_mesh
 
+def _check_city_args(n_buildings, block_m, street_m, bs_height_m, ue_height_m, ue_spacing_m, height_range_m,
+                     facade_cell_m, n_ue, n_bs, n_trajectories, kinds, materials) -> None:
+    """Raise ValueError for an argument of :func:`synthetic_city` out of range."""
     if int(n_buildings) != n_buildings or n_buildings < 1:
         raise ValueError(f"n_buildings must be an integer >= 1; got {n_buildings}")
     for what, v in (("block_m", block_m), ("street_m", street_m), ("bs_height_m", bs_height_m),
@@ -182,16 +213,17 @@ def synthetic_city(n_buildings: int = 16, seed: int | np.random.Generator = 0, b
         raise ValueError(f"kinds must be a non-empty subset of {FOOTPRINT_KINDS}; got {kinds}")
     if not materials:
         raise ValueError("materials must not be empty")
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    n = int(n_buildings)
-    cols = int(math.ceil(math.sqrt(n)))
-    rows = int(math.ceil(n / cols))
-    pitch = block_m + street_m
-    scene = Scene(name=name or f"city_{n}", frequency_hz=frequency_hz,
-                  description=(f"synthetic city: {n} buildings on a {cols} x {rows} grid of {block_m:g} m blocks, "
-                               f"{street_m:g} m streets"))
-    for mat in materials:
-        scene.material(mat)  # unknown names fail before any work
+
+
+def _add_buildings(scene: Scene, rng: np.random.Generator, n: int, cols: int, pitch: float, block_m: float,
+                   heights_m: tuple[float, float], facade_cell_m: float | None, kinds: tuple[str, ...],
+                   materials: tuple[str, ...]) -> list[str]:
+    """One extruded building per block (objects ``building_000`` ...); returns each one's footprint kind."""
+    import shapely
+
+    from .builders import extrude_mesh
+
+    lo, hi = heights_m
     drawn_kinds = []
     for b in range(n):
         i, j = b % cols, b // cols
@@ -206,15 +238,19 @@ def synthetic_city(n_buildings: int = 16, seed: int | np.random.Generator = 0, b
             levels = max(1, int(math.ceil(height / facade_cell_m)))
         scene.add_mesh(f"building_{b:03d}", extrude_mesh(fp, height, levels=levels), material)
         drawn_kinds.append(kind)
+    return drawn_kinds
+
+
+def _add_base_stations(scene: Scene, rng: np.random.Generator, n_bs: int, cols: int, rows: int, pitch: float,
+                       street_m: float, bs_height_m: float, bs_array: dict | None) -> None:
+    """Base stations at street intersections, outer corners first, then random distinct ones, each looking (yaw)
+    at the city centre."""
     half = street_m / 2.0
-    if ground:
-        scene.add_ground((-street_m, cols * pitch, -street_m, rows * pitch), z=0.0, material=ground_material)
-    # Base stations at intersections: outer corners first, then random distinct ones.
     inter = [(0, 0), (cols, rows), (cols, 0), (0, rows)]
     inter = list(dict.fromkeys(inter))
     others = [(a, c) for a in range(cols + 1) for c in range(rows + 1) if (a, c) not in inter]
     others = [others[k] for k in rng.permutation(len(others))]
-    chosen = (inter + others)[: int(n_bs)]
+    chosen = (inter + others)[:n_bs]
     if len(chosen) < n_bs:
         raise ValueError(f"n_bs must be at most the {len(inter) + len(others)} street intersections; got {n_bs}")
     centre = np.array([cols * pitch - street_m, rows * pitch - street_m]) / 2.0
@@ -223,18 +259,6 @@ def synthetic_city(n_buildings: int = 16, seed: int | np.random.Generator = 0, b
         yaw = float(np.arctan2(*(centre - xy)[::-1]))
         scene.add_base_station((xy[0], xy[1], bs_height_m), orientation=(yaw, 0.0, 0.0), array=bs_array,
                                name=f"bs{k}")
-    for k in range(int(n_trajectories)):
-        wp = _street_walk(rng, cols, rows, max(int(n_ue) * ue_spacing_m, pitch), pitch, half)
-        wp3 = np.column_stack([wp, np.full(len(wp), ue_height_m)])
-        scene.add_trajectory(wp3, count=int(n_ue), array=ue_array, name=f"ue{k}")
-    scene.metadata = {"citygen": {
-        "n_buildings": n, "block_m": float(block_m), "street_m": float(street_m),
-        "height_range_m": [lo, hi], "facade_cell_m": facade_cell_m if facade_cell_m is None else float(facade_cell_m),
-        "kinds": drawn_kinds, "grid": [cols, rows],
-    }}
-    if facade_cell_m is None:
-        del scene.metadata["citygen"]["facade_cell_m"]  # TOML has no null
-    return scene
 
 
 def city_with_triangles(target: int, seed: int = 0, tolerance: float = 0.1, **kwargs) -> Scene:

@@ -53,7 +53,7 @@ log = logging.getLogger(__name__)
 DEVICES_FILE = "radiomap_devices.toml"
 XML_FILE = "scene.xml"
 
-# ITU-R P.2040-2 Table 3 materials that Sionna RT knows and radiomap.materials does not.
+# ITU-R P.2040-2 Table 3 materials that Sionna RT knows and radiomap.scene.materials does not.
 SIONNA_EXTRA_ITU: dict[str, Material] = {
     "marble": Material("marble", 7.074, 0.0, 0.0055, 0.9262, (1.0, 60.0)),
     "plywood": Material("plywood", 2.71, 0.0, 0.33, 0.0, (1.0, 40.0)),

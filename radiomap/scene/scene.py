@@ -63,7 +63,7 @@ class BaseStation:
         (yaw, pitch, roll) [rad]; the array boresight is the local +x axis.
     array : dict
         Antenna array description, e.g. ``{"kind": "ura", "nx": 8, "nz": 8, "spacing_wl": 0.5}``
-        (interpreted by :mod:`radiomap.arrays`).
+        (interpreted by :mod:`radiomap.channel.arrays`).
     name : str
         Label.
     """
@@ -199,7 +199,7 @@ class Scene:
                 return i
         raise SceneError(f"no object named {name!r}; got {[o.name for o in self.objects]}")
 
-    # Script builders (geometry from radiomap.builders) --------------------------
+    # Script builders (geometry from radiomap.scene.builders) --------------------------
     def add_box(self, name: str, center, size, material: str = "concrete", yaw: float = 0.0) -> int:
         """Add a box building centred at ``center`` (3,) [m] with ``size`` (dx, dy, dz) [m], turned by ``yaw``."""
         from . import builders
@@ -270,7 +270,7 @@ class Scene:
         ----------
         positions : (T, 3) float
             UE samples [m], world frame. With ``spacing_m`` or ``count`` they are waypoints and the
-            trajectory is resampled along them (see :func:`radiomap.builders.waypoints_trajectory`).
+            trajectory is resampled along them (see :func:`radiomap.scene.builders.waypoints_trajectory`).
         headings : (T,) float, optional
             UE yaw [rad]; default the direction of motion.
         times_s : (T,) float, optional
@@ -552,7 +552,7 @@ class Scene:
         scene.metadata = dict(d.get("metadata", {}))
         return scene
 
-    # Interop (radiomap.mitsuba) ------------------------------------------------
+    # Interop (radiomap.scene.mitsuba) ------------------------------------------------
     @classmethod
     def from_mitsuba(cls, path: str | os.PathLike, frequency_hz: float = 28e9) -> "Scene":
         """Import a Mitsuba XML scene (Sionna RT's format: ``<shape type="ply">`` + ``itu-radio-material``)."""
