@@ -203,3 +203,23 @@ def test_bad_input():
         EspritConfig(pfa=0.0)
     # the default max_paths is capped silently on a small tensor
     assert len(estimate_paths(y[:, :, :6], DF, arr)) >= 1
+
+
+@pytest.mark.parametrize("mz, mx", [(0, 0), (1, 2), (3, 0), (6, 6)])
+def test_structured_covariance_and_projection_equal_the_augmented_tensor(mz, mx):
+    """The estimator never forms the augmented tensor: its mode covariances and Tucker projection, computed
+    from Y shift by shift, equal the naive products on augment(Y)."""
+    from radiomap.estimation.esprit import mode_covariance, project_augmented
+
+    rng = np.random.default_rng(mz * 10 + mx)
+    Y = rng.standard_normal((8, 5, 40)) + 1j * rng.standard_normal((8, 5, 40))
+    T = augment(Y, mz, mx)
+    for mode in (0, 1):
+        M = np.moveaxis(T, mode, 0).reshape(T.shape[mode], -1)
+        R, n = mode_covariance(Y, mz, mx, mode)
+        assert n == M.shape[1]
+        np.testing.assert_allclose(R, M @ M.conj().T / n, rtol=0, atol=1e-13)
+    U1 = np.linalg.qr(rng.standard_normal((T.shape[0], 4)) + 1j * rng.standard_normal((T.shape[0], 4)))[0]
+    U2 = np.linalg.qr(rng.standard_normal((T.shape[1], 3)) + 1j * rng.standard_normal((T.shape[1], 3)))[0]
+    naive = np.einsum("pa,qb,pqv->abv", U1.conj(), U2.conj(), T)
+    np.testing.assert_allclose(project_augmented(Y, mz, mx, U1, U2), naive, rtol=0, atol=1e-12)

@@ -96,11 +96,13 @@ class BeamspaceEstimator:
         r = y.copy()
         g = np.zeros(0, complex)
         for _ in range(rmax):
-            F = sfft.ifft(r, n=Ls, axis=2) * Ls
+            # beamspace power on the oversampled grid, in single precision (the test compares it with
+            # eta ~ ln(N / pfa)); the peak is then refined in double precision on the residual
+            F = sfft.ifft(r.astype(np.complex64), n=Ls, axis=2)
             F = sfft.fft(sfft.fft(F, n=Lz, axis=0), n=Lx, axis=1)
-            P = np.abs(F) ** 2
+            P = F.real ** 2 + F.imag ** 2
             k = int(np.argmax(P))
-            if P.flat[k] / (N * floor) < eta:
+            if float(P.flat[k]) * float(Ls) ** 2 / (N * floor) < eta:
                 break
             iz, ix, isub = np.unravel_index(k, P.shape)
             nz0 = iz / Lz - (iz / Lz >= 0.5)

@@ -276,7 +276,9 @@ def gains_ls(Y: np.ndarray, nu_z, nu_x, nu_d, ridge: float = 1e-12) -> tuple[np.
 def synthesize(nu_z, nu_x, nu_d, gain, shape) -> np.ndarray:
     """Noiseless tensor (N_z, N_x, S) of the given paths."""
     az_, ax_, d_ = steering_factors(np.atleast_1d(nu_z), np.atleast_1d(nu_x), np.atleast_1d(nu_d), *shape)
-    return np.einsum("ir,jr,kr,r->ijk", az_, ax_, d_, np.atleast_1d(gain), optimize=True)
+    nz, nx, S = shape
+    spatial = (az_[:, None, :] * ax_[None, :, :]).reshape(nz * nx, -1) * np.atleast_1d(gain)  # (nz nx, R)
+    return (spatial @ d_.T).reshape(nz, nx, S)
 
 
 def noise_floor(Y: np.ndarray) -> float:

@@ -7,7 +7,9 @@ Steps for a tensor ``Y`` (N_z, N_x, S) (see :mod:`radiomap.estimation.common` fo
    with ``k_z = 0..m_z``, ``k_x = 0..m_x``, ``v = 0..V-1``, ``V = S - m_z - m_x``: a tensor
    ``N_z (m_z+1) x N_x (m_x+1) x V`` whose factors are ``a_z kron d[0:m_z+1]``, ``a_x kron d[0:m_x+1]``
    and ``d[0:V]``. The smoothing ``(m_z, m_x)`` is the smallest that makes both spatial modes at least
-   ``max_paths`` long (``N (m+1) >= max_paths``), unless given.
+   ``max_paths`` long (``N (m+1) >= max_paths``), unless given. T itself is never formed: its mode
+   covariances (:func:`mode_covariance`) and its Tucker projection (:func:`project_augmented`) are
+   computed from ``Y`` shift by shift (the same sums, m + 1 times less work and memory).
 2. Model order: eigenvalues ``lambda`` of the mode-1 and mode-2 sample covariances of T (each column a
    window of white noise, so the noise part has covariance ``sigma^2 I``); rule ``"noise"`` counts
    ``lambda > sigma^2 (1 + sqrt(p / n))^2 (1 + margin)`` (the Marchenko-Pastur edge for dimension p and
@@ -49,7 +51,8 @@ from ..config import register_config
 from .common import (PathEstimates, angles_to_nu, detection_threshold, gains_ls, max_identifiable_paths, nu_to_angles,
                      nu_to_delay, prepare_link, refine_ml, smoothing_for, synthesize, tone_estimate)
 
-__all__ = ["EspritConfig", "EspritEstimator", "augment", "cp_als", "max_identifiable_paths", "smoothing_for"]
+__all__ = ["EspritConfig", "EspritEstimator", "augment", "cp_als", "max_identifiable_paths", "smoothing_for",
+           "mode_covariance", "project_augmented"]
 
 log = logging.getLogger(__name__)
 
@@ -137,12 +140,64 @@ def augment(Y: np.ndarray, mz: int, mx: int) -> np.ndarray:
     return t.transpose(0, 2, 1, 3, 4).reshape(nz * (mz + 1), nx * (mx + 1), V)
 
 
+def _window_counts(V: int, m: int) -> np.ndarray:
+    """(V + m,) number of ways ``u = v + k`` with ``0 <= v < V`` and ``0 <= k <= m``."""
+    u = np.arange(V + m)
+    return (np.minimum(m, u) - np.maximum(0, u - V + 1) + 1).astype(np.float64)
+
+
+def mode_covariance(Y: np.ndarray, mz: int, mx: int, mode: int) -> tuple[np.ndarray, int]:
+    """Mode-``mode`` (0: z, 1: x) sample covariance of the augmented tensor ``augment(Y, mz, mx)``, and its
+    column count, computed from ``Y`` without forming the augmented tensor.
+
+    Summing the unfolding's columns over the other mode's shift ``k`` and the subcarrier window ``v`` only
+    through ``u = v + k`` gives ``R = Z Z^H / n`` with ``Z[(i, k'), (j, u)] = sqrt(c(u)) Y[.., u + k']``
+    (``c(u)`` the number of (v, k) pairs with that sum): ``N_j (V + m)`` columns instead of
+    ``N_j (m + 1) V`` (about m + 1 times less work, the same sum).
+
+    Returns
+    -------
+    R : (p, p) complex
+        ``p = N_mode (m_mode + 1)``, rows ordered ``(n, k)`` as the augmented tensor's.
+    n : int
+        Columns of the unfolding (the normalisation).
+    """
+    nz, nx, S = Y.shape
+    V = S - mz - mx
+    m_own, m_other = (mz, mx) if mode == 0 else (mx, mz)
+    n_own, n_other = (nz, nx) if mode == 0 else (nx, nz)
+    Ym = Y if mode == 0 else Y.transpose(1, 0, 2)  # (own, other, S)
+    win = np.lib.stride_tricks.sliding_window_view(Ym, V + m_other, axis=2)  # (own, other, m_own+1, V+m_other)
+    Z = np.empty((n_own, m_own + 1, n_other, V + m_other), dtype=np.complex128)
+    np.multiply(win.transpose(0, 2, 1, 3), np.sqrt(_window_counts(V, m_other)), out=Z)
+    Z = Z.reshape(n_own * (m_own + 1), n_other * (V + m_other))
+    n = n_other * (m_other + 1) * V
+    return Z @ Z.conj().T / n, n
+
+
+def project_augmented(Y: np.ndarray, mz: int, mx: int, U1: np.ndarray, U2: np.ndarray) -> np.ndarray:
+    """``W[a, b, v] = sum U1*[(n_z, k_z), a] U2*[(n_x, k_x), b] T[(n_z, k_z), (n_x, k_x), v]`` for the augmented
+    tensor ``T = augment(Y, mz, mx)``, computed shift by shift from ``Y``: (r1, r2, V) complex."""
+    nz, nx, S = Y.shape
+    V = S - mz - mx
+    r1, r2 = U1.shape[1], U2.shape[1]
+    u1 = U1.conj().reshape(nz, mz + 1, r1)
+    u2 = U2.conj().reshape(nx, mx + 1, r2)
+    P = np.zeros((r1, nx, V + mx), dtype=np.result_type(Y, U1))
+    for kz in range(mz + 1):  # P[a, n_x, u] = sum_{n_z, k_z} U1*[(n_z, k_z), a] Y[n_z, n_x, u + k_z]
+        P += np.tensordot(u1[:, kz, :], Y[:, :, kz:kz + V + mx], axes=(0, 0))
+    W = np.zeros((r1, r2, V), dtype=P.dtype)
+    for kx in range(mx + 1):  # W[a, b, v] = sum_{n_x, k_x} U2*[(n_x, k_x), b] P[a, n_x, v + k_x]
+        W += np.einsum("xb,axv->abv", u2[:, kx, :], P[:, :, kx:kx + V], optimize=True)
+    return W
+
+
 # ---------------------------------------------------------------------------------------------- order
-def _mode_eigs(T: np.ndarray, mode: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """Descending eigenvalues / eigenvectors of the mode-``mode`` sample covariance, and the column count."""
-    M = np.moveaxis(T, mode, 0).reshape(T.shape[mode], -1)
-    n = M.shape[1]
-    w, v = np.linalg.eigh(M @ M.conj().T / n)
+def _mode_eigs(y: np.ndarray, mz: int, mx: int, mode: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Descending eigenvalues / eigenvectors of the augmented tensor's mode-``mode`` sample covariance, and
+    the column count."""
+    R, n = mode_covariance(y, mz, mx, mode)
+    w, v = np.linalg.eigh(R)
     return w[::-1].clip(min=0), v[:, ::-1], n
 
 
@@ -328,10 +383,9 @@ class EspritEstimator:
             mx = cfg.smoothing_x
         if S - mz - mx < rmax:
             raise ValueError(f"smoothing ({mz}, {mx}) leaves V = {S - mz - mx} < max_paths = {rmax}; got S = {S}")
-        T = augment(y, mz, mx)
-        p1, p2, V = T.shape
-        w1, U1, n1 = _mode_eigs(T, 0)
-        w2, U2, n2 = _mode_eigs(T, 1)
+        p1, p2, V = nz * (mz + 1), nx * (mx + 1), S - mz - mx
+        w1, U1, n1 = _mode_eigs(y, mz, mx, 0)
+        w2, U2, n2 = _mode_eigs(y, mz, mx, 1)
         ne1, ne2 = nx * (S - mz), nz * (S - mx)  # distinct columns of the unfoldings
         tiny = sigma2 <= 1e-30 * max(w1[0], 1e-300)
         if cfg.order_rule == "mdl" and not tiny:
@@ -340,10 +394,10 @@ class EspritEstimator:
             s2 = sigma2 if not tiny else max(w1[0], w2[0]) * 1e-10
             r = max(_count_noise(w1, s2, p1, ne1, cfg.eig_margin), _count_noise(w2, s2, p2, ne2, cfg.eig_margin))
         r = int(min(r, rmax, p1, p2, V))
-        log.debug("SA (%d, %d): tensor %s, order %d", mz, mx, T.shape, r)
+        log.debug("SA (%d, %d): tensor (%d, %d, %d), order %d", mz, mx, p1, p2, V, r)
         eta = detection_threshold(y.shape, cfg.pfa)
         if r > 0:
-            nus = self._cpd_params(T, U1, U2, r, y.shape, mz, mx, arr)
+            nus = self._cpd_params(y, U1, U2, r, mz, mx, arr)
             nus, g = self._polish(y, nus, arr, sigma2)
         else:  # the eigenvalue rule found nothing: the order update below may still find paths
             nus, g = (np.zeros(0), np.zeros(0), np.zeros(0)), np.zeros(0, complex)
@@ -413,16 +467,14 @@ class EspritEstimator:
                 break
         return nus, g, pen
 
-    def _cpd_params(self, T, U1, U2, r, shape, mz, mx, arr):
+    def _cpd_params(self, y, U1, U2, r, mz, mx, arr):
         """CPD of the augmented tensor at rank r -> (nu_z, nu_x, nu_d) per component."""
         cfg = self.cfg
-        nz, nx, S = shape
-        V = T.shape[2]
+        nz, nx, S = y.shape
+        V = S - mz - mx
         rng = np.random.default_rng(cfg.seed)
         U1, U2 = U1[:, :r], U2[:, :r]
-        p1, p2 = T.shape[:2]
-        W = (U1.conj().T @ T.reshape(p1, p2 * V)).reshape(r, p2, V)
-        W = np.matmul(U2.conj().T[None], W)  # (r, r, V)
+        W = project_augmented(y, mz, mx, U1, U2)  # (r, r, V): the Tucker projection of the augmented tensor
         U3 = _range_finder(W.reshape(r * r, V).T, r, rng)
         G = (W.reshape(r * r, V) @ U3.conj()).reshape(r, r, r)
         A, B, C = cp_als(G, r, cfg.als_iters, cfg.als_tol, cfg.seed)
