@@ -226,13 +226,20 @@ def _khatri_rao(b: np.ndarray, c: np.ndarray) -> np.ndarray:
     return (b[:, None, :] * c[None, :, :]).reshape(-1, b.shape[1])
 
 
-def _als_sweep(G: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray, ridge: float = 1e-12,
-               gnorm2: float | None = None):
-    """One ALS sweep (A, B, C in turn); returns the new factors and the residual norm ||G - [[A, B, C]]||."""
+def _unfoldings(G: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The three mode unfoldings of G (I, J, K): (I, J K), (J, I K), (K, I J)."""
     I, J, K = G.shape
-    g1 = G.reshape(I, J * K)
-    g2 = G.transpose(1, 0, 2).reshape(J, I * K)
-    g3 = G.transpose(2, 0, 1).reshape(K, I * J)
+    return (G.reshape(I, J * K), np.ascontiguousarray(G.transpose(1, 0, 2)).reshape(J, I * K),
+            np.ascontiguousarray(G.transpose(2, 0, 1)).reshape(K, I * J))
+
+
+def _als_sweep(G: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray, ridge: float = 1e-12,
+               gnorm2: float | None = None, unfolded: tuple | None = None):
+    """One ALS sweep (A, B, C in turn); returns the new factors and the residual norm ||G - [[A, B, C]]||.
+
+    ``unfolded`` : the :func:`_unfoldings` of G, when the caller sweeps many times.
+    """
+    g1, g2, g3 = unfolded if unfolded is not None else _unfoldings(G)
 
     def upd(gm, X, Y_):
         gram = (X.conj().T @ X) * (Y_.conj().T @ Y_)
@@ -317,16 +324,17 @@ def cp_als(G: np.ndarray, rank: int, iters: int = 200, tol: float = 1e-10, seed:
         cands.append(tuple(rng.standard_normal((n, rank)) + 1j * rng.standard_normal((n, rank)) for n in G.shape))
     best, best_res = None, np.inf
     g2 = float(np.vdot(G, G).real)
+    unf = _unfoldings(G)
     for A, B, C in cands:
         for _ in range(5):
-            A, B, C, r = _als_sweep(G, A, B, C, gnorm2=g2)
+            A, B, C, r = _als_sweep(G, A, B, C, gnorm2=g2, unfolded=unf)
         if r < best_res:
             best, best_res = (A, B, C), r
     A, B, C = best
     prev = best_res
     gnorm = math.sqrt(g2) or 1.0
     for _ in range(iters):
-        A, B, C, r = _als_sweep(G, A, B, C, gnorm2=g2)
+        A, B, C, r = _als_sweep(G, A, B, C, gnorm2=g2, unfolded=unf)
         if abs(prev - r) <= tol * max(prev, 1e-30 * gnorm) or r <= 1e-9 * gnorm:
             break
         prev = r
