@@ -141,11 +141,15 @@ def test_bad_checkpoint_files(tmp_path):
     with pytest.raises(CheckpointError, match="not found"):
         load_checkpoint(tmp_path / "none.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+    with pytest.raises(CheckpointError, match="junk.pt: not a readable npz"):
         load_checkpoint(tmp_path / "junk.pt")
     torch.save({"format": "something else"}, tmp_path / "other.pt")
-    with pytest.raises(CheckpointError, match="expected a 'radiomap.learned' checkpoint"):
+    with pytest.raises(CheckpointError, match="old pickled checkpoint.*radiomap learn convert"):
         load_checkpoint(tmp_path / "other.pt")
+    with open(tmp_path / "npz.pt", "wb") as fh:
+        np.savez(fh, __format__=np.array("radiomap.paths"))
+    with pytest.raises(CheckpointError, match="expected a radiomap 'radiomap.learned' file"):
+        load_checkpoint(tmp_path / "npz.pt")
 
 
 def test_empty_and_inconsistent_datasets():

@@ -70,9 +70,9 @@ def test_cli_end_to_end_and_resume(tmp_path, capsys):
     assert res["runs"] == 2 and res["submeter_rate"] > 0.8
     assert "95.9 %" in (out / "results.md").read_text()
     assert (out / "fig3_ips_2d.png").stat().st_size > 0 and (out / "fig4_map_2d.png").stat().st_size > 0
-    stamp = (out / "runs" / "run_000000.pkl").stat().st_mtime_ns
+    stamp = (out / "runs" / "run_000000.npz").stat().st_mtime_ns
     assert main(args[:5] + ["3"] + args[6:]) == 0  # one more run: the first two are reused
-    assert (out / "runs" / "run_000000.pkl").stat().st_mtime_ns == stamp
+    assert (out / "runs" / "run_000000.npz").stat().st_mtime_ns == stamp
     assert json.loads((out / "results.json").read_text())["runs"] == 3
     # another configuration into the same folder is refused
     assert main(args + ["--seed", "5"]) == 2

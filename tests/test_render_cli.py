@@ -78,7 +78,7 @@ def test_demo_traces_and_writes_files(scene_dir, tmp_path, capsys, monkeypatch):
     out = tmp_path / "demo"
     assert main(["demo", "--scene", str(folder), "-o", str(out), "--size", "320x240", "--max-order", "1"]) == 0
     cap = capsys.readouterr()
-    assert sorted(f.name for f in out.iterdir()) == ["paths.npz", "scene_oblique.png", "scene_top.png"]
+    assert sorted(f.name for f in out.iterdir() if f.name != ".radiomap-manifest.json") == ["paths.npz", "scene_oblique.png", "scene_top.png"]
     paths = rm.Paths.load(out / "paths.npz")
     direct = rm.trace(rm.Scene.load(folder), max_order=1)
     assert paths == direct

@@ -42,7 +42,7 @@ def test_corrupt_run_file_is_redone_and_bad_ids(tmp_path):
     marks.mkdir()
     run_sweep(partial(square, marker_dir=marks), [1, 2], tmp_path / "o", scheduler="sync", progress=False)
     run_path(tmp_path / "o", 2).write_bytes(b"truncated")
-    with pytest.raises(ValueError, match="unreadable"):
+    with pytest.raises(ValueError, match="not a readable npz"):
         load_run(tmp_path / "o", 2)
     run_sweep(partial(square, marker_dir=marks), [1, 2], tmp_path / "o", scheduler="sync", progress=False)
     assert _calls(marks, 1) == 1 and _calls(marks, 2) == 2

@@ -49,8 +49,11 @@ def _demo(args: argparse.Namespace) -> int:
     from radiomap.render import order_name
     from radiomap.tracing import trace
 
+    from radiomap.io import claim_output_dir, record_outputs
+
     size = parse_size(args.size)
     out = Path(args.output)
+    out, before = claim_output_dir(out, [args.scene], args.force)
     t0 = time.perf_counter()
     scene, source = load_demo_scene(args.scene)
     t_load = time.perf_counter()
@@ -68,6 +71,7 @@ def _demo(args: argparse.Namespace) -> int:
     paths.save(files[0])
     render.save_figure(top, files[1])
     render.save_figure(oblique, files[2])
+    record_outputs(out, before)
     t_end = time.perf_counter()
 
     print(f"radiomap demo: scene from {source}")
@@ -103,7 +107,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "OUTDIR/scene_oblique.png (3D render; 2D fallback without a 3D renderer). Prints a summary.",
         epilog="examples:\n  radiomap demo\n  radiomap demo -o out/demo --max-order 1\n"
                "  radiomap demo --scene scenes/two_buildings -o out/tb")
-    p.add_argument("-o", "--output", default="out/demo", help="output folder")
+    p.add_argument("-o", "--output", default="out/demo", help="output folder (new, or one radiomap wrote)")
+    p.add_argument("--force", action="store_true",
+                   help="also write into an existing folder radiomap did not create (its other files are kept)")
     p.add_argument("--scene", help="scene folder to use instead of the default t_junction")
     p.add_argument("--max-order", type=int, choices=(0, 1, 2), default=2, help="highest number of reflections")
     p.add_argument("--size", default="1280x960", help="figure size WIDTHxHEIGHT [px]")

@@ -33,6 +33,9 @@ def _estimate(args: argparse.Namespace) -> int:
     from radiomap.channel.arrays import array_from_dict
     from radiomap.config import load_config
     from radiomap.estimation import BeamspaceConfig, EspritConfig, PathEstimates, estimate_paths
+    from radiomap.io import check_output_file
+
+    check_output_file(args.output, [args.observations, getattr(args, "config", None)])
     from radiomap.io import load_npz
 
     d = load_npz(args.observations, "radiomap.observations", required=("kind", "links", "noise_var"))

@@ -22,9 +22,11 @@ def _data_cfg(args):
 
 
 def _dataset(args: argparse.Namespace) -> int:
+    from radiomap.io import check_output_file
     from radiomap.learning import generate_dataset
     from radiomap.pipelines.radio_point_cloud import load_scene
 
+    check_output_file(args.output, [args.scene, args.config])
     cfg = _data_cfg(args)
     ds = generate_dataset(load_scene(args.scene), cfg, progress=not args.quiet)
     ds.save(args.output)
@@ -47,7 +49,13 @@ def _train(args: argparse.Namespace) -> int:
 
         from radiomap.config import config_from_dict
 
-        d = tomllib.loads(Path(args.config).read_text())
+        try:
+            d = tomllib.loads(Path(args.config).read_text())
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+            raise ValueError(f"{args.config}: malformed or unreadable TOML: {' '.join(str(e).split())}") from None
+        for sec in ("learn_model", "learn_train"):
+            if not isinstance(d.get(sec, {}), dict):
+                raise ValueError(f"{args.config}: [{sec}] must be a table; got {type(d[sec]).__name__}")
         mcfg = config_from_dict(LearnModelConfig, {**config_to_dict(mcfg), **d.get("learn_model", {})},
                                 f"{args.config} [learn_model]")
         tcfg = config_from_dict(LearnTrainConfig, {**config_to_dict(tcfg), **d.get("learn_train", {})},
@@ -56,6 +64,9 @@ def _train(args: argparse.Namespace) -> int:
         tcfg = dataclasses.replace(tcfg, epochs=args.epochs)
     if args.threads is not None:
         tcfg = dataclasses.replace(tcfg, threads=args.threads)
+    from radiomap.io import check_output_file
+
+    check_output_file(args.output, [args.data, args.config])
     ds = LearnDataset.load(args.data)
     res = train(ds, mcfg, tcfg, args.output, resume=args.resume, progress=not args.quiet,
                 data_info={"learn_data": config_to_dict(ds.config), "n_examples": len(ds)})
@@ -70,6 +81,10 @@ def _eval(args: argparse.Namespace) -> int:
     from radiomap.io import jsonable
     from radiomap.learning import LearnDataset, RangeEstimator, evaluate_sequence, range_accuracy
 
+    from radiomap.io import check_output_file
+
+    if args.output:
+        check_output_file(args.output, [args.checkpoint, args.data])
     est = RangeEstimator.from_checkpoint(args.checkpoint, threads=args.threads or 1)
     ds = LearnDataset.load(args.data)
     r = est(ds.cir)
@@ -82,6 +97,19 @@ def _eval(args: argparse.Namespace) -> int:
     if args.output:
         r.save(args.output)
     print(json.dumps(jsonable(out, drop=("alignment",)), indent=1))
+    return 0
+
+
+def _convert(args: argparse.Namespace) -> int:
+    from radiomap.io import check_output_file
+    from radiomap.learning.checkpoint import convert_trusted_checkpoint
+
+    if not args.trust_pickle:
+        raise ValueError(f"{args.old}: converting unpickles the old file, which runs any code it holds; pass "
+                         "--trust-pickle if you made it yourself")
+    check_output_file(args.new, [args.old])
+    convert_trusted_checkpoint(args.old, args.new)
+    print(f"converted {args.old} -> {args.new} (pickle-free checkpoint, checked)")
     return 0
 
 
@@ -102,7 +130,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                      epilog="examples:\n  radiomap learn dataset scenes/two_buildings -o train.npz -n 24000 --workers 2\n"
                             "  radiomap learn dataset scenes/two_buildings -o eval.npz --trajectory\n"
                             "  radiomap learn dataset scenes/two_buildings -o d.npz --config learn.toml  # [learn_data]")
-    d.add_argument("scene", help="scene folder (scene.toml or build.py)")
+    d.add_argument("scene", help="scene folder (scene.toml); scene scripts are built first with `radiomap scene build`")
     d.add_argument("-o", "--output", required=True, help="dataset file (.npz)")
     d.add_argument("--config", help="TOML file with a [learn_data] table")
     d.add_argument("-n", type=int, default=None, help="number of training examples")
@@ -133,3 +161,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("-o", "--output", help="write the range estimates (.npz)")
     e.add_argument("--threads", type=int, default=None, help="torch threads")
     e.set_defaults(func=_eval)
+    c = s.add_parser("convert", help="convert an old pickled checkpoint you trust into the pickle-free format",
+                     formatter_class=FORMATTER,
+                     epilog="examples:\n  radiomap learn convert old.pt model.pt --trust-pickle")
+    c.add_argument("old", help="old checkpoint (torch.save pickle): unpickling it runs any code it holds")
+    c.add_argument("new", help="new checkpoint file")
+    c.add_argument("--trust-pickle", action="store_true", help="required: you made the old file yourself")
+    c.set_defaults(func=_convert)

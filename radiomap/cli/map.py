@@ -43,9 +43,12 @@ def _sidecar(cloud_path: Path, explicit: str | None) -> dict | None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from radiomap.io import check_output_dir, output_dir
     from radiomap.mapping import MapConfig, Mapper, RadioCloud
 
     path = Path(args.cloud)
+    inputs = [path, args.devices, args.scene, path.with_name(path.stem + ".devices.json")]
+    check_output_dir(args.output, inputs, args.force)  # before any work: never lose a user's file
     cloud = RadioCloud.load(path)
     cfg = MapConfig(eps_m=args.eps, min_points=args.min_points, concave=args.concave, concave_ratio=args.concave_ratio,
                     backend=args.backend, occlusion=not args.no_occlusion)
@@ -72,7 +75,9 @@ def _run(args: argparse.Namespace) -> int:
             p, r = outlier_precision_recall(~res.kept, cloud.attr("order")[:, 0] != 1)
             m.update(outlier_precision=p, outlier_recall=r)
         extra["metrics"] = m
-    out = res.save(args.output, extra=extra)
+    with output_dir(args.output, inputs, args.force) as tmp:
+        res.save(tmp, extra=extra)
+    out = Path(args.output)
     s = res.summary()
     print(f"{s['n_points']} points -> {s['n_clusters']} clusters ({s['backend']} DBSCAN, eps {cfg.eps_m:g} m, "
           f"min {cfg.min_points}); noise {s['n_noise']}, occluded {s['n_occluded']}, kept {s['n_kept']}")
@@ -94,7 +99,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                               "  radiomap map ips.ply -o out/map --eps 2 --min-points 4 --scene scenes/t_junction\n"
                               "  radiomap map scan.pcd -o out/map --devices scan.devices.json --concave")
     p.add_argument("cloud", help="point cloud file (.ply, .pcd or radiomap .npz)")
-    p.add_argument("-o", "--output", required=True, help="output folder")
+    p.add_argument("-o", "--output", required=True,
+                   help="output folder (new, or one radiomap wrote; only radiomap's own entries are replaced)")
+    p.add_argument("--force", action="store_true",
+                   help="also write into an existing folder radiomap did not create (its other files are kept)")
     p.add_argument("--eps", type=float, default=3.0, help="DBSCAN radius [m]")
     p.add_argument("--min-points", type=int, default=5, help="DBSCAN minimum neighbourhood size (point included)")
     p.add_argument("--backend", choices=("auto", "open3d", "kdtree"), default="auto",

@@ -2,10 +2,30 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import pkgutil
 
 ORDER = 60
+
+_INPUT_ARGS = ("scene", "config", "data")  # --checkpoint may live in --out (a cache)
+
+
+def _guarded(run_cli, args: argparse.Namespace) -> int:
+    """Run a pipeline with its ``--out`` folder checked first and its outputs listed in the folder's manifest.
+
+    ``--out`` must be new, empty or written by radiomap (``--force`` to write beside other files, which are
+    kept); never the working directory, one of its parents, or a folder holding an input.
+    """
+    from radiomap.io import claim_output_dir, record_outputs
+
+    inputs = [getattr(args, k) for k in _INPUT_ARGS if isinstance(getattr(args, k, None), str)]
+    inputs = [i for i in inputs if i and (i.startswith(("/", ".")) or "/" in i or i.endswith((".pt", ".toml")))]
+    folder, before = claim_output_dir(args.out, inputs, args.force)
+    try:
+        return run_cli(args)
+    finally:
+        record_outputs(folder, before)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -26,4 +46,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         q = s.add_parser(mod.CLI_NAME, help=getattr(mod, "CLI_HELP", ""), formatter_class=FORMATTER,
                          description=getattr(mod, "CLI_HELP", ""), epilog=getattr(mod, "CLI_EPILOG", None))
         mod.add_arguments(q)
-        q.set_defaults(func=mod.run_cli)
+        q.add_argument("--force", action="store_true",
+                       help="also write into an existing --out folder radiomap did not create (its files are kept)")
+        q.set_defaults(func=functools.partial(_guarded, mod.run_cli))

@@ -52,8 +52,9 @@ def _simulate(args: argparse.Namespace) -> int:
     from radiomap import Paths, Scene
     from radiomap.channel import CIRConfig, OFDMConfig, synthesise_cir, synthesise_ofdm
     from radiomap.config import config_to_dict, load_config
-    from radiomap.io import save_npz
+    from radiomap.io import check_output_file, save_npz
 
+    check_output_file(args.output, [args.paths, args.scene, getattr(args, "config", None)])
     scene = Scene.load(args.scene)
     paths = Paths.load(args.paths)
     if paths.n_bs and paths.n_bs != len(scene.base_stations):

@@ -27,17 +27,18 @@ examples:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import json
     from pathlib import Path
 
     import numpy as np
 
     from radiomap.config import load_config
     from radiomap.datasets.measurements import load_measurements
-    from radiomap.io import atomic_dir, atomic_write_bytes
+    from radiomap.io import atomic_write_bytes, check_output_dir, output_dir, write_json_outputs
     from radiomap.metrics import rmse, ue_state_errors
     from radiomap.slam import NNFilterConfig, SnapshotFilterConfig, SnapshotFilterSLAM
 
+    inputs = [args.input, args.controls, args.config]
+    check_output_dir(args.output, inputs, args.force)  # before any work: never lose a user's file
     meas = load_measurements(args.input)
     cfg = load_config(SnapshotFilterConfig, args.config) if args.config else SnapshotFilterConfig()
     if not args.config:
@@ -53,12 +54,17 @@ def _run(args: argparse.Namespace) -> int:
         if not args.controls:
             raise ValueError("--model rwc needs --controls FILE: K rows of dx, dy [m] (translation since the "
                              "previous step); got none")
-        controls = np.loadtxt(args.controls, delimiter=",", ndmin=2, comments="#")
+        try:
+            controls = np.loadtxt(args.controls, delimiter=",", ndmin=2, comments="#", dtype=np.float64)
+        except (OSError, ValueError, UnicodeDecodeError) as e:
+            raise ValueError(f"{args.controls}: unreadable controls CSV: {' '.join(str(e).split())}") from None
+        if not np.all(np.isfinite(controls)):
+            raise ValueError(f"{args.controls}: controls must be finite")
         if controls.shape != (meas.n_steps, 2):
             raise ValueError(f"{args.controls}: controls must be ({meas.n_steps}, 2); got {controls.shape}")
     run = SnapshotFilterSLAM(cfg)(meas, controls, progress=not args.no_progress)
     out = Path(args.output)
-    with atomic_dir(out, overwrite=True) as tmp:
+    with output_dir(out, inputs, args.force) as tmp:
         rows = ["step,x_m,y_m,heading_rad,clock_m,snapshot_x_m,snapshot_y_m,snapshot_heading_rad,snapshot_clock_m,"
                 "snapshot_los,n_hypotheses,association"]
         for k in range(meas.n_steps):
@@ -79,7 +85,7 @@ def _run(args: argparse.Namespace) -> int:
                 summary[f"{tag}_position_rmse_m"] = rmse(e["position"])
                 summary[f"{tag}_heading_rmse_deg"] = rmse(e["heading"])
                 summary[f"{tag}_clock_rmse_ns"] = rmse(e["clock"])
-        atomic_write_bytes(tmp / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
+        write_json_outputs(tmp, "summary.json", summary)  # ms_per_step goes to timings.json
         _plot(meas, run, tmp / "map.png")
     print(f"{meas.n_steps} steps, {meas.n_paths} paths -> {out}/ (trajectory.csv, landmarks.csv, run.npz, "
           f"summary.json, map.png)")
@@ -129,7 +135,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "multi-hypothesis detector, nearest-neighbour UE filter and GM-PHD landmark map "
                                    "(Kaltiokallio et al., SPAWC 2024) on per-step ToA/AoD/AoA/power estimates.")
     p.add_argument("input", help="measurement file (.csv or .npz, format below)")
-    p.add_argument("-o", "--output", required=True, help="output folder (replaced atomically)")
+    p.add_argument("-o", "--output", required=True,
+                   help="output folder (new, or one radiomap wrote; only radiomap's own entries are replaced)")
+    p.add_argument("--force", action="store_true",
+                   help="also write into an existing folder radiomap did not create (its other files are kept)")
     p.add_argument("--model", choices=["rw", "rwc"], default="rw",
                    help="UE dynamic model: random walk, or random walk + control input (needs --controls)")
     p.add_argument("--controls", help="CSV of K rows 'dx,dy' [m]: UE translation since the previous step (rwc)")

@@ -9,10 +9,15 @@ ORDER = 20
 def _trace(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from pathlib import Path
+
     from radiomap import Scene
     from radiomap.config import load_config
+    from radiomap.io import check_output_file
     from radiomap.tracing import TraceConfig, Tracer
 
+    sdir = Path(args.scene).parent if Path(args.scene).suffix == ".toml" else Path(args.scene)
+    check_output_file(args.output, [sdir / "scene.toml", sdir / "meshes", args.config])
     cfg = load_config(TraceConfig, args.config)
     changes = {}
     if args.max_order is not None:
@@ -31,6 +36,9 @@ def _trace(args: argparse.Namespace) -> int:
         changes["min_gain_db"] = args.min_gain_db
     cfg = dataclasses.replace(cfg, **changes)
     scene = Scene.load(args.scene)
+    if not scene.base_stations or not len(scene.ue_positions):
+        raise ValueError(f"{args.scene}: nothing to trace: the scene has {len(scene.base_stations)} base stations and "
+                         f"{len(scene.ue_positions)} UE samples (it needs at least one of each)")
     scene.check_devices_outside()
     tracer = Tracer(cfg)
     paths = tracer(scene)
@@ -38,8 +46,8 @@ def _trace(args: argparse.Namespace) -> int:
     print(scene.summary())
     print(paths.summary())
     st = tracer.stats
-    print(f"  {st['n_facets']} facets, {st.get('pairs_order2', 0)} second-order facet pairs, {st['n_rays']} rays, "
-          f"{st['t_total_s']:.3f} s")
+    print(f"  {st.get('n_facets', 0)} facets, {st.get('pairs_order2', 0)} second-order facet pairs, {st.get('n_rays', 0)} rays, "
+          f"{st.get('t_total_s', 0.0):.3f} s")
     print(f"wrote {args.output}")
     return 0
 

@@ -30,7 +30,11 @@ from typing import Any
 from ..config import register_config
 from .features import INPUT_MODES, features_per_sample
 
-__all__ = ["LearnModelConfig", "LearnTrainConfig", "RP_TARGETS", "replace"]
+__all__ = ["LearnModelConfig", "LearnTrainConfig", "RP_TARGETS", "replace", "MAX_PARAMETERS"]
+
+MAX_PARAMETERS = 100_000_000
+"""Largest network (parameters) a model configuration may describe (400 MB of float32; the paper's
+Table I network has 11.7 million)."""
 
 RP_TARGETS = ("range", "excess")
 """What the RP head may regress (``LearnModelConfig.rp_target``)."""
@@ -72,6 +76,10 @@ class LearnModelConfig:
         predicted BS, :func:`excess_to_range`).
     """
 
+    __config_bounds__ = {"n_samples": (1, 100_000), "n_antennas": (1, 1024), "n_directions": (1, 3600),
+                         "patch": (1, 100_000), "d_model": (1, 8192), "n_heads": (1, 256), "n_encoder_layers": (1, 64),
+                         "n_decoder_layers": (1, 64), "ff_dim": (1, 65536), "max_range_m": (1e-3, 1e7)}
+
     n_samples: int = 400
     n_antennas: int = 4
     n_directions: int = 36
@@ -109,6 +117,18 @@ class LearnModelConfig:
             raise ValueError(f"max_range_m must be > 0; got {self.max_range_m}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1); got {self.dropout}")
+        if self.n_parameters > MAX_PARAMETERS:
+            raise ValueError(f"the configuration describes about {self.n_parameters:.3g} network parameters; the "
+                             f"limit is {MAX_PARAMETERS:.3g} (MAX_PARAMETERS)")
+
+    @property
+    def n_parameters(self) -> int:
+        """Parameters of the network this configuration describes (within 1 % of the exact count)."""
+        d, f = int(self.d_model), int(self.ff_dim)
+        enc = 4 * d * d + 2 * d * f + 9 * d + f
+        dec = 8 * d * d + 2 * d * f + 15 * d + f
+        return int(self.patch * self.features_per_sample * d + self.n_tokens * d + self.n_encoder_layers * enc
+                   + self.n_decoder_layers * dec + 2 * self.n_directions * d + 6 * d)
 
     @property
     def features_per_sample(self) -> int:
@@ -165,6 +185,10 @@ class LearnTrainConfig:
         wall-time share, so the learning rate is annealed when the time limit stops training early
         (on a loaded machine). Makes the result depend on the machine's speed.
     """
+
+    __config_bounds__ = {"epochs": (1, 100_000), "batch_size": (1, 65536), "threads": (0, 1024),
+                         "warmup_epochs": (0.0, 100_000.0), "max_seconds": (0.0, 1e9), "grad_clip": (0.0, 1e9),
+                         "weight_decay": (0.0, 1e3), "lr": (0.0, 1e3), "min_lr_ratio": (0.0, 1.0)}
 
     epochs: int = 200
     batch_size: int = 128

@@ -395,7 +395,8 @@ def run_once(setup: Setup, cfg: PilotBasedConfig, run_id: int, keep_arrays: bool
         "times_s": times,
     }
     if keep_arrays if keep_arrays is not None else run_id == 0:
-        out["arrays"] = {"cloud": cloud, "points": pts.copy(), "order": order, "labels": res.labels, "kept": res.kept,
+        out["arrays"] = {"cloud": {"points": cloud.points, "attrs": {k: cloud.attr(k) for k in cloud.attributes}},
+                         "points": pts.copy(), "order": order, "labels": res.labels, "kept": res.kept,
                          "ue_est": loc.position, "hulls": [None if h is None else (h.vertices, h.triangles)
                                                            for h in res.final_hulls]}
     return out
@@ -632,7 +633,7 @@ def reproduce(cfg: PilotBasedConfig, out: str | os.PathLike, scheduler: str | No
     atomic_write_bytes(out / "results.md", _markdown(agg, cfg, agg).encode())
     if figures:
         run0 = results[0] if "arrays" in results[0] else run_once(setup, cfg, 0, keep_arrays=True)
-        run0["arrays"]["cloud"].save(out / "cloud_run0.ply")  # input for `radiomap map`
+        RadioCloud(run0["arrays"]["cloud"]["points"], **run0["arrays"]["cloud"]["attrs"]).save(out / "cloud_run0.ply")  # input for `radiomap map`
         agg["figures"] = [str(p) for p in _figures(out, setup, run0, cfg, render_3d)]
         atomic_write_bytes(out / "results.json", (json.dumps(agg, indent=2, default=float) + "\n").encode())
     return agg

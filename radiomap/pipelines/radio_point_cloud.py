@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib.util
 import json
 import logging
 import time
@@ -60,20 +59,21 @@ SCENE_DIR = Path(__file__).resolve().parents[2] / "scenes"
 
 # --------------------------------------------------------------------------- scenes
 def load_scene(where: str | Path):
-    """A scene folder (``scene.toml``) or a folder with ``build.py`` defining ``build() -> Scene``."""
+    """A scene folder (``scene.toml``), or the name of a shipped one (``two_buildings``).
+
+    Scene scripts (``build.py``) are Python code: they are never run from a data folder; build the
+    folder first with ``radiomap scene build DIR/build.py -o DIR``.
+    """
     from ..scene import Scene
 
     p = Path(where)
     if not p.exists() and (SCENE_DIR / str(where)).exists():
         p = SCENE_DIR / str(where)
-    if (p / "scene.toml").exists():
+    if (p / "scene.toml").exists() or p.suffix == ".toml":
         return Scene.load(p)
-    if (p / "build.py").exists():
-        spec = importlib.util.spec_from_file_location(f"_scene_build_{p.name}", p / "build.py")
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        return mod.build()
-    raise ValueError(f"{p}: not a scene folder (no scene.toml or build.py)")
+    hint = (f"; {p / 'build.py'} is a scene script (Python code, never run implicitly): build the folder with "
+            f"`radiomap scene build {p / 'build.py'} -o {p}` if you trust it") if (p / "build.py").exists() else ""
+    raise ValueError(f"{p}: not a scene folder (no scene.toml){hint}")
 
 
 def variant_scene(base, kind: str):
