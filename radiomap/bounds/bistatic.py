@@ -181,9 +181,7 @@ def bistatic_covariances(bs_pose: np.ndarray, ue_state: np.ndarray, landmarks: n
     each other), so ``R_UE = (J_uu - sum_i J_ui J_ii^-1 J_iu)^-1`` and ``R_i = J_ii^-1 + J_ii^-1 J_iu
     R_UE J_ui J_ii^-1``, all vectorised over the landmarks.
 
-    Parameters
-    ----------
-    See :func:`bistatic_fim`.
+    The parameters are those of :func:`bistatic_fim`.
 
     Returns
     -------

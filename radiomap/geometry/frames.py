@@ -89,7 +89,7 @@ def directions_to_angles(directions: np.ndarray, rotation: np.ndarray | None = N
     Returns
     -------
     (..., 2) float
-        Azimuth in (-pi, pi] and elevation in [-pi/2, pi/2] [rad].
+        Azimuth in (-pi, pi] and elevation in [-pi/2, pi/2], in radians.
     """
     d = np.asarray(directions, dtype=float)
     if rotation is not None:

@@ -419,9 +419,7 @@ def waypoints_trajectory(waypoints, spacing_m: float | None = None, count: int |
         when the length is a multiple of ``s`` (up to 1e-9 relative rounding).
     count : int, optional
         Exactly ``count`` samples evenly spaced by arc length, both ends included (``count >= 2``,
-        or 1 for the start point only).
-
-    Exactly one of ``spacing_m`` and ``count`` must be given.
+        or 1 for the start point only). Exactly one of ``spacing_m`` and ``count`` must be given.
 
     Returns
     -------
