@@ -59,6 +59,13 @@ def main(argv: list[str] | None = None) -> int:
         msg = " ".join(str(e).split())  # one line, whatever the message held
         print(f"radiomap {args.command}: error: {msg}", file=sys.stderr)
         return 2
+    except ModuleNotFoundError as e:
+        if e.name != "torch":
+            raise
+        print(f"radiomap {args.command}: error: this command needs PyTorch, an optional dependency: "
+              f"pip install 'radiomap[learn]' (for the CPU-only build, install torch from PyTorch's CPU wheel "
+              f"index first)", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
