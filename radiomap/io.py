@@ -33,7 +33,7 @@ def _umask() -> int:
 
 __all__ = ["atomic_write_bytes", "atomic_path", "atomic_dir", "preserve_entry", "write_mesh_ply", "read_mesh_ply",
            "save_npz", "load_npz", "jsonable", "OutputError", "MANIFEST", "check_output_dir", "claim_output_dir",
-           "output_dir", "check_output_file", "clean_stale_temps", "MAX_NPZ_BYTES", "MAX_COORD_M", "check_finite_array", "TIMING_KEYS", "split_timings",
+           "output_dir", "check_output_file", "clean_stale_temps", "contained_path", "MAX_NPZ_BYTES", "MAX_COORD_M", "check_finite_array", "TIMING_KEYS", "split_timings",
            "write_json_outputs"]
 
 TIMING_KEYS = ("seconds", "times_s", "timings_s", "ms_per_step", "train_seconds", "wall_s", "time_s")
@@ -501,6 +501,28 @@ def check_output_file(path: str | os.PathLike, inputs: Iterable[str | os.PathLik
         if r == ri or (Path(inp).is_dir() and ri in r.parents and Path(inp).name in ("meshes",)):
             raise OutputError(f"{path}: refusing to overwrite the input {inp}; choose another output file")
     return path
+
+
+def contained_path(folder: str | os.PathLike, rel: str, allow_outside: bool = False, where: str = "") -> Path:
+    """``folder / rel`` for a file a data file names; refused when it leaves ``folder`` unless ``allow_outside``.
+
+    Leaving means an absolute path, ``..`` components that climb out, or a symbolic link whose target
+    lies outside (the path is resolved).
+
+    Raises
+    ------
+    ValueError
+        ``"{where}: path ... leaves the folder ..."``.
+    """
+    p = Path(folder) / rel
+    if allow_outside:
+        return p
+    root = _resolved(folder)
+    target = _resolved(p)
+    if Path(rel).is_absolute() or not _inside(target, root):
+        raise ValueError(f"{where}: path {rel!r} leaves the folder {folder} (pass allow_outside_paths=True, or "
+                         "--allow-outside-paths, if you trust the file)")
+    return p
 
 
 def check_finite_array(a, where: str, bound: float | None = None, allow_nan: bool = False) -> np.ndarray:

@@ -9,7 +9,11 @@ def _random_paths(n=7, seed=0):
     rng = np.random.default_rng(seed)
     fields = {}
     for name, (shape, dtype, _) in PATH_FIELDS.items():
-        if dtype.startswith("int"):
+        if name in ("bs", "ue"):  # valid device indices (Paths.load checks them against the device tables)
+            fields[name] = rng.integers(0, 2, size=(n, *shape))
+        elif name in ("delay_s", "length_m"):
+            fields[name] = rng.uniform(1e-8, 1e-6, size=(n, *shape))
+        elif dtype.startswith("int"):
             fields[name] = rng.integers(-1, 4, size=(n, *shape))
         elif dtype.startswith("complex"):
             fields[name] = rng.normal(size=(n, *shape)) + 1j * rng.normal(size=(n, *shape))

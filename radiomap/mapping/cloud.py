@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import atomic_path, atomic_write_bytes, load_npz, save_npz
+from ..ply import read_ply
 
 __all__ = ["RadioCloud", "CloudError"]
 
@@ -274,23 +275,199 @@ class RadioCloud:
         if suf == ".npz":
             d = load_npz(path, "radiomap.cloud", required=("points",))
             pts = d.pop("points")
-            if pts.ndim != 2 or pts.shape[1] != 3:
-                raise CloudError(f"{path}: points must be (N, 3); got {pts.shape}")
-            return cls(pts, **{k[5:]: v for k, v in d.items() if k.startswith("attr_")})
+            if pts.ndim != 2 or pts.shape[1] != 3 or pts.dtype.kind not in "iuf":
+                raise CloudError(f"{path}: points must be (N, 3) numbers; got {pts.dtype} {pts.shape}")
+            attrs = {k[5:]: v for k, v in d.items() if k.startswith("attr_")}
+            bad = [k for k, v in attrs.items() if v.dtype.kind not in "biuf" or
+                   not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,63}", k)]
+            if bad:
+                raise CloudError(f"{path}: attributes {bad[:5]} must be numeric arrays with identifier names")
+            try:
+                return cls(pts, **attrs)
+            except ValueError as e:
+                raise CloudError(f"{path}: {e}") from None
         if suf not in (".ply", ".pcd"):
             raise CloudError(f"{path}: cloud files must end in .ply, .pcd or .npz; got {path.suffix!r}")
         if path.stat().st_size == 0:
             raise CloudError(f"{path}: cloud file is empty (0 bytes)")
+        try:
+            pts, cols = _read_ply(path) if suf == ".ply" else _read_pcd(path)
+        except CloudError:
+            raise
+        except ValueError as e:
+            msg = str(e)
+            raise CloudError(msg if str(path) in msg else f"{path}: {msg}") from None
+        try:
+            return cls(pts, **_join_columns(cols, len(pts)))
+        except ValueError as e:
+            raise CloudError(f"{path}: {e}") from None
+
+
+_RENAMES = {("nx", "ny", "nz"): "normals", ("red", "green", "blue"): "colors",
+            ("normal_x", "normal_y", "normal_z"): "normals"}
+
+
+def _columns_to_cloud(path: Path, cols: dict[str, np.ndarray]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Positions (N, 3) float64 from ``x, y, z`` and the other columns as attributes (normals, colors joined)."""
+    missing = [c for c in ("x", "y", "z") if c not in cols]
+    if missing:
+        raise CloudError(f"{path}: not a readable point cloud: no {missing} coordinates; got columns {sorted(cols)[:10]}")
+    pts = np.column_stack([np.asarray(cols.pop(c), dtype=np.float64).reshape(-1) for c in ("x", "y", "z")])
+    if np.any(np.abs(pts[np.isfinite(pts)]) > 1e12):
+        raise CloudError(f"{path}: coordinates of magnitude up to {np.abs(pts[np.isfinite(pts)]).max():.3g} m; "
+                         "expected at most 1e12 m")
+    for names, joined in _RENAMES.items():
+        if all(n in cols for n in names) and joined not in cols:
+            cols[joined] = np.column_stack([np.asarray(cols.pop(n)).reshape(-1) for n in names])
+    out = {}
+    for k, v in cols.items():
+        if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,63}", k):
+            raise CloudError(f"{path}: attribute name {k[:40]!r} is not a plain identifier")
+        out[k] = v
+    return pts, out
+
+
+def _read_ply(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """A PLY point cloud read by :func:`radiomap.ply.read_ply` (header checked against the file size first)."""
+    try:
+        hdr, data = read_ply(path, elements=("vertex",))
+    except ValueError as e:
+        msg = str(e)
+        if "not a PLY file" in msg:
+            msg = f"{path}: not a readable point cloud: {msg.split(': ', 1)[-1]}"
+        raise CloudError(msg) from None
+    if "vertex" not in data:
+        raise CloudError(f"{path}: not a readable point cloud: no 'vertex' element; got "
+                         f"{[e.name for e in hdr.elements]}")
+    return _columns_to_cloud(path, dict(data["vertex"]))
+
+
+_PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4", ("I", 8): "i8",
+              ("U", 1): "u1", ("U", 2): "u2", ("U", 4): "u4", ("U", 8): "u8"}
+_PCD_KEYS = ("VERSION", "FIELDS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "VIEWPOINT", "POINTS", "DATA")
+
+
+def _pcd_header(path: Path) -> tuple[dict[str, list[str]], int, int]:
+    """The PCD header fields, the data offset and the file size, checked (counts, types, sizes)."""
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        head = fh.read(65536)
+    fields: dict[str, list[str]] = {}
+    pos = 0
+    while "DATA" not in fields:
+        nl = head.find(b"\n", pos)
+        if nl < 0:
+            raise CloudError(f"{path}: not a readable point cloud: PCD header has no DATA line within 64 KiB")
+        try:
+            line = head[pos:nl].decode("ascii").strip()
+        except UnicodeDecodeError:
+            raise CloudError(f"{path}: not a readable point cloud: PCD header is not ASCII") from None
+        pos = nl + 1
+        if not line or line.startswith("#"):
+            continue
+        t = line.split()
+        if t[0] not in _PCD_KEYS or t[0] in fields:
+            raise CloudError(f"{path}: PCD header line {line[:60]!r}: expected one of {list(_PCD_KEYS)}, once each")
+        fields[t[0]] = t[1:]
+    need = [k for k in ("FIELDS", "SIZE", "TYPE", "POINTS", "DATA") if k not in fields]
+    if need:
+        raise CloudError(f"{path}: PCD header lacks {need}")
+    n = len(fields["FIELDS"])
+    count = fields.get("COUNT", ["1"] * n)
+    if not (n and len(fields["SIZE"]) == n and len(fields["TYPE"]) == n and len(count) == n):
+        raise CloudError(f"{path}: PCD header: FIELDS, SIZE, TYPE and COUNT must have the same length; got "
+                         f"{n}, {len(fields['SIZE'])}, {len(fields['TYPE'])}, {len(count)}")
+    for key in ("SIZE", "COUNT", "POINTS", "WIDTH", "HEIGHT"):
+        vals = fields.get(key, ["1"])
+        if not all(v.isdigit() and len(v) <= 12 for v in vals):
+            raise CloudError(f"{path}: PCD header {key} must hold non-negative integers; got {' '.join(vals)[:60]!r}")
+    for f, t, sz in zip(fields["FIELDS"], fields["TYPE"], fields["SIZE"]):
+        if (t, int(sz)) not in _PCD_TYPES:
+            raise CloudError(f"{path}: PCD field {f!r}: TYPE {t} with SIZE {sz} is not a known type")
+    if len(fields["POINTS"]) != 1 or len(fields["DATA"]) != 1:
+        raise CloudError(f"{path}: PCD header POINTS and DATA take one value each")
+    pts = int(fields["POINTS"][0])
+    if "WIDTH" in fields and "HEIGHT" in fields and int(fields["WIDTH"][0]) * int(fields["HEIGHT"][0]) != pts:
+        raise CloudError(f"{path}: PCD header: WIDTH x HEIGHT = {fields['WIDTH'][0]} x {fields['HEIGHT'][0]} differs "
+                         f"from POINTS {pts}")
+    if any(int(c) < 1 or int(c) > 1024 for c in count):
+        raise CloudError(f"{path}: PCD header COUNT values must be in [1, 1024]; got {count}")
+    fields["COUNT"] = count
+    data = fields["DATA"][0]
+    row = sum(int(s_) * int(c) for s_, c in zip(fields["SIZE"], count))
+    left = size - pos
+    if data == "binary" and pts * row != left:
+        raise CloudError(f"{path}: PCD header declares {pts} points of {row} bytes ({pts * row} bytes); the file holds "
+                         f"{left} bytes after the header ({'truncated' if left < pts * row else 'trailing bytes'})")
+    if data == "ascii" and pts * sum(int(c) for c in count) * 2 - 1 > left:
+        raise CloudError(f"{path}: PCD header declares {pts} points; the file holds only {left} bytes of ascii data")
+    if data == "binary_compressed":
+        if left < 8:
+            raise CloudError(f"{path}: PCD binary_compressed data is truncated (no size words)")
+        comp, raw = (int(x) for x in np.frombuffer(head[pos:pos + 8] if pos + 8 <= len(head) else
+                                                     open(path, "rb").read()[pos:pos + 8], dtype="<u4"))
+        if raw != pts * row or comp > left - 8:
+            raise CloudError(f"{path}: PCD binary_compressed sizes disagree with the header: {raw} bytes uncompressed "
+                             f"for {pts} x {row}, {comp} compressed of {left - 8} available")
+    if data not in ("ascii", "binary", "binary_compressed"):
+        raise CloudError(f"{path}: PCD DATA must be ascii, binary or binary_compressed; got {data!r}")
+    return fields, pos, size
+
+
+def _read_pcd(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """A PCD point cloud: header checked in Python; ascii and binary data read with numpy, compressed data by
+    Open3D only after its sizes agree with the header."""
+    fields, pos, _ = _pcd_header(path)
+    names, count = fields["FIELDS"], [int(c) for c in fields["COUNT"]]
+    dts = [_PCD_TYPES[(t, int(s_))] for t, s_ in zip(fields["TYPE"], fields["SIZE"])]
+    n = int(fields["POINTS"][0])
+    if len(set(names)) != len(names):
+        raise CloudError(f"{path}: PCD FIELDS repeat a name: {names}")
+    data = fields["DATA"][0]
+    with open(path, "rb") as fh:
+        fh.seek(pos)
+        raw = fh.read()
+    cols: dict[str, np.ndarray] = {}
+    if data == "binary":
+        dt = np.dtype([(f, "<" + d, (c,)) if c > 1 else (f, "<" + d) for f, d, c in zip(names, dts, count)])
+        arr = np.frombuffer(raw, dtype=dt, count=n)
+        cols = {f: np.array(arr[f]) for f in names}
+    elif data == "ascii":
+        try:
+            vals = np.array(raw.split(), dtype=np.float64)
+        except ValueError as e:
+            raise CloudError(f"{path}: PCD ascii data is not numeric: {e}") from None
+        width = sum(count)
+        if vals.size != n * width:
+            raise CloudError(f"{path}: PCD ascii data holds {vals.size} values; the header declares {n} x {width}")
+        vals = vals.reshape(n, width)
+        j = 0
+        for f, d, c in zip(names, dts, count):
+            v = vals[:, j:j + c]
+            j += c
+            cols[f] = v.astype(d) if np.dtype(d).kind == "f" else _int_col(path, f, v, d)
+            if c == 1:
+                cols[f] = cols[f][:, 0]
+    else:
         import open3d as o3d
 
         pcd = o3d.t.io.read_point_cloud(str(path))
-        n = int(pcd.point["positions"].shape[0]) if "positions" in pcd.point else 0
-        if n == 0:
-            empty = _parse_empty_ply(path) if suf == ".ply" else None
-            if empty is None:
-                raise CloudError(f"{path}: not a readable point cloud (Open3D read 0 points)")
-            return cls(np.zeros((0, 3)), **empty)
-        return cls.from_open3d(pcd)
+        got = int(pcd.point["positions"].shape[0]) if "positions" in pcd.point else 0
+        if got != n:
+            raise CloudError(f"{path}: PCD binary_compressed data decoded to {got} points; the header declares {n}")
+        c = RadioCloud.from_open3d(pcd)
+        return c.points, {k: c.attr(k) for k in c.attributes}
+    if "padding" in cols or "_" in cols:
+        cols.pop("padding", None)
+        cols.pop("_", None)
+    return _columns_to_cloud(path, cols)
+
+
+def _int_col(path: Path, name: str, v: np.ndarray, dtype: str) -> np.ndarray:
+    info = np.iinfo(dtype)
+    if np.any(v % 1 != 0) or (v.size and (v.min() < info.min or v.max() > info.max)):
+        raise CloudError(f"{path}: PCD field {name!r} ({dtype}) holds non-integer or out-of-range values")
+    return v.astype(dtype)
 
 
 def _join_columns(arrays: dict[str, np.ndarray], n: int) -> dict[str, np.ndarray]:
@@ -316,27 +493,3 @@ def _join_columns(arrays: dict[str, np.ndarray], n: int) -> dict[str, np.ndarray
 def _col(v, n: int) -> np.ndarray:
     a = np.asarray(v)
     return a.reshape(n, -1) if a.size else a.reshape(n, 1)
-
-
-def _parse_empty_ply(path: Path) -> dict[str, np.ndarray] | None:
-    """Attributes (with 0 rows) of a PLY holding ``element vertex 0``; None if it is not such a file."""
-    with open(path, "rb") as fh:
-        head = fh.read(65536)
-    if not head.startswith(b"ply"):
-        return None
-    end = head.find(b"end_header")
-    if end < 0:
-        return None
-    lines = head[:end].decode("ascii", "replace").splitlines()
-    if not any(ln.split()[:3] == ["element", "vertex", "0"] for ln in lines if ln.strip()):
-        return None
-    cols = {}
-    in_vertex = False
-    for ln in lines:
-        t = ln.split()
-        if t[:1] == ["element"]:
-            in_vertex = t[1:2] == ["vertex"]
-        elif t[:1] == ["property"] and in_vertex and len(t) == 3 and t[2] not in ("x", "y", "z"):
-            cols[t[2]] = np.zeros(0, dtype=np.int64 if t[1] in ("int", "uint", "int32", "uchar", "short",
-                                                                   "ushort", "uint8", "int16", "uint16") else np.float64)
-    return _join_columns(cols, 0)

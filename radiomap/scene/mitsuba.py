@@ -41,7 +41,7 @@ import numpy as np
 import tomli_w
 
 from ..geometry.mesh import TriMesh
-from ..io import atomic_dir, atomic_write_bytes, preserve_entry, write_mesh_ply
+from ..io import atomic_dir, atomic_write_bytes, contained_path, preserve_entry, write_mesh_ply
 from .builders import box_mesh, load_mesh_file
 from .errors import SceneError
 from .materials import ITU_MATERIALS, Material
@@ -201,14 +201,30 @@ def _resolve_xml(path: Path) -> Path:
     return path
 
 
+MAX_XML_BYTES = 256 * 2**20
+"""Largest Mitsuba XML file the reader parses [bytes]."""
+
+
 def _parse_root(src: Path) -> ET.Element:
-    """The ``<scene>`` root of ``src`` with ``$name`` defaults substituted."""
+    """The ``<scene>`` root of ``src`` with ``$name`` defaults substituted.
+
+    Parsed with ``defusedxml`` (no entity expansion, no external entities or DTDs).
+    """
+    import defusedxml.ElementTree as DET
+    from defusedxml import DefusedXmlException
+
     if not src.exists():
         raise SceneError(f"{src}: Mitsuba XML file not found")
+    if src.is_dir():
+        raise SceneError(f"{src}: is a folder; expected a Mitsuba XML file")
+    if src.stat().st_size > MAX_XML_BYTES:
+        raise SceneError(f"{src}: Mitsuba XML file of {src.stat().st_size} bytes; the limit is {MAX_XML_BYTES}")
     try:
-        root = ET.parse(src).getroot()
-    except (ET.ParseError, OSError, UnicodeDecodeError) as e:
-        raise SceneError(f"{src}: malformed XML: {e}") from None
+        root = DET.parse(src, forbid_dtd=True).getroot()
+    except DefusedXmlException as e:
+        raise SceneError(f"{src}: refused XML ({type(e).__name__}: DTDs and entities are not allowed)") from None
+    except (ET.ParseError, OSError, UnicodeError, LookupError, ValueError, RecursionError) as e:
+        raise SceneError(f"{src}: malformed XML: {' '.join(str(e).split()) or type(e).__name__}") from None
     if root.tag != "scene":
         raise SceneError(f"{src}: root element must be <scene>; got <{root.tag}>")
     _substitute(root)
@@ -224,8 +240,10 @@ def _new_scene(scene_type: type, src: Path, frequency_hz: float) -> tuple[Any, d
         try:
             side = tomllib.loads(side_path.read_text())
         except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError) as e:
-            raise SceneError(f"{side_path}: malformed TOML: {e}") from None
+            raise SceneError(f"{side_path}: malformed TOML: {' '.join(str(e).split())}") from None
         side_objects = side.pop("objects", [])
+        if not isinstance(side_objects, list):
+            raise SceneError(f"{side_path}: objects must be an array of tables; got {type(side_objects).__name__}")
         scene = scene_type.from_dict({"objects": [], **side, "format_version": side.get("format_version", 1)},
                                      folder, source=str(side_path))
     else:
@@ -270,7 +288,8 @@ def _bsdf_material(scene, bsdf: ET.Element, src: Path, where: str) -> str:
         raise SceneError(f"{src}: {where}: bsdf {bid!r}: {e}") from None
 
 
-def _shape_mesh(shape: ET.Element, props: dict[str, str], src: Path, where: str) -> TriMesh:
+def _shape_mesh(shape: ET.Element, props: dict[str, str], src: Path, where: str,
+                allow_outside_paths: bool = False) -> TriMesh:
     """A shape's triangles in the world frame (its file or primitive, its transform, flipped normals)."""
     kind = shape.attrib.get("type", "")
     if kind in ("ply", "obj", "stl"):
@@ -278,7 +297,11 @@ def _shape_mesh(shape: ET.Element, props: dict[str, str], src: Path, where: str)
         if not fname:
             raise SceneError(f"{src}: {where}: missing <string name=\"filename\">")
         try:
-            mesh = load_mesh_file(src.parent / fname, y_up=False)
+            path = contained_path(src.parent, fname, allow_outside_paths, f"{src}: {where}")
+        except ValueError as e:
+            raise SceneError(str(e)) from None
+        try:
+            mesh = load_mesh_file(path, y_up=False)
         except ValueError as e:
             raise SceneError(f"{src}: {where}: {e}") from None
     elif kind == "rectangle":
@@ -296,7 +319,8 @@ def _shape_mesh(shape: ET.Element, props: dict[str, str], src: Path, where: str)
     return mesh
 
 
-def read_mitsuba(path: str | os.PathLike, scene_type: type, frequency_hz: float = 28e9) -> Any:
+def read_mitsuba(path: str | os.PathLike, scene_type: type, frequency_hz: float = 28e9,
+                 allow_outside_paths: bool = False) -> Any:
     """Import a Mitsuba XML scene (Sionna RT format) with its PLY/OBJ meshes.
 
     Users call :meth:`radiomap.Scene.from_mitsuba`, which passes itself as ``scene_type`` (this module
@@ -310,6 +334,8 @@ def read_mitsuba(path: str | os.PathLike, scene_type: type, frequency_hz: float 
         The scene class to build (:class:`radiomap.scene.Scene`).
     frequency_hz : float
         Carrier [Hz] of the new scene (a ``radiomap_devices.toml`` side file overrides it).
+    allow_outside_paths : bool
+        Accept mesh file names that leave the XML file's folder (absolute, ``..``, links out).
 
     Returns
     -------
@@ -333,7 +359,7 @@ def read_mitsuba(path: str | os.PathLike, scene_type: type, frequency_hz: float 
         sid = shape.attrib.get("id") or shape.attrib.get("name") or f"shape_{k}"
         name = sid[5:] if sid.startswith("mesh-") and len(sid) > 5 else sid
         where = f"shape {sid!r}"
-        mesh = _shape_mesh(shape, _props(shape), src, where)
+        mesh = _shape_mesh(shape, _props(shape), src, where, allow_outside_paths)
         ref = shape.find("ref")
         inline = shape.find("bsdf")
         if ref is not None:

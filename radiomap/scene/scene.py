@@ -20,10 +20,12 @@ import numpy as np
 import tomli_w
 
 from ..geometry.frames import pose_matrix, rotation_from_ypr
+from ..constants import FREQUENCY_RANGE_HZ
 from ..io import atomic_dir, atomic_write_bytes, preserve_entry, read_mesh_ply, write_mesh_ply
 from .materials import ITU_MATERIALS, Material, get_material
 from ..geometry.mesh import TriMesh
 from .errors import SceneError
+from .validation import check_array_description, check_scene_coordinates, mesh_path
 
 __all__ = ["Scene", "SceneObject", "BaseStation", "Trajectory", "SceneError"]
 
@@ -31,8 +33,6 @@ log = logging.getLogger(__name__)
 
 SCENE_FILE = "scene.toml"
 FORMAT_VERSION = 1
-
-
 def _vec(x: Any, n: int, what: str) -> np.ndarray:
     a = np.asarray(x, dtype=np.float64).reshape(-1)
     if a.shape != (n,):
@@ -145,8 +145,10 @@ class Scene:
     """
 
     def __init__(self, name: str = "scene", frequency_hz: float = 28e9, description: str = "") -> None:
-        if not frequency_hz > 0:
-            raise SceneError(f"frequency_hz must be > 0; got {frequency_hz}")
+        lo, hi = FREQUENCY_RANGE_HZ
+        if isinstance(frequency_hz, bool) or not isinstance(frequency_hz, (int, float, np.integer, np.floating)) \
+                or not lo <= float(frequency_hz) <= hi:
+            raise SceneError(f"frequency_hz must be a number in [{lo:g}, {hi:g}] Hz; got {frequency_hz!r}")
         self.name = name
         self.frequency_hz = float(frequency_hz)
         self.description = description
@@ -443,26 +445,40 @@ class Scene:
         return folder
 
     @classmethod
-    def load(cls, folder: str | os.PathLike) -> "Scene":
-        """Read a scene folder written by :meth:`save` (or by hand; see the README for the format)."""
+    def load(cls, folder: str | os.PathLike, allow_outside_paths: bool = False) -> "Scene":
+        """Read a scene folder written by :meth:`save` (or by hand; see the README for the format).
+
+        Mesh paths must stay inside the folder (no absolute paths, no ``..`` or links out of it) unless
+        ``allow_outside_paths``. Every value is checked (:meth:`from_dict`).
+        """
         p = Path(folder)
         f = p if p.suffix == ".toml" else p / SCENE_FILE
         folder = f.parent
         if not f.exists():
             raise SceneError(f"{f}: scene file not found (expected a folder holding {SCENE_FILE})")
+        if f.is_dir():
+            raise SceneError(f"{f}: is a folder; expected the scene file {SCENE_FILE}")
         try:
             text = f.read_text()
         except (OSError, UnicodeDecodeError) as e:
-            raise SceneError(f"{f}: cannot read scene file: {e}") from None
+            raise SceneError(f"{f}: cannot read scene file: {' '.join(str(e).split())}") from None
+        if not text.strip():
+            raise SceneError(f"{f}: scene file is empty")
         try:
             d = tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
-            raise SceneError(f"{f}: malformed TOML: {e}") from None
-        return cls.from_dict(d, folder, source=str(f))
+            raise SceneError(f"{f}: malformed TOML: {' '.join(str(e).split())}") from None
+        return cls.from_dict(d, folder, source=str(f), allow_outside_paths=allow_outside_paths)
 
     @classmethod
-    def from_dict(cls, d: dict, folder: str | os.PathLike = ".", source: str = "scene.toml") -> "Scene":
-        """Build a scene from a parsed ``scene.toml`` mapping (mesh paths relative to ``folder``)."""
+    def from_dict(cls, d: dict, folder: str | os.PathLike = ".", source: str = "scene.toml",
+                  allow_outside_paths: bool = False) -> "Scene":
+        """Build a scene from a parsed ``scene.toml`` mapping (mesh paths relative to ``folder``).
+
+        Checked at this boundary: field types, the frequency range (:data:`FREQUENCY_RANGE_HZ`),
+        coordinates finite and within :data:`radiomap.io.MAX_COORD_M`, array descriptions
+        (:func:`check_array_description`), mesh paths inside ``folder`` unless ``allow_outside_paths``.
+        """
         folder = Path(folder)
 
         def need(mapping: dict, key: str, where: str, types: tuple = ()):
@@ -521,7 +537,7 @@ class Scene:
             name = need(od, "name", where, (str,))
             rel = need(od, "mesh", where, (str,))
             material = need(od, "material", where, (str,)) if "material" in od else "concrete"
-            path = folder / rel
+            path = mesh_path(folder, rel, allow_outside_paths, f"{source}: {where}.mesh")
             try:
                 vertices, triangles = read_mesh_ply(path)
                 scene.add_mesh(name, TriMesh(vertices, triangles), material)
@@ -529,7 +545,7 @@ class Scene:
                 raise SceneError(f"{source}: {where} ({name!r}, {path}): {e}") from None
         for i, bd in enumerate(table_list("base_stations")):
             where = f"base_stations[{i}]"
-            array = array_table(bd, where)
+            array = check_array_description(array_table(bd, where), f"{source}: {where}.array")
             try:
                 scene.add_base_station(need(bd, "position", where), bd.get("orientation", (0.0, 0.0, 0.0)),
                                        array, str(bd.get("name", "")))
@@ -538,7 +554,7 @@ class Scene:
         for i, td in enumerate(table_list("trajectories")):
             where = f"trajectories[{i}]"
             pos = points(need(td, "positions", where), f"{where}.positions")
-            array = array_table(td, where)
+            array = check_array_description(array_table(td, where), f"{source}: {where}.array")
             try:
                 scene.add_trajectory(pos, td.get("headings"), td.get("times_s"), array, str(td.get("name", "")))
             except (SceneError, ValueError, TypeError) as e:
@@ -550,15 +566,20 @@ class Scene:
             except (SceneError, ValueError) as e:
                 raise SceneError(f"{source}: scatterers: {e}") from None
         scene.metadata = dict(d.get("metadata", {}))
+        check_scene_coordinates(scene, source)
         return scene
 
     # Interop (radiomap.scene.mitsuba) ------------------------------------------------
     @classmethod
-    def from_mitsuba(cls, path: str | os.PathLike, frequency_hz: float = 28e9) -> "Scene":
-        """Import a Mitsuba XML scene (Sionna RT's format: ``<shape type="ply">`` + ``itu-radio-material``)."""
+    def from_mitsuba(cls, path: str | os.PathLike, frequency_hz: float = 28e9,
+                     allow_outside_paths: bool = False) -> "Scene":
+        """Import a Mitsuba XML scene (Sionna RT's format: ``<shape type="ply">`` + ``itu-radio-material``).
+
+        Mesh file names must stay inside the XML file's folder unless ``allow_outside_paths``.
+        """
         from .mitsuba import read_mitsuba
 
-        return read_mitsuba(path, cls, frequency_hz=frequency_hz)
+        return read_mitsuba(path, cls, frequency_hz=frequency_hz, allow_outside_paths=allow_outside_paths)
 
     def to_mitsuba(self, folder: str | os.PathLike) -> Path:
         """Export meshes and materials as Mitsuba XML + PLY (for cross-checks in Sionna RT)."""

@@ -177,6 +177,9 @@ class Paths:
     def load(cls, path: str | os.PathLike) -> "Paths":
         """Read a file written by :meth:`save`."""
         d = load_npz(path, "radiomap.paths", required=tuple(PATH_FIELDS) + META_FIELDS)
+        from .checks import check_paths_arrays
+
+        check_paths_arrays(d, path, PATH_FIELDS, (), META_FIELDS)
         try:
             return cls(**{k: d[k] for k in PATH_FIELDS}, **{k: d[k] for k in META_FIELDS})
         except ValueError as e:
