@@ -12,3 +12,6 @@ from .occlusion import OcclusionResult, occlusion_mask
 
 __all__ += ["dbscan", "dbscan_kdtree", "dbscan_open3d", "Hull", "cluster_hulls", "hull_of_points", "MapConfig",
             "Mapper", "MapResult", "OcclusionResult", "occlusion_mask"]
+from .planes import ELEMENT_KINDS, KIND_CODES, MapElement, segment_elements
+
+__all__ += ["MapElement", "ELEMENT_KINDS", "KIND_CODES", "segment_elements"]

@@ -1,12 +1,25 @@
-"""``Mapper``: the post-processing chain of the pilot-based paper (section IV) as a configured callable.
+"""``Mapper``: the post-processing chain of radio point clouds as a configured callable.
 
-Phase I: DBSCAN on the IPs (:mod:`.clustering`); phase II: a hull per cluster (:mod:`.hulls`);
-phase III: obstruction-based outlier removal (:mod:`.occlusion`), then the final hulls from the IPs
-kept. ``MapResult.save(folder)`` writes::
+Two methods (``MapConfig.method``):
 
-    folder/cloud.ply        the input cloud + attributes label, final_label, kept, occluded
-    folder/hulls/hull_NNN.ply  final hull meshes (NNN = cluster label); initial ones in hulls_initial/
-    folder/summary.json     counts, per-cluster hull summaries, timings, notes
+* ``"hulls"``, the pilot-based paper's (section IV): phase I DBSCAN on the IPs (:mod:`.clustering`);
+  phase II a convex hull per cluster (:mod:`.hulls`); phase III obstruction-based outlier removal
+  (:mod:`.occlusion`) against the other clusters' hulls, then the final hulls from the IPs kept.
+  One hull per cluster: where ground IPs touch facade IPs, or two facades meet at a corner, a hull
+  spans the street or fills a building, and the occlusion step then removes true facade points.
+* ``"planar"`` (default): DBSCAN, then each cluster split into planar, connected map elements
+  (:mod:`.planes`: RANSAC planes, connected pieces, kind facade / ground / other, a footprint
+  polygon in the fitted plane); the obstruction test runs against the other *elements'* polygons;
+  the final elements' polygons are rebuilt from their kept IPs. Clustered IPs on no plane
+  (fewer than ``min_points`` coplanar neighbours) are discarded. Here ``hulls`` and
+  ``final_hulls`` hold the elements' polygon meshes (one :class:`~.hulls.Hull` of kind ``planar`` per
+  element, index = element id).
+
+``MapResult.save(folder)`` writes::
+
+    folder/cloud.ply        the input cloud + attributes label, final_label, kept, occluded, element, element_kind
+    folder/hulls/hull_NNN.ply  final hull / element meshes (NNN = cluster label or element id); initial in hulls_initial/
+    folder/summary.json     counts, per-cluster hull or per-element summaries, timings, notes
 """
 from __future__ import annotations
 
@@ -24,7 +37,9 @@ from ..io import atomic_dir, atomic_write_bytes, write_mesh_ply
 from .cloud import RadioCloud
 from .clustering import dbscan
 from .hulls import cluster_hulls
+from .hulls import Hull
 from .occlusion import occlusion_mask
+from .planes import KIND_CODES, MapElement, front_refit, make_element, polygon_mesh, segment_elements
 
 __all__ = ["MapConfig", "MapResult", "Mapper"]
 
@@ -56,6 +71,40 @@ class MapConfig:
         Run the obstruction-based outlier removal (needs BS and UE positions).
     margin_m : float
         Hits within this distance of a segment's ends are ignored [m].
+    method : str
+        ``"planar"`` (planar map elements, default) or ``"hulls"`` (the pilot-based paper's convex hull
+        per DBSCAN cluster).
+    plane_inlier_m : float
+        ``planar``: RANSAC inlier distance to a plane [m].
+    max_tilt_rad : float
+        ``planar``: largest tilt of a facade from vertical and of the ground from horizontal [rad].
+    ransac_iterations : int
+        ``planar``: candidate planes per RANSAC round.
+    polygon : str
+        ``planar``: element footprint, ``"buffer"`` (closing of discs) or ``"convex"``.
+    polygon_radius_m, polygon_margin_m : float
+        ``planar``, ``buffer``: disc radius and the margin of the outline outside the points [m].
+    keep_other : bool
+        ``planar``: keep elements of kind ``other`` (neither vertical nor horizontal) in the map.
+    surface_depth_m : float or None
+        ``planar`` with device positions: each element's plane is refitted to its front envelope and
+        its IPs deeper than ``max(surface_depth_m, 3 sigma)`` behind it are discarded as multi-bounce
+        ghosts (:func:`~.planes.front_refit`); None skips the step.
+    noise_planes : bool
+        ``planar``: DBSCAN's noise points get a second, sparser plane search (connectivity radius
+        ``noise_plane_eps_factor * eps_m``) that keeps horizontal (ground) planes only: specular ground
+        bounces are one IP per link, metres apart, too sparse for DBSCAN, yet coplanar with both
+        devices above them.
+    noise_plane_eps_factor : float
+        See ``noise_planes``.
+    extend_facades : bool
+        ``planar``: in the obstruction test a facade element blocks over its horizontal extent from the
+        ground (the lowest ground element, else the clustered IPs' 1st height percentile) up to its top
+        (:func:`facade_occluder`), not only over the band of heights its IPs cover.
+    snap_vertical_rad : float
+        ``planar``: planes within this angle of vertical are fitted as vertical planes (0: never).
+    seed : int
+        ``planar``: RANSAC seed.
     """
 
     eps_m: float = 3.0
@@ -67,8 +116,35 @@ class MapConfig:
     planar_tol_m: float = 1e-3
     occlusion: bool = True
     margin_m: float = 1e-3
+    method: str = "planar"
+    plane_inlier_m: float = 0.5
+    max_tilt_rad: float = float(np.deg2rad(15.0))
+    ransac_iterations: int = 256
+    polygon: str = "buffer"
+    polygon_radius_m: float = 1.5
+    polygon_margin_m: float = 0.25
+    keep_other: bool = True
+    surface_depth_m: float | None = 0.3
+    noise_planes: bool = True
+    noise_plane_eps_factor: float = 2.0
+    extend_facades: bool = True
+    snap_vertical_rad: float = float(np.deg2rad(40.0))
+    seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.method not in ("planar", "hulls"):
+            raise ValueError(f"method must be 'planar' or 'hulls'; got {self.method!r}")
+        if self.polygon not in ("buffer", "convex"):
+            raise ValueError(f"polygon must be 'buffer' or 'convex'; got {self.polygon!r}")
+        if not (np.isfinite(self.plane_inlier_m) and self.plane_inlier_m > 0):
+            raise ValueError(f"plane_inlier_m must be > 0; got {self.plane_inlier_m}")
+        if not 0 < self.max_tilt_rad < np.pi / 4:
+            raise ValueError(f"max_tilt_rad must be in (0, pi/4); got {self.max_tilt_rad}")
+        if not (self.polygon_radius_m > 0 and 0 <= self.polygon_margin_m <= self.polygon_radius_m):
+            raise ValueError(f"need polygon_radius_m > 0 and 0 <= polygon_margin_m <= polygon_radius_m; got "
+                             f"{self.polygon_radius_m}, {self.polygon_margin_m}")
+        if int(self.ransac_iterations) < 1:
+            raise ValueError(f"ransac_iterations must be >= 1; got {self.ransac_iterations}")
         if not (np.isfinite(self.eps_m) and self.eps_m > 0):
             raise ValueError(f"eps_m must be > 0; got {self.eps_m}")
         if int(self.min_points) < 1:
@@ -90,15 +166,15 @@ class MapResult:
     labels : (N,) int64
         DBSCAN labels 0..C-1, -1 noise (non-finite points are noise).
     hulls : list of Hull or None
-        Phase-II hull of each cluster.
+        ``hulls``: phase-II hull of each cluster; ``planar``: the initial polygon mesh of each element.
     visible : (N,) bool
-        Obstruction test passed (all clustered points when the test was skipped).
+        Obstruction test passed (all clustered points, or all element points, when the test was skipped).
     kept : (N,) bool
-        In a cluster and visible: the IPs that make the final map.
+        The IPs that make the final map: in a cluster (``planar``: in an element of a kept kind) and visible.
     final_labels : (N,) int64
         ``labels`` where kept, else -1.
     final_hulls : list of Hull or None
-        Hull of each cluster's kept IPs (None when none is left).
+        Hull of each cluster's (``planar``: each element's) kept IPs (None when none is left).
     backend : str
         DBSCAN backend used.
     occlusion_done : bool
@@ -107,6 +183,16 @@ class MapResult:
         Warnings (e.g. "no BS/UE positions: occlusion skipped").
     timings_s : dict
         Seconds per phase.
+    config : MapConfig
+    method : str
+        ``"planar"`` or ``"hulls"``.
+    elements : list of MapElement
+        ``planar``: the final map elements, polygons from their kept IPs (None where none is left);
+        empty for ``hulls``.
+    initial_elements : list of MapElement
+        ``planar``: the elements before the obstruction test.
+    element_labels : (N,) int64
+        Element of each point (-1 none); kept points keep theirs, the others -1 in :attr:`final_element_labels`.
     """
 
     cloud: RadioCloud
@@ -121,6 +207,14 @@ class MapResult:
     notes: list = field(default_factory=list)
     timings_s: dict = field(default_factory=dict)
     config: MapConfig | None = None
+    method: str = "hulls"
+    elements: list = field(default_factory=list)
+    initial_elements: list = field(default_factory=list)
+    element_labels: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.element_labels is None:
+            self.element_labels = np.full(len(self.labels), -1, dtype=np.int64)
 
     @property
     def n_points(self) -> int:
@@ -128,7 +222,13 @@ class MapResult:
 
     @property
     def n_clusters(self) -> int:
-        return int(len(self.hulls))
+        """DBSCAN clusters."""
+        return int(self.labels.max() + 1) if self.n_points and (self.labels >= 0).any() else 0
+
+    @property
+    def n_elements(self) -> int:
+        """Final map elements with at least one kept IP (0 for ``hulls``)."""
+        return sum(e is not None for e in self.elements)
 
     @property
     def clusters(self) -> list[np.ndarray]:
@@ -136,8 +236,19 @@ class MapResult:
         return [np.flatnonzero(self.labels == k) for k in range(self.n_clusters)]
 
     @property
+    def final_element_labels(self) -> np.ndarray:
+        """(N,) int64 element of each kept point, -1 elsewhere."""
+        return np.where(self.kept, self.element_labels, -1)
+
+    @property
+    def element_kinds(self) -> np.ndarray:
+        """(N,) int64 kind code of each kept point's element (0 facade, 1 ground, 2 other; -1 not in the map)."""
+        codes = np.array([KIND_CODES[e.kind] for e in self.initial_elements] + [-1], dtype=np.int64)
+        return codes[self.final_element_labels]
+
+    @property
     def discard_rate(self) -> float:
-        """Fraction of the points not kept (noise, non-finite or occluded); NaN for an empty cloud."""
+        """Fraction of the points not kept (noise, non-finite, off-plane or occluded); NaN for an empty cloud."""
         return float(1.0 - self.kept.mean()) if self.n_points else float("nan")
 
     def hull_meshes(self, final: bool = True) -> list:
@@ -146,12 +257,14 @@ class MapResult:
 
     def summary(self) -> dict:
         n = self.n_points
-        return {
+        in_el = self.element_labels >= 0
+        out = {
+            "method": self.method,
             "n_points": n,
             "n_nonfinite": int((~np.all(np.isfinite(self.cloud.points), axis=1)).sum()) if n else 0,
             "n_clusters": self.n_clusters,
             "n_noise": int((self.labels < 0).sum()),
-            "n_occluded": int(((self.labels >= 0) & ~self.visible).sum()),
+            "n_occluded": int((((self.labels >= 0) if self.method == "hulls" else in_el) & ~self.visible).sum()),
             "n_kept": int(self.kept.sum()),
             "discard_rate": self.discard_rate if n else None,
             "backend": self.backend,
@@ -159,13 +272,25 @@ class MapResult:
             "notes": list(self.notes),
             "timings_s": dict(self.timings_s),
             "config": asdict(self.config) if self.config else None,
-            "hulls": [None if h is None else h.summary() for h in self.final_hulls],
-            "hulls_initial": [None if h is None else h.summary() for h in self.hulls],
         }
+        if self.method == "planar":
+            kinds = self.element_kinds
+            out.update({
+                "n_off_plane": int(((self.labels >= 0) & ~in_el).sum()),
+                "n_elements": self.n_elements,
+                "n_kept_by_kind": {k: int((kinds == c).sum()) for k, c in KIND_CODES.items()},
+                "elements": [None if e is None else e.summary() for e in self.elements],
+            })
+        else:
+            out.update({"hulls": [None if h is None else h.summary() for h in self.final_hulls],
+                        "hulls_initial": [None if h is None else h.summary() for h in self.hulls]})
+        return out
 
     def save(self, folder: str | os.PathLike, extra: dict | None = None) -> Path:
         """Write cloud.ply, hulls/*.ply, hulls_initial/*.ply and summary.json (atomically, as one folder).
 
+        ``cloud.ply`` gains ``label``, ``final_label``, ``kept``, ``occluded``, ``element`` (int, -1 when
+        not in the map) and ``element_kind`` (0 facade / vertical, 1 ground / horizontal, 2 other, -1).
         ``extra`` entries (JSON-serialisable) are added to summary.json.
         """
         folder = Path(folder)
@@ -174,7 +299,10 @@ class MapResult:
             c.set_attr("label", self.labels)
             c.set_attr("final_label", self.final_labels)
             c.set_attr("kept", self.kept.astype(np.int64))
-            c.set_attr("occluded", ((self.labels >= 0) & ~self.visible).astype(np.int64))
+            base = (self.labels >= 0) if self.method == "hulls" else (self.element_labels >= 0)
+            c.set_attr("occluded", (base & ~self.visible).astype(np.int64))
+            c.set_attr("element", self.final_element_labels)
+            c.set_attr("element_kind", self.element_kinds)
             c.save(tmp / "cloud.ply")
             for sub, hulls in (("hulls", self.final_hulls), ("hulls_initial", self.hulls)):
                 (tmp / sub).mkdir()
@@ -185,6 +313,30 @@ class MapResult:
             summary.update(extra or {})
             atomic_write_bytes(tmp / "summary.json", (json.dumps(summary, indent=2, default=float) + "\n").encode())
         return folder
+
+
+def facade_occluder(element: MapElement, ground_z: float) -> Hull:
+    """A facade element as an opaque wall for the obstruction test: its horizontal extent, from
+    ``ground_z`` [m] up to its top (walls stand on the ground; the IPs of a facade show only the band
+    of heights where its reflection points fall, and the ghosts of facade-ground double bounces lie
+    behind the facade *below* that band)."""
+    from shapely.geometry import box
+
+    u0, u1, v0, v1 = element.extent
+    lo = min(v0, float(ground_z) - float(element.center[2]))
+    v, t = polygon_mesh(box(u0, lo, u1, v1), element)
+    return Hull(v, t, "planar", 0.0, float((u1 - u0) * (v1 - lo)), element.n_points)
+
+
+def element_hull(element: MapElement | None) -> Hull | None:
+    """The polygon mesh of a map element as a flat :class:`~.hulls.Hull` (kind ``planar``)."""
+    if element is None:
+        return None
+    v, t = element.mesh()
+    return Hull(v, t, "planar", 0.0, element.area_m2, element.n_points)
+
+
+__all__ += ["element_hull", "facade_occluder"]
 
 
 class Mapper:
@@ -229,33 +381,116 @@ class Mapper:
         t0 = time.perf_counter()
         labels, backend = dbscan(pts, cfg.eps_m, cfg.min_points, cfg.backend, cfg.memory_budget_bytes)
         times["dbscan"] = time.perf_counter() - t0
+        dev = self._devices(cloud, bs_position, ue_position, sidecar, notes) if cfg.occlusion else None
+        if cfg.method == "planar":
+            return self._planar(cloud, labels, backend, dev, notes, times)
         nc = int(labels.max() + 1) if n and (labels >= 0).any() else 0
         hk = dict(concave=cfg.concave, concave_ratio=cfg.concave_ratio, planar_tol_m=cfg.planar_tol_m)
         t0 = time.perf_counter()
         hulls = cluster_hulls(pts, labels, nc, **hk)
         times["hulls"] = time.perf_counter() - t0
         visible = labels >= 0
-        done = False
-        if cfg.occlusion:
-            if bs_position is None or ue_position is None:
-                dev = cloud.device_positions(sidecar)
-            else:
-                dev = (np.asarray(bs_position, float), np.asarray(ue_position, float))
-            if dev is None:
-                msg = ("no BS/UE positions (attributes bs_position/ue_position, bs_x.. ue_z, or a devices sidecar): "
-                       "occlusion-based outlier removal skipped")
-                log.warning(msg)
-                notes.append(msg)
-            else:
-                t0 = time.perf_counter()
-                occ = occlusion_mask(pts, labels, hulls, dev[0], dev[1], cfg.margin_m)
-                visible = occ.visible
-                times["occlusion"] = time.perf_counter() - t0
-                done = True
+        done = dev is not None
+        if done:
+            t0 = time.perf_counter()
+            visible = occlusion_mask(pts, labels, hulls, dev[0], dev[1], cfg.margin_m).visible
+            times["occlusion"] = time.perf_counter() - t0
         kept = (labels >= 0) & visible
         final_labels = np.where(kept, labels, -1)
         t0 = time.perf_counter()
         final_hulls = cluster_hulls(pts, final_labels, nc, **hk) if done else list(hulls)
         times["final_hulls"] = time.perf_counter() - t0
         return MapResult(cloud, labels, hulls, visible, kept, final_labels, final_hulls, backend, done, notes, times,
-                         cfg)
+                         cfg, method="hulls")
+
+    @staticmethod
+    def _devices(cloud: RadioCloud, bs_position, ue_position, sidecar, notes: list) -> tuple | None:
+        """Per-point (BS, UE) positions for the obstruction test, or None (noted) when unknown."""
+        if bs_position is not None and ue_position is not None:
+            return np.asarray(bs_position, float), np.asarray(ue_position, float)
+        dev = cloud.device_positions(sidecar)
+        if dev is None:
+            msg = ("no BS/UE positions (attributes bs_position/ue_position, bs_x.. ue_z, or a devices sidecar): "
+                   "occlusion-based outlier removal skipped")
+            log.warning(msg)
+            notes.append(msg)
+        return dev
+
+    @staticmethod
+    def _ground_z(pts: np.ndarray, labels: np.ndarray, elements: list) -> float:
+        """Height [m] facades are extended down to: the lowest ground element, else the clustered IPs' 1st percentile."""
+        g = [e.center[2] for e in elements if e.kind == "ground"]
+        if g:
+            return float(min(g))
+        z = pts[labels >= 0, 2]
+        z = z[np.isfinite(z)]
+        return float(np.percentile(z, 1)) if len(z) else 0.0
+
+    def _planar(self, cloud: RadioCloud, labels: np.ndarray, backend: str, dev, notes: list, times: dict) -> MapResult:
+        """Planar elements, the obstruction test against the other elements, final element polygons."""
+        cfg = self.config
+        pts = cloud.points
+        t0 = time.perf_counter()
+        poly = dict(polygon=cfg.polygon, radius_m=cfg.polygon_radius_m, margin_m=cfg.polygon_margin_m)
+        elements, el = segment_elements(pts, labels, cfg.eps_m, cfg.min_points, cfg.plane_inlier_m, cfg.max_tilt_rad,
+                                        cfg.ransac_iterations, polygon=cfg.polygon,
+                                        polygon_radius_m=cfg.polygon_radius_m,
+                                        polygon_margin_m=cfg.polygon_margin_m, seed=cfg.seed,
+                                        snap_vertical_rad=cfg.snap_vertical_rad,
+                                        bs_position=None if dev is None else dev[0],
+                                        ue_position=None if dev is None else dev[1])
+        times["elements"] = time.perf_counter() - t0
+        done = dev is not None
+        behind = np.zeros(len(pts), dtype=bool)
+        if done and cfg.surface_depth_m is not None:
+            t0 = time.perf_counter()
+            for k, e in enumerate(elements):
+                elements[k], _, b = front_refit(pts, e, dev[0], dev[1], cfg.surface_depth_m, cfg.max_tilt_rad, **poly)
+                behind[e.indices[b]] = True
+            times["front_refit"] = time.perf_counter() - t0
+        if cfg.noise_planes:
+            noise = (labels < 0) & np.all(np.isfinite(pts), axis=1)
+            if noise.sum() >= cfg.min_points:
+                more, el2 = segment_elements(pts[noise], np.zeros(int(noise.sum()), dtype=np.int64),
+                                             cfg.noise_plane_eps_factor * cfg.eps_m, cfg.min_points,
+                                             cfg.plane_inlier_m, cfg.max_tilt_rad, cfg.ransac_iterations,
+                                             polygon=cfg.polygon, polygon_radius_m=cfg.polygon_radius_m,
+                                             polygon_margin_m=cfg.polygon_margin_m, seed=cfg.seed + 1,
+                                             snap_vertical_rad=cfg.snap_vertical_rad,
+                                             bs_position=None if dev is None else dev[0][noise],
+                                             ue_position=None if dev is None else dev[1][noise])
+                idx = np.flatnonzero(noise)
+                ground = np.array([e.kind == "ground" for e in more] + [False])
+                el2 = np.where(ground[el2], np.cumsum(ground)[el2] - 1, -1)
+                more = [e for e in more if e.kind == "ground"]
+                for e in more:
+                    e.indices = idx[e.indices]
+                    e.cluster = -1
+                el[idx[el2 >= 0]] = el2[el2 >= 0] + len(elements)
+                elements += more
+        hulls = [element_hull(e) for e in elements]
+        occluders = [facade_occluder(e, self._ground_z(pts, labels, elements)) if cfg.extend_facades and
+                     e.kind == "facade" else h for e, h in zip(elements, hulls)]
+        in_map = el >= 0
+        if not cfg.keep_other and elements:
+            other = np.array([e.kind == "other" for e in elements] + [False])
+            in_map &= ~other[el]
+        visible = in_map.copy()
+        if done:
+            t0 = time.perf_counter()
+            visible = occlusion_mask(pts, el, occluders, dev[0], dev[1], cfg.margin_m).visible & ~behind
+            times["occlusion"] = time.perf_counter() - t0
+        kept = in_map & visible
+        t0 = time.perf_counter()
+        final = []
+        for k, e in enumerate(elements):
+            idx = np.flatnonzero(kept & (el == k))
+            if not done:
+                final.append(e if len(idx) else None)
+            else:
+                final.append(make_element(pts, idx, e.normal, e.offset, e.kind, e.cluster, **poly) if len(idx) else None)
+        times["final_elements"] = time.perf_counter() - t0
+        final_labels = np.where(kept, labels, -1)
+        return MapResult(cloud, labels, hulls, visible, kept, final_labels, [element_hull(e) for e in final], backend,
+                         done, notes, times, cfg, method="planar", elements=final, initial_elements=elements,
+                         element_labels=el)

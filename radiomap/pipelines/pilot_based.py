@@ -55,6 +55,8 @@ from ..config import register_config
 from ..estimation.evaluate import match_true_orders
 from ..io import atomic_write_bytes
 from ..mapping import MapConfig, Mapper, RadioCloud, directions_from_bs_angles, incidence_points
+from ..metrics.elements import (element_area_scores, element_kind_checks, facade_line_iou, horizontal_mesh,
+                                surface_point_scores)
 from ..metrics.maps import (building_footprints, chamfer_distance, facade_coverage, facade_mesh, hull_footprint_iou,
                             outlier_precision_recall, within_distance)
 from ..metrics.position import mae, position_errors, rmse, submeter_rate
@@ -188,6 +190,7 @@ class Setup:
     trace_seconds: float
     n_los_blocked: int           # served links whose true LoS is blocked
     scene: object = None         # the traced scene (for the 3D renders)
+    horizontal: tuple | None = None  # (vertices, triangles) of the horizontal triangles (ground, roofs)
 
 
 def prepare(cfg: PilotBasedConfig, scene=None) -> Setup:
@@ -224,7 +227,7 @@ def prepare(cfg: PilotBasedConfig, scene=None) -> Setup:
     single = paths.order == 1
     return Setup(paths, links, uep[links[:, 1]], bsp, np.stack([b.rotation for b in scene.base_stations]),
                  [dict(b.array) for b in scene.base_stations], fv, ft, building_footprints(scene),
-                 paths.points[single, 0], scene.ue_times_s, tsec, blocked, scene)
+                 paths.points[single, 0], scene.ue_times_s, tsec, blocked, scene, horizontal_mesh(scene))
 
 
 # ------------------------------------------------------------------------------------------- measurements
@@ -339,10 +342,23 @@ def _map_scores(setup: Setup, cfg: PilotBasedConfig, cloud: RadioCloud, res, run
     cov = facade_coverage(setup.facade_vertices, setup.facade_triangles, res.final_hulls, 1.0, 20000,
                           rng=int(run_id), z_range=tuple(cfg.facade_band_m))
     iou = hull_footprint_iou(res.final_hulls, setup.footprints)
-    return {"ips_within_2m_before": int(n_before), "ips_within_2m_after": int(n_after),
-            "discard_occluded": int(np.sum(occ_removed)), "outlier_precision": prec, "outlier_recall": rec,
-            "occlusion_precision": prec_occ, "occlusion_recall": rec_occ, "chamfer_before_m": chamfer_before,
-            "chamfer_m": chamfer_after, "facade_coverage": cov, "hull_iou": iou}
+    sp = surface_point_scores(res.kept, order)
+    out = {"ips_within_2m_before": int(n_before), "ips_within_2m_after": int(n_after),
+           "discard_occluded": int(np.sum(occ_removed)), "outlier_precision": prec, "outlier_recall": rec,
+           "occlusion_precision": prec_occ, "occlusion_recall": rec_occ, "chamfer_before_m": chamfer_before,
+           "chamfer_m": chamfer_after, "facade_coverage": cov, "hull_iou": iou,
+           "kept_precision": sp["precision"], "kept_recall": sp["recall"]}
+    if res.method == "planar":
+        fac = (setup.facade_vertices, setup.facade_triangles)
+        chk = element_kind_checks(pts, res.element_kinds, order, fac, setup.horizontal, res.elements, rng=int(run_id))
+        area = element_area_scores(res.elements, fac, setup.horizontal, 1.0, 20000, reference_points=gt,
+                                   z_range=tuple(cfg.facade_band_m), rng=int(run_id))
+        out.update({"facade_element_ips_within_2m": chk["facade_within_fraction"],
+                    "ground_ips_in_ground_elements": chk["ground_in_ground_fraction"],
+                    "ground_ips_true": chk["ground_ips_true"], "elements_spanning": chk["n_elements_spanning"],
+                    "element_area_precision": area["precision"], "element_area_recall": area["recall"],
+                    "facade_line_iou": facade_line_iou(res.elements, setup.footprints), "n_elements": res.n_elements})
+    return out
 
 
 def run_once(setup: Setup, cfg: PilotBasedConfig, run_id: int, keep_arrays: bool | None = None) -> dict:
@@ -392,6 +408,8 @@ def run_once(setup: Setup, cfg: PilotBasedConfig, run_id: int, keep_arrays: bool
         "chamfer_before_m": scores["chamfer_before_m"], "chamfer_m": scores["chamfer_m"],
         "facade_coverage": scores["facade_coverage"], "hull_iou": scores["hull_iou"],
         "n_clusters": res.n_clusters, "dbscan_backend": res.backend,
+        **{k: v for k, v in scores.items() if k.startswith(("kept_", "facade_element", "ground_ips", "elements_",
+                                                            "element_area", "facade_line", "n_elements"))},
         "times_s": times,
     }
     if keep_arrays if keep_arrays is not None else run_id == 0:
@@ -434,7 +452,11 @@ def aggregate(results: list[dict]) -> dict:
     for k in ("ips_total", "ips_dropped", "ips_single_bounce", "ips_within_2m_before", "ips_within_2m_after",
               "ips_kept", "discard_rate", "discard_dbscan_noise", "discard_occluded", "outlier_precision",
               "outlier_recall", "occlusion_precision", "occlusion_recall", "chamfer_before_m", "chamfer_m",
-              "facade_coverage", "hull_iou", "n_clusters"):
+              "facade_coverage", "hull_iou", "n_clusters", "kept_precision", "kept_recall",
+              "facade_element_ips_within_2m", "ground_ips_in_ground_elements", "ground_ips_true", "elements_spanning",
+              "element_area_precision", "element_area_recall", "facade_line_iou", "n_elements"):
+        if not all(k in r for r in results):
+            continue
         out[k] = mean(k)
         out[f"{k}_std"] = std(k)
     for s in stages:
@@ -474,7 +496,20 @@ def _markdown(agg: dict, cfg: PilotBasedConfig, extra: dict) -> str:
         (f"facade coverage (facade z in {list(cfg.facade_band_m)} m within 1 m of a hull)", "n/a",
          pct(agg["facade_coverage"])),
         ("hull footprint IoU with buildings", "n/a", f(agg["hull_iou"])),
+        ("kept IPs vs single-bounce surface points: precision / recall", "n/a",
+         f"{pct(agg.get('kept_precision'))} / {pct(agg.get('kept_recall'))}"),
     ]
+    if "n_elements" in agg:
+        rows += [
+            ("map elements (per run); elements spanning two surfaces", "n/a",
+             f"{f(agg['n_elements'], '{:.1f}')}; {f(agg['elements_spanning'], '{:.1f}')}"),
+            ("IPs kept in facade elements within 2 m of a facade", "n/a", pct(agg["facade_element_ips_within_2m"])),
+            ("true ground IPs kept in ground elements", "n/a",
+             f"{pct(agg['ground_ips_in_ground_elements'])} (of {f(agg['ground_ips_true'], '{:.1f}')})"),
+            ("element area precision / recall (observed surface, 1 m)", "n/a",
+             f"{pct(agg['element_area_precision'])} / {pct(agg['element_area_recall'])}"),
+            ("facade-line IoU (facade elements vs building outlines, 1 m bands)", "n/a", f(agg["facade_line_iou"])),
+        ]
     lines = ["# Pilot-based positioning and mapping (t_junction): radiomap vs paper", "",
              f"{agg['runs']} Monte Carlo runs, measurements `{cfg.measurements}`, {agg['links_per_run']} BS-UE links "
              f"per run (within {cfg.coverage_m:g} m), {f(agg['measured_paths_per_run'], '{:.0f}')} measured paths "
@@ -491,9 +526,20 @@ def _markdown(agg: dict, cfg: PilotBasedConfig, extra: dict) -> str:
     else:
         lines.append(f"estimated: OFDM (every {cfg.subcarrier_stride}-th of 3333 subcarriers, paper link budget) + "
                      f"SA-CPD, max {cfg.max_paths} paths, multi-panel={cfg.multi_panel} ({cfg.n_panels if cfg.multi_panel else 1} panels per BS).")
-    lines += ["", "Differences from the paper: radiomap's exact image-method tracer (specular LoS + 1 + 2 bounces, "
-                  "no diffraction or diffuse scattering) gives fewer paths per link than Wireless InSite's 50, so "
-                  "fewer IPs; the ground plane is left out as in the paper's scene.", ""]
+    dropped = [o for o in cfg.drop_objects]
+    scene_note = (f"objects left out: {', '.join(dropped)}" + (" (the ground plane, as in the paper's scene)"
+                                                               if "ground" in dropped else "")
+                  if dropped else "the ground plane is kept (every scene object traced)")
+    m = cfg.map
+    method = (f"planar map elements (RANSAC planes within {m.plane_inlier_m:g} m, connected pieces, kinds "
+              f"facade / ground / other, {m.polygon} polygons, front-envelope ghost test "
+              f"{'off' if m.surface_depth_m is None else f'{m.surface_depth_m:g} m'}, obstruction test against the "
+              "other elements)" if m.method == "planar" else "the paper's convex hull per DBSCAN cluster")
+    lines += ["", f"What was run: scene `{cfg.scene}`, {scene_note}; tracing order <= {cfg.max_order}, specular "
+                  f"only; DBSCAN eps {m.eps_m:g} m, min {m.min_points}; mapping: {method}.", "",
+              "Differences from the paper: radiomap's exact image-method tracer (specular LoS + 1 + 2 bounces, "
+              "no diffraction or diffuse scattering) gives fewer paths per link than Wireless InSite's 50, so "
+              "fewer IPs.", ""]
     return "\n".join(lines)
 
 
@@ -654,6 +700,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--panels", type=int, default=None,
                    help="estimated: panels per BS, evenly spaced in yaw (default 2, back to back; 4 = one per side)")
     p.add_argument("--scene", default=None, help="scene folder (default scenes/t_junction)")
+    p.add_argument("--ground", choices=("drop", "keep"), default=None,
+                   help="leave the scene's ground object out (default, the paper's scene) or trace it")
+    p.add_argument("--map-method", choices=("planar", "hulls"), default=None,
+                   help="planar map elements (default) or the paper's convex hull per DBSCAN cluster")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--no-3d", action="store_true", help="skip the 3D off-screen renders (2D figures only)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -672,6 +722,10 @@ def run_cli(args: argparse.Namespace) -> int:
         over["scene"] = args.scene
     if args.panels is not None:
         over["n_panels"] = args.panels
+    if args.ground is not None:
+        over["drop_objects"] = ("ground",) if args.ground == "drop" else ()
+    if args.map_method is not None:
+        over["map"] = replace(cfg.map, method=args.map_method)
     cfg = replace(cfg, **over)
     from ..sweep import SweepError
 

@@ -1,0 +1,582 @@
+"""Planar map elements: each DBSCAN cluster split into planes, each plane into connected pieces.
+
+A radio map of a street holds facades (vertical), the ground (horizontal) and, rarely, other
+planes. DBSCAN alone joins them wherever they touch (ground-bounce IPs in the street reach the
+facade IPs at a building's base, two facades meet at a corner), and one hull per cluster then
+spans the street or fills a building. :func:`segment_elements` therefore splits every cluster:
+
+1. **RANSAC planes** (numpy, seeded): ``ransac_iterations`` planes through random point triplets of
+   the cluster's unassigned points; the plane with the most points within ``plane_tol_m`` wins and
+   is refitted by PCA on those inliers (twice, recollecting the inliers each time). Planes are
+   taken greedily, largest first, until fewer than ``min_points`` inliers remain.
+2. **Connected pieces**: the inliers of a plane are split into the connected components of the
+   ``eps_m`` neighbour graph (scipy ``cKDTree``), so coplanar facades across a street (the east
+   walls of two buildings on one line) are two elements. A piece with fewer than ``min_points``
+   points is left unassigned (element -1); it is never a map element.
+3. **Kind** by the unit normal ``n``: ``"ground"`` (horizontal) when ``|n_z| >= cos(max_tilt_rad)``,
+   ``"facade"`` (vertical) when ``|n_z| <= sin(max_tilt_rad)``, ``"other"`` otherwise.
+4. **Footprint polygon** in the fitted plane (in-plane axes ``e1``, ``e2``: for a facade ``e1``
+   horizontal along the wall and ``e2`` up, for the ground ``e1`` along x): with
+   ``polygon="buffer"`` (default) the union of discs of radius ``polygon_radius_m`` around the
+   element's points, eroded by ``polygon_radius_m - polygon_margin_m`` (a morphological closing:
+   gaps narrower than twice the radius are filled, the outline lies ``polygon_margin_m`` outside the
+   outermost points, a concave L or T of ground stays concave); with ``polygon="convex"`` the convex
+   hull of the points in the plane. Either is a flat polygon mesh (constrained Delaunay), never a
+   solid blob across a corner: a facade element is a strip with the wall's extent and height.
+
+No element ever spans two planes (by construction: every element is one RANSAC plane's connected
+piece). The greedy order matters only for points within ``plane_tol_m`` of two planes (the line
+where a facade meets the ground): they go to the larger plane.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["MapElement", "ELEMENT_KINDS", "KIND_CODES", "fit_plane", "ransac_plane", "segment_elements",
+           "element_polygon", "polygon_mesh", "plane_axes"]
+
+log = logging.getLogger(__name__)
+
+ELEMENT_KINDS: tuple[str, ...] = ("facade", "ground", "other")
+"""Element kinds; their index is the ``element_kind`` code of saved clouds (0 facade, 1 ground, 2 other)."""
+KIND_CODES: dict[str, int] = {k: i for i, k in enumerate(ELEMENT_KINDS)}
+
+
+@dataclass
+class MapElement:
+    """One planar map element.
+
+    Attributes
+    ----------
+    kind : str
+        ``"facade"`` (vertical), ``"ground"`` (horizontal) or ``"other"``.
+    normal : (3,) float64
+        Unit plane normal (world frame; facades: horizontal; ground: +z up).
+    offset : float
+        Plane offset [m]: ``normal . x = offset``.
+    center : (3,) float64
+        Origin of the in-plane coordinates [m] (the points' mean, on the plane).
+    axes : (2, 3) float64
+        In-plane unit axes ``e1``, ``e2`` (``e1 x e2 = normal``).
+    polygon : shapely Polygon or MultiPolygon
+        Footprint in in-plane coordinates ``(u, v) = ((x - center) . e1, (x - center) . e2)`` [m].
+    indices : (M,) int64
+        Indices of the element's points in the cloud.
+    cluster : int
+        DBSCAN cluster it came from.
+    rms_m : float
+        RMS distance of its points to the plane [m].
+    """
+
+    kind: str
+    normal: np.ndarray
+    offset: float
+    center: np.ndarray
+    axes: np.ndarray
+    polygon: object
+    indices: np.ndarray
+    cluster: int = -1
+    rms_m: float = 0.0
+    _mesh: tuple | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def kind_code(self) -> int:
+        """0 facade, 1 ground, 2 other."""
+        return KIND_CODES[self.kind]
+
+    @property
+    def n_points(self) -> int:
+        return int(len(self.indices))
+
+    @property
+    def area_m2(self) -> float:
+        """Polygon area [m^2] (one side)."""
+        return float(self.polygon.area)
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """In-plane bounding box ``(umin, umax, vmin, vmax)`` [m] of the polygon."""
+        x0, y0, x1, y1 = self.polygon.bounds if not self.polygon.is_empty else (0.0, 0.0, 0.0, 0.0)
+        return float(x0), float(x1), float(y0), float(y1)
+
+    def to_world(self, uv: np.ndarray) -> np.ndarray:
+        """(K, 2) in-plane coordinates -> (K, 3) world points [m]."""
+        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        return self.center + uv[:, :1] * self.axes[0] + uv[:, 1:2] * self.axes[1]
+
+    def mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        """(V, 3) float64 vertices [m] and (F, 3) int64 triangles of the polygon in its plane."""
+        if self._mesh is None:
+            self._mesh = polygon_mesh(self.polygon, self)
+        return self._mesh
+
+    @property
+    def vertices(self) -> np.ndarray:
+        return self.mesh()[0]
+
+    @property
+    def triangles(self) -> np.ndarray:
+        return self.mesh()[1]
+
+    def outline(self) -> list[np.ndarray]:
+        """The polygon's rings as (K, 3) world polylines (exteriors and holes)."""
+        out = []
+        for p in getattr(self.polygon, "geoms", [self.polygon]):
+            if p.is_empty or p.geom_type != "Polygon":
+                continue
+            for ring in [p.exterior, *p.interiors]:
+                out.append(self.to_world(np.asarray(ring.coords)[:, :2]))
+        return out
+
+    def summary(self) -> dict:
+        """JSON-able description (plane, kind, extent, area, world outline of the exterior rings)."""
+        lo, hi = (self.vertices.min(0).tolist(), self.vertices.max(0).tolist()) if len(self.vertices) else (None, None)
+        return {"kind": self.kind, "kind_code": self.kind_code, "n_points": self.n_points, "cluster": int(self.cluster),
+                "normal": self.normal.tolist(), "offset_m": float(self.offset), "center": self.center.tolist(),
+                "axes": self.axes.tolist(), "extent_uv_m": list(self.extent), "area_m2": self.area_m2,
+                "rms_m": float(self.rms_m), "bounds_min": lo, "bounds_max": hi}
+
+
+def fit_plane(points: np.ndarray, vertical: bool = False) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    """Least-squares plane of (N, 3) points (PCA of the 3 x 3 scatter matrix; with ``vertical`` the
+    best vertical plane: PCA of the x-y coordinates, normal horizontal).
+
+    Returns
+    -------
+    normal : (3,) float64
+        Unit normal (smallest principal axis); a mostly vertical normal points up (+z), a mostly
+        horizontal one has its largest component positive.
+    offset : float
+        ``normal . x = offset`` [m].
+    center : (3,) float64
+        Mean of the points [m].
+    sigma : (3,) float64
+        Standard deviations along the principal axes, largest first [m].
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
+        raise ValueError(f"points must be (N, 3) with N >= 1; got {p.shape}")
+    c = p.mean(axis=0)
+    x = p - c
+    if vertical:
+        w2, v2 = np.linalg.eigh(x[:, :2].T @ x[:, :2] / len(p))
+        n = np.array([v2[0, 0], v2[1, 0], 0.0])
+        w = np.array([w2[0], w2[1], float(np.mean(x[:, 2] ** 2))])
+    else:
+        w, v = np.linalg.eigh(x.T @ x / len(p))
+        n = v[:, 0]
+    if n[int(np.argmax(np.abs(n)))] < 0:
+        n = -n
+    return n, float(n @ c), c, np.sqrt(np.maximum(np.sort(w)[::-1], 0.0))
+
+
+def plane_scores(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray, tol_m: float,
+                 bs_position: np.ndarray | None = None, ue_position: np.ndarray | None = None,
+                 chunk: int = 1 << 14) -> np.ndarray:
+    """RANSAC score of K candidate planes: inliers minus twice the smaller of the two side bands.
+
+    ``score = #(|t| <= tol) - 2 min(#(tol < t <= 3 tol), #(-3 tol <= t < -tol))`` with ``t`` the signed
+    distance of each point to the plane. A plane with points just outside it on *both* sides lies
+    inside a thick layer or bridges two parallel layers (a facade and the multi-bounce ghosts behind
+    it, which a slightly rotated plane can join when they do not overlap); a surface with ghosts on
+    one side only (behind it) keeps its full score. With device positions, an inlier counts only
+    when its BS and UE lie on the same side of the plane: a surface reflects or scatters towards its
+    own side only, so a plane with the BS on one side and the UE on the other (a horizontal plane
+    through a facade strip between the BS and UE heights) explains none of its points.
+
+    Parameters
+    ----------
+    points : (N, 3) float64
+    normals : (K, 3) float64
+        Unit normals.
+    offsets : (K,) float64
+    tol_m : float
+    bs_position, ue_position : (N, 3) float64, optional
+        Per-point device positions [m].
+
+    Returns
+    -------
+    (K,) float64
+    """
+    p = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    off = np.asarray(offsets, dtype=np.float64).reshape(-1)
+    inl = np.zeros(len(nrm), dtype=np.int64)
+    front = np.zeros(len(nrm), dtype=np.int64)
+    back = np.zeros(len(nrm), dtype=np.int64)
+    for s in range(0, len(p), chunk):
+        t = p[s:s + chunk] @ nrm.T - off
+        a = np.abs(t)
+        if bs_position is not None and ue_position is not None:
+            same = (bs_position[s:s + chunk] @ nrm.T - off) * (ue_position[s:s + chunk] @ nrm.T - off) > 0
+            inl += ((a <= tol_m) & same).sum(axis=0)
+        else:
+            inl += (a <= tol_m).sum(axis=0)
+        band = (a > tol_m) & (a <= 3.0 * tol_m)
+        front += (band & (t > 0)).sum(axis=0)
+        back += (band & (t < 0)).sum(axis=0)
+    return inl - 2.0 * np.minimum(front, back)
+
+
+def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, iterations: int = 256,
+                 snap_vertical_rad: float = 0.0, bs_position: np.ndarray | None = None,
+                 ue_position: np.ndarray | None = None) -> tuple[np.ndarray, float, np.ndarray]:
+    """The best of ``iterations`` random-triplet planes (:func:`plane_scores`), refined by PCA.
+
+    Parameters
+    ----------
+    points : (N, 3) float64
+        Finite points [m], N >= 3.
+    tol_m : float
+        Inlier distance [m].
+    rng : numpy.random.Generator
+    iterations : int
+        Candidate planes (all scored at once).
+    snap_vertical_rad : float
+        Candidates within this angle of vertical are made vertical (facades are vertical; a free fit
+        tilts towards multi-bounce ghosts that lie behind the facade's lower part), and so is their
+        refit.
+    bs_position, ue_position : (N, 3) float64, optional
+        Per-point device positions for the side test of :func:`plane_scores`.
+
+    Returns
+    -------
+    normal (3,), offset float, inliers (N,) bool
+        A PCA refit (on the inliers) replaces the best candidate only when it scores at least as well.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    n = len(p)
+    if n < 3:
+        raise ValueError(f"a plane needs >= 3 points; got {n}")
+    tri = rng.integers(0, n, size=(int(iterations), 3))
+    a, b, c = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
+    nrm = np.cross(b - a, c - a)
+    ln = np.linalg.norm(nrm, axis=1)
+    ok = ln > 1e-9
+    if not ok.any():  # all triplets collinear: a line or a point; take the PCA plane
+        nv, d, _, _ = fit_plane(p)
+        return nv, d, np.abs(p @ nv - d) <= tol_m
+    nrm = nrm[ok] / ln[ok, None]
+    snap = np.abs(nrm[:, 2]) <= np.sin(snap_vertical_rad)
+    if snap.any():  # near-vertical candidates become vertical
+        h = nrm[snap].copy()
+        h[:, 2] = 0.0
+        nrm[snap] = h / np.linalg.norm(h, axis=1, keepdims=True)
+    off = np.einsum("ij,ij->i", nrm, a[ok])
+    dv = dict(bs_position=bs_position, ue_position=ue_position)
+    score = plane_scores(p, nrm, off, tol_m, **dv)
+    best = int(np.argmax(score))
+    nv, d, sc = nrm[best], float(off[best]), float(score[best])
+    for _ in range(2):
+        inl = np.abs(p @ nv - d) <= tol_m
+        if inl.sum() < 3:
+            break
+        n2, d2, _, _ = fit_plane(p[inl])
+        if abs(n2[2]) <= np.sin(snap_vertical_rad):
+            n2, d2, _, _ = fit_plane(p[inl], vertical=True)
+        s2 = float(plane_scores(p, n2[None], np.array([d2]), tol_m, **dv)[0])
+        if s2 < sc:
+            break
+        nv, d, sc = n2, d2, s2
+    if nv[int(np.argmax(np.abs(nv)))] < 0:
+        nv, d = -nv, -d
+    return nv, float(d), np.abs(p @ nv - d) <= tol_m
+
+
+__all__ += ["plane_scores"]
+
+
+def plane_axes(normal: np.ndarray, kind: str, points: np.ndarray | None = None) -> np.ndarray:
+    """(2, 3) in-plane axes: facade ``e1`` horizontal, ``e2`` up-ish; ground ``e1`` along x; other PCA."""
+    n = np.asarray(normal, dtype=np.float64)
+    if kind == "facade":
+        e1 = np.cross([0.0, 0.0, 1.0], n)
+    elif kind == "ground":
+        e1 = np.array([1.0, 0.0, 0.0]) - n[0] * n
+    else:
+        x = np.asarray(points, dtype=np.float64) - np.mean(points, axis=0) if points is not None and len(points) > 1 \
+            else None
+        if x is not None:
+            x = x - np.outer(x @ n, n)
+            w, v = np.linalg.eigh(x.T @ x)
+            e1 = v[:, 2]
+        else:
+            e1 = np.cross(n, [1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.cross(n, [0.0, 1.0, 0.0])
+    if np.linalg.norm(e1) < 1e-9:
+        e1 = np.cross(n, [1.0, 0.0, 0.0])
+    e1 = e1 / np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    return np.stack([e1, e2 / np.linalg.norm(e2)])
+
+
+def element_polygon(uv: np.ndarray, method: str = "buffer", radius_m: float = 1.5, margin_m: float = 0.25):
+    """Footprint polygon of in-plane points (see the module docstring).
+
+    Parameters
+    ----------
+    uv : (M, 2) float64
+        In-plane coordinates [m].
+    method : str
+        ``"buffer"`` (closing of discs) or ``"convex"``.
+    radius_m, margin_m : float
+        ``"buffer"``: disc radius and the final margin outside the outermost points [m].
+
+    Returns
+    -------
+    shapely Polygon or MultiPolygon (never empty for M >= 1)
+    """
+    from shapely.geometry import MultiPoint, Polygon
+
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    if len(uv) == 0:
+        return Polygon()
+    mp = MultiPoint(uv)
+    if method == "convex":
+        poly = mp.convex_hull
+        if poly.geom_type != "Polygon" or poly.area <= 0:
+            poly = poly.buffer(max(margin_m, 1e-3), quad_segs=2)
+        return poly
+    if method != "buffer":
+        raise ValueError(f"polygon method must be 'buffer' or 'convex'; got {method!r}")
+    r = float(radius_m)
+    poly = mp.buffer(r, quad_segs=4).buffer(-(r - float(margin_m)), quad_segs=4)
+    if poly.is_empty:
+        poly = mp.buffer(max(margin_m, 1e-3), quad_segs=2)
+    return poly.simplify(0.05 * r, preserve_topology=True)
+
+
+def polygon_mesh(polygon, element: MapElement | None = None, center=None, axes=None) -> tuple[np.ndarray, np.ndarray]:
+    """Triangulate a shapely (Multi)Polygon, holes included, and place it in a plane.
+
+    Parameters
+    ----------
+    polygon : shapely Polygon or MultiPolygon
+        In-plane coordinates [m].
+    element : MapElement, optional
+        Supplies ``center`` and ``axes``; else give them.
+
+    Returns
+    -------
+    vertices (V, 3) float64 [m], triangles (F, 3) int64 (counter-clockwise about ``e1 x e2``)
+    """
+    import shapely
+    from scipy.spatial import cKDTree
+
+    if element is not None:
+        center, axes = element.center, element.axes
+    center = np.asarray(center, dtype=np.float64)
+    axes = np.asarray(axes, dtype=np.float64)
+    vs, fs, off = [], [], 0
+    for p in getattr(polygon, "geoms", [polygon]):
+        if p.is_empty or p.geom_type != "Polygon" or p.area <= 0:
+            continue
+        xy = np.concatenate([np.asarray(r.coords)[:-1, :2] for r in [p.exterior, *p.interiors]])
+        tris = shapely.get_parts(shapely.constrained_delaunay_triangles(p))
+        if len(tris) == 0:
+            continue
+        corners = shapely.get_coordinates(tris).reshape(len(tris), 4, 2)[:, :3]
+        _, f = cKDTree(xy).query(corners.reshape(-1, 2))
+        f = f.reshape(-1, 3).astype(np.int64)
+        a, b, c = xy[f[:, 0]], xy[f[:, 1]], xy[f[:, 2]]
+        cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+        f[cross < 0] = f[cross < 0][:, [0, 2, 1]]
+        f = f[cross != 0]
+        vs.append(center + xy[:, :1] * axes[0] + xy[:, 1:2] * axes[1])
+        fs.append(f + off)
+        off += len(xy)
+    if not vs:
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    return np.concatenate(vs), np.concatenate(fs)
+
+
+def _kind(normal: np.ndarray, max_tilt_rad: float) -> str:
+    nz = abs(float(normal[2]))
+    if nz >= np.cos(max_tilt_rad):
+        return "ground"
+    if nz <= np.sin(max_tilt_rad):
+        return "facade"
+    return "other"
+
+
+def _components(points: np.ndarray, eps_m: float) -> np.ndarray:
+    """Connected-component labels of the ``eps_m`` neighbour graph of (M, 3) points."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    m = len(points)
+    pairs = cKDTree(points).query_pairs(eps_m, output_type="ndarray")
+    g = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
+    return connected_components(g, directed=False)[1]
+
+
+def make_element(points: np.ndarray, indices: np.ndarray, normal: np.ndarray, offset: float, kind: str,
+                 cluster: int = -1, polygon: str = "buffer", radius_m: float = 1.5, margin_m: float = 0.25
+                 ) -> MapElement:
+    """A :class:`MapElement` from its points (indices into ``points``) and plane."""
+    q = points[indices]
+    n = np.asarray(normal, dtype=np.float64)
+    d = float(offset)
+    c = q.mean(axis=0)
+    c = c - (n @ c - d) * n
+    ax = plane_axes(n, kind, q)
+    uv = (q - c) @ ax.T
+    poly = element_polygon(uv, polygon, radius_m, margin_m)
+    rms = float(np.sqrt(np.mean((q @ n - d) ** 2)))
+    return MapElement(kind, n, d, c, ax, poly, np.asarray(indices, dtype=np.int64), int(cluster), rms)
+
+
+__all__ += ["make_element"]
+
+
+def segment_elements(points: np.ndarray, labels: np.ndarray, eps_m: float = 3.0, min_points: int = 5,
+                     plane_tol_m: float = 0.5, max_tilt_rad: float = float(np.deg2rad(15.0)),
+                     ransac_iterations: int = 256, max_planes: int = 64, polygon: str = "buffer",
+                     polygon_radius_m: float | None = None, polygon_margin_m: float = 0.25, seed: int = 0,
+                     snap_vertical_rad: float = float(np.deg2rad(40.0)), bs_position: np.ndarray | None = None,
+                     ue_position: np.ndarray | None = None) -> tuple[list[MapElement], np.ndarray]:
+    """Split every DBSCAN cluster into planar, connected map elements (see the module docstring).
+
+    Parameters
+    ----------
+    points : (N, 3) float
+        IPs [m], world frame.
+    labels : (N,) int
+        DBSCAN labels, -1 noise (never in an element).
+    eps_m, min_points : float, int
+        Connectivity radius [m] and the smallest element (points).
+    plane_tol_m : float
+        RANSAC inlier distance [m].
+    max_tilt_rad : float
+        Largest tilt of a facade from vertical, and of the ground from horizontal [rad].
+    ransac_iterations, max_planes : int
+        Candidate planes per RANSAC round; most planes taken from one cluster.
+    polygon, polygon_radius_m, polygon_margin_m
+        Footprint polygon (:func:`element_polygon`; radius default ``eps_m / 2``).
+    seed : int
+        Cluster ``k`` uses ``numpy.random.default_rng([seed, k])``.
+    snap_vertical_rad : float
+        Planes within this angle of vertical are fitted as vertical planes (0: never).
+    bs_position, ue_position : (N, 3) float, optional
+        Per-point device positions: RANSAC then counts only inliers with both devices on one side
+        (:func:`plane_scores`).
+
+    Returns
+    -------
+    elements : list of MapElement
+        Ordered by cluster, then by plane size (largest first).
+    element_labels : (N,) int64
+        Element index of each point, -1 for noise and unassigned points.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    lab = np.asarray(labels, dtype=np.int64)
+    if p.ndim != 2 or p.shape[1] != 3 or lab.shape != (len(p),):
+        raise ValueError(f"points (N, 3) and labels (N,) expected; got {p.shape} and {lab.shape}")
+    if not (np.isfinite(plane_tol_m) and plane_tol_m > 0):
+        raise ValueError(f"plane_tol_m must be > 0; got {plane_tol_m}")
+    radius = float(eps_m) / 2.0 if polygon_radius_m is None else float(polygon_radius_m)
+    out = np.full(len(p), -1, dtype=np.int64)
+    elements: list[MapElement] = []
+    valid = (lab >= 0) & np.all(np.isfinite(p), axis=1)
+    order = np.argsort(np.where(valid, lab, -1), kind="stable")
+    sl = np.where(valid, lab, -1)[order]
+    nc = int(sl.max() + 1) if valid.any() else 0
+    bounds = np.searchsorted(sl, np.arange(nc + 1))
+    for k in range(nc):
+        rest = order[bounds[k]:bounds[k + 1]]
+        rng = np.random.default_rng([int(seed), k])
+        for _ in range(int(max_planes)):
+            if len(rest) < max(int(min_points), 3):
+                break
+            dv = {} if bs_position is None or ue_position is None else \
+                dict(bs_position=np.asarray(bs_position, float)[rest], ue_position=np.asarray(ue_position, float)[rest])
+            nv, d, inl = ransac_plane(p[rest], plane_tol_m, rng, ransac_iterations, snap_vertical_rad, **dv)
+            if inl.sum() < int(min_points):
+                break
+            idx = rest[inl]
+            rest = rest[~inl]
+            kind = _kind(nv, max_tilt_rad)
+            comp = _components(p[idx], float(eps_m))
+            sizes = np.bincount(comp)
+            for c in np.argsort(-sizes, kind="stable"):
+                if sizes[c] < int(min_points):
+                    break
+                members = np.sort(idx[comp == c])
+                out[members] = len(elements)
+                elements.append(make_element(p, members, nv, d, kind, k, polygon, radius, polygon_margin_m))
+    return elements, out
+
+
+def front_refit(points: np.ndarray, element: MapElement, bs_position: np.ndarray, ue_position: np.ndarray,
+                depth_m: float = 0.3, max_tilt_rad: float = float(np.deg2rad(15.0)), iterations: int = 3,
+                **polygon_kw) -> tuple[MapElement, np.ndarray, np.ndarray]:
+    """Refit an element's plane to its front envelope and flag the points behind it.
+
+    A single-bounce IP lies on the surface; the IP of a multi-bounce path (computed from its delay and
+    its departure direction) lies beyond its first bounce point, i.e. *behind* the surface seen from
+    the devices: |BS - P| + |P - UE| = L >= |BS - W| + |W - UE| for the first bounce point W on the ray
+    BS -> P. Ghosts of a facade-then-ground path lie 0.3-1.5 m behind the facade, close enough to
+    join its plane. The true surface is therefore the element's *front* envelope:
+
+    1. the front side is the side of the plane where most of the element's BSs and UEs are;
+    2. ``iterations`` times: signed depths ``t`` (positive in front); the plane is moved along its
+       normal to the median depth of the points with ``t`` at or above the median, then refitted (PCA;
+       a vertical plane stays vertical) to the points within ``depth_m`` of it: the front layer alone
+       (a refit to all inliers could rotate the plane to join ghost and surface points that do not
+       overlap);
+    3. points deeper than ``max(depth_m, 4 sigma)`` behind that plane are flagged, with ``sigma`` the
+       RMS depth of the points in front of it (ghosts are never in front, so these measure the
+       noise alone), so that noisier clouds get a wider tolerance.
+
+    Parameters
+    ----------
+    points : (N, 3) float
+        The whole cloud [m]; ``element.indices`` index it.
+    element : MapElement
+    bs_position, ue_position : (N, 3) float
+        Per-point device positions [m].
+    depth_m : float
+        Smallest tolerance behind the front plane [m].
+    max_tilt_rad : float
+        Kind thresholds, as in :func:`segment_elements`.
+    **polygon_kw
+        ``polygon``, ``radius_m``, ``margin_m`` of :func:`element_polygon`.
+
+    Returns
+    -------
+    element : MapElement
+        Refitted plane and kind; polygon and indices from the points in front only.
+    depth : (M,) float64
+        Signed depth of each of the element's points [m] (positive in front).
+    behind : (M,) bool
+        Points flagged as behind the surface (ghosts).
+    """
+    idx = element.indices
+    q = np.asarray(points, dtype=np.float64)[idx]
+    n, d = element.normal.copy(), float(element.offset)
+    dev = np.concatenate([np.asarray(bs_position, dtype=np.float64)[idx], np.asarray(ue_position, dtype=np.float64)[idx]])
+    s = 1.0 if np.median(dev @ n - d) >= 0 else -1.0
+    n, d = s * n, s * d
+    vertical = abs(n[2]) < 1e-12
+    for _ in range(int(iterations)):
+        t = q @ n - d
+        d = d + float(np.median(t[t >= np.median(t)]))
+        near = np.abs(q @ n - d) <= depth_m
+        if near.sum() >= 3:  # re-orient on the front layer alone (the RANSAC refit may have yawed towards ghosts)
+            n2, d2, _, _ = fit_plane(q[near], vertical=vertical)
+            n, d = (n2, d2) if n2 @ n >= 0 else (-n2, -d2)
+    t = q @ n - d
+    ahead = t[t > 0]
+    sigma = float(np.sqrt(np.mean(ahead ** 2))) if len(ahead) > 2 else 0.0
+    behind = t < -max(float(depth_m), 4.0 * sigma)
+    kind = _kind(n, max_tilt_rad)
+    if n[int(np.argmax(np.abs(n)))] < 0:
+        n, d = -n, -d
+    keep = idx[~behind] if (~behind).any() else idx
+    return make_element(points, keep, n, d, kind, element.cluster, **polygon_kw), t, behind
+
+
+__all__ += ["front_refit"]
