@@ -27,6 +27,7 @@ CORE = {"radiomap", "radiomap.config", "radiomap.constants", "radiomap.io", "rad
 ALLOWED: dict[str, set[str]] = {
     "geometry": set(),
     "scene": {"geometry"},
+    "scenes": {"scene"},
     "tracing": {"geometry"},
     "channel": {"geometry", "tracing"},
     "bounds": {"geometry", "channel"},
@@ -39,9 +40,9 @@ ALLOWED: dict[str, set[str]] = {
     "learning": {"geometry", "scene", "tracing", "channel", "positioning", "mapping", "metrics"},
     "render": {"geometry", "scene", "tracing", "mapping"},
     "sweep": set(),
-    "pipelines": {"geometry", "scene", "tracing", "channel", "bounds", "estimation", "learning", "positioning",
+    "pipelines": {"geometry", "scene", "scenes", "tracing", "channel", "bounds", "estimation", "learning", "positioning",
                   "mapping", "metrics", "datasets", "slam", "render", "sweep"},
-    "cli": {"geometry", "scene", "tracing", "channel", "bounds", "estimation", "learning", "positioning", "mapping",
+    "cli": {"geometry", "scene", "scenes", "tracing", "channel", "bounds", "estimation", "learning", "positioning", "mapping",
             "metrics", "datasets", "slam", "render", "sweep", "pipelines"},
 }
 

@@ -88,9 +88,9 @@ def test_demo_traces_and_writes_files(scene_dir, tmp_path, capsys, monkeypatch):
 
 
 def test_demo_default_scene_is_t_junction():
-    from radiomap.cli.demo import default_scene_dir, load_demo_scene
+    from radiomap import scenes
+    from radiomap.cli.demo import load_demo_scene
 
-    if not (default_scene_dir() / "build.py").exists():
-        pytest.skip("not run from a repository checkout")
     scene, source = load_demo_scene(None)
     assert scene.name == "t_junction" and len(scene.base_stations) == 4
+    assert source == str(scenes.path("t_junction"))  # the copy installed with the package

@@ -9,36 +9,17 @@ from pathlib import Path
 ORDER = 1
 
 
-def default_scene_dir() -> Path:
-    """``scenes/t_junction`` of the repository radiomap was imported from."""
-    import radiomap
-
-    return Path(radiomap.__file__).resolve().parent.parent / "scenes" / "t_junction"
-
-
 def load_demo_scene(scene_dir: str | None):
-    """The scene of ``--scene``, else the shipped t_junction (loaded, or built in memory by its build.py).
+    """The scene of ``--scene`` (folder, Mitsuba XML or shipped name), else the shipped t_junction.
 
     Returns
     -------
     (Scene, str describing where it came from)
     """
-    import importlib.util
+    from radiomap import scenes
 
-    from radiomap import Scene
-
-    if scene_dir:
-        return Scene.load(scene_dir), str(scene_dir)
-    folder = default_scene_dir()
-    if (folder / "scene.toml").exists():
-        return Scene.load(folder), str(folder)
-    script = folder / "build.py"
-    if script.exists():
-        spec = importlib.util.spec_from_file_location("_radiomap_t_junction_build", script)
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        return mod.build(), f"built in memory by {script}"
-    raise ValueError(f"no default scene: neither {folder / 'scene.toml'} nor {script} exists; pass --scene DIR")
+    where = scene_dir or "t_junction"
+    return scenes.load(where), str(scenes.resolve(where))
 
 
 def _demo(args: argparse.Namespace) -> int:

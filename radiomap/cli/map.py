@@ -62,9 +62,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.scene:
         from radiomap.metrics.maps import (building_footprints, facade_coverage, facade_mesh, hull_footprint_iou,
                                            outlier_precision_recall, within_distance)
-        from radiomap.scene import Scene
+        from radiomap import scenes
 
-        scene = Scene.load(args.scene)
+        scene = scenes.load(args.scene)
         fv, ft = facade_mesh(scene)
         pts = cloud.points
         m = {"ips_within_2m_before": within_distance(pts, fv, ft, 2.0)[0],
@@ -111,5 +111,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--concave-ratio", type=float, default=0.3, help="shapely concave_hull ratio")
     p.add_argument("--devices", default=None, help="devices sidecar (.json / .npz); default CLOUD.devices.json")
     p.add_argument("--no-occlusion", action="store_true", help="skip the occlusion-based outlier removal")
-    p.add_argument("--scene", default=None, help="scene folder: also evaluate against its facades")
+    p.add_argument("--scene", default=None, help="scene (folder, Mitsuba .xml or shipped name): also evaluate "
+                   "against its facades")
     p.set_defaults(func=_run)

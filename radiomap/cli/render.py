@@ -53,7 +53,7 @@ def make_figure(scene, paths, clouds, view: str, size, max_paths: int | None, ti
 
 
 def _render(args: argparse.Namespace) -> int:
-    from radiomap import Paths, Scene
+    from radiomap import Paths, scenes
     from radiomap import render
 
     size = parse_size(args.size)
@@ -61,7 +61,7 @@ def _render(args: argparse.Namespace) -> int:
         raise ValueError(f"--max-paths must be >= 0; got {args.max_paths}")
     if not str(args.output).lower().endswith(".png"):
         raise ValueError(f"-o/--output must be a .png file; got {args.output!r}")
-    scene = Scene.load(args.scene)
+    scene = scenes.load(args.scene)
     paths = None
     if args.paths:
         paths = Paths.load(args.paths)
@@ -95,7 +95,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                "-o tj_paths.png --max-paths 200\n"
                "  radiomap render scenes/two_buildings --view 2d --size 1600x1200 -o tb.png\n"
                "  radiomap render scenes/t_junction --view top --cloud cloud.ply -o map.png")
-    p.add_argument("scene", help="scene folder (holding scene.toml)")
+    p.add_argument("scene", help="scene: a folder holding scene.toml, a Mitsuba .xml file or a shipped name "
+                   "(radiomap scene list)")
     p.add_argument("-o", "--output", required=True, help="PNG file to write")
     p.add_argument("--paths", help="paths file (.npz from `radiomap trace`) to draw")
     p.add_argument("--cloud", action="append", help="point cloud file (PLY/PCD/npz RadioCloud) to draw; repeatable")

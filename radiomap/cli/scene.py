@@ -64,15 +64,22 @@ def _is_mitsuba(path: Path) -> bool:
 
 
 def load_any(path: str | os.PathLike, frequency_hz: float = 28e9):
-    """A scene from a scene folder, a ``scene.toml`` file or a Mitsuba XML file/folder."""
+    """A scene from a scene folder, a ``scene.toml`` file, a Mitsuba XML file/folder or a shipped scene's name
+    (:func:`radiomap.scenes.load`)."""
+    from radiomap import scenes
+
+    return scenes.load(path, frequency_hz=frequency_hz)
+
+
+def _list(args: argparse.Namespace) -> int:
+    from radiomap import scenes
     from radiomap.scene import Scene
 
-    p = Path(path)
-    if not p.exists():
-        raise ValueError(f"{p}: no such scene folder or file")
-    if _is_mitsuba(p):
-        return Scene.from_mitsuba(p, frequency_hz=frequency_hz)
-    return Scene.load(p)
+    for name in scenes.names():
+        s = Scene.load(scenes.path(name))
+        print(f"{name:16s} {s.frequency_hz / 1e9:5.1f} GHz, {len(s.objects)} objects, {s.n_triangles} triangles, "
+              f"{len(s.base_stations)} BS, {len(s.ue_positions)} UE samples  {scenes.path(name)}")
+    return 0
 
 
 def _safe_output(out: str) -> Path:
@@ -277,6 +284,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     i.add_argument("scene", help="scene folder, scene.toml, or Mitsuba .xml")
     i.add_argument("--frequency-hz", type=float, default=28e9, help="carrier for Mitsuba input without side file")
     i.set_defaults(func=_info)
+
+    li = s.add_parser("list", help="list the shipped scenes", formatter_class=FORMATTER,
+                      description="List the scenes installed with radiomap: every command that takes a scene "
+                                  "accepts their names (e.g. radiomap trace t_junction -o paths.npz).")
+    li.set_defaults(func=_list)
 
     v = s.add_parser("convert", help="scene folder <-> Mitsuba XML", formatter_class=FORMATTER,
                      description="Convert a scene folder to Mitsuba XML + PLY (Sionna RT) or back. Devices travel "

@@ -49,13 +49,13 @@ def _simulate(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from radiomap import Paths, Scene
+    from radiomap import Paths, scenes
     from radiomap.channel import CIRConfig, OFDMConfig, synthesise_cir, synthesise_ofdm
     from radiomap.config import config_to_dict, load_config
     from radiomap.io import check_output_file, save_npz
 
     check_output_file(args.output, [args.paths, args.scene, getattr(args, "config", None)])
-    scene = Scene.load(args.scene)
+    scene = scenes.load(args.scene)
     paths = Paths.load(args.paths)
     if paths.n_bs and paths.n_bs != len(scene.base_stations):
         raise ValueError(f"{args.paths} was traced with {paths.n_bs} BSs but {args.scene} has "
@@ -118,7 +118,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         epilog="examples:\n  radiomap simulate scenes/t_junction --paths tj.npz --kind ofdm --stride 8 -o obs.npz\n"
                "  radiomap simulate scenes/two_buildings --paths tb.npz --kind cir --snr-db 20 -o cir.npz\n"
                "  radiomap config dump ofdm > ofdm.toml; radiomap simulate S --paths p.npz --config ofdm.toml -o o.npz")
-    p.add_argument("scene", help="scene folder (for the arrays)")
+    p.add_argument("scene", help="scene (for the arrays): a folder, a Mitsuba .xml file or a shipped name")
     p.add_argument("--paths", required=True, help="paths file from `radiomap trace`")
     p.add_argument("--kind", choices=("ofdm", "cir"), default="ofdm", help="what to synthesise")
     p.add_argument("-o", "--output", required=True, help="observation file to write (.npz)")

@@ -11,7 +11,7 @@ def _trace(args: argparse.Namespace) -> int:
 
     from pathlib import Path
 
-    from radiomap import Scene
+    from radiomap import scenes
     from radiomap.config import load_config
     from radiomap.io import check_output_file
     from radiomap.tracing import TraceConfig, Tracer
@@ -35,7 +35,7 @@ def _trace(args: argparse.Namespace) -> int:
     if args.min_gain_db is not None:
         changes["min_gain_db"] = args.min_gain_db
     cfg = dataclasses.replace(cfg, **changes)
-    scene = Scene.load(args.scene)
+    scene = scenes.load(args.scene)
     if not scene.base_stations or not len(scene.ue_positions):
         raise ValueError(f"{args.scene}: nothing to trace: the scene has {len(scene.base_stations)} base stations and "
                          f"{len(scene.ue_positions)} UE samples (it needs at least one of each)")
@@ -64,7 +64,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                "  radiomap trace scenes/t_junction -o out/tj.npz --max-order 1\n"
                "  radiomap trace scenes/two_buildings -o out/rp.npz --scatter-grid 36\n"
                "  radiomap config dump trace > trace.toml; radiomap trace DIR -o p.npz --config trace.toml")
-    p.add_argument("scene", help="scene folder (holding scene.toml)")
+    p.add_argument("scene", help="scene: a folder holding scene.toml, a Mitsuba .xml file or a shipped name "
+                   "(radiomap scene list)")
     p.add_argument("-o", "--output", required=True, help="paths file to write (.npz)")
     p.add_argument("--max-order", type=int, choices=(0, 1, 2), default=None,
                    help="highest number of specular reflections (default: the config's, 2)")
