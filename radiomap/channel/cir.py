@@ -39,6 +39,8 @@ class CIRConfig(LinkBudgetConfig):
         Link budget [dBm], [dBm/Hz], [dB].
     """
 
+    __config_bounds__ = {"n_samples": (1, 1_000_000)}
+
     sampling_rate_hz: float = 245.76e6
     bandwidth_hz: float = 100e6
     n_samples: int = 400

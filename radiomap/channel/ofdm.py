@@ -41,6 +41,8 @@ class OFDMConfig(LinkBudgetConfig):
         As :class:`CIRConfig`.
     """
 
+    __config_bounds__ = {"subcarrier_stride": (1, 100_000), "n_symbols": (1, 100_000)}
+
     bandwidth_hz: float = 400e6
     subcarrier_spacing_hz: float = 120e3
     subcarrier_stride: int = 1

@@ -56,6 +56,13 @@ __all__ = ["SlamMeasurements", "load_measurements", "save_measurements", "valida
 FORMAT_NAME = "slam_measurements"
 CSV_COLUMNS = ("step", "range_m", "aod_rad", "aoa_rad", "power_db", "bs_x", "bs_y", "bs_heading_rad")
 _ANGLE_TOL = 1e-9
+MAX_STEPS = 1_000_000
+"""Largest number of steps K a measurement set may declare (a step index past the data is refused before
+any per-step array is allocated)."""
+MAX_RANGE_M = 1e7
+"""Largest |range_m| and BS coordinate magnitude [m] a measurement set may hold."""
+MAX_POWER_DB = 1000.0
+"""Largest |power_db| a measurement set may hold (the snapshot cost weights paths by 10^(power / 10))."""
 
 
 class MeasurementFormatError(ValueError):
@@ -156,11 +163,16 @@ def validate_measurements(m: SlamMeasurements) -> SlamMeasurements:
     if step.size and not np.issubdtype(step.dtype, np.integer):
         if not np.all(np.isfinite(step.astype(float))) or np.any(step.astype(float) % 1 != 0):
             _fail(f"step must hold integer indices; got {step[:5]}")
+    if step.size and (step.astype(float).max() >= MAX_STEPS or step.astype(float).min() < 0):
+        _fail(f"step indices must be in [0, {MAX_STEPS}); got [{step.min()}, {step.max()}]")
     step = step.astype(np.int64)
     if bs.ndim == 1:
         if bs.shape != (3,):
             _fail(f"bs_pose must be (K, 3) or (3,); got {bs.shape}")
         k = int(step.max()) + 1 if step.size else 1
+        if k > 2 * step.size + 1000:
+            _fail(f"a static bs_pose (3,) with step indices up to {k - 1} over only {step.size} paths: give bs_pose "
+                  "(K, 3) or n_steps when most steps have no paths")
         bs = np.tile(bs, (k, 1))
     if bs.ndim != 2 or bs.shape[1] != 3 or bs.shape[0] == 0:
         _fail(f"bs_pose must be (K, 3) with K >= 1; got {bs.shape}")
@@ -176,6 +188,12 @@ def validate_measurements(m: SlamMeasurements) -> SlamMeasurements:
         if not np.all(np.isfinite(a)):
             _fail(f"{name} must be finite; got NaN/inf at paths {np.flatnonzero(~np.isfinite(a))[:10].tolist()}")
         arrs[name] = a
+    for name, lim in (("range_m", MAX_RANGE_M), ("power_db", MAX_POWER_DB)):
+        if arrs[name].size and np.abs(arrs[name]).max() > lim:
+            _fail(f"{name} must have magnitude <= {lim:g}; got {np.abs(arrs[name]).max():.6g}")
+    if np.abs(bs[:, :2]).max() > MAX_RANGE_M or np.abs(bs[:, 2]).max() > 100.0:
+        _fail(f"bs_pose must hold |x|, |y| <= {MAX_RANGE_M:g} m and |heading| <= 100 rad; got "
+              f"{np.abs(bs).max(axis=0).tolist()}")
     for name in ("aod_rad", "aoa_rad"):
         bad = np.abs(arrs[name]) > np.pi + _ANGLE_TOL
         if np.any(bad):
@@ -191,6 +209,8 @@ def validate_measurements(m: SlamMeasurements) -> SlamMeasurements:
         ue = np.asarray(m.ue_state, dtype=np.float64)
         if ue.shape != (bs.shape[0], 4):
             _fail(f"ue_state must be (K, 4) = ({bs.shape[0]}, 4) (x, y, heading, clock_m); got {ue.shape}")
+        if not np.all(np.isfinite(ue)) or np.abs(ue).max(initial=0) > MAX_RANGE_M:
+            _fail(f"ue_state must be finite with magnitudes <= {MAX_RANGE_M:g}")
         m.ue_state = ue
     for name in ("is_los", "is_single_bounce"):
         a = getattr(m, name)
@@ -203,6 +223,8 @@ def validate_measurements(m: SlamMeasurements) -> SlamMeasurements:
         ip = np.asarray(m.incidence_points, dtype=np.float64)
         if ip.shape != (p, 2):
             _fail(f"incidence_points must be ({p}, 2); got {ip.shape}")
+        if np.any(np.isinf(ip)):
+            _fail("incidence_points must be finite or NaN (unknown); got inf")
         m.incidence_points = ip
     return m
 
@@ -225,8 +247,8 @@ def save_measurements(path: str | os.PathLike, m: SlamMeasurements) -> Path:
 def _load_csv(path: Path, n_steps: int | None) -> SlamMeasurements:
     try:
         text = path.read_text()
-    except UnicodeDecodeError as e:
-        raise MeasurementFormatError(f"{path}: not a text CSV file: {e}") from None
+    except (UnicodeDecodeError, OSError) as e:
+        raise MeasurementFormatError(f"{path}: not a readable text CSV file: {' '.join(str(e).split())}") from None
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         _fail(f"{path}: empty CSV file; expected a header {','.join(CSV_COLUMNS)}")
@@ -244,11 +266,14 @@ def _load_csv(path: Path, n_steps: int | None) -> SlamMeasurements:
         for j, c in enumerate(CSV_COLUMNS):
             try:
                 data[r - 2, j] = float(row[col[c]])
-            except ValueError:
+            except (ValueError, IndexError):
                 _fail(f"{path}: line {r}: column {c!r} is not a number; got {row[col[c]]!r}")
     step = data[:, 0]
     if np.any(step % 1 != 0) or np.any(step < 0):
         _fail(f"{path}: step must be non-negative integers; got {step[(step % 1 != 0) | (step < 0)][:5].tolist()}")
+    if step.size and step.max() >= len(step) + (n_steps or 0):
+        _fail(f"{path}: step index {int(step.max())} exceeds the {len(step)} rows: in CSV every step needs rows "
+              "holding its BS pose")
     step = step.astype(np.int64)
     k = max(int(step.max()) + 1 if step.size else 0, n_steps or 0)
     if k == 0:
@@ -283,6 +308,19 @@ def load_measurements(path: str | os.PathLike, n_steps: int | None = None) -> Sl
     path = Path(path)
     if not path.exists():
         _fail(f"{path}: measurement file not found")
+    if path.is_dir():
+        _fail(f"{path}: is a folder; expected a .csv or .npz measurement file")
+    if n_steps is not None and not (isinstance(n_steps, int) and 0 < n_steps <= MAX_STEPS):
+        _fail(f"{path}: n_steps must be an integer in [1, {MAX_STEPS}]; got {n_steps!r}")
+    try:
+        return _load(path, n_steps)
+    except MeasurementFormatError as e:
+        if str(path) in str(e):
+            raise
+        raise MeasurementFormatError(f"{path}: {e}") from None
+
+
+def _load(path: Path, n_steps: int | None) -> SlamMeasurements:
     if path.suffix.lower() == ".npz":
         try:
             d = load_npz(path, FORMAT_NAME)
@@ -295,6 +333,9 @@ def load_measurements(path: str | os.PathLike, n_steps: int | None = None) -> Sl
             _fail(f"{path}: missing BS pose: field 'bs_pose' (K, 3) is required; got fields {sorted(d)}")
         if missing:
             _fail(f"{path}: missing fields {missing}; got fields {sorted(d)}")
+        bad = [k for k, v in d.items() if v.dtype.kind not in "biuf"]
+        if bad:
+            _fail(f"{path}: fields {bad} must be numeric arrays; got dtypes {[str(d[k].dtype) for k in bad]}")
         bs = np.asarray(d["bs_pose"], dtype=np.float64)
         if bs.ndim == 1 and n_steps is not None:
             bs = np.tile(bs, (n_steps, 1))

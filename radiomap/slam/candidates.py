@@ -16,12 +16,23 @@ The steps of :func:`snapshot_candidates`, each on the candidates that survived t
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["snapshot_candidates", "check_snapshot_inputs", "path_subsets"]
+__all__ = ["snapshot_candidates", "check_snapshot_inputs", "path_subsets", "MAX_SNAPSHOT_CANDIDATES",
+           "SnapshotLimitError"]
+
+MAX_SNAPSHOT_CANDIDATES = 2_000_000
+"""Largest number of (heading, minimal subset) candidates one step may give (``n_orientations x C(N, 4)``
+for N NLoS paths: 360 headings allow up to 20 paths per step, about 0.3 GB and 1.3 s). Past it
+:class:`SnapshotLimitError` says so; keep the strongest paths of each step or use fewer headings."""
+
+
+class SnapshotLimitError(ValueError):
+    """A step would give more snapshot candidates than :data:`MAX_SNAPSHOT_CANDIDATES`."""
 
 
 @lru_cache(maxsize=64)
@@ -35,6 +46,10 @@ def path_subsets(n: int, k: int) -> np.ndarray:
     """
     if n < k:
         return np.zeros((0, k), dtype=np.int64)
+    if math.comb(n, k) > MAX_SNAPSHOT_CANDIDATES:
+        raise SnapshotLimitError(f"{n} paths give C({n}, {k}) = {math.comb(n, k):.3g} path subsets; the limit is "
+                                 f"{MAX_SNAPSHOT_CANDIDATES:.3g} candidates per step (MAX_SNAPSHOT_CANDIDATES): keep "
+                                 "the strongest paths of each step")
     c = np.array(list(itertools.combinations(range(n), k)), dtype=np.int64)
     c.setflags(write=False)
     return c
@@ -292,6 +307,11 @@ def snapshot_candidates(z: np.ndarray, power_db: np.ndarray, bs_pose: np.ndarray
              "x": np.zeros((0, 3)), "inliers": np.zeros((0, n), bool)}
     if n == 0 or subsets.size == 0 or theta.size == 0:
         return empty
+    if theta.size * len(subsets) > MAX_SNAPSHOT_CANDIDATES:
+        raise SnapshotLimitError(f"{n} paths and {theta.size} headings give {theta.size} x {len(subsets)} = "
+                                 f"{theta.size * len(subsets):.3g} candidates; the limit is "
+                                 f"{MAX_SNAPSHOT_CANDIDATES:.3g} per step (MAX_SNAPSHOT_CANDIDATES): keep the "
+                                 "strongest paths of each step or use fewer headings (n_orientations)")
     terms = _path_terms(z, power_db, bs, theta, los_index, eta2_threshold)
     solved = _solve_minimal_subsets(terms, subsets)
     if solved is None:

@@ -53,6 +53,8 @@ class DetectorConfig:
         quantisation. Not in the paper (False reproduces it).
     """
 
+    __config_bounds__ = {"max_hypotheses": (0, 100_000)}
+
     beta: float = 0.1
     toa_std_s: float = 1e-9
     aod_std_deg: float = 3.0

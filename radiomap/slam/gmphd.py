@@ -63,6 +63,8 @@ class GMPHDConfig:
     """
 
     process_noise_m2: tuple = (0.1, 0.1)
+    __config_bounds__ = {"max_components": (1, 100_000)}
+
     survival_probability: float = 1.0
     detection_probability: float = 0.9
     clutter_intensity: float = 1e-6

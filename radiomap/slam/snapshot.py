@@ -85,6 +85,8 @@ class SnapshotConfig:
         Channel-parameter standard deviations (landmark refinement; also the FIM's W).
     """
 
+    __config_bounds__ = {"n_orientations": (1, 36_000), "max_iterations": (0, 100_000)}
+
     mode: str = "auto"
     n_orientations: int = 360
     inlier_threshold_m2: float = 0.1
