@@ -16,7 +16,23 @@ __all__ = ["main", "build_parser"]
 
 
 class _Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    pass
+    """Keeps descriptions as written and shows defaults, except empty ones (``None``, ``False``, suppressed)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        if action.default is None or action.default is False or action.default is argparse.SUPPRESS:
+            return action.help or ""
+        return super()._get_help_string(action)
+
+
+def _add_verbose_everywhere(parser: argparse.ArgumentParser) -> None:
+    """``-v`` after a sub-command too (``radiomap trace -v ...``): every sub-parser accepts it."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                if not any("-v" in a.option_strings for a in sub._actions):
+                    sub.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                                     help="more log output (-vv for debug)")
+                _add_verbose_everywhere(sub)
 
 
 FORMATTER = _Formatter
@@ -42,6 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
             mods.append(mod)
     for mod in sorted(mods, key=lambda m: (getattr(m, "ORDER", 100), m.__name__)):
         mod.register(sub)
+    _add_verbose_everywhere(parser)
     return parser
 
 
