@@ -43,7 +43,7 @@ def _sidecar(cloud_path: Path, explicit: str | None) -> dict | None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from radiomap.io import check_output_dir, output_dir
+    from radiomap.io import check_output_dir, output_dir, write_json_outputs
     from radiomap.mapping import MapConfig, Mapper, RadioCloud
 
     path = Path(args.cloud)
@@ -77,6 +77,8 @@ def _run(args: argparse.Namespace) -> int:
         extra["metrics"] = m
     with output_dir(args.output, inputs, args.force) as tmp:
         res.save(tmp, extra=extra)
+        # wall times go to timings.json: the same command gives the same summary.json, byte for byte
+        write_json_outputs(tmp, "summary.json", json.loads((tmp / "summary.json").read_text()))
     out = Path(args.output)
     s = res.summary()
     print(f"{s['n_points']} points -> {s['n_clusters']} clusters ({s['backend']} DBSCAN, eps {cfg.eps_m:g} m, "
