@@ -99,8 +99,9 @@ def jsonable(obj, drop: tuple[str, ...] = ()):
 
 
 def split_timings(obj):
-    """``(obj without timing entries, {dotted key: timing})``: every dict entry named in :data:`TIMING_KEYS`
-    (at any depth of nested dicts) is moved to the second dict under its dotted path."""
+    """``(obj without timing entries, {dotted key: timing})``: every dict entry named in :data:`TIMING_KEYS`,
+    ``seconds_*``, ``*_seconds`` or ``ms_per_*`` (at any depth of nested dicts) is moved to the second dict
+    under its dotted path."""
     timings: dict = {}
 
     def walk(o, prefix: str):
@@ -108,7 +109,8 @@ def split_timings(obj):
             return o
         out = {}
         for k, v in o.items():
-            if isinstance(k, str) and k in TIMING_KEYS:
+            if isinstance(k, str) and (k in TIMING_KEYS or k.startswith("seconds_") or k.endswith("_seconds")
+                                       or k.startswith("ms_per_")):
                 timings[prefix + k] = v
             else:
                 out[k] = walk(v, f"{prefix}{k}.")

@@ -65,8 +65,10 @@ def test_cli_end_to_end_and_resume(tmp_path, capsys):
     assert main(args) == 0
     res = json.loads((out / "results.json").read_text())
     for k in ("submeter_rate", "ue_mae_m", "ips_total", "ips_within_2m_before", "ips_within_2m_after", "discard_rate",
-              "outlier_precision", "outlier_recall", "chamfer_m", "facade_coverage", "seconds", "seconds_dbscan"):
+              "outlier_precision", "outlier_recall", "chamfer_m", "facade_coverage"):
         assert k in res
+    timings = json.loads((out / "timings.json").read_text())["results"]  # wall times live apart from results
+    assert "seconds" in timings and "seconds_dbscan" in timings and "seconds" not in res
     assert res["runs"] == 2 and res["submeter_rate"] > 0.8
     assert "95.9 %" in (out / "results.md").read_text()
     assert (out / "fig3_ips_2d.png").stat().st_size > 0 and (out / "fig4_map_2d.png").stat().st_size > 0

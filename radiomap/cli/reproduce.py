@@ -23,9 +23,29 @@ def _guarded(run_cli, args: argparse.Namespace) -> int:
     inputs = [i for i in inputs if i and (i.startswith(("/", ".")) or "/" in i or i.endswith((".pt", ".toml")))]
     folder, before = claim_output_dir(args.out, inputs, args.force)
     try:
-        return run_cli(args)
+        code = run_cli(args)
+        _split_timings(folder)
+        return code
     finally:
         record_outputs(folder, before)
+
+
+def _split_timings(folder) -> None:
+    """Move wall times out of the pipeline's results.json / summary.json into timings.json."""
+    import json
+
+    from radiomap.io import split_timings, write_json_outputs
+
+    for name in ("results.json", "summary.json"):
+        f = folder / name
+        if not f.is_file():
+            continue
+        try:
+            data = json.loads(f.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(data, dict) and split_timings(data)[1]:
+            write_json_outputs(folder, name, data)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
