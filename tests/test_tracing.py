@@ -55,9 +55,9 @@ def mirror_images_box(src, size, max_order=2):
     """Closed-form images of a point in a box [0, L]^3 with at most ``max_order`` reflections: (N, 3), orders (N,)."""
     per_axis = []
     for x, L in zip(src, size):
-        per_axis.append({0: [x], 1: [-x, 2 * L - x], 2: [x - 2 * L, x + 2 * L]})
+        per_axis.append({0: [x], 1: [-x, 2 * L - x], 2: [x - 2 * L, x + 2 * L], 3: [-x - 2 * L, 4 * L - x]})
     imgs, orders = [], []
-    for kx, ky, kz in itertools.product(range(3), repeat=3):
+    for kx, ky, kz in itertools.product(range(max_order + 1), repeat=3):
         if kx + ky + kz > max_order:
             continue
         for X in per_axis[0][kx]:
@@ -110,6 +110,34 @@ def test_shoebox_room_gives_25_paths_with_closed_form_delays():
         for img in link.image:
             assert np.min(np.linalg.norm(imgs - img, axis=1)) < 1e-9
     assert reflection_geometry_residuals(p, scene_facets(sc)) < 1e-9
+
+
+def test_shoebox_room_order_3_gives_63_paths_with_closed_form_delays():
+    size = np.array([10.0, 7.0, 4.0])
+    sc = room_scene(size)
+    src = np.array([2.3, 3.1, 1.7])
+    rcv = np.array([[7.2, 5.4, 1.1], [4.4, 1.3, 2.9]])
+    sc.add_base_station(src)
+    sc.add_trajectory(rcv)
+    p = trace(sc, max_order=3)
+    imgs, orders = mirror_images_box(src, size, max_order=3)
+    assert np.bincount(orders).tolist() == [1, 6, 18, 38]
+    assert p.width == 3 and p.points.shape == (len(p), 3, 3)
+    for u in range(len(rcv)):
+        link = p.link(0, u)
+        assert np.bincount(link.order).tolist() == [1, 6, 18, 38]
+        for o in range(4):
+            expected = np.sort(np.linalg.norm(imgs[orders == o] - rcv[u], axis=1)) / SPEED_OF_LIGHT
+            np.testing.assert_allclose(np.sort(link.delay_s[link.order == o]), expected, rtol=1e-12)
+        for img in link.image:
+            assert np.min(np.linalg.norm(imgs - img, axis=1)) < 1e-9
+    assert reflection_geometry_residuals(p, scene_facets(sc)) < 1e-9
+    # orders <= 2 of an order-3 trace are the order-2 trace (same paths, same bytes once the width is cut)
+    p2 = trace(sc, max_order=2)
+    low = p.select(p.order <= 2)
+    np.testing.assert_array_equal(low.points[:, :2], p2.points)
+    np.testing.assert_array_equal(low.gain, p2.gain)
+    assert np.isnan(low.points[:, 2]).all() and (low.facets[:, 2] == -1).all()
 
 
 def test_path_length_is_image_to_receiver_distance_and_reflection_law():
@@ -427,7 +455,7 @@ def test_traced_paths_round_trip_exactly(tmp_path):
 
 def test_config_validation_and_overrides():
     with pytest.raises(ValueError, match="max_order"):
-        TraceConfig(max_order=3)
+        TraceConfig(max_order=4)
     with pytest.raises(ValueError, match="unknown trace option"):
         trace(rm.Scene(), bogus=1)
     with pytest.raises(ValueError, match="scatter_frame"):

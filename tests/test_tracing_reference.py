@@ -1,6 +1,7 @@
 """Naive, loop-based image-method reference for the tracer tests (independent of radiomap.tracing).
 
-Enumerates every triangle and every ordered pair of triangles, mirrors the source in the
+Enumerates every triangle, every ordered pair of triangles and (order 3) every triple of
+triangles with consecutive ones distinct (``t1 == t3`` allowed: two parallel walls), mirrors the source in the
 triangles' planes, computes the reflection points, checks them against the triangles with
 barycentric coordinates and checks every segment against every triangle with a float64
 Moller-Trumbore test (the first and last ``eps_m`` of each segment excluded). Reflection points on a
@@ -67,6 +68,45 @@ def _cross_plane(a, b, n, d):
     return a + t * (b - a)
 
 
+def _third_order(s, r, planes, v0, v1, v2, free):
+    """Every unblocked three-bounce path s -> t1 -> t2 -> t3 -> r over triangle triples (t1 != t2 != t3)."""
+    out = []
+    nt = len(planes)
+    for t1 in range(nt):
+        n1, d1 = planes[t1]
+        if abs(n1 @ s - d1) <= SIDE_TOL:
+            continue
+        im1 = _mirror(s, n1, d1)
+        for t2 in range(nt):
+            if t2 == t1:
+                continue
+            n2, d2 = planes[t2]
+            if abs(n2 @ im1 - d2) <= SIDE_TOL:
+                continue
+            im2 = _mirror(im1, n2, d2)
+            for t3 in range(nt):
+                if t3 == t2:
+                    continue
+                n3, d3 = planes[t3]
+                if abs(n3 @ im2 - d3) <= SIDE_TOL:
+                    continue
+                im3 = _mirror(im2, n3, d3)
+                p3 = _cross_plane(im3, r, n3, d3)
+                if p3 is None or not _in_tri(p3, v0[t3], v1[t3], v2[t3]):
+                    continue
+                p2 = _cross_plane(im2, p3, n2, d2)
+                if p2 is None or not _in_tri(p2, v0[t2], v1[t2], v2[t2]):
+                    continue
+                p1 = _cross_plane(im1, p2, n1, d1)
+                if p1 is None or not _in_tri(p1, v0[t1], v1[t1], v2[t1]):
+                    continue
+                if free(s, p1) and free(p1, p2) and free(p2, p3) and free(p3, r):
+                    L = float(np.linalg.norm(p1 - s) + np.linalg.norm(p2 - p1) + np.linalg.norm(p3 - p2)
+                              + np.linalg.norm(r - p3))
+                    out.append((3, (t1, t2, t3), [p1, p2, p3], L))
+    return out
+
+
 def reference_paths(vertices, triangles, bs, ue, max_order=2, eps_m=1e-3):
     """All paths as a list of dicts: bs, ue, order, tris (tuple of triangle ids), points, length."""
     V, T = np.asarray(vertices, float), np.asarray(triangles)
@@ -118,6 +158,8 @@ def reference_paths(vertices, triangles, bs, ue, max_order=2, eps_m=1e-3):
                         if free(s, p1) and free(p1, p2) and free(p2, r):
                             L = float(np.linalg.norm(p1 - s) + np.linalg.norm(p2 - p1) + np.linalg.norm(r - p2))
                             found.append((2, (t1, t2), [p1, p2], L))
+            if max_order >= 3:
+                found.extend(_third_order(s, r, planes, v0, v1, v2, free))
             # merge duplicates (a point on an edge shared by two coplanar triangles)
             kept = []
             for f in found:
@@ -139,6 +181,7 @@ import pytest  # noqa: E402
 
 import radiomap as rm  # noqa: E402
 from radiomap.geometry.facets import scene_facets  # noqa: E402
+from radiomap.tracing import TraceConfig, Tracer  # noqa: E402
 
 
 def _box(center, size, yaw=0.0):
@@ -188,8 +231,8 @@ def random_city(seed: int, n_boxes: int = 4, n_ue: int = 4, ground: bool = True,
     return sc
 
 
-def compare_with_reference(scene, max_order=2):
-    paths = rm.trace(scene, max_order=max_order)
+def compare_with_reference(scene, max_order=2, **trace_kw):
+    paths = rm.trace(scene, max_order=max_order, **trace_kw)
     mesh, _ = scene.merged_mesh()
     fc = scene_facets(scene)
     ref = reference_paths(mesh.vertices, mesh.triangles, scene.bs_positions, scene.ue_positions, max_order)
@@ -231,3 +274,27 @@ def test_tracer_matches_brute_force_on_shipped_t_junction_subset():
     sub.add_trajectory(ue[np.linspace(0, len(ue) - 1, 5).astype(int)])
     paths, ref = compare_with_reference(sub)
     assert (paths.order == 2).any()
+
+
+@pytest.mark.parametrize("seed,ground", [(4, True), (5, False), (7, True)])
+def test_tracer_matches_brute_force_at_order_3(seed, ground):
+    scene = random_city(seed, n_boxes=3, n_ue=3, ground=ground, extent=30.0)
+    paths, ref = compare_with_reference(scene, max_order=3)
+    assert (paths.order == 3).any()
+    assert paths.width == 3
+
+
+VIS_ON = dict(visibility="on", visibility_resolution=64, visibility_ue_resolution=16)
+
+
+@pytest.mark.parametrize("seed,n_boxes,ground,order", [(0, 4, True, 2), (1, 6, False, 2), (4, 3, True, 3),
+                                                       (5, 3, False, 3)])
+def test_visibility_pruning_keeps_the_brute_force_paths(seed, n_boxes, ground, order):
+    scene = random_city(seed, n_boxes=n_boxes, n_ue=3, ground=ground, extent=30.0)
+    tr = Tracer(TraceConfig(max_order=order, **VIS_ON))
+    plain = Tracer(TraceConfig(max_order=order))(scene)
+    paths, ref = compare_with_reference(scene, max_order=order, **VIS_ON)
+    assert len(paths) == len(plain) == len(ref)
+    tr(scene)
+    # the pruning did something: facets hidden from the BS, or (UE, facet) combinations left out
+    assert tr.stats.get("facets_hidden_bs", 0) > 0 or tr.stats["ue_facet_pairs"] < 3 * tr.stats["n_facets"]

@@ -386,15 +386,23 @@ def _convex_objects(meshes: list[TriMesh], v: np.ndarray, f: np.ndarray, owner: 
     n_obj = len(meshes)
     vstart = np.concatenate([[0], np.cumsum([len(mm.vertices) for mm in meshes])]).astype(np.int64)
     nv_obj = np.diff(vstart)
-    fcnt = nv_obj[fobj]
-    fk = np.repeat(np.arange(k), fcnt)
-    vk = np.repeat(vstart[fobj], fcnt) + (np.arange(len(fk)) - np.repeat(np.cumsum(fcnt) - fcnt, fcnt))
-    dist = np.einsum("ij,ij->i", v[vk], normal[fk]) - offset[fk]
-    fmax = np.full(k, -np.inf)
-    np.maximum.at(fmax, fk, dist)
     scale = np.ptp(v, axis=0).max() if len(v) else 1.0
     bad = np.zeros(n_obj, dtype=bool)
-    bad[fobj[fmax > 1e-9 * max(scale, 1.0)]] = True
+    # only closed objects can be convex: test their facets, in bounded slices of (facet, vertex) pairs
+    fc_ids = np.flatnonzero(closed[fobj])
+    fcnt = nv_obj[fobj[fc_ids]]
+    ends = np.cumsum(fcnt)
+    step = 4_000_000
+    s0 = 0
+    while s0 < len(fc_ids):
+        s1 = max(s0 + 1, int(np.searchsorted(ends, ends[s0] - fcnt[s0] + step, side="right")))
+        ids, cnt = fc_ids[s0:s1], fcnt[s0:s1]
+        fk = np.repeat(ids, cnt)
+        vk = np.repeat(vstart[fobj[ids]], cnt) + (np.arange(len(fk)) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+        dist = np.einsum("ij,ij->i", v[vk], normal[fk]) - offset[fk]
+        fmax = np.maximum.reduceat(dist, np.concatenate([[0], np.cumsum(cnt)[:-1]])) if len(dist) else dist
+        bad[fobj[ids[fmax > 1e-9 * max(scale, 1.0)]]] = True
+        s0 = s1
     object_convex = closed & ~bad
     tv6 = np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])) / 6.0
     vols = np.bincount(owner, weights=tv6, minlength=n_obj)

@@ -269,10 +269,11 @@ def path_segments(paths, bs_positions: np.ndarray | None = None, ue_positions: n
     a, b = bs_pos[paths.bs], ue_pos[paths.ue]
     pts = paths.points.copy()
     missing = ~np.all(np.isfinite(pts), axis=2)  # NaN padding: collapse onto the UE (zero-length segments)
-    pts[missing] = np.repeat(b[:, None, :], 2, axis=1)[missing]
-    verts = np.concatenate([a[:, None], pts, b[:, None]], axis=1)  # (P, 4, 3)
-    seg = np.stack([verts[:, :-1], verts[:, 1:]], axis=2).reshape(-1, 2, 3)  # (3P, 2, 3)
-    idx = np.repeat(np.arange(n), 3)
+    w = pts.shape[1]  # interactions per path (2, or 3 for order-3 traces)
+    pts[missing] = np.repeat(b[:, None, :], w, axis=1)[missing]
+    verts = np.concatenate([a[:, None], pts, b[:, None]], axis=1)  # (P, W + 2, 3)
+    seg = np.stack([verts[:, :-1], verts[:, 1:]], axis=2).reshape(-1, 2, 3)  # ((W + 1) P, 2, 3)
+    idx = np.repeat(np.arange(n), w + 1)
     keep = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1) > 0
     return seg[keep], idx[keep]
 

@@ -16,7 +16,7 @@ class TraceConfig:
     Parameters
     ----------
     max_order : int
-        Highest number of specular reflections (0, 1 or 2).
+        Highest number of specular reflections (0, 1, 2 or 3).
     include_los : bool
         Trace the direct path.
     scatter : bool
@@ -51,6 +51,19 @@ class TraceConfig:
     shadow_prune : bool
         Skip first reflectors that lie entirely in the shadow of one convex building seen from the BS
         (exact: such a facet cannot be reached; see :meth:`Tracer._shadowed`).
+    visibility : str
+        ``"auto"`` (on for scenes of at least ``visibility_min_facets`` facets), ``"on"`` or ``"off"``:
+        drop first reflectors that are provably hidden from the BS and last reflectors provably hidden
+        from every UE sample, with conservative depth cube maps (exact, see
+        :mod:`radiomap.tracing.visibility`).
+    visibility_resolution : int
+        Cube-map pixels per face edge around each BS (a power of two; 6 (N + 1)^2 rays).
+    visibility_ue_resolution : int
+        The same around each UE sample (a power of two; 0 = no UE-side maps).
+    visibility_min_facets : int
+        Facet count from which ``"auto"`` turns the visibility pruning on.
+    progress : bool
+        Show a tqdm progress bar over candidate chunks (long traces).
     chunk : int
         Number of (UE, candidate) pairs evaluated at once (memory bound).
     nthreads : int
@@ -73,12 +86,17 @@ class TraceConfig:
     side_tol_m: float = 1e-9
     inside_tol_m: float = 1e-9
     shadow_prune: bool = True
+    visibility: str = "auto"
+    visibility_resolution: int = 512
+    visibility_ue_resolution: int = 32
+    visibility_min_facets: int = 2000
+    progress: bool = False
     chunk: int = 1_000_000
     nthreads: int = 0
 
     def __post_init__(self) -> None:
-        if self.max_order not in (0, 1, 2):
-            raise ValueError(f"max_order must be 0, 1 or 2; got {self.max_order!r}")
+        if self.max_order not in (0, 1, 2, 3):
+            raise ValueError(f"max_order must be 0, 1, 2 or 3; got {self.max_order!r}")
         if int(self.scatter_azimuths) < 1:
             raise ValueError(f"scatter_azimuths must be >= 1; got {self.scatter_azimuths}")
         if self.scatter_frame not in ("world", "ue"):
@@ -89,5 +107,11 @@ class TraceConfig:
             v = getattr(self, name)
             if not v >= 0:
                 raise ValueError(f"{name} must be >= 0; got {v}")
+        if self.visibility not in ("auto", "on", "off"):
+            raise ValueError(f"visibility must be 'auto', 'on' or 'off'; got {self.visibility!r}")
+        for name in ("visibility_resolution", "visibility_ue_resolution"):
+            v = int(getattr(self, name))
+            if v < 0 or v & (v - 1) or (v < 2 and not (name == "visibility_ue_resolution" and v == 0)):
+                raise ValueError(f"{name} must be a power of two >= 2{' or 0' if 'ue' in name else ''}; got {v}")
         if int(self.chunk) < 1000:
             raise ValueError(f"chunk must be >= 1000; got {self.chunk}")

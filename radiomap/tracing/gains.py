@@ -82,12 +82,12 @@ def specular_polarisation_factor(bs_pos: np.ndarray, ue_pos: np.ndarray, pts: np
     ----------
     bs_pos, ue_pos : (N, 3) float
         Path ends [m], world frame.
-    pts : (N, 2, 3) float
-        Reflection points [m], NaN-padded after ``order`` bounces.
-    facets : (N, 2) int
+    pts : (N, M, 3) float
+        Reflection points [m], NaN-padded after ``order`` bounces (``M >= max(order)``).
+    facets : (N, M) int
         Facet of each bounce (-1 padded).
     order : (N,) int
-        Number of bounces (0, 1, 2).
+        Number of bounces (0 ... M).
     fc : Facets
         The scene's facets (normals, owning objects).
     eta_obj : (n_objects,) complex
@@ -99,14 +99,15 @@ def specular_polarisation_factor(bs_pos: np.ndarray, ue_pos: np.ndarray, pts: np
     -------
     (N,) complex
     """
-    chain = np.concatenate([bs_pos[:, None], pts, ue_pos[:, None]], axis=1)  # (N, 4, 3) with NaN pads
+    width = pts.shape[1]
+    chain = np.concatenate([bs_pos[:, None], pts, ue_pos[:, None]], axis=1)  # (N, M + 2, 3) with NaN pads
     # replace the NaN padding so that the chain ends at the UE after `order` bounces
-    chain = np.where((np.arange(4)[None, :] <= order[:, None])[:, :, None], chain,
+    chain = np.where((np.arange(width + 2)[None, :] <= order[:, None])[:, :, None], chain,
                      ue_pos[:, None, :])
     k0 = unit_vectors(chain[:, 1] - chain[:, 0])[0]
     e = polarisation_vectors(k0, polarization).astype(np.complex128)
     k_in = k0
-    for m in range(2):
+    for m in range(width):
         active = order > m
         if not active.any():
             break

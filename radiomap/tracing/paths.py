@@ -17,7 +17,7 @@ import numpy as np
 from ..constants import SPEED_OF_LIGHT
 from ..io import load_npz, save_npz
 
-__all__ = ["Paths", "PATH_FIELDS", "ORDER_LOS", "ORDER_SCATTER", "SPEED_OF_LIGHT"]
+__all__ = ["Paths", "PATH_FIELDS", "INTERACTION_FIELDS", "ORDER_LOS", "ORDER_SCATTER", "SPEED_OF_LIGHT"]
 
 ORDER_LOS = 0
 ORDER_SCATTER = -1
@@ -38,13 +38,27 @@ PATH_FIELDS: dict[str, tuple[tuple[int, ...], str, object]] = {
     "image": ((3,), "float64", np.nan),
     "gain": ((), "complex128", 0j),
 }
+# per-interaction fields: axis 1 holds one entry per interaction, at least 2 wide (PATH_FIELDS gives that default
+# width); traces of order 3 widen it to 3, the same for all three fields (files written with width 2 load unchanged)
+INTERACTION_FIELDS = ("points", "facets", "objects")
 META_FIELDS = ("frequency_hz", "bs_positions", "bs_rotations", "ue_positions", "ue_rotations", "ue_trajectory",
                "ue_times_s")
 
 
-def _empty(name: str, n: int = 0) -> np.ndarray:
+def _empty(name: str, n: int = 0, width: int | None = None) -> np.ndarray:
     shape, dtype, fill = PATH_FIELDS[name]
+    if width is not None and name in INTERACTION_FIELDS:
+        shape = (int(width), *shape[1:])
     return np.full((n, *shape), fill, dtype=dtype)
+
+
+def _pad_width(a: np.ndarray, name: str, width: int) -> np.ndarray:
+    """A per-interaction field widened to ``width`` interactions with its fill value."""
+    if a.shape[1] >= width:
+        return a
+    out = _empty(name, len(a), width)
+    out[:, :a.shape[1]] = a
+    return out
 
 
 @dataclass
@@ -56,16 +70,18 @@ class Paths:
     bs, ue : (P,) int64
         BS index and UE sample index (UE samples of all trajectories concatenated in order).
     order : (P,) int64
-        0 = LoS, 1 or 2 = number of specular reflections, -1 = single point scattering.
+        0 = LoS, 1, 2 or 3 = number of specular reflections, -1 = single point scattering.
     delay_s : (P,) float64
         Propagation delay [s] (length / c).
     length_m : (P,) float64
         Path length [m].
-    points : (P, 2, 3) float64
-        Interaction points [m] in the world frame in order from the BS, NaN-padded.
-    facets : (P, 2) int64
+    points : (P, M, 3) float64
+        Interaction points [m] in the world frame in order from the BS, NaN-padded. ``M`` (the
+        interaction width, the same for ``points``, ``facets`` and ``objects``) is 2 for traces of
+        order <= 2 and 3 for order 3.
+    facets : (P, M) int64
         Planar-facet id of each reflection (-1 pad), see ``radiomap.tracing.Facets``.
-    objects : (P, 2) int64
+    objects : (P, M) int64
         Scene object index of each interaction (-1 pad).
     scatterer : (P,) int64
         Index of the scatterer (explicit scatterers first, then generated ones) or -1.
@@ -112,10 +128,14 @@ class Paths:
 
     def __post_init__(self) -> None:
         n = None
+        pts = np.asarray(self.points)
+        width = int(pts.shape[1]) if pts.ndim == 3 and pts.shape[1] >= 2 else 2
         for name, (shape, dtype, _) in PATH_FIELDS.items():
             a = np.asarray(getattr(self, name), dtype=dtype)
             if n is None:
                 n = len(a)
+            if name in INTERACTION_FIELDS:
+                shape = (width, *shape[1:])
             if a.shape != (n, *shape):
                 raise ValueError(f"Paths.{name} must be ({n}, {', '.join(map(str, shape))}); got {a.shape}".replace(", )", ")"))
             setattr(self, name, a)
@@ -129,6 +149,11 @@ class Paths:
 
     def __len__(self) -> int:
         return int(len(self.delay_s))
+
+    @property
+    def width(self) -> int:
+        """Interaction width ``M`` of ``points`` / ``facets`` / ``objects`` (2, or 3 for order-3 traces)."""
+        return int(self.points.shape[1])
 
     @property
     def n_bs(self) -> int:
@@ -165,7 +190,9 @@ class Paths:
         """Join path sets traced on the same devices."""
         if not items:
             return cls()
-        return cls(**{k: np.concatenate([getattr(p, k) for p in items]) for k in PATH_FIELDS}, **items[0].meta())
+        w = max(p.width for p in items)
+        return cls(**{k: np.concatenate([_pad_width(getattr(p, k), k, w) if k in INTERACTION_FIELDS else getattr(p, k)
+                                         for p in items]) for k in PATH_FIELDS}, **items[0].meta())
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the documented ``.npz`` atomically."""
@@ -179,7 +206,7 @@ class Paths:
         d = load_npz(path, "radiomap.paths", required=tuple(PATH_FIELDS) + META_FIELDS)
         from .checks import check_paths_arrays
 
-        check_paths_arrays(d, path, PATH_FIELDS, (), META_FIELDS)
+        check_paths_arrays(d, path, PATH_FIELDS, INTERACTION_FIELDS, META_FIELDS)
         try:
             return cls(**{k: d[k] for k in PATH_FIELDS}, **{k: d[k] for k in META_FIELDS})
         except ValueError as e:
@@ -188,7 +215,7 @@ class Paths:
     def summary(self) -> str:
         """Counts per order and delay range, a few lines."""
         lines = [f"{len(self)} paths over {self.n_bs} BS x {self.n_ue} UE samples at {self.frequency_hz / 1e9:g} GHz"]
-        names = {0: "LoS", 1: "1 bounce", 2: "2 bounces", -1: "scatter"}
+        names = {0: "LoS", 1: "1 bounce", 2: "2 bounces", 3: "3 bounces", -1: "scatter"}
         for o in sorted(set(self.order.tolist())):
             m = self.order == o
             lines.append(f"  {names.get(o, str(o)):>9}: {int(m.sum()):7d} paths, delay "

@@ -1,28 +1,60 @@
-"""Exact image-method ray tracing: LoS, first- and second-order specular reflections, point scattering.
+"""Exact image-method ray tracing: LoS, specular reflections up to order 3, point scattering.
+
+Long module: the candidate-chain engine (extension with its exact pruning, the per-UE back-trace,
+blockage) and the stages that feed it (LoS, shadow and visibility pruning, scattering, gains and
+angles) share one record layout and the per-call state (length bound, UE visibility lists).
 
 Method
 ------
 Reflectors are planar *facets* (:mod:`radiomap.geometry.facets`): a wall cut into many coplanar triangles
-reflects once. For each BS the images are computed once and reused for every UE sample:
+reflects once. For each BS the candidate reflection sequences (*chains*) are grown once and reused
+for every UE sample:
 
-* order 1: the image ``I_i`` of the BS in the plane of facet ``i``; for a UE sample ``u`` on the same
-  side of the plane as the BS, the reflection point is where the segment ``I_i -> u`` crosses the
-  plane, and the path exists if that point lies inside facet ``i``'s polygon;
-* order 2: the image ``I_ij`` of ``I_i`` in the plane of facet ``j``. Candidate pairs ``(i, j)`` are
-  pruned per BS, exactly (no path is ever lost): ``I_i`` must be on the reflecting side of ``j``,
-  facet ``j`` must reach into the half-space in front of ``i`` where the reflected wave travels,
-  facet ``i`` must reach to the side of ``j`` that faces ``I_i``, and facet ``j`` must meet the beam
-  (the cone from ``I_i`` through facet ``i``'s convex hull). For a UE the point ``p_j`` on the
-  segment ``I_ij -> u`` must lie in facet ``j``, then the point ``p_i`` on ``I_i -> p_j`` in facet
-  ``i``;
+* order 1: facet ``i`` with the BS strictly on a reflecting side; its image ``I_i`` is the BS mirrored
+  in the plane of ``i``;
+* order n + 1: a chain ``(f_1 .. f_n)`` with image ``I_n`` is extended by facet ``k``
+  (:meth:`Tracer._extend`), the image ``I_(n+1)`` being ``I_n`` mirrored in the plane of ``k``;
+* for a UE sample ``u`` the chain is traced back: the point on ``f_n`` is where ``I_n -> u`` crosses
+  its plane (``u`` strictly on the reflecting side, the point inside the facet), then the point on
+  ``f_(n-1)`` is where ``I_(n-1) -> p_n`` crosses that plane, and so on to ``f_1``;
 * every segment of every candidate path is tested for blockage with Open3D's ``RaycastingScene``
   (:class:`radiomap.geometry.raycast.RayCaster`), stepping ``eps_m`` off the segment's own end points.
 
-Nothing is sampled: every geometrically valid, unblocked path of order <= ``max_order`` is found
-(up to the tolerances of :class:`TraceConfig`). Facets of closed objects reflect only on their
-normal side (the other side is inside the solid, where every path would be blocked anyway); facets
-of open objects (thin walls, ground) reflect on both sides. The candidate loops run over BSs and
-chunks only; everything inside is vectorised over (UE sample, candidate) pairs with numpy.
+Exact pruning: each step below removes only candidates that provably give no path.
+
+1. *Sides*: a path reflects on facet ``f`` only if the incoming image is strictly on a reflecting side
+   of its plane; facets of closed objects reflect on their normal side only (the other side is
+   inside the solid, where the segment before the bounce would be blocked).
+2. *Length*: with ``max_length_m`` or ``min_gain_db`` every specular path is at most ``L`` long
+   (``|gain| <= lambda / (4 pi L)``); a chain whose bounding-sphere gaps already exceed ``L`` is cut.
+3. *Beam* (extension): the next point lies on the ray from ``I_n`` through the point on ``f_n``, so
+   inside the convex cone from ``I_n`` through ``f_n``'s hull; facet ``k`` must meet that cone:
+   first the circular cone around it (axis to the hull centroid, half-angle of the widest hull
+   vertex, angles by ``atan2`` on direct differences) against ``k``'s bounding sphere, then each side
+   plane against the sphere, then against ``k``'s hull vertices.
+4. *Reach* (extension): ``k`` must reach into the half-space in front of ``f_n`` where the reflected
+   wave travels, and ``f_n`` to the side of plane ``k`` facing ``I_n`` (the point on ``f_n`` lies
+   strictly between ``I_n`` and the point on ``k``); both are tested with a ``-side_tol_m`` slack.
+5. *Shadows*: a first reflector whose hull vertices are all behind one convex closed building seen
+   from the BS is hidden everywhere (the shadow of a convex body is convex): :meth:`Tracer._shadowed`.
+6. *Visibility* (``visibility``; on by default from ``visibility_min_facets`` facets): the first
+   facet of every path must be visible from the BS and the last one from the UE (the first and last
+   segments are unblocked). Conservative depth cube maps (:mod:`radiomap.tracing.visibility`) prove
+   facets hidden from a point: every pixel of the facet's footprint is covered by one convex facet
+   nearer than the facet's nearest point. Hidden first facets are dropped per BS; per UE sample only
+   the facets not proved hidden are joined as last facets (a sparse (chain, UE) join instead of the
+   dense (chain x UE) matrix), and the last extension only looks at facets some UE may see.
+
+Chains are produced and evaluated in chunks of ``chunk`` rows (memory stays bounded whatever the
+number of chains), sorted by facet sequence, so within a link the paths come out in the same order
+whatever the chunking.
+
+Nothing is sampled: every geometrically valid, unblocked path of order <= ``max_order`` (at most 3)
+is found (up to the tolerances of :class:`TraceConfig`). Facets of open objects (thin walls, ground)
+reflect on both sides. The candidate loops run over BSs and chunks only; everything inside is
+vectorised over (UE sample, candidate) pairs with numpy. Interactions are kept per path in arrays
+of width ``max(2, max_order)``; a further interaction kind (a diffuse tile: a fixed point instead of
+an image) would enter as another element of the chain with its own back-trace step.
 
 Point scattering (order -1): single-bounce paths through point scatterers, either the scene's
 explicit ``scene.scatterers`` (both segments unblocked) or, with ``generate_scatterers``, points
@@ -44,6 +76,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -55,6 +88,7 @@ from ..geometry.raycast import RayCaster
 from .config import TraceConfig
 from .gains import specular_polarisation_factor, unit_vectors
 from .paths import ORDER_SCATTER, Paths
+from .visibility import DepthCubeMap, facet_distance_bound, hidden_facets
 
 __all__ = ["Tracer", "trace"]
 
@@ -68,11 +102,36 @@ class _Rec:
     bs: np.ndarray
     ue: np.ndarray
     order: np.ndarray
-    points: np.ndarray  # (N, 2, 3)
-    facets: np.ndarray  # (N, 2)
-    objects: np.ndarray  # (N, 2)
+    points: np.ndarray  # (N, W, 3)
+    facets: np.ndarray  # (N, W)
+    objects: np.ndarray  # (N, W)
     scatterer: np.ndarray
     image: np.ndarray
+
+
+@dataclass
+class _Chains:
+    """Candidate reflection sequences of one order n from one source (rows sorted by facet sequence).
+
+    fac : (Q, n) int64 facet ids f_1 .. f_n; img : (Q, n, 3) images I_1 .. I_n of the source;
+    sg : (Q, n) sign of I_(m-1) with respect to plane f_m (the reflecting side); a : (Q, n) distance
+    |I_(m-1) - plane f_m| [m]; dist : (Q,) lower bound [m] of the length from the source to f_n.
+    """
+
+    fac: np.ndarray
+    img: np.ndarray
+    sg: np.ndarray
+    a: np.ndarray
+    dist: np.ndarray
+
+    def __len__(self) -> int:
+        return int(len(self.fac))
+
+    @classmethod
+    def concat(cls, items: list["_Chains"]) -> "_Chains":
+        if len(items) == 1:
+            return items[0]
+        return cls(*(np.concatenate([getattr(c, k) for c in items]) for k in ("fac", "img", "sg", "a", "dist")))
 
 
 def _crossing_in_facet(fc: Facets, src: np.ndarray, src_u: np.ndarray, src_v: np.ndarray, dst: np.ndarray,
@@ -176,7 +235,14 @@ class Tracer:
             uu = np.tile(np.arange(len(ue)), len(sc))
             sc_ue_free = ~caster.blocked(sc[su], ue[uu], cfg.eps_m).reshape(len(sc), len(ue))
             sc_ue_free &= np.linalg.norm(sc[su] - ue[uu], axis=1).reshape(len(sc), len(ue)) > cfg.eps_m
-        t_stage = {"los": 0.0, "order1": 0.0, "order2": 0.0, "scatter": 0.0}
+        t_stage = {"los": 0.0, "order1": 0.0, "order2": 0.0, "order3": 0.0, "scatter": 0.0}
+        self._width = max(2, cfg.max_order)
+        self._use_vis = cfg.visibility == "on" or (cfg.visibility == "auto" and len(fc) >= cfg.visibility_min_facets)
+        self._ue_csr = None
+        if self._use_vis and cfg.visibility_ue_resolution > 0 and cfg.max_order >= 1 and len(fc):
+            t = time.perf_counter()
+            self._ue_csr = self._ue_visibility(ue, fc, caster)
+            self.stats["t_ue_visibility_s"] = time.perf_counter() - t
         # pruning bound, a little loose so that rounding never drops a path; the exact filters run in _finish
         self._lmax = self.specular_length_bound(scene.frequency_hz) * (1.0 + 1e-9) + 1e-9
         for b in range(len(bs)):
@@ -198,12 +264,18 @@ class Tracer:
                     ok = ok.copy()
                     ok[cand[hidden]] = False
                     self.stats["facets_shadowed"] = self.stats.get("facets_shadowed", 0) + int(hidden.sum())
-                recs.append(self._order1(b, p, ue, fc, caster, sd, ok, img))
+                if self._use_vis and ok.any():
+                    cand = np.flatnonzero(ok)
+                    hidden, _ = hidden_facets(caster, fc, p, cand, cfg.visibility_resolution, cfg.eps_m)
+                    ok = ok.copy()
+                    ok[cand[hidden]] = False
+                    self.stats["facets_hidden_bs"] = self.stats.get("facets_hidden_bs", 0) + int(hidden.sum())
+                self._src = p
+                chains = self._first_chains(p, fc, sd, ok, img)
+                recs.append(self._evaluate(b, p, ue, fc, caster, chains))
                 t_stage["order1"] += time.perf_counter() - t
-                t = time.perf_counter()
                 if cfg.max_order >= 2:
-                    recs.append(self._order2(b, p, ue, fc, caster, sd, ok, img))
-                t_stage["order2"] += time.perf_counter() - t
+                    recs.extend(self._higher_orders(b, p, ue, fc, caster, chains, 2, t_stage))
             t = time.perf_counter()
             if len(sc):
                 recs.append(self._explicit_scatter(b, p, ue, sc, sc_ue_free, caster))
@@ -211,10 +283,10 @@ class Tracer:
                 free = ~caster.blocked(np.broadcast_to(p, gen_pts.shape), gen_pts, cfg.eps_m)
                 k = np.flatnonzero(free)
                 n = len(k)
-                pts = np.full((n, 2, 3), np.nan)
+                pts = np.full((n, self._width, 3), np.nan)
                 pts[:, 0] = gen_pts[k]
-                fac = np.full((n, 2), -1, dtype=np.int64)
-                obj = np.full((n, 2), -1, dtype=np.int64)
+                fac = np.full((n, self._width), -1, dtype=np.int64)
+                obj = np.full((n, self._width), -1, dtype=np.int64)
                 fac[:, 0] = fc.tri_facet[gen_tri[k]]
                 obj[:, 0] = fc.tri_object[gen_tri[k]]
                 recs.append(_Rec(np.full(n, b), gen_ue[k], np.full(n, ORDER_SCATTER), pts, fac, obj,
@@ -241,11 +313,41 @@ class Tracer:
         return lmax
 
     # ------------------------------------------------------------------ stages
-    @staticmethod
-    def _empty_rec() -> _Rec:
+    def _empty_rec(self) -> _Rec:
         z = np.zeros(0, dtype=np.int64)
-        return _Rec(z, z, z, np.zeros((0, 2, 3)), np.zeros((0, 2), np.int64), np.zeros((0, 2), np.int64), z,
+        w = self._width
+        return _Rec(z, z, z, np.zeros((0, w, 3)), np.zeros((0, w), np.int64), np.zeros((0, w), np.int64), z,
                     np.zeros((0, 3)))
+
+    def _batches(self, chunks: Iterator[_Chains]) -> Iterator[_Chains]:
+        """Chain chunks joined into batches of at least ``cfg.chunk`` rows (the last one smaller)."""
+        buf: list[_Chains] = []
+        size = 0
+        for ch in chunks:
+            buf.append(ch)
+            size += len(ch)
+            if size >= self.cfg.chunk:
+                yield _Chains.concat(buf)
+                buf, size = [], 0
+        if buf:
+            yield _Chains.concat(buf)
+
+    def _higher_orders(self, b, p, ue, fc: Facets, caster, parents: _Chains, order: int, t_stage: dict) -> list[_Rec]:
+        """Records of orders ``order .. max_order`` grown from ``parents`` chunk by chunk (bounded memory)."""
+        recs = []
+        cols = None
+        if self._ue_csr is not None and order == self.cfg.max_order:  # the last facet must be seen by some UE
+            cols = np.flatnonzero(np.diff(self._ue_csr[0]) > 0)
+        for ch in self._batches(self._extend(parents, fc, cols)):
+            t = time.perf_counter()
+            self.stats[f"chains_order{order}"] = self.stats.get(f"chains_order{order}", 0) + len(ch)
+            if order == 2:
+                self.stats["pairs_order2"] += len(ch)
+            recs.append(self._evaluate(b, p, ue, fc, caster, ch))
+            t_stage[f"order{order}"] += time.perf_counter() - t
+            if order < self.cfg.max_order:
+                recs.extend(self._higher_orders(b, p, ue, fc, caster, ch, order + 1, t_stage))
+        return recs
 
     def _los(self, b: int, p: np.ndarray, ue: np.ndarray, caster: RayCaster) -> _Rec:
         cfg = self.cfg
@@ -255,46 +357,122 @@ class Tracer:
         u = np.flatnonzero((length > cfg.eps_m) & (length <= self._lmax))
         u = u[~caster.blocked(np.broadcast_to(p, (len(u), 3)), ue[u], cfg.eps_m)]
         n = len(u)
-        return _Rec(np.full(n, b), u, np.zeros(n, np.int64), np.full((n, 2, 3), np.nan), np.full((n, 2), -1, np.int64),
-                    np.full((n, 2), -1, np.int64), np.full(n, -1, np.int64), np.broadcast_to(p, (n, 3)).copy())
+        w = self._width
+        return _Rec(np.full(n, b), u, np.zeros(n, np.int64), np.full((n, w, 3), np.nan), np.full((n, w), -1, np.int64),
+                    np.full((n, w), -1, np.int64), np.full(n, -1, np.int64), np.broadcast_to(p, (n, 3)).copy())
 
-    def _order1(self, b, p, ue, fc: Facets, caster, sd, ok, img) -> _Rec:
+    # ------------------------------------------------------------------ specular chains (orders 1 .. 3)
+    def _first_chains(self, p: np.ndarray, fc: Facets, sd: np.ndarray, ok: np.ndarray, img: np.ndarray) -> _Chains:
+        """Order-1 chains: every facet ``ok`` from a source at ``p`` (sorted by facet id)."""
+        fi = np.flatnonzero(ok)
+        dist = np.maximum(np.linalg.norm(fc.center[fi] - p, axis=1) - fc.radius[fi], 0.0)
+        return _Chains(fi[:, None], img[fi][:, None, :], np.sign(sd[fi])[:, None], np.abs(sd[fi])[:, None], dist)
+
+    def _extend(self, ch: _Chains, fc: Facets, cols: np.ndarray | None = None) -> Iterator[_Chains]:
+        """Chains one reflection longer, in parent chunks, sorted lexicographically by facet sequence.
+
+        A chain ``(f_1 .. f_n)`` with image ``I_n`` is extended by facet ``k`` only if (all exact: a
+        path through ``k`` next must satisfy each): ``k != f_n``; ``I_n`` is on a reflecting side of
+        plane ``k`` (not within ``side_tol_m``); facet ``k`` meets the beam, the cone from ``I_n``
+        through facet ``f_n``'s convex hull (the next point lies on the ray from ``I_n`` through
+        the point on ``f_n``; tested on bounding spheres, then on ``k``'s hull vertices); facet ``k``
+        reaches into the half-space in front of ``f_n`` where the reflected wave travels; facet
+        ``f_n`` reaches to the side of plane ``k`` that faces ``I_n`` (the point on ``f_n`` lies
+        between ``I_n`` and the point on ``k``); and the chain's length lower bound (bounding-sphere
+        gaps) stays within the length bound. ``cols`` restricts the facets ``k`` (a superset of
+        every facet that can be next; default all).
+        """
         cfg = self.cfg
-        fi_all = np.flatnonzero(ok)
-        if len(fi_all) == 0:
-            return self._empty_rec()
-        sgn = np.sign(sd[fi_all])
-        img_u = np.einsum("ij,ij->i", img, fc.basis_u)
-        img_v = np.einsum("ij,ij->i", img, fc.basis_v)
-        us, fs, pts = [], [], []
-        step = max(1, cfg.chunk // max(len(fi_all), 1))
-        for u0 in range(0, len(ue), step):
-            s = (ue[u0:u0 + step] @ fc.normal[fi_all].T - fc.offset[fi_all]) * sgn  # > 0: UE on the BS side
-            uu, kk = np.nonzero(s > cfg.side_tol_m)
-            f = fi_all[kk]
-            uu = uu + u0
-            if np.isfinite(self._lmax):
-                near = np.einsum("ij,ij->i", img[f] - ue[uu], img[f] - ue[uu]) <= self._lmax ** 2
-                uu, kk, f = uu[near], kk[near], f[near]
-            a = np.abs(sd[f])
-            t = a / (a + s[uu - u0, kk])
-            inside, q = _crossing_in_facet(fc, img[f], img_u[f], img_v[f], ue[uu], t, f, cfg.inside_tol_m)
-            uu, f = uu[inside], f[inside]
-            us.append(uu), fs.append(f), pts.append(q)
-        uu, f, q = np.concatenate(us), np.concatenate(fs), np.concatenate(pts)
-        n = len(uu)
-        blocked = caster.blocked(np.concatenate([np.broadcast_to(p, q.shape), q]), np.concatenate([q, ue[uu]]),
-                                 cfg.eps_m)
-        free = ~(blocked[:n] | blocked[n:])
-        uu, f, q = uu[free], f[free], q[free]
-        n = len(uu)
-        pts = np.full((n, 2, 3), np.nan)
-        pts[:, 0] = q
-        fac = np.full((n, 2), -1, np.int64)
-        fac[:, 0] = f
-        obj = np.full((n, 2), -1, np.int64)
-        obj[:, 0] = fc.object[f]
-        return _Rec(np.full(n, b), uu, np.ones(n, np.int64), pts, fac, obj, np.full(n, -1, np.int64), img[f])
+        tol = cfg.side_tol_m
+        n_f = len(fc)
+        if len(ch) == 0 or n_f < 2:
+            return
+        m = fc.hull.shape[1]
+        hull = fc.hull
+        last = ch.fac[:, -1]
+        apex = ch.img[:, -1]
+        sg_last = ch.sg[:, -1]
+        lmax = self._lmax
+        bounded = np.isfinite(lmax)
+        if cols is None:
+            cols = np.arange(n_f)
+        if bounded and len(cols):
+            cols = cols[np.maximum(np.linalg.norm(fc.center[cols] - self._src, axis=1) - fc.radius[cols], 0.0) <= lmax]
+        if len(cols) == 0:
+            return
+        ctr_c, rad_c = fc.center[cols], fc.radius[cols]
+        rows = max(1, cfg.chunk // len(cols))
+        for r0 in range(0, len(ch), rows):
+            rs = slice(r0, r0 + rows)
+            li, ap = last[rs], apex[rs]
+            me = int(fc.hull_count[li].max())
+            # beam side planes of each parent: through the apex and each hull edge of its last facet, interior positive
+            a = hull[li, :me] - ap[:, None, :]
+            cone = np.cross(a, np.roll(a, -1, axis=1))  # (R, M, 3); padded edges give zero vectors
+            cone, cn = unit_vectors(cone)
+            sgn = np.sign(np.einsum("fmk,fk->fm", cone, fc.center[li] - ap))
+            cone *= np.where(sgn == 0, 1.0, sgn)[:, :, None]
+            cone[cn < 1e-12] = 0.0
+            if me < m:
+                cone = np.concatenate([cone, np.zeros((len(li), m - me, 3))], axis=1)
+            # 1a. the circular cone around the beam (apex, axis to the facet centre, widest hull vertex) against
+            #     the bounding spheres, on the full (R, K) matrix: one pass instead of one per hull edge
+            axis, _ = unit_vectors(fc.center[li] - ap)
+            ang = np.arctan2(np.linalg.norm(np.cross(a, axis[:, None, :]), axis=2), np.einsum("rmk,rk->rm", a, axis))
+            half = np.max(np.where(np.arange(me)[None, :] < fc.hull_count[li][:, None], ang, 0.0), axis=1)
+            half = np.where(half >= 0.5 * np.pi, np.pi, half)  # a wide beam (near facet): no pruning here
+            rel = ctr_c[None, :, :] - ap[:, None, :]  # (R, K, 3), direct differences (no cancellation)
+            dc = np.linalg.norm(rel, axis=2)
+            beta = np.arctan2(np.linalg.norm(np.cross(rel, axis[:, None, :]), axis=2),
+                              np.einsum("rkj,rj->rk", rel, axis))
+            widen = np.arcsin(np.minimum(1.0, (rad_c[None, :] + tol) / np.maximum(dc, 1e-300)))
+            good = (beta <= half[:, None] + widen + 1e-9) | (dc <= rad_c[None, :] + tol)
+            del rel
+            if bounded:
+                gap = np.linalg.norm(fc.center[li][:, None, :] - ctr_c[None, :, :], axis=2) - fc.radius[li][:, None] \
+                    - rad_c[None, :]
+                good &= (ch.dist[rs][:, None] + np.maximum(gap, 0.0)) <= lmax
+            rr, kk = np.nonzero(good)
+            # 1b. beam test on bounding spheres: facet k entirely outside one side plane of the cone
+            off = np.einsum("rmk,rk->rm", cone[:, :me], ap)
+            inb = np.ones(len(rr), dtype=bool)
+            for e in range(me):
+                inb &= np.einsum("pk,pk->p", cone[rr, e], ctr_c[kk]) - off[rr, e] >= -rad_c[kk] - tol
+            rr, kk = rr[inb], kk[inb]
+            kk = cols[kk]
+            q = rr + r0
+            keep = kk != last[q]
+            q, rr, kk = q[keep], rr[keep], kk[keep]
+            # 2. the apex on a reflecting side of plane k
+            s_k = np.einsum("pk,pk->p", apex[q], fc.normal[kk]) - fc.offset[kk]
+            keep = (np.abs(s_k) > tol) & (fc.two_sided[kk] | (s_k > 0))
+            # 3. bounding-sphere versions of the reach tests 4 and 5
+            lq = last[q]
+            keep &= (np.einsum("pk,pk->p", fc.center[kk], fc.normal[lq]) - fc.offset[lq]) * sg_last[q] \
+                + fc.radius[kk] > -tol
+            keep &= (np.einsum("pk,pk->p", fc.center[lq], fc.normal[kk]) - fc.offset[kk]) * np.sign(s_k) \
+                + fc.radius[lq] > -tol
+            q, rr, kk, s_k = q[keep], rr[keep], kk[keep], s_k[keep]
+            lq = last[q]
+            # 4. facet k reaches into the half-space in front of the last facet (where the reflected wave travels)
+            vk = np.einsum("pmk,pk->pm", hull[kk], fc.normal[lq]) - fc.offset[lq][:, None]
+            keep = np.max(vk * sg_last[q][:, None], axis=1) > -tol
+            # 5. the last facet reaches to the side of plane k that faces the apex
+            vl = np.einsum("pmk,pk->pm", hull[lq], fc.normal[kk]) - fc.offset[kk][:, None]
+            keep &= np.max(vl * np.sign(s_k)[:, None], axis=1) > -tol
+            q, rr, kk, s_k = q[keep], rr[keep], kk[keep], s_k[keep]
+            # 6. exact beam test: facet k's hull not entirely outside one side plane of the cone
+            rel = hull[kk] - apex[q][:, None, :]
+            vals = np.einsum("pek,pmk->pem", cone[rr], rel)
+            outside = np.any(np.all(vals < -1e-9 * np.linalg.norm(rel, axis=2)[:, None, :] - tol, axis=2), axis=1)
+            q, kk, s_k = q[~outside], kk[~outside], s_k[~outside]
+            if len(q) == 0:
+                continue
+            new_img = apex[q] - 2.0 * s_k[:, None] * fc.normal[kk]
+            gap = np.linalg.norm(fc.center[last[q]] - fc.center[kk], axis=1) - fc.radius[last[q]] - fc.radius[kk]
+            yield _Chains(np.column_stack([ch.fac[q], kk]), np.concatenate([ch.img[q], new_img[:, None]], axis=1),
+                          np.column_stack([ch.sg[q], np.sign(s_k)]), np.column_stack([ch.a[q], np.abs(s_k)]),
+                          ch.dist[q] + np.maximum(gap, 0.0))
 
     def order2_pairs(self, p: np.ndarray, fc: Facets, sd: np.ndarray, ok: np.ndarray, img: np.ndarray):
         """Candidate facet pairs (i, j) for second-order paths from a source at ``p`` (exact pruning).
@@ -304,129 +482,132 @@ class Tracer:
         ii, jj : (Q,) int64
             First and second facet of each candidate pair.
         """
-        cfg = self.cfg
-        tol = cfg.side_tol_m
-        k = len(fc)
-        fi = np.flatnonzero(ok)
-        if len(fi) == 0 or k < 2:
+        self._src = p
+        if not hasattr(self, "_lmax"):
+            self._lmax = float("inf")
+        parts = [c.fac for c in self._extend(self._first_chains(p, fc, sd, ok, img), fc)]
+        if not parts:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        m = fc.hull.shape[1]
-        hull = fc.hull
-        # beam side planes of each first facet: through img_i and each hull edge, interior side positive
-        a = hull[fi] - img[fi][:, None, :]
-        cone = np.cross(a, np.roll(a, -1, axis=1))  # (F1, M, 3); padded edges give zero vectors
-        cone, cn = unit_vectors(cone)
-        ctr = fc.center[fi] - img[fi]
-        sgn = np.sign(np.einsum("fmk,fk->fm", cone, ctr))
-        cone *= np.where(sgn == 0, 1.0, sgn)[:, :, None]
-        cone[cn < 1e-12] = 0.0
-        out_i, out_j = [], []
-        # second facets: only those within reach of a path no longer than the length bound
-        lmax = getattr(self, "_lmax", float("inf"))
-        bounded = np.isfinite(lmax)
-        dist_bs = np.maximum(np.linalg.norm(fc.center - p, axis=1) - fc.radius, 0.0)
-        cols = np.flatnonzero(dist_bs <= lmax) if bounded else np.arange(k)
-        ctr_c, rad_c = fc.center[cols], fc.radius[cols]
-        rows = max(1, cfg.chunk // max(len(cols) * max(m, 1), 1))
-        for r0 in range(0, len(fi), rows):
-            ri = fi[r0:r0 + rows]
-            # 1. beam test on bounding spheres (the most selective test, on the full (R, K) matrix):
-            #    facet j entirely outside one side plane of the cone img_i -> facet i
-            cr = cone[r0:r0 + rows]  # (R, M, 3)
-            off = np.einsum("rmk,rk->rm", cr, img[ri])  # (R, M)
-            good = np.ones((len(ri), len(cols)), dtype=bool)
-            for e in range(m):
-                good &= (cr[:, e] @ ctr_c.T) - off[:, e:e + 1] >= -rad_c[None, :] - tol
-            if bounded:  # |BS - p_i| + |p_i - p_j| <= lmax
-                gap = np.linalg.norm(fc.center[ri][:, None, :] - ctr_c[None, :, :], axis=2) - fc.radius[ri][:, None] \
-                    - rad_c[None, :]
-                good &= (dist_bs[ri][:, None] + np.maximum(gap, 0.0)) <= lmax
-            rr, jj = np.nonzero(good)
-            ii = ri[rr]
-            jj = cols[jj]
-            keep = ii != jj
-            ii, jj = ii[keep], jj[keep]
-            # 2. img_i on the reflecting side of plane j
-            s_ij = np.einsum("pk,pk->p", img[ii], fc.normal[jj]) - fc.offset[jj]
-            keep = (np.abs(s_ij) > tol) & (fc.two_sided[jj] | (s_ij > 0))
-            # 3. bounding-sphere versions of the reach tests below
-            sg_i = np.sign(sd[ii])
-            keep &= (np.einsum("pk,pk->p", fc.center[jj], fc.normal[ii]) - fc.offset[ii]) * sg_i + fc.radius[jj] > tol
-            keep &= (np.einsum("pk,pk->p", fc.center[ii], fc.normal[jj]) - fc.offset[jj]) * np.sign(s_ij) \
-                + fc.radius[ii] > tol
-            ii, jj, s_ij = ii[keep], jj[keep], s_ij[keep]
-            # 4. facet j reaches into the half-space in front of facet i (where the reflected wave travels)
-            sg_i = np.sign(sd[ii])
-            vj = np.einsum("pmk,pk->pm", hull[jj], fc.normal[ii]) - fc.offset[ii][:, None]
-            keep = np.max(vj * sg_i[:, None], axis=1) > tol
-            ii, jj, s_ij = ii[keep], jj[keep], s_ij[keep]
-            # 5. facet i reaches to the side of plane j that faces img_i
-            sg_j = np.sign(s_ij)
-            vi = np.einsum("pmk,pk->pm", hull[ii], fc.normal[jj]) - fc.offset[jj][:, None]
-            keep = np.max(vi * sg_j[:, None], axis=1) > tol
-            ii, jj = ii[keep], jj[keep]
-            # 6. exact beam test: facet j's hull not entirely outside one side plane of the cone
-            ci = np.searchsorted(fi, ii)
-            rel = hull[jj] - img[ii][:, None, :]  # (P, M, 3)
-            vals = np.einsum("pek,pmk->pem", cone[ci], rel)  # (P, E, M)
-            outside = np.any(np.all(vals < -1e-9 * np.linalg.norm(rel, axis=2)[:, None, :] - tol, axis=2), axis=1)
-            out_i.append(ii[~outside]), out_j.append(jj[~outside])
-        return np.concatenate(out_i), np.concatenate(out_j)
+        fac = np.concatenate(parts)
+        return fac[:, 0], fac[:, 1]
 
-    def _order2(self, b, p, ue, fc: Facets, caster, sd, ok, img) -> _Rec:
+    def _evaluate(self, b: int, p: np.ndarray, ue: np.ndarray, fc: Facets, caster: RayCaster, ch: _Chains) -> _Rec:
+        """Paths of the chains ``ch`` (order n) to every UE sample: back-trace from the UE, then blockage.
+
+        For UE ``u`` the point on the last facet is where ``I_n -> u`` crosses its plane (``u`` strictly
+        on the reflecting side, within the length bound, inside the facet); then for m = n - 1 .. 1 the
+        point on facet ``f_m`` is where ``I_m -> p_(m+1)`` crosses plane ``f_m``, with the same side
+        and in-facet tests. Every one of the n + 1 segments is then tested for blockage.
+        """
         cfg = self.cfg
         tol = cfg.side_tol_m
-        ii, jj = self.order2_pairs(p, fc, sd, ok, img)
-        self.stats["pairs_order2"] = self.stats.get("pairs_order2", 0) + len(ii)
-        if len(ii) == 0:
+        n = ch.fac.shape[1]
+        width = self._width
+        if len(ch) == 0:
             return self._empty_rec()
-        i1 = img[ii]
-        s1 = np.einsum("pk,pk->p", i1, fc.normal[jj]) - fc.offset[jj]  # side of img_i w.r.t. plane j
-        i2 = i1 - 2.0 * s1[:, None] * fc.normal[jj]
-        sg_j = np.sign(s1)
-        sg_i = np.sign(sd[ii])
-        a_i = np.abs(sd[ii])
-        i2u = np.einsum("ij,ij->i", i2, fc.basis_u[jj])
-        i2v = np.einsum("ij,ij->i", i2, fc.basis_v[jj])
-        us, ks, pjs = [], [], []
-        pstep = max(1, min(len(ii), cfg.chunk))
-        ustep = max(1, cfg.chunk // pstep)
-        for k0 in range(0, len(ii), pstep):
-            ksl = slice(k0, k0 + pstep)
-            for u0 in range(0, len(ue), ustep):
-                s = (ue[u0:u0 + ustep] @ fc.normal[jj[ksl]].T - fc.offset[jj[ksl]]) * sg_j[ksl]
-                uu, kk = np.nonzero(s > tol)
-                su = s[uu, kk]
-                kk = kk + k0
-                uu = uu + u0
-                if np.isfinite(self._lmax):  # the path length is |img_ij - UE|
-                    near = np.einsum("ij,ij->i", i2[kk] - ue[uu], i2[kk] - ue[uu]) <= self._lmax ** 2
-                    uu, kk, su = uu[near], kk[near], su[near]
-                a = np.abs(s1[kk])
-                t = a / (a + su)
-                j = jj[kk]
-                inside, pj = _crossing_in_facet(fc, i2[kk], i2u[kk], i2v[kk], ue[uu], t, j, cfg.inside_tol_m)
-                uu, kk = uu[inside], kk[inside]
-                us.append(uu), ks.append(kk), pjs.append(pj)
-        uu, kk, pj = np.concatenate(us), np.concatenate(ks), np.concatenate(pjs)
-        # p_i on the segment img_i -> p_j
-        c = (np.einsum("pk,pk->p", pj, fc.normal[ii[kk]]) - fc.offset[ii[kk]]) * sg_i[kk]
-        keep = c > tol
-        uu, kk, pj, c = uu[keep], kk[keep], pj[keep], c[keep]
-        t = a_i[kk] / (a_i[kk] + c)
-        pi = i1[kk] + t[:, None] * (pj - i1[kk])
-        inside = fc.contains(pi, ii[kk], cfg.inside_tol_m)
-        uu, kk, pj, pi = uu[inside], kk[inside], pj[inside], pi[inside]
-        n = len(uu)
-        blocked = caster.blocked(np.concatenate([np.broadcast_to(p, pi.shape), pi, pj]),
-                                 np.concatenate([pi, pj, ue[uu]]), cfg.eps_m).reshape(3, n)
-        free = ~blocked.any(axis=0)
-        uu, kk, pj, pi = uu[free], kk[free], pj[free], pi[free]
-        n = len(uu)
-        pts = np.stack([pi, pj], axis=1)
-        fac = np.stack([ii[kk], jj[kk]], axis=1)
-        return _Rec(np.full(n, b), uu, np.full(n, 2, np.int64), pts, fac, fc.object[fac], np.full(n, -1, np.int64),
-                    i2[kk])
+        last = ch.fac[:, -1]
+        i_n = ch.img[:, -1]
+        sg_n = ch.sg[:, -1]
+        i_u = np.einsum("ij,ij->i", i_n, fc.basis_u[last])
+        i_v = np.einsum("ij,ij->i", i_n, fc.basis_v[last])
+        us, ks, ps = [], [], []
+
+        def crossing(uu, kk, su):
+            if np.isfinite(self._lmax):  # the path length is |I_n - UE|
+                near = np.einsum("ij,ij->i", i_n[kk] - ue[uu], i_n[kk] - ue[uu]) <= self._lmax ** 2
+                uu, kk, su = uu[near], kk[near], su[near]
+            a = ch.a[kk, -1]
+            t = a / (a + su)
+            inside, q = _crossing_in_facet(fc, i_n[kk], i_u[kk], i_v[kk], ue[uu], t, last[kk], cfg.inside_tol_m)
+            us.append(uu[inside]), ks.append(kk[inside]), ps.append(q)
+
+        if self._ue_csr is not None:  # sparse: only the UE samples that may see the last facet
+            indptr, ue_list = self._ue_csr
+            cnt = indptr[last + 1] - indptr[last]
+            ends = np.cumsum(cnt)
+            k0 = 0
+            while k0 < len(ch):
+                k1 = max(k0 + 1, int(np.searchsorted(ends, ends[k0] - cnt[k0] + cfg.chunk, side="right")))
+                c = cnt[k0:k1]
+                kk = np.repeat(np.arange(k0, k1), c)
+                local = np.arange(len(kk)) - np.repeat(np.cumsum(c) - c, c)
+                uu = ue_list[np.repeat(indptr[last[k0:k1]], c) + local]
+                f = last[kk]
+                su = (np.einsum("ij,ij->i", ue[uu], fc.normal[f]) - fc.offset[f]) * sg_n[kk]
+                keep = su > tol
+                crossing(uu[keep], kk[keep], su[keep])
+                k0 = k1
+            if not us:
+                return self._empty_rec()
+        else:
+            pstep = max(1, min(len(ch), cfg.chunk))
+            ustep = max(1, cfg.chunk // pstep)
+            for k0 in range(0, len(ch), pstep):
+                ksl = slice(k0, k0 + pstep)
+                for u0 in range(0, len(ue), ustep):
+                    s = (ue[u0:u0 + ustep] @ fc.normal[last[ksl]].T - fc.offset[last[ksl]]) * sg_n[ksl]
+                    uu, kk = np.nonzero(s > tol)
+                    crossing(uu + u0, kk + k0, s[uu, kk])
+        uu, kk = np.concatenate(us), np.concatenate(ks)
+        pts = [np.concatenate(ps)]  # points from the last facet back to the first
+        for m in range(n - 2, -1, -1):
+            x = pts[-1]
+            f = ch.fac[kk, m]
+            c = (np.einsum("pk,pk->p", x, fc.normal[f]) - fc.offset[f]) * ch.sg[kk, m]
+            keep = c > tol
+            uu, kk, x, c = uu[keep], kk[keep], x[keep], c[keep]
+            pts = [q[keep] for q in pts]
+            im = ch.img[kk, m]
+            a = ch.a[kk, m]
+            t = a / (a + c)
+            pm = im + t[:, None] * (x - im)
+            inside = fc.contains(pm, ch.fac[kk, m], cfg.inside_tol_m)
+            uu, kk = uu[inside], kk[inside]
+            pts = [q[inside] for q in pts] + [pm[inside]]
+        pts = pts[::-1]  # from the BS side
+        cnt = len(uu)
+        starts = np.concatenate([np.broadcast_to(p, pts[0].shape)] + pts)
+        ends = np.concatenate(pts + [ue[uu]])
+        free = ~caster.blocked(starts, ends, cfg.eps_m).reshape(n + 1, cnt).any(axis=0)
+        uu, kk = uu[free], kk[free]
+        cnt = len(uu)
+        out = np.full((cnt, width, 3), np.nan)
+        out[:, :n] = np.stack([q[free] for q in pts], axis=1)
+        fac = np.full((cnt, width), -1, np.int64)
+        fac[:, :n] = ch.fac[kk]
+        obj = np.where(fac >= 0, fc.object[np.maximum(fac, 0)], -1)
+        return _Rec(np.full(cnt, b), uu, np.full(cnt, n, np.int64), out, fac, obj, np.full(cnt, -1, np.int64),
+                    i_n[kk])
+
+    def _ue_visibility(self, ue: np.ndarray, fc: Facets, caster: RayCaster) -> tuple[np.ndarray, np.ndarray]:
+        """CSR (indptr (K + 1,), UE ids) of the UE samples each facet may be the last reflector for.
+
+        A UE sample is listed for a facet when it is strictly on a reflecting side of the facet's plane
+        and the facet is not provably hidden from it (:mod:`radiomap.tracing.visibility`); every other
+        (UE, last facet) combination gives no path.
+        """
+        cfg = self.cfg
+        rows, cols = [], []
+        it = range(len(ue))
+        if cfg.progress:
+            from tqdm.auto import tqdm
+
+            it = tqdm(it, desc="UE visibility", unit="UE", leave=False)
+        for u in it:
+            sd = fc.normal @ ue[u] - fc.offset
+            cand = np.flatnonzero((np.abs(sd) > cfg.side_tol_m) & (fc.two_sided | (sd > 0)))
+            if len(cand) == 0:
+                continue
+            cube = DepthCubeMap(caster, fc, ue[u], cfg.visibility_ue_resolution, cfg.eps_m)
+            cand = cand[~cube.hidden_facets(fc, cand, facet_distance_bound(fc, ue[u], cand))]
+            rows.append(np.full(len(cand), u, dtype=np.int64))
+            cols.append(cand)
+        uu = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+        ff = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+        order = np.lexsort((uu, ff))
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(ff, minlength=len(fc)))]).astype(np.int64)
+        self.stats["ue_facet_pairs"] = int(len(ff))
+        return indptr, uu[order]
 
     def _shadowed(self, src: np.ndarray, cand: np.ndarray, fc: Facets, caster: RayCaster) -> np.ndarray:
         """(C,) bool: facet ``cand[c]`` lies entirely in the shadow of one convex closed object seen from ``src``.
@@ -480,12 +661,13 @@ class Tracer:
         bs_free &= np.linalg.norm(sc - p, axis=1) > cfg.eps_m  # a scatterer on the BS gives no path
         ss, uu = np.nonzero(bs_free[:, None] & sc_ue_free)
         n = len(ss)
-        pts = np.full((n, 2, 3), np.nan)
+        w = self._width
+        pts = np.full((n, w, 3), np.nan)
         pts[:, 0] = sc[ss]
         order = np.lexsort((ss, uu))
         ss, uu, pts = ss[order], uu[order], pts[order]
-        return _Rec(np.full(n, b), uu, np.full(n, ORDER_SCATTER), pts, np.full((n, 2), -1, np.int64),
-                    np.full((n, 2), -1, np.int64), ss.astype(np.int64), sc[ss])
+        return _Rec(np.full(n, b), uu, np.full(n, ORDER_SCATTER), pts, np.full((n, w), -1, np.int64),
+                    np.full((n, w), -1, np.int64), ss.astype(np.int64), sc[ss])
 
     def _grid_hits(self, ue, ue_rot, caster: RayCaster, fc: Facets):
         """First surface hit of every grid ray from every UE sample: points (S, 3), UE (S,), triangle (S,)."""
@@ -518,11 +700,12 @@ class Tracer:
         bs_pos, ue_pos = meta["bs_positions"][bsi], meta["ue_positions"][uei]
         nb = np.where(order > 0, order, np.where(order == ORDER_SCATTER, 1, 0))
         first = np.where((nb > 0)[:, None], pts[:, 0], ue_pos)
-        last = np.where((nb == 2)[:, None], pts[:, 1], np.where((nb == 1)[:, None], pts[:, 0], bs_pos))
+        last = np.where((nb > 0)[:, None], pts[np.arange(n), np.maximum(nb - 1, 0)], bs_pos)
         length = np.linalg.norm(first - bs_pos, axis=1)
         length[nb > 0] += np.linalg.norm(ue_pos[nb > 0] - last[nb > 0], axis=1)
-        m2 = nb == 2
-        length[m2] += np.linalg.norm(pts[m2, 1] - pts[m2, 0], axis=1)
+        for m in range(1, pts.shape[1]):
+            mm = nb > m
+            length[mm] += np.linalg.norm(pts[mm, m] - pts[mm, m - 1], axis=1)
         lam = SPEED_OF_LIGHT / scene.frequency_hz
         gain = np.zeros(n, dtype=np.complex128)
         spec = order >= 0
