@@ -6,6 +6,7 @@ from scipy.spatial import ConvexHull
 
 from radiomap.mapping import (MapConfig, Mapper, RadioCloud, cluster_hulls, dbscan, dbscan_kdtree, dbscan_open3d,
                               hull_of_points, occlusion_mask)
+from radiomap.mapping.clustering import dbscan_grid
 
 
 def naive_dbscan(p, eps, min_points):
@@ -64,14 +65,15 @@ def test_dbscan_backends_agree_and_auto_switch():
     b = dbscan_kdtree(p, 3.0, 5)
     core, _, _ = naive_dbscan(p, 3.0, 5)
     np.testing.assert_array_equal(a[core], b[core])
+    np.testing.assert_array_equal(a[core], dbscan_grid(p, 3.0, 5)[core])
     _, used = dbscan(p, 3.0, 5, backend="auto", memory_budget_bytes=1.0)
-    assert used == "kdtree"
+    assert used == "grid"  # over Open3D's memory budget: the linear-memory grid backend
     _, used = dbscan(p, 3.0, 5, backend="auto")
     assert used == "open3d"
 
 
 def test_dbscan_degenerate_inputs():
-    for fn in (dbscan_open3d, dbscan_kdtree):
+    for fn in (dbscan_open3d, dbscan_kdtree, dbscan_grid):
         assert fn(np.zeros((0, 3)), 3.0, 5).shape == (0,)
         sparse = np.arange(30, dtype=float)[:, None] * [10.0, 0, 0]
         assert (fn(sparse, 3.0, 5) == -1).all()  # all noise

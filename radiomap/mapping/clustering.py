@@ -15,8 +15,10 @@ everything else is noise, label -1):
   whenever they pass 4 N entries, and one final connected-components pass (scipy.sparse.csgraph).
   Peak memory is O(N + max_pairs_per_chunk), independent of the total pair count; time is
   O(pairs), like Open3D's.
-* ``"auto"`` (default): counts the neighbour pairs first (cheap) and picks Open3D while its
-  estimated neighbour-list memory stays below ``memory_budget_bytes``, else the KD-tree backend.
+* ``"grid"``: exact DBSCAN on eps-cells (:func:`dbscan_grid`, below): time and memory linear in the
+  cloud, whatever its neighbour count.
+* ``"auto"`` (default): Open3D for clouds of up to ``grid_min_points`` points (20000) while its
+  estimated neighbour-list memory stays below ``memory_budget_bytes``, else the grid backend.
 
 Labels are renumbered 0..C-1 in order of first appearance, so both backends give identical label
 arrays whenever the clustering is the same partition (border points shared by two clusters may
@@ -25,10 +27,14 @@ differ, as DBSCAN allows). Non-finite points are always noise.
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
-__all__ = ["dbscan", "dbscan_open3d", "dbscan_kdtree", "neighbour_counts", "relabel"]
+__all__ = ["dbscan", "dbscan_open3d", "dbscan_kdtree", "dbscan_grid", "cell_offsets", "neighbour_counts", "relabel"]
 
 log = logging.getLogger(__name__)
 
@@ -174,7 +180,7 @@ def dbscan_kdtree(points: np.ndarray, eps: float = 3.0, min_points: int = 5, max
 
 
 def dbscan(points: np.ndarray, eps: float = 3.0, min_points: int = 5, backend: str = "auto",
-           memory_budget_bytes: float = 2e9) -> tuple[np.ndarray, str]:
+           memory_budget_bytes: float = 2e9, grid_min_points: int = 20000) -> tuple[np.ndarray, str]:
     """DBSCAN with backend choice.
 
     Parameters
@@ -185,10 +191,12 @@ def dbscan(points: np.ndarray, eps: float = 3.0, min_points: int = 5, backend: s
         Neighbourhood radius [m].
     min_points : int
         Minimum neighbourhood size (the point itself included) of a core point.
-    backend : {"auto", "open3d", "kdtree"}
+    backend : {"auto", "open3d", "kdtree", "grid"}
         See the module docstring.
     memory_budget_bytes : float
-        ``"auto"`` uses Open3D while its estimated neighbour-list memory stays below this.
+        ``"auto"`` uses Open3D only while its estimated neighbour-list memory stays below this.
+    grid_min_points : int
+        ``"auto"`` uses the grid backend for clouds of more finite points than this.
 
     Returns
     -------
@@ -198,15 +206,243 @@ def dbscan(points: np.ndarray, eps: float = 3.0, min_points: int = 5, backend: s
         The backend used.
     """
     p = _check(points, eps, min_points)
-    if backend not in ("auto", "open3d", "kdtree"):
-        raise ValueError(f"backend must be 'auto', 'open3d' or 'kdtree'; got {backend!r}")
+    if backend not in ("auto", "open3d", "kdtree", "grid"):
+        raise ValueError(f"backend must be 'auto', 'open3d', 'kdtree' or 'grid'; got {backend!r}")
     if backend == "auto":
         fin = p[np.all(np.isfinite(p), axis=1)]
-        pairs = int(neighbour_counts(fin, eps).sum()) if len(fin) else 0
-        need = pairs * BYTES_PER_NEIGHBOUR_OPEN3D
-        backend = "open3d" if need <= memory_budget_bytes else "kdtree"
-        if backend == "kdtree":
-            log.info("DBSCAN: %d neighbour pairs (~%.1f GB in Open3D) exceed the %.1f GB budget; using the KD-tree "
-                     "backend", pairs, need / 1e9, memory_budget_bytes / 1e9)
-    labels = dbscan_open3d(p, eps, min_points) if backend == "open3d" else dbscan_kdtree(p, eps, min_points)
+        backend = "grid"
+        if len(fin) <= grid_min_points:
+            pairs = int(neighbour_counts(fin, eps).sum()) if len(fin) else 0
+            need = pairs * BYTES_PER_NEIGHBOUR_OPEN3D
+            if need <= memory_budget_bytes:
+                backend = "open3d"
+            else:
+                log.info("DBSCAN: %d neighbour pairs (~%.1f GB in Open3D) exceed the %.1f GB budget; using the grid "
+                         "backend", pairs, need / 1e9, memory_budget_bytes / 1e9)
+    if backend == "open3d":
+        labels = dbscan_open3d(p, eps, min_points)
+    elif backend == "kdtree":
+        labels = dbscan_kdtree(p, eps, min_points)
+    else:
+        labels = dbscan_grid(p, eps, min_points)
     return labels, backend
+
+
+# ---------------------------------------------------------------------------------------------- grid backend
+# Exact DBSCAN on a grid of eps-cells: time and memory linear in the cloud, not in its neighbour pairs.
+#
+# Dense radio point clouds have thousands of neighbours per point within ``eps`` (1e6 IPs on street
+# facades: about 2e9 pairs), so any method that enumerates neighbour pairs (Open3D's lists, the KD-tree
+# backend's chunks) is slow or large. This one never does, and gives the same clusters (DBSCAN semantics of
+# :mod:`radiomap.mapping.clustering`):
+#
+# 1. **Cells.** Points fall into cubic cells of side ``s = eps / sqrt(3)``: any two points of one cell are
+#    within ``eps`` of each other.
+# 2. **Core points.** Every point of a cell holding at least ``min_points`` points is core (its cell alone
+#    is a large enough neighbourhood). Only the points of sparser cells have their neighbours counted
+#    (a KD-tree ``return_length`` query, no lists).
+# 3. **Core cells are joined** when some core point of one is within ``eps`` of some core point of the
+#    other. Candidates are the pairs of core cells up to two cells apart (farther cells are more than
+#    ``eps`` apart) whose core-point bounding boxes come within ``eps``. A cheap sufficient test first: each
+#    core cell's representative (its core point nearest to the cell's centroid of core points) within
+#    ``eps`` of the other's. The connected components of those edges already join nearly all of a dense
+#    cloud; the candidate pairs still in different components get the exact test (the closest pair of
+#    their core points, all pairs in bounded chunks, or a KD-tree query for large cells). All core points
+#    of a cell share a cluster (they are within ``eps`` of each other), so the components of this cell
+#    graph are exactly DBSCAN's clusters of core points.
+# 4. **Border points** (non-core points within ``eps`` of a core point) join the cluster of their nearest
+#    core point; the rest is noise (-1). DBSCAN leaves a border point near two clusters free to join
+#    either, so this backend and the others may label such points differently; core points and noise
+#    never differ.
+#
+# Memory is O(N) plus the chunk of the exact tests (``max_pairs_per_chunk`` point pairs); time is
+# O(N log N) for the sorting and the KD-tree, plus the exact tests between cells that the cheap test left
+# apart (few in dense clouds; in sparse ones the cells are small).
+
+_PAD = 2  # cell coordinates are shifted by this, so that neighbour offsets of +-2 never wrap a key
+
+
+def cell_offsets(half: bool = True) -> np.ndarray:
+    """(K, 3) int64 cell offsets whose cells can hold points within ``eps`` of each other (cell side
+    ``eps / sqrt(3)``): ``sum_i max(|d_i| - 1, 0)^2 <= 3``, i.e. every offset in [-2, 2]^3, without (0, 0, 0);
+    with ``half`` only one of each pair ``d, -d``."""
+    r = np.arange(-2, 3)
+    d = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+    gap = np.maximum(np.abs(d) - 1, 0)
+    d = d[(np.sum(gap ** 2, axis=1) <= 3) & np.any(d != 0, axis=1)]
+    if half:
+        first = d[np.arange(len(d)), np.argmax(d != 0, axis=1)]
+        d = d[first > 0]
+    return d.astype(np.int64)
+
+
+def _cell_keys(q: np.ndarray, side: float) -> tuple[np.ndarray, np.ndarray]:
+    """Integer cell key of every point and the key strides (x, y, z)."""
+    c = np.floor((q - q.min(axis=0)) / side).astype(np.int64) + _PAD
+    dims = c.max(axis=0) + 1 + _PAD
+    if float(dims[0]) * float(dims[1]) * float(dims[2]) >= 2.0 ** 62:
+        raise ValueError(f"the cloud spans {dims - 2 * _PAD} cells of {side:.3g} m: too many for 64-bit cell keys; "
+                         f"got an extent of {np.ptp(q, axis=0)} m")
+    strides = np.array([dims[1] * dims[2], dims[2], 1], dtype=np.int64)
+    return c @ strides, strides
+
+
+def _segments(sorted_keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unique keys of a sorted key array, their start positions and counts."""
+    if len(sorted_keys) == 0:
+        z = np.zeros(0, dtype=np.int64)
+        return z, z, z
+    new = np.concatenate([[True], sorted_keys[1:] != sorted_keys[:-1]])
+    start = np.flatnonzero(new)
+    count = np.diff(np.concatenate([start, [len(sorted_keys)]]))
+    return sorted_keys[start], start, count
+
+
+def _core_mask(q: np.ndarray, key: np.ndarray, eps: float, min_points: int, tree: cKDTree) -> np.ndarray:
+    order = np.argsort(key, kind="stable")
+    ucell, start, count = _segments(key[order])
+    per_point = np.repeat(count, count)  # cell size of each point, in sorted order
+    core = np.zeros(len(q), dtype=bool)
+    core[order[per_point >= min_points]] = True
+    sparse = order[per_point < min_points]
+    if len(sparse):
+        n_nb = tree.query_ball_point(q[sparse], eps, return_length=True)
+        core[sparse[np.asarray(n_nb) >= min_points]] = True
+    return core
+
+
+def _exact_links(cp: np.ndarray, cstart: np.ndarray, ccount: np.ndarray, a: np.ndarray, b: np.ndarray, eps: float,
+                 max_pairs: int) -> np.ndarray:
+    """Whether core cells ``a[k]`` and ``b[k]`` have core points within ``eps`` (all point pairs, in chunks)."""
+    out = np.zeros(len(a), dtype=bool)
+    work = ccount[a].astype(np.int64) * ccount[b]
+    big = work > max_pairs
+    for k in np.flatnonzero(big):  # one huge pair: a KD-tree query of the smaller cell against the larger
+        i, j = (a[k], b[k]) if ccount[a[k]] >= ccount[b[k]] else (b[k], a[k])
+        pi = cp[cstart[i]:cstart[i] + ccount[i]]
+        pj = cp[cstart[j]:cstart[j] + ccount[j]]
+        d, _ = cKDTree(pi).query(pj, k=1, distance_upper_bound=eps)
+        out[k] = bool(np.any(d <= eps))
+    small = np.flatnonzero(~big)
+    if not len(small):
+        return out
+    cum = np.cumsum(work[small])
+    bounds = np.searchsorted(cum, np.arange(max_pairs, int(cum[-1]) + max_pairs, max_pairs), side="right")
+    lo = 0
+    for hi in np.unique(np.concatenate([bounds, [len(small)]])):
+        if hi <= lo:
+            continue
+        ks = small[lo:hi]
+        na, nb = ccount[a[ks]], ccount[b[ks]]
+        w = na * nb
+        pair = np.repeat(np.arange(len(ks)), w)  # one row per point pair
+        r = np.arange(len(pair)) - np.repeat(np.cumsum(w) - w, w)
+        ia = cstart[a[ks]][pair] + r // nb[pair]
+        ib = cstart[b[ks]][pair] + r % nb[pair]
+        d2 = np.sum((cp[ia] - cp[ib]) ** 2, axis=1)
+        hit = np.zeros(len(ks), dtype=bool)
+        np.logical_or.at(hit, pair[d2 <= eps * eps], True)
+        out[ks] = hit
+        lo = hi
+    return out
+
+
+def _core_clusters(qc: np.ndarray, key_c: np.ndarray, strides: np.ndarray, eps: float,
+                   max_pairs: int) -> np.ndarray:
+    """Cluster id (0..C-1, unordered) of every core point."""
+    order = np.argsort(key_c, kind="stable")
+    cp = qc[order]
+    ucell, cstart, ccount = _segments(key_c[order])
+    n_cells = len(ucell)
+    lo = np.minimum.reduceat(cp, cstart, axis=0)
+    hi = np.maximum.reduceat(cp, cstart, axis=0)
+    centroid = np.add.reduceat(cp, cstart, axis=0) / ccount[:, None]
+    # representative: the core point nearest the cell's centroid
+    cell_of = np.repeat(np.arange(n_cells), ccount)
+    d_c = np.sum((cp - centroid[cell_of]) ** 2, axis=1)
+    best = np.full(n_cells, np.inf)
+    np.minimum.at(best, cell_of, d_c)
+    is_best = d_c == best[cell_of]
+    rep = np.zeros(n_cells, dtype=np.int64)
+    rep[cell_of[is_best][::-1]] = np.flatnonzero(is_best)[::-1]  # the first such point of each cell
+    ra, rb, cand_a, cand_b = [], [], [], []
+    for off in cell_offsets(half=True):
+        target = ucell + int(off @ strides)
+        j = np.searchsorted(ucell, target)
+        ok = j < n_cells
+        ok[ok] = ucell[j[ok]] == target[ok]
+        i = np.flatnonzero(ok)
+        j = j[ok]
+        if not len(i):
+            continue
+        gap = np.maximum(0.0, np.maximum(lo[j] - hi[i], lo[i] - hi[j]))
+        near = np.sum(gap ** 2, axis=1) <= eps * eps
+        i, j = i[near], j[near]
+        linked = np.sum((cp[rep[i]] - cp[rep[j]]) ** 2, axis=1) <= eps * eps
+        ra.append(i[linked])
+        rb.append(j[linked])
+        cand_a.append(i[~linked])
+        cand_b.append(j[~linked])
+    ea = np.concatenate(ra) if ra else np.zeros(0, np.int64)
+    eb = np.concatenate(rb) if rb else np.zeros(0, np.int64)
+    ca = np.concatenate(cand_a) if cand_a else np.zeros(0, np.int64)
+    cb = np.concatenate(cand_b) if cand_b else np.zeros(0, np.int64)
+    g = coo_matrix((np.ones(len(ea), dtype=np.int8), (ea, eb)), shape=(n_cells, n_cells))
+    _, comp = connected_components(g, directed=False)
+    open_ = comp[ca] != comp[cb]
+    ca, cb = ca[open_], cb[open_]
+    if len(ca):
+        exact = _exact_links(cp, cstart, ccount, ca, cb, eps, max_pairs)
+        log.debug("grid DBSCAN: %d cells, %d representative links, %d exact tests (%d linked)", n_cells, len(ea),
+                  len(ca), int(exact.sum()))
+        ea = np.concatenate([ea, ca[exact]])
+        eb = np.concatenate([eb, cb[exact]])
+        g = coo_matrix((np.ones(len(ea), dtype=np.int8), (ea, eb)), shape=(n_cells, n_cells))
+        _, comp = connected_components(g, directed=False)
+    out = np.empty(len(qc), dtype=np.int64)
+    out[order] = comp[cell_of]
+    return out
+
+
+def dbscan_grid(points: np.ndarray, eps: float = 3.0, min_points: int = 5,
+                max_pairs_per_chunk: int = 4_000_000) -> np.ndarray:
+    """DBSCAN on eps-cells (see the module docstring).
+
+    Parameters
+    ----------
+    points : (N, 3) float
+        Points [m]; non-finite rows are noise.
+    eps : float
+        Neighbourhood radius [m].
+    min_points : int
+        Minimum neighbourhood size (the point itself included) of a core point.
+    max_pairs_per_chunk : int
+        Point pairs held at once by the exact cell tests (bounds their memory).
+
+    Returns
+    -------
+    (N,) int64
+        Cluster labels 0..C-1 in order of first appearance, -1 noise.
+    """
+    p = _check(points, eps, min_points)
+    n = len(p)
+    lab = np.full(n, -1, dtype=np.int64)
+    fin = np.flatnonzero(np.all(np.isfinite(p), axis=1))
+    if len(fin) == 0:
+        return lab
+    q = p[fin]
+    side = eps / math.sqrt(3.0) * (1.0 - 1e-9)  # any two points of a cell within eps, rounding included
+    key, strides = _cell_keys(q, side)
+    tree = cKDTree(q)
+    core = _core_mask(q, key, eps, int(min_points), tree)
+    sub = np.full(len(q), -1, dtype=np.int64)
+    if core.any():
+        ci = np.flatnonzero(core)
+        sub[ci] = _core_clusters(q[ci], key[ci], strides, eps, int(max_pairs_per_chunk))
+        border = np.flatnonzero(~core)
+        if len(border):
+            d, j = cKDTree(q[ci]).query(q[border], k=1, distance_upper_bound=eps)
+            ok = np.isfinite(d) & (d <= eps)
+            sub[border[ok]] = sub[ci[j[ok]]]
+    lab[fin] = sub
+    return relabel(lab)
