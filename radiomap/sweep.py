@@ -13,14 +13,15 @@ deterministic in its run id (derive seeds from it). ``scheduler="sync"`` runs ev
 in-process, one run after the other (for debugging and tiny sweeps), with the same storage.
 
 File layout: ``out_dir/run_<id>.npz`` is a radiomap npz (tag ``radiomap.sweep_run``, no pickle) with
-``record``, a JSON text ``{"run_id": id, "result": tree}``, and one array ``a<k>`` per numpy array of
+``record``, a JSON text ``{"run_id": id, "result": tree, "sha256": digest}``, and one array ``a<k>`` per numpy array of
 the result, which the tree names as ``{"__array__": "a<k>"}``. A dict result's top-level timing entries
 (:data:`radiomap.io.TIMING_KEYS`, e.g. ``times_s``) are kept in ``out_dir/timings.json`` with the
 run's wall time, not in the record, and merged back by :func:`load_run`. Results must be plain data: None,
 bools, ints, floats (non-finite ones too), complex numbers, strings, lists, tuples, dicts and numpy
 arrays of numbers, booleans or text (:func:`encode_result`). Timings never go into
 the record, so the same sweep gives byte-identical records.
-Run records of earlier releases (``run_<id>.pkl`` pickles) are refused, never unpickled.
+A record whose digest (SHA-256 over the tree and the arrays) does not match is damaged: the run
+is computed again, with a warning. Run records of earlier releases (``run_<id>.pkl`` pickles) are refused, never unpickled.
 """
 from __future__ import annotations
 
@@ -144,6 +145,18 @@ def decode_result(tree: Any, arrays: dict[str, np.ndarray], where: str = "run re
     return dec(tree)
 
 
+def _digest(tree_json: str, arrays: dict[str, np.ndarray]) -> str:
+    """SHA-256 over the record's JSON tree and every array's name, dtype, shape and bytes."""
+    import hashlib
+
+    h = hashlib.sha256(tree_json.encode())
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(f"|{k}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
 def _old_pickles(out_dir: Path) -> list[Path]:
     return sorted(out_dir.glob("run_*.pkl")) if out_dir.is_dir() else []
 
@@ -163,9 +176,11 @@ def load_run(out_dir: str | os.PathLike, run_id) -> Any:
         tree = json.loads(str(rec)) if rec.ndim == 0 and rec.dtype.kind == "U" else None
     except json.JSONDecodeError as e:
         raise ValueError(f"{p}: record is not valid JSON: {e}") from None
-    if not isinstance(tree, dict) or "result" not in tree or tree.get("run_id") != run_id:
-        raise ValueError(f"{p}: record must be a JSON object with run_id {run_id!r} and a result; got "
+    if not isinstance(tree, dict) or "result" not in tree or tree.get("run_id") != run_id or "sha256" not in tree:
+        raise ValueError(f"{p}: record must be a JSON object with run_id {run_id!r}, a result and its sha256; got "
                          f"{str(rec)[:80]!r}")
+    if _digest(json.dumps(tree["result"], sort_keys=True), d) != tree["sha256"]:
+        raise ValueError(f"{p}: record does not match its sha256 (a damaged or edited file)")
     res = decode_result(tree["result"], d, str(p))
     if isinstance(res, dict):  # the run's timings live in timings.json (see the module docstring)
         for k, v in _timings_of(out_dir, run_id).items():
@@ -180,8 +195,9 @@ def finished_runs(out_dir: str | os.PathLike, run_ids: Iterable) -> list:
         try:
             load_run(out_dir, r)
             done.append(r)
-        except ValueError:
-            pass
+        except ValueError as e:
+            if run_path(out_dir, r).exists():
+                log.warning("%s; the run is computed again", e)
     return done
 
 
@@ -194,7 +210,9 @@ def _timed(fn: Callable, run_id) -> tuple[Any, float]:
 def _store(out_dir: Path, run_id, result: Any, seconds: float) -> None:
     result, timings_of_run = split_timings(result)
     tree, arrays = encode_result(result)
-    arrays["record"] = np.array(json.dumps({"run_id": run_id, "result": tree}, sort_keys=True, allow_nan=False))
+    digest = _digest(json.dumps(tree, sort_keys=True), arrays)
+    arrays["record"] = np.array(json.dumps({"run_id": run_id, "result": tree, "sha256": digest}, sort_keys=True,
+                                           allow_nan=False))
     save_npz(run_path(out_dir, run_id), RUN_FORMAT, arrays)
     tf = out_dir / "timings.json"
     try:

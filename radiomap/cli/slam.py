@@ -53,7 +53,8 @@ def _run(args: argparse.Namespace) -> int:
     if cfg.nn.control:
         if not args.controls:
             raise ValueError("--model rwc needs --controls FILE: K rows of dx, dy [m] (translation since the "
-                             "previous step); got none")
+                             "previous step); got none" + (f" (the config {args.config} sets nn.control = true)"
+                                                           if args.config else ""))
         try:
             controls = np.loadtxt(args.controls, delimiter=",", ndmin=2, comments="#", dtype=np.float64)
         except (OSError, ValueError, UnicodeDecodeError) as e:

@@ -103,7 +103,7 @@ class LearnDataConfig:
     """
 
     __config_bounds__ = {"n_examples": (1, 10_000_000), "n_samples": (1, 100_000), "n_directions": (1, 3600),
-                         "workers": (0, 1024), "chunk_size": (1, 10_000_000), "max_order": (0, 3)}
+                         "workers": (1, 1024), "chunk_size": (1, 10_000_000), "max_order": (0, 3)}
 
     n_examples: int = 24000
     sampling: str = "train"

@@ -278,14 +278,14 @@ class RadioCloud:
             if pts.ndim != 2 or pts.shape[1] != 3 or pts.dtype.kind not in "iuf":
                 raise CloudError(f"{path}: points must be (N, 3) numbers; got {pts.dtype} {pts.shape}")
             attrs = {k[5:]: v for k, v in d.items() if k.startswith("attr_")}
-            bad = [k for k, v in attrs.items() if v.dtype.kind not in "biuf" or
+            bad = [k for k, v in attrs.items() if v.dtype.kind not in "biuf" or v.ndim not in (1, 2) or
                    not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,63}", k)]
             if bad:
                 raise CloudError(f"{path}: attributes {bad[:5]} must be numeric arrays with identifier names")
             try:
-                return cls(pts, **attrs)
+                return _check_standard(path, cls(pts, **attrs))
             except ValueError as e:
-                raise CloudError(f"{path}: {e}") from None
+                raise CloudError(str(e) if str(path) in str(e) else f"{path}: {e}") from None
         if suf not in (".ply", ".pcd"):
             raise CloudError(f"{path}: cloud files must end in .ply, .pcd or .npz; got {path.suffix!r}")
         if path.stat().st_size == 0:
@@ -298,9 +298,29 @@ class RadioCloud:
             msg = str(e)
             raise CloudError(msg if str(path) in msg else f"{path}: {msg}") from None
         try:
-            return cls(pts, **_join_columns(cols, len(pts)))
+            return _check_standard(path, cls(pts, **_join_columns(cols, len(pts))))
         except ValueError as e:
-            raise CloudError(f"{path}: {e}") from None
+            raise CloudError(str(e) if str(path) in str(e) else f"{path}: {e}") from None
+
+
+STANDARD_COLUMNS = {"bs": 1, "ue": 1, "t": 1, "delay_s": 1, "power_db": 1, "bs_position": 3, "ue_position": 3,
+                    "order": 1, "normals": 3, "colors": 3}
+"""Columns of the standard per-point attributes (a file giving another count is refused)."""
+
+
+def _check_standard(path: Path, c: "RadioCloud") -> "RadioCloud":
+    """Refuse standard attributes of the wrong width, device indices that are not integers >= 0, positions that are
+    not finite."""
+    for k, w in STANDARD_COLUMNS.items():
+        if c.has(k) and c.attr(k).shape[1] != w:
+            raise CloudError(f"{path}: attribute {k!r} must have {w} column(s); got {c.attr(k).shape[1]}")
+    for k in ("bs", "ue"):
+        if c.has(k) and len(c) and (c.attr(k).dtype.kind not in "iu" or c.attr(k).min() < 0):
+            raise CloudError(f"{path}: attribute {k!r} must hold device indices (integers >= 0)")
+    for k in ("bs_position", "ue_position"):
+        if c.has(k) and len(c) and not np.all(np.isfinite(c.attr(k))):
+            raise CloudError(f"{path}: attribute {k!r} must be finite")
+    return c
 
 
 _RENAMES = {("nx", "ny", "nz"): "normals", ("red", "green", "blue"): "colors",
