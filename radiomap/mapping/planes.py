@@ -223,7 +223,8 @@ def plane_scores(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray, t
 
 def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, iterations: int = 256,
                  snap_vertical_rad: float = 0.0, bs_position: np.ndarray | None = None,
-                 ue_position: np.ndarray | None = None) -> tuple[np.ndarray, float, np.ndarray]:
+                 ue_position: np.ndarray | None = None, score_points: int = 4096
+                 ) -> tuple[np.ndarray, float, np.ndarray]:
     """The best of ``iterations`` random-triplet planes (:func:`plane_scores`), refined by PCA.
 
     Parameters
@@ -241,6 +242,9 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
         refit.
     bs_position, ue_position : (N, 3) float64, optional
         Per-point device positions for the side test of :func:`plane_scores`.
+    score_points : int
+        Candidates are scored on a random subset of at most this many points (the refinement and the
+        inliers use all of them).
 
     Returns
     -------
@@ -267,9 +271,12 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
         nrm[snap] = h / np.linalg.norm(h, axis=1, keepdims=True)
     off = np.einsum("ij,ij->i", nrm, a[ok])
     dv = dict(bs_position=bs_position, ue_position=ue_position)
-    score = plane_scores(p, nrm, off, tol_m, **dv)
+    sub = np.sort(rng.choice(n, size=score_points, replace=False)) if n > score_points else slice(None)
+    dsub = {k: (None if v is None else np.asarray(v)[sub]) for k, v in dv.items()}
+    score = plane_scores(p[sub], nrm, off, tol_m, **dsub)
     best = int(np.argmax(score))
-    nv, d, sc = nrm[best], float(off[best]), float(score[best])
+    nv, d = nrm[best], float(off[best])
+    sc = float(plane_scores(p, nv[None], np.array([d]), tol_m, **dv)[0])
     for _ in range(2):
         inl = np.abs(p @ nv - d) <= tol_m
         if inl.sum() < 3:
@@ -341,8 +348,12 @@ def element_polygon(uv: np.ndarray, method: str = "buffer", radius_m: float = 1.
         return poly
     if method != "buffer":
         raise ValueError(f"polygon method must be 'buffer' or 'convex'; got {method!r}")
+    import shapely
+
     r = float(radius_m)
-    poly = mp.buffer(r, quad_segs=4).buffer(-(r - float(margin_m)), quad_segs=4)
+    # one disc per point, then a cascaded union (shapely's MultiPoint.buffer unions one by one: 100x slower)
+    discs = shapely.buffer(shapely.points(np.unique(uv, axis=0)), r, quad_segs=4)
+    poly = shapely.union_all(discs).buffer(-(r - float(margin_m)), quad_segs=4)
     if poly.is_empty:
         poly = mp.buffer(max(margin_m, 1e-3), quad_segs=2)
     return poly.simplify(0.05 * r, preserve_topology=True)
