@@ -115,3 +115,28 @@ def test_cells_joined_only_by_their_closest_pair(max_pairs, monkeypatch):
     lab2 = cl.dbscan_grid(p2, eps, 5, max_pairs_per_chunk=max_pairs)
     assert lab2.max() == 1  # the bridge pulled apart: two clusters
     _same_dbscan(p2, eps, 5, dbscan_open3d(p2, eps, 5), lab2)
+
+
+@pytest.mark.parametrize("scheduler, tile_m", [("sync", 12.0), ("sync", 40.0), ("sync", None)])
+def test_tiled_labels_equal_the_single_machine_labels(scheduler, tile_m):
+    from radiomap.mapping.tiled import dbscan_tiled
+
+    rng = np.random.default_rng(3)
+    centres = rng.uniform(-60, 60, (12, 3)) * [1, 1, 0.2]
+    p = np.concatenate([centres[rng.integers(0, 12, 6000)] + rng.normal(0, 2.0, (6000, 3)),
+                        rng.uniform(-70, 70, (1500, 3)) * [1, 1, 0.2], [[np.nan, 0, 0]]])
+    ref = dbscan_grid(p, 2.5, 5)
+    got = dbscan_tiled(p, 2.5, 5, tile_m=tile_m, scheduler=scheduler)
+    assert np.array_equal(got, ref)
+    assert ref.max() >= 3  # several clusters, some across tile borders
+
+
+def test_tiled_on_a_local_dask_cluster_of_two_workers():
+    from radiomap.mapping.tiled import dbscan_tiled
+
+    rng = np.random.default_rng(4)
+    p = np.concatenate([rng.normal(0, 6, (4000, 3)) * [3, 3, 0.3], rng.uniform(-60, 60, (1000, 3))])
+    ref = dbscan_grid(p, 2.0, 5)
+    assert np.array_equal(dbscan_tiled(p, 2.0, 5, tile_m=15.0, scheduler=None, n_workers=2), ref)
+    with pytest.raises(ValueError, match="tile_m must be at least"):
+        dbscan_tiled(p, 2.0, 5, tile_m=1.0, scheduler="sync")

@@ -58,7 +58,7 @@ def cloud(n, seed=0):
 n, backend, repeats = {n}, {backend!r}, {repeats}
 Mapper(MapConfig(backend=backend))(cloud(2000, seed=1))  # warm-up: lazy imports, thread pools, Qhull
 c = cloud(n)
-pairs = int(neighbour_counts(c.points, 3.0).sum())
+pairs = int(neighbour_counts(c.points, 3.0).sum()) if n <= {max_pairs_n} else None
 base = rss_mb()
 print(json.dumps({{"stage": "ready", "base_rss_mb": base, "pairs": pairs}}), flush=True)
 rows = []
@@ -82,8 +82,9 @@ def _rss_now_mb(pid: int) -> float:
     return 0.0
 
 
-def run_case(n: int, backend: str, repeats: int, limit_gb: float, timeout_s: float) -> dict:
-    code = CHILD.format(root=str(ROOT), n=n, backend=backend, repeats=repeats)
+def run_case(n: int, backend: str, repeats: int, limit_gb: float, timeout_s: float,
+             max_pairs_n: int = 1_000_000) -> dict:
+    code = CHILD.format(root=str(ROOT), n=n, backend=backend, repeats=repeats, max_pairs_n=max_pairs_n)
     env = dict(os.environ, OMP_NUM_THREADS="2")
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=env)
@@ -118,7 +119,10 @@ def run_case(n: int, backend: str, repeats: int, limit_gb: float, timeout_s: flo
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000, 1000000])
-    ap.add_argument("--backends", nargs="+", default=["open3d", "kdtree"])
+    ap.add_argument("--backends", nargs="+", default=["open3d", "kdtree", "grid"])
+    ap.add_argument("--tiled", type=int, default=0, metavar="N",
+                    help="also run the Dask-tiled DBSCAN on N points (2 local workers) and check its labels against "
+                         "the grid backend's")
     ap.add_argument("--repeats", type=int, default=3, help="repeats per case below 1e5 points (median reported)")
     ap.add_argument("--rss-limit-gb", type=float, default=6.0, help="kill a case whose RSS passes this")
     ap.add_argument("--timeout-s", type=float, default=900.0, help="kill a case running longer")
@@ -135,22 +139,51 @@ def main(argv=None) -> int:
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     base_total = {r["n"]: r["times"]["total"] for r in rows if r["backend"] == "open3d" and "times" in r}
     for r in rows:
-        pred = f"{r['pairs'] * 12 / 1e6:.0f} MB" if r.get("pairs") is not None else "?"
+        pred = f"{r['pairs'] * 12 / 1e6:.0f} MB" if r.get("pairs") is not None else "not counted"
         if "times" in r:
             t = r["times"]
             ran = any(q["n"] == r["n"] and q["backend"] == "open3d" for q in rows)
             ratio = (f"{t['total'] / base_total[r['n']]:.2f}x" if r["n"] in base_total
                      else ("open3d failed" if ran else "n/a"))
             inc = r["peak_rss_mb"] - r["base_rss_mb"]
-            print(f"| {r['n']:.0e} | {r['backend']} | {r['pairs']:.3g} | {pred} | {t['dbscan']:.3f} | {t['hulls']:.3f} | "
+            pairs = "not counted" if r["pairs"] is None else f"{r['pairs']:.3g}"
+            print(f"| {r['n']:.0e} | {r['backend']} | {pairs} | {pred} | {t.get('dbscan', float('nan')):.3f} | {t.get('hulls', t.get('elements', float('nan'))):.3f} | "
                   f"{t.get('occlusion', float('nan')):.3f} | {t['total']:.3f} | {ratio} | {r['peak_rss_mb']:.0f} | "
                   f"{inc:.0f} | {r['clusters']} |")
         else:
             print(f"| {r['n']:.0e} | {r['backend']} | {r['pairs'] if r['pairs'] is None else format(r['pairs'], '.3g')} "
                   f"| {pred} | FAILED: {r['failed']} | | | | | {r['peak_rss_mb']:.0f} (at kill) | | |")
+    if a.tiled:
+        print(tiled_check(a.tiled))
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=2))
     return 0
+
+
+TILED = r"""
+import json, sys, time
+import numpy as np
+sys.path.insert(0, {root!r})
+exec({cloud_src!r})
+from radiomap.mapping.clustering import dbscan_grid
+from radiomap.mapping.tiled import dbscan_tiled
+p = cloud({n}).points
+t0 = time.perf_counter(); ref = dbscan_grid(p, 3.0, 5); t1 = time.perf_counter()
+got = dbscan_tiled(p, 3.0, 5, scheduler=None, n_workers=2); t2 = time.perf_counter()
+print(json.dumps({{"grid_s": t1 - t0, "tiled_s": t2 - t1, "identical": bool(np.array_equal(ref, got)),
+                  "clusters": int(ref.max() + 1)}}))
+"""
+
+
+def tiled_check(n: int) -> str:
+    """The Dask-tiled DBSCAN (a local cluster of 2 workers, cluster start included) against the grid backend."""
+    src = CHILD[CHILD.index("def cloud("):CHILD.index("n, backend, repeats")]
+    code = TILED.format(root=str(ROOT), cloud_src="from radiomap.mapping import RadioCloud\n" + src, n=n)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    r = json.loads(out.strip().splitlines()[-1])
+    return (f"tiled DBSCAN on {n:.0e} points, 2 local Dask workers: {r['tiled_s']:.1f} s (grid backend in one "
+            f"process: {r['grid_s']:.1f} s); labels identical to the single-machine run: {r['identical']}; "
+            f"{r['clusters']} clusters")
 
 
 if __name__ == "__main__":

@@ -34,14 +34,16 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-__all__ = ["dbscan", "dbscan_open3d", "dbscan_kdtree", "dbscan_grid", "cell_offsets", "neighbour_counts", "relabel"]
+__all__ = ["dbscan", "dbscan_open3d", "dbscan_kdtree", "dbscan_grid", "grid_core_mask", "grid_core_clusters",
+           "cell_offsets", "neighbour_counts", "relabel", "check_points"]
 
 log = logging.getLogger(__name__)
 
 BYTES_PER_NEIGHBOUR_OPEN3D = 12  # int index + double distance per pair in Open3D's neighbour lists
 
 
-def _check(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
+def check_points(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
+    """The (N, 3) float64 points, with ``eps`` and ``min_points`` checked (ValueError naming what was got)."""
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise ValueError(f"points must be (N, 3); got {p.shape}")
@@ -83,7 +85,7 @@ def dbscan_open3d(points: np.ndarray, eps: float = 3.0, min_points: int = 5) -> 
     """DBSCAN labels (N,) int64 through Open3D (-1 noise); non-finite points are noise."""
     import open3d as o3d
 
-    p = _check(points, eps, min_points)
+    p = check_points(points, eps, min_points)
     lab = np.full(len(p), -1, dtype=np.int64)
     fin = np.all(np.isfinite(p), axis=1)
     if fin.sum() == 0:
@@ -106,7 +108,7 @@ def dbscan_kdtree(points: np.ndarray, eps: float = 3.0, min_points: int = 5, max
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
-    p = _check(points, eps, min_points)
+    p = check_points(points, eps, min_points)
     n = len(p)
     lab = np.full(n, -1, dtype=np.int64)
     fin_idx = np.flatnonzero(np.all(np.isfinite(p), axis=1))
@@ -205,7 +207,7 @@ def dbscan(points: np.ndarray, eps: float = 3.0, min_points: int = 5, backend: s
     backend : str
         The backend used.
     """
-    p = _check(points, eps, min_points)
+    p = check_points(points, eps, min_points)
     if backend not in ("auto", "open3d", "kdtree", "grid"):
         raise ValueError(f"backend must be 'auto', 'open3d', 'kdtree' or 'grid'; got {backend!r}")
     if backend == "auto":
@@ -298,17 +300,31 @@ def _segments(sorted_keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return sorted_keys[start], start, count
 
 
-def _core_mask(q: np.ndarray, key: np.ndarray, eps: float, min_points: int, tree: cKDTree) -> np.ndarray:
+def grid_core_mask(points: np.ndarray, eps: float, min_points: int, subset: np.ndarray | None = None
+                   ) -> np.ndarray:
+    """Core status of ``points[subset]`` (default all) among all of ``points`` (finite, (N, 3)) by the grid rule:
+    every point of a cell with at least ``min_points`` points is core; the others have their neighbours
+    counted (a KD-tree ``return_length`` query, no lists)."""
+    q = np.asarray(points, dtype=np.float64)
+    sub = np.arange(len(q)) if subset is None else np.asarray(subset, dtype=np.int64)
+    out = np.zeros(len(sub), dtype=bool)
+    if not len(q) or not len(sub):
+        return out
+    key, _ = _cell_keys(q, _cell_side(eps))
     order = np.argsort(key, kind="stable")
-    ucell, start, count = _segments(key[order])
-    per_point = np.repeat(count, count)  # cell size of each point, in sorted order
-    core = np.zeros(len(q), dtype=bool)
-    core[order[per_point >= min_points]] = True
-    sparse = order[per_point < min_points]
+    _, _, count = _segments(key[order])
+    size = np.empty(len(q), dtype=np.int64)
+    size[order] = np.repeat(count, count)  # the size of each point's cell
+    out = size[sub] >= min_points
+    sparse = np.flatnonzero(~out)
     if len(sparse):
-        n_nb = tree.query_ball_point(q[sparse], eps, return_length=True)
-        core[sparse[np.asarray(n_nb) >= min_points]] = True
-    return core
+        n_nb = cKDTree(q).query_ball_point(q[sub[sparse]], eps, return_length=True)
+        out[sparse[np.asarray(n_nb) >= min_points]] = True
+    return out
+
+
+def _cell_side(eps: float) -> float:
+    return eps / math.sqrt(3.0) * (1.0 - 1e-9)  # any two points of a cell within eps, rounding included
 
 
 def _exact_links(cp: np.ndarray, cstart: np.ndarray, ccount: np.ndarray, a: np.ndarray, b: np.ndarray, eps: float,
@@ -347,9 +363,13 @@ def _exact_links(cp: np.ndarray, cstart: np.ndarray, ccount: np.ndarray, a: np.n
     return out
 
 
-def _core_clusters(qc: np.ndarray, key_c: np.ndarray, strides: np.ndarray, eps: float,
-                   max_pairs: int) -> np.ndarray:
-    """Cluster id (0..C-1, unordered) of every core point."""
+def grid_core_clusters(core_points: np.ndarray, eps: float, max_pairs: int = 4_000_000) -> np.ndarray:
+    """Cluster id (0..C-1, in no particular order) of every core point: the components of the eps relation
+    among ``core_points`` (finite, (K, 3)), computed on cells (see :func:`dbscan_grid`)."""
+    qc = np.asarray(core_points, dtype=np.float64)
+    if not len(qc):
+        return np.zeros(0, dtype=np.int64)
+    key_c, strides = _cell_keys(qc, _cell_side(eps))
     order = np.argsort(key_c, kind="stable")
     cp = qc[order]
     ucell, cstart, ccount = _segments(key_c[order])
@@ -424,21 +444,18 @@ def dbscan_grid(points: np.ndarray, eps: float = 3.0, min_points: int = 5,
     (N,) int64
         Cluster labels 0..C-1 in order of first appearance, -1 noise.
     """
-    p = _check(points, eps, min_points)
+    p = check_points(points, eps, min_points)
     n = len(p)
     lab = np.full(n, -1, dtype=np.int64)
     fin = np.flatnonzero(np.all(np.isfinite(p), axis=1))
     if len(fin) == 0:
         return lab
     q = p[fin]
-    side = eps / math.sqrt(3.0) * (1.0 - 1e-9)  # any two points of a cell within eps, rounding included
-    key, strides = _cell_keys(q, side)
-    tree = cKDTree(q)
-    core = _core_mask(q, key, eps, int(min_points), tree)
+    core = grid_core_mask(q, eps, int(min_points))
     sub = np.full(len(q), -1, dtype=np.int64)
     if core.any():
         ci = np.flatnonzero(core)
-        sub[ci] = _core_clusters(q[ci], key[ci], strides, eps, int(max_pairs_per_chunk))
+        sub[ci] = grid_core_clusters(q[ci], eps, int(max_pairs_per_chunk))
         border = np.flatnonzero(~core)
         if len(border):
             d, j = cKDTree(q[ci]).query(q[border], k=1, distance_upper_bound=eps)
