@@ -239,7 +239,7 @@ def _ascii_rows(path: Path, e: PlyElement, rows: list[bytes]) -> dict[str, np.nd
         arr = np.array([x[1:] for x in lists]).reshape(e.count, -1)
         return {n: arr.astype(t)}
     except ValueError as err:
-        raise ValueError(f"{path}: PLY ascii element {e.name!r}: {err}") from None
+        raise ValueError(f"{path}: PLY ascii element {e.name!r}: {str(err)[:160]}") from None
 
 
 def _binary_lists(path: Path, e: PlyElement, raw: bytes, off: int, endian: str) -> tuple[dict[str, np.ndarray], int]:

@@ -122,7 +122,8 @@ def make_seeds(root: Path) -> dict[str, dict]:
     (root / "config_trace").mkdir()
     (root / "config_trace" / "c.toml").write_text(dump_configs(["trace"]))
     (root / "config_slam").mkdir()
-    (root / "config_slam" / "c.toml").write_text(dump_configs(["snapshot_filter"]))
+    (root / "config_slam" / "c.toml").write_text(dump_configs(["snapshot_filter"]).replace("control = true",
+                                                                                           "control = false"))
     _learn_seed(root / "checkpoint")
     _run_record_seed(root / "run_record", scene)
     return {
@@ -204,7 +205,7 @@ def mutate_bytes(data: bytes, rng: np.random.Generator) -> tuple[bytes, str, boo
     n = len(b)
     op = rng.choice(["bitflip", "truncate", "delete", "insert", "repeat", "overwrite", "empty", "zero_tail"])
     if n == 0 or op == "empty":
-        return b"", "empty", True
+        return b"", "empty", not _is_text(data)
     if op == "bitflip":
         for _ in range(int(rng.integers(1, 9))):
             i = int(rng.integers(0, n))
@@ -382,6 +383,8 @@ def run_forked(argv: list[str], case_dir: Path, time_limit: float, memory_limit:
         try:
             os.dup2(out, 1)
             os.dup2(err, 2)
+            sys.stdout = open(1, "w", closefd=False)  # the parent's sys.stdout may be a capture (pytest)
+            sys.stderr = open(2, "w", closefd=False)
             os.chdir(case_dir)
             resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
             resource.setrlimit(resource.RLIMIT_CORE, (0, 0))

@@ -277,6 +277,7 @@ class RadioCloud:
             pts = d.pop("points")
             if pts.ndim != 2 or pts.shape[1] != 3 or pts.dtype.kind not in "iuf":
                 raise CloudError(f"{path}: points must be (N, 3) numbers; got {pts.dtype} {pts.shape}")
+            _check_points(path, np.asarray(pts, dtype=np.float64))
             attrs = {k[5:]: v for k, v in d.items() if k.startswith("attr_")}
             bad = [k for k, v in attrs.items() if v.dtype.kind not in "biuf" or v.ndim not in (1, 2) or
                    not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,63}", k)]
@@ -327,15 +328,27 @@ _RENAMES = {("nx", "ny", "nz"): "normals", ("red", "green", "blue"): "colors",
             ("normal_x", "normal_y", "normal_z"): "normals"}
 
 
+MAX_CLOUD_COORD_M = 1e9
+"""Largest coordinate magnitude [m] of a cloud file's points (beyond it squared distances lose all precision)."""
+
+
+def _check_points(path: Path, pts: np.ndarray) -> None:
+    """Coordinates finite or NaN (missing), never inf, and within :data:`MAX_CLOUD_COORD_M`."""
+    if np.any(np.isinf(pts)):
+        raise CloudError(f"{path}: coordinates must be finite numbers (or NaN for missing points); got inf in "
+                         f"{int(np.isinf(pts).any(axis=1).sum())} points")
+    fin = np.abs(pts[np.isfinite(pts)])
+    if fin.size and fin.max() > MAX_CLOUD_COORD_M:
+        raise CloudError(f"{path}: coordinates must have magnitude <= {MAX_CLOUD_COORD_M:g} m; got {fin.max():.3g}")
+
+
 def _columns_to_cloud(path: Path, cols: dict[str, np.ndarray]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Positions (N, 3) float64 from ``x, y, z`` and the other columns as attributes (normals, colors joined)."""
     missing = [c for c in ("x", "y", "z") if c not in cols]
     if missing:
         raise CloudError(f"{path}: not a readable point cloud: no {missing} coordinates; got columns {sorted(cols)[:10]}")
     pts = np.column_stack([np.asarray(cols.pop(c), dtype=np.float64).reshape(-1) for c in ("x", "y", "z")])
-    if np.any(np.abs(pts[np.isfinite(pts)]) > 1e12):
-        raise CloudError(f"{path}: coordinates of magnitude up to {np.abs(pts[np.isfinite(pts)]).max():.3g} m; "
-                         "expected at most 1e12 m")
+    _check_points(path, pts)
     for names, joined in _RENAMES.items():
         if all(n in cols for n in names) and joined not in cols:
             cols[joined] = np.column_stack([np.asarray(cols.pop(n)).reshape(-1) for n in names])
@@ -456,7 +469,7 @@ def _read_pcd(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         try:
             vals = np.array(raw.split(), dtype=np.float64)
         except ValueError as e:
-            raise CloudError(f"{path}: PCD ascii data is not numeric: {e}") from None
+            raise CloudError(f"{path}: PCD ascii data is not numeric: {str(e)[:100]}") from None
         width = sum(count)
         if vals.size != n * width:
             raise CloudError(f"{path}: PCD ascii data holds {vals.size} values; the header declares {n} x {width}")
