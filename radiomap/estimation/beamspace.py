@@ -71,6 +71,35 @@ def _next_fast(n: int) -> int:
     return int(next_fast_len(int(n)))
 
 
+class _BeamGrid:
+    """The zero-padded 3-D DFT power of a residual on the (Lz, Lx, Ls) grid, in reused single-precision buffers
+    (a search calls it once per path; fresh arrays of this size cost more in page faults than the FFTs)."""
+
+    def __init__(self, nz: int, nx: int, S: int, Lz: int, Lx: int, Ls: int) -> None:
+        self.n = (nz, nx, S)
+        self.L = (Lz, Lx, Ls)
+        self.a = np.zeros((nz, nx, Ls), dtype=np.complex64)
+        self.b = np.zeros((Lz, Lx, Ls), dtype=np.complex64)
+        self.p = np.empty((Lz, Lx, Ls), dtype=np.float32)
+
+    def peak(self, r: np.ndarray) -> tuple[int, float]:
+        """Flat index of the largest ``|F|^2`` and its value (``F`` the delay-inverse, space-forward DFT of r)."""
+        from scipy import fft as sfft
+
+        nz, nx, S = self.n
+        Lz, Lx, Ls = self.L
+        self.a[:, :, :S] = r
+        self.a[:, :, S:] = 0
+        f = sfft.ifft(self.a, axis=2, overwrite_x=True)
+        self.b[:nz, :nx] = f
+        self.b[nz:] = 0
+        self.b[:nz, nx:] = 0
+        f = sfft.fft(sfft.fft(self.b, axis=0, overwrite_x=True), axis=1, overwrite_x=True)
+        np.abs(f, out=self.p)
+        k = int(np.argmax(self.p))
+        return k, float(self.p.flat[k]) ** 2 * float(Ls) ** 2
+
+
 class BeamspaceEstimator:
     """``est = BeamspaceEstimator(cfg); res = est(Y, df, array)`` -> :class:`PathEstimates`."""
 
@@ -80,7 +109,6 @@ class BeamspaceEstimator:
     def __call__(self, Y, subcarrier_spacing_hz: float, array, noise_var: float | None = None,
                  max_paths: int | None = None, strict: bool = True) -> PathEstimates:
         """Estimate the paths of one link (parameters as :meth:`EspritEstimator.__call__`)."""
-        from scipy import fft as sfft
 
         cfg = self.cfg
         y, df, arr, rmax, sigma2 = prepare_link(Y, subcarrier_spacing_hz, array, cfg.max_paths, max_paths,
@@ -95,16 +123,14 @@ class BeamspaceEstimator:
         nu_z, nu_x, nu_d = (np.zeros(0) for _ in range(3))
         r = y.copy()
         g = np.zeros(0, complex)
+        grid = _BeamGrid(nz, nx, S, Lz, Lx, Ls)
         for _ in range(rmax):
             # beamspace power on the oversampled grid, in single precision (the test compares it with
             # eta ~ ln(N / pfa)); the peak is then refined in double precision on the residual
-            F = sfft.ifft(r.astype(np.complex64), n=Ls, axis=2)
-            F = sfft.fft(sfft.fft(F, n=Lz, axis=0), n=Lx, axis=1)
-            P = F.real ** 2 + F.imag ** 2
-            k = int(np.argmax(P))
-            if float(P.flat[k]) * float(Ls) ** 2 / (N * floor) < eta:
+            k, peak = grid.peak(r)
+            if peak / (N * floor) < eta:
                 break
-            iz, ix, isub = np.unravel_index(k, P.shape)
+            iz, ix, isub = np.unravel_index(k, (Lz, Lx, Ls))
             nz0 = iz / Lz - (iz / Lz >= 0.5)
             nx0 = ix / Lx - (ix / Lx >= 0.5)
             nd0 = -(isub / Ls)

@@ -150,10 +150,11 @@ def mode_covariance(Y: np.ndarray, mz: int, mx: int, mode: int) -> tuple[np.ndar
     """Mode-``mode`` (0: z, 1: x) sample covariance of the augmented tensor ``augment(Y, mz, mx)``, and its
     column count, computed from ``Y`` without forming the augmented tensor.
 
-    Summing the unfolding's columns over the other mode's shift ``k`` and the subcarrier window ``v`` only
-    through ``u = v + k`` gives ``R = Z Z^H / n`` with ``Z[(i, k'), (j, u)] = sqrt(c(u)) Y[.., u + k']``
-    (``c(u)`` the number of (v, k) pairs with that sum): ``N_j (V + m)`` columns instead of
-    ``N_j (m + 1) V`` (about m + 1 times less work, the same sum).
+    Block ``(k, l)`` of the covariance (own-mode shifts ``k <= l``, lag ``d = l - k``) is
+    ``sum_s c(s - k) P_d[:, :, s]`` with ``P_d[i, j, s] = sum_n Y[i, n, s] conj(Y[j, n, s + d])`` (``n`` over
+    the other mode) and ``c(u)`` the number of (other-mode shift, subcarrier window) pairs that reach
+    subcarrier ``u``: a trapezoid. So ``m + 1`` lagged products of Y and one small weighting per lag replace
+    the product of the ``N (m+1) x N' (m'+1) V`` unfolding (the same sum, regrouped).
 
     Returns
     -------
@@ -165,14 +166,25 @@ def mode_covariance(Y: np.ndarray, mz: int, mx: int, mode: int) -> tuple[np.ndar
     nz, nx, S = Y.shape
     V = S - mz - mx
     m_own, m_other = (mz, mx) if mode == 0 else (mx, mz)
-    n_own, n_other = (nz, nx) if mode == 0 else (nx, nz)
+    n_own = nz if mode == 0 else nx
     Ym = Y if mode == 0 else Y.transpose(1, 0, 2)  # (own, other, S)
-    win = np.lib.stride_tricks.sliding_window_view(Ym, V + m_other, axis=2)  # (own, other, m_own+1, V+m_other)
-    Z = np.empty((n_own, m_own + 1, n_other, V + m_other), dtype=np.complex128)
-    np.multiply(win.transpose(0, 2, 1, 3), np.sqrt(_window_counts(V, m_other)), out=Z)
-    Z = Z.reshape(n_own * (m_own + 1), n_other * (V + m_other))
-    n = n_other * (m_other + 1) * V
-    return Z @ Z.conj().T / n, n
+    c = _window_counts(V, m_other)  # weight of subcarrier u = s - k, for u in [0, V + m_other)
+    L = V + m_other
+    R = np.zeros((n_own, m_own + 1, n_own, m_own + 1), dtype=np.result_type(Y, np.complex128))
+    for d in range(m_own + 1):
+        # P[s, i, j] = sum_n Y[i, n, s] conj(Y[j, n, s + d]) for the subcarriers any block of lag d uses
+        span = S - d
+        P = np.einsum("ins,jns->sij", Ym[:, :, :span], Ym[:, :, d:d + span].conj(), optimize=True)
+        ks = np.arange(m_own + 1 - d)
+        W = np.zeros((len(ks), span))
+        rows = np.repeat(ks, L)
+        W[rows, (ks[:, None] + np.arange(L)[None, :]).ravel()] = np.tile(c, len(ks))
+        B = (W @ P.reshape(span, -1)).reshape(len(ks), n_own, n_own)  # block (k, k + d) for each k
+        R[:, ks, :, ks + d] = B
+        if d:
+            R[:, ks + d, :, ks] = B.conj().transpose(0, 2, 1)
+    n = (nx if mode == 0 else nz) * (m_other + 1) * V
+    return R.reshape(n_own * (m_own + 1), n_own * (m_own + 1)) / n, n
 
 
 def project_augmented(Y: np.ndarray, mz: int, mx: int, U1: np.ndarray, U2: np.ndarray) -> np.ndarray:
