@@ -165,7 +165,7 @@ def _run_dask(jobs: list, eps: float, min_points: int, scheduler: str | None, n_
     cluster = None
     if scheduler is None:
         cluster = LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.WARNING)
+                               dashboard_address=":0", silence_logs=logging.WARNING)
         client = Client(cluster)
     else:
         client = Client(scheduler)
