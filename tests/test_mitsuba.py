@@ -272,3 +272,34 @@ def test_round_trip_gives_same_paths(tmp_path):
     assert len(pa.delay_s) == len(pb.delay_s) > 0
     for f in ("delay_s", "order", "bs", "ue", "points", "aod", "aoa", "gain"):
         np.testing.assert_array_equal(np.asarray(getattr(pa, f)), np.asarray(getattr(pb, f)), err_msg=f)
+
+
+def test_export_writes_thickness_and_scattering_coefficient(tmp_path):
+    """Every bsdf carries thickness (default 10 m: a half-space, as radiomap traces) and scattering_coefficient;
+    a material with the ITU coefficients stays an itu-radio-material whatever its thickness and S."""
+    import xml.etree.ElementTree as ET
+
+    from radiomap.scene.materials import DEFAULT_THICKNESS_M, ITU_MATERIALS, Material
+
+    scene = rm.Scene.load(Path(__file__).resolve().parents[1] / "scenes" / "t_junction")
+    b = ITU_MATERIALS["brick"]
+    scene.add_material(Material("brick", b.a, b.b, b.c, b.d, b.freq_range_ghz, thickness_m=0.25,
+                                scattering_coefficient=0.3))
+    xml = write_mitsuba(scene, tmp_path / "x")
+    bsdfs = {e.get("id"): e for e in ET.parse(xml).getroot().iter("bsdf")}
+    fl = {k: {f.get("name"): float(f.get("value")) for f in e.iter("float")} for k, e in bsdfs.items()}
+    assert bsdfs["mat-itu_brick"].get("type") == "itu-radio-material"
+    assert fl["mat-itu_brick"] == {"thickness": 0.25, "scattering_coefficient": 0.3}
+    assert fl["mat-itu_concrete"] == {"thickness": DEFAULT_THICKNESS_M, "scattering_coefficient": 0.0}
+    back = rm.Scene.from_mitsuba(xml)
+    m = back.material("brick")
+    assert (m.thickness_m, m.scattering_coefficient) == (0.25, 0.3)
+
+
+@pytest.mark.parametrize("field, value", [("thickness_m", 0.0), ("thickness_m", float("nan")),
+                                          ("scattering_coefficient", 1.5), ("scattering_coefficient", -0.1)])
+def test_material_rejects_bad_thickness_and_scattering(field, value):
+    from radiomap.scene.materials import Material
+
+    with pytest.raises(ValueError, match=field):
+        Material("m", 2.0, **{field: value})

@@ -42,6 +42,12 @@ def _sidecar(cloud_path: Path, explicit: str | None) -> dict | None:
     return d
 
 
+def _empty_scene():
+    from radiomap.scene import Scene
+
+    return Scene("cloud")
+
+
 def _run(args: argparse.Namespace) -> int:
     from radiomap.io import check_output_dir, output_dir, write_json_outputs
     from radiomap.mapping import MapConfig, Mapper, RadioCloud
@@ -51,7 +57,7 @@ def _run(args: argparse.Namespace) -> int:
     check_output_dir(args.output, inputs, args.force)  # before any work: never lose a user's file
     cloud = RadioCloud.load(path)
     cfg = MapConfig(eps_m=args.eps, min_points=args.min_points, concave=args.concave, concave_ratio=args.concave_ratio,
-                    backend=args.backend, occlusion=not args.no_occlusion)
+                    backend=args.backend, occlusion=not args.no_occlusion, method=args.method)
     side = _sidecar(path, args.devices)
     if cfg.occlusion and cloud.device_positions(side) is None:
         print(f"radiomap map: warning: {path} has no BS/UE positions (attributes bs_position/ue_position or "
@@ -72,11 +78,42 @@ def _run(args: argparse.Namespace) -> int:
              "facade_coverage": facade_coverage(fv, ft, res.final_hulls, 1.0),
              "hull_iou": hull_footprint_iou(res.final_hulls, building_footprints(scene))}
         if cloud.has("order"):
-            p, r = outlier_precision_recall(~res.kept, cloud.attr("order")[:, 0] != 1)
-            m.update(outlier_precision=p, outlier_recall=r)
+            import numpy as np
+
+            from radiomap.metrics.elements import element_kind_checks, horizontal_mesh, surface_point_scores
+
+            # a single bounce of any kind (specular, diffuse, point scatterer) is a true surface point
+            order = cloud.attr("order")[:, 0]
+            ni = cloud.attr("n_interactions")[:, 0] if cloud.has("n_interactions") else None
+            kind = cloud.attr("kind")[:, 0] if cloud.has("kind") else None
+            sp = surface_point_scores(res.kept, order, kind, ni)
+            true = (ni == 1) if ni is not None else ((order == 1) | (order == -1))
+            p, r = outlier_precision_recall(~res.kept, ~true)
+            m.update(outlier_precision=p, outlier_recall=r, kept_precision=sp["precision"], kept_recall=sp["recall"],
+                     kept_per_kind={k: {"precision": v["precision"], "recall": v["recall"]}
+                                    for k, v in sp["per_kind"].items()})
+            if res.method == "planar":
+                chk = element_kind_checks(pts, res.element_kinds, np.where(true, 1, 2), (fv, ft), horizontal_mesh(scene),
+                                          res.elements)
+                m.update(facade_element_ips_within_2m=chk["facade_within_fraction"],
+                         ground_ips_in_ground_elements=chk["ground_in_ground_fraction"],
+                         elements_spanning=chk["n_elements_spanning"])
         extra["metrics"] = m
+    figures = []
+    if not args.no_figure:
+        from radiomap import render
+
+        map_scene = scenes.load(args.scene) if args.scene else None
+        figures.append(("map.png", render.figure_map(res, map_scene, side)))
+        if args.view_3d:
+            try:
+                figures.append(("map_3d.png", render.figure_map_3d(res, map_scene or _empty_scene())))
+            except render.RendererUnavailable as e:
+                print(f"radiomap map: warning: 3D view skipped: {e}", file=sys.stderr)
     with output_dir(args.output, inputs, args.force) as tmp:
         res.save(tmp, extra=extra)
+        for name, fig in figures:
+            render.save_figure(fig, tmp / name)
         # wall times go to timings.json: the same command gives the same summary.json, byte for byte
         write_json_outputs(tmp, "summary.json", json.loads((tmp / "summary.json").read_text()))
     out = Path(args.output)
@@ -88,7 +125,7 @@ def _run(args: argparse.Namespace) -> int:
     if "metrics" in extra:
         print("  metrics: " + ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
                                         for k, v in extra["metrics"].items()))
-    print(f"wrote {out}/ (cloud.ply, hulls/, hulls_initial/, summary.json)")
+    print(f"wrote {out}/ (cloud.ply, hulls/, hulls_initial/, summary.json{''.join(', ' + n for n, _ in figures)})")
     return 0
 
 
@@ -114,5 +151,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--devices", default=None, help="devices sidecar (.json / .npz); default CLOUD.devices.json")
     p.add_argument("--no-occlusion", action="store_true", help="skip the occlusion-based outlier removal")
     p.add_argument("--scene", default=None, help="scene (folder, Mitsuba .xml or shipped name): also evaluate "
-                   "against its facades")
+                   "against its facades, and draw its footprints in map.png")
+    p.add_argument("--method", choices=("planar", "hulls"), default="planar",
+                   help="planar map elements (facade / ground / other, polygons in their planes) or the pilot-based "
+                        "paper's convex hull per DBSCAN cluster")
+    p.add_argument("--no-figure", action="store_true", help="do not write map.png")
+    p.add_argument("--view-3d", action="store_true", help="also write map_3d.png (3D off-screen render)")
     p.set_defaults(func=_run)

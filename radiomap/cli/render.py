@@ -71,6 +71,13 @@ def _render(args: argparse.Namespace) -> int:
         from radiomap.mapping.cloud import RadioCloud
 
         clouds = {c: RadioCloud.load(c) for c in args.cloud}
+        if args.color_by:
+            from pathlib import Path
+
+            groups: dict = {}
+            for c, cl in clouds.items():
+                groups.update(render.split_cloud(cl, args.color_by, Path(c).stem if len(clouds) > 1 else ""))
+            clouds = groups
     fig, drawn, warning = make_figure(scene, paths, clouds, args.view, size, args.max_paths, args.title)
     if warning:
         print(f"radiomap render: warning: {warning}", file=sys.stderr)
@@ -94,12 +101,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                "  radiomap trace scenes/t_junction -o tj.npz; radiomap render scenes/t_junction --paths tj.npz "
                "-o tj_paths.png --max-paths 200\n"
                "  radiomap render scenes/two_buildings --view 2d --size 1600x1200 -o tb.png\n"
-               "  radiomap render scenes/t_junction --view top --cloud cloud.ply -o map.png")
+               "  radiomap render scenes/t_junction --view top --cloud cloud.ply -o map.png\n"
+               "  radiomap render scenes/t_junction --view 2d --cloud out/map/cloud.ply --color-by element_kind -o k.png")
     p.add_argument("scene", help="scene: a folder holding scene.toml, a Mitsuba .xml file or a shipped name "
                    "(radiomap scene list)")
     p.add_argument("-o", "--output", required=True, help="PNG file to write")
     p.add_argument("--paths", help="paths file (.npz from `radiomap trace`) to draw")
     p.add_argument("--cloud", action="append", help="point cloud file (PLY/PCD/npz RadioCloud) to draw; repeatable")
+    p.add_argument("--color-by", choices=("kept", "label", "final_label", "element", "element_kind", "order",
+                                          "power_db"), default=None,
+                   help="colour cloud points by this per-point attribute, one legend entry per value or power bin "
+                        "(the clouds written by `radiomap map` carry kept, label, element and element_kind)")
     p.add_argument("--view", choices=("oblique", "top", "2d"), default="oblique",
                    help="3D perspective, 3D orthographic top view, or 2D matplotlib map")
     p.add_argument("--size", default="1280x960", help="image size WIDTHxHEIGHT [px]")

@@ -445,7 +445,8 @@ class Mapper:
         if done and cfg.surface_depth_m is not None:
             t0 = time.perf_counter()
             for k, e in enumerate(elements):
-                elements[k], _, b = front_refit(pts, e, dev[0], dev[1], cfg.surface_depth_m, cfg.max_tilt_rad, **poly)
+                elements[k], _, b = front_refit(pts, e, dev[0], dev[1], cfg.surface_depth_m, cfg.max_tilt_rad,
+                                                **{**poly, "radius_m": e.polygon_radius_m})
                 behind[e.indices[b]] = True
             times["front_refit"] = time.perf_counter() - t0
         if cfg.noise_planes:
@@ -454,7 +455,8 @@ class Mapper:
                 more, el2 = segment_elements(pts[noise], np.zeros(int(noise.sum()), dtype=np.int64),
                                              cfg.noise_plane_eps_factor * cfg.eps_m, cfg.min_points,
                                              cfg.plane_inlier_m, cfg.max_tilt_rad, cfg.ransac_iterations,
-                                             polygon=cfg.polygon, polygon_radius_m=cfg.polygon_radius_m,
+                                             polygon=cfg.polygon,
+                                             polygon_radius_m=cfg.polygon_radius_m * cfg.noise_plane_eps_factor,
                                              polygon_margin_m=cfg.polygon_margin_m, seed=cfg.seed + 1,
                                              snap_vertical_rad=cfg.snap_vertical_rad,
                                              bs_position=None if dev is None else dev[0][noise],
@@ -488,7 +490,8 @@ class Mapper:
             if not done:
                 final.append(e if len(idx) else None)
             else:
-                final.append(make_element(pts, idx, e.normal, e.offset, e.kind, e.cluster, **poly) if len(idx) else None)
+                final.append(make_element(pts, idx, e.normal, e.offset, e.kind, e.cluster,
+                                          **{**poly, "radius_m": e.polygon_radius_m}) if len(idx) else None)
         times["final_elements"] = time.perf_counter() - t0
         final_labels = np.where(kept, labels, -1)
         return MapResult(cloud, labels, hulls, visible, kept, final_labels, [element_hull(e) for e in final], backend,

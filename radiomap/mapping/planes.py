@@ -69,6 +69,8 @@ class MapElement:
         DBSCAN cluster it came from.
     rms_m : float
         RMS distance of its points to the plane [m].
+    polygon_radius_m : float
+        Disc radius its polygon was built with [m] (rebuilds use the same).
     """
 
     kind: str
@@ -80,6 +82,7 @@ class MapElement:
     indices: np.ndarray
     cluster: int = -1
     rms_m: float = 0.0
+    polygon_radius_m: float = 1.5
     _mesh: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
@@ -437,7 +440,7 @@ def make_element(points: np.ndarray, indices: np.ndarray, normal: np.ndarray, of
     uv = (q - c) @ ax.T
     poly = element_polygon(uv, polygon, radius_m, margin_m)
     rms = float(np.sqrt(np.mean((q @ n - d) ** 2)))
-    return MapElement(kind, n, d, c, ax, poly, np.asarray(indices, dtype=np.int64), int(cluster), rms)
+    return MapElement(kind, n, d, c, ax, poly, np.asarray(indices, dtype=np.int64), int(cluster), rms, float(radius_m))
 
 
 __all__ += ["make_element"]

@@ -29,6 +29,9 @@ Modules (each imports only those above it):
 ``offscreen``  driver checks, the Open3D render of numpy primitives and its child-process isolation
 ``child``      ``python -m radiomap.render.child``: the render child process
 ``scene3d``    the 3D scene assembly (shading, edges, spheres, cameras) and the 3D figures
+``colorby``    a cloud split by a per-point attribute (kept, label, element, element_kind, order, power_db)
+               into legend-labelled layers
+``mapview``    the figure of a post-processed map (``radiomap map``'s ``map.png``, and its 3D view)
 =============  ==========================================================================================
 
 Notes
@@ -40,6 +43,7 @@ missing Debian packages; ``radiomap render`` then falls back to the 2D map.
 """
 from __future__ import annotations
 
+from .colorby import COLOR_BY, split_cloud
 from .figures import figure_to_array, save_figure
 from .footprints import Footprint, object_footprints
 from .layers import path_segments, select_display_paths
@@ -49,11 +53,13 @@ from .scene3d import AMBIENT, LIGHT_DIRECTION, Render3D, feature_edges, figure_3
 from .style import BACKGROUND_COLOR, BS_COLOR, CLOUD_COLORS, EDGE_COLOR, HULL_COLOR, MATERIAL_COLORS, ORDER_COLORS, \
     ORDER_NAMES, TRAJECTORY_COLORS, material_color, order_color, order_name, to_rgb
 from .topview import figure_top_view, plot_top_view
+from .mapview import figure_map, figure_map_3d, plot_map
 
 __all__ = [
     "ORDER_NAMES", "ORDER_COLORS", "MATERIAL_COLORS", "BS_COLOR", "TRAJECTORY_COLORS", "CLOUD_COLORS", "HULL_COLOR",
     "BACKGROUND_COLOR", "EDGE_COLOR", "order_color", "order_name", "material_color", "to_rgb", "select_display_paths",
     "path_segments", "object_footprints", "Footprint", "plot_top_view", "figure_top_view", "save_figure",
     "RendererUnavailable", "RENDER_PACKAGES", "check_renderer", "Render3D", "render_3d", "render_scene_3d",
-    "figure_3d", "figure_to_array", "feature_edges", "shade_faces", "LIGHT_DIRECTION", "AMBIENT",
+    "figure_3d", "figure_to_array", "feature_edges", "shade_faces", "LIGHT_DIRECTION", "AMBIENT", "COLOR_BY",
+    "split_cloud", "plot_map", "figure_map", "figure_map_3d",
 ]

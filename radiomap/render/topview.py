@@ -17,10 +17,10 @@ from .layers import cloud_layers, device_positions, hull_layers, path_segments, 
 from .style import BACKGROUND_COLOR, BS_COLOR, EDGE_COLOR, TRAJECTORY_COLORS, lighten, material_color, order_color, \
     order_name, to_rgb
 
-__all__ = ["plot_top_view", "figure_top_view"]
+__all__ = ["plot_top_view", "figure_top_view", "geom_patch", "draw_footprints", "frame_axes"]
 
 
-def _geom_patch(geom, **kw):
+def geom_patch(geom, **kw):
     """A matplotlib PathPatch of a shapely (Multi)Polygon, holes included."""
     from matplotlib.patches import PathPatch
     from matplotlib.path import Path as MplPath
@@ -54,7 +54,7 @@ def _geom_lines(geom) -> list[np.ndarray]:
 
 # Each _draw_* step below adds its artists to ``ax``, appends its legend handles to ``handles``
 # and the (N, 2) x-y points it covers to ``xy_all`` (for the axis limits).
-def _draw_footprints(ax, scene, handles: list, xy_all: list) -> None:
+def draw_footprints(ax, scene, handles: list, xy_all: list) -> None:
     """Object footprints filled by material (ground planes lightly, underneath) and thin walls as lines."""
     from matplotlib.collections import LineCollection
     from matplotlib.patches import Patch
@@ -63,7 +63,7 @@ def _draw_footprints(ax, scene, handles: list, xy_all: list) -> None:
     for fp in object_footprints(scene):
         col = material_color(fp.material)
         face = lighten(col, 0.55) if fp.is_ground else to_rgb(col)
-        patch = _geom_patch(fp.polygon, facecolor=face, edgecolor=lighten(EDGE_COLOR, 0.4) if fp.is_ground else
+        patch = geom_patch(fp.polygon, facecolor=face, edgecolor=lighten(EDGE_COLOR, 0.4) if fp.is_ground else
                             EDGE_COLOR, linewidth=0.6 if fp.is_ground else 0.9, zorder=0.5 if fp.is_ground else 1.0)
         if patch is not None:
             ax.add_patch(patch)
@@ -128,7 +128,7 @@ def _draw_hulls(ax, hulls, scale: float, handles: list, xy_all: list) -> None:
         if rings:
             ax.add_collection(LineCollection(rings, colors=[layer.color], linewidths=1.4, linestyles="--", zorder=4.5))
         if not poly.is_empty:
-            p = _geom_patch(poly, facecolor=(*layer.color, 0.15), edgecolor="none", zorder=4.4)
+            p = geom_patch(poly, facecolor=(*layer.color, 0.15), edgecolor="none", zorder=4.4)
             if p is not None:
                 ax.add_patch(p)
         handles.append(Line2D([], [], color=layer.color, ls="--", lw=1.4, label=layer.label))
@@ -169,7 +169,7 @@ def _draw_devices(ax, scene, scale: float, show_labels: bool, handles: list, xy_
         xy_all.append(p[:, :2])
 
 
-def _frame_axes(ax, xy_all: list, margin: float) -> None:
+def frame_axes(ax, xy_all: list, margin: float) -> None:
     """Axis limits around every drawn x-y point (plus ``margin``), equal aspect, labels and grid."""
     xy = np.concatenate([a.reshape(-1, 2) for a in xy_all if len(a)]) if any(len(a) for a in xy_all) else None
     if xy is not None:
@@ -225,14 +225,14 @@ def plot_top_view(ax, scene, paths=None, clouds=None, hulls=None, max_paths: int
     xy_all: list = []
     lo, hi = scene.bounds()
     scale = max(float(np.max(hi - lo)), 1.0)
-    _draw_footprints(ax, scene, handles, xy_all)
+    draw_footprints(ax, scene, handles, xy_all)
     if paths is not None and len(paths):
         _draw_paths(ax, scene, paths, max_paths, path_width, handles, xy_all)
     _draw_clouds(ax, clouds, point_size, handles, xy_all)
     _draw_hulls(ax, hulls, scale, handles, xy_all)
     if show_devices:
         _draw_devices(ax, scene, scale, show_labels, handles, xy_all)
-    _frame_axes(ax, xy_all, margin)
+    frame_axes(ax, xy_all, margin)
     if title is None:
         title = f"{scene.name}: top view" + (f", {len(paths)} paths" if paths is not None else "")
     if title:

@@ -3,6 +3,18 @@
 ITU-R P.2040-2 (Table 3) models a material by ``eps_r' = a * f_GHz**b`` and
 ``sigma = c * f_GHz**d`` [S/m]; its complex relative permittivity is
 ``eta = eps_r' - 1j * sigma / (eps_0 * omega)``.
+
+Two further fields describe a material for other tracers and for diffuse scattering; radiomap's
+specular tracer does not use them:
+
+* ``thickness_m`` (default :data:`DEFAULT_THICKNESS_M` = 10 m): the slab thickness written into
+  Mitsuba / Sionna RT exports. radiomap reflects off a half-space; Sionna RT reflects off a slab of
+  the material's thickness (0.1 m when none is given), which changed reflected powers by -5.5 to
+  +4.3 dB on t_junction. A 10 m slab of any ITU material is a half-space for these purposes: its
+  round-trip loss exceeds 45 dB at 1 GHz for the least lossy one (glass) and grows with frequency.
+* ``scattering_coefficient`` (default 0, ITU-R P.2040 gives none): the share S of the reflected field
+  amplitude scattered diffusely (Sionna RT's and Wireless InSite's convention: the specular part is
+  scaled by sqrt(1 - S^2)).
 """
 from __future__ import annotations
 
@@ -10,7 +22,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["Material", "ITU_MATERIALS", "get_material", "EPS0"]
+__all__ = ["Material", "ITU_MATERIALS", "get_material", "EPS0", "DEFAULT_THICKNESS_M"]
+
+DEFAULT_THICKNESS_M = 10.0
+"""Slab thickness [m] exported for a material that gives none: a half-space for every ITU material."""
 
 EPS0 = 8.8541878128e-12  # vacuum permittivity [F/m]
 
@@ -29,6 +44,11 @@ class Material:
         Conductivity ``sigma = c * f_GHz**d`` [S/m].
     freq_range_ghz : (float, float)
         Range over which the ITU fit is valid (outside it the fit is extrapolated).
+    thickness_m : float
+        Slab thickness [m] for exports to slab-model tracers (Sionna RT); > 0. radiomap's tracer uses
+        a half-space.
+    scattering_coefficient : float
+        Diffuse scattering coefficient S in [0, 1] (0: specular only).
     """
 
     name: str
@@ -37,6 +57,8 @@ class Material:
     c: float = 0.0
     d: float = 0.0
     freq_range_ghz: tuple[float, float] = (0.0, float("inf"))
+    thickness_m: float = DEFAULT_THICKNESS_M
+    scattering_coefficient: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.name or not isinstance(self.name, str):
@@ -49,6 +71,12 @@ class Material:
             raise ValueError(f"material {self.name!r}: a (relative permittivity) must be > 0; got {self.a}")
         if self.c < 0:
             raise ValueError(f"material {self.name!r}: c (conductivity) must be >= 0; got {self.c}")
+        if not (np.isfinite(self.thickness_m) and self.thickness_m > 0):
+            raise ValueError(f"material {self.name!r}: thickness_m must be a finite number > 0 [m]; got "
+                             f"{self.thickness_m}")
+        if not 0.0 <= self.scattering_coefficient <= 1.0:
+            raise ValueError(f"material {self.name!r}: scattering_coefficient must be in [0, 1]; got "
+                             f"{self.scattering_coefficient}")
 
     def relative_permittivity(self, freq_hz: float) -> float:
         """Real relative permittivity at ``freq_hz``."""

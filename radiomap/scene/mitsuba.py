@@ -414,10 +414,13 @@ def write_mitsuba(scene: Any, folder: str | os.PathLike) -> Path:
 
     Notes
     -----
-    ITU materials become ``itu-radio-material`` bsdfs (id ``mat-itu_<name>``); custom materials
-    become ``radio-material`` bsdfs (id ``mat-<name>``) with ``relative_permittivity`` and
-    ``conductivity`` evaluated at the scene frequency (their frequency laws go to the side file).
-    Shapes get id ``mesh-<object>``.
+    ITU materials (an ITU name with the ITU coefficients, whatever its thickness and scattering
+    coefficient) become ``itu-radio-material`` bsdfs (id ``mat-itu_<name>``); other materials become
+    ``radio-material`` bsdfs (id ``mat-<name>``) with ``relative_permittivity`` and ``conductivity``
+    evaluated at the scene frequency (their frequency laws go to the side file). Every bsdf carries
+    ``thickness`` (the material's ``thickness_m``, default 10 m: a half-space like radiomap's tracer;
+    Sionna RT would otherwise model a 0.1 m slab) and ``scattering_coefficient``. Shapes get id
+    ``mesh-<object>``.
     """
 
     folder = Path(folder)
@@ -429,7 +432,8 @@ def write_mitsuba(scene: Any, folder: str | os.PathLike) -> Path:
         mat = scene.material(o.material)
         if mat.name in ids:
             continue
-        custom = mat.name in scene.materials or mat.name not in ITU_MATERIALS
+        itu = ITU_MATERIALS.get(mat.name)
+        custom = itu is None or (mat.a, mat.b, mat.c, mat.d) != (itu.a, itu.b, itu.c, itu.d)
         mid = _mat_id(mat.name, custom)
         ids[mat.name] = mid
         if custom:
@@ -440,6 +444,8 @@ def write_mitsuba(scene: Any, folder: str | os.PathLike) -> Path:
         else:
             b = ET.SubElement(root, "bsdf", type="itu-radio-material", id=mid)
             ET.SubElement(b, "string", name="type", value=mat.name)
+        ET.SubElement(b, "float", name="thickness", value=_fmt(mat.thickness_m))
+        ET.SubElement(b, "float", name="scattering_coefficient", value=_fmt(mat.scattering_coefficient))
     for o in scene.objects:
         sid = f"mesh-{o.name}"
         s = ET.SubElement(root, "shape", type="ply", id=sid, name=sid)
