@@ -49,13 +49,11 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-os.environ.setdefault("MKL_NUM_THREADS", "1")
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("MPLBACKEND", "Agg")
-os.environ.setdefault("RADIOMAP_NO_3D", "1")
+import numpy as np
 
-import numpy as np  # noqa: E402
+CHILD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MPLBACKEND": "Agg",
+             "RADIOMAP_NO_3D": "1"}
+"""Environment of every case (set in the forked child, and by :func:`main` for the whole run)."""
 
 SPECIAL_NUMBERS = ["-1", "0", "1", "-0.0", "1e308", "-1e308", "1e-320", "inf", "-inf", "nan", "2147483648",
                    "9223372036854775807", "-2147483649", "1e300", "3.5", "\"x\"", "[]", "true", "1e9", "65536",
@@ -386,6 +384,7 @@ def run_forked(argv: list[str], case_dir: Path, time_limit: float, memory_limit:
             sys.stdout = open(1, "w", closefd=False)  # the parent's sys.stdout may be a capture (pytest)
             sys.stderr = open(2, "w", closefd=False)
             os.chdir(case_dir)
+            os.environ.update(CHILD_ENV)
             resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
             resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
             from radiomap.cli import main
@@ -576,6 +575,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workdir", default=None, help="keep seeds and failing cases here")
     p.add_argument("--failures", default=None, help="JSON lines of the cases that were not clear errors or accepted")
     a = p.parse_args(argv)
+    for k, v in CHILD_ENV.items():
+        os.environ.setdefault(k, v)
     t0 = time.perf_counter()
     table = fuzz(a.cases, a.seed, a.loaders.split(",") if a.loaders else None, a.time_limit, a.memory_limit_gb,
                  Path(a.workdir) if a.workdir else None, Path(a.failures) if a.failures else None)

@@ -57,6 +57,10 @@ def _simulate(args: argparse.Namespace) -> int:
     check_output_file(args.output, [args.paths, args.scene, getattr(args, "config", None)])
     scene = scenes.load(args.scene)
     paths = Paths.load(args.paths)
+    unknown = ~(np.isfinite(paths.aod).all(axis=1) & np.isfinite(paths.aoa).all(axis=1))
+    if unknown.any():
+        raise ValueError(f"{args.paths}: {int(unknown.sum())} of {len(paths)} paths have no departure or arrival "
+                         f"angles (NaN; first at row {int(np.flatnonzero(unknown)[0])}): synthesis needs both")
     if paths.n_bs and paths.n_bs != len(scene.base_stations):
         raise ValueError(f"{args.paths} was traced with {paths.n_bs} BSs but {args.scene} has "
                          f"{len(scene.base_stations)}; got mismatching files")

@@ -10,8 +10,8 @@ from its arrays, :func:`check_paths_arrays` checks every field generically from
   interaction width may be wider, the same for every per-interaction field), ``(B, 3)`` /
   ``(B, 3, 3)`` / ``(U, 3)`` / ``(U, 3, 3)`` / ``(U,)`` device metadata, a scalar frequency;
 * values: no ``inf`` anywhere; NaN only as the padding of fields with two or more trailing axes
-  (interaction points) and in the fields no later stage reads (:data:`UNKNOWN_ALLOWED`: ``length_m``,
-  ``image``, which another tracer may not know); delays in [0, :data:`MAX_DELAY_S`], lengths and coordinates within
+  (interaction points) and in the fields another tracer may not know (:data:`UNKNOWN_ALLOWED`:
+  ``length_m``, ``image``, ``aod``, ``aoa``; a stage that needs them checks them); delays in [0, :data:`MAX_DELAY_S`], lengths and coordinates within
   :data:`radiomap.io.MAX_COORD_M`, angles within 2 pi, the frequency in :data:`FREQUENCY_RANGE_HZ`,
   rotations orthonormal, device indices within the device tables.
 
@@ -26,8 +26,9 @@ from ..io import MAX_COORD_M
 
 __all__ = ["check_paths_arrays", "MAX_DELAY_S", "FREQUENCY_RANGE_HZ", "UNKNOWN_ALLOWED"]
 
-UNKNOWN_ALLOWED = ("length_m", "image")
-"""Per-path fields that may be NaN (unknown) in a paths file: informational, not read by synthesis."""
+UNKNOWN_ALLOWED = ("length_m", "image", "aod", "aoa")
+"""Per-path fields that may be NaN (unknown) in a paths file (hand-made paths, other tracers); a stage that
+needs them checks (``radiomap simulate`` refuses paths without angles)."""
 
 MAX_DELAY_S = 1.0
 """Largest path delay a paths file may hold [s] (300,000 km)."""
