@@ -408,6 +408,7 @@ def check_output_dir(folder: str | os.PathLike, inputs: Iterable[str | os.PathLi
             raise OutputError(f"{folder}: refusing to write outputs into a folder that holds the input {inp}; "
                               "choose another output folder")
     if folder.is_dir():
+        clean_stale_temps(folder, ".radiomap.")  # what a killed run of radiomap left there
         manifest = read_manifest(folder)
         if manifest is None and not force:
             others = sorted(e.name for e in folder.iterdir())

@@ -480,3 +480,17 @@ def test_same_command_same_bytes_apart_from_timings(inputs, tmp_path):
         for o in outs:
             o.pop("timings.json")
         assert outs[0] == outs[1], cmd[0]
+
+
+def test_killed_output_dir_run_does_not_block_the_next(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "o"
+    code = (f"from radiomap.io import output_dir; import os, signal\n"
+            f"with output_dir({str(out)!r}) as t:\n    (t / 'a').write_text('1'); os.kill(os.getpid(), signal.SIGKILL)\n")
+    subprocess.run([sys.executable, "-c", code], check=False)
+    assert [p.name for p in out.iterdir()] and not (out / MANIFEST).exists()
+    with output_dir(out) as t:
+        (t / "a").write_text("2")
+    assert sorted(p.name for p in out.iterdir()) == [MANIFEST, "a"]
