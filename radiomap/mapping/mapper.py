@@ -417,6 +417,36 @@ class Mapper:
         return dev
 
     @staticmethod
+    def _reassign(pts: np.ndarray, el: np.ndarray, elements: list, behind: np.ndarray, depth_m: float,
+                  margin_m: float) -> np.ndarray:
+        """Points flagged behind their element, or clustered in none, that lie on another element (within
+        ``depth_m`` of its plane, within ``margin_m`` of its in-plane extent: a point where two walls meet, given
+        to the larger one, or one of a piece too small to be an element) move to that element (``el`` is updated
+        in place); the others stay flagged (points in no element stay in none). Returns the new ``behind`` mask."""
+        idx = np.flatnonzero(behind)
+        if not len(idx) or len(elements) < 2:
+            return behind
+        n = np.stack([e.normal for e in elements])
+        d = np.array([e.offset for e in elements])
+        ext = np.array([e.extent for e in elements])
+        q = pts[idx]
+        dist = np.abs(q @ n.T - d)
+        uv = np.stack([np.einsum("ij,kj->ik", q - e.center, e.axes) for e in elements], axis=1)  # (M, E, 2)
+        m = margin_m
+        inside = ((uv[..., 0] >= ext[:, 0] - m) & (uv[..., 0] <= ext[:, 1] + m) & (uv[..., 1] >= ext[:, 2] - m)
+                  & (uv[..., 1] <= ext[:, 3] + m))
+        ok = (dist <= depth_m) & inside
+        own = el[idx] >= 0
+        ok[np.flatnonzero(own), el[idx[own]]] = False
+        has = ok.any(axis=1)
+        best = np.argmin(np.where(ok, dist, np.inf), axis=1)
+        el[idx[has]] = best[has]
+        out = behind.copy()
+        out[idx[has]] = False
+        out[el < 0] = False
+        return out
+
+    @staticmethod
     def _ground_z(pts: np.ndarray, labels: np.ndarray, elements: list) -> float:
         """Height [m] facades are extended down to: the lowest ground element, else the clustered IPs' 1st percentile."""
         g = [e.center[2] for e in elements if e.kind == "ground"]
@@ -448,6 +478,8 @@ class Mapper:
                 elements[k], _, b = front_refit(pts, e, dev[0], dev[1], cfg.surface_depth_m, cfg.max_tilt_rad,
                                                 **{**poly, "radius_m": e.polygon_radius_m})
                 behind[e.indices[b]] = True
+            behind = self._reassign(pts, el, elements, behind | ((labels >= 0) & (el < 0)), cfg.surface_depth_m,
+                                    cfg.polygon_radius_m)
             times["front_refit"] = time.perf_counter() - t0
         if cfg.noise_planes:
             noise = (labels < 0) & np.all(np.isfinite(pts), axis=1)
