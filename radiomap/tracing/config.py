@@ -88,7 +88,7 @@ class TraceConfig:
     shadow_prune: bool = True
     visibility: str = "auto"
     visibility_resolution: int = 512
-    visibility_ue_resolution: int = 32
+    visibility_ue_resolution: int = 64
     visibility_min_facets: int = 2000
     progress: bool = False
     chunk: int = 1_000_000

@@ -134,6 +134,40 @@ class _Chains:
         return cls(*(np.concatenate([getattr(c, k) for c in items]) for k in ("fac", "img", "sg", "a", "dist")))
 
 
+_BUCKETS = ((0, 3), (3, 4), (4, 8), (8, 1 << 30))  # hull-size classes: tests run on each class's own width
+
+
+def _sphere_groups(ctr: np.ndarray, rad: np.ndarray, per_group: int = 8):
+    """Spatial groups of balls (centres (K, 3), radii (K,)) for two-level cone tests.
+
+    Balls are binned on a uniform grid sized for about ``per_group`` per occupied cell; balls larger than
+    a cell stay alone. Returns group centres (G, 3), radii (G,) (each group's ball holds its members'
+    balls), and a CSR ``indptr`` (G + 1,), ``members`` (K,) of column indices.
+    """
+    k = len(ctr)
+    if k == 0:
+        return np.zeros((0, 3)), np.zeros(0), np.zeros(1, np.int64), np.zeros(0, np.int64)
+    lo, hi = ctr.min(axis=0), ctr.max(axis=0)
+    ext = np.maximum(hi - lo, 1e-9)
+    cell = float(np.cbrt(np.prod(ext) * per_group / k)) if k > per_group else float(ext.max()) + 1.0
+    cell = max(cell, float(ext.max()) / 1e5)
+    idx = np.floor((ctr - lo) / cell).astype(np.int64)
+    dims = idx.max(axis=0) + 1
+    key = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
+    big = rad > cell
+    key = np.where(big, key.max(initial=0) + 1 + np.arange(k), key)
+    members = np.argsort(key, kind="stable")
+    _, start, counts = np.unique(key[members], return_index=True, return_counts=True)
+    indptr = np.concatenate([start, [k]]).astype(np.int64)
+    owner = np.repeat(np.arange(len(start)), counts)
+    g_ctr = np.zeros((len(start), 3))
+    np.add.at(g_ctr, owner, ctr[members])
+    g_ctr /= counts[:, None]
+    g_rad = np.zeros(len(start))
+    np.maximum.at(g_rad, owner, np.linalg.norm(ctr[members] - g_ctr[owner], axis=1) + rad[members])
+    return g_ctr, g_rad * (1.0 + 1e-12) + 1e-12, indptr, members.astype(np.int64)
+
+
 def _crossing_in_facet(fc: Facets, src: np.ndarray, src_u: np.ndarray, src_v: np.ndarray, dst: np.ndarray,
                        t: np.ndarray, f: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
     """Where segments src -> dst cross the planes of facets ``f`` at fraction ``t``, and whether inside.
@@ -401,43 +435,48 @@ class Tracer:
         if len(cols) == 0:
             return
         ctr_c, rad_c = fc.center[cols], fc.radius[cols]
-        rows = max(1, cfg.chunk // len(cols))
+        groups = _sphere_groups(ctr_c, rad_c)
+        rows = max(1, cfg.chunk // max(len(groups[0]), 1))
         for r0 in range(0, len(ch), rows):
             rs = slice(r0, r0 + rows)
             li, ap = last[rs], apex[rs]
             me = int(fc.hull_count[li].max())
             # beam side planes of each parent: through the apex and each hull edge of its last facet, interior positive
             a = hull[li, :me] - ap[:, None, :]
-            cone = np.cross(a, np.roll(a, -1, axis=1))  # (R, M, 3); padded edges give zero vectors
+            # edge e joins hull vertex e to e + 1 (the last one back to vertex 0): edges beyond the count are padding
+            cnt = fc.hull_count[li]
+            ar = np.arange(me)[None, :]
+            nxt = np.where(ar + 1 < cnt[:, None], ar + 1, 0)
+            cone = np.cross(a, np.take_along_axis(a, nxt[:, :, None], axis=1))  # (R, M, 3)
+            cone[ar >= cnt[:, None]] = 0.0
             cone, cn = unit_vectors(cone)
             sgn = np.sign(np.einsum("fmk,fk->fm", cone, fc.center[li] - ap))
             cone *= np.where(sgn == 0, 1.0, sgn)[:, :, None]
             cone[cn < 1e-12] = 0.0
             if me < m:
                 cone = np.concatenate([cone, np.zeros((len(li), m - me, 3))], axis=1)
-            # 1a. the circular cone around the beam (apex, axis to the facet centre, widest hull vertex) against
-            #     the bounding spheres, on the full (R, K) matrix: one pass instead of one per hull edge
+            # 1a. the circular cone around the beam (apex, axis to the hull centroid, widest hull vertex: it holds the
+            #     convex beam) against the bounding spheres, on the full (R, K) matrix by two matrix products. With
+            #     x along the axis and y across, a ball of radius r meets the cone of half-angle h iff
+            #     y cos h - x sin h <= r or |d| <= r (the first is also true for some balls beyond the apex: lenient)
             axis, _ = unit_vectors(fc.center[li] - ap)
             ang = np.arctan2(np.linalg.norm(np.cross(a, axis[:, None, :]), axis=2), np.einsum("rmk,rk->rm", a, axis))
             half = np.max(np.where(np.arange(me)[None, :] < fc.hull_count[li][:, None], ang, 0.0), axis=1)
-            half = np.where(half >= 0.5 * np.pi, np.pi, half)  # a wide beam (near facet): no pruning here
-            rel = ctr_c[None, :, :] - ap[:, None, :]  # (R, K, 3), direct differences (no cancellation)
-            dc = np.linalg.norm(rel, axis=2)
-            beta = np.arctan2(np.linalg.norm(np.cross(rel, axis[:, None, :]), axis=2),
-                              np.einsum("rkj,rj->rk", rel, axis))
-            widen = np.arcsin(np.minimum(1.0, (rad_c[None, :] + tol) / np.maximum(dc, 1e-300)))
-            good = (beta <= half[:, None] + widen + 1e-9) | (dc <= rad_c[None, :] + tol)
-            del rel
+            wide = half >= 0.5 * np.pi  # a wide beam (a facet near the apex): no pruning here
+            rr, kk = self._cone_pairs(ap, axis, half, wide, ctr_c, rad_c, groups)
             if bounded:
-                gap = np.linalg.norm(fc.center[li][:, None, :] - ctr_c[None, :, :], axis=2) - fc.radius[li][:, None] \
-                    - rad_c[None, :]
-                good &= (ch.dist[rs][:, None] + np.maximum(gap, 0.0)) <= lmax
-            rr, kk = np.nonzero(good)
+                gap = np.linalg.norm(fc.center[li[rr]] - ctr_c[kk], axis=1) - fc.radius[li[rr]] - rad_c[kk]
+                keep = (ch.dist[rs][rr] + np.maximum(gap, 0.0)) <= lmax
+                rr, kk = rr[keep], kk[keep]
+            self.stats["extend_cone_kept"] = self.stats.get("extend_cone_kept", 0) + len(rr)
             # 1b. beam test on bounding spheres: facet k entirely outside one side plane of the cone
             off = np.einsum("rmk,rk->rm", cone[:, :me], ap)
             inb = np.ones(len(rr), dtype=bool)
+            ecnt = fc.hull_count[li[rr]]
             for e in range(me):
-                inb &= np.einsum("pk,pk->p", cone[rr, e], ctr_c[kk]) - off[rr, e] >= -rad_c[kk] - tol
+                sel = np.flatnonzero(ecnt > e)  # padded edges always pass
+                inb[sel] &= np.einsum("pk,pk->p", cone[rr[sel], e], ctr_c[kk[sel]]) - off[rr[sel], e] \
+                    >= -rad_c[kk[sel]] - tol
             rr, kk = rr[inb], kk[inb]
             kk = cols[kk]
             q = rr + r0
@@ -455,16 +494,29 @@ class Tracer:
             q, rr, kk, s_k = q[keep], rr[keep], kk[keep], s_k[keep]
             lq = last[q]
             # 4. facet k reaches into the half-space in front of the last facet (where the reflected wave travels)
-            vk = np.einsum("pmk,pk->pm", hull[kk], fc.normal[lq]) - fc.offset[lq][:, None]
+            if len(q) == 0:
+                continue
+            mk = int(fc.hull_count[kk].max())  # padded hull vertices repeat the last one: slicing keeps every test
+            vk = np.einsum("pmk,pk->pm", hull[kk, :mk], fc.normal[lq]) - fc.offset[lq][:, None]
             keep = np.max(vk * sg_last[q][:, None], axis=1) > -tol
             # 5. the last facet reaches to the side of plane k that faces the apex
-            vl = np.einsum("pmk,pk->pm", hull[lq], fc.normal[kk]) - fc.offset[kk][:, None]
+            vl = np.einsum("pmk,pk->pm", hull[lq, :me], fc.normal[kk]) - fc.offset[kk][:, None]
             keep &= np.max(vl * np.sign(s_k)[:, None], axis=1) > -tol
             q, rr, kk, s_k = q[keep], rr[keep], kk[keep], s_k[keep]
+            if len(q) == 0:
+                continue
             # 6. exact beam test: facet k's hull not entirely outside one side plane of the cone
-            rel = hull[kk] - apex[q][:, None, :]
-            vals = np.einsum("pek,pmk->pem", cone[rr], rel)
-            outside = np.any(np.all(vals < -1e-9 * np.linalg.norm(rel, axis=2)[:, None, :] - tol, axis=2), axis=1)
+            outside = np.zeros(len(q), dtype=bool)
+            ce, cv = fc.hull_count[last[q]], fc.hull_count[kk]
+            for e_lo, e_hi in _BUCKETS:
+                for v_lo, v_hi in _BUCKETS:
+                    sel = np.flatnonzero((ce > e_lo) & (ce <= e_hi) & (cv > v_lo) & (cv <= v_hi))
+                    if len(sel) == 0:
+                        continue
+                    rel = hull[kk[sel], :min(v_hi, m)] - apex[q[sel]][:, None, :]
+                    vals = np.einsum("pek,pmk->pem", cone[rr[sel], :min(e_hi, m)], rel)
+                    outside[sel] = np.any(np.all(vals < -1e-9 * np.linalg.norm(rel, axis=2)[:, None, :] - tol,
+                                                 axis=2), axis=1)
             q, kk, s_k = q[~outside], kk[~outside], s_k[~outside]
             if len(q) == 0:
                 continue
@@ -473,6 +525,42 @@ class Tracer:
             yield _Chains(np.column_stack([ch.fac[q], kk]), np.concatenate([ch.img[q], new_img[:, None]], axis=1),
                           np.column_stack([ch.sg[q], np.sign(s_k)]), np.column_stack([ch.a[q], np.abs(s_k)]),
                           ch.dist[q] + np.maximum(gap, 0.0))
+
+    def _cone_pairs(self, ap, axis, half, wide, ctr, rad, groups) -> tuple[np.ndarray, np.ndarray]:
+        """(row, column) pairs whose ball (``ctr``, ``rad``) may meet row's circular cone, sorted by row then column.
+
+        Tested first on the balls of spatial groups of columns (one (R, G) matrix), then on the members
+        of the groups that pass. With ``x`` along the axis and ``y`` across, a ball of radius ``r`` meets
+        the cone of half-angle ``h`` iff ``y cos h - x sin h <= r`` or ``|d| <= r`` (the first also holds for
+        some balls behind the apex: lenient, never losing one). Angles and distances come from direct
+        differences; a ``1e-9`` relative slack covers rounding.
+        """
+        tol = self.cfg.side_tol_m
+        g_ctr, g_rad, indptr, members = groups
+        ch, sh = np.cos(half), np.sin(half)
+
+        def meets(d, x, r, c, s_, w):
+            d2 = np.einsum("...j,...j->...", d, d)
+            y = np.sqrt(np.maximum(d2 - x * x, 0.0))
+            slack = 1e-9 * (1.0 + np.sqrt(d2))
+            return (y * c - x * s_ <= r + tol + slack) | (d2 <= (r + tol + slack) ** 2) | w
+
+        d = g_ctr[None, :, :] - ap[:, None, :]  # (R, G, 3)
+        x = np.einsum("rgj,rj->rg", d, axis)
+        rg, gg = np.nonzero(meets(d, x, g_rad[None, :], ch[:, None], sh[:, None], wide[:, None]))
+        del d, x
+        cnt = indptr[gg + 1] - indptr[gg]
+        rr = np.repeat(rg, cnt)
+        local = np.arange(len(rr)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        kk = members[np.repeat(indptr[gg], cnt) + local]
+        st = self.stats
+        st["cone_group_tests"] = st.get("cone_group_tests", 0) + len(ap) * len(g_ctr)
+        st["cone_member_tests"] = st.get("cone_member_tests", 0) + len(kk)
+        d = ctr[kk] - ap[rr]
+        keep = meets(d, np.einsum("pj,pj->p", d, axis[rr]), rad[kk], ch[rr], sh[rr], wide[rr])
+        rr, kk = rr[keep], kk[keep]
+        order = np.lexsort((kk, rr))
+        return rr[order], kk[order]
 
     def order2_pairs(self, p: np.ndarray, fc: Facets, sd: np.ndarray, ok: np.ndarray, img: np.ndarray):
         """Candidate facet pairs (i, j) for second-order paths from a source at ``p`` (exact pruning).

@@ -8,8 +8,9 @@ from the UE. "Visible" here is never decided by sampling; only *hidden* is prove
    two). Each pixel is a pyramid of directions spanned by its four corner rays. The corner rays are
    cast with Open3D (first hit), and each hit is recomputed exactly in float64 on the plane of the
    hit facet: ``t = (d_f - n_f . s) / (n_f . u)``.
-2. A pixel is *covered* when its four corner rays cross the same *convex* facet, each crossing at
-   least ``margin`` inside the facet's polygon and farther than ``eps_m + margin`` from the source.
+2. A pixel is *covered* when its four corner rays cross the same *convex* facet (or, for a facet
+   that is not convex, the same triangle), each crossing at least ``margin`` inside that polygon and
+   farther than ``eps_m + margin`` from the source.
    Every direction of the pyramid is a positive combination of the corner directions, so it
    crosses the facet's plane at a convex combination of the four crossing points: inside the
    polygon (convex, and shrunk by ``margin`` it still holds the four points), at a distance no
@@ -44,6 +45,18 @@ from ..geometry.facets import Facets
 from ..geometry.raycast import RayCaster
 
 __all__ = ["DepthCubeMap", "hidden_facets", "facet_distance_bound"]
+
+
+def _in_triangle(fc: Facets, p: np.ndarray, tri: np.ndarray, facet: np.ndarray, margin: float) -> np.ndarray:
+    """(N,) bool: points p (N, 3), on the planes of their facets, lie inside triangle ``tri`` by ``margin`` [m]."""
+    v = fc.vertices[fc.triangles[tri]]  # (N, 3, 3)
+    n = fc.normal[facet]
+    n = n * np.sign(np.einsum("ij,ij->i", np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), n))[:, None]
+    ok = np.ones(len(p), dtype=bool)
+    for i0, i1 in ((0, 1), (1, 2), (2, 0)):
+        e = v[:, i1] - v[:, i0]
+        ok &= np.einsum("ij,ij->i", np.cross(e, p - v[:, i0]), n) >= margin * np.linalg.norm(e, axis=1)
+    return ok
 
 
 class DepthCubeMap:
@@ -85,7 +98,7 @@ class DepthCubeMap:
         d = dirs.reshape(-1, 3)
         d = d / np.linalg.norm(d, axis=1, keepdims=True)
         _, tri = caster.first_hit(np.broadcast_to(self.src, d.shape), d)
-        key = np.full(len(d), -1, dtype=np.int64)
+        key = np.full(len(d), -1, dtype=np.int64)  # occluder per corner: facet id, or -2 - triangle id, -1 none
         depth = np.full(len(d), np.inf)
         hit = np.flatnonzero(tri >= 0)
         if len(hit):
@@ -93,17 +106,26 @@ class DepthCubeMap:
             den = np.einsum("ij,ij->i", fc.normal[f], d[hit])
             with np.errstate(divide="ignore", invalid="ignore"):
                 t = (fc.offset[f] - fc.normal[f] @ self.src) / den
-            good = np.isfinite(t) & (t > self.eps_m + self.margin_m) & fc.convex[f]
-            k = hit[good]
-            f, t = f[good], t[good]
+            good = np.isfinite(t) & (t > self.eps_m + self.margin_m)
+            k, f, t, tr = hit[good], f[good], t[good], tri[hit][good]
             p = self.src + t[:, None] * d[k]
-            inside = fc.contains(p, f, -(self.margin_m + 1e-6 * t.max(initial=0.0)))
+            margin = self.margin_m + 1e-6 * t.max(initial=0.0)
+            cv = fc.convex[f]
+            # convex facets: the crossing inside the facet's polygon by the margin
+            inside = np.zeros(len(k), dtype=bool)
+            inside[cv] = fc.contains(p[cv], f[cv], -margin)
             key[k[inside]] = f[inside]
             depth[k[inside]] = t[inside]
+            # other facets: the crossing inside the hit triangle by the margin (the triangle is the convex occluder)
+            nc = np.flatnonzero(~cv)
+            if len(nc):
+                ok = _in_triangle(fc, p[nc], tr[nc], f[nc], margin)
+                key[k[nc[ok]]] = -2 - tr[nc[ok]]
+                depth[k[nc[ok]]] = t[nc[ok]]
         key = key.reshape(6, n + 1, n + 1)
         depth = depth.reshape(6, n + 1, n + 1)
         k00, k10, k01, k11 = key[:, :-1, :-1], key[:, 1:, :-1], key[:, :-1, 1:], key[:, 1:, 1:]
-        covered = (k00 >= 0) & (k00 == k10) & (k00 == k01) & (k00 == k11)
+        covered = (k00 != -1) & (k00 == k10) & (k00 == k01) & (k00 == k11)
         dmax = np.maximum(np.maximum(depth[:, :-1, :-1], depth[:, 1:, :-1]), np.maximum(depth[:, :-1, 1:],
                                                                                          depth[:, 1:, 1:]))
         level = np.where(covered, dmax, np.inf)
@@ -208,13 +230,28 @@ class DepthCubeMap:
         """
         cand = np.asarray(cand, dtype=np.int64).reshape(-1)
         dmin = np.asarray(dmin, dtype=np.float64).reshape(-1)
+        # the bounding-sphere proof first (cheap); the hull proof for the rest
+        hidden = self.hidden_spheres(fc.center[cand], fc.radius[cand])
+        rest = np.flatnonzero(~hidden)
+        # facets in groups of similar hull size, each with its own padded width (most hulls have 3 or 4 vertices)
+        cnt = fc.hull_count[cand[rest]]
+        lo = 0
+        for hi in (3, 4, 6, 8, 16, int(fc.hull.shape[1])):
+            g = rest[(cnt > lo) & (cnt <= hi)]
+            if len(g):
+                hidden[g] = self._hidden_group(fc, cand[g], dmin[g], min(hi, int(fc.hull.shape[1])))
+            lo = hi
+        return hidden
+
+    def _hidden_group(self, fc: Facets, cand: np.ndarray, dmin: np.ndarray, m: int) -> np.ndarray:
+        """:meth:`hidden_facets` for facets of at most ``m`` hull vertices."""
         hidden = dmin > self.eps_m + self.margin_m + 1e-9 * np.abs(dmin)
-        rel = fc.hull[cand] - self.src  # (C, M, 3)
-        m = rel.shape[1]
+        rel = fc.hull[cand, :m] - self.src  # (C, m, 3)
         valid = np.arange(m)[None, :] < fc.hull_count[cand][:, None]
         nxt = np.where(np.arange(m)[None, :] + 1 < fc.hull_count[cand][:, None], np.arange(1, m + 1)[None, :] % m, 0)
         rel_b = np.take_along_axis(rel, nxt[:, :, None], axis=1)  # the other end of each hull edge
         nrm, off = fc.normal[cand], fc.offset[cand] - fc.normal[cand] @ self.src
+        ctr, rad = fc.center[cand] - self.src, fc.radius[cand]
 
         def rects():
             for face in range(6):
@@ -244,8 +281,13 @@ class DepthCubeMap:
                             d = np.zeros(3)
                             d[a], d[b], d[c] = s, su, sv
                             den = nrm @ d
-                            t = off / den
-                            ok = (t > 0) & np.isfinite(t)
+                            with np.errstate(divide="ignore", invalid="ignore"):
+                                t = off / den
+                            # only where the ray passes the facet's bounding sphere
+                            dn = d / np.linalg.norm(d)
+                            along = ctr @ dn
+                            near = np.einsum("ij,ij->i", ctr, ctr) - along ** 2 <= (rad * (1 + 1e-9) + 1e-9) ** 2
+                            ok = (t > 0) & np.isfinite(t) & near & (along > -rad)
                             hit = np.zeros(len(cand), dtype=bool)
                             k = np.flatnonzero(ok)
                             if len(k):
