@@ -145,3 +145,64 @@ def test_bad_arguments():
         synthetic_city(n_buildings=1, n_bs=5)
     with pytest.raises(ValueError, match="target"):
         city_with_triangles(10)
+
+
+# ---------------------------------------------------------------------- irregular cities
+def test_irregular_city_is_seeded_closed_rotated_pitched_and_on_terrain():
+    from radiomap.geometry.facets import object_is_closed, scene_facets, signed_volume
+    from radiomap.scene.citygen import irregular_city, terrain_height
+
+    a = irregular_city(n_buildings=9, seed=3, n_ue=20)
+    b = irregular_city(n_buildings=9, seed=3, n_ue=20)
+    assert all(np.array_equal(x.mesh.vertices, y.mesh.vertices) and np.array_equal(x.mesh.triangles, y.mesh.triangles)
+               for x, y in zip(a.objects, b.objects))
+    np.testing.assert_array_equal(a.ue_positions, b.ue_positions)
+    c = irregular_city(n_buildings=9, seed=4, n_ue=20)
+    assert not np.array_equal(a.objects[0].mesh.vertices, c.objects[0].mesh.vertices)
+    meta = a.metadata["citygen"]
+    assert meta["irregular"] and len(meta["yaw_rad"]) == 9
+    # every building is a closed solid with outward normals
+    for o in a.objects[:-1]:
+        assert object_is_closed(o.mesh) and signed_volume(o.mesh) > 0
+    # rotated: facade normals are not all axis-aligned; pitched: some roof triangles are tilted
+    fc = scene_facets(a)
+    bld = fc.object < len(a.objects) - 1
+    n = fc.normal[bld]
+    vertical = np.abs(n[:, 2]) < 1e-9
+    assert np.mean(np.min(np.abs(n[vertical, :2]), axis=1) > 1e-3) > 0.5
+    tilted = (np.abs(n[:, 2]) > 0.05) & (np.abs(n[:, 2]) < 0.99)
+    assert tilted.sum() >= 2 and max(meta["roof_pitch_rad"]) > 0
+    # the ground is triangulated terrain: many facets, heights equal to terrain_height at its vertices
+    ground = a.objects[-1].mesh
+    assert (fc.object == len(a.objects) - 1).sum() > 50
+    np.testing.assert_allclose(ground.vertices[:, 2], terrain_height(ground.vertices[:, :2], 0.5), atol=1e-12)
+    assert np.all(ground.normals()[:, 2] > 0)
+    # devices stand above the terrain and outside every building
+    a.check_devices_outside()
+    np.testing.assert_allclose(a.ue_positions[:, 2] - terrain_height(a.ue_positions[:, :2], 0.5), 1.5, atol=1e-9)
+    # footprint kinds include non-convex ones and the star
+    kinds = irregular_city(n_buildings=16, seed=0, n_ue=2).metadata["citygen"]["kinds"]
+    assert {"star", "l_shape", "courtyard"} & set(kinds)
+
+
+def test_irregular_city_targets_triangles_and_rejects_bad_arguments():
+    from radiomap.scene.citygen import irregular_city
+
+    s = city_with_triangles(20000, seed=2, irregular=True)
+    assert abs(s.n_triangles - 20000) <= 0.1 * 20000 and s.metadata["citygen"]["irregular"]
+    with pytest.raises(ValueError, match="jitter_m"):
+        irregular_city(jitter_m=-1)
+    with pytest.raises(ValueError, match="kinds"):
+        irregular_city(kinds=("pyramid",))
+    with pytest.raises(ValueError, match="ground_cell_m"):
+        irregular_city(ground_cell_m=0)
+
+
+def test_cli_city_irregular_writes_a_loadable_scene(tmp_path, capsys):
+    from radiomap.cli import main
+
+    out = tmp_path / "c"
+    assert main(["scene", "city", "-o", str(out), "--irregular", "--buildings", "4", "--ue", "10", "--seed", "2"]) == 0
+    s = rm.Scene.load(out)
+    assert len(s.objects) == 5 and len(s.ue_positions) == 10 and s.metadata["citygen"]["irregular"]
+    assert s.n_triangles > 100

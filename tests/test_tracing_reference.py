@@ -298,3 +298,30 @@ def test_visibility_pruning_keeps_the_brute_force_paths(seed, n_boxes, ground, o
     tr(scene)
     # the pruning did something: facets hidden from the BS, or (UE, facet) combinations left out
     assert tr.stats.get("facets_hidden_bs", 0) > 0 or tr.stats["ue_facet_pairs"] < 3 * tr.stats["n_facets"]
+
+
+def small_irregular_city(seed: int, jagged: bool = True):
+    """Two irregular buildings (rotated, non-convex, pitched) on coarse terrain, 3 UE samples, BS near them."""
+    from radiomap.scene.citygen import irregular_city
+
+    sc = irregular_city(n_buildings=2, seed=seed, n_ue=3, ue_spacing_m=20.0, ground_cell_m=30.0, block_m=25.0,
+                        street_m=12.0, bs_height_m=6.0, jagged_fraction=0.5 if jagged else 0.0)
+    mid = sc.ue_positions[1]
+    sc.base_stations[0].position = np.array([mid[0] + 2.0, mid[1] + 1.0, mid[2] + 4.5])
+    return sc
+
+
+@pytest.mark.parametrize("seed", [0, 3, 5, 6, 7])
+def test_brute_force_identical_on_irregular_cities_orders_1_2(seed):
+    sc = small_irregular_city(seed)
+    for vis in ("off", "on"):
+        paths, ref = compare_with_reference(sc, max_order=2, visibility=vis, visibility_resolution=64,
+                                            visibility_ue_resolution=16)
+    assert (paths.order == 1).any()
+
+
+@pytest.mark.parametrize("seed", [19, 23])
+def test_brute_force_identical_on_irregular_cities_order_3(seed):
+    sc = small_irregular_city(seed, jagged=False)
+    paths, ref = compare_with_reference(sc, max_order=3, **VIS_ON)
+    assert (paths.order == 3).sum() >= 2

@@ -131,7 +131,7 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _city(args: argparse.Namespace) -> int:
-    from radiomap.scene.citygen import city_with_triangles, synthetic_city
+    from radiomap.scene.citygen import city_with_triangles, irregular_city, synthetic_city
 
     out = _safe_output(args.output)
     kw = dict(seed=args.seed, block_m=args.block_m, street_m=args.street_m,
@@ -140,9 +140,10 @@ def _city(args: argparse.Namespace) -> int:
     if args.triangles:
         if args.buildings is not None:
             kw["n_buildings"] = args.buildings
-        scene = city_with_triangles(args.triangles, **kw)
+        scene = city_with_triangles(args.triangles, irregular=args.irregular, **kw)
     else:
-        scene = synthetic_city(n_buildings=args.buildings or 16, facade_cell_m=args.facade_cell_m, **kw)
+        make = irregular_city if args.irregular else synthetic_city
+        scene = make(n_buildings=args.buildings or 16, facade_cell_m=args.facade_cell_m, **kw)
     _check(scene, not args.no_check)
     path = _save(scene, out, args.mitsuba)
     print(scene.summary())
@@ -257,7 +258,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                                  "corners, UE trajectories along the streets.",
                      epilog="examples:\n  radiomap scene city -o out/city\n"
                             "  radiomap scene city -o out/city40k --triangles 40000 --seed 1\n"
-                            "  radiomap scene city -o out/c --buildings 25 --bs 4 --ue 200 --facade-cell-m 5")
+                            "  radiomap scene city -o out/c --buildings 25 --bs 4 --ue 200 --facade-cell-m 5\n"
+                            "  radiomap scene city -o out/osm_like --irregular --triangles 100000 --seed 2")
     c.add_argument("-o", "--output", required=True, help="output scene folder")
     c.add_argument("--buildings", type=int, default=None, help="number of buildings (default 16, or automatic "
                                                                "with --triangles)")
@@ -273,6 +275,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--bs", type=int, default=1, help="base stations")
     c.add_argument("--frequency-hz", type=float, default=28e9)
     c.add_argument("--no-ground", action="store_true")
+    c.add_argument("--irregular", action="store_true",
+                   help="OpenStreetMap-like city (radiomap.scene.citygen.irregular_city): rotated, non-convex and "
+                        "star-shaped footprints, jagged facades of many small facets, pitched roofs, triangulated "
+                        "terrain")
     c.add_argument("--mitsuba", action="store_true", help="write Mitsuba XML + PLY instead of a scene folder")
     c.add_argument("--no-check", action="store_true", help="skip the devices-outside-buildings check")
     c.set_defaults(func=_city)

@@ -22,11 +22,13 @@ import numpy as np
 
 from .scene import Scene
 
-__all__ = ["synthetic_city", "city_with_triangles", "FOOTPRINT_KINDS"]
+__all__ = ["synthetic_city", "irregular_city", "city_with_triangles", "terrain_height", "FOOTPRINT_KINDS",
+           "IRREGULAR_KINDS"]
 
 log = logging.getLogger(__name__)
 
 FOOTPRINT_KINDS = ("rectangle", "l_shape", "convex", "courtyard")
+IRREGULAR_KINDS = FOOTPRINT_KINDS + ("star",)
 
 
 def _footprint(kind: str, x0: float, y0: float, size: float, rng: np.random.Generator):
@@ -53,6 +55,11 @@ def _footprint(kind: str, x0: float, y0: float, size: float, rng: np.random.Gene
             if isinstance(hull, Polygon) and hull.area > 0.3 * size * size:
                 return shapely.normalize(hull)
         return box(x0, y0, x0 + size, y0 + size)
+    if kind == "star":  # a star-shaped, non-convex polygon of 7 to 14 vertices
+        k = int(rng.integers(7, 15))
+        ang = np.sort(rng.uniform(0.0, 2.0 * np.pi, k))
+        rad = rng.uniform(0.55, 1.0, k) * size / 2.0
+        return Polygon(np.column_stack([x0 + size / 2 + rad * np.cos(ang), y0 + size / 2 + rad * np.sin(ang)]))
     if kind == "courtyard":
         w, h = rng.uniform(0.8, 1.0, 2) * size
         hw, hh = rng.uniform(0.3, 0.5, 2) * np.array([w, h])
@@ -60,7 +67,7 @@ def _footprint(kind: str, x0: float, y0: float, size: float, rng: np.random.Gene
         hy = y0 + rng.uniform(0.25, 0.75) * (h - hh)
         return Polygon(box(x0, y0, x0 + w, y0 + h).exterior.coords,
                        [box(hx, hy, hx + hw, hy + hh).exterior.coords])
-    raise ValueError(f"footprint kind must be one of {FOOTPRINT_KINDS}; got {kind!r}")
+    raise ValueError(f"footprint kind must be one of {IRREGULAR_KINDS}; got {kind!r}")
 
 
 _GRID_M = 2.0 ** -10  # footprint vertices are snapped to this dyadic grid
@@ -261,7 +268,8 @@ def _add_base_stations(scene: Scene, rng: np.random.Generator, n_bs: int, cols: 
                                name=f"bs{k}")
 
 
-def city_with_triangles(target: int, seed: int = 0, tolerance: float = 0.1, **kwargs) -> Scene:
+def city_with_triangles(target: int, seed: int = 0, tolerance: float = 0.1, irregular: bool = False,
+                        **kwargs) -> Scene:
     """A synthetic city with about ``target`` triangles (within ``tolerance`` when reachable).
 
     The building count grows with the target (about one building per 250 triangles, at least 4)
@@ -276,8 +284,11 @@ def city_with_triangles(target: int, seed: int = 0, tolerance: float = 0.1, **kw
         Seed passed to :func:`synthetic_city`.
     tolerance : float
         Accepted relative deviation from ``target``.
+    irregular : bool
+        Build with :func:`irregular_city` instead of :func:`synthetic_city`.
     **kwargs
-        Further :func:`synthetic_city` arguments (``n_buildings`` overrides the automatic choice).
+        Further :func:`synthetic_city` (or :func:`irregular_city`) arguments (``n_buildings`` overrides
+        the automatic choice).
 
     Returns
     -------
@@ -291,7 +302,7 @@ def city_with_triangles(target: int, seed: int = 0, tolerance: float = 0.1, **kw
         raise ValueError("city_with_triangles chooses facade_cell_m itself; do not pass it")
 
     def make(cell):
-        return synthetic_city(seed=seed, facade_cell_m=cell, **kwargs)
+        return (irregular_city if irregular else synthetic_city)(seed=seed, facade_cell_m=cell, **kwargs)
 
     best = make(None)
     if best.n_triangles >= target * (1 - tolerance):
@@ -313,3 +324,211 @@ def city_with_triangles(target: int, seed: int = 0, tolerance: float = 0.1, **kw
         log.warning("city_with_triangles: reached %d triangles for a target of %d", best.n_triangles, target)
     best.metadata["citygen"]["target_triangles"] = int(target)
     return best
+
+
+def terrain_height(xy: np.ndarray, amplitude_m: float, wavelength_m: float = 160.0) -> np.ndarray:
+    """Smooth terrain height [m] of :func:`irregular_city` at points ``xy`` (N, 2): ``a sin(k x) cos(k y)``."""
+    k = 2.0 * np.pi / float(wavelength_m)
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    return float(amplitude_m) * np.sin(k * xy[:, 0]) * np.cos(k * xy[:, 1])
+
+
+def _jagged(poly, rng: np.random.Generator, step_m: float, jitter_m: float):
+    """The footprint with every edge split about every ``step_m`` and the new points moved up to ``jitter_m``
+    across the edge (many small, slightly non-coplanar facade facets, as in imported city meshes)."""
+    from shapely.geometry import Polygon
+    from shapely.validation import make_valid
+
+    def ring(coords):
+        xy = np.asarray(coords, dtype=np.float64)[:-1, :2]
+        d = np.roll(xy, -1, axis=0) - xy
+        length = np.hypot(d[:, 0], d[:, 1])
+        out = []
+        for k in range(len(xy)):
+            parts = max(1, int(length[k] // step_m))
+            t = np.arange(parts) / parts
+            pts = xy[k] + t[:, None] * d[k]
+            nrm = np.array([-d[k, 1], d[k, 0]]) / max(length[k], 1e-12)
+            off = rng.uniform(-jitter_m, jitter_m, parts)
+            off[0] = 0.0  # corners stay
+            out.append(pts + off[:, None] * nrm)
+        return np.concatenate(out)
+
+    out = Polygon(ring(poly.exterior.coords), [ring(r.coords) for r in poly.interiors])
+    if not out.is_valid:
+        out = make_valid(out)
+        if out.geom_type != "Polygon":
+            return poly
+    return out
+
+
+def _snapped(poly):
+    """A footprint on the dyadic grid, valid, one polygon (the largest part if snapping splits it)."""
+    import shapely
+
+    try:
+        out = shapely.set_precision(poly, _GRID_M)
+    except shapely.errors.GEOSException:
+        out = shapely.set_precision(shapely.make_valid(poly).buffer(0), _GRID_M)
+    if out.geom_type != "Polygon":
+        out = max(getattr(out, "geoms", [out]), key=lambda g: g.area)
+    return out
+
+
+def _pitched(mesh, footprint, height: float, base_z: float, pitch: float, ridge_yaw: float):
+    """Raise the top of an extruded prism into a gable roof: ``z = top + tan(pitch) (w / 2 - |v|)`` with ``v``
+    across the ridge (through the footprint's centroid, along ``ridge_yaw``) and ``w`` the footprint's width
+    across it. Only vertex heights change: the mesh stays closed, outward, and its side walls vertical."""
+    from ..geometry.mesh import TriMesh
+
+    v = mesh.vertices.copy()
+    top = np.isclose(v[:, 2], base_z + height, rtol=0.0, atol=1e-9)
+    c = np.asarray(footprint.centroid.coords[0])
+    across = np.array([-np.sin(ridge_yaw), np.cos(ridge_yaw)])
+    w = (v[top, :2] - c) @ across
+    half = float(np.max(np.abs((np.asarray(footprint.exterior.coords)[:, :2] - c) @ across)))
+    v[top, 2] += np.tan(pitch) * np.maximum(half - np.abs(w), 0.0)
+    return TriMesh(v, mesh.triangles)
+
+
+def irregular_city(n_buildings: int = 16, seed: int | np.random.Generator = 0, block_m: float = 40.0,
+                   street_m: float = 15.0, height_range_m: tuple[float, float] = (10.0, 40.0),
+                   facade_cell_m: float | None = None, jitter_m: float = 0.3, jagged_fraction: float = 0.5,
+                   max_pitch_deg: float = 35.0, pitched_fraction: float = 0.5, ground_cell_m: float = 10.0,
+                   terrain_m: float = 0.5, n_ue: int = 100, n_bs: int = 1, n_trajectories: int = 1,
+                   bs_height_m: float = 12.0, ue_height_m: float = 1.5, ue_spacing_m: float = 1.0,
+                   kinds: tuple[str, ...] = IRREGULAR_KINDS, materials: tuple[str, ...] = ("concrete", "brick", "glass"),
+                   ground: bool = True, ground_material: str = "medium_dry_ground", frequency_hz: float = 28e9,
+                   name: str = "", **_unused) -> Scene:
+    """A seeded city that looks like an OpenStreetMap import rather than a set of boxes.
+
+    On the street grid of :func:`synthetic_city`, each block holds one building whose footprint (any
+    of ``IRREGULAR_KINDS``: rectangles, L-shapes, courtyards, convex and star-shaped non-convex
+    polygons) is rotated by a random yaw and scaled to stay 1 m inside its block; a fraction
+    ``jagged_fraction`` of the footprints get edges split every ~3 m with points moved up to
+    ``jitter_m`` across (many small, slightly non-coplanar facade facets); a fraction
+    ``pitched_fraction`` gets a gable roof of a random pitch up to ``max_pitch_deg`` (only vertex
+    heights change: the building stays closed). Buildings start 1 m below the terrain. The ground is
+    a Delaunay triangulation of a jittered grid of ``ground_cell_m`` with the smooth height
+    :func:`terrain_height` (amplitude ``terrain_m``), so it is made of many non-coplanar triangles.
+    Devices stand ``ue_height_m`` / ``bs_height_m`` above the terrain. Same arguments and seed,
+    same scene.
+
+    Parameters are those of :func:`synthetic_city` plus the ones named above (metres, degrees at
+    this boundary only). ``facade_cell_m`` subdivides facades into grids (``None``: one quad per edge).
+
+    Returns
+    -------
+    Scene
+        Objects ``building_000`` ... and ``ground``; ``scene.metadata["citygen"]`` records the
+        arguments, each building's kind, yaw [rad] and roof pitch [rad].
+    """
+    import shapely
+    from shapely import affinity
+    from shapely.geometry import Polygon, box
+
+    from ..geometry.mesh import TriMesh
+    from .builders import extrude_mesh
+
+    _check_city_args(n_buildings, block_m, street_m, bs_height_m, ue_height_m, ue_spacing_m, height_range_m,
+                     facade_cell_m, n_ue, n_bs, n_trajectories, tuple(k for k in kinds if k != "star") or ("rectangle",),
+                     materials)
+    if any(k not in IRREGULAR_KINDS for k in kinds) or not kinds:
+        raise ValueError(f"kinds must be a non-empty subset of {IRREGULAR_KINDS}; got {kinds}")
+    for what, v, lo_v, hi_v in (("jitter_m", jitter_m, 0.0, 2.0), ("jagged_fraction", jagged_fraction, 0.0, 1.0),
+                                ("max_pitch_deg", max_pitch_deg, 0.0, 60.0),
+                                ("pitched_fraction", pitched_fraction, 0.0, 1.0), ("terrain_m", terrain_m, 0.0, 5.0)):
+        if not (np.isfinite(v) and lo_v <= v <= hi_v):
+            raise ValueError(f"{what} must be in [{lo_v}, {hi_v}]; got {v}")
+    if not (np.isfinite(ground_cell_m) and ground_cell_m > 0):
+        raise ValueError(f"ground_cell_m must be > 0; got {ground_cell_m}")
+    lo, hi = (float(x) for x in height_range_m)
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    n = int(n_buildings)
+    cols = int(math.ceil(math.sqrt(n)))
+    rows = int(math.ceil(n / cols))
+    pitch_m = block_m + street_m
+    scene = Scene(name=name or f"irregular_city_{n}", frequency_hz=frequency_hz,
+                  description=(f"irregular synthetic city: {n} rotated, non-convex buildings on a {cols} x {rows} "
+                               f"grid of {block_m:g} m blocks, {street_m:g} m streets, triangulated terrain"))
+    for mat in materials:
+        scene.material(mat)
+    info = {"kinds": [], "yaw_rad": [], "roof_pitch_rad": []}
+    base_z = -1.0 - float(terrain_m)
+    for b in range(n):
+        i, j = b % cols, b // cols
+        kind = str(kinds[int(rng.integers(len(kinds)))])
+        x0, y0 = i * pitch_m + 1.0, j * pitch_m + 1.0
+        inner = block_m - 2.0
+        fp = _footprint(kind, x0, y0, inner, rng)
+        yaw = float(rng.uniform(0.0, np.pi))
+        fp = affinity.rotate(fp, yaw, origin=(x0 + inner / 2, y0 + inner / 2), use_radians=True)
+        blk = box(x0, y0, x0 + inner, y0 + inner)
+        minx, miny, maxx, maxy = fp.bounds
+        scale = min(1.0, inner / max(maxx - minx, 1e-9), inner / max(maxy - miny, 1e-9))
+        fp = affinity.scale(fp, scale, scale, origin=(x0 + inner / 2, y0 + inner / 2))
+        minx, miny, maxx, maxy = fp.bounds
+        fp = affinity.translate(fp, x0 - minx + 0.5 * (inner - (maxx - minx)), y0 - miny + 0.5 * (inner - (maxy - miny)))
+        plain = _snapped(fp)
+        if rng.random() < jagged_fraction and jitter_m > 0:
+            fp = _jagged(fp, rng, 3.0, float(jitter_m))
+            try:
+                fp = fp.intersection(blk) if not blk.contains(fp) else fp
+                if fp.geom_type != "Polygon":
+                    fp = max(getattr(fp, "geoms", [fp]), key=lambda g: g.area)
+                fp = _snapped(fp)
+                if fp.geom_type != "Polygon" or not fp.is_valid or fp.area < 0.5 * plain.area:
+                    fp = plain
+            except shapely.errors.GEOSException:  # a self-touching jagged ring: keep the plain footprint
+                fp = plain
+        else:
+            fp = plain
+        fp = shapely.geometry.polygon.orient(fp, 1.0)
+        height = float(rng.uniform(lo, hi)) - base_z
+        levels = 1
+        if facade_cell_m is not None:
+            fp = _densify(fp, float(facade_cell_m))
+            levels = max(1, int(math.ceil(height / facade_cell_m)))
+        mesh = extrude_mesh(fp, height, base_z=base_z, levels=levels)
+        roof = 0.0
+        if rng.random() < pitched_fraction and max_pitch_deg > 0:
+            roof = float(np.deg2rad(rng.uniform(10.0, max_pitch_deg) if max_pitch_deg > 10 else max_pitch_deg))
+            mesh = _pitched(mesh, fp, height, base_z, roof, yaw + float(rng.uniform(-0.2, 0.2)))
+        scene.add_mesh(f"building_{b:03d}", mesh, str(materials[int(rng.integers(len(materials)))]))
+        info["kinds"].append(kind)
+        info["yaw_rad"].append(yaw)
+        info["roof_pitch_rad"].append(roof)
+    if ground:
+        from scipy.spatial import Delaunay
+
+        e0, e1 = -street_m, cols * pitch_m
+        f0, f1 = -street_m, rows * pitch_m
+        gx = np.linspace(e0, e1, max(2, int(math.ceil((e1 - e0) / ground_cell_m)) + 1))
+        gy = np.linspace(f0, f1, max(2, int(math.ceil((f1 - f0) / ground_cell_m)) + 1))
+        xx, yy = np.meshgrid(gx, gy, indexing="ij")
+        xy = np.column_stack([xx.ravel(), yy.ravel()])
+        inner_pt = (xy[:, 0] > e0) & (xy[:, 0] < e1) & (xy[:, 1] > f0) & (xy[:, 1] < f1)
+        xy[inner_pt] += rng.uniform(-0.3, 0.3, (int(inner_pt.sum()), 2)) * ground_cell_m
+        tri = Delaunay(xy).simplices.astype(np.int64)
+        a, b_, c = xy[tri[:, 0]], xy[tri[:, 1]], xy[tri[:, 2]]
+        ccw = (b_[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b_[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]) > 0
+        tri[~ccw] = tri[~ccw][:, [0, 2, 1]]  # normals up
+        verts = np.column_stack([xy, terrain_height(xy, terrain_m)])
+        scene.add_mesh("ground", TriMesh(verts, tri), ground_material)
+    _add_base_stations(scene, rng, int(n_bs), cols, rows, pitch_m, street_m, bs_height_m, None)
+    for bst in scene.base_stations:
+        bst.position = bst.position + [0.0, 0.0, float(terrain_height(bst.position[None, :2], terrain_m)[0])]
+    half = street_m / 2.0
+    for k in range(int(n_trajectories)):
+        wp = _street_walk(rng, cols, rows, max(int(n_ue) * ue_spacing_m, pitch_m), pitch_m, half)
+        wp3 = np.column_stack([wp, np.zeros(len(wp))])
+        scene.add_trajectory(wp3, count=int(n_ue), name=f"ue{k}")
+        tr = scene.trajectories[-1]
+        tr.positions[:, 2] = terrain_height(tr.positions[:, :2], terrain_m) + ue_height_m
+    scene.metadata = {"citygen": {"irregular": True, "n_buildings": n, "block_m": float(block_m),
+                                  "street_m": float(street_m), "height_range_m": [lo, hi], "grid": [cols, rows],
+                                  "jitter_m": float(jitter_m), "terrain_m": float(terrain_m),
+                                  "ground_cell_m": float(ground_cell_m), **info}}
+    if facade_cell_m is not None:
+        scene.metadata["citygen"]["facade_cell_m"] = float(facade_cell_m)
+    return scene
