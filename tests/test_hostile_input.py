@@ -494,3 +494,33 @@ def test_killed_output_dir_run_does_not_block_the_next(tmp_path):
     with output_dir(out) as t:
         (t / "a").write_text("2")
     assert sorted(p.name for p in out.iterdir()) == [MANIFEST, "a"]
+
+
+def test_cloud_attributes_inf_refused_nan_carried_and_stated(tmp_path, capsys):
+    from radiomap.io import save_npz
+    from radiomap.mapping import RadioCloud
+
+    pts = np.vstack([np.random.default_rng(2).normal((18, y, 5), 0.2, (8, 3)) for y in (-5, 0, 5)])
+    p = np.full(len(pts), -60.0)
+    for name, arrays, ok in (("inf", {"attr_power_db": np.where(np.arange(len(p)) == 3, np.inf, p)}, False),
+                             ("big", {"attr_ue": np.full(len(p), 2**40)}, False),
+                             ("nan", {"attr_power_db": np.where(np.arange(len(p)) == 3, np.nan, p)}, True)):
+        f = save_npz(tmp_path / f"{name}.npz", "radiomap.cloud", {"points": pts, **arrays})
+        out = tmp_path / f"out_{name}"
+        assert main(["map", str(f), "-o", str(out), "--min-points", "3", "--no-occlusion"]) == (0 if ok else 2)
+        err = capsys.readouterr().err
+        if ok:
+            assert json.loads((out / "summary.json").read_text())["nan_attributes"] == {"power_db": 1}
+        else:
+            assert str(f) in err and not out.exists()
+    assert len(RadioCloud.load(tmp_path / "nan.npz")) == len(pts)
+
+
+def test_slam_step_over_the_candidate_limit_names_the_file(tmp_path, capsys):
+    rows = ["step,range_m,aod_rad,aoa_rad,power_db,bs_x,bs_y,bs_heading_rad"]
+    rows += [f"0,{10 + i},{0.1 * i - 1},{0.05 * i},-50,0,0,0" for i in range(30)]
+    f = tmp_path / "m.csv"
+    f.write_text("\n".join(rows) + "\n")
+    assert main(["slam", str(f), "-o", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert str(f) in err and "MAX_SNAPSHOT_CANDIDATES" in err and len(err.strip().splitlines()) == 1

@@ -458,7 +458,8 @@ def nonfinite_outputs(out: Path, stdout: str) -> list[str]:
                 for k, v in data.get("vertex", {}).items():
                     if v.dtype.kind == "f" and not np.all(np.isfinite(v)):
                         summary = out / "m" / "summary.json"
-                        stated = summary.exists() and json.loads(summary.read_text()).get("n_nonfinite", 0) > 0
+                        info = json.loads(summary.read_text()) if summary.exists() else {}
+                        stated = info.get("n_nonfinite", 0) > 0 if k in "xyz" else k in info.get("nan_attributes", {})
                         if not (f.name == "cloud.ply" and stated) or np.any(np.isinf(v)):
                             bad.append(f"{f.name}:{k}")
                         break

@@ -64,7 +64,13 @@ def _run(args: argparse.Namespace) -> int:
               f"bs_x..ue_z, or a {path.stem}.devices.json sidecar): clustering and hulls only, occlusion-based "
               "outlier removal skipped", file=sys.stderr)
     res = Mapper(cfg)(cloud, sidecar=side)
+    import numpy as np
+
     extra = {"source": str(path)}
+    nan_attrs = {k: int(np.isnan(cloud.attr(k)).any(axis=1).sum()) for k in cloud.attributes
+                 if cloud.attr(k).dtype.kind == "f" and np.isnan(cloud.attr(k)).any()}
+    if nan_attrs:  # carried as they came (missing values), and said so
+        extra["nan_attributes"] = nan_attrs
     if args.scene:
         from radiomap.metrics.maps import (building_footprints, facade_coverage, facade_mesh, hull_footprint_iou,
                                            outlier_precision_recall, within_distance)

@@ -240,7 +240,7 @@ class RadioCloud:
             # the PLY writer takes UInt8, UInt16, Int32, Float32, Float64 only
             vv = v.astype(np.int32) if v.dtype.kind in "iu" else v
             if v.dtype.kind in "iu" and np.any(vv != v):
-                raise CloudError(f"attribute {k!r} does not fit int32 for {suf}")
+                raise CloudError(f"{path}: attribute {k!r} does not fit int32 for {suf}")
             pcd.point[k] = o3d.core.Tensor(np.ascontiguousarray(vv))
         with atomic_path(path) as tmp:
             ok = o3d.t.io.write_point_cloud(str(tmp), pcd)
@@ -321,6 +321,15 @@ def _check_standard(path: Path, c: "RadioCloud") -> "RadioCloud":
     for k in ("bs_position", "ue_position"):
         if c.has(k) and len(c) and not np.all(np.isfinite(c.attr(k))):
             raise CloudError(f"{path}: attribute {k!r} must be finite")
+    for k in c.attributes:
+        a = c.attr(k)
+        if not len(a):
+            continue
+        if a.dtype.kind in "iu" and (a.min() < -2**31 or a.max() > 2**31 - 1):
+            raise CloudError(f"{path}: integer attribute {k!r} holds values outside int32 (PLY and PCD cannot store "
+                             f"them); got [{a.min()}, {a.max()}]")
+        if a.dtype.kind == "f" and np.any(np.isinf(a)):
+            raise CloudError(f"{path}: attribute {k!r} holds inf (NaN may mark a missing value; inf never)")
     return c
 
 
