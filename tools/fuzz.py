@@ -493,8 +493,9 @@ def classify(rc, sig, timed_out, stderr: str, target_names: list[str], invalid: 
 
 def fuzz(cases: int, seed: int = 0, loaders: list[str] | None = None, time_limit: float = 60.0,
          memory_limit_gb: float = 2.0, workdir: Path | None = None, failures: Path | None = None,
-         progress: bool = True) -> dict[str, dict[str, int]]:
-    """Run ``cases`` cases spread evenly over ``loaders``; returns loader -> category -> count."""
+         progress: bool = True, only: set[int] | None = None) -> dict[str, dict[str, int]]:
+    """Run ``cases`` cases spread evenly over ``loaders`` (or only the case numbers in ``only``, to replay
+    cases of an earlier run exactly); returns loader -> category -> count."""
     own = workdir is None
     root = Path(tempfile.mkdtemp(prefix="radiomap-fuzz-")) if own else Path(workdir)
     try:
@@ -507,6 +508,8 @@ def fuzz(cases: int, seed: int = 0, loaders: list[str] | None = None, time_limit
         fail_fh = open(failures, "w") if failures else None
         t_start = time.perf_counter()
         for i in range(cases):
+            if only is not None and i not in only:
+                continue
             name = names[i % len(names)]
             spec = seeds[name]
             rng = np.random.default_rng([seed, i])
@@ -575,12 +578,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--memory-limit-gb", type=float, default=2.0, help="address space per case above the parent's")
     p.add_argument("--workdir", default=None, help="keep seeds and failing cases here")
     p.add_argument("--failures", default=None, help="JSON lines of the cases that were not clear errors or accepted")
+    p.add_argument("--replay", default=None,
+                   help="a --failures file of an earlier run with the same --cases and --seed: run only its cases")
     a = p.parse_args(argv)
     for k, v in CHILD_ENV.items():
         os.environ.setdefault(k, v)
     t0 = time.perf_counter()
+    only = {json.loads(ln)["case"] for ln in Path(a.replay).read_text().splitlines() if ln.strip()} if a.replay else None
     table = fuzz(a.cases, a.seed, a.loaders.split(",") if a.loaders else None, a.time_limit, a.memory_limit_gb,
-                 Path(a.workdir) if a.workdir else None, Path(a.failures) if a.failures else None)
+                 Path(a.workdir) if a.workdir else None, Path(a.failures) if a.failures else None, only=only)
+    table = {k: v for k, v in table.items() if v["cases"]}
     print(format_table(table))
     print(f"\n{a.cases} cases, seed {a.seed}, {time.perf_counter() - t0:.0f} s, limits {a.time_limit:g} s and "
           f"{a.memory_limit_gb:g} GB per case")
