@@ -18,8 +18,22 @@ the tracer handed to Open3D, the Open3D ray-casting rate measured on the same sc
 the tests (``tests/test_tracing_reference.py``) on two small citygen cities (plain, and with
 non-convex footprints and facade grids).
 
+A second table (``--real``) traces real and irregular meshes: Sionna RT's bundled ``munich`` and
+``etoile`` (when the ``sionna-rt`` package is installed; radiomap only reads their XML + PLY) and
+OpenStreetMap-like cities from :func:`radiomap.scene.citygen.irregular_city`, 1 BS x 100 (and,
+with ``--ues 1000``, x 1000) UE samples, orders 2 and 3. On the real scenes the UEs are seeded
+street points (open sky above, 1.5 m over the ground) within 150 m of the BS. Each case runs in a
+fresh process, for its peak memory (max RSS). Columns: wall time of the ``trace`` call, paths per
+order, peak RSS, Open3D's ray rate on the scene, and, with ``--sionna`` (Sionna RT importable, with
+``DRJIT_LIBLLVM_PATH`` pointing at ``libLLVM-19.so``), Sionna RT 2.2's ``PathSolver`` time for the
+same links in the same run (1e6 samples per source, specular reflection only: ``refraction=False``,
+``diffuse_reflection=False``; ``merge_shapes=False``; the median of 2 calls after a first call that
+compiles its kernels, so JIT is excluded), its paths, and how many of them radiomap finds (same UE,
+same order, delay within 1e-6 relative, interaction points within 5 cm).
+
     python tools/bench_trace.py              # full table
     python tools/bench_trace.py --quick      # without the 3300-building city
+    python tools/bench_trace.py --real --sionna --ues 100 1000   # real meshes and irregular cities
 """
 from __future__ import annotations
 
@@ -142,12 +156,199 @@ def brute_force_check(facades: bool = False) -> str:
             f"{'IDENTICAL' if same else 'DIFFERENT'} (reference took {t_ref:.1f} s)")
 
 
+SIONNA_SCENES = ("munich", "etoile")
+
+
+def sionna_scene_xml(name: str) -> Path | None:
+    """Path of a scene bundled with the ``sionna-rt`` package (found without importing it), or None."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("sionna")
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    for root in spec.submodule_search_locations:
+        xml = Path(root) / "rt" / "scenes" / name / f"{name}.xml"
+        if xml.exists():
+            return xml
+    return None
+
+
+def street_points(scene: rm.Scene, n: int, center: np.ndarray, radius_m: float, seed: int = 0,
+                  height_m: float = 1.5) -> np.ndarray:
+    """(n, 3) seeded street points: uniform in a disc around ``center`` where a ray from above first meets the
+    ground (within 0.5 m of the scene's lowest point), ``height_m`` above it."""
+    rc = RayCaster.from_scene(scene)
+    lo, hi = scene.bounds()
+    rng = np.random.default_rng(seed)
+    out: list[np.ndarray] = []
+    for _ in range(1000):
+        r = radius_m * np.sqrt(rng.random(4 * n))
+        a = rng.uniform(0.0, 2.0 * np.pi, 4 * n)
+        xy = center[None, :2] + np.stack([r * np.cos(a), r * np.sin(a)], 1)
+        org = np.column_stack([xy, np.full(len(xy), hi[2] + 1.0)])
+        d, _ = rc.first_hit(org, np.tile([0.0, 0.0, -1.0], (len(org), 1)))
+        z = org[:, 2] - d
+        ok = np.isfinite(d) & (z < lo[2] + 0.5)
+        out.extend(np.column_stack([xy[ok], z[ok] + height_m]))
+        if len(out) >= n:
+            break
+    return np.asarray(out[:n])
+
+
+def real_scene(name: str, n_ue: int) -> tuple[rm.Scene, np.ndarray]:
+    """A real (Sionna RT) or irregular scene with 1 BS and ``n_ue`` street UE samples; also the UE array."""
+    if name in SIONNA_SCENES:
+        sc = rm.Scene.from_mitsuba(sionna_scene_xml(name))
+        lo, hi = sc.bounds()
+        if name == "munich":
+            bs = np.array([8.5, 21.0, 27.0])
+        else:
+            c = 0.5 * (lo + hi)
+            bs = street_points(sc, 1, c, 120.0, seed=7, height_m=25.0)[0]
+        ue = street_points(sc, n_ue, bs, 150.0, seed=0)
+        sc.add_base_station(bs)
+        sc.add_trajectory(ue)
+        return sc, ue
+    from radiomap.scene import citygen
+
+    target = int(name.split("_")[1].rstrip("k")) * 1000
+    sc = citygen.city_with_triangles(target, seed=0, irregular=True, n_ue=n_ue)
+    mid = sc.ue_positions[len(sc.ue_positions) // 2]
+    sc.base_stations[0].position = np.array([mid[0], mid[1], mid[2] + 10.5])
+    return sc, sc.ue_positions
+
+
+def run_case(spec: str) -> dict:
+    """One ``--real`` case ``scene:n_ue:order`` (run in its own process by :func:`main`)."""
+    import resource
+
+    name, n_ue, order = spec.split(":")
+    sc, ue = real_scene(name, int(n_ue))
+    tr = Tracer(TraceConfig(max_order=int(order), scatter=False))
+    t = time.perf_counter()
+    p = tr(sc)
+    el = time.perf_counter() - t
+    out = dict(name=name, tri=sc.n_triangles, facets=tr.stats["n_facets"], ues=len(ue), order=int(order), t=el,
+               orders=np.bincount(p.order[p.order >= 0], minlength=int(order) + 1).tolist(),
+               rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, rate=ray_rate(sc, n=200_000),
+               t_ue_vis=tr.stats.get("t_ue_visibility_s", 0.0), hidden_bs=tr.stats.get("facets_hidden_bs", 0))
+    if name in SIONNA_SCENES:
+        np.save(f"/tmp/bench_trace_{name}_{n_ue}_ue.npy", ue)
+        p.save(f"/tmp/bench_trace_{name}_{n_ue}_{order}.npz")
+        out["bs"] = sc.bs_positions[0].tolist()
+    return out
+
+
+def sionna_case(spec: str) -> dict:
+    """Sionna RT's PathSolver on the same links as :func:`run_case` (same process rules)."""
+    os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM-19.so")
+    import sionna.rt as srt
+
+    name, n_ue, order, bs = spec.split(":")
+    ue = np.load(f"/tmp/bench_trace_{name}_{n_ue}_ue.npy")
+    scene = srt.load_scene(str(sionna_scene_xml(name)), merge_shapes=False)
+    scene.tx_array = srt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization="V")
+    scene.rx_array = srt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization="V")
+    scene.add(srt.Transmitter("tx", position=[float(x) for x in bs.split(",")]))
+    for i, q in enumerate(ue):
+        scene.add(srt.Receiver(f"rx{i}", position=q.tolist()))
+    solver = srt.PathSolver()
+    kw = dict(max_depth=int(order), samples_per_src=10 ** 6, los=True, specular_reflection=True,
+              diffuse_reflection=False, refraction=False, synthetic_array=True)
+    paths = solver(scene, **kw)  # compiles the kernels
+    times = []
+    for _ in range(2):
+        t = time.perf_counter()
+        paths = solver(scene, **kw)
+        np.asarray(paths.tau.numpy())
+        times.append(time.perf_counter() - t)
+    tau = np.asarray(paths.tau.numpy())
+    inter = np.asarray(paths.interactions.numpy())
+    verts = np.asarray(paths.vertices.numpy())
+    rx, _, k = np.nonzero(np.asarray(paths.valid.numpy()))
+    depth = (inter[:, rx, 0, k] != 0).sum(axis=0)
+    mine = rm.Paths.load(f"/tmp/bench_trace_{name}_{n_ue}_{order}.npz")
+    found = 0
+    for j in range(len(rx)):
+        cand = np.flatnonzero((mine.ue == rx[j]) & (mine.order == depth[j])
+                              & (np.abs(mine.delay_s - tau[rx[j], 0, k[j]]) <= 1e-6 * tau[rx[j], 0, k[j]] + 1e-12))
+        ok = False
+        for c in cand:
+            d = depth[j]
+            if d == 0 or np.max(np.linalg.norm(mine.points[c, :d] - verts[:d, rx[j], 0, k[j]], axis=1)) < 0.05:
+                ok = True
+                break
+        found += ok
+    return dict(t_sionna=statistics.median(times), n_sionna=int(len(rx)), found=int(found),
+                orders_sionna=np.bincount(depth, minlength=int(order) + 1).tolist())
+
+
+def _subprocess_json(args: list[str]) -> dict | None:
+    import json
+    import subprocess
+
+    r = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True)
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
+    if r.returncode or not lines:
+        print(f"  ({' '.join(args)} failed: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode})")
+        return None
+    return json.loads(lines[-1])
+
+
+def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool) -> None:
+    names = [n for n in SIONNA_SCENES if sionna_scene_xml(n) is not None]
+    if not names:
+        print("(sionna-rt not installed: munich and etoile skipped)")
+    names += ["irregular_10k"] + (["irregular_268k"] if big else [])
+    print(f"radiomap tracer on real and irregular meshes: 1 BS, no scattering, one run each in its own process, "
+          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
+    hdr = (f"{'scene':<16}{'triangles':>10}{'facets':>8}{'UEs':>6}{'order':>6}{'time s':>9}{'paths LoS/1/2/3':>18}"
+           f"{'peak GB':>9}{'o3d rays/s':>12}{'sionna s':>10}{'ratio':>7}{'sionna paths':>14}{'found':>9}")
+    print(hdr)
+    print("-" * len(hdr))
+    for name in names:
+        for n_ue in ues:
+            for order in orders:
+                if name == "irregular_268k" and (n_ue < 1000 or order > 2):
+                    continue
+                r = _subprocess_json(["--case", f"{name}:{n_ue}:{order}"])
+                if r is None:
+                    continue
+                sio = "-", "-", "-", "-"
+                if sionna and name in SIONNA_SCENES:
+                    q = _subprocess_json(["--sionna-case", f"{name}:{n_ue}:{order}:{','.join(map(str, r['bs']))}"])
+                    if q:
+                        sio = (f"{q['t_sionna']:.2f}", f"{q['t_sionna'] / r['t']:.2f}",
+                               "/".join(map(str, q["orders_sionna"])), f"{q['found']}/{q['n_sionna']}")
+                print(f"{name:<16}{r['tri']:>10}{r['facets']:>8}{r['ues']:>6}{order:>6}{r['t']:>9.2f}"
+                      f"{'/'.join(map(str, r['orders'])):>18}{r['rss_gb']:>9.2f}{r['rate']:>12.3g}{sio[0]:>10}"
+                      f"{sio[1]:>7}{sio[2]:>14}{sio[3]:>9}", flush=True)
+    print("ratio: Sionna RT time / radiomap time (> 1: radiomap faster); found: Sionna RT paths that radiomap also "
+          "has (same UE and order, delay within 1e-6, points within 5 cm).")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="skip the 3300-building box city")
     ap.add_argument("--no-check", action="store_true", help="skip the brute-force comparison")
+    ap.add_argument("--real", action="store_true", help="only the real / irregular mesh table")
+    ap.add_argument("--sionna", action="store_true", help="with --real: time Sionna RT on the same links")
+    ap.add_argument("--ues", type=int, nargs="+", default=[100], help="with --real: UE counts")
+    ap.add_argument("--orders", type=int, nargs="+", default=[2, 3], help="with --real: max orders")
+    ap.add_argument("--big", action="store_true", help="with --real: add the 268k-triangle irregular city "
+                                                       "(1000 UEs, order 2)")
+    ap.add_argument("--case", help=argparse.SUPPRESS)
+    ap.add_argument("--sionna-case", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.case or args.sionna_case:
+        import json
+
+        print(json.dumps(run_case(args.case) if args.case else sionna_case(args.sionna_case)))
+        return 0
+    if args.real:
+        real_table(args.ues, args.sionna, args.orders, args.big)
+        return 0
     cfg = TraceConfig(max_order=2, scatter=False)
     rows = []
     for sname in ("two_buildings", "t_junction"):

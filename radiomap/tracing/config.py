@@ -63,7 +63,8 @@ class TraceConfig:
     visibility_min_facets : int
         Facet count from which ``"auto"`` turns the visibility pruning on.
     progress : bool
-        Show a tqdm progress bar over candidate chunks (long traces).
+        Show tqdm progress (UE visibility maps, candidate chains) on a terminal (tqdm stays silent when
+        stderr is not a terminal).
     chunk : int
         Number of (UE, candidate) pairs evaluated at once (memory bound).
     nthreads : int
@@ -90,7 +91,7 @@ class TraceConfig:
     visibility_resolution: int = 512
     visibility_ue_resolution: int = 64
     visibility_min_facets: int = 2000
-    progress: bool = False
+    progress: bool = True
     chunk: int = 1_000_000
     nthreads: int = 0
 

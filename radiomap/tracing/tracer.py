@@ -88,7 +88,7 @@ from ..geometry.raycast import RayCaster
 from .config import TraceConfig
 from .gains import specular_polarisation_factor, unit_vectors
 from .paths import ORDER_SCATTER, Paths
-from .visibility import DepthCubeMap, facet_distance_bound, hidden_facets
+from .visibility import DepthCubeMap, hidden_facets
 
 __all__ = ["Tracer", "trace"]
 
@@ -279,6 +279,11 @@ class Tracer:
             self.stats["t_ue_visibility_s"] = time.perf_counter() - t
         # pruning bound, a little loose so that rounding never drops a path; the exact filters run in _finish
         self._lmax = self.specular_length_bound(scene.frequency_hz) * (1.0 + 1e-9) + 1e-9
+        self._bar = None
+        if cfg.progress and cfg.max_order >= 2:
+            from tqdm.auto import tqdm
+
+            self._bar = tqdm(desc="candidate chains", unit=" chains", disable=None, leave=False)
         for b in range(len(bs)):
             p = bs[b]
             t = time.perf_counter()
@@ -326,6 +331,8 @@ class Tracer:
                 recs.append(_Rec(np.full(n, b), gen_ue[k], np.full(n, ORDER_SCATTER), pts, fac, obj,
                                  len(sc) + k, gen_pts[k]))
             t_stage["scatter"] += time.perf_counter() - t
+        if self._bar is not None:
+            self._bar.close()
         recs = [r for r in recs if len(r.bs)]
         t = time.perf_counter()
         out = self._finish(recs, scene, fc, eta_obj, meta)
@@ -373,6 +380,8 @@ class Tracer:
         if self._ue_csr is not None and order == self.cfg.max_order:  # the last facet must be seen by some UE
             cols = np.flatnonzero(np.diff(self._ue_csr[0]) > 0)
         for ch in self._batches(self._extend(parents, fc, cols)):
+            if self._bar is not None:
+                self._bar.update(len(ch))
             t = time.perf_counter()
             self.stats[f"chains_order{order}"] = self.stats.get(f"chains_order{order}", 0) + len(ch)
             if order == 2:
@@ -671,8 +680,9 @@ class Tracer:
         """CSR (indptr (K + 1,), UE ids) of the UE samples each facet may be the last reflector for.
 
         A UE sample is listed for a facet when it is strictly on a reflecting side of the facet's plane
-        and the facet is not provably hidden from it (:mod:`radiomap.tracing.visibility`); every other
-        (UE, last facet) combination gives no path.
+        and the facet's bounding sphere is not provably hidden from it
+        (:meth:`radiomap.tracing.visibility.DepthCubeMap.hidden_spheres`, about 10x cheaper per UE than
+        the hull proof used from the BS); every other (UE, last facet) combination gives no path.
         """
         cfg = self.cfg
         rows, cols = [], []
@@ -680,14 +690,14 @@ class Tracer:
         if cfg.progress:
             from tqdm.auto import tqdm
 
-            it = tqdm(it, desc="UE visibility", unit="UE", leave=False)
+            it = tqdm(it, desc="UE visibility", unit="UE", leave=False, disable=None)
         for u in it:
             sd = fc.normal @ ue[u] - fc.offset
             cand = np.flatnonzero((np.abs(sd) > cfg.side_tol_m) & (fc.two_sided | (sd > 0)))
             if len(cand) == 0:
                 continue
             cube = DepthCubeMap(caster, fc, ue[u], cfg.visibility_ue_resolution, cfg.eps_m)
-            cand = cand[~cube.hidden_facets(fc, cand, facet_distance_bound(fc, ue[u], cand))]
+            cand = cand[~cube.hidden_spheres(fc.center[cand], fc.radius[cand])]  # the cheap proof (10x faster per UE)
             rows.append(np.full(len(cand), u, dtype=np.int64))
             cols.append(cand)
         uu = np.concatenate(rows) if rows else np.zeros(0, np.int64)
