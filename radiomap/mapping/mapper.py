@@ -92,9 +92,9 @@ class MapConfig:
         ghosts (:func:`~.planes.front_refit`); None skips the step.
     noise_planes : bool
         ``planar``: DBSCAN's noise points get a second, sparser plane search (connectivity radius
-        ``noise_plane_eps_factor * eps_m``) that keeps horizontal (ground) planes only: specular ground
-        bounces are one IP per link, metres apart, too sparse for DBSCAN, yet coplanar with both
-        devices above them.
+        ``noise_plane_eps_factor * eps_m``) that keeps horizontal (ground) planes below every BS and UE of
+        their IPs only: specular ground bounces are one IP per link, metres apart, too sparse for
+        DBSCAN, yet coplanar with both devices above them.
     noise_plane_eps_factor : float
         See ``noise_planes``.
     extend_facades : bool
@@ -494,9 +494,12 @@ class Mapper:
                                              bs_position=None if dev is None else dev[0][noise],
                                              ue_position=None if dev is None else dev[1][noise])
                 idx = np.flatnonzero(noise)
-                ground = np.array([e.kind == "ground" for e in more] + [False])
+                # a ground element lies below every BS and UE of its IPs (ghost lines inside buildings do not)
+                low = [np.inf if dev is None else min(dev[0][idx[e.indices], 2].min(), dev[1][idx[e.indices], 2].min())
+                       for e in more]
+                ground = np.array([e.kind == "ground" and e.center[2] < z for e, z in zip(more, low)] + [False])
                 el2 = np.where(ground[el2], np.cumsum(ground)[el2] - 1, -1)
-                more = [e for e in more if e.kind == "ground"]
+                more = [e for e, g in zip(more, ground) if g]
                 for e in more:
                     e.indices = idx[e.indices]
                     e.cluster = -1
