@@ -89,6 +89,20 @@ def reflection_geometry_residuals(paths, fc):
 
 
 # ---------------------------------------------------------------------- closed forms
+def check_shoebox_links(p, sc, rcv, imgs, orders, counts):
+    """Every link has ``counts`` paths per order, delays equal to the analytic images', the virtual anchors are
+    exactly the analytic images, and every bounce obeys the mirror law on its facet's plane."""
+    for u in range(len(rcv)):
+        link = p.link(0, u)
+        assert np.bincount(link.order).tolist() == counts
+        for o in range(len(counts)):
+            expected = np.sort(np.linalg.norm(imgs[orders == o] - rcv[u], axis=1)) / SPEED_OF_LIGHT
+            np.testing.assert_allclose(np.sort(link.delay_s[link.order == o]), expected, rtol=1e-12)
+        for img in link.image:
+            assert np.min(np.linalg.norm(imgs - img, axis=1)) < 1e-9
+    assert reflection_geometry_residuals(p, scene_facets(sc)) < 1e-9
+
+
 def test_shoebox_room_gives_25_paths_with_closed_form_delays():
     size = np.array([10.0, 7.0, 4.0])
     sc = room_scene(size)
@@ -100,16 +114,7 @@ def test_shoebox_room_gives_25_paths_with_closed_form_delays():
     p = trace(sc, max_order=2)
     imgs, orders = mirror_images_box(src, size)
     assert len(imgs) == 25
-    for u in range(len(rcv)):
-        link = p.link(0, u)
-        assert np.bincount(link.order).tolist() == [1, 6, 18]
-        for o in range(3):
-            expected = np.sort(np.linalg.norm(imgs[orders == o] - rcv[u], axis=1)) / SPEED_OF_LIGHT
-            np.testing.assert_allclose(np.sort(link.delay_s[link.order == o]), expected, rtol=1e-12)
-        # the virtual anchors are exactly the analytic images
-        for img in link.image:
-            assert np.min(np.linalg.norm(imgs - img, axis=1)) < 1e-9
-    assert reflection_geometry_residuals(p, scene_facets(sc)) < 1e-9
+    check_shoebox_links(p, sc, rcv, imgs, orders, [1, 6, 18])
 
 
 def test_shoebox_room_order_3_gives_63_paths_with_closed_form_delays():
@@ -123,15 +128,7 @@ def test_shoebox_room_order_3_gives_63_paths_with_closed_form_delays():
     imgs, orders = mirror_images_box(src, size, max_order=3)
     assert np.bincount(orders).tolist() == [1, 6, 18, 38]
     assert p.width == 3 and p.points.shape == (len(p), 3, 3)
-    for u in range(len(rcv)):
-        link = p.link(0, u)
-        assert np.bincount(link.order).tolist() == [1, 6, 18, 38]
-        for o in range(4):
-            expected = np.sort(np.linalg.norm(imgs[orders == o] - rcv[u], axis=1)) / SPEED_OF_LIGHT
-            np.testing.assert_allclose(np.sort(link.delay_s[link.order == o]), expected, rtol=1e-12)
-        for img in link.image:
-            assert np.min(np.linalg.norm(imgs - img, axis=1)) < 1e-9
-    assert reflection_geometry_residuals(p, scene_facets(sc)) < 1e-9
+    check_shoebox_links(p, sc, rcv, imgs, orders, [1, 6, 18, 38])
     # orders <= 2 of an order-3 trace are the order-2 trace (same paths, same bytes once the width is cut)
     p2 = trace(sc, max_order=2)
     low = p.select(p.order <= 2)

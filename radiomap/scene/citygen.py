@@ -169,11 +169,7 @@ def synthetic_city(n_buildings: int = 16, seed: int | np.random.Generator = 0, b
     _check_city_args(n_buildings, block_m, street_m, bs_height_m, ue_height_m, ue_spacing_m, height_range_m,
                      facade_cell_m, n_ue, n_bs, n_trajectories, kinds, materials)
     lo, hi = (float(x) for x in height_range_m)
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    n = int(n_buildings)
-    cols = int(math.ceil(math.sqrt(n)))
-    rows = int(math.ceil(n / cols))
-    pitch = block_m + street_m
+    rng, n, cols, rows, pitch = _grid(seed, n_buildings, block_m, street_m)
     scene = Scene(name=name or f"city_{n}", frequency_hz=frequency_hz,
                   description=(f"synthetic city: {n} buildings on a {cols} x {rows} grid of {block_m:g} m blocks, "
                                f"{street_m:g} m streets"))
@@ -196,6 +192,14 @@ def synthetic_city(n_buildings: int = 16, seed: int | np.random.Generator = 0, b
     if facade_cell_m is None:
         del scene.metadata["citygen"]["facade_cell_m"]  # TOML has no null
     return scene
+
+
+def _grid(seed, n_buildings: int, block_m: float, street_m: float):
+    """The generator, building count, grid columns and rows, and block pitch [m] of a city."""
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    n = int(n_buildings)
+    cols = int(math.ceil(math.sqrt(n)))
+    return rng, n, cols, int(math.ceil(n / cols)), block_m + street_m
 
 
 def _check_city_args(n_buildings, block_m, street_m, bs_height_m, ue_height_m, ue_spacing_m, height_range_m,
@@ -443,11 +447,7 @@ def irregular_city(n_buildings: int = 16, seed: int | np.random.Generator = 0, b
     if not (np.isfinite(ground_cell_m) and ground_cell_m > 0):
         raise ValueError(f"ground_cell_m must be > 0; got {ground_cell_m}")
     lo, hi = (float(x) for x in height_range_m)
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    n = int(n_buildings)
-    cols = int(math.ceil(math.sqrt(n)))
-    rows = int(math.ceil(n / cols))
-    pitch_m = block_m + street_m
+    rng, n, cols, rows, pitch_m = _grid(seed, n_buildings, block_m, street_m)
     scene = Scene(name=name or f"irregular_city_{n}", frequency_hz=frequency_hz,
                   description=(f"irregular synthetic city: {n} rotated, non-convex buildings on a {cols} x {rows} "
                                f"grid of {block_m:g} m blocks, {street_m:g} m streets, triangulated terrain"))
