@@ -137,6 +137,18 @@ class _Chains:
 _BUCKETS = ((0, 3), (3, 4), (4, 8), (8, 1 << 30))  # hull-size classes: tests run on each class's own width
 
 
+def _beam_cone(fc: Facets, facet: np.ndarray, apex: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Circular cone around each beam from ``apex`` (R, 3) through facet ``facet`` (R,): unit axis (R, 3) towards
+    the hull centroid, half-angle (R,) [rad] of the widest hull vertex (angles by atan2), and whether the beam is
+    wide (half-angle >= 90 deg: the cone would not hold it; no pruning)."""
+    me = int(fc.hull_count[facet].max()) if len(facet) else 1
+    a = fc.hull[facet, :me] - apex[:, None, :]
+    axis, _ = unit_vectors(fc.center[facet] - apex)
+    ang = np.arctan2(np.linalg.norm(np.cross(a, axis[:, None, :]), axis=2), np.einsum("rmk,rk->rm", a, axis))
+    half = np.max(np.where(np.arange(me)[None, :] < fc.hull_count[facet][:, None], ang, 0.0), axis=1)
+    return axis, half, half >= 0.5 * np.pi
+
+
 def _sphere_groups(ctr: np.ndarray, rad: np.ndarray, per_group: int = 8):
     """Spatial groups of balls (centres (K, 3), radii (K,)) for two-level cone tests.
 
@@ -273,6 +285,7 @@ class Tracer:
         self._width = max(2, cfg.max_order)
         self._use_vis = cfg.visibility == "on" or (cfg.visibility == "auto" and len(fc) >= cfg.visibility_min_facets)
         self._ue_csr = None
+        self._ue_groups = None
         if self._use_vis and cfg.visibility_ue_resolution > 0 and cfg.max_order >= 1 and len(fc):
             t = time.perf_counter()
             self._ue_csr = self._ue_visibility(ue, fc, caster)
@@ -468,10 +481,7 @@ class Tracer:
             #     convex beam) against the bounding spheres, on the full (R, K) matrix by two matrix products. With
             #     x along the axis and y across, a ball of radius r meets the cone of half-angle h iff
             #     y cos h - x sin h <= r or |d| <= r (the first is also true for some balls beyond the apex: lenient)
-            axis, _ = unit_vectors(fc.center[li] - ap)
-            ang = np.arctan2(np.linalg.norm(np.cross(a, axis[:, None, :]), axis=2), np.einsum("rmk,rk->rm", a, axis))
-            half = np.max(np.where(np.arange(me)[None, :] < fc.hull_count[li][:, None], ang, 0.0), axis=1)
-            wide = half >= 0.5 * np.pi  # a wide beam (a facet near the apex): no pruning here
+            axis, half, wide = _beam_cone(fc, li, ap)
             rr, kk = self._cone_pairs(ap, axis, half, wide, ctr_c, rad_c, groups)
             if bounded:
                 gap = np.linalg.norm(fc.center[li[rr]] - ctr_c[kk], axis=1) - fc.radius[li[rr]] - rad_c[kk]
@@ -618,22 +628,27 @@ class Tracer:
             inside, q = _crossing_in_facet(fc, i_n[kk], i_u[kk], i_v[kk], ue[uu], t, last[kk], cfg.inside_tol_m)
             us.append(uu[inside]), ks.append(kk[inside]), ps.append(q)
 
-        if self._ue_csr is not None:  # sparse: only the UE samples that may see the last facet
-            indptr, ue_list = self._ue_csr
-            cnt = indptr[last + 1] - indptr[last]
-            ends = np.cumsum(cnt)
-            k0 = 0
-            while k0 < len(ch):
-                k1 = max(k0 + 1, int(np.searchsorted(ends, ends[k0] - cnt[k0] + cfg.chunk, side="right")))
-                c = cnt[k0:k1]
-                kk = np.repeat(np.arange(k0, k1), c)
-                local = np.arange(len(kk)) - np.repeat(np.cumsum(c) - c, c)
-                uu = ue_list[np.repeat(indptr[last[k0:k1]], c) + local]
+        if self._use_vis:  # sparse: only UE samples inside the chain's beam (and not hidden from the last facet)
+            if self._ue_groups is None:
+                self._ue_groups = _sphere_groups(ue, np.zeros(len(ue)))
+            if self._ue_csr is not None:
+                indptr, ue_list = self._ue_csr
+                seen = np.repeat(np.arange(len(fc), dtype=np.int64), np.diff(indptr)) * len(ue) + ue_list  # sorted
+            rows = max(1, cfg.chunk // max(len(self._ue_groups[0]), 1))
+            for k0 in range(0, len(ch), rows):
+                sl = slice(k0, k0 + rows)
+                axis, half, wide = _beam_cone(fc, last[sl], i_n[sl])
+                rr, uu = self._cone_pairs(i_n[sl], axis, half, wide, ue, np.zeros(len(ue)), self._ue_groups)
+                kk = rr + k0
+                if self._ue_csr is not None:
+                    key = last[kk] * len(ue) + uu
+                    pos = np.minimum(np.searchsorted(seen, key), max(len(seen) - 1, 0))
+                    keep = (seen[pos] == key) if len(seen) else np.zeros(len(key), dtype=bool)
+                    kk, uu = kk[keep], uu[keep]
                 f = last[kk]
                 su = (np.einsum("ij,ij->i", ue[uu], fc.normal[f]) - fc.offset[f]) * sg_n[kk]
                 keep = su > tol
                 crossing(uu[keep], kk[keep], su[keep])
-                k0 = k1
             if not us:
                 return self._empty_rec()
         else:
