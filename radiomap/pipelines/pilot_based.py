@@ -629,13 +629,7 @@ def _render_3d(out: Path, setup: Setup, run0: dict) -> list[Path]:
              ("fig4_map_3d.png", "Fig. 4 in 3D: kept IPs and convex hulls after post-processing",
               {"kept IPs": (pts[kept], "#1f77b4"), "discarded IPs": (pts[~kept], "#bbbbbb")}, hulls))
     # buildings drawn as 0.5 m tall footprints: full-height blocks would hide the facade IPs and the ghosts behind
-    flat = setup.scene.copy()
-    from ..geometry.mesh import TriMesh
-
-    for o in flat.objects:
-        v = o.mesh.vertices.copy()
-        v[:, 2] = np.minimum(v[:, 2], 0.5)
-        o.mesh = TriMesh(v, o.mesh.triangles)
+    flat = render.flattened_scene(setup.scene, 0.5)
     for name, title, clouds, hl in cases:
         try:
             fig = render.figure_3d(flat, clouds=clouds, hulls=hl, title=title,

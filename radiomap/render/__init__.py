@@ -53,7 +53,7 @@ from .scene3d import AMBIENT, LIGHT_DIRECTION, Render3D, feature_edges, figure_3
 from .style import BACKGROUND_COLOR, BS_COLOR, CLOUD_COLORS, EDGE_COLOR, HULL_COLOR, MATERIAL_COLORS, ORDER_COLORS, \
     ORDER_NAMES, TRAJECTORY_COLORS, material_color, order_color, order_name, to_rgb
 from .topview import figure_top_view, plot_top_view
-from .mapview import figure_map, figure_map_3d, plot_map
+from .mapview import figure_map, figure_map_3d, flattened_scene, plot_map
 
 __all__ = [
     "ORDER_NAMES", "ORDER_COLORS", "MATERIAL_COLORS", "BS_COLOR", "TRAJECTORY_COLORS", "CLOUD_COLORS", "HULL_COLOR",
@@ -61,5 +61,5 @@ __all__ = [
     "path_segments", "object_footprints", "Footprint", "plot_top_view", "figure_top_view", "save_figure",
     "RendererUnavailable", "RENDER_PACKAGES", "check_renderer", "Render3D", "render_3d", "render_scene_3d",
     "figure_3d", "figure_to_array", "feature_edges", "shade_faces", "LIGHT_DIRECTION", "AMBIENT", "COLOR_BY",
-    "split_cloud", "plot_map", "figure_map", "figure_map_3d",
+    "split_cloud", "plot_map", "figure_map", "figure_map_3d", "flattened_scene",
 ]
