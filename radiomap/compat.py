@@ -36,7 +36,7 @@ MOVED: dict[str, tuple[str, ...]] = {
     "radiomap.arrays": ("radiomap.channel.arrays",),
     # SLAM
     "radiomap.positioning.snapshot": ("radiomap.slam.snapshot", "radiomap.slam.candidates",
-                                      "radiomap.slam.refinement", "radiomap.slam.blas", "radiomap.constants"),
+                                      "radiomap.slam.refinement", "radiomap.blas", "radiomap.constants"),
     "radiomap.filters": ("radiomap.slam",),
     "radiomap.filters.gmphd": ("radiomap.slam.gmphd",),
     "radiomap.filters.nearest_neighbour": ("radiomap.slam.nearest_neighbour", "radiomap.slam.detector"),

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..blas import blas_threads
 from ..config import register_config
 from .common import (PathEstimates, angles_to_nu, detection_threshold, gains_ls, nu_to_angles, nu_to_delay,
                      prepare_link, steering_factors, synthesize, tone_refine)
@@ -109,7 +110,10 @@ class BeamspaceEstimator:
     def __call__(self, Y, subcarrier_spacing_hz: float, array, noise_var: float | None = None,
                  max_paths: int | None = None, strict: bool = True) -> PathEstimates:
         """Estimate the paths of one link (parameters as :meth:`EspritEstimator.__call__`)."""
+        with blas_threads(1):  # small products: threads cost more than they give (see radiomap.blas)
+            return self._estimate(Y, subcarrier_spacing_hz, array, noise_var, max_paths, strict)
 
+    def _estimate(self, Y, subcarrier_spacing_hz, array, noise_var, max_paths, strict) -> PathEstimates:
         cfg = self.cfg
         y, df, arr, rmax, sigma2 = prepare_link(Y, subcarrier_spacing_hz, array, cfg.max_paths, max_paths,
                                                 noise_var, strict)

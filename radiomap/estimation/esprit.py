@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..blas import blas_threads
 from ..config import register_config
 from .common import (PathEstimates, angles_to_nu, detection_threshold, gains_ls, max_identifiable_paths, nu_to_angles,
                      nu_to_delay, prepare_link, refine_ml, smoothing_for, synthesize, tone_estimate)
@@ -390,6 +391,10 @@ class EspritEstimator:
         strict : bool
             Raise when ``max_paths`` exceeds what the tensor identifies (else cap it).
         """
+        with blas_threads(1):  # small products: threads cost more than they give (see radiomap.blas)
+            return self._estimate(Y, subcarrier_spacing_hz, array, noise_var, max_paths, strict)
+
+    def _estimate(self, Y, subcarrier_spacing_hz, array, noise_var, max_paths, strict) -> PathEstimates:
         cfg = self.cfg
         y, df, arr, rmax, sigma2 = prepare_link(Y, subcarrier_spacing_hz, array, cfg.max_paths, max_paths,
                                                 noise_var, strict)

@@ -17,7 +17,7 @@ Modules, in data-flow order (each imports only those above it, plus ``bounds.bis
 
 Errors against ground truth are in :mod:`radiomap.metrics.slam`.
 """
-from .blas import blas_threads
+from ..blas import blas_threads
 from .candidates import check_snapshot_inputs, path_subsets, snapshot_candidates
 from .refinement import estimate_landmarks, refine_joint
 from .snapshot import SnapshotConfig, SnapshotResult, SnapshotSLAM, los_pathloss_test

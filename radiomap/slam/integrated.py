@@ -22,7 +22,7 @@ from ..bounds.bistatic import conditional_landmark_covariances
 from ..config import register_config
 from ..datasets.measurements import SlamMeasurements
 from ..io import save_npz
-from .blas import blas_threads
+from ..blas import blas_threads
 from .detector import DetectorConfig, MultiHypothesisDetector, UEMeasurement
 from .gmphd import GMPHDConfig, GMPHDFilter
 from .nearest_neighbour import NearestNeighbourFilter, NNFilterConfig, NNStep

@@ -1,8 +1,9 @@
 """The thread count of numpy's bundled OpenBLAS: ``with blas_threads(1): ...``.
 
-The per-step matrix products of snapshot SLAM are small; on a loaded machine a multi-threaded OpenBLAS
-spends more time waking its threads than computing (10x slower measured on 2 shared cores). The SLAM
-filter, the reproductions and the benchmarks wrap their loops in ``with blas_threads(1):``. The library
+The matrix products of snapshot SLAM and of the channel-parameter estimators are small; on a loaded
+machine a multi-threaded OpenBLAS spends more time waking its threads than computing (10x slower
+measured for snapshot SLAM, 14x for ESPRIT on 2 shared cores). The SLAM filter, the estimators, the
+reproductions and the benchmarks wrap their work in ``with blas_threads(1):``. The library
 is found through ``ctypes`` in numpy's ``numpy.libs`` folder (wheels); elsewhere everything here is a
 no-op.
 """
