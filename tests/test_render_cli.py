@@ -76,7 +76,8 @@ def test_demo_traces_and_writes_files(scene_dir, tmp_path, capsys, monkeypatch):
     _, folder = scene_dir
     monkeypatch.setenv("RADIOMAP_NO_3D", "1")
     out = tmp_path / "demo"
-    assert main(["demo", "--scene", str(folder), "-o", str(out), "--size", "320x240", "--max-order", "1"]) == 0
+    assert main(["demo", "--scene", str(folder), "-o", str(out), "--size", "320x240", "--max-order", "1",
+                 "--no-map"]) == 0
     cap = capsys.readouterr()
     assert sorted(f.name for f in out.iterdir() if f.name != ".radiomap-manifest.json") == ["paths.npz", "scene_oblique.png", "scene_top.png"]
     paths = rm.Paths.load(out / "paths.npz")
@@ -85,6 +86,26 @@ def test_demo_traces_and_writes_files(scene_dir, tmp_path, capsys, monkeypatch):
     assert png_size(out / "scene_top.png") == (320, 240) == png_size(out / "scene_oblique.png")
     assert f"traced {len(paths)} paths" in cap.out and "LoS" in cap.out and "delay range" in cap.out
     assert "wrote:" in cap.out and "2D fallback" in cap.out
+
+
+def test_demo_main_job_writes_the_radio_map(tmp_path, capsys, monkeypatch):
+    """The demo's radio map is run 0 of the pilot-based chain (true paths + noise with --fast): its table shows
+    that run's figures, and map.png and the mapped cloud are written."""
+    from radiomap import scenes
+    from radiomap.mapping import RadioCloud
+    from radiomap.pipelines.pilot_based import PilotBasedConfig, prepare, run_once
+
+    monkeypatch.setenv("RADIOMAP_NO_3D", "1")
+    out = tmp_path / "demo"
+    assert main(["demo", "-o", str(out), "--fast", "--size", "480x360"]) == 0
+    cap = capsys.readouterr().out
+    cfg = PilotBasedConfig(measurements="true-noisy")
+    r = run_once(prepare(cfg, scenes.load("t_junction")), cfg, 0)
+    assert f"{r['ips_total']}" in cap and f"{r['ips_kept']} kept" in cap
+    assert f"precision {r['outlier_precision']:.3f}" in cap
+    assert png_size(out / "map.png") == (480, 360)
+    cloud = RadioCloud.load(out / "map" / "cloud.ply")
+    assert len(cloud) == r["ips_total"] and int(cloud.attr("kept").sum()) == r["ips_kept"]
 
 
 def test_demo_default_scene_is_t_junction():

@@ -1,4 +1,10 @@
-"""``radiomap demo``: trace the default scene and write its figures (the README's first command)."""
+"""``radiomap demo``: the main job on the default scene (the README's first command).
+
+Trace t_junction, synthesise and estimate the uplink OFDM channels (or take the true paths with noise,
+``--fast``), locate the UEs by their LoS paths, fuse the other paths' incidence points into a radio point
+cloud, map it, and write the figures and a short table: the pilot-based reproduction's run 0
+(:mod:`radiomap.pipelines.pilot_based`), with its defaults.
+"""
 from __future__ import annotations
 
 import argparse
@@ -52,6 +58,10 @@ def _demo(args: argparse.Namespace) -> int:
     paths.save(files[0])
     render.save_figure(top, files[1])
     render.save_figure(oblique, files[2])
+    table = None
+    if not args.no_map:
+        table, map_files = _radio_map(scene, out, size, fast=args.fast)
+        files += map_files
     record_outputs(out, before)
     t_end = time.perf_counter()
 
@@ -68,24 +78,68 @@ def _demo(args: argparse.Namespace) -> int:
               f"strongest path {np.max(paths.power_db):.1f} dB")
     if warning:
         print(f"radiomap demo: warning: {warning}", file=sys.stderr)
+    if table:
+        print(table)
     print(f"time: load {t_load - t0:.2f} s, trace {t_trace - t_load:.2f} s, figures {t_fig - t_trace:.2f} s, "
-          f"write {t_end - t_fig:.2f} s, total {t_end - t0:.2f} s")
+          f"radio map and write {t_end - t_fig:.2f} s, total {t_end - t0:.2f} s")
     print("wrote:")
     for f, what in zip(files, ["traced paths (radiomap.Paths.load)", "2D top-down map",
-                               f"3D oblique render ({'2D fallback' if drawn == '2d' else drawn})"]):
+                               f"3D oblique render ({'2D fallback' if drawn == '2d' else drawn})",
+                               "the radio map: kept IPs by map element, discarded IPs, BSs and UEs",
+                               "the radio point cloud with its map labels (radiomap map / render --cloud)"]):
         print(f"  {f}  {what}")
     return 0
+
+
+def _radio_map(scene, out: Path, size, fast: bool) -> tuple[str, list[Path]]:
+    """Run 0 of the pilot-based chain on ``scene``; write map.png and cloud.ply; return the table and files."""
+    import numpy as np
+
+    from radiomap import render
+    from radiomap.mapping import Mapper, RadioCloud
+    from radiomap.pipelines.pilot_based import PilotBasedConfig, prepare, run_once
+
+    cfg = PilotBasedConfig(measurements="true-noisy" if fast else "estimated")
+    t0 = time.perf_counter()
+    setup = prepare(cfg, scene)
+    r = run_once(setup, cfg, 0, keep_arrays=True)
+    c = r["arrays"]["cloud"]
+    cloud = RadioCloud(c["points"], **c["attrs"])
+    res = Mapper(cfg.map)(cloud)  # the same map run_once scored (deterministic), kept for the figure
+    seconds = time.perf_counter() - t0
+    fig = render.figure_map(res, setup.scene, size=size,
+                            title=f"{scene.name}: radio map of run 0 ({'true paths + noise' if fast else 'estimated'})")
+    files = [out / "map.png", out / "map"]
+    render.save_figure(fig, files[0])
+    res.save(files[1])
+    err = np.asarray(r["errors_m"], dtype=np.float64)
+    ok = np.isfinite(err)
+    rows = [("measurements", "true paths + noise" if fast else "OFDM pilots -> ESPRIT", ""),
+            ("served links", f"{r['n_links']}", f"{r['n_measured_paths']} measured paths"),
+            ("UE error (LoS ML)", f"{np.nanmean(err):.3f} m mean", f"{np.nanmedian(err):.3f} m median, "
+             f"{np.mean(err[ok] < 1.0):.1%} sub-metre"),
+            ("incidence points", f"{r['ips_total']}", f"{r['ips_kept']} kept ({1 - r['discard_rate']:.1%})"),
+            ("outlier removal", f"precision {r['outlier_precision']:.3f}", f"recall {r['outlier_recall']:.3f} "
+             f"(a single bounce is a true surface point)"),
+            ("kept IPs within 2 m of a facade", f"{r['ips_within_2m_after']}", f"of {r['ips_kept']}"),
+            ("time", f"{seconds:.1f} s", "positioning, mapping and scoring included")]
+    w = max(len(a) for a, _, _ in rows)
+    table = "radio map (pilot-based chain, run 0):\n" + "\n".join(f"  {a:<{w}}  {b:<22} {c_}" for a, b, c_ in rows)
+    return table, files
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     from . import FORMATTER
 
     p = sub.add_parser(
-        "demo", help="trace the default scene and write figures (start here)", formatter_class=FORMATTER,
-        description="Load the default scene (scenes/t_junction of the repository: three brick buildings, four "
-                    "base stations, three UE trajectories; or --scene DIR), trace every BS x UE link with the exact "
-                    "image method, and write OUTDIR/paths.npz, OUTDIR/scene_top.png (2D map) and "
-                    "OUTDIR/scene_oblique.png (3D render; 2D fallback without a 3D renderer). Prints a summary.",
+        "demo", help="the main job on the default scene: trace, estimate, locate, map (start here)",
+        formatter_class=FORMATTER,
+        description="Load the default scene (the shipped t_junction: three brick buildings, four base stations, "
+                    "three UE trajectories; or --scene), trace every BS x UE link with the exact image method, "
+                    "synthesise and estimate the uplink OFDM channels (--fast: true paths with noise), locate the "
+                    "UEs, fuse the incidence points into a radio point cloud and map it. Writes OUTDIR/paths.npz, "
+                    "OUTDIR/scene_top.png (2D map), OUTDIR/scene_oblique.png (3D render; 2D fallback without a 3D "
+                    "renderer), OUTDIR/map.png (the radio map) and OUTDIR/map/ (the mapped cloud); prints a table.",
         epilog="examples:\n  radiomap demo\n  radiomap demo -o out/demo --max-order 1\n"
                "  radiomap demo --scene scenes/two_buildings -o out/tb")
     p.add_argument("-o", "--output", default="out/demo", help="output folder (new, or one radiomap wrote)")
@@ -96,4 +150,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--size", default="1280x960", help="figure size WIDTHxHEIGHT [px]")
     p.add_argument("--max-paths", type=int, default=400, help="draw at most N paths in the figures")
     p.add_argument("--no-3d", action="store_true", help="skip the 3D render (scene_oblique.png is the 2D map)")
+    p.add_argument("--fast", action="store_true",
+                   help="the radio map from the true paths with noise instead of estimated OFDM channels")
+    p.add_argument("--no-map", action="store_true", help="trace and draw only (no radio map)")
     p.set_defaults(func=_demo)
