@@ -28,3 +28,11 @@ def test_verbose_before_or_after_the_subcommand():
     assert p.parse_args(["reproduce", "snapshot-filter", "--out", "x", "-v"]).verbose == 1
     n = sum(1 for path, sub in _all_parsers(p) if len(path) > 1 and any("-v" in a.option_strings for a in sub._actions))
     assert n == sum(1 for path, _ in _all_parsers(p) if len(path) > 1)
+
+
+def test_output_option_everywhere():
+    """Every command that writes a folder or file takes -o / --output (reproduce keeps --out as an alias)."""
+    p = build_parser()
+    for name in ("pilot-based", "radio-point-cloud", "snapshot-filter"):
+        for flag in ("-o", "--output", "--out"):
+            assert p.parse_args(["reproduce", name, flag, "x"]).out == "x"

@@ -55,9 +55,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("reproduce", help="reproduce a paper's results", formatter_class=FORMATTER,
                        description="Run one of the paper reproductions end to end and write results.json, a "
                                    "Markdown table beside the published figures, and the figures.",
-                       epilog="examples:\n  radiomap reproduce pilot-based --out out/pilot --runs 100\n"
-                              "  radiomap reproduce radio-point-cloud --out out/rpc --preset cpu\n"
-                              "  radiomap reproduce snapshot-filter --out out/slam")
+                       epilog="examples:\n  radiomap reproduce pilot-based -o out/pilot --runs 100\n"
+                              "  radiomap reproduce radio-point-cloud -o out/rpc --preset cpu\n"
+                              "  radiomap reproduce snapshot-filter -o out/slam")
     s = p.add_subparsers(dest="pipeline", metavar="PIPELINE")
     for m in sorted(pkgutil.iter_modules(pl.__path__), key=lambda m: m.name):
         mod = importlib.import_module(f"radiomap.pipelines.{m.name}")

@@ -1,6 +1,6 @@
 """Reproduction of the pilot-based positioning and mapping paper (Ge et al., GLOBECOM 2025) on t_junction.
 
-Pipeline (``radiomap reproduce pilot-based --out DIR``):
+Pipeline (``radiomap reproduce pilot-based -o DIR``):
 
 1. once: load ``scenes/t_junction`` (the ground plane is dropped by default: the paper has three
    buildings only, and its ground truth IPs all lie on facades), trace LoS + 1 + 2 bounces, keep
@@ -72,9 +72,9 @@ log = logging.getLogger(__name__)
 CLI_NAME = "pilot-based"
 CLI_HELP = ("Pilot-based positioning and mapping with extended landmarks (t_junction): LoS ML positioning, IPs, "
             "DBSCAN + convex hulls + obstruction-based outlier removal, Monte Carlo on Dask")
-CLI_EPILOG = ("examples:\n  radiomap reproduce pilot-based --out out/pilot\n"
-              "  radiomap reproduce pilot-based --out out/pilot --runs 10 --measurements true-noisy\n"
-              "  radiomap reproduce pilot-based --out out/pilot --scheduler tcp://10.0.0.5:8786\n"
+CLI_EPILOG = ("examples:\n  radiomap reproduce pilot-based -o out/pilot\n"
+              "  radiomap reproduce pilot-based -o out/pilot --runs 10 --measurements true-noisy\n"
+              "  radiomap reproduce pilot-based -o out/pilot --scheduler tcp://10.0.0.5:8786\n"
               "A rerun with the same --out skips finished runs (delete DIR/runs to start over).")
 
 
@@ -681,7 +681,7 @@ def reproduce(cfg: PilotBasedConfig, out: str | os.PathLike, scheduler: str | No
 
 # ------------------------------------------------------------------------------------------- CLI
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="output folder (results.json, results.md, figures, runs/)")
+    p.add_argument("-o", "--output", "--out", dest="out", metavar="DIR", required=True, help="output folder (results.json, results.md, figures, runs/)")
     p.add_argument("--runs", type=int, default=100, help="Monte Carlo runs")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a local cluster; "
                                                      "'sync' runs in-process)")

@@ -1,6 +1,6 @@
 """Radio point cloud positioning and mapping (Cha et al.): reproduce Figs. 2-3 and the 0.4 m / 0.25 m figures.
 
-Pipeline (``radiomap reproduce radio-point-cloud --out DIR [--preset cpu|paper] [--checkpoint F]``):
+Pipeline (``radiomap reproduce radio-point-cloud -o DIR [--preset cpu|paper] [--checkpoint F]``):
 
 1. training set from ``scenes/two_buildings`` (:mod:`radiomap.learning.data`): UE samples
    uniform in x in [-40, 35] m, y in [5, 95] m except the strip |x| < 2 m around the evaluation
@@ -49,9 +49,9 @@ log = logging.getLogger(__name__)
 
 CLI_NAME = "radio-point-cloud"
 CLI_HELP = "radio point cloud paper: learned ranges, BS alignment, point cloud map (Figs. 2-3)"
-CLI_EPILOG = ("examples:\n  radiomap reproduce radio-point-cloud --out out/rpc --preset cpu\n"
-              "  radiomap reproduce radio-point-cloud --out out/rpc --checkpoint out/rpc/model.pt\n"
-              "  radiomap reproduce radio-point-cloud --out out/rpc --train-examples 2000 --epochs 2 --no-extras")
+CLI_EPILOG = ("examples:\n  radiomap reproduce radio-point-cloud -o out/rpc --preset cpu\n"
+              "  radiomap reproduce radio-point-cloud -o out/rpc --checkpoint out/rpc/model.pt\n"
+              "  radiomap reproduce radio-point-cloud -o out/rpc --train-examples 2000 --epochs 2 --no-extras")
 
 PAPER = {"ue_rmse_m": 0.4, "chamfer_final_m": 0.25, "chamfer_first_m": 1.3}
 SCENE_DIR = Path(__file__).resolve().parents[2] / "scenes"
@@ -380,7 +380,7 @@ def results_markdown(r: dict) -> str:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("-o", "--output", "--out", dest="out", metavar="DIR", required=True, help="output folder")
     p.add_argument("--preset", choices=["cpu", "paper"], default=None,
                    help="model and training preset (default cpu; with --checkpoint the checkpoint's own)")
     p.add_argument("--checkpoint", help="load this checkpoint if it exists, else train and save it here")

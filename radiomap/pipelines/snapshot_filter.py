@@ -43,9 +43,9 @@ __all__ = ["run_kampusareena", "run_simulated", "build_indoor_scene", "CLI_NAME"
 CLI_NAME = "snapshot-filter"
 CLI_HELP = ("Snapshot + NN/GM-PHD filtering bistatic radio SLAM (SPAWC 2024) on the Kampusareena 60 GHz "
             "measurements: Table I, the beta sweep (Fig. 2) and the map (Fig. 3)")
-CLI_EPILOG = ("examples:\n  radiomap reproduce snapshot-filter --out out/slam\n"
-              "  radiomap reproduce snapshot-filter --out out/slam --seed 3 --seeds 20\n"
-              "  radiomap reproduce snapshot-filter --out out/slam_sim --simulated")
+CLI_EPILOG = ("examples:\n  radiomap reproduce snapshot-filter -o out/slam\n"
+              "  radiomap reproduce snapshot-filter -o out/slam --seed 3 --seeds 20\n"
+              "  radiomap reproduce snapshot-filter -o out/slam_sim --simulated")
 # Published figures (paper Table I; the original repository's README for the LoS-detecting snapshot)
 PAPER = {"BM1": (1.47, 4.62, 4.95, 6.00), "BM2 RW": (0.48, 2.45, 1.30, 165.13), "BM2 RW+C": (0.46, 2.23, 1.50, 152.02),
          "Proposed RW": (0.40, 2.28, 1.34, 6.44), "Proposed RW+C": (0.28, 2.09, 0.94, 6.40)}
@@ -556,7 +556,7 @@ def _write_json(path: Path, obj: dict) -> None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``radiomap reproduce snapshot-filter``."""
-    p.add_argument("--out", required=True, help="output folder (results.json, results.md, figures)")
+    p.add_argument("-o", "--output", "--out", dest="out", metavar="DIR", required=True, help="output folder (results.json, results.md, figures)")
     p.add_argument("--seed", type=int, default=0, help="seed of the clock-bias random walk")
     p.add_argument("--beta", type=float, default=0.1, help="detection threshold of the multi-hypothesis detector")
     p.add_argument("--seeds", type=int, default=10, help="also report the spread over this many clock-bias seeds")
