@@ -19,7 +19,9 @@ the tests (``tests/test_tracing_reference.py``) on two small citygen cities (pla
 non-convex footprints and facade grids).
 
 A second table (``--real``) traces real and irregular meshes: Sionna RT's bundled ``munich`` and
-``etoile`` (when the ``sionna-rt`` package is installed; radiomap only reads their XML + PLY) and
+``etoile`` (when the ``sionna-rt`` package is installed; radiomap only reads their XML + PLY), the
+shipped ``t_junction`` (its first BS and 80 UE samples, exported with ``Scene.to_mitsuba`` for
+Sionna RT, with ``--sionna`` only) and
 OpenStreetMap-like cities from :func:`radiomap.scene.citygen.irregular_city`, 1 BS x 100 (and,
 with ``--ues 1000``, x 1000) UE samples, orders 2 and 3. On the real scenes the UEs are seeded
 street points (open sky above, 1.5 m over the ground) within 150 m of the BS. Each case runs in a
@@ -195,8 +197,26 @@ def street_points(scene: rm.Scene, n: int, center: np.ndarray, radius_m: float, 
     return np.asarray(out[:n])
 
 
+def scene_xml(name: str) -> Path | None:
+    """Mitsuba XML Sionna RT reads for a ``--real`` scene: its bundled ones, or t_junction exported by radiomap."""
+    if name == "t_junction":
+        out = Path("/tmp/bench_trace_t_junction_mitsuba")
+        if not (out / "scene.xml").exists():
+            rm.Scene.load(REPO / "scenes" / "t_junction").to_mitsuba(out)
+        return out / "scene.xml"
+    return sionna_scene_xml(name)
+
+
 def real_scene(name: str, n_ue: int) -> tuple[rm.Scene, np.ndarray]:
     """A real (Sionna RT) or irregular scene with 1 BS and ``n_ue`` street UE samples; also the UE array."""
+    if name == "t_junction":  # the shipped scene, its first BS and all its UE samples (n_ue is ignored)
+        full = rm.Scene.load(REPO / "scenes" / "t_junction")
+        sc = rm.Scene(name="t_junction", frequency_hz=full.frequency_hz)
+        for o in full.objects:
+            sc.add_mesh(o.name, o.mesh, o.material)
+        sc.add_base_station(full.bs_positions[0])
+        sc.add_trajectory(full.ue_positions)
+        return sc, full.ue_positions
     if name in SIONNA_SCENES:
         sc = rm.Scene.from_mitsuba(sionna_scene_xml(name))
         lo, hi = sc.bounds()
@@ -232,7 +252,7 @@ def run_case(spec: str) -> dict:
                orders=np.bincount(p.order[p.order >= 0], minlength=int(order) + 1).tolist(),
                rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, rate=ray_rate(sc, n=200_000),
                t_ue_vis=tr.stats.get("t_ue_visibility_s", 0.0), hidden_bs=tr.stats.get("facets_hidden_bs", 0))
-    if name in SIONNA_SCENES:
+    if name in SIONNA_SCENES + ("t_junction",):
         np.save(f"/tmp/bench_trace_{name}_{n_ue}_ue.npy", ue)
         p.save(f"/tmp/bench_trace_{name}_{n_ue}_{order}.npz")
         out["bs"] = sc.bs_positions[0].tolist()
@@ -246,7 +266,7 @@ def sionna_case(spec: str) -> dict:
 
     name, n_ue, order, bs = spec.split(":")
     ue = np.load(f"/tmp/bench_trace_{name}_{n_ue}_ue.npy")
-    scene = srt.load_scene(str(sionna_scene_xml(name)), merge_shapes=False)
+    scene = srt.load_scene(str(scene_xml(name)), merge_shapes=False)
     scene.tx_array = srt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization="V")
     scene.rx_array = srt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization="V")
     scene.add(srt.Transmitter("tx", position=[float(x) for x in bs.split(",")]))
@@ -299,11 +319,12 @@ def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool) -> No
     names = [n for n in SIONNA_SCENES if sionna_scene_xml(n) is not None]
     if not names:
         print("(sionna-rt not installed: munich and etoile skipped)")
-    names += ["irregular_10k"] + (["irregular_268k"] if big else [])
+    sionna_ok = sionna and bool(names)
+    names = ["t_junction"] * sionna_ok + names + ["irregular_10k"] + (["irregular_268k"] if big else [])
     print(f"radiomap tracer on real and irregular meshes: 1 BS, no scattering, one run each in its own process, "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
     hdr = (f"{'scene':<16}{'triangles':>10}{'facets':>8}{'UEs':>6}{'order':>6}{'time s':>9}{'paths LoS/1/2/3':>18}"
-           f"{'peak GB':>9}{'o3d rays/s':>12}{'sionna s':>10}{'ratio':>7}{'sionna paths':>14}{'found':>9}")
+           f"{'peak GB':>9}{'o3d rays/s':>12}{'sionna s':>10}{'ratio':>7}{'sionna paths':>18}{'found':>10}")
     print(hdr)
     print("-" * len(hdr))
     for name in names:
@@ -315,14 +336,16 @@ def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool) -> No
                 if r is None:
                     continue
                 sio = "-", "-", "-", "-"
-                if sionna and name in SIONNA_SCENES:
+                if name == "t_junction" and (n_ue != ues[0] or not sionna_ok):
+                    continue
+                if sionna and name in SIONNA_SCENES + ("t_junction",):
                     q = _subprocess_json(["--sionna-case", f"{name}:{n_ue}:{order}:{','.join(map(str, r['bs']))}"])
                     if q:
                         sio = (f"{q['t_sionna']:.2f}", f"{q['t_sionna'] / r['t']:.2f}",
                                "/".join(map(str, q["orders_sionna"])), f"{q['found']}/{q['n_sionna']}")
                 print(f"{name:<16}{r['tri']:>10}{r['facets']:>8}{r['ues']:>6}{order:>6}{r['t']:>9.2f}"
                       f"{'/'.join(map(str, r['orders'])):>18}{r['rss_gb']:>9.2f}{r['rate']:>12.3g}{sio[0]:>10}"
-                      f"{sio[1]:>7}{sio[2]:>14}{sio[3]:>9}", flush=True)
+                      f"{sio[1]:>7}{sio[2]:>18}{sio[3]:>10}", flush=True)
     print("ratio: Sionna RT time / radiomap time (> 1: radiomap faster); found: Sionna RT paths that radiomap also "
           "has (same UE and order, delay within 1e-6, points within 5 cm).")
 

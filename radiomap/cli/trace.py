@@ -67,7 +67,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scene", help="scene: a folder holding scene.toml, a Mitsuba .xml file or a shipped name "
                    "(radiomap scene list)")
     p.add_argument("-o", "--output", required=True, help="paths file to write (.npz)")
-    p.add_argument("--max-order", type=int, choices=(0, 1, 2), default=None,
+    p.add_argument("--max-order", type=int, choices=(0, 1, 2, 3), default=None,
                    help="highest number of specular reflections (default: the config's, 2)")
     p.add_argument("--config", help="TOML file with a [trace] table (see `radiomap config dump trace`)")
     p.add_argument("--no-los", action="store_true", help="leave out the direct path")
