@@ -58,7 +58,7 @@ class MapConfig:
     min_points : int
         DBSCAN minimum neighbourhood size, the point included (paper: 5).
     backend : str
-        ``"auto"``, ``"open3d"`` or ``"kdtree"`` (see :mod:`radiomap.mapping.clustering`).
+        ``"auto"``, ``"open3d"``, ``"kdtree"`` or ``"grid"`` (see :mod:`radiomap.mapping.clustering`).
     memory_budget_bytes : float
         ``"auto"`` switches to the KD-tree DBSCAN above this estimated Open3D neighbour-list size.
     concave : bool
@@ -149,8 +149,8 @@ class MapConfig:
             raise ValueError(f"eps_m must be > 0; got {self.eps_m}")
         if int(self.min_points) < 1:
             raise ValueError(f"min_points must be >= 1; got {self.min_points}")
-        if self.backend not in ("auto", "open3d", "kdtree"):
-            raise ValueError(f"backend must be 'auto', 'open3d' or 'kdtree'; got {self.backend!r}")
+        if self.backend not in ("auto", "open3d", "kdtree", "grid"):
+            raise ValueError(f"backend must be 'auto', 'open3d', 'kdtree' or 'grid'; got {self.backend!r}")
         if not 0 < self.concave_ratio <= 1:
             raise ValueError(f"concave_ratio must be in (0, 1]; got {self.concave_ratio}")
 
