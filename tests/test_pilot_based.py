@@ -61,7 +61,7 @@ def testmatch_true_orders(small):
 def test_cli_end_to_end_and_resume(tmp_path, capsys):
     out = tmp_path / "pb"
     args = ["reproduce", "pilot-based", "--out", str(out), "--runs", "2", "--measurements", "true-noisy",
-            "--scheduler", "sync", "--ue-stride", "4", "--no-progress", "--no-3d"]
+            "--scheduler", "sync", "--ue-stride", "4", "--no-progress"]
     assert main(args) == 0
     res = json.loads((out / "results.json").read_text())
     for k in ("submeter_rate", "ue_mae_m", "ips_total", "ips_within_2m_before", "ips_within_2m_after", "discard_rate",
@@ -72,6 +72,7 @@ def test_cli_end_to_end_and_resume(tmp_path, capsys):
     assert res["runs"] == 2 and res["submeter_rate"] > 0.8
     assert "95.9 %" in (out / "results.md").read_text()
     assert (out / "fig3_ips_2d.png").stat().st_size > 0 and (out / "fig4_map_2d.png").stat().st_size > 0
+    assert not list(out.glob("*_3d.png")) and "seconds_figures" in timings  # 3D renders only with --3d
     stamp = (out / "runs" / "run_000000.npz").stat().st_mtime_ns
     assert main(args[:5] + ["3"] + args[6:]) == 0  # one more run: the first two are reused
     assert (out / "runs" / "run_000000.npz").stat().st_mtime_ns == stamp

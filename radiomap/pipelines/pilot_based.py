@@ -644,8 +644,13 @@ def _render_3d(out: Path, setup: Setup, run0: dict) -> list[Path]:
 
 
 def reproduce(cfg: PilotBasedConfig, out: str | os.PathLike, scheduler: str | None = None, n_workers: int = 2,
-              progress: bool = True, figures: bool = True, render_3d: bool = True) -> dict:
-    """Run the whole reproduction and write results.json, results.md and the figures into ``out``."""
+              progress: bool = True, figures: bool = True, render_3d: bool = False) -> dict:
+    """Run the whole reproduction and write results.json, results.md and the figures into ``out``.
+
+    The 2D figures are always drawn (unless ``figures`` is False); the 3D off-screen renders only with
+    ``render_3d`` (seconds to minutes each through a software renderer, more than the science of a run).
+    ``seconds_figures`` / ``seconds_figures_3d`` go with the other wall times to ``timings.json``.
+    """
     from ..sweep import run_sweep
 
     out = Path(out)
@@ -674,7 +679,14 @@ def reproduce(cfg: PilotBasedConfig, out: str | os.PathLike, scheduler: str | No
     if figures:
         run0 = results[0] if "arrays" in results[0] else run_once(setup, cfg, 0, keep_arrays=True)
         RadioCloud(run0["arrays"]["cloud"]["points"], **run0["arrays"]["cloud"]["attrs"]).save(out / "cloud_run0.ply")  # input for `radiomap map`
-        agg["figures"] = [str(p) for p in _figures(out, setup, run0, cfg, render_3d)]
+        t_fig = time.perf_counter()
+        files = _figures(out, setup, run0, cfg, render_3d=False)
+        agg["seconds_figures"] = time.perf_counter() - t_fig
+        if render_3d:
+            t_fig = time.perf_counter()
+            files += _render_3d(out, setup, run0)
+            agg["seconds_figures_3d"] = time.perf_counter() - t_fig
+        agg["figures"] = [str(p) for p in files]
         atomic_write_bytes(out / "results.json", (json.dumps(agg, indent=2, default=float) + "\n").encode())
     return agg
 
@@ -699,7 +711,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--map-method", choices=("planar", "hulls"), default=None,
                    help="planar map elements (default) or the paper's convex hull per DBSCAN cluster")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
-    p.add_argument("--no-3d", action="store_true", help="skip the 3D off-screen renders (2D figures only)")
+    p.add_argument("--3d", dest="render_3d", action="store_true",
+                   help="also the 3D off-screen renders of run 0 (slow through a software renderer)")
+    p.add_argument("--no-3d", dest="render_3d", action="store_false", help="no 3D renders (the default)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -725,10 +739,13 @@ def run_cli(args: argparse.Namespace) -> int:
 
     try:
         agg = reproduce(cfg, args.out, scheduler=args.scheduler, n_workers=args.workers,
-                        progress=not args.no_progress, figures=not args.no_figures, render_3d=not args.no_3d)
+                        progress=not args.no_progress, figures=not args.no_figures, render_3d=args.render_3d)
     except SweepError as e:
         print(f"radiomap reproduce pilot-based: error: {e}", file=sys.stderr)
         return 1
     print((Path(args.out) / "results.md").read_text())
-    print(f"wrote {Path(args.out) / 'results.json'} ({agg['runs']} runs, {agg['seconds']:.1f} s)")
+    figs = "" if "seconds_figures" not in agg else (
+        f"; figures {agg['seconds_figures']:.1f} s" + (f", 3D renders {agg['seconds_figures_3d']:.1f} s"
+                                                       if "seconds_figures_3d" in agg else " (3D renders: --3d)"))
+    print(f"wrote {Path(args.out) / 'results.json'} ({agg['runs']} runs, {agg['seconds']:.1f} s{figs})")
     return 0
