@@ -5,6 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..blas import blas_threads
 from ..config import register_config
 from ..tracing.paths import Paths
 from .arrays import Array
@@ -149,6 +150,12 @@ def synthesise_cir(paths: Paths, array, cfg: CIRConfig | None = None, rng=0, lin
     CIRObservations
         ``h`` (L, M, Z).
     """
+    with blas_threads(1):  # per-link products are small: threads cost more than they give
+        return _synthesise_cir(paths, array, cfg, rng, links, progress, dtype)
+
+
+def _synthesise_cir(paths: Paths, array, cfg: CIRConfig | None = None, rng=0, links=None,
+                   progress: bool = False, dtype=np.complex128) -> CIRObservations:
     cfg = cfg or CIRConfig()
     gen = as_generator(rng)
     lk = resolve_links(paths, links)

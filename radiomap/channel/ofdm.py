@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..blas import blas_threads
 from ..config import register_config
 from ..tracing.paths import Paths
 from .arrays import Array, array_from_dict
@@ -169,6 +170,12 @@ def synthesise_ofdm(paths: Paths, array, cfg: OFDMConfig | None = None, rng=0, l
     OFDMObservations
         ``Y`` (L, N_z, N_x, S'), ``noise_var`` (L,), ``subcarrier_spacing_hz = k df``.
     """
+    with blas_threads(1):  # per-link products are small: threads cost more than they give
+        return _synthesise_ofdm(paths, array, cfg, rng, links, progress, dtype)
+
+
+def _synthesise_ofdm(paths: Paths, array, cfg: OFDMConfig | None = None, rng=0, links=None,
+                    progress: bool = False, dtype=np.complex128) -> OFDMObservations:
     cfg = cfg or OFDMConfig()
     gen = as_generator(rng)
     lk = resolve_links(paths, links)
