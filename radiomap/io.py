@@ -34,7 +34,7 @@ def _umask() -> int:
 __all__ = ["atomic_write_bytes", "atomic_path", "atomic_dir", "preserve_entry", "write_mesh_ply", "read_mesh_ply",
            "save_npz", "load_npz", "jsonable", "OutputError", "MANIFEST", "check_output_dir", "claim_output_dir",
            "output_dir", "check_output_file", "clean_stale_temps", "contained_path", "MAX_NPZ_BYTES", "MAX_COORD_M", "check_finite_array", "TIMING_KEYS", "split_timings",
-           "write_json_outputs"]
+           "write_json_outputs", "strict_json_bytes"]
 
 TIMING_KEYS = ("seconds", "times_s", "timings_s", "ms_per_step", "train_seconds", "wall_s", "time_s")
 """Keys of result and summary tables that hold wall times: :func:`split_timings` moves them out, so that
@@ -119,13 +119,21 @@ def split_timings(obj):
     return walk(obj, ""), timings
 
 
+def strict_json_bytes(obj, indent: int | None = 2, **dump) -> bytes:
+    """``obj`` as strict JSON bytes (numpy values as Python values, non-finite floats as ``null``; a value
+    that would still be ``NaN`` raises instead of writing a token strict parsers reject)."""
+    return (json.dumps(jsonable(obj), indent=indent, allow_nan=False, **dump) + "\n").encode()
+
+
 def write_json_outputs(folder: str | os.PathLike, name: str, table: dict, **dump) -> dict:
     """Write ``folder/name`` (JSON) without its timing entries and ``folder/timings.json`` with them (merged
     under ``name``'s stem with what is there); returns the timings. Both atomically."""
+    from .results import describe
+
     folder = Path(folder)
     clean, timings = split_timings(table)
     dump.setdefault("indent", 2)
-    atomic_write_bytes(folder / name, (json.dumps(jsonable(clean), default=float, **dump) + "\n").encode())
+    atomic_write_bytes(folder / name, strict_json_bytes(describe(jsonable(clean)), **dump))
     tf = folder / "timings.json"
     try:
         old = json.loads(tf.read_text()) if tf.is_file() else {}

@@ -23,7 +23,7 @@ ROOT = Path(radiomap.__file__).parent
 MAX_LINES = 600
 
 # package (first level below radiomap) -> packages it may import (besides itself and the core modules)
-CORE = {"radiomap", "radiomap.blas", "radiomap.config", "radiomap.constants", "radiomap.io", "radiomap.ply", "radiomap.compat"}
+CORE = {"radiomap", "radiomap.blas", "radiomap.results", "radiomap.config", "radiomap.constants", "radiomap.io", "radiomap.ply", "radiomap.compat"}
 ALLOWED: dict[str, set[str]] = {
     "geometry": set(),
     "scene": {"geometry"},

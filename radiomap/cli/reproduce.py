@@ -31,10 +31,11 @@ def _guarded(run_cli, args: argparse.Namespace) -> int:
 
 
 def _split_timings(folder) -> None:
-    """Move wall times out of the pipeline's results.json / summary.json into timings.json."""
+    """Move wall times out of the pipeline's results.json / summary.json into timings.json, and write them as
+    strict, self-describing JSON (schema, provenance, units: :mod:`radiomap.results`)."""
     import json
 
-    from radiomap.io import split_timings, write_json_outputs
+    from radiomap.io import write_json_outputs
 
     for name in ("results.json", "summary.json"):
         f = folder / name
@@ -44,7 +45,7 @@ def _split_timings(folder) -> None:
             data = json.loads(f.read_text())
         except (OSError, ValueError):
             continue
-        if isinstance(data, dict) and split_timings(data)[1]:
+        if isinstance(data, dict):
             write_json_outputs(folder, name, data)
 
 

@@ -23,7 +23,6 @@ Two methods (``MapConfig.method``):
 """
 from __future__ import annotations
 
-import json
 import logging
 import os
 import time
@@ -33,7 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from ..config import register_config
-from ..io import atomic_dir, atomic_write_bytes, write_mesh_ply
+from ..io import atomic_dir, atomic_write_bytes, strict_json_bytes, write_mesh_ply
+from ..results import describe
 from .cloud import RadioCloud
 from .clustering import dbscan
 from .hulls import cluster_hulls
@@ -311,7 +311,7 @@ class MapResult:
                         write_mesh_ply(tmp / sub / f"hull_{k:03d}.ply", h.vertices, h.triangles)
             summary = self.summary()
             summary.update(extra or {})
-            atomic_write_bytes(tmp / "summary.json", (json.dumps(summary, indent=2, default=float) + "\n").encode())
+            atomic_write_bytes(tmp / "summary.json", strict_json_bytes(describe(summary)))
         return folder
 
 

@@ -53,7 +53,7 @@ import numpy as np
 from ..channel.panels import panel_of, panel_paths, panel_yaws
 from ..config import register_config
 from ..estimation.evaluate import match_true_orders
-from ..io import atomic_write_bytes
+from ..io import atomic_write_bytes, strict_json_bytes
 from ..mapping import MapConfig, Mapper, RadioCloud, directions_from_bs_angles, incidence_points
 from ..metrics.elements import (element_area_scores, element_kind_checks, facade_line_iou, horizontal_mesh,
                                 surface_point_scores)
@@ -674,7 +674,7 @@ def reproduce(cfg: PilotBasedConfig, out: str | os.PathLike, scheduler: str | No
     agg["measurements"] = cfg.measurements
     agg["n_los_blocked_links"] = setup.n_los_blocked
     agg["paper"] = PAPER
-    atomic_write_bytes(out / "results.json", (json.dumps(agg, indent=2, default=float) + "\n").encode())
+    atomic_write_bytes(out / "results.json", strict_json_bytes(agg))
     atomic_write_bytes(out / "results.md", _markdown(agg, cfg, agg).encode())
     if figures:
         run0 = results[0] if "arrays" in results[0] else run_once(setup, cfg, 0, keep_arrays=True)
@@ -687,7 +687,7 @@ def reproduce(cfg: PilotBasedConfig, out: str | os.PathLike, scheduler: str | No
             files += _render_3d(out, setup, run0)
             agg["seconds_figures_3d"] = time.perf_counter() - t_fig
         agg["figures"] = [str(p) for p in files]
-        atomic_write_bytes(out / "results.json", (json.dumps(agg, indent=2, default=float) + "\n").encode())
+        atomic_write_bytes(out / "results.json", strict_json_bytes(agg))
     return agg
 
 

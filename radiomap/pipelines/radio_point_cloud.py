@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import logging
 import time
 from pathlib import Path
@@ -311,9 +310,9 @@ def run(args) -> dict:
                     "chamfer_reference": "all true RPs (generated scatterer points) of the 40 evaluation steps; "
                                          "chamfer = 0.5 x (mean NN est->true + mean NN true->est); *_sum_m = eq. 19 "
                                          "as printed (the sum)"})
-    from ..io import atomic_write_bytes
+    from ..io import atomic_write_bytes, strict_json_bytes
 
-    atomic_write_bytes(out / "results.json", json.dumps(results, indent=1).encode())
+    atomic_write_bytes(out / "results.json", strict_json_bytes(results, indent=1))
     atomic_write_bytes(out / "results.md", results_markdown(results).encode())
     return results
 

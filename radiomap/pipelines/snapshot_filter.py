@@ -15,7 +15,6 @@ The method is :class:`radiomap.slam.SnapshotFilterSLAM`; the errors are :mod:`ra
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from pathlib import Path
@@ -26,7 +25,7 @@ from ..constants import SPEED_OF_LIGHT
 from ..datasets.simulated import simulate_measurements
 from ..datasets.kampusareena import load_kampusareena, load_kampusareena_floorplan
 from ..datasets.measurements import SlamMeasurements
-from ..io import atomic_write_bytes
+from ..io import atomic_write_bytes, strict_json_bytes
 from ..metrics.position import rmse
 from ..metrics.slam import landmark_map_metrics, ue_state_errors, ue_state_rmse_summary
 from ..render import save_figure
@@ -551,7 +550,7 @@ def _write_json(path: Path, obj: dict) -> None:
             return None
         return v
 
-    atomic_write_bytes(path, (json.dumps({k: conv(v) for k, v in obj.items()}, indent=2) + "\n").encode())
+    atomic_write_bytes(path, strict_json_bytes({k: conv(v) for k, v in obj.items()}))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
