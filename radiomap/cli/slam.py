@@ -66,7 +66,7 @@ def _run(args: argparse.Namespace) -> int:
     try:
         run = SnapshotFilterSLAM(cfg)(meas, controls, progress=not args.no_progress)
     except ValueError as e:  # e.g. a step over the candidate limit: say which file
-        raise ValueError(f"{args.input}: {e}") from None
+        raise ValueError(f"{args.input}{f' with config {args.config}' if args.config else ''}: {e}") from None
     out = Path(args.output)
     with output_dir(out, inputs, args.force) as tmp:
         rows = ["step,x_m,y_m,heading_rad,clock_m,snapshot_x_m,snapshot_y_m,snapshot_heading_rad,snapshot_clock_m,"
