@@ -472,8 +472,8 @@ def test_same_command_same_bytes_apart_from_timings(inputs, tmp_path):
     cloud = inputs["cloud"].save(tmp_path / "ips.ply")
     for cmd in (["slam", str(csv), "--no-progress"], ["map", str(cloud), "--min-points", "3"]):
         outs = []
+        out = tmp_path / cmd[0]  # the same command twice: the same output folder (its path is in the provenance)
         for k in range(2):
-            out = tmp_path / f"{cmd[0]}{k}"
             assert main(cmd[:2] + ["-o", str(out)] + cmd[2:]) == 0
             outs.append(_tree(out))
             assert (out / "timings.json").exists()
