@@ -21,6 +21,11 @@ def _guarded(run_cli, args: argparse.Namespace) -> int:
 
     inputs = [getattr(args, k) for k in _INPUT_ARGS if isinstance(getattr(args, k, None), str)]
     inputs = [i for i in inputs if i and (i.startswith(("/", ".")) or "/" in i or i.endswith((".pt", ".toml")))]
+    from pathlib import Path
+
+    from radiomap.io import MANIFEST
+
+    existed = Path(args.out).exists()
     folder, before = claim_output_dir(args.out, inputs, args.force)
     try:
         code = run_cli(args)
@@ -28,6 +33,9 @@ def _guarded(run_cli, args: argparse.Namespace) -> int:
         return code
     finally:
         record_outputs(folder, before)
+        if not existed and [e.name for e in folder.iterdir()] == [MANIFEST]:  # failed before writing anything
+            (folder / MANIFEST).unlink()
+            folder.rmdir()
 
 
 def _split_timings(folder) -> None:
