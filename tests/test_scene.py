@@ -273,3 +273,32 @@ def test_add_mesh_file_gltf_converted_and_transformed(tmp_path):
     assert got == {(10.0, 0.0, 0.0), (14.0, 0.0, 0.0), (10.0, 0.0, 3.0)}  # z-up after conversion
     with pytest.raises(ValueError, match="nothing.ply"):
         s.add_mesh_file("u", tmp_path / "nothing.ply")
+
+
+def test_check_devices_outside_open_wall_and_roof_meshes():
+    """A building made of separate open meshes (walls, roof; OpenStreetMap-style) still contains its devices,
+    while a room whose surfaces face inwards, the street and the space above the roof do not."""
+    pytest.importorskip("radiomap.geometry.raycast")
+    from radiomap.geometry.mesh import TriMesh
+    from radiomap.geometry.raycast import points_enclosed
+    from radiomap.scene.builders import box_mesh
+
+    b = box_mesh((0, 0, 5), (10, 10, 10))
+    v, f = b.vertices, b.triangles
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    nz = n[:, 2] / np.linalg.norm(n, axis=1)
+    s = rm.Scene()
+    s.add_mesh("walls", TriMesh(v, f[np.abs(nz) < 0.5]), "concrete")
+    s.add_mesh("roof", TriMesh(v, f[nz > 0.5]), "concrete")
+    s.add_ground((-50, 50, -50, 50))
+    pts = np.array([[0, 0, 1.5], [20, 0, 1.5], [0, 0, 15.0], [4.9, 4.9, 9.9]])
+    assert points_enclosed(s, pts).tolist() == [True, False, False, True]
+    s.add_base_station((20, 0, 10))
+    s.add_trajectory([[30, 0, 1.5], [40, 0, 1.5]], count=3)
+    s.check_devices_outside()  # all outside
+    s.add_trajectory([[0, 0, 1.5], [1, 0, 1.5]], count=2)
+    with pytest.raises(SceneError, match=r"UE sample 3 at \[0.0, 0.0, 1.5\] lies inside a building"):
+        s.check_devices_outside()
+    room = rm.Scene()
+    room.add_mesh("room", TriMesh(v, f[:, [0, 2, 1]]), "concrete")  # the same box, faces turned inwards
+    assert points_enclosed(room, pts[:1]).tolist() == [False]

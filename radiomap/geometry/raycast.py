@@ -13,7 +13,7 @@ import logging
 
 import numpy as np
 
-__all__ = ["RayCaster", "points_inside"]
+__all__ = ["RayCaster", "points_inside", "points_enclosed"]
 
 log = logging.getLogger(__name__)
 
@@ -219,3 +219,58 @@ def points_inside(scene, points: np.ndarray, nrays: int = 3) -> tuple[np.ndarray
         inside[cand[odd]] = True
         obj[cand[odd]] = k
     return inside, obj
+
+
+def _sphere_directions(n_ring: int = 8) -> np.ndarray:
+    """Unit directions: straight up and down, and rings of ``n_ring`` azimuths at -45, 0 and 45 degrees."""
+    az = 2 * np.pi * (np.arange(n_ring) + 0.5) / n_ring
+    rings = [np.column_stack([np.cos(e) * np.cos(az), np.cos(e) * np.sin(az), np.full(n_ring, np.sin(e))])
+             for e in (-np.pi / 4, 0.0, np.pi / 4)]
+    return np.concatenate([[[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]], *rings])
+
+
+def points_enclosed(scene, points: np.ndarray, max_range_m: float = 1e4) -> np.ndarray:
+    """Whether points are shut in by the scene's surfaces seen from behind: inside a building made of open
+    meshes (separate wall and roof objects, as in OpenStreetMap extrusions), which :func:`points_inside`
+    cannot see.
+
+    From each point, 26 rays (up, down, and three rings of eight) are cast against all triangles. A point is
+    enclosed when every ray hits a surface within ``max_range_m`` and most first hits are back faces (the
+    surface's normal points away from the point): the outside of outward-facing walls and roofs. A point in
+    a street has open sky above it; a point in a room whose surfaces face inwards sees their front faces.
+
+    Parameters
+    ----------
+    scene : radiomap.Scene
+    points : (N, 3) float64
+        Query points [m], world frame.
+    max_range_m : float
+        Rays longer than this count as escaping.
+
+    Returns
+    -------
+    (N,) bool
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3); got {points.shape}")
+    out = np.zeros(len(points), dtype=bool)
+    tris = [o.mesh for o in scene.objects if o.mesh.n_triangles]
+    if not len(points) or not tris:
+        return out
+    o3d = _o3d()
+    verts = np.concatenate([m.vertices for m in tris])
+    offs = np.cumsum([0] + [len(m.vertices) for m in tris[:-1]])
+    faces = np.concatenate([m.triangles + k for m, k in zip(tris, offs)])
+    c = 0.5 * (verts.min(axis=0) + verts.max(axis=0))
+    rs = o3d.t.geometry.RaycastingScene()
+    rs.add_triangles(o3d.core.Tensor((verts - c).astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))
+    d = _sphere_directions()
+    p = points - c
+    rays = np.concatenate([np.repeat(p, len(d), axis=0), np.tile(d, (len(p), 1))], axis=1).astype(np.float32)
+    hit = rs.cast_rays(o3d.core.Tensor(rays))
+    t = hit["t_hit"].numpy().reshape(len(p), len(d))
+    nrm = hit["primitive_normals"].numpy().reshape(len(p), len(d), 3)
+    closed_in = np.all(np.isfinite(t) & (t <= max_range_m), axis=1)
+    back = np.einsum("pdk,dk->pd", nrm, d) > 0  # the ray leaves through the surface's front: we see its back
+    return closed_in & (back.sum(axis=1) * 2 > len(d))

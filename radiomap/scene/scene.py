@@ -379,12 +379,14 @@ class Scene:
 
     # ------------------------------------------------------------------ checks
     def check_devices_outside(self) -> None:
-        """Raise :class:`SceneError` if a BS or UE sample lies inside a closed object.
+        """Raise :class:`SceneError` if a BS or UE sample lies inside a building.
 
-        Inside-ness is decided by Open3D's occupancy query on closed (watertight) objects; open
-        surfaces such as walls and ground planes cannot contain a device.
+        Inside a closed (watertight) object by a parity test, or shut in by open surfaces seen from
+        behind: walls and roofs of separate open meshes, as in OpenStreetMap-derived scenes
+        (:func:`radiomap.geometry.raycast.points_enclosed`). A room whose surfaces face inwards, a
+        street canyon and a ground plane do not count.
         """
-        from ..geometry.raycast import points_inside
+        from ..geometry.raycast import points_enclosed, points_inside
 
         for label, pts in (("base station", self.bs_positions), ("UE sample", self.ue_positions)):
             if len(pts) == 0:
@@ -394,6 +396,11 @@ class Scene:
                 i = int(np.argmax(inside))
                 raise SceneError(f"{label} {i} at {pts[i].tolist()} lies inside object "
                                  f"{self.objects[obj[i]].name!r}")
+            shut = points_enclosed(self, pts)
+            if shut.any():
+                i = int(np.argmax(shut))
+                raise SceneError(f"{label} {i} at {pts[i].tolist()} lies inside a building: its surfaces "
+                                 f"(seen from behind) enclose it")
 
     # ------------------------------------------------------------------ files
     def to_dict(self) -> dict:
