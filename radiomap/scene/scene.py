@@ -453,11 +453,7 @@ class Scene:
 
     @classmethod
     def load(cls, folder: str | os.PathLike, allow_outside_paths: bool = False) -> "Scene":
-        """Read a scene folder written by :meth:`save` (or by hand; see the README for the format).
-
-        Mesh paths must stay inside the folder (no absolute paths, no ``..`` or links out of it) unless
-        ``allow_outside_paths``. Every value is checked (:meth:`from_dict`).
-        """
+        """Read a scene folder written by :meth:`save` (or by hand; see the README), checked by :meth:`from_dict`."""
         p = Path(folder)
         f = p if p.suffix == ".toml" else p / SCENE_FILE
         folder = f.parent
@@ -482,9 +478,8 @@ class Scene:
                   allow_outside_paths: bool = False) -> "Scene":
         """Build a scene from a parsed ``scene.toml`` mapping (mesh paths relative to ``folder``).
 
-        Checked at this boundary: field types, the frequency range (:data:`FREQUENCY_RANGE_HZ`),
-        coordinates finite and within :data:`radiomap.io.MAX_COORD_M`, array descriptions
-        (:func:`check_array_description`), mesh paths inside ``folder`` unless ``allow_outside_paths``.
+        Checked: field types, the frequency range, coordinates (finite, within ``MAX_COORD_M``), array
+        tables, mesh paths inside ``folder`` (absolute, ``..`` or links out refused unless ``allow_outside_paths``).
         """
         folder = Path(folder)
 
