@@ -90,7 +90,7 @@ class PilotBasedConfig:
     Attributes
     ----------
     scene : str
-        Scene folder.
+        Scene folder, Mitsuba XML file or shipped scene name (:func:`radiomap.scenes.load`).
     drop_objects : tuple of str
         Scene objects left out (default the ground plane, absent from the paper).
     max_order : int
@@ -135,7 +135,7 @@ class PilotBasedConfig:
         Post-processing.
     """
 
-    scene: str = "scenes/t_junction"
+    scene: str = "t_junction"
     drop_objects: tuple = ("ground",)
     max_order: int = 2
     coverage_m: float = 70.0
@@ -195,10 +195,10 @@ class Setup:
 
 def prepare(cfg: PilotBasedConfig, scene=None) -> Setup:
     """Load and trace the scene once; select the served links (within ``coverage_m``)."""
-    from ..scene import Scene
+    from .. import scenes
     from ..tracing import trace
 
-    scene = scene if scene is not None else Scene.load(cfg.scene)
+    scene = scene if scene is not None else scenes.load(cfg.scene)
     scene = scene.copy()
     if cfg.drop_objects:
         scene.objects = [o for o in scene.objects if o.name not in set(cfg.drop_objects)]
@@ -705,7 +705,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ue-stride", type=int, default=None, help="use every k-th UE sample")
     p.add_argument("--panels", type=int, default=None,
                    help="estimated: panels per BS, evenly spaced in yaw (default 2, back to back; 4 = one per side)")
-    p.add_argument("--scene", default=None, help="scene folder (default scenes/t_junction)")
+    p.add_argument("--scene", default=None, help="scene folder, Mitsuba XML or shipped name (default t_junction)")
     p.add_argument("--ground", choices=("drop", "keep"), default=None,
                    help="leave the scene's ground object out (default, the paper's scene) or trace it")
     p.add_argument("--map-method", choices=("planar", "hulls"), default=None,

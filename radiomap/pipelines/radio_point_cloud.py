@@ -53,26 +53,24 @@ CLI_EPILOG = ("examples:\n  radiomap reproduce radio-point-cloud -o out/rpc --pr
               "  radiomap reproduce radio-point-cloud -o out/rpc --train-examples 2000 --epochs 2 --no-extras")
 
 PAPER = {"ue_rmse_m": 0.4, "chamfer_final_m": 0.25, "chamfer_first_m": 1.3}
-SCENE_DIR = Path(__file__).resolve().parents[2] / "scenes"
 
 
 # --------------------------------------------------------------------------- scenes
 def load_scene(where: str | Path):
-    """A scene folder (``scene.toml``), or the name of a shipped one (``two_buildings``).
+    """A scene folder (``scene.toml``), a Mitsuba XML file, or the name of a shipped one (``two_buildings``)
+    (:func:`radiomap.scenes.load`).
 
     Scene scripts (``build.py``) are Python code: they are never run from a data folder; build the
     folder first with ``radiomap scene build DIR/build.py -o DIR``.
     """
-    from ..scene import Scene
+    from .. import scenes
 
     p = Path(where)
-    if not p.exists() and (SCENE_DIR / str(where)).exists():
-        p = SCENE_DIR / str(where)
-    if (p / "scene.toml").exists() or p.suffix == ".toml":
-        return Scene.load(p)
-    hint = (f"; {p / 'build.py'} is a scene script (Python code, never run implicitly): build the folder with "
-            f"`radiomap scene build {p / 'build.py'} -o {p}` if you trust it") if (p / "build.py").exists() else ""
-    raise ValueError(f"{p}: not a scene folder (no scene.toml){hint}")
+    if p.is_dir() and not (p / "scene.toml").exists() and (p / "build.py").exists():
+        raise ValueError(f"{p}: not a scene folder (no scene.toml); {p / 'build.py'} is a scene script (Python "
+                         f"code, never run implicitly): build the folder with `radiomap scene build "
+                         f"{p / 'build.py'} -o {p}` if you trust it")
+    return scenes.load(where)
 
 
 def variant_scene(base, kind: str):
