@@ -59,7 +59,9 @@ class TraceConfig:
     visibility_resolution : int
         Cube-map pixels per face edge around each BS (a power of two; 6 (N + 1)^2 rays).
     visibility_ue_resolution : int
-        The same around each UE sample (a power of two; 0 = no UE-side maps).
+        The same around each UE sample (a power of two; 0, the default, = no UE-side maps: with the
+        beam join of UE samples they cost more than they save, 41.5 s against 35.0 s on Munich x 100
+        UEs and 102 s against 36 s on a 274k-triangle city x 1000 UEs).
     visibility_min_facets : int
         Facet count from which ``"auto"`` turns the visibility pruning on.
     progress : bool
@@ -89,7 +91,7 @@ class TraceConfig:
     shadow_prune: bool = True
     visibility: str = "auto"
     visibility_resolution: int = 512
-    visibility_ue_resolution: int = 64
+    visibility_ue_resolution: int = 0
     visibility_min_facets: int = 2000
     progress: bool = True
     chunk: int = 1_000_000

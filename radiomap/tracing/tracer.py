@@ -41,9 +41,13 @@ Exact pruning: each step below removes only candidates that provably give no pat
    facet of every path must be visible from the BS and the last one from the UE (the first and last
    segments are unblocked). Conservative depth cube maps (:mod:`radiomap.tracing.visibility`) prove
    facets hidden from a point: every pixel of the facet's footprint is covered by one convex facet
-   nearer than the facet's nearest point. Hidden first facets are dropped per BS; per UE sample only
-   the facets not proved hidden are joined as last facets (a sparse (chain, UE) join instead of the
-   dense (chain x UE) matrix), and the last extension only looks at facets some UE may see.
+   nearer than the facet's nearest point. Hidden first facets are dropped per BS; with
+   ``visibility_ue_resolution > 0`` per UE sample only the facets not proved hidden are joined as
+   last facets, and the last extension only looks at facets some UE may see.
+7. *UE beams* (with ``visibility`` on): the UE lies on the ray from ``I_n`` through the point on
+   ``f_n``, so inside the chain's last beam; (chain, UE) candidates come from the same two-level
+   circular-cone test on spatial groups of UE samples (a sparse join instead of the dense
+   chain x UE matrix).
 
 Chains are produced and evaluated in chunks of ``chunk`` rows (memory stays bounded whatever the
 number of chains), sorted by facet sequence, so within a link the paths come out in the same order
