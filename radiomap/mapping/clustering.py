@@ -231,36 +231,6 @@ def dbscan(points: np.ndarray, eps: float = 3.0, min_points: int = 5, backend: s
 
 
 # ---------------------------------------------------------------------------------------------- grid backend
-# Exact DBSCAN on a grid of eps-cells: time and memory linear in the cloud, not in its neighbour pairs.
-#
-# Dense radio point clouds have thousands of neighbours per point within ``eps`` (1e6 IPs on street
-# facades: about 2e9 pairs), so any method that enumerates neighbour pairs (Open3D's lists, the KD-tree
-# backend's chunks) is slow or large. This one never does, and gives the same clusters (DBSCAN semantics of
-# :mod:`radiomap.mapping.clustering`):
-#
-# 1. **Cells.** Points fall into cubic cells of side ``s = eps / sqrt(3)``: any two points of one cell are
-#    within ``eps`` of each other.
-# 2. **Core points.** Every point of a cell holding at least ``min_points`` points is core (its cell alone
-#    is a large enough neighbourhood). Only the points of sparser cells have their neighbours counted
-#    (a KD-tree ``return_length`` query, no lists).
-# 3. **Core cells are joined** when some core point of one is within ``eps`` of some core point of the
-#    other. Candidates are the pairs of core cells up to two cells apart (farther cells are more than
-#    ``eps`` apart) whose core-point bounding boxes come within ``eps``. A cheap sufficient test first: each
-#    core cell's representative (its core point nearest to the cell's centroid of core points) within
-#    ``eps`` of the other's. The connected components of those edges already join nearly all of a dense
-#    cloud; the candidate pairs still in different components get the exact test (the closest pair of
-#    their core points, all pairs in bounded chunks, or a KD-tree query for large cells). All core points
-#    of a cell share a cluster (they are within ``eps`` of each other), so the components of this cell
-#    graph are exactly DBSCAN's clusters of core points.
-# 4. **Border points** (non-core points within ``eps`` of a core point) join the cluster of their nearest
-#    core point; the rest is noise (-1). DBSCAN leaves a border point near two clusters free to join
-#    either, so this backend and the others may label such points differently; core points and noise
-#    never differ.
-#
-# Memory is O(N) plus the chunk of the exact tests (``max_pairs_per_chunk`` point pairs); time is
-# O(N log N) for the sorting and the KD-tree, plus the exact tests between cells that the cheap test left
-# apart (few in dense clouds; in sparse ones the cells are small).
-
 _PAD = 2  # cell coordinates are shifted by this, so that neighbour offsets of +-2 never wrap a key
 
 
@@ -426,7 +396,35 @@ def grid_core_clusters(core_points: np.ndarray, eps: float, max_pairs: int = 4_0
 
 def dbscan_grid(points: np.ndarray, eps: float = 3.0, min_points: int = 5,
                 max_pairs_per_chunk: int = 4_000_000) -> np.ndarray:
-    """DBSCAN on eps-cells (see the module docstring).
+    """Exact DBSCAN on a grid of eps-cells: time and memory linear in the cloud, not in its neighbour pairs.
+
+    Dense radio point clouds have thousands of neighbours per point within ``eps`` (1e6 IPs on street
+    facades: about 2e9 pairs), so any method that enumerates neighbour pairs (Open3D's lists, the KD-tree
+    backend's chunks) is slow or large. This one never does, and gives the same clusters (DBSCAN semantics of
+    :mod:`radiomap.mapping.clustering`):
+
+    1. **Cells.** Points fall into cubic cells of side ``s = eps / sqrt(3)``: any two points of one cell are
+       within ``eps`` of each other.
+    2. **Core points.** Every point of a cell holding at least ``min_points`` points is core (its cell alone
+       is a large enough neighbourhood). Only the points of sparser cells have their neighbours counted
+       (a KD-tree ``return_length`` query, no lists).
+    3. **Core cells are joined** when some core point of one is within ``eps`` of some core point of the
+       other. Candidates are the pairs of core cells up to two cells apart (farther cells are more than
+       ``eps`` apart) whose core-point bounding boxes come within ``eps``. A cheap sufficient test first: each
+       core cell's representative (its core point nearest to the cell's centroid of core points) within
+       ``eps`` of the other's. The connected components of those edges already join nearly all of a dense
+       cloud; the candidate pairs still in different components get the exact test (the closest pair of
+       their core points, all pairs in bounded chunks, or a KD-tree query for large cells). All core points
+       of a cell share a cluster (they are within ``eps`` of each other), so the components of this cell
+       graph are exactly DBSCAN's clusters of core points.
+    4. **Border points** (non-core points within ``eps`` of a core point) join the cluster of their nearest
+       core point; the rest is noise (-1). DBSCAN leaves a border point near two clusters free to join
+       either, so this backend and the others may label such points differently; core points and noise
+       never differ.
+
+    Memory is O(N) plus the chunk of the exact tests (``max_pairs_per_chunk`` point pairs); time is
+    O(N log N) for the sorting and the KD-tree, plus the exact tests between cells that the cheap test left
+    apart (few in dense clouds; in sparse ones the cells are small).
 
     Parameters
     ----------
