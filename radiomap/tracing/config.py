@@ -73,6 +73,10 @@ class TraceConfig:
         Open3D ray-casting threads (0 = all cores).
     """
 
+    __config_bounds__ = {"scatter_azimuths": (1, 100_000), "visibility_resolution": (2, 4096),
+                         "visibility_ue_resolution": (0, 1024), "visibility_min_facets": (0, 1_000_000_000),
+                         "chunk": (1000, 100_000_000), "nthreads": (0, 1024)}
+
     max_order: int = 2
     include_los: bool = True
     scatter: bool = True
@@ -100,8 +104,10 @@ class TraceConfig:
     def __post_init__(self) -> None:
         if self.max_order not in (0, 1, 2, 3):
             raise ValueError(f"max_order must be 0, 1, 2 or 3; got {self.max_order!r}")
-        if int(self.scatter_azimuths) < 1:
-            raise ValueError(f"scatter_azimuths must be >= 1; got {self.scatter_azimuths}")
+        for name, (lo, hi) in self.__config_bounds__.items():  # also when built in code, not only from TOML
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or not lo <= int(v) <= hi:
+                raise ValueError(f"{name} must be an integer in [{lo}, {hi}]; got {v!r}")
         if self.scatter_frame not in ("world", "ue"):
             raise ValueError(f"scatter_frame must be 'world' or 'ue'; got {self.scatter_frame!r}")
         if self.polarization not in ("vertical", "horizontal"):
