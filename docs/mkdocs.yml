@@ -32,7 +32,7 @@ nav:
       - slam and datasets: reference/slam.md
       - metrics: reference/metrics.md
       - render: reference/render.md
-      - sweeps, files, configs: reference/core.md
+      - sweeps, files, configs, results, scenes: reference/core.md
 markdown_extensions:
   - admonition
   - toc:
