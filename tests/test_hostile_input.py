@@ -524,3 +524,14 @@ def test_slam_step_over_the_candidate_limit_names_the_file(tmp_path, capsys):
     assert main(["slam", str(f), "-o", str(tmp_path / "o"), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert str(f) in err and "MAX_SNAPSHOT_CANDIDATES" in err and len(err.strip().splitlines()) == 1
+
+
+def test_infinite_process_noise_is_refused():
+    """Regression (long fuzz run, seed 2027 case 3464): an inf in [snapshot_filter.nn] process_noise wrote a
+    non-finite filter covariance."""
+    from radiomap.slam import GMPHDConfig, NNFilterConfig
+
+    with pytest.raises(ValueError, match="process_noise must be 4 finite non-negative variances"):
+        NNFilterConfig(process_noise=(0.1, float("inf"), 0.01, 33.0))
+    with pytest.raises(ValueError, match="process_noise_m2 must be 2 finite"):
+        GMPHDConfig(process_noise_m2=(float("nan"), 0.1))

@@ -77,8 +77,8 @@ class GMPHDConfig:
     average_covariance: bool = True
 
     def __post_init__(self) -> None:
-        if len(self.process_noise_m2) != 2 or min(self.process_noise_m2) < 0:
-            raise ValueError(f"process_noise_m2 must be 2 non-negative variances; got {self.process_noise_m2}")
+        if len(self.process_noise_m2) != 2 or not all(0 <= float(q) < float("inf") for q in self.process_noise_m2):
+            raise ValueError(f"process_noise_m2 must be 2 finite non-negative variances; got {self.process_noise_m2}")
         for name in ("survival_probability", "detection_probability", "gate_probability"):
             v = getattr(self, name)
             if not 0 < v <= 1:

@@ -58,8 +58,8 @@ class NNFilterConfig:
     clutter_intensity: float = 1e-6
 
     def __post_init__(self) -> None:
-        if len(self.process_noise) != 4 or min(self.process_noise) < 0:
-            raise ValueError(f"process_noise must be 4 non-negative variances; got {self.process_noise}")
+        if len(self.process_noise) != 4 or not all(0 <= float(q) < float("inf") for q in self.process_noise):
+            raise ValueError(f"process_noise must be 4 finite non-negative variances; got {self.process_noise}")
         if not 0 < self.detection_probability <= 1:
             raise ValueError(f"detection_probability must be in (0, 1]; got {self.detection_probability}")
         if not self.clutter_intensity > 0:
