@@ -69,7 +69,6 @@ def relabel(labels: np.ndarray) -> np.ndarray:
 
 def neighbour_counts(points: np.ndarray, eps: float, chunk_size: int = 5000) -> np.ndarray:
     """(N,) number of points within ``eps`` of each point (itself included), without storing lists."""
-    from scipy.spatial import cKDTree
 
     p = np.asarray(points, dtype=np.float64)
     if len(p) == 0:
@@ -104,10 +103,6 @@ def dbscan_kdtree(points: np.ndarray, eps: float = 3.0, min_points: int = 5, max
     ``cKDTree.sparse_distance_matrix`` (no Python lists) and are reduced to a spanning forest
     before the next chunk, so peak memory is O(N + max_pairs_per_chunk).
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
-
     p = check_points(points, eps, min_points)
     n = len(p)
     lab = np.full(n, -1, dtype=np.int64)

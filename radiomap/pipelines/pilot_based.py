@@ -543,7 +543,8 @@ def _markdown(agg: dict, cfg: PilotBasedConfig, extra: dict) -> str:
     return "\n".join(lines)
 
 
-def _figures(out: Path, setup: Setup, run0: dict, cfg: PilotBasedConfig, render_3d: bool = True) -> list[Path]:
+def _figures(out: Path, setup: Setup, run0: dict, cfg: PilotBasedConfig) -> list[Path]:
+    """The 2D figures of run 0 (Fig. 3 and Fig. 4); :func:`_render_3d` draws them in 3D."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -602,8 +603,6 @@ def _figures(out: Path, setup: Setup, run0: dict, cfg: PilotBasedConfig, render_
     save_figure(fig, f, dpi=120, bbox_inches="tight")
     plt.close(fig)
     files.append(f)
-    if render_3d:
-        files += _render_3d(out, setup, run0)
     return files
 
 
@@ -680,7 +679,7 @@ def reproduce(cfg: PilotBasedConfig, out: str | os.PathLike, scheduler: str | No
         run0 = results[0] if "arrays" in results[0] else run_once(setup, cfg, 0, keep_arrays=True)
         RadioCloud(run0["arrays"]["cloud"]["points"], **run0["arrays"]["cloud"]["attrs"]).save(out / "cloud_run0.ply")  # input for `radiomap map`
         t_fig = time.perf_counter()
-        files = _figures(out, setup, run0, cfg, render_3d=False)
+        files = _figures(out, setup, run0, cfg)
         agg["seconds_figures"] = time.perf_counter() - t_fig
         if render_3d:
             t_fig = time.perf_counter()
