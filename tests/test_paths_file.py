@@ -13,6 +13,8 @@ def _random_paths(n=7, seed=0):
             fields[name] = rng.integers(0, 2, size=(n, *shape))
         elif name in ("delay_s", "length_m"):
             fields[name] = rng.uniform(1e-8, 1e-6, size=(n, *shape))
+        elif name == "kinds":  # interaction kinds: -1 pad, 0 specular, 1 diffuse, 2 point scatterer
+            fields[name] = rng.integers(-1, 3, size=(n, *shape))
         elif dtype.startswith("int"):
             fields[name] = rng.integers(-1, 4, size=(n, *shape))
         elif dtype.startswith("complex"):

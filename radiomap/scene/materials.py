@@ -4,8 +4,7 @@ ITU-R P.2040-2 (Table 3) models a material by ``eps_r' = a * f_GHz**b`` and
 ``sigma = c * f_GHz**d`` [S/m]; its complex relative permittivity is
 ``eta = eps_r' - 1j * sigma / (eps_0 * omega)``.
 
-Two further fields describe a material for other tracers and for diffuse scattering; radiomap's
-specular tracer does not use them:
+Further fields describe a material for other tracers and for diffuse scattering:
 
 * ``thickness_m`` (default :data:`DEFAULT_THICKNESS_M` = 10 m): the slab thickness written into
   Mitsuba / Sionna RT exports. radiomap reflects off a half-space; Sionna RT reflects off a slab of
@@ -14,7 +13,13 @@ specular tracer does not use them:
   round-trip loss exceeds 45 dB at 1 GHz for the least lossy one (glass) and grows with frequency.
 * ``scattering_coefficient`` (default 0, ITU-R P.2040 gives none): the share S of the reflected field
   amplitude scattered diffusely (Sionna RT's and Wireless InSite's convention: the specular part is
-  scaled by sqrt(1 - S^2)).
+  scaled by sqrt(1 - S^2)). radiomap's tracer uses it (:mod:`radiomap.tracing.diffuse`): with S = 0,
+  the default of every ITU material, it traces exactly the specular paths it traced before.
+* ``scattering_pattern`` (``"lambertian"``, ``"directive"`` or ``"backscattering"``, Sionna RT's
+  names) with its parameters ``scattering_alpha_r``, ``scattering_alpha_i`` (integers >= 1: lobe
+  widths around the specular and the incident direction) and ``scattering_lambda`` (in [0, 1]: the
+  share of the specular lobe; 1 gives the directive pattern): the effective-roughness patterns of
+  Degli-Esposti et al. (2007), see :func:`radiomap.tracing.diffuse.scattering_pattern`.
 """
 from __future__ import annotations
 
@@ -22,7 +27,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["Material", "ITU_MATERIALS", "get_material", "EPS0", "DEFAULT_THICKNESS_M"]
+__all__ = ["Material", "ITU_MATERIALS", "get_material", "EPS0", "DEFAULT_THICKNESS_M", "SCATTERING_PATTERNS"]
+
+SCATTERING_PATTERNS = ("lambertian", "directive", "backscattering")
+"""Diffuse scattering patterns a material may name (Sionna RT's names)."""
 
 DEFAULT_THICKNESS_M = 10.0
 """Slab thickness [m] exported for a material that gives none: a half-space for every ITU material."""
@@ -49,6 +57,13 @@ class Material:
         a half-space.
     scattering_coefficient : float
         Diffuse scattering coefficient S in [0, 1] (0: specular only).
+    scattering_pattern : str
+        One of :data:`SCATTERING_PATTERNS` (default ``"lambertian"``).
+    scattering_alpha_r, scattering_alpha_i : int
+        Lobe exponents (>= 1, at most 100) of the directive / backscattering patterns around the
+        specular and the incident direction.
+    scattering_lambda : float
+        Share in [0, 1] of the specular lobe in the backscattering pattern.
     """
 
     name: str
@@ -59,6 +74,10 @@ class Material:
     freq_range_ghz: tuple[float, float] = (0.0, float("inf"))
     thickness_m: float = DEFAULT_THICKNESS_M
     scattering_coefficient: float = 0.0
+    scattering_pattern: str = "lambertian"
+    scattering_alpha_r: int = 1
+    scattering_alpha_i: int = 1
+    scattering_lambda: float = 1.0
 
     def __post_init__(self) -> None:
         if not self.name or not isinstance(self.name, str):
@@ -77,6 +96,16 @@ class Material:
         if not 0.0 <= self.scattering_coefficient <= 1.0:
             raise ValueError(f"material {self.name!r}: scattering_coefficient must be in [0, 1]; got "
                              f"{self.scattering_coefficient}")
+        if self.scattering_pattern not in SCATTERING_PATTERNS:
+            raise ValueError(f"material {self.name!r}: scattering_pattern must be one of {list(SCATTERING_PATTERNS)}; "
+                             f"got {self.scattering_pattern!r}")
+        for field in ("scattering_alpha_r", "scattering_alpha_i"):
+            v = getattr(self, field)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= v <= 100:
+                raise ValueError(f"material {self.name!r}: {field} must be an integer in [1, 100]; got {v!r}")
+        if not 0.0 <= self.scattering_lambda <= 1.0:
+            raise ValueError(f"material {self.name!r}: scattering_lambda must be in [0, 1]; got "
+                             f"{self.scattering_lambda}")
 
     def relative_permittivity(self, freq_hz: float) -> float:
         """Real relative permittivity at ``freq_hz``."""

@@ -150,5 +150,8 @@ def check_paths_arrays(d: dict[str, np.ndarray], path, path_fields: dict, intera
         a = d.get(name)
         if a is not None and a.size and a.min() < -1:
             _fail(path, name, f"expected values >= -1; got {a.min()}")
+    if "kinds" in d and d["kinds"].size and d["kinds"].max() > 2:
+        _fail(path, "kinds", f"expected interaction kinds in [-1, 2] (0 specular, 1 diffuse, 2 point scatterer); got "
+                             f"{d['kinds'].max()}")
     if "order" in d and d["order"].size and d["order"].max() > 16:
         _fail(path, "order", f"expected bounce orders in [-1, 16]; got {d['order'].max()}")

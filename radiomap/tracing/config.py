@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from ..config import register_config
 
 __all__ = ["TraceConfig"]
@@ -71,11 +73,22 @@ class TraceConfig:
         Number of (UE, candidate) pairs evaluated at once (memory bound).
     nthreads : int
         Open3D ray-casting threads (0 = all cores).
+    diffuse : bool
+        Trace diffuse scattering off the objects whose material has ``scattering_coefficient`` S > 0
+        (:mod:`radiomap.tracing.diffuse`; every ITU material has S = 0, so nothing changes unless a
+        material is given an S). Off, such materials still scale their specular reflections by
+        sqrt(1 - S^2), as Sionna RT does.
+    diffuse_tile_m : float
+        Edge [m] of the square tiles the scattering surfaces are cut into (each tile one diffuse
+        interaction point, its centre).
+    max_paths_per_link : int
+        Keep only the strongest this many paths of every link (0 = all; Wireless InSite keeps 50).
     """
 
     __config_bounds__ = {"scatter_azimuths": (1, 100_000), "visibility_resolution": (2, 4096),
                          "visibility_ue_resolution": (0, 1024), "visibility_min_facets": (0, 1_000_000_000),
-                         "chunk": (1000, 100_000_000), "nthreads": (0, 1024)}
+                         "chunk": (1000, 100_000_000), "nthreads": (0, 1024),
+                         "max_paths_per_link": (0, 10_000_000)}
 
     max_order: int = 2
     include_los: bool = True
@@ -100,6 +113,9 @@ class TraceConfig:
     progress: bool = True
     chunk: int = 1_000_000
     nthreads: int = 0
+    diffuse: bool = True
+    diffuse_tile_m: float = 2.0
+    max_paths_per_link: int = 0
 
     def __post_init__(self) -> None:
         if self.max_order not in (0, 1, 2, 3):
@@ -116,6 +132,8 @@ class TraceConfig:
             v = getattr(self, name)
             if not v >= 0:
                 raise ValueError(f"{name} must be >= 0; got {v}")
+        if not (np.isfinite(self.diffuse_tile_m) and self.diffuse_tile_m > 0):
+            raise ValueError(f"diffuse_tile_m must be a finite number > 0 [m]; got {self.diffuse_tile_m}")
         if self.visibility not in ("auto", "on", "off"):
             raise ValueError(f"visibility must be 'auto', 'on' or 'off'; got {self.visibility!r}")
         for name in ("visibility_resolution", "visibility_ue_resolution"):

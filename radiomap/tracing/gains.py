@@ -24,7 +24,8 @@ import numpy as np
 
 from ..geometry.facets import Facets
 
-__all__ = ["fresnel_coefficients", "unit_vectors", "polarisation_vectors", "specular_polarisation_factor"]
+__all__ = ["fresnel_coefficients", "unit_vectors", "polarisation_vectors", "bounce_fields",
+           "specular_polarisation_factor"]
 
 
 def fresnel_coefficients(cos_theta: np.ndarray, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -74,6 +75,60 @@ def polarisation_vectors(k: np.ndarray, kind: str) -> np.ndarray:
     return e
 
 
+def bounce_fields(e: np.ndarray, k0: np.ndarray, chain: np.ndarray, facets: np.ndarray, order: np.ndarray,
+                  fc: Facets, eta_obj: np.ndarray) -> np.ndarray:
+    """A field vector carried through ``order`` specular bounces (Fresnel, TE / TM split, see the module docstring).
+
+    Parameters
+    ----------
+    e : (N, 3) complex
+        Field vector leaving the chain's start ``chain[:, 0]`` (perpendicular to ``k0``).
+    k0 : (N, 3) float
+        Unit direction of the first segment.
+    chain : (N, M + 2, 3) float
+        Start, the ``M`` bounce points and the end [m]; after ``order`` bounces every further entry is the end.
+    facets : (N, M) int
+        Facet of each bounce (-1 padded).
+    order : (N,) int
+        Number of bounces (0 ... M).
+    fc : Facets
+    eta_obj : (n_objects,) complex
+        Complex relative permittivity of each object's material.
+
+    Returns
+    -------
+    (N, 3) complex
+        The field vector arriving at the end (no spreading, no phase).
+    """
+    width = chain.shape[1] - 2
+    e = e.copy()
+    k_in = k0
+    for m in range(width):
+        active = order > m
+        if not active.any():
+            break
+        a = np.flatnonzero(active)
+        f = facets[a, m]
+        nrm = fc.normal[f]
+        ki = k_in[a]
+        ko = unit_vectors(chain[a, m + 2] - chain[a, m + 1])[0]
+        cos_t = np.clip(np.abs(np.einsum("ij,ij->i", ki, nrm)), 0.0, 1.0)
+        s, sn = unit_vectors(np.cross(ki, nrm))
+        bad = sn < 1e-12  # normal incidence: any direction perpendicular to k
+        if bad.any():
+            s[bad] = polarisation_vectors(ki[bad], "horizontal")
+        p_in = np.cross(s, ki)
+        p_out = np.cross(s, ko)
+        g_te, g_tm = fresnel_coefficients(cos_t, eta_obj[fc.object[f]])
+        ea = e[a]
+        es = np.einsum("ij,ij->i", ea, s)
+        ep = np.einsum("ij,ij->i", ea, p_in)
+        e[a] = (g_te * es)[:, None] * s + (g_tm * ep)[:, None] * p_out
+        k_in = k_in.copy()
+        k_in[a] = ko
+    return e
+
+
 def specular_polarisation_factor(bs_pos: np.ndarray, ue_pos: np.ndarray, pts: np.ndarray, facets: np.ndarray,
                                  order: np.ndarray, fc: Facets, eta_obj: np.ndarray, polarization: str) -> np.ndarray:
     """Polarisation factor ``a`` of specular paths (1 for LoS), see the module docstring.
@@ -106,30 +161,7 @@ def specular_polarisation_factor(bs_pos: np.ndarray, ue_pos: np.ndarray, pts: np
                      ue_pos[:, None, :])
     k0 = unit_vectors(chain[:, 1] - chain[:, 0])[0]
     e = polarisation_vectors(k0, polarization).astype(np.complex128)
-    k_in = k0
-    for m in range(width):
-        active = order > m
-        if not active.any():
-            break
-        a = np.flatnonzero(active)
-        f = facets[a, m]
-        nrm = fc.normal[f]
-        ki = k_in[a]
-        ko = unit_vectors(chain[a, m + 2] - chain[a, m + 1])[0]
-        cos_t = np.clip(np.abs(np.einsum("ij,ij->i", ki, nrm)), 0.0, 1.0)
-        s, sn = unit_vectors(np.cross(ki, nrm))
-        bad = sn < 1e-12  # normal incidence: any direction perpendicular to k
-        if bad.any():
-            s[bad] = polarisation_vectors(ki[bad], "horizontal")
-        p_in = np.cross(s, ki)
-        p_out = np.cross(s, ko)
-        g_te, g_tm = fresnel_coefficients(cos_t, eta_obj[fc.object[f]])
-        ea = e[a]
-        es = np.einsum("ij,ij->i", ea, s)
-        ep = np.einsum("ij,ij->i", ea, p_in)
-        e[a] = (g_te * es)[:, None] * s + (g_tm * ep)[:, None] * p_out
-        k_in = k_in.copy()
-        k_in[a] = ko
+    e = bounce_fields(e, k0, chain, facets, order, fc, eta_obj)
     last = np.take_along_axis(chain, (order + 1)[:, None, None].repeat(3, axis=2), axis=1)[:, 0]
     prev = np.take_along_axis(chain, order[:, None, None].repeat(3, axis=2), axis=1)[:, 0]
     k_last = unit_vectors(last - prev)[0]

@@ -1,7 +1,9 @@
 """``Paths``: the traced multipath of every BS x UE-sample link (the simulator's ground truth).
 
 File layout (``paths.save(f)``, an uncompressed ``.npz`` tagged ``__format__ = "radiomap.paths"``):
-every per-path field below as an array whose first axis is P, plus the per-device metadata
+every per-path field below as an array whose first axis is P (``kinds`` since diffuse scattering: files
+without it load with the kinds their ``order`` implies, every interaction specular or, for order -1,
+a point scatterer), plus the per-device metadata
 ``frequency_hz`` (), ``bs_positions`` (B, 3), ``bs_rotations`` (B, 3, 3), ``ue_positions`` (U, 3),
 ``ue_rotations`` (U, 3, 3), ``ue_trajectory`` (U,), ``ue_times_s`` (U,). ``numpy.load`` reads it
 without radiomap.
@@ -17,10 +19,14 @@ import numpy as np
 from ..constants import SPEED_OF_LIGHT
 from ..io import load_npz, save_npz
 
-__all__ = ["Paths", "PATH_FIELDS", "INTERACTION_FIELDS", "ORDER_LOS", "ORDER_SCATTER", "SPEED_OF_LIGHT"]
+__all__ = ["Paths", "PATH_FIELDS", "INTERACTION_FIELDS", "ORDER_LOS", "ORDER_SCATTER", "SPEED_OF_LIGHT",
+           "KIND_SPECULAR", "KIND_DIFFUSE", "KIND_SCATTER", "kinds_from_order"]
 
 ORDER_LOS = 0
 ORDER_SCATTER = -1
+KIND_SPECULAR = 0  # interaction kinds (Paths.kinds)
+KIND_DIFFUSE = 1
+KIND_SCATTER = 2
 
 # name: (trailing shape, dtype, fill)
 PATH_FIELDS: dict[str, tuple[tuple[int, ...], str, object]] = {
@@ -37,10 +43,11 @@ PATH_FIELDS: dict[str, tuple[tuple[int, ...], str, object]] = {
     "aoa": ((2,), "float64", np.nan),
     "image": ((3,), "float64", np.nan),
     "gain": ((), "complex128", 0j),
+    "kinds": ((2,), "int64", -1),
 }
 # per-interaction fields: axis 1 holds one entry per interaction, at least 2 wide (PATH_FIELDS gives that default
 # width); traces of order 3 widen it to 3, the same for all three fields (files written with width 2 load unchanged)
-INTERACTION_FIELDS = ("points", "facets", "objects")
+INTERACTION_FIELDS = ("points", "facets", "objects", "kinds")
 META_FIELDS = ("frequency_hz", "bs_positions", "bs_rotations", "ue_positions", "ue_rotations", "ue_trajectory",
                "ue_times_s")
 
@@ -50,6 +57,18 @@ def _empty(name: str, n: int = 0, width: int | None = None) -> np.ndarray:
     if width is not None and name in INTERACTION_FIELDS:
         shape = (int(width), *shape[1:])
     return np.full((n, *shape), fill, dtype=dtype)
+
+
+def kinds_from_order(order: np.ndarray, width: int) -> np.ndarray:
+    """(P, width) int64 interaction kinds implied by ``order`` alone (paths without diffuse interactions).
+
+    Order n >= 1: n specular interactions (0); order -1: one point scatterer (2); -1 pads the rest.
+    """
+    order = np.asarray(order, dtype=np.int64).reshape(-1)
+    col = np.arange(int(width))[None, :]
+    out = np.where(col < order[:, None], KIND_SPECULAR, -1)
+    out[:, 0] = np.where(order == ORDER_SCATTER, KIND_SCATTER, out[:, 0])
+    return out.astype(np.int64)
 
 
 def _pad_width(a: np.ndarray, name: str, width: int) -> np.ndarray:
@@ -70,7 +89,8 @@ class Paths:
     bs, ue : (P,) int64
         BS index and UE sample index (UE samples of all trajectories concatenated in order).
     order : (P,) int64
-        0 = LoS, 1, 2 or 3 = number of specular reflections, -1 = single point scattering.
+        0 = LoS, 1, 2 or 3 = number of surface interactions (specular reflections and diffuse
+        scatterings, see ``kinds``), -1 = single point scattering.
     delay_s : (P,) float64
         Propagation delay [s] (length / c).
     length_m : (P,) float64
@@ -94,7 +114,11 @@ class Paths:
         the scatterer for scattering). Path length = |image - UE| for specular paths.
     gain : (P,) complex128
         Complex amplitude: free-space loss (lambda / 4 pi d) times the reflection coefficients and
-        the carrier phase exp(-j 2 pi f tau).
+        the carrier phase exp(-j 2 pi f tau) (diffuse paths: :mod:`radiomap.tracing.diffuse`).
+    kinds : (P, M) int64
+        Kind of each interaction: 0 specular (:data:`KIND_SPECULAR`), 1 diffuse (a surface tile,
+        :data:`KIND_DIFFUSE`), 2 point scatterer (:data:`KIND_SCATTER`), -1 pad. Left out (None), it is
+        derived from ``order`` (:func:`kinds_from_order`).
     frequency_hz : float
         Carrier frequency [Hz].
     bs_positions, bs_rotations : (B, 3), (B, 3, 3)
@@ -125,11 +149,14 @@ class Paths:
     ue_rotations: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
     ue_trajectory: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     ue_times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    kinds: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = None
         pts = np.asarray(self.points)
         width = int(pts.shape[1]) if pts.ndim == 3 and pts.shape[1] >= 2 else 2
+        if self.kinds is None:
+            self.kinds = kinds_from_order(self.order, width)
         for name, (shape, dtype, _) in PATH_FIELDS.items():
             a = np.asarray(getattr(self, name), dtype=dtype)
             if n is None:
@@ -203,8 +230,15 @@ class Paths:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Paths":
         """Read a file written by :meth:`save`."""
-        d = load_npz(path, "radiomap.paths", required=tuple(PATH_FIELDS) + META_FIELDS)
+        d = load_npz(path, "radiomap.paths", required=tuple(k for k in PATH_FIELDS if k != "kinds") + META_FIELDS)
         from .checks import check_paths_arrays
+
+        if "kinds" not in d:  # files written before diffuse scattering
+            o, pts = np.asarray(d["order"]), np.asarray(d["points"])
+            if o.dtype.kind in "iu" and o.ndim == 1 and pts.ndim == 3 and len(pts) == len(o):
+                d = dict(d, kinds=kinds_from_order(o, pts.shape[1]))
+            else:  # let the checks name the broken field
+                d = dict(d, kinds=np.full((len(o) if o.ndim else 0, 2), -1, np.int64))
 
         check_paths_arrays(d, path, PATH_FIELDS, INTERACTION_FIELDS, META_FIELDS)
         try:
@@ -221,7 +255,21 @@ class Paths:
             lines.append(f"  {names.get(o, str(o)):>9}: {int(m.sum()):7d} paths, delay "
                          f"{self.delay_s[m].min() * 1e9:.2f}..{self.delay_s[m].max() * 1e9:.2f} ns, "
                          f"power {self.power_db[m].max():.1f} dB max")
+        n_diffuse = int(np.any(self.kinds == KIND_DIFFUSE, axis=1).sum())
+        if n_diffuse:
+            lines.append(f"  {n_diffuse} of them with a diffuse interaction")
         return "\n".join(lines)
+
+    def strongest(self, k: int) -> "Paths":
+        """The ``k`` strongest paths of every link (by ``|gain|``; ties keep the earlier path), sorted by
+        (bs, ue, delay). Wireless InSite keeps 50."""
+        if isinstance(k, bool) or int(k) != k or k < 1:
+            raise ValueError(f"k (paths kept per link) must be an integer >= 1; got {k!r}")
+        link = self.bs * max(self.n_ue, int(self.ue.max(initial=-1)) + 1) + self.ue
+        o = np.lexsort((np.arange(len(self)), -np.abs(self.gain), link))
+        first = np.r_[0, np.flatnonzero(np.diff(link[o])) + 1] if len(o) else np.zeros(0, np.int64)
+        rank = np.arange(len(o)) - np.repeat(first, np.diff(np.r_[first, len(o)]))
+        return self.select(np.sort(o[rank < int(k)])).sorted()
 
     def __eq__(self, other: object) -> bool:  # exact equality, NaN == NaN
         if not isinstance(other, Paths):

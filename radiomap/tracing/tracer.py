@@ -57,8 +57,10 @@ Nothing is sampled: every geometrically valid, unblocked path of order <= ``max_
 is found (up to the tolerances of :class:`TraceConfig`). Facets of open objects (thin walls, ground)
 reflect on both sides. The candidate loops run over BSs and chunks only; everything inside is
 vectorised over (UE sample, candidate) pairs with numpy. Interactions are kept per path in arrays
-of width ``max(2, max_order)``; a further interaction kind (a diffuse tile: a fixed point instead of
-an image) would enter as another element of the chain with its own back-trace step.
+of width ``max(2, max_order)``. Diffuse scattering (materials with a scattering coefficient, tiled
+surfaces, paths with one diffuse interaction joining two specular chains traced by this engine with
+the tiles as receivers): :mod:`radiomap.tracing.diffuse`; ``max_paths_per_link`` keeps the strongest
+paths of every link.
 
 Point scattering (order -1): single-bounce paths through point scatterers, either the scene's
 explicit ``scene.scatterers`` (both segments unblocked) or, with ``generate_scatterers``, points
@@ -90,6 +92,7 @@ from ..geometry.facets import Facets, scene_facets
 from ..geometry.frames import angles_to_directions, directions_to_angles
 from ..geometry.raycast import RayCaster
 from .config import TraceConfig
+from .diffuse import reflection_reduction, trace_diffuse
 from .gains import specular_polarisation_factor, unit_vectors
 from .paths import ORDER_SCATTER, Paths
 from .visibility import DepthCubeMap, hidden_facets
@@ -353,6 +356,14 @@ class Tracer:
         recs = [r for r in recs if len(r.bs)]
         t = time.perf_counter()
         out = self._finish(recs, scene, fc, eta_obj, meta)
+        if cfg.diffuse and cfg.max_order >= 1:  # materials with S > 0 only (none by default): radiomap.tracing.diffuse
+            td = time.perf_counter()
+            dif = trace_diffuse(self, scene, fc, caster, eta_obj, meta)
+            if len(dif):
+                out = Paths.concatenate([out, dif]).sorted()
+            self.stats["t_diffuse_s"] = time.perf_counter() - td
+        if cfg.max_paths_per_link:
+            out = out.strongest(cfg.max_paths_per_link)
         self.n_rays = caster.n_rays
         self.stats.update({f"t_{k}_s": v for k, v in t_stage.items()})
         self.stats.update(t_finish_s=time.perf_counter() - t, t_total_s=time.perf_counter() - t0, n_rays=self.n_rays,
@@ -829,6 +840,10 @@ class Tracer:
         if spec.any():
             gain[spec] = specular_polarisation_factor(bs_pos[spec], ue_pos[spec], pts[spec], cat["facets"][spec],
                                                             order[spec], fc, eta_obj, cfg.polarization) * lam / (4.0 * np.pi * length[spec])
+            red = reflection_reduction(scene)  # sqrt(1 - S^2) per bounce on a scattering material (1 at S = 0)
+            if np.any(red < 1.0):
+                ob = cat["objects"][spec]
+                gain[spec] *= np.prod(np.where(ob >= 0, red[np.maximum(ob, 0)], 1.0), axis=1)
         scat = order == ORDER_SCATTER
         if scat.any():
             d1 = np.linalg.norm(pts[scat, 0] - bs_pos[scat], axis=1)
