@@ -7,7 +7,10 @@
 - nothing inside radiomap imports an old (deprecated) module path of :mod:`radiomap.compat`;
 - paper reproductions (``radiomap.pipelines``) never import each other;
 - every package imports only the packages the architecture page allows;
-- no module over 600 lines without a stated reason (``Long module:`` in its docstring).
+- no module over 600 lines without a stated reason (``Long module:`` in its docstring);
+- core modules (``radiomap.io`` and its submodules, ``radiomap.config``, ...) import no package at module
+  level: a core module that needs a package (``radiomap.io.sionna`` builds ``tracing`` paths) imports it
+  inside the function that needs it, so importing the core never pulls the packages in.
 """
 from __future__ import annotations
 
@@ -21,6 +24,11 @@ from radiomap.compat import MOVED
 
 ROOT = Path(radiomap.__file__).parent
 MAX_LINES = 600
+
+
+def _is_core(m: str) -> bool:
+    """Core modules: those of :data:`CORE` and the submodules of the ``radiomap.io`` package."""
+    return m in CORE or m.startswith("radiomap.io.")
 
 # package (first level below radiomap) -> packages it may import (besides itself and the core modules)
 CORE = {"radiomap", "radiomap.blas", "radiomap.results", "radiomap.config", "radiomap.constants", "radiomap.io", "radiomap.ply", "radiomap.compat"}
@@ -228,16 +236,57 @@ def _package_of(m: str) -> str:
 def test_packages_import_only_what_the_architecture_allows():
     bad = []
     for m in MODULES:
-        if m in CORE:
+        if _is_core(m):
             continue
         pk = _package_of(m)
         assert pk in ALLOWED, f"{m}: package {pk!r} is not on the architecture page (tests/test_architecture.py)"
         for t in GRAPH[m]:
             tp = _package_of(t)
-            if t in CORE or tp == pk or tp in ALLOWED[pk]:
+            if _is_core(t) or tp == pk or tp in ALLOWED[pk]:
                 continue
             bad.append(f"{m} -> {t}")
     assert not bad, "imports the architecture does not allow:\n" + "\n".join(sorted(bad))
+
+
+def _module_level_imports(name: str) -> list[tuple[str, int]]:
+    """(absolute module, line) of the imports a module runs when it is imported (not those inside functions)."""
+    path = MODULES[name]
+    tree = ast.parse(path.read_text(), str(path))
+    skip = _type_checking_nodes(tree)
+    pkg = name if _is_package(name) else name.rpartition(".")[0]
+    out = []
+    todo = list(tree.body)
+    while todo:
+        node = todo.pop()
+        if id(node) in skip or isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            continue
+        if isinstance(node, ast.Import):
+            out += [(a.name, node.lineno) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = pkg.split(".")[: len(pkg.split(".")) - (node.level - 1)] if node.level else []
+            mod = ".".join(base + ([node.module] if node.module else [])) if node.level else (node.module or "")
+            out += [(f"{mod}.{a.name}" if f"{mod}.{a.name}" in MODULES else mod, node.lineno) for a in node.names]
+        else:
+            todo.extend(ast.iter_child_nodes(node))
+    return out
+
+
+def test_core_modules_import_no_package_at_module_level():
+    bad = []
+    for m in MODULES:
+        if not _is_core(m) or m == "radiomap":
+            continue
+        for mod, line in _module_level_imports(m):
+            if mod.startswith("radiomap") and not _is_core(mod) and _package_of(mod) in ALLOWED:
+                bad.append(f"{MODULES[m].relative_to(ROOT.parent)}:{line}: imports {mod} at module level")
+    assert not bad, "core modules importing packages at module level:\n" + "\n".join(bad)
+
+
+def test_core_rule_finds_a_planted_import(tmp_path, monkeypatch):
+    f = tmp_path / "planted.py"
+    f.write_text("from radiomap.tracing import Paths\n\ndef g():\n    from radiomap.mapping import RadioCloud\n")
+    monkeypatch.setitem(MODULES, "radiomap.io.planted", f)
+    assert _module_level_imports("radiomap.io.planted") == [("radiomap.tracing", 1)]
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))

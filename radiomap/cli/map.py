@@ -6,6 +6,11 @@ ue_x, ue_y, ue_z``, or from a sidecar file ``CLOUD.devices.json`` (or ``--device
 .npz) holding ``{"bs_positions": [[x, y, z], ...], "ue_positions": [[x, y, z], ...]}`` indexed by the
 per-point integer attributes ``bs`` and ``ue``. Without them clustering and hulls still run, the
 occlusion step is skipped with a warning, and summary.json says so.
+
+Instead of a cloud, the input may be a path file of another tracer (CSV, or npz tagged
+``radiomap.pathfile``; see ``pydoc radiomap.tracing.pathfile``) or radiomap's own paths npz: the
+incidence point of every non-LoS path (:func:`radiomap.mapping.incidence_cloud`) with the true UE
+positions is the cloud. Device positions missing from the file come from ``--scene`` or ``--devices``.
 """
 from __future__ import annotations
 
@@ -42,6 +47,19 @@ def _sidecar(cloud_path: Path, explicit: str | None) -> dict | None:
     return d
 
 
+def _read_input(path: Path, args: argparse.Namespace, side: dict | None):
+    """The cloud to map: a cloud file as it is, or the incidence points of a path file's non-LoS paths."""
+    from radiomap.mapping import RadioCloud, incidence_cloud
+    from radiomap.tracing.pathfile import load_paths, path_kinds, paths_format
+
+    if paths_format(path) is None:
+        return RadioCloud.load(path)
+    from radiomap import scenes
+
+    paths = load_paths(path, devices=scenes.load(args.scene) if args.scene else side)
+    return incidence_cloud(paths, kinds=path_kinds(paths))
+
+
 def _empty_scene():
     from radiomap.scene import Scene
 
@@ -50,15 +68,15 @@ def _empty_scene():
 
 def _run(args: argparse.Namespace) -> int:
     from radiomap.io import check_output_dir, output_dir, write_json_outputs
-    from radiomap.mapping import MapConfig, Mapper, RadioCloud
+    from radiomap.mapping import MapConfig, Mapper
 
     path = Path(args.cloud)
     inputs = [path, args.devices, args.scene, path.with_name(path.stem + ".devices.json")]
     check_output_dir(args.output, inputs, args.force)  # before any work: never lose a user's file
-    cloud = RadioCloud.load(path)
+    side = _sidecar(path, args.devices)
+    cloud = _read_input(path, args, side)
     cfg = MapConfig(eps_m=args.eps, min_points=args.min_points, concave=args.concave, concave_ratio=args.concave_ratio,
                     backend=args.backend, occlusion=not args.no_occlusion, method=args.method)
-    side = _sidecar(path, args.devices)
     if cfg.occlusion and cloud.device_positions(side) is None:
         print(f"radiomap map: warning: {path} has no BS/UE positions (attributes bs_position/ue_position or "
               f"bs_x..ue_z, or a {path.stem}.devices.json sidecar): clustering and hulls only, occlusion-based "
@@ -142,8 +160,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                        formatter_class=FORMATTER, description=__doc__.split("\n\n", 1)[1],
                        epilog="examples:\n  radiomap map ips.ply -o out/map\n"
                               "  radiomap map ips.ply -o out/map --eps 2 --min-points 4 --scene scenes/t_junction\n"
-                              "  radiomap map scan.pcd -o out/map --devices scan.devices.json --concave")
-    p.add_argument("cloud", help="point cloud file (.ply, .pcd or radiomap .npz)")
+                              "  radiomap map scan.pcd -o out/map --devices scan.devices.json --concave\n"
+                              "  radiomap map sionna_paths.csv -o out/map --scene t_junction   # a path file")
+    p.add_argument("cloud", help="point cloud file (.ply, .pcd or radiomap .npz), or a path file (.csv, or "
+                                 "radiomap.pathfile / radiomap.paths .npz): its non-LoS paths' incidence points")
     p.add_argument("-o", "--output", required=True,
                    help="output folder (new, or one radiomap wrote; only radiomap's own entries are replaced)")
     p.add_argument("--force", action="store_true",

@@ -1,5 +1,9 @@
 """``radiomap simulate``: synthesise observations (OFDM pilot tensors or CIRs) from a paths file.
 
+``--paths`` takes radiomap's own paths npz (``radiomap trace``) or a tracer-neutral path file (CSV or
+npz, :mod:`radiomap.tracing.pathfile`, e.g. converted from Sionna RT): its world-frame angles are turned
+into the device frames of the file's rotations, or of the scene's devices when the file has none.
+
 Observation file (``obs.npz``, uncompressed, format tag ``radiomap.observations``; ``numpy.load``
 reads it without radiomap):
 
@@ -49,14 +53,18 @@ def _simulate(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from radiomap import Paths, scenes
+    from radiomap import scenes
     from radiomap.channel import CIRConfig, OFDMConfig, synthesise_cir, synthesise_ofdm
     from radiomap.config import config_to_dict, load_config
     from radiomap.io import check_output_file, save_npz
 
     check_output_file(args.output, [args.paths, args.scene, getattr(args, "config", None)])
     scene = scenes.load(args.scene)
-    paths = Paths.load(args.paths)
+    from radiomap.tracing.pathfile import load_paths
+
+    paths = load_paths(args.paths, devices=scene)  # radiomap's paths npz, or a path file (CSV / npz) of any tracer
+    if not np.isfinite(paths.frequency_hz):
+        raise ValueError(f"{args.paths}: no carrier frequency (frequency_hz) in the file or the scene; synthesis needs it")
     unknown = ~(np.isfinite(paths.aod).all(axis=1) & np.isfinite(paths.aoa).all(axis=1))
     if unknown.any():
         raise ValueError(f"{args.paths}: {int(unknown.sum())} of {len(paths)} paths have no departure or arrival "
@@ -123,7 +131,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                "  radiomap simulate scenes/two_buildings --paths tb.npz --kind cir --snr-db 20 -o cir.npz\n"
                "  radiomap config dump ofdm > ofdm.toml; radiomap simulate S --paths p.npz --config ofdm.toml -o o.npz")
     p.add_argument("scene", help="scene (for the arrays): a folder, a Mitsuba .xml file or a shipped name")
-    p.add_argument("--paths", required=True, help="paths file from `radiomap trace`")
+    p.add_argument("--paths", required=True, help="paths file from `radiomap trace`, or a path file of another tracer "
+                                                  "(.csv / radiomap.pathfile .npz: `pydoc radiomap.tracing.pathfile`)")
     p.add_argument("--kind", choices=("ofdm", "cir"), default="ofdm", help="what to synthesise")
     p.add_argument("-o", "--output", required=True, help="observation file to write (.npz)")
     p.add_argument("--snr-db", type=float, default=None,

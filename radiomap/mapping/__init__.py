@@ -2,9 +2,10 @@
 post-processing: DBSCAN (``clustering``), hulls (``hulls``), obstruction-based outlier removal
 (``occlusion``) and the configured :class:`~radiomap.mapping.mapper.Mapper` that chains them."""
 from .cloud import CloudError, RadioCloud
-from .incidence import IncidenceResult, directions_from_bs_angles, incidence_points
+from .incidence import IncidenceResult, directions_from_bs_angles, incidence_cloud, incidence_points
 
-__all__ = ["RadioCloud", "CloudError", "incidence_points", "IncidenceResult", "directions_from_bs_angles"]
+__all__ = ["RadioCloud", "CloudError", "incidence_points", "IncidenceResult", "directions_from_bs_angles",
+           "incidence_cloud"]
 from .clustering import dbscan, dbscan_kdtree, dbscan_open3d
 from .hulls import Hull, cluster_hulls, hull_of_points
 from .mapper import MapConfig, Mapper, MapResult

@@ -21,7 +21,7 @@ import numpy as np
 from ..geometry import angles_to_directions
 from ..constants import SPEED_OF_LIGHT
 
-__all__ = ["IncidenceResult", "incidence_points", "directions_from_bs_angles"]
+__all__ = ["IncidenceResult", "incidence_points", "directions_from_bs_angles", "incidence_cloud"]
 
 log = logging.getLogger(__name__)
 
@@ -135,3 +135,59 @@ def incidence_points(bs_position: np.ndarray, ue_position: np.ndarray, direction
     if dropped:
         log.debug("incidence_points: %d of %d paths have no valid intersection", dropped, n)
     return IncidenceResult(pts, valid, s, dropped)
+
+
+def incidence_cloud(paths, ue_positions: np.ndarray | None = None, kinds: np.ndarray | None = None):
+    """The radio point cloud of a set of paths: the IP of every non-LoS path with its link's UE position.
+
+    Parameters
+    ----------
+    paths : Paths-like
+        Anything with the per-path arrays ``bs``, ``ue`` (P,) int, ``delay_s`` (P,) [s], ``aod`` (P, 2)
+        [rad] in the BS frame, ``order`` (P,), ``power_db`` (P,) and the device tables ``bs_positions``
+        (B, 3), ``bs_rotations`` (B, 3, 3), ``ue_positions`` (U, 3), ``ue_times_s`` (U,) [s]: a
+        :class:`radiomap.tracing.Paths`, e.g. read from a path file of another tracer.
+    ue_positions : (U, 3) float, optional
+        UE positions to intersect with (e.g. estimated ones) instead of ``paths.ue_positions`` [m].
+    kinds : (P, M) int, optional
+        Interaction kinds (-1 none, 0 specular, 1 diffuse, 2 point scatterer); default from ``order``
+        (-1: one scatterer, n: n specular reflections).
+
+    Returns
+    -------
+    RadioCloud
+        One point per path with a valid IP (LoS paths (order 0) and paths no longer than the direct
+        distance give none), with the attributes ``bs``, ``ue``, ``t`` (when the UE times are known),
+        ``delay_s``, ``power_db``, ``bs_position``, ``ue_position``, ``order``, ``kind`` (of the first
+        interaction) and ``n_interactions``.
+    """
+    from .cloud import RadioCloud
+
+    bs, ue = np.asarray(paths.bs, dtype=np.int64), np.asarray(paths.ue, dtype=np.int64)
+    order = np.asarray(paths.order, dtype=np.int64)
+    uep = np.asarray(paths.ue_positions if ue_positions is None else ue_positions, dtype=np.float64).reshape(-1, 3)
+    if len(ue) and ue.max() >= len(uep):
+        raise ValueError(f"ue_positions must hold every UE index of the paths (up to {ue.max()}); got {len(uep)} rows")
+    if kinds is None:
+        kinds = np.where(order[:, None] == -1, np.array([[2, -1]]),
+                         np.where(np.arange(2)[None, :] < order[:, None], 0, -1))
+    kinds = np.asarray(kinds, dtype=np.int64)
+    if kinds.shape[0] != len(order) or kinds.ndim != 2:
+        raise ValueError(f"kinds must be ({len(order)}, M); got {kinds.shape}")
+    n_int = np.where(order == -1, 1, np.maximum(order, (kinds >= 0).sum(axis=1)))
+    k = np.flatnonzero(order != 0)
+    rot = np.asarray(paths.bs_rotations, dtype=np.float64)[bs[k]]
+    aod = np.asarray(paths.aod, dtype=np.float64)[k]
+    bsp = np.asarray(paths.bs_positions, dtype=np.float64)[bs[k]]
+    ips = incidence_points(bsp, uep[ue[k]], directions_from_bs_angles(aod[:, 0], aod[:, 1], rot),
+                           delay_s=np.asarray(paths.delay_s, dtype=np.float64)[k])
+    kv = k[ips.valid]
+    attrs = dict(bs=bs[kv], ue=ue[kv], delay_s=np.asarray(paths.delay_s)[kv], power_db=np.asarray(paths.power_db)[kv],
+                 bs_position=bsp[ips.valid], ue_position=uep[ue[kv]], order=order[kv], kind=kinds[kv, 0],
+                 n_interactions=n_int[kv])
+    times = np.asarray(getattr(paths, "ue_times_s", np.zeros(0)), dtype=np.float64).reshape(-1)
+    if len(times) == len(uep) and len(times):
+        attrs["t"] = times[ue[kv]]
+    log.debug("incidence_cloud: %d paths, %d non-LoS, %d IPs", len(order), len(k), len(kv))
+    return RadioCloud(ips.points[ips.valid], **attrs)
+

@@ -128,7 +128,7 @@ def strict_json_bytes(obj, indent: int | None = 2, **dump) -> bytes:
 def write_json_outputs(folder: str | os.PathLike, name: str, table: dict, **dump) -> dict:
     """Write ``folder/name`` (JSON) without its timing entries and ``folder/timings.json`` with them (merged
     under ``name``'s stem with what is there); returns the timings. Both atomically."""
-    from .results import describe
+    from ..results import describe
 
     folder = Path(folder)
     clean, timings = split_timings(table)
@@ -224,7 +224,7 @@ def read_mesh_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     """
     import trimesh
 
-    from .ply import read_ply_header
+    from ..ply import read_ply_header
 
     path = Path(path)
     if not path.exists():

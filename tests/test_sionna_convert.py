@@ -1,0 +1,159 @@
+"""radiomap.io.sionna: Sionna RT 2.2 paths into the path file, checked against radiomap's own trace of the same links.
+
+The fixture (``tests/data/sionna_t_junction.npz``, written by ``tools/record_sionna_fixture.py``) holds the raw
+arrays of a real Sionna RT 2.2 run on t_junction (converted with ``radiomap scene convert``; bs0, bs1 x every
+9th UE sample, LoS + specular up to 2 bounces, the ground kept), with and without synthetic arrays, and
+``sionna_t_junction_radiomap.npz`` radiomap's trace of the same links. The suite needs no ``sionna-rt``; the
+last test runs Sionna RT live when it is installed and works.
+"""
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import radiomap as rm
+from radiomap.geometry import angles_to_directions
+from radiomap.io import load_npz
+from radiomap.io.sionna import SionnaConversionError, from_sionna_arrays, write_sionna_paths
+from radiomap.tracing.pathfile import read_path_file
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "tests" / "data"
+
+
+def _arrays(prefix: str, folder: Path = DATA) -> dict:
+    z = load_npz(folder / "sionna_t_junction.npz", "radiomap.test.sionna_arrays")
+    return {k[len(prefix):]: v for k, v in z.items() if k.startswith(prefix)}
+
+
+def _devices(mine: rm.Paths) -> dict:
+    return {k: getattr(mine, k) for k in ("bs_positions", "bs_rotations", "ue_positions", "ue_rotations",
+                                          "frequency_hz")}
+
+
+def match(theirs: rm.Paths, mine: rm.Paths) -> dict:
+    """Each of ``theirs`` against radiomap's path of the same link and order nearest in delay: the worst delay,
+    direction, power, phase and interaction-point differences, and the paths of ``mine`` left unmatched."""
+    worst = dict(delay_s=0.0, direction_deg=0.0, power_db=0.0, phase_rad=0.0, point_m=0.0)
+    used = set()
+    for j in range(len(theirs)):
+        c = np.flatnonzero((mine.bs == theirs.bs[j]) & (mine.ue == theirs.ue[j]) & (mine.order == theirs.order[j]))
+        assert c.size, f"Sionna path {j} (bs {theirs.bs[j]}, ue {theirs.ue[j]}, order {theirs.order[j]}) not in radiomap's"
+        c = int(c[np.argmin(np.abs(mine.delay_s[c] - theirs.delay_s[j]))])
+        used.add(c)
+        worst["delay_s"] = max(worst["delay_s"], abs(mine.delay_s[c] - theirs.delay_s[j]))
+        for key in ("aod", "aoa"):
+            u = angles_to_directions(*getattr(mine, key)[c])
+            v = angles_to_directions(*getattr(theirs, key)[j])
+            worst["direction_deg"] = max(worst["direction_deg"], float(np.degrees(np.arccos(min(1.0, u @ v)))))
+        worst["power_db"] = max(worst["power_db"], abs(mine.power_db[c] - theirs.power_db[j]))
+        worst["phase_rad"] = max(worst["phase_rad"], abs(np.angle(mine.gain[c] / theirs.gain[j])))
+        o = theirs.order[j]
+        if o > 0:
+            worst["point_m"] = max(worst["point_m"], float(np.abs(mine.points[c, :o] - theirs.points[j, :o]).max()))
+    worst["unmatched_radiomap"] = sorted(set(range(len(mine))) - used)
+    return worst
+
+
+@pytest.fixture(scope="module")
+def mine():
+    return rm.Paths.load(DATA / "sionna_t_junction_radiomap.npz")
+
+
+def test_converter_reproduces_radiomaps_paths(mine):
+    theirs = from_sionna_arrays(_arrays("syn_"), devices=_devices(mine))
+    assert len(theirs) == 126 and np.bincount(theirs.order).tolist() == [18, 50, 58]
+    w = match(theirs, mine)
+    assert w["delay_s"] < 1e-12          # delays to a picosecond (measured 0.04 ps: Sionna's float32)
+    assert w["direction_deg"] < 2e-3     # AoD and AoA (measured 0.0013 deg: Sionna's float32 vertices)
+    assert w["power_db"] < 0.01          # |a| against radiomap's Fresnel gains (measured 0.003 dB)
+    assert w["phase_rad"] < 0.02         # with the carrier phase exp(-j 2 pi f tau) added (measured 0.007 rad)
+    assert w["point_m"] < 1e-3           # interaction points (measured 0.3 mm)
+    # radiomap finds one path Sionna RT's sampling misses (a wall + ground bounce at bs1): nothing else
+    assert len(w["unmatched_radiomap"]) == 1 and mine.order[w["unmatched_radiomap"][0]] == 2
+    k = rm.tracing.pathfile.path_kinds(theirs)
+    assert set(np.unique(k[theirs.order > 0, 0])) == {0} and (k[theirs.order == 0] == -1).all()
+
+
+def test_synthetic_and_per_antenna_arrays_agree(mine):
+    """1 x 1 arrays: the per-antenna layout (R, R_ant, T, T_ant, K) gives the synthetic one's paths."""
+    a = from_sionna_arrays(_arrays("syn_"), devices=_devices(mine))
+    b = from_sionna_arrays(_arrays("ant_"), devices=_devices(mine))
+    assert len(a) == len(b) and np.array_equal(a.bs, b.bs) and np.array_equal(a.ue, b.ue)
+    assert np.abs(a.delay_s - b.delay_s).max() < 1e-13 and np.array_equal(a.order, b.order)  # two runs: float32 ulps
+    assert np.abs(a.points - b.points)[np.isfinite(a.points)].max() < 1e-3
+
+
+@pytest.mark.parametrize("suffix", ["csv", "npz"])
+def test_written_path_file_reads_back(mine, tmp_path, suffix):
+    arr = _arrays("syn_")
+    f = write_sionna_paths(arr, tmp_path / f"sionna.{suffix}", devices=_devices(mine))
+    assert read_path_file(f) == from_sionna_arrays(arr, devices=_devices(mine))
+    # without the devices: identity rotations, so the angles of Paths are the world-frame ones
+    g = read_path_file(write_sionna_paths(arr, tmp_path / f"bare.{suffix}"))
+    assert np.allclose(np.sort(g.aod[:, 1]), np.sort(np.pi / 2 - arr["theta_t"][arr["valid"]].astype(float)))
+    assert np.array_equal(g.bs_rotations, np.tile(np.eye(3), (2, 1, 1)))
+
+
+def test_uplink_swaps_the_sides(mine):
+    down = from_sionna_arrays(_arrays("syn_"))
+    up = from_sionna_arrays(_arrays("syn_"), bs_side="rx")
+    assert up.n_bs == down.n_ue and up.n_ue == down.n_bs
+    o = np.lexsort((down.delay_s, down.bs, down.ue))
+    assert np.array_equal(up.bs, down.ue[o]) and np.array_equal(up.delay_s, down.delay_s[o])
+    assert np.array_equal(up.aod, down.aoa[o]) and np.array_equal(up.aoa, down.aod[o])
+    two = down.order[o] == 2
+    assert np.array_equal(up.points[two, 0], down.points[o][two, 1])  # interactions in reverse order
+
+
+def test_hostile_arrays():
+    arr = _arrays("syn_")
+    with pytest.raises(SionnaConversionError, match=r"missing arrays \['tau'\]"):
+        from_sionna_arrays({k: v for k, v in arr.items() if k != "tau"})
+    with pytest.raises(SionnaConversionError, match=r"theta_t: expected shape \(10, 2, 11\)"):
+        from_sionna_arrays({**arr, "theta_t": arr["theta_t"][:, :1]})
+    with pytest.raises(SionnaConversionError, match="carrier frequency is unknown"):
+        from_sionna_arrays({k: v for k, v in arr.items() if k != "frequency_hz"})
+    with pytest.raises(SionnaConversionError, match="antenna pair"):
+        from_sionna_arrays(arr, rx_antenna=1)
+    inter = arr["interactions"].copy()
+    r, t, k = map(int, np.argwhere(arr["valid"] & (inter[0] == 1))[0])
+    inter[0, r, t, k] = 4  # refraction
+    bad = {**arr, "interactions": inter}
+    with pytest.raises(SionnaConversionError, match=r"1 paths have interactions radiomap has no kind for \(refraction\)"):
+        from_sionna_arrays(bad)
+    assert len(from_sionna_arrays(bad, drop_unsupported=True)) == int(arr["valid"].sum()) - 1
+    tau = arr["tau"].copy()
+    tau[r, t, k] = np.nan
+    with pytest.raises(ValueError, match="column 'delay_s': expected finite delays"):
+        from_sionna_arrays({**arr, "tau": tau})
+
+
+def _sionna_runs() -> bool:
+    if importlib.util.find_spec("sionna") is None:
+        return False
+    llvm = os.environ.get("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM-19.so")
+    return Path(llvm).exists()
+
+
+@pytest.mark.skipif(not _sionna_runs(), reason="sionna-rt (and LLVM 19 for its CPU back end) not available")
+def test_live_sionna_on_t_junction(tmp_path, mine):
+    """Sionna RT run now (tools/record_sionna_fixture.py into a temporary folder) against radiomap's trace."""
+    env = {**os.environ, "DRJIT_LIBLLVM_PATH": os.environ.get("DRJIT_LIBLLVM_PATH",
+                                                             "/usr/lib/x86_64-linux-gnu/libLLVM-19.so")}
+    cp = subprocess.run([sys.executable, str(ROOT / "tools" / "record_sionna_fixture.py"), "--out", str(tmp_path)],
+                        capture_output=True, text=True, timeout=900, env=env)
+    if cp.returncode:
+        pytest.skip(f"Sionna RT did not run here: {cp.stderr.strip().splitlines()[-1:]}")
+    traced = rm.Paths.load(tmp_path / "sionna_t_junction_radiomap.npz")
+    assert traced == mine  # radiomap's trace of the fixture's links is reproducible
+    theirs = from_sionna_arrays(_arrays("syn_", tmp_path), devices=_devices(traced))
+    w = match(theirs, traced)
+    assert w["delay_s"] < 1e-12 and w["direction_deg"] < 2e-3 and w["power_db"] < 0.01
+    assert len(w["unmatched_radiomap"]) <= 2
