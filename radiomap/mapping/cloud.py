@@ -258,6 +258,17 @@ class RadioCloud:
                 + "\n".join(props) + "\nend_header\n").encode()
 
     @classmethod
+    def from_columns(cls, columns: dict[str, np.ndarray], path: str | os.PathLike = "<columns>") -> "RadioCloud":
+        """Build from file columns (``x, y, z`` and per-point columns, PLY-style ``name_i`` / ``nx..`` joined back),
+        with the checks :meth:`load` applies; ``path`` names the source in errors (CloudError)."""
+        path = Path(path)
+        pts, cols = _columns_to_cloud(path, dict(columns))
+        try:
+            return _check_standard(path, cls(pts, **_join_columns(cols, len(pts))))
+        except ValueError as e:
+            raise CloudError(str(e) if str(path) in str(e) else f"{path}: {e}") from None
+
+    @classmethod
     def load(cls, path: str | os.PathLike) -> "RadioCloud":
         """Read a cloud written by :meth:`save`, or any PLY / PCD point cloud.
 

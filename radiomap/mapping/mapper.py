@@ -357,7 +357,8 @@ class Mapper:
         self.config = config or MapConfig()
 
     def __call__(self, cloud: RadioCloud | np.ndarray, bs_position: np.ndarray | None = None,
-                 ue_position: np.ndarray | None = None, sidecar: dict | None = None) -> MapResult:
+                 ue_position: np.ndarray | None = None, sidecar: dict | None = None, labels: np.ndarray | None = None,
+                 labels_from: str = "given") -> MapResult:
         """Cluster, hull and (when device positions are known) remove occluded IPs.
 
         Parameters
@@ -367,6 +368,9 @@ class Mapper:
         bs_position, ue_position : (N, 3) float, optional
             Per-point BS and UE positions; default from the cloud (see
             :meth:`RadioCloud.device_positions`), with ``sidecar`` as the last resort.
+        labels : (N,) int, optional
+            DBSCAN labels computed elsewhere (e.g. :func:`~.tiled.map_tiled`'s tiles on Dask), -1 noise: the
+            DBSCAN step is skipped; ``labels_from`` names their source as the result's ``backend``.
         """
         cfg = self.config
         if not isinstance(cloud, RadioCloud):
@@ -379,7 +383,13 @@ class Mapper:
         if n and not fin.all():
             notes.append(f"{int((~fin).sum())} non-finite points treated as noise")
         t0 = time.perf_counter()
-        labels, backend = dbscan(pts, cfg.eps_m, cfg.min_points, cfg.backend, cfg.memory_budget_bytes)
+        if labels is None:
+            labels, backend = dbscan(pts, cfg.eps_m, cfg.min_points, cfg.backend, cfg.memory_budget_bytes)
+        else:
+            labels, backend = np.asarray(labels), str(labels_from)
+            if labels.shape != (n,) or labels.dtype.kind not in "iu" or (n and labels.min() < -1):
+                raise ValueError(f"labels must be ({n},) integers >= -1; got {labels.dtype} {labels.shape}")
+            labels = labels.astype(np.int64)
         times["dbscan"] = time.perf_counter() - t0
         dev = self._devices(cloud, bs_position, ue_position, sidecar, notes) if cfg.occlusion else None
         if cfg.method == "planar":
@@ -418,31 +428,49 @@ class Mapper:
 
     @staticmethod
     def _reassign(pts: np.ndarray, el: np.ndarray, elements: list, behind: np.ndarray, depth_m: float,
-                  margin_m: float) -> np.ndarray:
+                  margin_m: float, k_nearest: int = 16) -> np.ndarray:
         """Points flagged behind their element, or clustered in none, that lie on another element (within
         ``depth_m`` of its plane, within ``margin_m`` of its in-plane extent: a point where two walls meet, given
-        to the larger one, or one of a piece too small to be an element) move to that element (``el`` is updated
-        in place); the others stay flagged (points in no element stay in none). Returns the new ``behind`` mask."""
+        to the larger one, or one of a piece too small to be an element; candidates: the elements of its
+        ``k_nearest`` nearest element IPs) move to that element (``el`` is updated in place); the others stay flagged (points in no element stay in none). Returns the new ``behind`` mask."""
         idx = np.flatnonzero(behind)
         if not len(idx) or len(elements) < 2:
             return behind
+        from scipy.spatial import cKDTree
+
+        # candidates: the elements of the k nearest element IPs within margin + depth (linear; a dense
+        # M x E test costs 1e5 x 1e3 on dense multipath)
+        members = np.concatenate([e.indices for e in elements])
+        owner = np.repeat(np.arange(len(elements)), [len(e.indices) for e in elements])
+        if not len(members):
+            return behind
+        k = min(k_nearest, len(members))
+        q = pts[idx]
+        dist_nn, j = cKDTree(pts[members]).query(q, k=k, distance_upper_bound=margin_m + depth_m)
+        j = j.reshape(len(idx), k)
+        ok = np.isfinite(np.asarray(dist_nn).reshape(len(idx), k))
+        rows, cols = np.nonzero(ok)
+        cand = owner[j[rows, cols]]
+        pair = np.unique(np.column_stack([rows, cand]), axis=0)
+        rows, cand = pair[:, 0], pair[:, 1]
         n = np.stack([e.normal for e in elements])
         d = np.array([e.offset for e in elements])
         ext = np.array([e.extent for e in elements])
-        q = pts[idx]
-        dist = np.abs(q @ n.T - d)
-        uv = np.stack([np.einsum("ij,kj->ik", q - e.center, e.axes) for e in elements], axis=1)  # (M, E, 2)
-        m = margin_m
-        inside = ((uv[..., 0] >= ext[:, 0] - m) & (uv[..., 0] <= ext[:, 1] + m) & (uv[..., 1] >= ext[:, 2] - m)
-                  & (uv[..., 1] <= ext[:, 3] + m))
-        ok = (dist <= depth_m) & inside
-        own = el[idx] >= 0
-        ok[np.flatnonzero(own), el[idx[own]]] = False
-        has = ok.any(axis=1)
-        best = np.argmin(np.where(ok, dist, np.inf), axis=1)
-        el[idx[has]] = best[has]
+        cen = np.stack([e.center for e in elements])
+        axes = np.stack([e.axes for e in elements])
+        x = q[rows]
+        dist = np.abs(np.einsum("ij,ij->i", x, n[cand]) - d[cand])
+        uv = np.einsum("ij,ikj->ik", x - cen[cand], axes[cand])
+        m, ex = margin_m, ext[cand]
+        good = ((dist <= depth_m) & (uv[:, 0] >= ex[:, 0] - m) & (uv[:, 0] <= ex[:, 1] + m)
+                & (uv[:, 1] >= ex[:, 2] - m) & (uv[:, 1] <= ex[:, 3] + m) & (cand != el[idx[rows]]))
+        rows, cand, dist = rows[good], cand[good], dist[good]
+        o = np.lexsort((dist, rows))  # nearest plane first within each point
+        rows, cand = rows[o], cand[o]
+        first = np.r_[True, rows[1:] != rows[:-1]] if len(rows) else np.zeros(0, dtype=bool)
+        el[idx[rows[first]]] = cand[first]
         out = behind.copy()
-        out[idx[has]] = False
+        out[idx[rows[first]]] = False
         out[el < 0] = False
         return out
 
