@@ -11,6 +11,14 @@ Instead of a cloud, the input may be a path file of another tracer (CSV, or npz 
 ``radiomap.pathfile``; see ``pydoc radiomap.tracing.pathfile``) or radiomap's own paths npz: the
 incidence point of every non-LoS path (:func:`radiomap.mapping.incidence_cloud`) with the true UE
 positions is the cloud. Device positions missing from the file come from ``--scene`` or ``--devices``.
+
+CLOUD may also be a chunked cloud folder (``radiomap chunk``: x-y tile files and a manifest.json): its DBSCAN
+then runs tile by tile from the tile files (each tile with a 2-eps halo read from its neighbours), in this
+process or, with ``--scheduler``, as Dask tasks; the steps after DBSCAN load the cloud whole, unless
+``--clusters-only`` stops after DBSCAN and writes the labels as a chunked cloud (OUT/cloud/, attribute
+``label``). ``--scheduler local`` starts a local Dask cluster of ``--workers`` processes; an address
+(``tcp://host:8786``) uses that cluster (its workers must see a chunked cloud's folder under the same path).
+The labels are identical to the single-machine grid DBSCAN's.
 """
 from __future__ import annotations
 
@@ -69,19 +77,28 @@ def _empty_scene():
 def _run(args: argparse.Namespace) -> int:
     from radiomap.io import check_output_dir, output_dir, write_json_outputs
     from radiomap.mapping import MapConfig, Mapper
+    from radiomap.mapping.chunked import is_chunked_cloud
+    from radiomap.mapping.tiled import map_tiled
 
     path = Path(args.cloud)
     inputs = [path, args.devices, args.scene, path.with_name(path.stem + ".devices.json")]
     check_output_dir(args.output, inputs, args.force)  # before any work: never lose a user's file
+    chunked = is_chunked_cloud(path)
     side = _sidecar(path, args.devices)
-    cloud = _read_input(path, args, side)
+    if args.clusters_only:
+        return _clusters_only(args, path, chunked, inputs, side)
     cfg = MapConfig(eps_m=args.eps, min_points=args.min_points, concave=args.concave, concave_ratio=args.concave_ratio,
                     backend=args.backend, occlusion=not args.no_occlusion, method=args.method)
-    if cfg.occlusion and cloud.device_positions(side) is None:
+    if chunked or args.scheduler:
+        res = map_tiled(path if chunked else _read_input(path, args, side), cfg, _scheduler(args), args.workers,
+                        args.tile_m, side, progress=sys.stderr.isatty())
+    else:
+        res = Mapper(cfg)(_read_input(path, args, side), sidecar=side)
+    cloud = res.cloud
+    if cfg.occlusion and not res.occlusion_done:
         print(f"radiomap map: warning: {path} has no BS/UE positions (attributes bs_position/ue_position or "
               f"bs_x..ue_z, or a {path.stem}.devices.json sidecar): clustering and hulls only, occlusion-based "
               "outlier removal skipped", file=sys.stderr)
-    res = Mapper(cfg)(cloud, sidecar=side)
     import numpy as np
 
     extra = {"source": str(path)}
@@ -153,6 +170,56 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scheduler(args: argparse.Namespace) -> str:
+    """The Dask scheduler of ``--scheduler`` (``"sync"``: this process, for a chunked cloud without it)."""
+    return args.scheduler or "sync"
+
+
+def _clusters_only(args: argparse.Namespace, path: Path, chunked: bool, inputs: list, side: dict | None) -> int:
+    """DBSCAN only (tiled when chunked or with --scheduler): labels written as OUT/cloud/ (chunked) or cloud.ply."""
+    import time
+
+    import numpy as np
+
+    from radiomap.io import output_dir, write_json_outputs
+    from radiomap.mapping.chunked import ChunkedCloud, with_attribute
+    from radiomap.mapping.clustering import dbscan
+    from radiomap.mapping.tiled import dbscan_chunked, dbscan_tiled
+
+    t0 = time.perf_counter()
+    if chunked:
+        src = ChunkedCloud(path)
+        labels = dbscan_chunked(src, args.eps, args.min_points, _scheduler(args), args.workers,
+                                progress=sys.stderr.isatty())
+        backend = "tiled"
+    else:
+        src = _read_input(path, args, side)
+        if args.scheduler:
+            labels, backend = dbscan_tiled(src.points, args.eps, args.min_points, args.tile_m, args.scheduler,
+                                           args.workers), "tiled"
+        else:
+            labels, backend = dbscan(src.points, args.eps, args.min_points, args.backend)
+    dt = time.perf_counter() - t0
+    n_clusters = int(labels.max() + 1) if len(labels) and labels.max() >= 0 else 0
+    summary = {"source": str(path), "n_points": int(len(labels)), "n_clusters": n_clusters,
+               "n_noise": int((labels < 0).sum()), "backend": backend, "eps_m": args.eps, "min_points": args.min_points,
+               "cluster_sizes": np.bincount(labels[labels >= 0], minlength=n_clusters).tolist(),
+               "timings_s": {"dbscan": dt}}
+    with output_dir(args.output, inputs, args.force) as tmp:
+        if chunked:
+            with_attribute(src, "label", labels, tmp / "cloud")
+            wrote = "cloud/ (chunked, attribute label)"
+        else:
+            src.set_attr("label", labels)
+            src.save(tmp / "cloud.ply")
+            wrote = "cloud.ply (attribute label)"
+        write_json_outputs(tmp, "summary.json", summary)
+    print(f"{summary['n_points']} points -> {n_clusters} clusters ({backend} DBSCAN, eps {args.eps:g} m, min "
+          f"{args.min_points}); noise {summary['n_noise']}; {dt:.1f} s")
+    print(f"wrote {args.output}/ ({wrote}, summary.json)")
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     from . import FORMATTER
 
@@ -161,17 +228,32 @@ def register(sub: argparse._SubParsersAction) -> None:
                        epilog="examples:\n  radiomap map ips.ply -o out/map\n"
                               "  radiomap map ips.ply -o out/map --eps 2 --min-points 4 --scene scenes/t_junction\n"
                               "  radiomap map scan.pcd -o out/map --devices scan.devices.json --concave\n"
-                              "  radiomap map sionna_paths.csv -o out/map --scene t_junction   # a path file")
-    p.add_argument("cloud", help="point cloud file (.ply, .pcd or radiomap .npz), or a path file (.csv, or "
-                                 "radiomap.pathfile / radiomap.paths .npz): its non-LoS paths' incidence points")
+                              "  radiomap map sionna_paths.csv -o out/map --scene t_junction   # a path file\n"
+                              "  radiomap map big.ply -o out/map --scheduler local --workers 2\n"
+                              "  radiomap chunk huge.ply -o huge/ && radiomap map huge/ -o out/map --clusters-only")
+    p.add_argument("cloud", help="point cloud file (.ply, .pcd or radiomap .npz), a chunked cloud folder, or a path "
+                                 "file (.csv, or radiomap.pathfile / radiomap.paths .npz): its non-LoS paths' incidence "
+                                 "points")
     p.add_argument("-o", "--output", required=True,
                    help="output folder (new, or one radiomap wrote; only radiomap's own entries are replaced)")
     p.add_argument("--force", action="store_true",
                    help="also write into an existing folder radiomap did not create (its other files are kept)")
     p.add_argument("--eps", type=float, default=3.0, help="DBSCAN radius [m]")
     p.add_argument("--min-points", type=int, default=5, help="DBSCAN minimum neighbourhood size (point included)")
-    p.add_argument("--backend", choices=("auto", "open3d", "kdtree"), default="auto",
-                   help="DBSCAN backend (auto: Open3D unless its neighbour lists would exceed 2 GB)")
+    p.add_argument("--backend", choices=("auto", "open3d", "kdtree", "grid"), default="auto",
+                   help="single-machine DBSCAN backend (auto: Open3D for up to 20000 points while its neighbour lists "
+                        "stay under 2 GB, else grid)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS|local|sync",
+                   help="run the DBSCAN over x-y tiles as Dask tasks: 'local' (a local cluster of --workers processes), "
+                        "a scheduler address, or 'sync' (tiles in this process); labels identical to the "
+                        "single-machine run")
+    p.add_argument("--workers", type=int, default=2, help="workers of --scheduler local")
+    p.add_argument("--tile-m", type=float, default=None,
+                   help="tile side [m] for --scheduler on a cloud file (>= 4 eps; default: about 16 tiles); chunked "
+                        "clouds use their own tiles")
+    p.add_argument("--clusters-only", action="store_true",
+                   help="stop after DBSCAN: write the labels (OUT/cloud/ for a chunked cloud, else OUT/cloud.ply) and "
+                        "summary.json")
     p.add_argument("--concave", action="store_true", help="concave hulls (shapely) instead of convex ones")
     p.add_argument("--concave-ratio", type=float, default=0.3, help="shapely concave_hull ratio")
     p.add_argument("--devices", default=None, help="devices sidecar (.json / .npz); default CLOUD.devices.json")

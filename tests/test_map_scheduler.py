@@ -1,0 +1,36 @@
+"""`radiomap map --scheduler` and `radiomap chunk`: labels on a local Dask cluster of 2 workers equal the
+single-machine ones."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from radiomap.cli import main
+from radiomap.mapping import MapConfig, Mapper, RadioCloud
+from radiomap.mapping.chunked import ChunkedCloud
+
+from test_chunked_cloud import _cloud
+
+
+def test_map_scheduler_on_a_local_dask_cluster_of_two_workers(tmp_path, capsys):
+    """`radiomap map --scheduler local --workers 2`: chunked and file clouds, labels identical to one machine."""
+    c = _cloud(seed=5, n=5000)
+    cfg = MapConfig(eps_m=2.5, min_points=5, occlusion=False, backend="grid", method="hulls")
+    ref = Mapper(cfg)(c)
+    c.save(tmp_path / "c.npz")
+    assert main(["chunk", str(tmp_path / "c.npz"), "-o", str(tmp_path / "cc"), "--tile-m", "10",
+                 "--batch-points", "2500"]) == 0
+    assert main(["map", str(tmp_path / "cc"), "-o", str(tmp_path / "out"), "--eps", "2.5", "--scheduler", "local",
+                 "--workers", "2", "--clusters-only"]) == 0
+    got = ChunkedCloud(tmp_path / "out" / "cloud").load()
+    assert np.array_equal(got.attr("label")[:, 0], ref.labels)
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["n_clusters"] == ref.n_clusters
+    # the whole chain from the cloud file, DBSCAN over in-memory tiles on the local cluster
+    assert main(["map", str(tmp_path / "c.npz"), "-o", str(tmp_path / "out2"), "--eps", "2.5", "--scheduler",
+                 "local", "--tile-m", "12", "--method", "hulls", "--no-occlusion", "--no-figure"]) == 0
+    full = RadioCloud.load(tmp_path / "out2" / "cloud.ply")
+    assert np.array_equal(full.attr("label")[:, 0], ref.labels)
+    assert np.array_equal(full.attr("kept")[:, 0].astype(bool), ref.kept)
+    assert json.loads((tmp_path / "out2" / "summary.json").read_text())["backend"] == "tiled"
+    assert "tiled DBSCAN" in capsys.readouterr().out
