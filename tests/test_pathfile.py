@@ -40,6 +40,25 @@ def test_round_trip_is_exact(tj, tmp_path, suffix):
     assert q == p  # every field bit for bit, angles included (the device-frame columns travel along)
 
 
+def test_diffuse_kinds_round_trip_and_reach_the_cloud(tj, tmp_path):
+    """Interaction kinds travel through the file (here every other single bounce marked diffuse) and become the
+    cloud's ``kind`` attribute; a kind that contradicts the order is refused."""
+    _, p = tj
+    q = p.select(np.arange(len(p)))
+    single = np.flatnonzero(q.order == 1)[::2]
+    q.kinds[single, 0] = 1
+    for suffix in ("csv", "npz"):
+        back = read_path_file(write_path_file(q, tmp_path / f"d.{suffix}"))
+        assert back == q
+    cloud = incidence_cloud(back)
+    kind = cloud.attr("kind")[:, 0]
+    assert (kind == 1).sum() == len(single) and set(np.unique(kind)) == {0, 1}
+    cols, meta = paths_to_columns(q)
+    cols["kind_0"] = np.where(q.order == 0, 0, cols["kind_0"])  # a LoS path with an interaction
+    with pytest.raises(PathFileError, match=r"has order 0 but 1 interaction"):
+        columns_to_paths(cols, meta)
+
+
 def test_world_frame_columns(tj):
     """The file's angles are world-frame: the AoD column is R_bs @ (local AoD), the AoA the direction from the UE
     towards the last interaction (or the BS for LoS)."""

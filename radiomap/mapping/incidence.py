@@ -150,8 +150,8 @@ def incidence_cloud(paths, ue_positions: np.ndarray | None = None, kinds: np.nda
     ue_positions : (U, 3) float, optional
         UE positions to intersect with (e.g. estimated ones) instead of ``paths.ue_positions`` [m].
     kinds : (P, M) int, optional
-        Interaction kinds (-1 none, 0 specular, 1 diffuse, 2 point scatterer); default from ``order``
-        (-1: one scatterer, n: n specular reflections).
+        Interaction kinds (-1 none, 0 specular, 1 diffuse, 2 point scatterer); default ``paths.kinds``,
+        or from ``order`` (-1: one scatterer, n: n specular reflections) when it has none.
 
     Returns
     -------
@@ -168,6 +168,8 @@ def incidence_cloud(paths, ue_positions: np.ndarray | None = None, kinds: np.nda
     uep = np.asarray(paths.ue_positions if ue_positions is None else ue_positions, dtype=np.float64).reshape(-1, 3)
     if len(ue) and ue.max() >= len(uep):
         raise ValueError(f"ue_positions must hold every UE index of the paths (up to {ue.max()}); got {len(uep)} rows")
+    if kinds is None:
+        kinds = getattr(paths, "kinds", None)
     if kinds is None:
         kinds = np.where(order[:, None] == -1, np.array([[2, -1]]),
                          np.where(np.arange(2)[None, :] < order[:, None], 0, -1))

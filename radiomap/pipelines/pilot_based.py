@@ -125,7 +125,12 @@ class PilotBasedConfig:
         false alarm at the noise floor that falls before the LoS (about 3 % of links at the default
         ``pfa``) is taken for the LoS and misplaces the UE by tens of metres.
     ue_stride : int
-        Use every k-th UE sample (reduced runs).
+        Use every k-th UE sample (reduced runs; traced paths only).
+    paths : str
+        A path file (CSV or npz, :mod:`radiomap.tracing.pathfile`, e.g. converted from Sionna RT) or a radiomap
+        paths npz to use instead of tracing (empty: trace). Its BS and UE indices are the scene's base stations
+        and UE samples (positions checked); ``drop_objects`` and ``max_order`` then only shape the scene used
+        for the truth (facades, footprints).
     match_gate : float
         ``estimated``: an estimated path matches a traced one when the normalised distance
         ``sqrt((dtau / 1 ns)^2 + (daz / 2 deg)^2 + (del / 2 deg)^2)`` is below this.
@@ -152,6 +157,7 @@ class PilotBasedConfig:
     los_sigma_angle_rad: float = float(np.deg2rad(0.2))
     los_dynamic_range_db: float = 20.0
     ue_stride: int = 1
+    paths: str = ""
     match_gate: float = 3.0
     facade_band_m: tuple = (1.5, 15.0)
     map: MapConfig = field(default_factory=MapConfig)
@@ -163,6 +169,9 @@ class PilotBasedConfig:
             raise ValueError(f"n_panels must be an integer >= 1; got {self.n_panels}")
         if int(self.runs) < 1:
             raise ValueError(f"runs must be >= 1; got {self.runs}")
+        if self.paths and int(self.ue_stride) != 1:
+            raise ValueError(f"ue_stride applies to traced paths; got paths {self.paths!r} with ue_stride "
+                             f"{self.ue_stride} (keep the UE samples you want in the path file instead)")
         if int(self.ue_stride) < 1 or int(self.subcarrier_stride) < 1:
             raise ValueError(f"ue_stride and subcarrier_stride must be >= 1; got {self.ue_stride}, "
                              f"{self.subcarrier_stride}")
@@ -207,7 +216,7 @@ def prepare(cfg: PilotBasedConfig, scene=None) -> Setup:
             k = int(cfg.ue_stride)
             t.positions, t.headings, t.times_s = t.positions[::k], t.headings[::k], t.times_s[::k]
     t0 = time.perf_counter()
-    paths = trace(scene, max_order=cfg.max_order)
+    paths = trace(scene, max_order=cfg.max_order) if not cfg.paths else _given_paths(cfg.paths, scene)
     tsec = time.perf_counter() - t0
     bsp, uep = scene.bs_positions, scene.ue_positions
     bi, ui = np.meshgrid(np.arange(len(bsp)), np.arange(len(uep)), indexing="ij")
@@ -224,10 +233,27 @@ def prepare(cfg: PilotBasedConfig, scene=None) -> Setup:
     if blocked:
         log.warning("%d served links have no true LoS path", blocked)
     fv, ft = facade_mesh(scene)
-    single = paths.order == 1
+    single = (paths.order == 1) & np.isfinite(paths.points[:, 0]).all(axis=1)  # a path file may not know the points
     return Setup(paths, links, uep[links[:, 1]], bsp, np.stack([b.rotation for b in scene.base_stations]),
                  [dict(b.array) for b in scene.base_stations], fv, ft, building_footprints(scene),
                  paths.points[single, 0], scene.ue_times_s, tsec, blocked, scene, horizontal_mesh(scene))
+
+
+def _given_paths(path: str, scene) -> Paths:
+    """The paths of ``--paths`` (a path file or a radiomap paths npz) on the scene's devices, checked."""
+    from ..tracing.pathfile import load_paths
+
+    p = load_paths(path, devices=scene)
+    for side, mine in (("bs", scene.bs_positions), ("ue", scene.ue_positions)):
+        theirs = p.bs_positions if side == "bs" else p.ue_positions
+        if theirs.shape != mine.shape or np.abs(theirs - mine).max(initial=0.0) > 1e-3:
+            raise ValueError(f"{path}: its {side} devices ({len(theirs)}) are not the scene's ({len(mine)} in "
+                             f"{scene.name}); expected the scene's base stations and UE samples, in order, within 1 mm")
+    bad = ~np.isfinite(p.aod).all(axis=1)
+    if bad.any():
+        raise ValueError(f"{path}: {int(bad.sum())} paths have no departure angles (first at row "
+                         f"{int(np.flatnonzero(bad)[0])}); the pilot-based pipeline needs the AoD at the BS")
+    return p
 
 
 # ------------------------------------------------------------------------------------------- measurements
@@ -535,8 +561,9 @@ def _markdown(agg: dict, cfg: PilotBasedConfig, extra: dict) -> str:
               f"facade / ground / other, {m.polygon} polygons, front-envelope ghost test "
               f"{'off' if m.surface_depth_m is None else f'{m.surface_depth_m:g} m'}, obstruction test against the "
               "other elements)" if m.method == "planar" else "the paper's convex hull per DBSCAN cluster")
-    lines += ["", f"What was run: scene `{cfg.scene}`, {scene_note}; tracing order <= {cfg.max_order}, specular "
-                  f"only; DBSCAN eps {m.eps_m:g} m, min {m.min_points}; mapping: {method}.", "",
+    source = (f"paths from `{cfg.paths}` (not traced; the scene gives the truth)" if cfg.paths else
+              f"tracing order <= {cfg.max_order}, specular only")
+    lines += ["", f"What was run: scene `{cfg.scene}`, {scene_note}; {source}; DBSCAN eps {m.eps_m:g} m, min {m.min_points}; mapping: {method}.", "",
               "Differences from the paper: radiomap's exact image-method tracer (specular LoS + 1 + 2 bounces, "
               "no diffraction or diffuse scattering) gives fewer paths per link than Wireless InSite's 50, so "
               "fewer IPs.", ""]
@@ -657,7 +684,12 @@ def reproduce(cfg: PilotBasedConfig, out: str | os.PathLike, scheduler: str | No
     t0 = time.perf_counter()
     setup = prepare(cfg)
     # per-run files are only valid for the same configuration: keep the config beside them
-    cfg_json = json.dumps({k: v for k, v in asdict(cfg).items() if k != "runs"}, sort_keys=True, default=list)
+    stamp_cfg = {k: v for k, v in asdict(cfg).items() if k != "runs" and not (k == "paths" and not v)}
+    if cfg.paths:  # the runs belong to the file's content, not its name
+        import hashlib
+
+        stamp_cfg["paths_sha256"] = hashlib.sha256(Path(cfg.paths).read_bytes()).hexdigest()
+    cfg_json = json.dumps(stamp_cfg, sort_keys=True, default=list)
     runs_dir = out / "runs"
     stamp = runs_dir / "config.json"
     if stamp.exists() and stamp.read_text() != cfg_json:
@@ -707,6 +739,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scene", default=None, help="scene folder, Mitsuba XML or shipped name (default t_junction)")
     p.add_argument("--ground", choices=("drop", "keep"), default=None,
                    help="leave the scene's ground object out (default, the paper's scene) or trace it")
+    p.add_argument("--paths", default=None, metavar="FILE",
+                   help="use these paths instead of tracing: a path file (.csv / .npz, e.g. from Sionna RT, see "
+                        "`pydoc radiomap.tracing.pathfile`) or a radiomap paths npz, on the scene's devices")
     p.add_argument("--map-method", choices=("planar", "hulls"), default=None,
                    help="planar map elements (default) or the paper's convex hull per DBSCAN cluster")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
@@ -733,6 +768,8 @@ def run_cli(args: argparse.Namespace) -> int:
         over["drop_objects"] = ("ground",) if args.ground == "drop" else ()
     if args.map_method is not None:
         over["map"] = replace(cfg.map, method=args.map_method)
+    if args.paths is not None:
+        over["paths"] = args.paths
     cfg = replace(cfg, **over)
     from ..sweep import SweepError
 

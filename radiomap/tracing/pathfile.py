@@ -65,7 +65,7 @@ import numpy as np
 from ..geometry import angles_to_directions, directions_to_angles
 from ..io import MAX_NPZ_BYTES, atomic_write_bytes, load_npz, save_npz
 from .pathfile_checks import (KIND_DIFFUSE, KIND_NAMES, KIND_NONE, KIND_SCATTER, KIND_SPECULAR, META_SHAPES,
-                              PathFileError, check_column_names, column_kind, columns_to_paths, fail, kind_field)
+                              PathFileError, check_column_names, column_kind, columns_to_paths, fail)
 from .paths import META_FIELDS, Paths
 
 __all__ = ["FORMAT", "VERSION", "KIND_NONE", "KIND_SPECULAR", "KIND_DIFFUSE", "KIND_SCATTER", "KIND_NAMES",
@@ -125,16 +125,9 @@ def paths_to_columns(paths: Paths) -> tuple[dict[str, np.ndarray], dict[str, np.
 
 
 def path_kinds(paths: Paths) -> np.ndarray:
-    """(P, M) int64 interaction kinds of ``paths`` (-1 padding): its own kind field when it has one, otherwise
-    specular reflections for ``order`` > 0 and one point scatterer for ``order`` -1."""
-    name = kind_field()
-    if name is not None:
-        return np.asarray(getattr(paths, name), dtype=np.int64)
-    w = paths.width
-    k = np.full((len(paths), w), KIND_NONE, dtype=np.int64)
-    k[np.arange(w)[None, :] < paths.order[:, None]] = KIND_SPECULAR
-    k[paths.order == -1, 0] = KIND_SCATTER
-    return k
+    """(P, M) int64 interaction kinds of ``paths`` (``Paths.kinds``: -1 padding, 0 specular, 1 diffuse,
+    2 point scatterer)."""
+    return np.asarray(paths.kinds, dtype=np.int64)
 
 
 def write_path_file(paths: Paths, path: str | os.PathLike) -> Path:

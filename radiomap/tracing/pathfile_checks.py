@@ -16,14 +16,14 @@ import numpy as np
 from ..geometry import angles_to_directions, directions_to_angles
 from ..io import MAX_COORD_M
 from .checks import MAX_DELAY_S
-from .paths import PATH_FIELDS, Paths
+from .paths import KIND_DIFFUSE, KIND_SCATTER, KIND_SPECULAR, Paths
 
 __all__ = ["KIND_NONE", "KIND_SPECULAR", "KIND_DIFFUSE", "KIND_SCATTER", "KIND_NAMES", "MAX_WIDTH", "META_SHAPES",
-           "PathFileError", "columns_to_paths", "column_kind", "check_column_names", "kind_field", "fail"]
+           "PathFileError", "columns_to_paths", "column_kind", "check_column_names", "fail"]
 
 log = logging.getLogger(__name__)
 
-KIND_NONE, KIND_SPECULAR, KIND_DIFFUSE, KIND_SCATTER = -1, 0, 1, 2
+KIND_NONE = -1
 KIND_NAMES = {KIND_SPECULAR: "specular", KIND_DIFFUSE: "diffuse", KIND_SCATTER: "scatter"}
 """Interaction kinds of the ``kind_i`` columns (the same codes as the ``kind`` attribute of a RadioCloud)."""
 
@@ -43,14 +43,6 @@ class PathFileError(ValueError):
 
 def fail(where, msg: str):
     raise PathFileError(f"{where}: {msg}")
-
-
-def kind_field() -> str | None:
-    """The per-interaction kind field of :class:`Paths`, when this version of radiomap has one."""
-    for name in ("kinds", "kind", "interaction_kinds"):
-        if name in PATH_FIELDS:
-            return name
-    return None
 
 
 def column_kind(name: str) -> str | None:
@@ -319,12 +311,7 @@ def columns_to_paths(cols: dict[str, np.ndarray], meta: dict[str, np.ndarray] | 
               "facets": _ints(cols, "facet", n, width), "objects": _ints(cols, "object", n, width),
               "scatterer": cols.get("scatterer", np.full(n, -1, dtype=np.int64)), "aod": ang["aod"], "aoa": ang["aoa"],
               "image": np.column_stack([cols.get(f"image_{a}", np.full(n, np.nan)) for a in "xyz"])}
-    kf = kind_field()
-    if kf is not None:
-        fields[kf] = kinds
-    elif (kinds == KIND_DIFFUSE).any():
-        log.warning("%s: %d paths have diffuse interactions; this radiomap's Paths has no kind field, so they are "
-                    "kept as reflections of their order", where, int((kinds == KIND_DIFFUSE).any(axis=1).sum()))
+    fields["kinds"] = kinds
     try:
         return Paths(**fields, frequency_hz=freq, bs_positions=bsp, bs_rotations=rots["bs"], ue_positions=uep,
                      ue_rotations=rots["ue"], ue_trajectory=traj.astype(np.int64), ue_times_s=times)
