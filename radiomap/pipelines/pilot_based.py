@@ -95,6 +95,21 @@ class PilotBasedConfig:
         Scene objects left out (default the ground plane, absent from the paper).
     max_order : int
         Tracing order.
+    multipath : str
+        ``"specular"`` (the scene's materials as they are: ITU materials scatter nothing) or
+        ``"diffuse"``: the materials ``diffuse_materials`` get scattering coefficient
+        ``diffuse_scattering`` (pattern ``diffuse_pattern``) and the tracer keeps the
+        ``trace_max_paths`` strongest paths per link (:mod:`radiomap.tracing.diffuse`).
+    diffuse_scattering : float
+        ``"diffuse"``: scattering coefficient S in [0, 1] (default 0.3).
+    diffuse_materials : tuple of str
+        ``"diffuse"``: materials given S (default brick and concrete).
+    diffuse_pattern : str
+        ``"diffuse"``: ``"lambertian"`` (default), ``"directive"`` or ``"backscattering"``.
+    diffuse_tile_m : float
+        ``"diffuse"``: tile edge [m].
+    trace_max_paths : int
+        ``"diffuse"``: strongest traced paths kept per link (0 = all; Wireless InSite's 50 by default).
     coverage_m : float
         A BS serves a UE sample within this 3D distance [m].
     runs : int
@@ -143,6 +158,12 @@ class PilotBasedConfig:
     scene: str = "t_junction"
     drop_objects: tuple = ("ground",)
     max_order: int = 2
+    multipath: str = "specular"
+    diffuse_scattering: float = 0.3
+    diffuse_materials: tuple = ("brick", "concrete")
+    diffuse_pattern: str = "lambertian"
+    diffuse_tile_m: float = 2.0
+    trace_max_paths: int = 50
     coverage_m: float = 70.0
     runs: int = 100
     seed: int = 0
@@ -163,6 +184,13 @@ class PilotBasedConfig:
     map: MapConfig = field(default_factory=MapConfig)
 
     def __post_init__(self) -> None:
+        if self.multipath not in ("specular", "diffuse"):
+            raise ValueError(f"multipath must be 'specular' or 'diffuse'; got {self.multipath!r}")
+        if not 0.0 <= self.diffuse_scattering <= 1.0:
+            raise ValueError(f"diffuse_scattering must be in [0, 1]; got {self.diffuse_scattering}")
+        if isinstance(self.trace_max_paths, bool) or int(self.trace_max_paths) != self.trace_max_paths \
+                or self.trace_max_paths < 0:
+            raise ValueError(f"trace_max_paths must be an integer >= 0; got {self.trace_max_paths!r}")
         if self.measurements not in ("estimated", "true-noisy"):
             raise ValueError(f"measurements must be 'estimated' or 'true-noisy'; got {self.measurements!r}")
         if isinstance(self.n_panels, bool) or int(self.n_panels) != self.n_panels or self.n_panels < 1:
@@ -215,8 +243,14 @@ def prepare(cfg: PilotBasedConfig, scene=None) -> Setup:
         for t in scene.trajectories:
             k = int(cfg.ue_stride)
             t.positions, t.headings, t.times_s = t.positions[::k], t.headings[::k], t.times_s[::k]
+    trace_opts = {}
+    if cfg.multipath == "diffuse":  # scattering materials (radiomap.tracing.diffuse)
+        for name in cfg.diffuse_materials:
+            scene.add_material(replace(scene.material(name), name=name, scattering_coefficient=cfg.diffuse_scattering,
+                                       scattering_pattern=cfg.diffuse_pattern))
+        trace_opts = dict(diffuse_tile_m=cfg.diffuse_tile_m, max_paths_per_link=int(cfg.trace_max_paths))
     t0 = time.perf_counter()
-    paths = trace(scene, max_order=cfg.max_order) if not cfg.paths else _given_paths(cfg.paths, scene)
+    paths = trace(scene, max_order=cfg.max_order, **trace_opts) if not cfg.paths else _given_paths(cfg.paths, scene)
     tsec = time.perf_counter() - t0
     bsp, uep = scene.bs_positions, scene.ue_positions
     bi, ui = np.meshgrid(np.arange(len(bsp)), np.arange(len(uep)), indexing="ij")
@@ -562,12 +596,29 @@ def _markdown(agg: dict, cfg: PilotBasedConfig, extra: dict) -> str:
               f"{'off' if m.surface_depth_m is None else f'{m.surface_depth_m:g} m'}, obstruction test against the "
               "other elements)" if m.method == "planar" else "the paper's convex hull per DBSCAN cluster")
     source = (f"paths from `{cfg.paths}` (not traced; the scene gives the truth)" if cfg.paths else
-              f"tracing order <= {cfg.max_order}, specular only")
+              f"tracing order <= {cfg.max_order}, {_multipath_note(cfg, extra)}")
     lines += ["", f"What was run: scene `{cfg.scene}`, {scene_note}; {source}; DBSCAN eps {m.eps_m:g} m, min {m.min_points}; mapping: {method}.", "",
-              "Differences from the paper: radiomap's exact image-method tracer (specular LoS + 1 + 2 bounces, "
-              "no diffraction or diffuse scattering) gives fewer paths per link than Wireless InSite's 50, so "
-              "fewer IPs.", ""]
+              _differences(cfg), ""]
     return "\n".join(lines)
+
+
+def _multipath_note(cfg: PilotBasedConfig, extra: dict) -> str:
+    """What results.md says of the traced multipath (``--multipath``)."""
+    if cfg.multipath != "diffuse":
+        return "specular only"
+    cap = f"the strongest {cfg.trace_max_paths} paths per link" if cfg.trace_max_paths else "every path"
+    return (f"specular + diffuse scattering (S = {cfg.diffuse_scattering:g} on {', '.join(cfg.diffuse_materials)}, "
+            f"{cfg.diffuse_pattern} pattern, {cfg.diffuse_tile_m:g} m tiles, {cap}; "
+            f"{extra.get('paths_per_link', float('nan')):.1f} traced paths per served link)")
+
+
+def _differences(cfg: PilotBasedConfig) -> str:
+    if cfg.multipath == "diffuse":
+        return ("Differences from the paper: radiomap's exact image-method tracer with diffuse scattering on tiles "
+                "(no diffraction, no transmission) stands in for Wireless InSite.")
+    return ("Differences from the paper: radiomap's exact image-method tracer (specular LoS + 1 + 2 bounces, no "
+            "diffraction; `--multipath diffuse` adds diffuse scattering) gives fewer paths per link than Wireless "
+            "InSite's 50, so fewer IPs.")
 
 
 def _figures(out: Path, setup: Setup, run0: dict, cfg: PilotBasedConfig) -> list[Path]:
@@ -702,6 +753,7 @@ def reproduce(cfg: PilotBasedConfig, out: str | os.PathLike, scheduler: str | No
     agg = aggregate(results)
     agg["seconds"] = seconds
     agg["trace_seconds"] = setup.trace_seconds
+    agg["paths_per_link"] = len(setup.paths) / max(len(setup.links), 1)
     agg["measurements"] = cfg.measurements
     agg["n_los_blocked_links"] = setup.n_los_blocked
     agg["paper"] = PAPER
@@ -742,6 +794,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--paths", default=None, metavar="FILE",
                    help="use these paths instead of tracing: a path file (.csv / .npz, e.g. from Sionna RT, see "
                         "`pydoc radiomap.tracing.pathfile`) or a radiomap paths npz, on the scene's devices")
+    p.add_argument("--multipath", choices=("specular", "diffuse"), default=None,
+                   help="specular paths only (default) or with diffuse scattering (S = 0.3 on brick and concrete, "
+                        "Lambertian, strongest 50 paths per link; see the [pilot_based] diffuse_* settings)")
     p.add_argument("--map-method", choices=("planar", "hulls"), default=None,
                    help="planar map elements (default) or the paper's convex hull per DBSCAN cluster")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
@@ -768,6 +823,8 @@ def run_cli(args: argparse.Namespace) -> int:
         over["drop_objects"] = ("ground",) if args.ground == "drop" else ()
     if args.map_method is not None:
         over["map"] = replace(cfg.map, method=args.map_method)
+    if args.multipath is not None:
+        over["multipath"] = args.multipath
     if args.paths is not None:
         over["paths"] = args.paths
     cfg = replace(cfg, **over)
