@@ -20,7 +20,8 @@ spans the street or fills a building. :func:`segment_elements` therefore splits 
    ``polygon="buffer"`` (default) the union of discs of radius ``polygon_radius_m`` around the
    element's points, eroded by ``polygon_radius_m - polygon_margin_m`` (a morphological closing:
    gaps narrower than twice the radius are filled, the outline lies ``polygon_margin_m`` outside the
-   outermost points, a concave L or T of ground stays concave); with ``polygon="convex"`` the convex
+   outermost points, a concave L or T of ground stays concave; above 200 points on a raster of
+   ``polygon_radius_m / 5`` cells, linear in the points: :func:`closing_polygon`); with ``polygon="convex"`` the convex
    hull of the points in the plane. Either is a flat polygon mesh (constrained Delaunay), never a
    solid blob across a corner: a facade element is a strip with the wall's extent and height.
 
@@ -178,7 +179,7 @@ def fit_plane(points: np.ndarray, vertical: bool = False) -> tuple[np.ndarray, f
 
 def plane_scores(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray, tol_m: float,
                  bs_position: np.ndarray | None = None, ue_position: np.ndarray | None = None,
-                 chunk: int = 1 << 14) -> np.ndarray:
+                 chunk: int = 1 << 15) -> np.ndarray:
     """RANSAC score of K candidate planes: inliers minus twice the smaller of the two side bands.
 
     ``score = #(|t| <= tol) - 2 min(#(tol < t <= 3 tol), #(-3 tol <= t < -tol))`` with ``t`` the signed
@@ -199,6 +200,8 @@ def plane_scores(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray, t
     tol_m : float
     bs_position, ue_position : (N, 3) float64, optional
         Per-point device positions [m].
+    chunk : int
+        Distances held at once (points x planes; small blocks stay in cache: 8x faster than 1e6 at once).
 
     Returns
     -------
@@ -210,17 +213,18 @@ def plane_scores(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray, t
     inl = np.zeros(len(nrm), dtype=np.int64)
     front = np.zeros(len(nrm), dtype=np.int64)
     back = np.zeros(len(nrm), dtype=np.int64)
-    for s in range(0, len(p), chunk):
-        t = p[s:s + chunk] @ nrm.T - off
+    rows = max(64, int(chunk) // max(len(nrm), 1))
+    for s in range(0, len(p), rows):
+        t = p[s:s + rows] @ nrm.T - off
         a = np.abs(t)
         if bs_position is not None and ue_position is not None:
-            same = (bs_position[s:s + chunk] @ nrm.T - off) * (ue_position[s:s + chunk] @ nrm.T - off) > 0
-            inl += ((a <= tol_m) & same).sum(axis=0)
+            same = (bs_position[s:s + rows] @ nrm.T > off) == (ue_position[s:s + rows] @ nrm.T > off)
+            inl += np.count_nonzero((a <= tol_m) & same, axis=0)
         else:
-            inl += (a <= tol_m).sum(axis=0)
+            inl += np.count_nonzero(a <= tol_m, axis=0)
         band = (a > tol_m) & (a <= 3.0 * tol_m)
-        front += (band & (t > 0)).sum(axis=0)
-        back += (band & (t < 0)).sum(axis=0)
+        front += np.count_nonzero(band & (t > 0), axis=0)
+        back += np.count_nonzero(band & (t < 0), axis=0)
     return inl - 2.0 * np.minimum(front, back)
 
 
@@ -246,8 +250,8 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
     bs_position, ue_position : (N, 3) float64, optional
         Per-point device positions for the side test of :func:`plane_scores`.
     score_points : int
-        Candidates are scored on a random subset of at most this many points (the refinement and the
-        inliers use all of them).
+        Candidates are scored on a random subset of at most this many points, the PCA refinement on one
+        of at most ``4 * score_points``; the inliers returned are over all points.
 
     Returns
     -------
@@ -279,15 +283,20 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
     score = plane_scores(p[sub], nrm, off, tol_m, **dsub)
     best = int(np.argmax(score))
     nv, d = nrm[best], float(off[best])
-    sc = float(plane_scores(p, nv[None], np.array([d]), tol_m, **dv)[0])
+    # the refits on a larger random subset (all points up to 4 score_points): a PCA of 1e4 inliers is exact
+    # enough, and the cost per plane stays bounded however large the cluster
+    ref = np.sort(rng.choice(n, size=4 * score_points, replace=False)) if n > 4 * score_points else slice(None)
+    pr = p[ref]
+    dvr = {k: (None if v is None else np.asarray(v)[ref]) for k, v in dv.items()}
+    sc = float(plane_scores(pr, nv[None], np.array([d]), tol_m, **dvr)[0])
     for _ in range(2):
-        inl = np.abs(p @ nv - d) <= tol_m
+        inl = np.abs(pr @ nv - d) <= tol_m
         if inl.sum() < 3:
             break
-        n2, d2, _, _ = fit_plane(p[inl])
+        n2, d2, _, _ = fit_plane(pr[inl])
         if abs(n2[2]) <= np.sin(snap_vertical_rad):
-            n2, d2, _, _ = fit_plane(p[inl], vertical=True)
-        s2 = float(plane_scores(p, n2[None], np.array([d2]), tol_m, **dv)[0])
+            n2, d2, _, _ = fit_plane(pr[inl], vertical=True)
+        s2 = float(plane_scores(pr, n2[None], np.array([d2]), tol_m, **dvr)[0])
         if s2 < sc:
             break
         nv, d, sc = n2, d2, s2
@@ -322,7 +331,8 @@ def plane_axes(normal: np.ndarray, kind: str, points: np.ndarray | None = None) 
     return np.stack([e1, e2 / np.linalg.norm(e2)])
 
 
-def element_polygon(uv: np.ndarray, method: str = "buffer", radius_m: float = 1.5, margin_m: float = 0.25):
+def element_polygon(uv: np.ndarray, method: str = "buffer", radius_m: float = 1.5, margin_m: float = 0.25,
+                    exact_max_points: int = 200):
     """Footprint polygon of in-plane points (see the module docstring).
 
     Parameters
@@ -333,6 +343,9 @@ def element_polygon(uv: np.ndarray, method: str = "buffer", radius_m: float = 1.
         ``"buffer"`` (closing of discs) or ``"convex"``.
     radius_m, margin_m : float
         ``"buffer"``: disc radius and the final margin outside the outermost points [m].
+    exact_max_points : int
+        ``"buffer"`` with more distinct points than this: the raster closing (:func:`closing_polygon`,
+        linear in the points, outline within one cell of ``radius_m / 5``); else the exact union of discs.
 
     Returns
     -------
@@ -351,15 +364,75 @@ def element_polygon(uv: np.ndarray, method: str = "buffer", radius_m: float = 1.
         return poly
     if method != "buffer":
         raise ValueError(f"polygon method must be 'buffer' or 'convex'; got {method!r}")
+    uv = np.unique(uv, axis=0)
+    if len(uv) > exact_max_points:
+        return closing_polygon(uv, float(radius_m), float(margin_m))
     import shapely
 
     r = float(radius_m)
-    # one disc per point, then a cascaded union (shapely's MultiPoint.buffer unions one by one: 100x slower)
-    discs = shapely.buffer(shapely.points(np.unique(uv, axis=0)), r, quad_segs=4)
+    # few points: the exact closing (a cascaded union of discs; shapely's MultiPoint.buffer unions one by one)
+    discs = shapely.buffer(shapely.points(uv), r, quad_segs=4)
     poly = shapely.union_all(discs).buffer(-(r - float(margin_m)), quad_segs=4)
     if poly.is_empty:
         poly = mp.buffer(max(margin_m, 1e-3), quad_segs=2)
     return poly.simplify(0.05 * r, preserve_topology=True)
+
+
+def closing_polygon(uv: np.ndarray, radius_m: float, margin_m: float, cell_m: float | None = None,
+                    max_cells: int = 1_000_000):
+    """The closing of discs of ``radius_m`` around (M, 2) points, eroded to ``margin_m`` outside them, on a grid.
+
+    The exact union of M discs costs O(M log M) shapely work with a large constant (seconds for 1e5
+    points); on a raster it is linear: a grid of ``cell_m`` cells (default ``radius_m / 6``, coarsened so
+    that the grid holds at most ``max_cells`` cells); the dilation keeps the cells whose centre lies within
+    ``radius_m`` of a point (KD-tree distances to the points themselves, for the cells a distance transform
+    of the marked cells puts near them), a Euclidean distance transform (scipy.ndimage) erodes it by
+    ``radius_m - margin_m``; the cells left become row runs, their boxes one shapely union. The outline is
+    the exact closing's to within about half a cell, simplified to ``cell_m``. Cost: O(M + cells).
+
+    Returns
+    -------
+    shapely Polygon or MultiPolygon [m] (a disc of ``margin_m`` when the closing leaves no cell)
+    """
+    import shapely
+    from scipy.ndimage import distance_transform_edt
+    from scipy.spatial import cKDTree
+    from shapely.geometry import MultiPoint
+
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    r, m = float(radius_m), float(margin_m)
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    h = r / 6.0 if cell_m is None else float(cell_m)
+    pad = r + 2.0 * h
+    h = max(h, float(np.sqrt(np.prod(hi - lo + 2 * pad) / max_cells)))
+    pad_c = int(np.ceil(pad / h)) + 1
+    ij = np.floor((uv - lo) / h).astype(np.int64) + pad_c
+    shape = tuple(int(x) for x in ij.max(axis=0) + pad_c + 1)
+    # dilation: cells whose centre lies within r of a point (exact distances, not snapped), near the points only
+    occ = np.zeros(shape, dtype=bool)
+    occ[ij[:, 0], ij[:, 1]] = True
+    near = np.flatnonzero(distance_transform_edt(~occ) * h <= r + h)
+    centres = lo + (np.column_stack(np.unravel_index(near, shape)) - pad_c + 0.5) * h
+    dist, _ = cKDTree(uv).query(centres, k=1, distance_upper_bound=r * (1 + 1e-9))
+    dil = np.zeros(shape, dtype=bool)
+    dil.flat[near[np.isfinite(dist)]] = True
+    # erosion by r - m: cells whose centre is farther than that from every cell left out
+    closed = distance_transform_edt(dil) * h > (r - m)
+    if not closed.any():
+        return MultiPoint(uv).buffer(max(m, 1e-3), quad_segs=2)
+    # row runs of the closed cells -> boxes -> one union
+    pad_row = np.zeros((shape[0], 1), dtype=np.int8)
+    edge = np.diff(np.concatenate([pad_row, closed.astype(np.int8), pad_row], axis=1), axis=1)
+    ri, c0 = np.nonzero(edge == 1)
+    _, c1 = np.nonzero(edge == -1)
+    x0 = lo[0] + (ri - pad_c) * h
+    y0 = lo[1] + (c0 - pad_c) * h
+    y1 = lo[1] + (c1 - pad_c) * h
+    poly = shapely.union_all(shapely.box(x0, y0, x0 + h, y1))
+    return poly.simplify(h, preserve_topology=True)
+
+
+__all__ += ["closing_polygon"]
 
 
 def polygon_mesh(polygon, element: MapElement | None = None, center=None, axes=None) -> tuple[np.ndarray, np.ndarray]:
@@ -416,15 +489,12 @@ def _kind(normal: np.ndarray, max_tilt_rad: float) -> str:
 
 
 def _components(points: np.ndarray, eps_m: float) -> np.ndarray:
-    """Connected-component labels of the ``eps_m`` neighbour graph of (M, 3) points."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
+    """Connected-component labels of the ``eps_m`` neighbour graph of (M, 3) points (the grid DBSCAN with
+    ``min_points = 1``: every point is core, so its clusters are the components; linear in M, never
+    enumerating neighbour pairs, of which dense facades have thousands per point)."""
+    from .clustering import dbscan_grid
 
-    m = len(points)
-    pairs = cKDTree(points).query_pairs(eps_m, output_type="ndarray")
-    g = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
-    return connected_components(g, directed=False)[1]
+    return dbscan_grid(points, float(eps_m), 1)
 
 
 def make_element(points: np.ndarray, indices: np.ndarray, normal: np.ndarray, offset: float, kind: str,
