@@ -31,7 +31,7 @@ def _is_core(m: str) -> bool:
     return m in CORE or m.startswith("radiomap.io.")
 
 # package (first level below radiomap) -> packages it may import (besides itself and the core modules)
-CORE = {"radiomap", "radiomap.blas", "radiomap.results", "radiomap.config", "radiomap.constants", "radiomap.io", "radiomap.ply", "radiomap.compat"}
+CORE = {"radiomap", "radiomap.blas", "radiomap.jit", "radiomap.results", "radiomap.config", "radiomap.constants", "radiomap.io", "radiomap.ply", "radiomap.compat"}
 ALLOWED: dict[str, set[str]] = {
     "geometry": set(),
     "scene": {"geometry"},

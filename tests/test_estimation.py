@@ -7,7 +7,8 @@ from radiomap.bounds import ofdm_crlb
 from radiomap.channel import OFDMConfig, paths_from_parameters, synthesise_ofdm
 from radiomap.estimation import EspritConfig, PathEstimates, estimate_paths
 from radiomap.estimation.common import gains_ls, noise_floor, refine_ml, synthesize, tone_estimate
-from radiomap.estimation.esprit import _residual, augment, cp_als, max_identifiable_paths
+from radiomap.estimation.cpd import _residual
+from radiomap.estimation.esprit import augment, cp_als, max_identifiable_paths
 
 DF = 1e6
 S = 64

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Install everything radiomap needs on a fresh Debian machine (idempotent; safe to rerun):
 # the Debian libraries Open3D needs, a virtual environment in .venv, the CPU build of torch,
-# and radiomap itself (editable, with the dev and learn extras).
+# and radiomap itself (editable, with the dev, learn and fast extras).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
@@ -29,7 +29,7 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   $VPY -m pip install -q --upgrade pip
   # The CPU wheel first: a bare torch requirement would pull a multi-GB CUDA build.
   $VPY -m pip install -q "torch==2.13.0"
-  $VPY -m pip install -q -e ".[dev,learn]"
+  $VPY -m pip install -q -e ".[dev,learn,fast]"
   touch "$stamp"
 fi
 echo "[setup] ready: $($VPY -c 'import radiomap, open3d, torch; print("radiomap", radiomap.__version__, "open3d", open3d.__version__, "torch", torch.__version__)')"

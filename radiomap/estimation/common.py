@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import math
+from functools import lru_cache
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -172,21 +173,21 @@ def tone_refine(x: np.ndarray, nu0: np.ndarray, iters: int = 10) -> np.ndarray:
     if N < 2:
         return nu
     n = np.arange(N)
-    w1 = -2j * np.pi * n
-    w2 = -(2 * np.pi * n) ** 2
-    p_old = _tone_power(x, nu)
+    w = np.stack([np.ones(N), -2j * np.pi * n, -(2 * np.pi * n) ** 2], axis=1)  # sum, d/dnu, d2/dnu2
+    c, c1, c2 = ((x * np.exp(-2j * np.pi * nu[:, None] * n)) @ w).T  # at the current nu (kept across steps)
+    p_old = np.abs(c) ** 2
     for _ in range(iters):
-        e = x * np.exp(-2j * np.pi * nu[:, None] * n)
-        c, c1, c2 = e.sum(-1), (e * w1).sum(-1), (e * w2).sum(-1)
         g = 2 * np.real(np.conj(c) * c1)
         h = 2 * (np.abs(c1) ** 2 + np.real(np.conj(c) * c2))
         step = np.where(h < 0, -g / np.where(h < 0, h, -1.0), np.sign(g) * 0.05 / N)
         step = np.clip(step, -0.25 / N, 0.25 / N)
         cand = nu + step
-        p_new = _tone_power(x, cand)
+        s_new = (x * np.exp(-2j * np.pi * cand[:, None] * n)) @ w
+        p_new = np.abs(s_new[:, 0]) ** 2
         ok = p_new >= p_old
         nu = np.where(ok, cand, nu)
         p_old = np.where(ok, p_new, p_old)
+        c, c1, c2 = np.where(ok[:, None], s_new, np.stack([c, c1, c2], axis=1)).T
         if np.all(np.abs(step) < 1e-13):
             break
     return nu
@@ -225,8 +226,13 @@ def smoothing_for(n_paths: int, nz: int, nx: int) -> tuple[int, int]:
 
 def max_identifiable_paths(shape: tuple[int, int, int]) -> int:
     """Largest R for which the minimal SA keeps every CPD mode at least R long (``V = S - m_z - m_x >= R``)."""
-    nz, nx, S = shape
-    r = np.arange(1, nz * nx * S + 1)
+    nz, nx, S = (int(n) for n in shape)
+    return _max_identifiable(nz, nx, S)
+
+
+@lru_cache(maxsize=64)
+def _max_identifiable(nz: int, nx: int, S: int) -> int:
+    r = np.arange(1, S + 1)  # V = S - m_z - m_x >= R caps R at S
     mz = np.maximum(np.ceil(r / nz) - 1, 0)
     mx = np.maximum(np.ceil(r / nx) - 1, 0)
     ok = S - mz - mx >= r
@@ -321,14 +327,21 @@ def refine_ml(Y: np.ndarray, nu_z, nu_x, nu_d, gain, iters: int = 8, fix_z: bool
     free = [not fix_z, not fix_x, True]
     idx = [np.arange(nz), np.arange(nx), np.arange(S)]
 
-    def cost(nu_, g_):
-        r = Y - synthesize(*nu_, g_, Y.shape)
-        return float(np.vdot(r, r).real), r
+    y2 = Y.reshape(nz * nx, S)
+    y_energy = float(np.vdot(y2, y2).real)
 
-    c, r = cost(nu, g)
+    def cost(nu_, g_):
+        # ||Y - mu||^2 = ||Y||^2 - 2 Re g^H B^H y + g^H (B^H B) g, from the Kronecker factors (mu never formed)
+        f_ = [np.exp(2j * np.pi * np.outer(idx[k], nu_[k])) for k in range(3)]  # (n_k, R) steering factors
+        sp = (f_[0][:, None, :] * f_[1][None, :, :]).reshape(nz * nx, R)
+        proj = np.einsum("nr,nr->r", sp.conj(), y2 @ f_[2].conj())
+        gram = (f_[0].conj().T @ f_[0]) * (f_[1].conj().T @ f_[1]) * (f_[2].conj().T @ f_[2])
+        c_ = y_energy - 2 * float(np.vdot(g_, proj).real) + float(np.real(g_.conj() @ gram @ g_))
+        return c_, f_, sp
+
+    c, f, sp = cost(nu, g)
     lam = 1e-3
     for _ in range(iters):
-        f = [np.exp(2j * np.pi * np.outer(idx[k], nu[k])) for k in range(3)]  # (n_k, R)
         df_ = [f[k] * (2j * np.pi * idx[k][:, None]) for k in range(3)]
         # columns: for each free nu_k: g * (df_k in mode k, f elsewhere); gain re: f f f; gain im: j f f f
         cols = []
@@ -343,7 +356,7 @@ def refine_ml(Y: np.ndarray, nu_z, nu_x, nu_d, gain, iters: int = 8, fix_z: bool
         Fx = np.concatenate([c_[1] for c_ in cols], axis=1)
         Fd = np.concatenate([c_[2] for c_ in cols], axis=1)
         H = np.real((Fz.conj().T @ Fz) * (Fx.conj().T @ Fx) * (Fd.conj().T @ Fd))
-        t = (r.reshape(nz * nx, S) @ Fd.conj()).reshape(nz, nx, -1)
+        t = (y2 @ Fd.conj() - (sp * g) @ (f[2].T @ Fd.conj())).reshape(nz, nx, -1)  # r @ conj(Fd), r never formed
         grad = np.real(np.einsum("ijr,ir,jr->r", t, Fz.conj(), Fx.conj()))
         dH = np.diag(H).copy()
         improved = False
@@ -361,9 +374,9 @@ def refine_ml(Y: np.ndarray, nu_z, nu_x, nu_d, gain, iters: int = 8, fix_z: bool
                     nu_new[k] = nu[k] + st[j]
                     j += 1
             g_new = g + st[j] + 1j * st[j + 1]
-            c_new, r_new = cost(nu_new, g_new)
+            c_new, f_new, sp_new = cost(nu_new, g_new)
             if c_new < c:
-                nu, g, c, r = nu_new, g_new, c_new, r_new
+                nu, g, c, f, sp = nu_new, g_new, c_new, f_new, sp_new
                 lam = max(lam / 10, 1e-9)
                 improved = True
                 break

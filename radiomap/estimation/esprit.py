@@ -44,11 +44,13 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from ..blas import blas_threads
 from ..config import register_config
+from .cpd import cp_als
 from .common import (PathEstimates, angles_to_nu, detection_threshold, gains_ls, max_identifiable_paths, nu_to_angles,
                      nu_to_delay, prepare_link, refine_ml, smoothing_for, synthesize, tone_estimate)
 
@@ -147,6 +149,28 @@ def _window_counts(V: int, m: int) -> np.ndarray:
     return (np.minimum(m, u) - np.maximum(0, u - V + 1) + 1).astype(np.float64)
 
 
+@lru_cache(maxsize=32)
+def _edge_weights(S: int, m_own: int, m_other: int) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]:
+    """Per lag d of :func:`mode_covariance`: the edge subcarriers E (where some block's trapezoid weight is
+    below its top ``m_other + 1``), the block shifts ``k = 0..m_own - d`` and the weight deficits (k, E)."""
+    V = S - m_own - m_other
+    c = _window_counts(V, m_other)  # weight of subcarrier u = s - k, for u in [0, V + m_other)
+    L = V + m_other
+    edge = m_own + m_other
+    out = []
+    for d in range(m_own + 1):
+        span = S - d
+        lo = np.arange(min(edge, span))
+        E = np.concatenate([lo, np.arange(max(len(lo), S - edge), span)])
+        ks = np.arange(m_own + 1 - d)
+        u = E[None, :] - ks[:, None]
+        deficit = (m_other + 1) - np.where((u >= 0) & (u < L), c[np.clip(u, 0, L - 1)], 0.0)
+        for a in (E, ks, deficit):
+            a.setflags(write=False)
+        out.append((E, ks, deficit))
+    return tuple(out)
+
+
 def mode_covariance(Y: np.ndarray, mz: int, mx: int, mode: int) -> tuple[np.ndarray, int]:
     """Mode-``mode`` (0: z, 1: x) sample covariance of the augmented tensor ``augment(Y, mz, mx)``, and its
     column count, computed from ``Y`` without forming the augmented tensor.
@@ -154,8 +178,10 @@ def mode_covariance(Y: np.ndarray, mz: int, mx: int, mode: int) -> tuple[np.ndar
     Block ``(k, l)`` of the covariance (own-mode shifts ``k <= l``, lag ``d = l - k``) is
     ``sum_s c(s - k) P_d[:, :, s]`` with ``P_d[i, j, s] = sum_n Y[i, n, s] conj(Y[j, n, s + d])`` (``n`` over
     the other mode) and ``c(u)`` the number of (other-mode shift, subcarrier window) pairs that reach
-    subcarrier ``u``: a trapezoid. So ``m + 1`` lagged products of Y and one small weighting per lag replace
-    the product of the ``N (m+1) x N' (m'+1) V`` unfolding (the same sum, regrouped).
+    subcarrier ``u``: a trapezoid, equal to its top ``M = m_other + 1`` except on the first and last
+    ``m_own + m_other`` subcarriers. So each block is ``M`` times one lagged product of Y summed over all
+    subcarriers (one matrix product per lag) minus the weighted ``P_d`` of those few edge subcarriers: the
+    same sum as the product of the ``N (m+1) x N' (m'+1) V`` unfolding, regrouped.
 
     Returns
     -------
@@ -168,20 +194,22 @@ def mode_covariance(Y: np.ndarray, mz: int, mx: int, mode: int) -> tuple[np.ndar
     V = S - mz - mx
     m_own, m_other = (mz, mx) if mode == 0 else (mx, mz)
     n_own = nz if mode == 0 else nx
-    Ym = Y if mode == 0 else Y.transpose(1, 0, 2)  # (own, other, S)
-    c = _window_counts(V, m_other)  # weight of subcarrier u = s - k, for u in [0, V + m_other)
-    L = V + m_other
-    R = np.zeros((n_own, m_own + 1, n_own, m_own + 1), dtype=np.result_type(Y, np.complex128))
-    for d in range(m_own + 1):
-        # P[s, i, j] = sum_n Y[i, n, s] conj(Y[j, n, s + d]) for the subcarriers any block of lag d uses
-        span = S - d
-        P = np.einsum("ins,jns->sij", Ym[:, :, :span], Ym[:, :, d:d + span].conj(), optimize=True)
-        ks = np.arange(m_own + 1 - d)
-        W = np.zeros((len(ks), span))
-        rows = np.repeat(ks, L)
-        W[rows, (ks[:, None] + np.arange(L)[None, :]).ravel()] = np.tile(c, len(ks))
-        B = (W @ P.reshape(span, -1)).reshape(len(ks), n_own, n_own)  # block (k, k + d) for each k
-        R[:, ks, :, ks + d] = B
+    n_oth = nx if mode == 0 else nz
+    Ym = np.ascontiguousarray(Y if mode == 0 else Y.transpose(1, 0, 2), dtype=np.result_type(Y, np.complex128))
+    Yc = Ym.conj()
+    # rows (n, s) flattened with m_own zeros after each: one flat lag d pairs s with s + d of the same n (or a zero)
+    pad = np.zeros((n_own, n_oth, S + m_own), dtype=Ym.dtype)
+    pad[:, :, :S] = Ym
+    flat = pad.reshape(n_own, -1)
+    flat_c = flat.conj()
+    nf = flat.shape[1]
+    top = float(m_other + 1)
+    R = np.zeros((n_own, m_own + 1, n_own, m_own + 1), dtype=Ym.dtype)
+    for d, (E, ks, deficit) in enumerate(_edge_weights(S, m_own, m_other)):
+        full = flat[:, :nf - d] @ flat_c[:, d:].T  # sum over every s < span of P_d
+        P = np.einsum("ins,jns->sij", Ym[:, :, E], Yc[:, :, E + d])  # (|E|, own, own)
+        B = top * full[None] - (deficit @ P.reshape(len(E), n_own * n_own)).reshape(len(ks), n_own, n_own)
+        R[:, ks, :, ks + d] = B  # block (k, k + d) for each k
         if d:
             R[:, ks + d, :, ks] = B.conj().transpose(0, 2, 1)
     n = (nx if mode == 0 else nz) * (m_other + 1) * V
@@ -231,127 +259,6 @@ def _count_mdl(w: np.ndarray, n_eff: int) -> int:
         if mdl < best:
             best, k_best = mdl, k
     return k_best
-
-
-# ---------------------------------------------------------------------------------------------- CPD
-def _khatri_rao(b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Column-wise Kronecker (J K, R), row index j K + k."""
-    return (b[:, None, :] * c[None, :, :]).reshape(-1, b.shape[1])
-
-
-def _unfoldings(G: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The three mode unfoldings of G (I, J, K): (I, J K), (J, I K), (K, I J)."""
-    I, J, K = G.shape
-    return (G.reshape(I, J * K), np.ascontiguousarray(G.transpose(1, 0, 2)).reshape(J, I * K),
-            np.ascontiguousarray(G.transpose(2, 0, 1)).reshape(K, I * J))
-
-
-def _als_sweep(G: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray, ridge: float = 1e-12,
-               gnorm2: float | None = None, unfolded: tuple | None = None):
-    """One ALS sweep (A, B, C in turn); returns the new factors and the residual norm ||G - [[A, B, C]]||.
-
-    ``unfolded`` : the :func:`_unfoldings` of G, when the caller sweeps many times.
-    """
-    g1, g2, g3 = unfolded if unfolded is not None else _unfoldings(G)
-
-    def upd(gm, X, Y_):
-        gram = (X.conj().T @ X) * (Y_.conj().T @ Y_)
-        rhs = gm @ _khatri_rao(X, Y_).conj()
-        gram_r = gram + ridge * np.real(np.trace(gram)) / len(gram) * np.eye(len(gram))
-        return np.linalg.solve(gram_r, rhs.T).T, gram, rhs  # (gm conj(M)) (M^T conj M)^-1
-
-    A, _, _ = upd(g1, B, C)
-    B, _, _ = upd(g2, A, C)
-    C, gram, rhs = upd(g3, A, B)
-    # residual^2 = ||G||^2 - 2 Re <C, rhs> + c^T gram c  (no reconstruction)
-    if gnorm2 is None:
-        gnorm2 = float(np.vdot(G, G).real)
-    fit = float(np.real(np.sum(C.conj() * rhs)))
-    model = float(np.real(np.einsum("kr,rs,ks->", C.conj(), gram.T, C)))
-    res = math.sqrt(max(gnorm2 - 2 * fit + model, 0.0))
-    # balance the column norms (scaling indeterminacy) into C
-    na, nb = np.linalg.norm(A, axis=0), np.linalg.norm(B, axis=0)
-    na, nb = np.where(na > 0, na, 1.0), np.where(nb > 0, nb, 1.0)
-    return A / na, B / nb, C * (na * nb), res
-
-
-def _residual(G, A, B, C) -> float:
-    return float(np.linalg.norm(G - np.einsum("ir,jr,kr->ijk", A, B, C)))
-
-
-def _gevd_init(G: np.ndarray, mode: int, rng: np.random.Generator):
-    """GEVD initialisation slicing along ``mode``; returns (A, B, C) or None when singular."""
-    Gm = np.moveaxis(G, mode, 2)  # slices along the last axis
-    w = rng.standard_normal((2, Gm.shape[2])) + 1j * rng.standard_normal((2, Gm.shape[2]))
-    S1, S2 = Gm @ w[0], Gm @ w[1]
-    try:
-        E = np.linalg.solve(S2.T, S1.T).T  # S1 S2^-1 = X diag X^-1
-        _, X = np.linalg.eig(E)
-        Xi = np.linalg.inv(X)
-    except np.linalg.LinAlgError:
-        return None
-    if not np.all(np.isfinite(Xi)):
-        return None
-    H = np.einsum("ri,ijk->rjk", Xi, Gm)  # H_r = y_r z_r^T
-    u, s, vh = np.linalg.svd(H)
-    Y_ = u[:, :, 0].T * s[:, 0]
-    Z_ = vh[:, 0, :].T
-    fac = [X, Y_, Z_]  # factors of the moved tensor (modes: other0, other1, mode)
-    others = [m for m in range(3) if m != mode]
-    out = [None, None, None]
-    out[others[0]], out[others[1]], out[mode] = fac
-    return tuple(out)
-
-
-def cp_als(G: np.ndarray, rank: int, iters: int = 200, tol: float = 1e-10, seed: int = 0):
-    """Complex CP decomposition of a (small) tensor by ALS, GEVD-initialised along each mode.
-
-    Parameters
-    ----------
-    G : (I, J, K) complex
-        Tensor (I, J >= rank for the GEVD initialisation; otherwise a seeded random start).
-    rank : int
-        Number of rank-1 terms.
-    iters, tol : int, float
-        ALS sweeps and relative-change stopping rule.
-    seed : int
-        Seed of the slice mixtures / random start.
-
-    Returns
-    -------
-    A, B, C : (I, R), (J, R), (K, R) complex
-        ``G ~ sum_r A[:, r] o B[:, r] o C[:, r]``.
-    """
-    rng = np.random.default_rng(seed)
-    cands = []
-    if rank == 1:
-        u, s, vh = np.linalg.svd(G.reshape(G.shape[0], -1), full_matrices=False)
-        cands.append((u[:, :1], np.ones((G.shape[1], 1), complex), np.ones((G.shape[2], 1), complex)))
-    for mode in range(3):
-        dims = [G.shape[m] for m in range(3) if m != mode]
-        if rank > 1 and min(dims) == rank and G.shape[mode] >= 2:
-            init = _gevd_init(G, mode, rng)
-            if init is not None:
-                cands.append(init)
-    if not cands:
-        cands.append(tuple(rng.standard_normal((n, rank)) + 1j * rng.standard_normal((n, rank)) for n in G.shape))
-    best, best_res = None, np.inf
-    g2 = float(np.vdot(G, G).real)
-    unf = _unfoldings(G)
-    for A, B, C in cands:
-        for _ in range(5):
-            A, B, C, r = _als_sweep(G, A, B, C, gnorm2=g2, unfolded=unf)
-        if r < best_res:
-            best, best_res = (A, B, C), r
-    A, B, C = best
-    prev = best_res
-    gnorm = math.sqrt(g2) or 1.0
-    for _ in range(iters):
-        A, B, C, r = _als_sweep(G, A, B, C, gnorm2=g2, unfolded=unf)
-        if abs(prev - r) <= tol * max(prev, 1e-30 * gnorm) or r <= 1e-9 * gnorm:
-            break
-        prev = r
-    return A, B, C
 
 
 def _range_finder(M: np.ndarray, k: int, rng: np.random.Generator, power: int = 1) -> np.ndarray:

@@ -1,0 +1,65 @@
+"""Optional numba compilation of small scalar kernels: ``@njit`` and ``jit_enabled()``.
+
+The hot loops of CP-ALS (ESPRIT) and of the snapshot-SLAM front end work on tensors of a few
+dozen entries, where numpy spends its time in call overhead. Where numba is installed (the
+``fast`` extra, installed by ``tools/setup.sh``) such a kernel is compiled on its first call (cached
+on disk by numba); otherwise, or when the environment sets ``RADIOMAP_JIT=0``, :func:`jit_enabled`
+is False and every caller runs its numpy code path instead, which the tests compare with the
+compiled one. numba is imported only when a kernel is first compiled.
+"""
+from __future__ import annotations
+
+import importlib.util
+import os
+import types
+from collections.abc import Callable
+from functools import lru_cache
+from typing import Any
+
+__all__ = ["njit", "jit_enabled"]
+
+
+@lru_cache(maxsize=1)
+def _numba_installed() -> bool:
+    return importlib.util.find_spec("numba") is not None
+
+
+def jit_enabled() -> bool:
+    """True when numba is installed and ``RADIOMAP_JIT`` is not ``0`` (read at every call)."""
+    return os.environ.get("RADIOMAP_JIT", "1") != "0" and _numba_installed()
+
+
+class _Kernel:
+    """A function compiled by ``numba.njit(cache=True)`` on its first call; ``.py`` is the Python original."""
+
+    def __init__(self, fn: Callable[..., Any]) -> None:
+        self.py = fn
+        self.__doc__ = fn.__doc__
+        self.__name__ = fn.__name__
+        self._compiled: Callable[..., Any] | None = None
+
+    def __call__(self, *args: Any) -> Any:
+        if self._compiled is None:
+            if not jit_enabled():  # only reached when a caller ignores jit_enabled(): run the Python source
+                return self.py(*args)
+            self._compiled = self.compiled()
+        return self._compiled(*args)
+
+    def compiled(self) -> Callable[..., Any]:
+        """The numba dispatcher; kernels this one calls are compiled first and seen by numba as such."""
+        if self._compiled is None:
+            import numba
+
+            fn = self.py
+            glob = fn.__globals__
+            deps = {n: glob[n].compiled() for n in fn.__code__.co_names if isinstance(glob.get(n), _Kernel)}
+            if deps:
+                fn = types.FunctionType(fn.__code__, {**glob, **deps}, fn.__name__, fn.__defaults__, fn.__closure__)
+                fn.__qualname__ = self.py.__qualname__
+            self._compiled = numba.njit(cache=True, nogil=True)(fn)
+        return self._compiled
+
+
+def njit(fn: Callable[..., Any]) -> _Kernel:
+    """Decorator: compile ``fn`` with numba on its first call (see the module docstring)."""
+    return _Kernel(fn)

@@ -1,0 +1,146 @@
+"""The estimators' fast paths against naive references: the structured mode covariance on short tensors, the
+beamspace grid against a double-precision padded FFT, CP-ALS compiled and in numpy, the tone search and
+the Levenberg-Marquardt refinement against straightforward implementations of the same iterations."""
+import numpy as np
+import pytest
+from scipy import fft as sfft
+
+from radiomap.estimation.beamspace import _BeamGrid
+from radiomap.estimation.common import refine_ml, synthesize, tone_refine
+from radiomap.estimation.cpd import _residual, cp_als
+from radiomap.estimation.esprit import augment, mode_covariance
+from radiomap.jit import jit_enabled
+
+
+def _crandn(rng, *shape):
+    return rng.standard_normal(shape) + 1j * rng.standard_normal(shape)
+
+
+@pytest.mark.parametrize("shape, mz, mx", [((3, 2, 12), 3, 5), ((2, 2, 5), 1, 1), ((1, 4, 9), 0, 3), ((4, 1, 7), 2, 0),
+                                           ((2, 3, 4), 0, 0)])
+def test_mode_covariance_when_the_edge_subcarriers_overlap(shape, mz, mx):
+    """Short tensors: the edge sets of the trapezoid weights overlap or cover every subcarrier."""
+    rng = np.random.default_rng(sum(shape) + mz)
+    Y = _crandn(rng, *shape)
+    T = augment(Y, mz, mx)
+    for mode in (0, 1):
+        M = np.moveaxis(T, mode, 0).reshape(T.shape[mode], -1)
+        R, n = mode_covariance(Y, mz, mx, mode)
+        assert n == M.shape[1]
+        np.testing.assert_allclose(R, M @ M.conj().T / n, rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("nz, nx, S, Lz, Lx, Ls", [(8, 8, 417, 32, 32, 840), (1, 8, 50, 1, 32, 100),
+                                                  (8, 1, 33, 32, 1, 66), (3, 5, 20, 12, 20, 40)])
+def test_beam_grid_peak_equals_the_padded_fft(nz, nx, S, Lz, Lx, Ls):
+    """Delay-blocked DFT-matrix products give the peak cell and power of the zero-padded 3-D FFT."""
+    rng = np.random.default_rng(S)
+    grid = _BeamGrid(nz, nx, S, Lz, Lx, Ls)
+    for _ in range(3):  # reused buffers
+        r = _crandn(rng, nz, nx, S)
+        a = np.zeros((Lz, Lx, Ls), complex)
+        a[:nz, :nx, :S] = r
+        P = np.abs(sfft.fft(sfft.fft(sfft.ifft(a, axis=2), axis=0), axis=1)) ** 2 * Ls ** 2
+        k, v = grid.peak(r)
+        assert k == int(np.argmax(P))
+        assert v == pytest.approx(P.max(), rel=1e-5)
+
+
+@pytest.mark.parametrize("rank", [1, 2, 4, 7])
+def test_cp_als_compiled_equals_numpy(rank, monkeypatch):
+    """The numba ALS loop and the numpy sweeps give the same factors (a well-posed noisy rank-R core)."""
+    if not jit_enabled():
+        pytest.skip("numba not installed: only the numpy path runs")
+    rng = np.random.default_rng(rank)
+    F = [_crandn(rng, rank, rank) for _ in range(3)]
+    G = np.einsum("ir,jr,kr->ijk", *F) + 1e-3 * _crandn(rng, rank, rank, rank)
+    fast = cp_als(G, rank)
+    monkeypatch.setenv("RADIOMAP_JIT", "0")
+    ref = cp_als(G, rank)
+    for a, b in zip(fast, ref):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9 * np.abs(b).max())
+    assert _residual(G, *fast) < 1e-2 * np.linalg.norm(G)
+
+
+def _tone_refine_naive(x, nu0, iters=10):
+    """The Newton ascent as first written: exponentials recomputed at every point, sums one by one."""
+    nu = np.asarray(nu0, float).copy()
+    N = x.shape[-1]
+    n = np.arange(N)
+
+    def power(v):
+        return np.abs(np.sum(x * np.exp(-2j * np.pi * v[:, None] * n), axis=-1)) ** 2
+
+    p_old = power(nu)
+    for _ in range(iters):
+        e = x * np.exp(-2j * np.pi * nu[:, None] * n)
+        c, c1, c2 = e.sum(-1), (e * (-2j * np.pi * n)).sum(-1), (e * -(2 * np.pi * n) ** 2).sum(-1)
+        g = 2 * np.real(np.conj(c) * c1)
+        h = 2 * (np.abs(c1) ** 2 + np.real(np.conj(c) * c2))
+        step = np.clip(np.where(h < 0, -g / np.where(h < 0, h, -1.0), np.sign(g) * 0.05 / N), -0.25 / N, 0.25 / N)
+        p_new = power(nu + step)
+        ok = p_new >= p_old
+        nu, p_old = np.where(ok, nu + step, nu), np.where(ok, p_new, p_old)
+        if np.all(np.abs(step) < 1e-13):
+            break
+    return nu
+
+
+def test_tone_refine_equals_the_naive_newton_ascent():
+    rng = np.random.default_rng(3)
+    N = 64
+    nu_true = rng.uniform(-0.5, 0.5, 6)
+    x = np.exp(2j * np.pi * nu_true[:, None] * np.arange(N)) + 0.3 * _crandn(rng, 6, N)
+    start = nu_true + rng.uniform(-0.3, 0.3, 6) / N
+    np.testing.assert_allclose(tone_refine(x, start), _tone_refine_naive(x, start), rtol=0, atol=1e-11)
+
+
+def _refine_ml_naive(Y, nu_z, nu_x, nu_d, gain, iters=8):
+    """The Levenberg-Marquardt refinement with the residual formed explicitly (the reference)."""
+    nz, nx, S = Y.shape
+    nu, g, R = [np.array(nu_z, float), np.array(nu_x, float), np.array(nu_d, float)], np.array(gain, complex), len(gain)
+    idx = [np.arange(nz), np.arange(nx), np.arange(S)]
+
+    def cost(nu_, g_):
+        r_ = Y - synthesize(*nu_, g_, Y.shape)
+        return float(np.vdot(r_, r_).real), r_
+
+    c, r = cost(nu, g)
+    lam = 1e-3
+    for _ in range(iters):
+        f = [np.exp(2j * np.pi * np.outer(idx[k], nu[k])) for k in range(3)]
+        d = [f[k] * (2j * np.pi * idx[k][:, None]) for k in range(3)]
+        cols = [(d[0] * g, f[1], f[2]), (f[0] * g, d[1], f[2]), (f[0] * g, f[1], d[2]), (f[0], f[1], f[2]),
+                (1j * f[0], f[1], f[2])]
+        J = np.concatenate([np.einsum("ir,jr,kr->ijkr", *c_).reshape(-1, R) for c_ in cols], axis=1)  # formed
+        H, grad = np.real(J.conj().T @ J), np.real(J.conj().T @ r.ravel())
+        improved = False
+        for _ in range(6):
+            st = np.linalg.solve(H + lam * np.diag(np.maximum(np.diag(H), 1e-300)), grad).reshape(-1, R)
+            nu_new = [nu[k] + st[k] for k in range(3)]
+            g_new = g + st[3] + 1j * st[4]
+            c_new, r_new = cost(nu_new, g_new)
+            if c_new < c:
+                nu, g, c, r, lam, improved = nu_new, g_new, c_new, r_new, max(lam / 10, 1e-9), True
+                break
+            lam *= 10
+        if not improved or np.max(np.abs(st[:3])) < 1e-12:
+            break
+    return (*nu, g)
+
+
+def test_refine_ml_equals_the_reference_with_the_residual_formed():
+    """The structured cost (mu never formed) takes the same Levenberg-Marquardt steps as the explicit one."""
+    rng = np.random.default_rng(5)
+    nz, nx, S, R = 4, 5, 40, 3
+    nu_true = [rng.uniform(-0.4, 0.4, R) for _ in range(3)]
+    g_true = np.array([1.0, 0.6j, -0.4])
+    Y = synthesize(*nu_true, g_true, (nz, nx, S)) + 0.05 * _crandn(rng, nz, nx, S)
+    start = [n + rng.uniform(-0.1, 0.1, R) / m for n, m in zip(nu_true, (nz, nx, S))]
+    fast = refine_ml(Y, *start, g_true * 0.9)
+    ref = _refine_ml_naive(Y, *start, g_true * 0.9)
+    for a, b in zip(fast, ref):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-8)
+    r_fast = Y - synthesize(*fast, (nz, nx, S))
+    r_start = Y - synthesize(*start, g_true * 0.9, (nz, nx, S))
+    assert np.vdot(r_fast, r_fast).real < np.vdot(r_start, r_start).real
