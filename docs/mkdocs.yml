@@ -17,6 +17,7 @@ nav:
       - Synthesise and estimate: tasks/estimate.md
       - Map a saved cloud: tasks/map.md
       - SLAM on your own CSV: tasks/slam.md
+      - Import paths from another tracer: tasks/import.md
       - Monte Carlo sweeps on Dask: tasks/sweep.md
       - Render figures: tasks/render.md
   - API reference:

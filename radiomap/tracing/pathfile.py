@@ -9,31 +9,21 @@ the path leaves the BS in, the AoA the direction at the UE towards where the wav
 
 Columns (one row per path; ``i`` = 0 .. M-1 pads the interactions up to the largest order M, at least 2):
 
-==========================================  =======  ========  ===================================================
-column                                      type     needed    meaning
-==========================================  =======  ========  ===================================================
-``bs``, ``ue``                              int      yes       BS index and UE sample index (>= 0)
-``delay_s``                                 float    yes       propagation delay [s], finite, in [0, 1]
-``gain_re``, ``gain_im``                    float    one of    complex amplitude (both columns or neither)
-``power_db``, ``phase_rad``                 float    these     ``20 log10 |gain|`` [dB] and ``arg gain`` [rad]
-                                                               (phase 0 when absent); written beside the gain,
-                                                               which wins (the two must agree to 1e-6 dB)
-``order``                                   int      no        0 LoS, n bounces, -1 one point scatterer
-                                                               (derived from the kinds or points when absent)
-``aod_az_rad``, ``aod_el_rad``              float    no        departure direction at the BS, world frame
-``aoa_az_rad``, ``aoa_el_rad``              float    no        arrival direction at the UE, world frame
-                                                               (NaN or absent: unknown)
-``bs_x``, ``bs_y``, ``bs_z``                float    no        BS position [m] (the same on every row of a BS)
-``ue_x``, ``ue_y``, ``ue_z``                float    no        UE position [m]
-``kind_i``                                  int      no        interaction i: -1 none (padding), 0 specular
-                                                               reflection, 1 diffuse reflection, 2 point scatterer
-``point_i_x``, ``point_i_y``, ``point_i_z`` float    no        interaction point i [m] (NaN padding)
-``length_m``, ``scatterer``, ``image_x``,   float /  no        radiomap's own fields (:class:`Paths`), kept so that
-``image_y``, ``image_z``, ``facet_i``,      int                a radiomap trace round-trips exactly; -1 / NaN when
-``object_i``, ``aod_bs_az_rad``,                               unknown; the ``*_bs_*`` / ``*_ue_*`` angles are the
-``aod_bs_el_rad``, ``aoa_ue_az_rad``,                          AoD / AoA in the device frames, which must agree with
-``aoa_ue_el_rad``                                              the world-frame columns and the rotations (1e-9 rad)
-==========================================  =======  ========  ===================================================
+| column | type | needed | meaning |
+| --- | --- | --- | --- |
+| ``bs``, ``ue`` | int | yes | BS index and UE sample index (>= 0) |
+| ``delay_s`` | float | yes | propagation delay [s], finite, in [0, 1] |
+| ``gain_re``, ``gain_im`` | float | one of these two | complex amplitude (both columns or neither), with the carrier phase ``exp(-j 2 pi f tau)`` |
+| ``power_db``, ``phase_rad`` | float | (or this) | ``20 log10 abs(gain)`` [dB] and ``arg gain`` [rad] (phase 0 when absent); written beside the gain, which wins (the two must agree to 1e-6 dB) |
+| ``order`` | int | no | 0 LoS, n interactions, -1 one point scatterer (derived from the kinds or points when absent) |
+| ``aod_az_rad``, ``aod_el_rad`` | float | no | departure direction at the BS, world frame (NaN or absent: unknown) |
+| ``aoa_az_rad``, ``aoa_el_rad`` | float | no | arrival direction at the UE, world frame (NaN or absent: unknown) |
+| ``bs_x``, ``bs_y``, ``bs_z`` | float | no | BS position [m] (the same on every row of a BS) |
+| ``ue_x``, ``ue_y``, ``ue_z`` | float | no | UE position [m] |
+| ``kind_i`` | int | no | interaction i: -1 none (padding), 0 specular reflection, 1 diffuse reflection, 2 point scatterer |
+| ``point_i_x``, ``point_i_y``, ``point_i_z`` | float | no | interaction point i [m] (NaN padding or unknown) |
+| ``length_m``, ``scatterer``, ``image_x/y/z``, ``facet_i``, ``object_i`` | float / int | no | radiomap's own fields (:class:`Paths`), kept so that a radiomap trace round-trips exactly; -1 / NaN when unknown |
+| ``aod_bs_az_rad``, ``aod_bs_el_rad``, ``aoa_ue_az_rad``, ``aoa_ue_el_rad`` | float | no | radiomap's own: the AoD / AoA in the device frames (as :class:`Paths` holds them); they must agree with the world-frame columns and the rotations to 1e-9 rad |
 
 Device metadata (optional; what is missing comes from the ``devices`` argument, e.g. the scene, or from the
 per-row positions; rotations default to the identity, the frequency to unknown): ``frequency_hz`` (),
