@@ -21,7 +21,7 @@ import contextvars
 import platform
 from typing import Any, Iterator
 
-__all__ = ["SCHEMA", "command_context", "describe", "units_of"]
+__all__ = ["SCHEMA", "command_context", "current_command", "describe", "units_of"]
 
 SCHEMA = "radiomap.results/1"
 
@@ -40,6 +40,12 @@ def command_context(argv: list[str], arguments: dict[str, Any]) -> Iterator[None
         yield
     finally:
         _COMMAND.reset(token)
+
+
+def current_command() -> str | None:
+    """The running command's line (``radiomap ...``), or None outside a command."""
+    ctx = _COMMAND.get()
+    return None if ctx is None else "radiomap " + " ".join(ctx["argv"])
 
 
 _NAMED_UNITS = {"seconds": "s", "frequency_hz": "Hz", "eps": "m"}

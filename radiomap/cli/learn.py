@@ -69,7 +69,7 @@ def _train(args: argparse.Namespace) -> int:
     check_output_file(args.output, [args.data, args.config])
     ds = LearnDataset.load(args.data)
     res = train(ds, mcfg, tcfg, args.output, resume=args.resume, progress=not args.quiet,
-                data_info={"learn_data": config_to_dict(ds.config), "n_examples": len(ds)})
+                data_info={"learn_data": config_to_dict(ds.config), "n_examples": len(ds)}, device=args.device)
     last = res.history[-1] if res.history else {}
     print(f"trained {len(res.history)} epochs in {res.train_seconds:.0f} s: train loss {last.get('train_loss', float('nan')):.4g}, "
           f"val loss {last.get('val_loss', float('nan')):.4g}, detection threshold {res.valid_threshold_m:.1f} m "
@@ -83,12 +83,21 @@ def _eval(args: argparse.Namespace) -> int:
 
     from radiomap.io import check_output_file
 
+    if len(args.paths) > 2:
+        raise ValueError(f"learn eval takes [CHECKPOINT] DATA; got {len(args.paths)} paths: {args.paths}")
+    checkpoint, data = (None, args.paths[0]) if len(args.paths) == 1 else args.paths
     if args.output:
-        check_output_file(args.output, [args.checkpoint, args.data])
-    est = RangeEstimator.from_checkpoint(args.checkpoint, threads=args.threads or 1)
-    ds = LearnDataset.load(args.data)
+        check_output_file(args.output, [p for p in (checkpoint, data) if p])
+    if checkpoint is None:
+        est = RangeEstimator.pretrained(threads=args.threads or 1, device=args.device)
+    else:
+        est = RangeEstimator.from_checkpoint(checkpoint, threads=args.threads or 1, device=args.device)
+    ds = LearnDataset.load(data)
     r = est(ds.cir)
-    out = {"ranges": range_accuracy(r, ds)}
+    prov = est.checkpoint.get("provenance", {})
+    out = {"checkpoint": "shipped pretrained model" if checkpoint is None else checkpoint,
+           "trained_by": prov.get("command"), "weights_sha256": prov.get("weights_sha256"),
+           "ranges": range_accuracy(r, ds)}
     if ds.config.sampling == "trajectory":
         res = evaluate_sequence(r, ds)
         out.update({"ue_rmse_m": res["ue_rmse_m"], "chamfer_first_m": res["chamfer_first_m"],
@@ -113,6 +122,12 @@ def _convert(args: argparse.Namespace) -> int:
     return 0
 
 
+def _device_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"],
+                   help="where the network runs: auto = a CUDA GPU when torch sees one, else the CPU; cuda without a "
+                        "GPU falls back to the CPU with a warning; on a GPU training uses mixed precision")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     from . import FORMATTER
 
@@ -124,7 +139,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                               "  radiomap learn dataset scenes/two_buildings -o eval.npz --trajectory --seed 1000\n"
                               "  radiomap learn train train.npz -o model.pt --preset cpu\n"
                               "  radiomap learn train train.npz -o model.pt --resume --epochs 30\n"
-                              "  radiomap learn eval model.pt eval.npz")
+                              "  radiomap learn eval model.pt eval.npz\n"
+                              "  radiomap learn eval eval.npz                 # the shipped pretrained model")
     s = p.add_subparsers(dest="learn_command", metavar="ACTION")
     d = s.add_parser("dataset", help="generate a training or trajectory dataset (npz)", formatter_class=FORMATTER,
                      epilog="examples:\n  radiomap learn dataset scenes/two_buildings -o train.npz -n 24000 --workers 2\n"
@@ -149,17 +165,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--preset", choices=["cpu", "paper", "tiny"], help="start from this preset (default: Table I)")
     t.add_argument("--config", help="TOML file with [learn_model] and [learn_train] tables (override the preset)")
     t.add_argument("--epochs", type=int, default=0, help="override the number of epochs")
-    t.add_argument("--threads", type=int, default=None, help="torch threads")
+    t.add_argument("--threads", type=int, default=None, help="torch threads on the CPU (default: the preset's)")
+    _device_argument(t)
     t.add_argument("--resume", action="store_true", help="continue from --output if it exists")
     t.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=_train)
     e = s.add_parser("eval", help="range accuracy (and, on a trajectory set, positioning and mapping)",
                      formatter_class=FORMATTER,
-                     epilog="examples:\n  radiomap learn eval model.pt eval.npz\n  radiomap learn eval model.pt eval.npz -o ranges.npz")
-    e.add_argument("checkpoint", help="checkpoint (.pt)")
-    e.add_argument("data", help="dataset (.npz)")
+                     epilog="examples:\n  radiomap learn eval model.pt eval.npz\n  radiomap learn eval model.pt eval.npz -o ranges.npz\n"
+                            "  radiomap learn eval eval.npz --device cuda   # the shipped pretrained model")
+    e.add_argument("paths", nargs="+", metavar="[CHECKPOINT] DATA",
+                   help="checkpoint (.pt; default: the shipped pretrained model) and dataset (.npz)")
     e.add_argument("-o", "--output", help="write the range estimates (.npz)")
-    e.add_argument("--threads", type=int, default=None, help="torch threads")
+    e.add_argument("--threads", type=int, default=None, help="torch threads on the CPU (default 1)")
+    _device_argument(e)
     e.set_defaults(func=_eval)
     c = s.add_parser("convert", help="convert an old pickled checkpoint you trust into the pickle-free format",
                      formatter_class=FORMATTER,

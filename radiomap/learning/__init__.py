@@ -10,8 +10,9 @@ module                    owns
 ========================  ===================================================================
 :mod:`.config`            :class:`LearnModelConfig`, :class:`LearnTrainConfig` and their presets
 :mod:`.features`          the direction bins (:func:`direction_grid`), CIR -> network input (:func:`cir_features`)
-:mod:`.model`             :func:`RangeNet`, its output scales, :func:`range_loss`, the excess-length target
-:mod:`.checkpoint`        the checkpoint file format (:func:`load_checkpoint`)
+:mod:`.model`             :func:`RangeNet`, its output scales, :func:`range_loss`, the range-bin head (:func:`bins_loss`)
+:mod:`.device`            :func:`resolve_device` (``auto`` / ``cpu`` / ``cuda``, CPU fallback), :class:`DevicePlan` (mixed precision)
+:mod:`.checkpoint`        the checkpoint file format and its provenance (:func:`load_checkpoint`, :func:`weights_sha256`)
 :mod:`.training`          :func:`train`, :func:`train_step`, :func:`validation_split`, :class:`TrainResult`
 :mod:`.estimates`         :class:`RangeEstimates`, the output of every range estimator
 :mod:`.estimator`         :class:`RangeEstimator`: a trained network as a callable on CIRs
@@ -34,7 +35,8 @@ Importing this package does not import torch (only building, training or running
 """
 from __future__ import annotations
 
-from .checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, model_config_from_checkpoint
+from .checkpoint import (CHECKPOINT_FORMAT, PRETRAINED_CHECKPOINT, CheckpointError, export_checkpoint, load_checkpoint,
+                         model_config_from_checkpoint, record_evaluation, weights_sha256)
 from .clean import CleanConfig, CleanEstimator
 from .config import LearnModelConfig, LearnTrainConfig
 from .data import DATASET_FORMAT, LearnDataConfig, LearnDataset, generate_dataset, labels_from_paths, sample_ue_poses
@@ -42,7 +44,8 @@ from .estimates import RangeEstimates
 from .estimator import RangeEstimator
 from .evaluate import evaluate_sequence, range_accuracy, statistical_outlier_filter
 from .features import INPUT_MODES, cir_features, direction_grid
-from .model import RangeNet, excess_labels, excess_to_range, output_scales, range_loss
+from .device import DEVICES, DevicePlan, resolve_device
+from .model import RangeNet, bins_loss, decode_bins, excess_labels, excess_to_range, output_scales, range_loss
 from .snap import (CirSearchConfig, RefineConfig, SnapConfig, SnapResult, choose_snr_cut, per_example_chamfer,
                    refine_ranges, snap_rp_ranges)
 from .training import TrainResult, train, train_step, validation_split
@@ -52,11 +55,12 @@ __all__ = [
     "LearnModelConfig", "LearnTrainConfig", "LearnDataConfig", "CleanConfig", "CirSearchConfig", "RefineConfig",
     "SnapConfig",
     # inputs and the network
-    "INPUT_MODES", "direction_grid", "cir_features", "RangeNet", "output_scales", "range_loss", "excess_labels",
-    "excess_to_range",
+    "INPUT_MODES", "direction_grid", "cir_features", "RangeNet", "output_scales", "range_loss", "bins_loss", "decode_bins",
+    "excess_labels", "excess_to_range", "DEVICES", "DevicePlan", "resolve_device",
     # training and checkpoints
     "train", "train_step", "validation_split", "TrainResult", "CHECKPOINT_FORMAT", "CheckpointError",
-    "load_checkpoint", "model_config_from_checkpoint",
+    "load_checkpoint", "model_config_from_checkpoint", "weights_sha256", "record_evaluation", "export_checkpoint",
+    "PRETRAINED_CHECKPOINT",
     # estimates
     "RangeEstimates", "RangeEstimator", "CleanEstimator", "refine_ranges", "snap_rp_ranges", "SnapResult",
     "per_example_chamfer", "choose_snr_cut",

@@ -24,13 +24,14 @@ small batches did.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any
 
 from ..config import register_config
 from .features import INPUT_MODES, features_per_sample
 
-__all__ = ["LearnModelConfig", "LearnTrainConfig", "RP_TARGETS", "replace", "MAX_PARAMETERS"]
+__all__ = ["LearnModelConfig", "LearnTrainConfig", "RP_TARGETS", "HEADS", "replace", "MAX_PARAMETERS"]
 
 MAX_PARAMETERS = 100_000_000
 """Largest network (parameters) a model configuration may describe (400 MB of float32; the paper's
@@ -38,6 +39,10 @@ Table I network has 11.7 million)."""
 
 RP_TARGETS = ("range", "excess")
 """What the RP head may regress (``LearnModelConfig.rp_target``)."""
+
+HEADS = ("regress", "bins")
+"""Range heads (``LearnModelConfig.head``): ``regress`` (the paper's sigmoid regression) or ``bins``
+(classification over range bins plus an empty class, and an offset within the bin)."""
 
 
 @register_config("learn_model")
@@ -74,11 +79,20 @@ class LearnModelConfig:
         (the bistatic excess path length ``|RP - UE| + |BS - RP| - |BS - UE|`` [m], read off the CIR as
         the RP delay minus the LoS delay; converted to the range on the UE-BS ellipse with the
         predicted BS, :func:`excess_to_range`).
+    head : str
+        One of :data:`HEADS`. ``regress``: one sigmoid range per query (eq. 10). ``bins``: per query
+        ``K + 1`` class logits (class 0 = no path in this direction, class ``k`` = range in
+        ``[(k - 1) w, k w)``, ``K = ceil(max_range_m / w)``) and ``K`` sigmoid offsets within the bins;
+        the range is ``(k* - 1 + offset[k*]) w`` for the most likely non-empty bin ``k*``
+        (:func:`radiomap.learning.model.decode_bins`).
+    range_bin_m : float
+        Bin width ``w`` [m] of the ``bins`` head.
     """
 
     __config_bounds__ = {"n_samples": (1, 100_000), "n_antennas": (1, 1024), "n_directions": (1, 3600),
                          "patch": (1, 100_000), "d_model": (1, 8192), "n_heads": (1, 256), "n_encoder_layers": (1, 64),
-                         "n_decoder_layers": (1, 64), "ff_dim": (1, 65536), "max_range_m": (1e-3, 1e7)}
+                         "n_decoder_layers": (1, 64), "ff_dim": (1, 65536), "max_range_m": (1e-3, 1e7),
+                         "range_bin_m": (1e-3, 1e7)}
 
     n_samples: int = 400
     n_antennas: int = 4
@@ -95,8 +109,16 @@ class LearnModelConfig:
     dropout: float = 0.1
     max_range_m: float = 160.0
     rp_target: str = "range"
+    head: str = "regress"
+    range_bin_m: float = 2.0
 
     def __post_init__(self) -> None:
+        if self.head not in HEADS:
+            raise ValueError(f"head must be one of {HEADS}; got {self.head!r}")
+        if not (math.isfinite(self.range_bin_m) and 0 < self.range_bin_m <= self.max_range_m):
+            raise ValueError(f"range_bin_m must be in (0, max_range_m = {self.max_range_m}]; got {self.range_bin_m}")
+        if self.head == "bins" and self.rp_target != "range":
+            raise ValueError(f"head 'bins' needs rp_target 'range'; got {self.rp_target!r}")
         if self.rp_target not in RP_TARGETS:
             raise ValueError(f"rp_target must be one of {RP_TARGETS}; got {self.rp_target!r}")
         if self.input_mode not in INPUT_MODES:
@@ -127,8 +149,19 @@ class LearnModelConfig:
         d, f = int(self.d_model), int(self.ff_dim)
         enc = 4 * d * d + 2 * d * f + 9 * d + f
         dec = 8 * d * d + 2 * d * f + 15 * d + f
+        head = 2 * (d + 1) * self.head_outputs
         return int(self.patch * self.features_per_sample * d + self.n_tokens * d + self.n_encoder_layers * enc
-                   + self.n_decoder_layers * dec + 2 * self.n_directions * d + 6 * d)
+                   + self.n_decoder_layers * dec + 2 * self.n_directions * d + 4 * d + head)
+
+    @property
+    def n_range_bins(self) -> int:
+        """Range bins ``K`` of the ``bins`` head (``ceil(max_range_m / range_bin_m)``; 0 for ``regress``)."""
+        return int(math.ceil(self.max_range_m / self.range_bin_m - 1e-9)) if self.head == "bins" else 0
+
+    @property
+    def head_outputs(self) -> int:
+        """Outputs per query of each head: 1 (``regress``) or ``2 K + 1`` (``bins``: logits, offsets)."""
+        return 2 * self.n_range_bins + 1 if self.head == "bins" else 1
 
     @property
     def features_per_sample(self) -> int:
@@ -169,7 +202,9 @@ class LearnTrainConfig:
     warmup_epochs : float
         Linear warm-up, then cosine decay to ``lr * min_lr_ratio`` (``schedule = "cosine"``) or constant.
     empty_weight : float
-        ``lambda`` of eq. 16.
+        ``lambda`` of eq. 16 (for the ``bins`` head: the weight of the empty directions' cross entropy).
+    offset_weight : float
+        Weight of the in-bin offset term of the ``bins`` head's loss (:func:`radiomap.learning.model.bins_loss`).
     grad_clip : float
         Gradient-norm clip (0 = off).
     val_fraction : float
@@ -198,6 +233,7 @@ class LearnTrainConfig:
     schedule: str = "cosine"
     min_lr_ratio: float = 0.02
     empty_weight: float = 0.5
+    offset_weight: float = 1.0
     grad_clip: float = 1.0
     val_fraction: float = 0.1
     seed: int = 0
@@ -214,6 +250,8 @@ class LearnTrainConfig:
             raise ValueError(f"schedule must be 'cosine' or 'constant'; got {self.schedule!r}")
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in [0, 1); got {self.val_fraction}")
+        if not self.offset_weight >= 0:
+            raise ValueError(f"offset_weight must be >= 0; got {self.offset_weight}")
         if self.empty_weight < 0:
             raise ValueError(f"empty_weight must be >= 0; got {self.empty_weight}")
 

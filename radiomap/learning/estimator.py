@@ -31,26 +31,41 @@ class RangeEstimator:
     Build it from a checkpoint (:meth:`from_checkpoint`) or from a trained :class:`TrainResult`.
     """
 
-    def __init__(self, model: Any, model_config: LearnModelConfig, threshold_m: float, threads: int = 2) -> None:
-        self.model = model.eval()
+    def __init__(self, model: Any, model_config: LearnModelConfig, threshold_m: float, threads: int = 2,
+                 device: str = "auto", checkpoint: dict | None = None) -> None:
+        from .device import resolve_device
+
+        self.device = resolve_device(device)
+        self.model = model.to(self.device).eval()
         self.cfg = model_config
         self.threshold_m = float(threshold_m)
         self.threads = int(threads)
+        self.checkpoint = checkpoint or {}
+        """The checkpoint's header fields (``provenance``, ``evaluation``, ``train_seconds``, ...) when loaded from one."""
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, model_config: LearnModelConfig | None = None,
-                        threshold_m: float | None = None, threads: int = 2) -> "RangeEstimator":
-        """Load a checkpoint (checked against ``model_config`` when given); ``threshold_m`` overrides its own."""
+                        threshold_m: float | None = None, threads: int = 2, device: str = "auto") -> "RangeEstimator":
+        """Load a checkpoint (checked against ``model_config`` when given); ``threshold_m`` overrides its own;
+        ``device`` as in :func:`radiomap.learning.device.resolve_device`."""
         ck = load_checkpoint(path, model_config)
         cfg = config_from_dict(LearnModelConfig, ck["model_config"], f"{path} model_config")
         model = RangeNet(cfg)
         model.load_state_dict(ck["model"])
-        return cls(model, cfg, ck["valid_threshold_m"] if threshold_m is None else threshold_m, threads)
+        info = {k: v for k, v in ck.items() if k not in ("model", "optimizer", "rng", "scheduler")}
+        return cls(model, cfg, ck["valid_threshold_m"] if threshold_m is None else threshold_m, threads, device, info)
 
     @classmethod
-    def from_result(cls, res: TrainResult, threads: int = 2) -> "RangeEstimator":
+    def pretrained(cls, threads: int = 2, device: str = "auto") -> "RangeEstimator":
+        """The model shipped with radiomap (:data:`radiomap.learning.checkpoint.PRETRAINED_CHECKPOINT`)."""
+        from .checkpoint import PRETRAINED_CHECKPOINT
+
+        return cls.from_checkpoint(PRETRAINED_CHECKPOINT, threads=threads, device=device)
+
+    @classmethod
+    def from_result(cls, res: TrainResult, threads: int = 2, device: str = "auto") -> "RangeEstimator":
         """The trained network of :func:`radiomap.learning.training.train` with its chosen threshold."""
-        return cls(res.model, res.model_config, res.valid_threshold_m, threads)
+        return cls(res.model, res.model_config, res.valid_threshold_m, threads, device)
 
     def predict_raw(self, cirs: np.ndarray) -> np.ndarray:
         """(N, 2, M) float64 raw range predictions [m] (BS, RP) for CIRs (N, Z, A) complex."""

@@ -28,7 +28,7 @@ import numpy as np
 
 from .config import LearnModelConfig
 
-__all__ = ["RangeNet", "output_scales", "range_loss", "predict", "torch_threads", "excess_labels", "excess_to_range"]
+__all__ = ["RangeNet", "output_scales", "range_loss", "bins_loss", "head_loss", "decode_bins", "predict", "torch_threads", "excess_labels", "excess_to_range"]
 
 
 def _build_module_classes():
@@ -61,10 +61,11 @@ def _build_module_classes():
                                              norm_first=True)
             self.decoder = nn.TransformerDecoder(dec, cfg.n_decoder_layers, norm=nn.LayerNorm(d))
             self.queries = nn.Parameter(torch.randn(2 * cfg.n_directions, d) * 0.02)
-            self.head_bs = nn.Linear(d, 1)
-            self.head_rp = nn.Linear(d, 1)
+            self.head_bs = nn.Linear(d, cfg.head_outputs)
+            self.head_rp = nn.Linear(d, cfg.head_outputs)
 
         def forward(self, x):
+            """Ranges (B, 2, M) [m] (``regress``) or raw head outputs (B, 2, M, 2 K + 1) (``bins``)."""
             if x.ndim != 3 or x.shape[1:] != (self.cfg.n_tokens, self.embed.in_features):
                 raise ValueError(f"input must be (B, {self.cfg.n_tokens}, {self.embed.in_features}); "
                                  f"got {tuple(x.shape)}")
@@ -72,6 +73,8 @@ def _build_module_classes():
             q = self.queries.unsqueeze(0).expand(x.shape[0], -1, -1)
             h = self.decoder(q, e)  # (B, 2M, D)
             m = self.cfg.n_directions
+            if self.cfg.head == "bins":
+                return torch.stack([self.head_bs(h[:, :m]), self.head_rp(h[:, m:])], dim=1)
             r_bs = self.head_bs(h[:, :m]).squeeze(-1)
             r_rp = self.head_rp(h[:, m:]).squeeze(-1)
             scale = torch.tensor(output_scales(self.cfg), dtype=r_bs.dtype)[None, :, None]
@@ -146,6 +149,104 @@ def range_loss(pred, target, mask, max_range_m: float, empty_weight: float = 0.5
     return total, parts
 
 
+def bins_loss(out, target, mask, cfg: LearnModelConfig, empty_weight: float = 0.5, offset_weight: float = 1.0):
+    """Loss of the ``bins`` head: cross entropy over the ``K + 1`` classes plus a smooth-L1 offset term.
+
+    Per channel (BS, RP): the mean cross entropy over the directions with a path plus ``empty_weight``
+    (``lambda`` of eq. 16) times the mean over the empty ones (target class 0); plus ``offset_weight``
+    times the smooth-L1 error of the offsets (in bins, from the bin centre) of the true bin and its two
+    neighbours, over the directions with a path (so a neighbour chosen by the classifier still gives
+    a range close to the truth).
+
+    Parameters
+    ----------
+    out : (B, 2, M, 2 K + 1) torch.Tensor
+        Raw head outputs (``RangeNet`` with ``head = "bins"``): logits ``[..., :K + 1]``, offsets ``[..., K + 1:]``.
+    target, mask : (B, 2, M) torch.Tensor
+        Ranges [m] and validity (as for :func:`range_loss`).
+    cfg : LearnModelConfig
+    empty_weight, offset_weight : float
+
+    Returns
+    -------
+    total : torch scalar
+    parts : dict of floats ``bs``, ``rp`` (valid-direction cross entropy), ``empty_bs``, ``empty_rp``,
+        ``offset_bs``, ``offset_rp``.
+    """
+    import torch
+    import torch.nn.functional as F
+
+    k = cfg.n_range_bins
+    if out.ndim != 4 or out.shape[1] != 2 or out.shape[-1] != 2 * k + 1 or out.shape[:3] != target.shape \
+            or target.shape != mask.shape:
+        raise ValueError(f"out must be (B, 2, M, {2 * k + 1}) and target, mask (B, 2, M); got {tuple(out.shape)}, "
+                         f"{tuple(target.shape)}, {tuple(mask.shape)}")
+    mask = mask.bool()
+    w = float(cfg.range_bin_m)
+    logits, offsets = out[..., :k + 1].float(), out[..., k + 1:].float()
+    r = torch.where(mask, target, torch.zeros_like(target)).float()
+    b0 = torch.clamp((r / w).long(), 0, k - 1)                       # 0-based bin of the true range
+    cls = torch.where(mask, b0 + 1, torch.zeros_like(b0))
+    ce = F.cross_entropy(logits.reshape(-1, k + 1), cls.reshape(-1), reduction="none").reshape(mask.shape)
+    n_valid = mask.sum(dim=(0, 2)).clamp(min=1)
+    n_empty = (~mask).sum(dim=(0, 2)).clamp(min=1)
+    ce_valid = torch.where(mask, ce, torch.zeros_like(ce)).sum(dim=(0, 2)) / n_valid
+    ce_empty = torch.where(mask, torch.zeros_like(ce), ce).sum(dim=(0, 2)) / n_empty
+    nb = torch.clamp(b0[..., None] + torch.arange(-1, 2, device=out.device), 0, k - 1)    # (B, 2, M, 3)
+    off = torch.gather(offsets, -1, nb)
+    t_off = (r[..., None] - (nb.float() + 0.5) * w) / w
+    sl1 = F.smooth_l1_loss(off, t_off, reduction="none", beta=0.1).mean(-1)
+    off_loss = torch.where(mask, sl1, torch.zeros_like(sl1)).sum(dim=(0, 2)) / n_valid
+    total = ce_valid.sum() + empty_weight * ce_empty.sum() + offset_weight * off_loss.sum()
+    a, e, o = ce_valid.detach(), ce_empty.detach(), off_loss.detach()
+    parts = {"bs": float(a[0]), "rp": float(a[1]), "empty_bs": float(e[0]), "empty_rp": float(e[1]),
+             "offset_bs": float(o[0]), "offset_rp": float(o[1])}
+    return total, parts
+
+
+def decode_bins(out, cfg: LearnModelConfig):
+    """Ranges [m] from the ``bins`` head's raw outputs, 0 where no path is detected.
+
+    A direction has a path where the empty class has probability below 0.5 (RP), and for the BS in the
+    single direction where it is least likely (eq. 11's single-BS case); its range is
+    ``(k* + 0.5 + offset[k*]) w`` for the most likely bin ``k*`` (0-based), at least 1 mm.
+
+    Parameters
+    ----------
+    out : (B, 2, M, 2 K + 1) torch.Tensor
+    cfg : LearnModelConfig
+
+    Returns
+    -------
+    (B, 2, M) torch.Tensor
+        Ranges [m]; 0 in directions without a detected path (so that the range-threshold detection rule
+        of :class:`~radiomap.learning.estimates.RangeEstimates` applies unchanged).
+    """
+    import torch
+
+    k = cfg.n_range_bins
+    logits, offsets = out[..., :k + 1].float(), out[..., k + 1:].float()
+    p_empty = torch.softmax(logits, dim=-1)[..., 0]
+    kb = torch.argmax(logits[..., 1:], dim=-1, keepdim=True)
+    rng = ((kb.float() + 0.5 + torch.gather(offsets, -1, kb)) * cfg.range_bin_m).squeeze(-1).clamp(min=1e-3)
+    det_rp = p_empty[:, 1] < 0.5
+    det_bs = torch.zeros_like(det_rp)
+    det_bs.scatter_(1, torch.argmin(p_empty[:, 0], dim=1, keepdim=True), True)
+    return torch.where(torch.stack([det_bs, det_rp], dim=1), rng, torch.zeros_like(rng))
+
+
+def head_loss(out, target, mask, cfg: LearnModelConfig, empty_weight: float = 0.5, offset_weight: float = 1.0):
+    """The training loss of the configured head: :func:`range_loss` (``regress``) or :func:`bins_loss`."""
+    if cfg.head == "bins":
+        return bins_loss(out, target, mask, cfg, empty_weight, offset_weight)
+    return range_loss(out, target, mask, output_scales(cfg), empty_weight)
+
+
+def decode(out, cfg: LearnModelConfig):
+    """(B, 2, M) ranges [m] from the network's raw output (identity for ``regress``)."""
+    return decode_bins(out, cfg) if cfg.head == "bins" else out
+
+
 def predict(model, x: np.ndarray, batch_size: int = 256) -> np.ndarray:
     """Run the network in eval mode without gradients, ``batch_size`` examples at a time.
 
@@ -165,9 +266,16 @@ def predict(model, x: np.ndarray, batch_size: int = 256) -> np.ndarray:
 
     model.eval()
     out = []
+    dev = next(model.parameters()).device
     with torch.no_grad():
         for i in range(0, len(x), batch_size):
-            out.append(model(torch.from_numpy(x[i:i + batch_size])).numpy())
+            xb = torch.from_numpy(x[i:i + batch_size]).to(dev, non_blocking=True)
+            if dev.type == "cuda":
+                with torch.autocast("cuda", dtype=torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16):
+                    o = model(xb)
+            else:
+                o = model(xb)
+            out.append(decode(o.float(), model.cfg).cpu().numpy())
     return np.concatenate(out) if out else np.zeros((0, 2, model.cfg.n_directions), np.float32)
 
 

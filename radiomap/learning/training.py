@@ -29,7 +29,8 @@ from .checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, load_checkpoint, 
 from .config import LearnModelConfig, LearnTrainConfig
 from .data import LearnDataset
 from .features import cir_features
-from .model import RangeNet, excess_labels, output_scales, predict, range_loss, torch_threads
+from .device import DevicePlan
+from .model import RangeNet, decode, excess_labels, head_loss, output_scales, torch_threads
 
 __all__ = ["TrainResult", "train", "train_step", "validation_split"]
 
@@ -156,8 +157,10 @@ def _choose_threshold(pred: np.ndarray, mask: np.ndarray, max_range_m: float) ->
 
 
 # --------------------------------------------------------------------------- one step, one epoch
-def train_step(model, opt, x, target, mask, mcfg: LearnModelConfig, tcfg: LearnTrainConfig):
-    """One optimiser step on a batch: eqs. 16-18 loss, backward, gradient-norm clip, ``opt.step()``.
+def train_step(model, opt, x, target, mask, mcfg: LearnModelConfig, tcfg: LearnTrainConfig,
+               plan: DevicePlan | None = None):
+    """One optimiser step on a batch: the head's loss (eqs. 16-18, or :func:`~radiomap.learning.model.bins_loss`),
+    backward, gradient-norm clip, ``opt.step()``; under autocast (and a gradient scaler for float16) on a GPU.
 
     Parameters
     ----------
@@ -167,8 +170,10 @@ def train_step(model, opt, x, target, mask, mcfg: LearnModelConfig, tcfg: LearnT
     x : (B, Z / patch, patch * F) torch.Tensor
         Features (:func:`~radiomap.learning.features.cir_features`).
     target, mask : (B, 2, M) torch.Tensor
-        Ranges [m] and validity (see :func:`~radiomap.learning.model.range_loss`).
+        Ranges [m] and validity (see :func:`~radiomap.learning.model.range_loss`); on ``plan``'s device.
     mcfg, tcfg : LearnModelConfig, LearnTrainConfig
+    plan : DevicePlan, optional
+        Device and precision (default: the CPU, float32); the tensors must already be on its device.
 
     Returns
     -------
@@ -177,12 +182,23 @@ def train_step(model, opt, x, target, mask, mcfg: LearnModelConfig, tcfg: LearnT
     """
     import torch
 
-    loss, _ = range_loss(model(x), target, mask, output_scales(mcfg), tcfg.empty_weight)
+    plan = plan or DevicePlan.make("cpu")
+    with plan.autocast():
+        out = model(x)
+    loss, _ = head_loss(out.float(), target, mask, mcfg, tcfg.empty_weight, tcfg.offset_weight)
     opt.zero_grad(set_to_none=True)
-    loss.backward()
+    if plan.scaler is not None:
+        plan.scaler.scale(loss).backward()
+        plan.scaler.unscale_(opt)
+    else:
+        loss.backward()
     if tcfg.grad_clip > 0:
         torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
-    opt.step()
+    if plan.scaler is not None:
+        plan.scaler.step(opt)
+        plan.scaler.update()
+    else:
+        opt.step()
     return loss
 
 
@@ -220,20 +236,23 @@ class _Session:
     mcfg: LearnModelConfig
     tcfg: LearnTrainConfig
     data_info: dict | None
+    plan: DevicePlan
 
     @classmethod
-    def start(cls, mcfg: LearnModelConfig, tcfg: LearnTrainConfig, n_train: int, data_info: dict | None) -> "_Session":
-        """A freshly initialised network (seeded), AdamW and the warm-up / cosine schedule."""
+    def start(cls, mcfg: LearnModelConfig, tcfg: LearnTrainConfig, n_train: int, data_info: dict | None,
+              plan: DevicePlan) -> "_Session":
+        """A freshly initialised network (seeded, built on the CPU then moved), AdamW and the warm-up / cosine
+        schedule."""
         import torch
 
         torch.manual_seed(tcfg.seed)
-        model = RangeNet(mcfg)
+        model = RangeNet(mcfg).to(plan.device)
         opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
         steps_per_epoch = max(1, math.ceil(n_train / tcfg.batch_size))
         clock = _TrainClock(tcfg)
         sched = torch.optim.lr_scheduler.LambdaLR(
             opt, lambda s: _lr_factor(s, steps_per_epoch, tcfg, clock.time_fraction()))
-        return cls(model, opt, sched, clock, mcfg, tcfg, data_info)
+        return cls(model, opt, sched, clock, mcfg, tcfg, data_info, plan)
 
     def resume(self, path: Path) -> tuple[int, list, float]:
         """Restore network, optimiser, schedule and torch RNG from a checkpoint.
@@ -242,7 +261,7 @@ class _Session:
         import torch
 
         ck = load_checkpoint(path, self.mcfg)
-        self.model.load_state_dict(ck["model"])
+        self.model.load_state_dict(ck["model"])  # copies into the parameters on their device
         self.opt.load_state_dict(ck["optimizer"])
         self.sched.load_state_dict(ck["scheduler"])
         start_epoch, history, spent = int(ck["epoch"]), list(ck["history"]), float(ck["train_seconds"])
@@ -269,27 +288,65 @@ class _Session:
         tcfg = self.tcfg
         self.model.train()
         g = torch.Generator().manual_seed(tcfg.seed * 1000003 + epoch)
-        order = torch.from_numpy(tr_idx)[torch.randperm(len(tr_idx), generator=g)]
-        tot, cnt = 0.0, 0
+        order = torch.from_numpy(tr_idx)[torch.randperm(len(tr_idx), generator=g)].to(xt.device)
+        tot, cnt = torch.zeros((), dtype=torch.float64, device=self.plan.device), 0
         for i in range(0, len(order), tcfg.batch_size):
             b = order[i:i + tcfg.batch_size]
-            loss = train_step(self.model, self.opt, xt[b], yt[b], mt[b], self.mcfg, tcfg)
+            xb, yb, mb = self.plan.batch(xt[b], yt[b], mt[b])
+            loss = train_step(self.model, self.opt, xb, yb, mb, self.mcfg, tcfg, self.plan)
             self.sched.step()
-            tot += float(loss.detach()) * len(b)
+            tot += loss.detach().double() * len(b)  # summed on the device: no per-step synchronisation
             cnt += len(b)
-        return {"epoch": epoch + 1, "train_loss": tot / cnt, "lr": float(self.opt.param_groups[0]["lr"])}
+        return {"epoch": epoch + 1, "train_loss": float(tot) / cnt, "lr": float(self.opt.param_groups[0]["lr"])}
 
     def validate(self, entry: dict, x_val: np.ndarray, y_val, m_val, mask_val: np.ndarray) -> float:
         """Validation losses into ``entry`` and the RP detection threshold [m] chosen on them."""
-        import torch
-
-        pv = predict(self.model, x_val)
-        vl, parts = range_loss(torch.from_numpy(pv), y_val, m_val, output_scales(self.mcfg), self.tcfg.empty_weight)
+        vl, parts, pv = evaluate_loss(self.model, x_val, y_val, m_val, self.tcfg, self.plan)
         entry["val_loss"] = float(vl)
         entry.update({f"val_{k}": v for k, v in parts.items()})
         threshold = _choose_threshold(pv, mask_val, output_scales(self.mcfg)[1])
         entry["valid_threshold_m"] = threshold
         return threshold
+
+
+def evaluate_loss(model, x: np.ndarray, target, mask, tcfg: LearnTrainConfig, plan: DevicePlan | None = None,
+                  batch_size: int = 256):
+    """The training loss of ``model`` on examples (eval mode, no gradients), batch by batch, and its decoded
+    ranges.
+
+    Parameters
+    ----------
+    model : torch.nn.Module
+    x : (N, T, F) float32 ndarray
+        Features.
+    target, mask : (N, 2, M) torch.Tensor
+        Ranges [m] and validity (on the CPU).
+    tcfg : LearnTrainConfig
+        ``empty_weight``, ``offset_weight``.
+    plan : DevicePlan, optional
+
+    Returns
+    -------
+    loss : float
+        The head's loss over all N examples (the batches' outputs joined before the loss).
+    parts : dict
+        Its terms (:func:`~radiomap.learning.model.head_loss`).
+    ranges : (N, 2, M) float32 ndarray
+        Decoded ranges [m].
+    """
+    import torch
+
+    plan = plan or DevicePlan.make("cpu")
+    model.eval()
+    outs = []
+    with torch.no_grad():
+        for i in range(0, len(x), batch_size):
+            (xb,) = plan.batch(torch.from_numpy(x[i:i + batch_size]))
+            with plan.autocast():
+                outs.append(model(xb).float().cpu())
+    out = torch.cat(outs)
+    loss, parts = head_loss(out, target, mask, model.cfg, tcfg.empty_weight, tcfg.offset_weight)
+    return float(loss), parts, decode(out, model.cfg).numpy()
 
 
 def _report(entry: dict, on_epoch: Callable[[dict], None] | None, bar) -> None:
@@ -306,7 +363,7 @@ def _report(entry: dict, on_epoch: Callable[[dict], None] | None, bar) -> None:
 def train(data: Any, model_config: LearnModelConfig | None = None, train_config: LearnTrainConfig | None = None,
           checkpoint: str | os.PathLike | None = None, resume: bool = False,
           progress: bool = True, on_epoch: Callable[[dict], None] | None = None,
-          data_info: dict | None = None) -> TrainResult:
+          data_info: dict | None = None, device: str = "auto") -> TrainResult:
     """Train the range network on a dataset.
 
     Parameters
@@ -326,10 +383,15 @@ def train(data: Any, model_config: LearnModelConfig | None = None, train_config:
         Called with each epoch's history entry.
     data_info : dict, optional
         Stored in the checkpoint (e.g. the data configuration used).
+    device : str
+        ``auto``, ``cpu`` or ``cuda`` (:func:`radiomap.learning.device.resolve_device`: ``cuda`` without a
+        GPU falls back to the CPU with a warning). On a GPU: mixed precision and the dataset on the device
+        (:class:`~radiomap.learning.device.DevicePlan`); the thread count applies on the CPU either way.
 
     Returns
     -------
     TrainResult
+        The trained network is left on the device it was trained on.
     """
     import torch
 
@@ -344,15 +406,16 @@ def train(data: Any, model_config: LearnModelConfig | None = None, train_config:
         raise ValueError(f"no training examples left after the validation split; got {n} examples and "
                          f"val_fraction {tcfg.val_fraction}")
 
+    plan = DevicePlan.make(device)
+    log.info("training on %s with %d torch threads", plan.describe(), tcfg.threads or torch.get_num_threads())
     with torch_threads(tcfg.threads):
-        s = _Session.start(mcfg, tcfg, len(tr_idx), data_info)
+        s = _Session.start(mcfg, tcfg, len(tr_idx), data_info, plan)
         start_epoch, history, spent = 0, [], 0.0
         ck_path = Path(checkpoint) if checkpoint is not None else None
         if resume and ck_path is not None and ck_path.exists():
             start_epoch, history, spent = s.resume(ck_path)
-        xt = torch.from_numpy(x_all)
-        yt = torch.from_numpy(y_all)
-        mt = torch.from_numpy(m_all)
+        y_cpu, m_cpu = torch.from_numpy(y_all), torch.from_numpy(m_all)
+        xt, yt, mt = plan.place_dataset(torch.from_numpy(x_all), y_cpu, m_cpu)
         s.clock.restart(spent)
         bar = None
         if progress:
@@ -364,7 +427,7 @@ def train(data: Any, model_config: LearnModelConfig | None = None, train_config:
             te = time.perf_counter()
             entry = s.train_epoch(epoch, tr_idx, xt, yt, mt)
             if len(val_idx):
-                threshold = s.validate(entry, x_all[val_idx], yt[val_idx], mt[val_idx], m_all[val_idx])
+                threshold = s.validate(entry, x_all[val_idx], y_cpu[val_idx], m_cpu[val_idx], m_all[val_idx])
             entry["seconds"] = time.perf_counter() - te
             history.append(entry)
             _report(entry, on_epoch, bar)
@@ -376,7 +439,8 @@ def train(data: Any, model_config: LearnModelConfig | None = None, train_config:
         if bar is not None:
             bar.close()
         if not len(val_idx) and history:
-            threshold = _choose_threshold(predict(s.model, x_all), m_all, output_scales(mcfg)[1])
+            threshold = _choose_threshold(evaluate_loss(s.model, x_all, y_cpu, m_cpu, tcfg, plan)[2], m_all,
+                                          output_scales(mcfg)[1])
         final = s.state(len(history), history, threshold)
         if ck_path is not None:
             save_checkpoint(ck_path, final)

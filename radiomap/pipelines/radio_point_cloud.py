@@ -49,6 +49,7 @@ log = logging.getLogger(__name__)
 CLI_NAME = "radio-point-cloud"
 CLI_HELP = "radio point cloud paper: learned ranges, BS alignment, point cloud map (Figs. 2-3)"
 CLI_EPILOG = ("examples:\n  radiomap reproduce radio-point-cloud -o out/rpc --preset cpu\n"
+              "  radiomap reproduce radio-point-cloud -o out/rpc --pretrained        # the shipped model, under a minute\n"
               "  radiomap reproduce radio-point-cloud -o out/rpc --checkpoint out/rpc/model.pt\n"
               "  radiomap reproduce radio-point-cloud -o out/rpc --train-examples 2000 --epochs 2 --no-extras")
 
@@ -173,6 +174,13 @@ def _train_or_load(args, scene, out: Path):
     from ..learning import (LearnDataConfig, LearnDataset, LearnModelConfig, LearnTrainConfig, RangeEstimator,
                             generate_dataset, load_checkpoint, model_config_from_checkpoint, train)
 
+    device = getattr(args, "device", "auto")
+    if getattr(args, "pretrained", False):
+        if args.checkpoint or args.resume:
+            raise ValueError("--pretrained uses the shipped model; it cannot be combined with --checkpoint or --resume")
+        est = RangeEstimator.pretrained(threads=args.threads, device=device)
+        log.info("the shipped pretrained model (trained by %r)", est.checkpoint["provenance"].get("command"))
+        return est, float(est.checkpoint["train_seconds"]), est.checkpoint.get("data_info", {}), None
     dcfg = LearnDataConfig(n_examples=args.train_examples, seed=args.seed, snr_db=args.snr_db, workers=args.workers)
     ck = Path(args.checkpoint) if args.checkpoint else out / "model.pt"
     if args.checkpoint and ck.exists() and not args.resume:
@@ -188,7 +196,8 @@ def _train_or_load(args, scene, out: Path):
             if len(ds) == int(info.get("n_examples", -1)):
                 tc = config_from_dict(LearnTrainConfig, ckd["train_config"], f"{ck} train_config")
                 val = (ds, _val_indices(len(ds), tc))
-        return RangeEstimator.from_checkpoint(ck, threads=args.threads), float(ckd["train_seconds"]), info, val
+        return (RangeEstimator.from_checkpoint(ck, threads=args.threads, device=device), float(ckd["train_seconds"]),
+                info, val)
     preset = args.preset or "cpu"
     mcfg = LearnModelConfig.preset(preset)
     over = {"threads": args.threads}
@@ -207,8 +216,8 @@ def _train_or_load(args, scene, out: Path):
         ds = generate_dataset(scene, dcfg, progress=args.progress)
         ds.save(data_file)
     res = train(ds, mcfg, tcfg, ck, resume=args.resume, progress=args.progress,
-                data_info={"learn_data": config_to_dict(dcfg), "n_examples": len(ds)})
-    return (RangeEstimator.from_result(res, threads=args.threads), res.train_seconds,
+                data_info={"learn_data": config_to_dict(dcfg), "n_examples": len(ds)}, device=device)
+    return (RangeEstimator.from_result(res, threads=args.threads, device=device), res.train_seconds,
             {"learn_data": config_to_dict(dcfg)}, (ds, _val_indices(len(ds), tcfg)))
 
 
@@ -261,7 +270,8 @@ def run(args) -> dict:
     if not args.no_extras:
         scenes["curved"] = variant_scene(scene, "curved")
         scenes["moved"] = variant_scene(scene, "moved")
-    results: dict = {"preset": args.preset or "cpu", "train_seconds": train_seconds, "scenes": {},
+    results: dict = {"preset": "pretrained" if getattr(args, "pretrained", False) else (args.preset or "cpu"),
+                     "device": str(est.device), "train_seconds": train_seconds, "scenes": {},
                      "snap": {"config": dataclasses.asdict(snap_cfg), "cut": cut_table}}
     for name, sc in scenes.items():
         ds = generate_dataset(sc, ecfg, progress=False)
@@ -381,6 +391,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", choices=["cpu", "paper"], default=None,
                    help="model and training preset (default cpu; with --checkpoint the checkpoint's own)")
     p.add_argument("--checkpoint", help="load this checkpoint if it exists, else train and save it here")
+    p.add_argument("--pretrained", action="store_true",
+                   help="evaluate the model shipped with radiomap (no training; the snap SNR cut takes its default)")
     p.add_argument("--resume", action="store_true", help="continue training from --checkpoint (or DIR/model.pt)")
     p.add_argument("--scene", default="two_buildings", help="scene folder or name under scenes/")
     p.add_argument("--train-examples", type=int, default=24000, help="training samples")
@@ -388,7 +400,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-train-seconds", type=float, default=None, help="override the preset's time limit")
     p.add_argument("--snr-db", type=float, default=30.0, help="CIR SNR [dB]")
     p.add_argument("--seed", type=int, default=0, help="data seed (evaluation noise uses seed + 1000)")
-    p.add_argument("--threads", type=int, default=2, help="torch threads (the cpu preset was timed with 2)")
+    p.add_argument("--threads", type=int, default=2, help="torch threads on the CPU (the cpu preset was timed with 2)")
+    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"],
+                   help="where the network trains and runs (auto: a CUDA GPU when torch sees one; cuda without one "
+                        "falls back to the CPU with a warning)")
     p.add_argument("--workers", type=int, default=2, help="dataset generation processes")
     p.add_argument("--snap-val-examples", type=int, default=120,
                    help="validation examples used to choose the snap SNR cut (0 = the SnapConfig default)")
