@@ -2,6 +2,7 @@
 commands that read it (map, simulate) giving what they give on the trace itself."""
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -20,14 +21,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def tj():
-    """t_junction with bs0 and every 6th UE sample, traced (LoS, 1, 2 bounces, the ground kept)."""
-    full = rm.Scene.load(ROOT / "scenes" / "t_junction")
-    sc = rm.Scene(name="tj_small", frequency_hz=full.frequency_hz)
-    for o in full.objects:
-        sc.add_mesh(o.name, o.mesh, o.material)
-    for b in full.base_stations[:2]:
-        sc.add_base_station(b.position, orientation=b.orientation, array=dict(b.array), name=b.name)
-    sc.add_trajectory(full.ue_positions[::6], name="ues")
+    """t_junction with bs0, bs1 and every 9th UE sample (the Sionna RT fixture's devices), traced (LoS, 1, 2
+    bounces, the ground kept)."""
+    spec = importlib.util.spec_from_file_location("record_sionna_fixture", ROOT / "tools" / "record_sionna_fixture.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    sc = mod.radiomap_scene()
     return sc, rm.trace(sc, max_order=2)
 
 

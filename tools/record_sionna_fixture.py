@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -29,6 +28,8 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from sionna_paths import export, solve  # noqa: E402  (the same export and solver settings as tools/sionna_paths.py)
 BS = (0, 1)
 UE_STEP = 9
 MAX_DEPTH = 2
@@ -49,31 +50,16 @@ def radiomap_scene():
     return sc
 
 
-def sionna_arrays(xml: Path, sc, synthetic: bool) -> dict[str, np.ndarray]:
-    import sionna.rt as srt
+def recorded_arrays(xml: Path, sc, synthetic: bool) -> dict[str, np.ndarray]:
+    """Sionna RT's arrays on the fixture's links, trimmed to the paths that are valid somewhere."""
+    from radiomap.io.sionna import sionna_arrays
 
-    scene = srt.load_scene(str(xml), merge_shapes=False)
-    scene.frequency = float(sc.frequency_hz)
-    scene.tx_array = srt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization="V")
-    scene.rx_array = srt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization="V")
-    for i, p in enumerate(sc.bs_positions):
-        scene.add(srt.Transmitter(f"tx{i}", position=[float(x) for x in p]))
-    for i, q in enumerate(sc.ue_positions):
-        scene.add(srt.Receiver(f"rx{i}", position=[float(x) for x in q]))
-    paths = srt.PathSolver()(scene, max_depth=MAX_DEPTH, samples_per_src=10 ** 6, los=True, specular_reflection=True,
-                             diffuse_reflection=False, refraction=False, synthetic_array=synthetic, seed=1)
-    a_re, a_im = paths.a
-    out = {"a_real": a_re.numpy(), "a_imag": a_im.numpy(), "tau": paths.tau.numpy(),
-           "theta_t": paths.theta_t.numpy(), "phi_t": paths.phi_t.numpy(), "theta_r": paths.theta_r.numpy(),
-           "phi_r": paths.phi_r.numpy(), "interactions": paths.interactions.numpy(),
-           "vertices": paths.vertices.numpy(), "valid": paths.valid.numpy(),
-           "sources": paths.sources.numpy().T, "targets": paths.targets.numpy().T,
-           "frequency_hz": np.float64(sc.frequency_hz)}
-    out = {k: np.asarray(v) for k, v in out.items()}
-    keep = np.flatnonzero(out["valid"].reshape(-1, out["valid"].shape[-1]).any(axis=0))  # paths valid somewhere
-    for k in ("a_real", "a_imag", "tau", "theta_t", "phi_t", "theta_r", "phi_r", "valid"):
+    out = sionna_arrays(solve(xml, sc, MAX_DEPTH, synthetic=synthetic))
+    out.pop("synthetic_array")
+    out["frequency_hz"] = np.float64(sc.frequency_hz)
+    keep = np.flatnonzero(out["valid"].reshape(-1, out["valid"].shape[-1]).any(axis=0))
+    for k in ("a_real", "a_imag", "tau", "theta_t", "phi_t", "theta_r", "phi_r", "valid", "interactions"):
         out[k] = np.ascontiguousarray(out[k][..., keep])
-    out["interactions"] = np.ascontiguousarray(out["interactions"][..., keep])
     out["vertices"] = np.ascontiguousarray(out["vertices"][..., keep, :])
     return out
 
@@ -85,14 +71,10 @@ def main(out_dir: Path) -> None:
 
     sc = radiomap_scene()
     with tempfile.TemporaryDirectory() as tmp:
-        folder = Path(tmp) / "scene"
-        sc.save(folder)
-        subprocess.run([str(Path(sys.executable).parent / "radiomap"), "scene", "convert", str(folder), str(Path(tmp) / "xml")],
-                       check=True, stdout=subprocess.DEVNULL)
-        xml = next((Path(tmp) / "xml").glob("*.xml"))
+        xml = export(sc, Path(tmp))
         rec = {}
         for synthetic, prefix in ((True, "syn_"), (False, "ant_")):
-            rec.update({prefix + k: v for k, v in sionna_arrays(xml, sc, synthetic).items()})
+            rec.update({prefix + k: v for k, v in recorded_arrays(xml, sc, synthetic).items()})
     paths = Tracer(TraceConfig(max_order=MAX_DEPTH, scatter=False, generate_scatterers=False))(sc)
     out_dir.mkdir(parents=True, exist_ok=True)
     save_npz(out_dir / "sionna_t_junction.npz", "radiomap.test.sionna_arrays", rec)

@@ -72,8 +72,10 @@ def sionna_arrays(paths) -> dict[str, np.ndarray]:
     for k in ("tau", "theta_t", "phi_t", "theta_r", "phi_r", "interactions", "vertices", "valid"):
         out[k] = _np(getattr(paths, k))
     for k in ("sources", "targets"):
-        v = _np(getattr(paths, k))
-        out[k] = v.T if v.ndim == 2 and v.shape[0] == 3 and v.shape[1] != 3 else v
+        x = getattr(paths, k)
+        v = _np(x)
+        # Mitsuba's Point3f is (3, N) as numpy (also when N = 3); a plain array is taken as (N, 3)
+        out[k] = v.T if hasattr(x, "numpy") and v.ndim == 2 and v.shape[0] == 3 else v
     out["synthetic_array"] = np.bool_(bool(getattr(paths, "synthetic_array", out["tau"].ndim == 3)))
     return out
 
