@@ -7,7 +7,7 @@ Usage::
 
 Prints a table of medians [s]: city generation, Scene.save, Scene.load, Mitsuba export and
 import; the baseline is a plain trimesh PLY export + load of the same merged mesh in the same run
-(ratio = operation / baseline).
+(ratios = operation / baseline: save, load, and the Mitsuba export + import round trip).
 """
 from __future__ import annotations
 
@@ -56,13 +56,14 @@ def main() -> None:
             mi = _median_time(lambda: rm.Scene.from_mitsuba(tmp / "m"), args.reps)
             rows.append((target, scene.n_triangles, len(scene.objects), gen, save, load, mx, mi, base))
     hdr = ("target", "triangles", "objects", "generate", "save", "load", "to_mitsuba", "from_mitsuba",
-           "baseline", "save/base", "load/base")
+           "baseline", "save/base", "load/base", "mitsuba/base")
     print(" | ".join(f"{h:>12}" for h in hdr))
     for r in rows:
         vals = [f"{r[0]:>12d}", f"{r[1]:>12d}", f"{r[2]:>12d}"] + [f"{x:>12.4f}" for x in r[3:]]
-        vals += [f"{r[4] / r[8]:>12.1f}", f"{r[5] / r[8]:>12.1f}"]
+        vals += [f"{r[4] / r[8]:>12.1f}", f"{r[5] / r[8]:>12.1f}", f"{(r[6] + r[7]) / r[8]:>12.1f}"]
         print(" | ".join(vals))
-    print(f"medians of {args.reps} runs [s]; baseline = trimesh PLY export + load of the merged mesh")
+    print(f"medians of {args.reps} runs [s]; baseline = trimesh PLY export + load of the merged mesh; "
+          "mitsuba/base = (to_mitsuba + from_mitsuba) / baseline")
 
 
 if __name__ == "__main__":
