@@ -33,9 +33,17 @@ same links in the same run (1e6 samples per source, specular reflection only: ``
 compiles its kernels, so JIT is excluded), its paths, and how many of them radiomap finds (same UE,
 same order, delay within 1e-6 relative, interaction points within 5 cm).
 
+A third table (``--diffuse``) measures diffuse scattering (:mod:`radiomap.tracing.diffuse`) on the
+shipped ``t_junction`` with the ground kept: S = 0.3 on brick and concrete, Lambertian, 2 m tiles
+(``--tile``), orders <= 2 and 3, every path or the strongest 50 per link, against the specular trace
+of the same scene in the same run (ratio). Paths per link are counted over the pilot-based
+reproduction's 169 served links (BS-UE distance <= 70 m); ``diffuse pairs`` are the (leg, leg) joins
+the tracer evaluated.
+
     python tools/bench_trace.py              # full table
     python tools/bench_trace.py --quick      # without the 3300-building city
     python tools/bench_trace.py --real --sionna --ues 100 1000   # real meshes and irregular cities
+    python tools/bench_trace.py --diffuse --repeats 1             # diffuse scattering on t_junction
 """
 from __future__ import annotations
 
@@ -350,6 +358,49 @@ def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool) -> No
           "has (same UE and order, delay within 1e-6, points within 5 cm).")
 
 
+def diffuse_table(repeats: int, tile_m: float, orders: list[int]) -> None:
+    """Diffuse scattering on t_junction (module docstring): one row per case, ratio to the specular trace."""
+    from radiomap.scene.materials import ITU_MATERIALS
+
+    spec = rm.Scene.load(REPO / "scenes" / "t_junction")
+    rough = spec.copy()
+    for m in ("brick", "concrete"):
+        rough.add_material(dataclasses.replace(ITU_MATERIALS[m], scattering_coefficient=0.3))
+    bsp, uep = spec.bs_positions, spec.ue_positions
+    served = np.linalg.norm(bsp[:, None] - uep[None], axis=2) <= 70.0
+    cases = [("specular, order <= 2 (baseline)", spec, 2, 0)]
+    for o in orders:
+        cases += [(f"diffuse, order <= {o}, every path", rough, o, 0)] * (o <= 2)
+        cases += [(f"diffuse, order <= {o}, strongest 50", rough, o, 50)]
+    rows = []
+    for name, sc, order, cap in cases:
+        tr = Tracer(TraceConfig(max_order=order, diffuse_tile_m=tile_m, max_paths_per_link=cap, progress=False))
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            p = tr(sc)
+            times.append(time.perf_counter() - t)
+        keep = served[p.bs, p.ue]
+        per = np.bincount(p.bs[keep] * len(uep) + p.ue[keep], minlength=served.size)[served.ravel()]
+        dif = np.any(p.kinds[keep] == 1, axis=1)
+        rows.append(dict(name=name, t=statistics.median(times), per_mean=per.mean(), per_med=float(np.median(per)),
+                         dif=float(dif.mean()) if len(dif) else 0.0, tiles=tr.stats.get("diffuse_tiles", 0),
+                         pairs=tr.stats.get("diffuse_pairs", 0), rays=tr.n_rays))
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"diffuse scattering on t_junction (ground kept; S = 0.3 on brick and concrete, Lambertian, {tile_m:g} m "
+          f"tiles), {int(served.sum())} served links, median of {repeats}, {os.cpu_count()} CPUs, load average "
+          f"{load:.1f}")
+    hdr = (f"{'case':<36}{'time s':>9}{'ratio':>8}{'paths/link':>12}{'median':>8}{'diffuse':>9}{'tiles':>8}"
+           f"{'pairs':>11}{'rays':>11}")
+    print(hdr)
+    print("-" * len(hdr))
+    for r in rows:
+        print(f"{r['name']:<36}{r['t']:>9.2f}{r['t'] / rows[0]['t']:>8.1f}{r['per_mean']:>12.1f}{r['per_med']:>8.0f}"
+              f"{100 * r['dif']:>8.1f}%{r['tiles']:>8}{r['pairs']:>11}{r['rays']:>11}")
+    print("paths/link: mean over the served links (median next to it); diffuse: share of those paths with a diffuse "
+          "interaction; pairs: (leg, leg) joins evaluated; ratio: time / the specular baseline's.")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=3)
@@ -361,6 +412,9 @@ def main() -> int:
     ap.add_argument("--orders", type=int, nargs="+", default=[2, 3], help="with --real: max orders")
     ap.add_argument("--big", action="store_true", help="with --real: add the 268k-triangle irregular city "
                                                        "(1000 UEs, order 2)")
+    ap.add_argument("--diffuse", action="store_true", help="only the diffuse-scattering table (t_junction)")
+    ap.add_argument("--tile", type=float, default=2.0, help="with --diffuse: tile edge [m]")
+    ap.add_argument("--diffuse-orders", type=int, nargs="+", default=[2, 3], help="with --diffuse: max orders")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     ap.add_argument("--sionna-case", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -371,6 +425,9 @@ def main() -> int:
         return 0
     if args.real:
         real_table(args.ues, args.sionna, args.orders, args.big)
+        return 0
+    if args.diffuse:
+        diffuse_table(args.repeats, args.tile, args.diffuse_orders)
         return 0
     cfg = TraceConfig(max_order=2, scatter=False)
     rows = []

@@ -1,8 +1,15 @@
-"""Dense, diffuse-like multipath for mapping tests, without a diffuse tracer: synthetic radio point clouds.
+"""Dense diffuse multipath for mapping tests: radio point clouds from the tracer's diffuse paths, and a reference.
 
-radiomap's tracer is specular only (about 5 paths per link on t_junction, 8 with the ground). Until
-the tracer models diffuse scattering, this generator builds the IP clouds such multipath gives, on any
-scene made of planar rectangular facets (t_junction), so that the mapping can be measured on them:
+:func:`tracer_cloud` (what ``main`` measures): radiomap's tracer with diffuse scattering
+(:mod:`radiomap.tracing.diffuse`: S on brick and concrete, Lambertian, tiles, single diffuse bounces
+and diffuse-specular combinations up to the trace order, the strongest ``max_paths`` per link), on
+the pilot-based reproduction's served links, with the ground kept or not; measurement noise as in
+the pilot-based pipeline's ``true-noisy`` mode; IPs by :func:`radiomap.mapping.incidence_points`.
+
+:func:`synth_cloud` is the independent generator written before the tracer had diffuse scattering,
+kept as a reference (``tests/test_diffuse_reference.py`` checks that its single diffuse bounces are
+the tracer's, ``tests/test_mapping_multipath.py`` maps its clouds), on any scene made of planar
+rectangular facets (t_junction):
 
 * **specular** paths: radiomap's own tracer (LoS, 1 and 2 bounces), the ground kept or not;
 * **single diffuse bounces** BS -> tile -> UE: every scene facet is tiled (``tile_m``), a tile counts
@@ -16,12 +23,13 @@ scene made of planar rectangular facets (t_junction), so that the mapping can be
 * measurement noise as in the pilot-based pipeline's ``true-noisy`` mode (delay, BS azimuth and
   elevation) and a UE position error (its LoS fix); IPs by :func:`radiomap.mapping.incidence_points`.
 
-Each IP carries ``order`` (1 single bounce, 2 two interactions, 0 never: LoS paths give no IP),
-``kind`` (first interaction: 0 specular, 1 diffuse), ``n_interactions``, ``power_db``, ``bs``, ``ue``,
-``bs_position`` and ``ue_position``.
+Each IP carries ``order`` (number of interactions; LoS paths give no IP), ``kind`` (first
+interaction: 0 specular, 1 diffuse, 2 point scatterer), ``n_interactions``, ``power_db``, ``bs``,
+``ue``, ``bs_position`` and ``ue_position``.
 
 ``python tools/synth_multipath.py`` prints the mapping's figures (planar elements and the paper's
-hulls) on t_junction for the cases of issue 11, as a table.
+hulls) on the tracer's diffuse multipath of t_junction for the cases of issue 11, as a table
+(``--no-cap``: also every diffuse path, no ground; ``--reference``: the reference generator's cloud).
 """
 from __future__ import annotations
 
@@ -40,7 +48,7 @@ from radiomap.geometry.frames import directions_to_angles, angles_to_directions 
 from radiomap.geometry.raycast import RayCaster  # noqa: E402
 from radiomap.mapping import RadioCloud, incidence_points  # noqa: E402
 
-__all__ = ["facet_tiles", "synth_cloud", "evaluate", "main"]
+__all__ = ["facet_tiles", "synth_cloud", "tracer_cloud", "evaluate", "main"]
 
 
 def facet_tiles(facets, tile_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -202,18 +210,78 @@ def synth_cloud(scene, links: np.ndarray, tile_m: float = 2.0, scattering: float
         rank[o] = np.arange(len(o)) - np.repeat(first, np.diff(np.r_[first, len(o)]))
         sel = rank < int(max_paths)
         cat = {k: v[sel] for k, v in cat.items()}
-    n = len(cat["link"])
-    b, u = links[cat["link"], 0], links[cat["link"], 1]
-    az_el = directions_to_angles(cat["dir"])
+    return _noisy_cloud(bsp, uep, links[cat["link"], 0], links[cat["link"], 1], cat["dir"], cat["length"],
+                        10 * np.log10(cat["power"]), cat["order"], cat["kind"], rng, sigma_delay_s, sigma_angle_rad,
+                        sigma_ue_m)
+
+
+def _noisy_cloud(bsp, uep, b, u, dirs, length, power_db, order, kind, rng, sigma_delay_s, sigma_angle_rad,
+                 sigma_ue_m) -> RadioCloud:
+    """IPs of paths (BS b, UE u, departure direction, length) with true-noisy measurement noise and a UE fix error."""
+    n = len(b)
+    az_el = directions_to_angles(dirs)
     az = az_el[:, 0] + rng.normal(0, sigma_angle_rad, n)
     el = np.clip(az_el[:, 1] + rng.normal(0, sigma_angle_rad, n), -np.pi / 2, np.pi / 2)
-    delay = cat["length"] / SPEED_OF_LIGHT + rng.normal(0, sigma_delay_s, n)
+    delay = length / SPEED_OF_LIGHT + rng.normal(0, sigma_delay_s, n)
     ue_fix = uep + np.column_stack([rng.normal(0, sigma_ue_m, (len(uep), 2)), np.zeros(len(uep))])
     ips = incidence_points(bsp[b], ue_fix[u], angles_to_directions(az, el), delay_s=delay)
     v = ips.valid
-    return RadioCloud(ips.points[v], bs=b[v], ue=u[v], delay_s=delay[v], power_db=10 * np.log10(cat["power"][v]),
-                      bs_position=bsp[b[v]], ue_position=ue_fix[u[v]], order=cat["order"][v], kind=cat["kind"][v],
-                      n_interactions=cat["order"][v])
+    return RadioCloud(ips.points[v], bs=b[v], ue=u[v], delay_s=delay[v], power_db=power_db[v],
+                      bs_position=bsp[b[v]], ue_position=ue_fix[u[v]], order=order[v], kind=kind[v],
+                      n_interactions=order[v])
+
+
+def tracer_cloud(scene, links: np.ndarray, tile_m: float = 2.0, scattering: float = 0.3, max_order: int = 3,
+                 max_paths: int | None = 50, ground: bool = True, sigma_delay_s: float = 0.1e-9,
+                 sigma_angle_rad: float = float(np.deg2rad(0.2)), sigma_ue_m: float = 0.1,
+                 seed: int = 0) -> tuple[RadioCloud, dict]:
+    """The IP cloud of the tracer's specular + diffuse paths of ``links`` (see the module docstring).
+
+    Parameters
+    ----------
+    scene : radiomap.Scene
+        Its brick and concrete materials get scattering coefficient ``scattering`` (Lambertian).
+    links : (L, 2) int
+        Served links (BS index, UE sample index).
+    tile_m : float
+        Tile edge [m].
+    max_order : int
+        Trace order (interactions per path).
+    max_paths : int or None
+        Strongest paths kept per link (None: all).
+    ground : bool
+        Keep the scene's ``ground`` object.
+    seed : int
+
+    Returns
+    -------
+    cloud : RadioCloud
+    info : dict
+        ``paths_per_link`` (mean over the links), ``trace_seconds``, ``n_paths``.
+    """
+    import dataclasses
+
+    from radiomap.tracing import trace
+
+    sc = scene.copy()
+    if not ground:
+        sc.objects = [o for o in sc.objects if o.name != "ground"]
+    for m in ("brick", "concrete"):
+        sc.add_material(dataclasses.replace(sc.material(m), name=m, scattering_coefficient=scattering))
+    t0 = time.perf_counter()
+    p = trace(sc, max_order=max_order, diffuse_tile_m=tile_m, max_paths_per_link=max_paths or 0, progress=False)
+    dt = time.perf_counter() - t0
+    served = np.zeros((p.n_bs, p.n_ue), dtype=bool)
+    served[links[:, 0], links[:, 1]] = True
+    p = p.select(served[p.bs, p.ue])
+    info = {"paths_per_link": len(p) / max(len(links), 1), "trace_seconds": dt, "n_paths": len(p)}
+    p = p.select(p.order != 0)  # LoS paths give no IP
+    with np.errstate(divide="ignore"):
+        power_db = p.power_db
+    cloud = _noisy_cloud(p.bs_positions, p.ue_positions, p.bs, p.ue, p.points[:, 0] - p.bs_positions[p.bs],
+                         p.length_m, power_db, np.abs(p.order), p.kinds[:, 0], np.random.default_rng(seed),
+                         sigma_delay_s, sigma_angle_rad, sigma_ue_m)
+    return cloud, info
 
 
 def evaluate(scene, cloud: RadioCloud, method: str = "planar") -> dict:
@@ -253,29 +321,39 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scene", default="scenes/t_junction")
     ap.add_argument("--tile", type=float, default=2.0, help="tile size [m]")
+    ap.add_argument("--order", type=int, default=3, help="trace order (interactions per path)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--no-cap", action="store_true", help="also the case with every diffuse path (slow)")
+    ap.add_argument("--no-cap", action="store_true", help="also every diffuse path, no ground (tiles 2x larger)")
+    ap.add_argument("--reference", action="store_true", help="also the reference generator's cloud (synth_cloud)")
     a = ap.parse_args(argv)
     scene = Scene.load(a.scene)
     links = _served_links(scene)
-    cases = [("specular + diffuse S=0.3, strongest 50 per link, with the ground", scene, 50)]
+    cases = [(f"tracer: specular + diffuse S=0.3 (Lambertian), order <= {a.order}, strongest 50 per link, with the "
+              f"ground", dict(tile_m=a.tile, max_order=a.order, max_paths=50, ground=True))]
     if a.no_cap:
-        cases.append(("specular + diffuse S=0.3, every path (tiles 2x larger), with the ground", scene, None))
-    print("| multipath (t_junction, served links %d) | method | IPs | kept | precision / recall vs single bounce | "
-          "diffuse single bounces: recall | kept within 2 m of a facade | facade-element IPs within 2 m | "
-          "ground IPs in ground elements | elements spanning | seconds |" % len(links))
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for name, sc, cap in cases:
+        cases.append((f"tracer: the same, every path ({2 * a.tile:g} m tiles), no ground",
+                      dict(tile_m=2 * a.tile, max_order=a.order, max_paths=None, ground=False)))
+    if a.reference:
+        cases.append(("reference generator (synth_cloud): S=0.3, 2 interactions, strongest 50, with the ground", None))
+    print("| multipath (t_junction, served links %d) | paths per link | method | IPs | kept | precision / recall vs "
+          "single bounce | diffuse single bounces: recall | kept within 2 m of a facade | facade-element IPs within "
+          "2 m | ground IPs in ground elements | elements spanning | seconds |" % len(links))
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for name, kw in cases:
         t0 = time.perf_counter()
-        cloud = synth_cloud(sc, links, tile_m=a.tile if cap is not None else 2 * a.tile, max_paths=cap, seed=a.seed)
+        if kw is None:
+            cloud, per = synth_cloud(scene, links, tile_m=a.tile, max_paths=50, seed=a.seed), "<= 50"
+        else:
+            cloud, info = tracer_cloud(scene, links, seed=a.seed, **kw)
+            per = f"{info['paths_per_link']:.0f}"
         t_gen = time.perf_counter() - t0
         for method in ("planar", "hulls"):
             t0 = time.perf_counter()
-            r = evaluate(sc, cloud, method)
+            r = evaluate(scene, cloud, method)
             dt = time.perf_counter() - t0
             dif = r["per_kind"].get("diffuse", {}).get("recall", float("nan"))
-            print(f"| {name} | {method} | {r['n_ips']} | {r['n_kept']} | {r['precision']:.3f} / {r['recall']:.3f} | "
-                  f"{dif:.3f} | {100 * r['kept_within_2m_facade']:.1f} % | "
+            print(f"| {name} | {per} | {method} | {r['n_ips']} | {r['n_kept']} | {r['precision']:.3f} / "
+                  f"{r['recall']:.3f} | {dif:.3f} | {100 * r['kept_within_2m_facade']:.1f} % | "
                   f"{100 * r.get('facade_element_within_2m', float('nan')):.1f} % | "
                   f"{100 * r.get('ground_in_ground', float('nan')):.1f} % | {r.get('spanning', 'n/a')} | "
                   f"{dt:.1f} (generation {t_gen:.1f}) |")
