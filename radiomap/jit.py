@@ -30,7 +30,8 @@ def jit_enabled() -> bool:
 
 
 class _Kernel:
-    """A function compiled by ``numba.njit(cache=True)`` on its first call; ``.py`` is the Python original."""
+    """A function compiled by ``numba.njit(cache=True, error_model="numpy")`` on its first call (a division
+    by zero gives inf / NaN as in numpy, not an exception); ``.py`` is the Python original."""
 
     def __init__(self, fn: Callable[..., Any]) -> None:
         self.py = fn
@@ -56,7 +57,7 @@ class _Kernel:
             if deps:
                 fn = types.FunctionType(fn.__code__, {**glob, **deps}, fn.__name__, fn.__defaults__, fn.__closure__)
                 fn.__qualname__ = self.py.__qualname__
-            self._compiled = numba.njit(cache=True, nogil=True)(fn)
+            self._compiled = numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
         return self._compiled
 
 

@@ -144,3 +144,16 @@ def test_refine_ml_equals_the_reference_with_the_residual_formed():
     r_fast = Y - synthesize(*fast, (nz, nx, S))
     r_start = Y - synthesize(*start, g_true * 0.9, (nz, nx, S))
     assert np.vdot(r_fast, r_fast).real < np.vdot(r_start, r_start).real
+
+
+def test_jit_switch_and_python_fallback(monkeypatch):
+    """RADIOMAP_JIT=0 turns the compiled paths off; a kernel called anyway runs its Python source."""
+    from radiomap.jit import njit
+
+    @njit
+    def twice(x):
+        return 2 * x
+
+    monkeypatch.setenv("RADIOMAP_JIT", "0")
+    assert not jit_enabled()
+    assert twice(np.arange(3)).tolist() == [0, 2, 4] and twice.py(4) == 8

@@ -12,6 +12,11 @@ The steps of :func:`snapshot_candidates`, each on the candidates that survived t
 3. :func:`_subset_gamma_test`: ``gamma`` of the subset's own paths in [0, 1];
 4. :func:`_consensus`: inliers (squared residual <= epsilon) of all paths, at least the subset size;
 5. :func:`_refit_and_cost`: re-solve on the inliers, feasibility again, cost.
+
+Where numba is installed (:mod:`radiomap.jit`) step 1 and steps 2-5 run as compiled kernels that take
+each candidate through the same formulas and tests one at a time (stopping at its first failed test);
+the numpy steps above are the fallback, and the tests compare the two (same survivors, inliers and
+order; costs and states equal to rounding).
 """
 from __future__ import annotations
 
@@ -21,6 +26,8 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+
+from ..jit import jit_enabled, njit
 
 __all__ = ["snapshot_candidates", "check_snapshot_inputs", "path_subsets", "MAX_SNAPSHOT_CANDIDATES",
            "SnapshotLimitError"]
@@ -138,6 +145,11 @@ def _path_terms(z, power_db, bs, theta, los_index, eta2_threshold) -> _PathTerms
     tau, aod, aoa = z[:, 0], z[:, 1], z[:, 2]
     gain = 10.0 ** (power_db / 10.0)
     gain = gain / gain.max()  # scale-free cost (argmin unchanged); keeps the normal matrices well scaled
+    if jit_enabled():
+        arrays = _path_terms_kernel(tau, aod, aoa, gain, bs, theta, int(los_index), float(eta2_threshold))
+        coef, ex, ey, e2, vx, vy, ebx, eby, ebv, gamma_free = arrays
+        return _PathTerms(bs, tau, gain, vx, vy, ex, ey, e2, ebx, eby, ebv, coef.transpose(2, 0, 1), gamma_free,
+                          tau.min())
     ux, uy = np.cos(aod + bs[2]), np.sin(aod + bs[2])                   # (N,)
     ang = aoa[None, :] + theta[:, None]
     vx, vy = np.cos(ang), np.sin(ang)                                   # (G, N)
@@ -168,6 +180,48 @@ def _path_terms(z, power_db, bs, theta, los_index, eta2_threshold) -> _PathTerms
         gamma_free[:, los_index] = True
     tau_min = tau.min()
     return _PathTerms(bs, tau, gain, vx, vy, ex, ey, e2, ebx, eby, ebv, coef, gamma_free, tau_min)
+
+
+@njit
+def _path_terms_kernel(tau, aod, aoa, gain, bs, theta, los_index, eta2_threshold):
+    """numba twin of :func:`_path_terms`' (G, N) arrays, same formulas:
+    ``(coef, ex, ey, e2, vx, vy, ebx, eby, ebv, gamma_free)`` with ``coef`` laid out (G, N, 9)."""
+    g_n, n = theta.size, tau.size
+    coef = np.empty((g_n, n, 9))  # heading, path, term: the kernel reads a path's 9 terms together
+    ex, ey, e2 = np.empty((g_n, n)), np.empty((g_n, n)), np.empty((g_n, n))
+    vx, vy = np.empty((g_n, n)), np.empty((g_n, n))
+    ebx, eby, ebv = np.empty((g_n, n)), np.empty((g_n, n)), np.empty((g_n, n))
+    free = np.zeros((g_n, n), np.bool_)
+    i_short = np.argmin(tau)
+    for i in range(n):
+        ux, uy = np.cos(aod[i] + bs[2]), np.sin(aod[i] + bs[2])
+        for g in range(g_n):
+            ang = aoa[i] + theta[g]
+            cx, cy = np.cos(ang), np.sin(ang)
+            x, y = ux + cx, uy + cy
+            q = x * x + y * y
+            en = np.sqrt(q)
+            bx, by = x / en, y / en
+            if i == los_index:
+                bx = by = x = y = q = 0.0
+            bv = bx * cx + by * cy
+            mux, muy = bs[0] - tau[i] * cx, bs[1] - tau[i] * cy
+            bmu = bx * mux + by * muy
+            pmx, pmy = mux - bx * bmu, muy - by * bmu
+            w = gain[i]
+            coef[g, i, 0] = (1.0 - bx * bx) * w
+            coef[g, i, 1] = (-bx * by) * w
+            coef[g, i, 2] = -(cx - bx * bv) * w
+            coef[g, i, 3] = (1.0 - by * by) * w
+            coef[g, i, 4] = -(cy - by * bv) * w
+            coef[g, i, 5] = (1.0 - bv * bv) * w
+            coef[g, i, 6] = pmx * w
+            coef[g, i, 7] = pmy * w
+            coef[g, i, 8] = -(cx * pmx + cy * pmy) * w
+            ex[g, i], ey[g, i], e2[g, i], vx[g, i], vy[g, i] = x, y, q, cx, cy
+            ebx[g, i], eby[g, i], ebv[g, i] = bx, by, bv
+            free[g, i] = (i == i_short and q < eta2_threshold) or i == los_index
+    return coef, ex, ey, e2, vx, vy, ebx, eby, ebv, free
 
 
 def _solve_minimal_subsets(t: _PathTerms, subsets):
@@ -267,6 +321,110 @@ def _refit_and_cost(t: _PathTerms, gg, mm, inl, epsilon) -> dict[str, np.ndarray
             "x": np.column_stack([px2, py2, b2])[keep], "inliers": inl[keep]}
 
 
+@njit
+def _candidates_kernel(coef, ex, ey, e2, vx, vy, ebx, eby, ebv, free, tau, gain, bs, tau_min, subsets, epsilon):
+    """numba twin of steps 2-5 (:func:`_solve_minimal_subsets` to :func:`_refit_and_cost`) candidate by
+    candidate, with the same formulas and tests; survivors in (heading, subset) order as numpy's. ``coef``
+    is laid out (G, N, 9).
+
+    Returns ``(count, g, m, cost, x, inliers)``: the first ``count`` rows hold the survivors.
+    """
+    g_n, n = ex.shape
+    m_n, k_n = subsets.shape
+    cap = g_n * m_n
+    out_g = np.empty(cap, np.int64)
+    out_m = np.empty(cap, np.int64)
+    out_c = np.empty(cap)
+    out_x = np.empty((cap, 3))
+    out_i = np.zeros((cap, n), np.bool_)
+    inl = np.zeros(n, np.bool_)
+    a = np.empty(9)
+    f = 0
+    for g in range(g_n):
+        for m in range(m_n):
+            a[:] = 0.0
+            for j in range(k_n):  # step 2: the minimal subset's normal equations
+                p = subsets[m, j]
+                for q in range(9):
+                    a[q] += coef[g, p, q]
+            a00, a01, a02, a11, a12, a22, r0, r1, r2 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8]
+            c02 = a01 * a12 - a02 * a11
+            c12 = a01 * a02 - a00 * a12
+            c22 = a00 * a11 - a01 * a01
+            c00 = a11 * a22 - a12 * a12
+            c01 = a02 * a12 - a01 * a22
+            det = a00 * c00 + a01 * c01 + a02 * c02
+            b = (c02 * r0 + c12 * r1 + c22 * r2) / det
+            if not b <= tau_min:
+                continue
+            c11 = a00 * a22 - a02 * a02
+            px = (c00 * r0 + c01 * r1 + c02 * r2) / det
+            py = (c01 * r0 + c11 * r1 + c12 * r2) / det
+            if not (np.isfinite(px) and np.isfinite(py)):
+                continue
+            ok = True
+            for j in range(k_n):  # step 3: gamma of the subset's paths
+                p = subsets[m, j]
+                sp = tau[p] - b
+                num = ex[g, p] * (px - bs[0]) + ey[g, p] * (py - bs[1]) + sp * (ex[g, p] * vx[g, p] + ey[g, p] * vy[g, p])
+                if not (((num >= 0.0) and (num <= sp * e2[g, p])) or free[g, p]):
+                    ok = False
+                    break
+            if not ok:
+                continue
+            qx, qy = px - bs[0], py - bs[1]
+            count = 0
+            for i in range(n):  # step 4: consensus
+                sp = tau[i] - b
+                qv = qx * vx[g, i] + qy * vy[g, i]
+                ebr = ebx[g, i] * qx + eby[g, i] * qy + sp * ebv[g, i]
+                nu2 = max((qx * qx + qy * qy) + 2.0 * sp * qv + sp * sp - ebr * ebr, 0.0)
+                inl[i] = not (nu2 > epsilon)
+                count += inl[i]
+            if count < k_n:
+                continue
+            a[:] = 0.0
+            for i in range(n):  # step 5: refit on the inliers, feasibility, cost
+                if inl[i]:
+                    for q in range(9):
+                        a[q] += coef[g, i, q]
+            a00, a01, a02, a11, a12, a22, r0, r1, r2 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8]
+            c00 = a11 * a22 - a12 * a12
+            c01 = a02 * a12 - a01 * a22
+            c02 = a01 * a12 - a02 * a11
+            c11 = a00 * a22 - a02 * a02
+            c12 = a01 * a02 - a00 * a12
+            c22 = a00 * a11 - a01 * a01
+            inv = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+            px2 = (c00 * r0 + c01 * r1 + c02 * r2) * inv
+            py2 = (c01 * r0 + c11 * r1 + c12 * r2) * inv
+            b2 = (c02 * r0 + c12 * r1 + c22 * r2) * inv
+            if not (b2 <= tau_min and np.isfinite(b2)):
+                continue
+            qx, qy = px2 - bs[0], py2 - bs[1]
+            cost = 0.0
+            for i in range(n):
+                sp = tau[i] - b2
+                if inl[i]:
+                    qv = qx * vx[g, i] + qy * vy[g, i]
+                    ebr = ebx[g, i] * qx + eby[g, i] * qy + sp * ebv[g, i]
+                    nu2 = max((qx * qx + qy * qy) + 2.0 * sp * qv + sp * sp - ebr * ebr, 0.0)
+                    gam = (ex[g, i] * (qx + sp * vx[g, i]) + ey[g, i] * (qy + sp * vy[g, i])) / (sp * e2[g, i])
+                    if not (((gam >= 0.0) and (gam <= 1.0)) or free[g, i]):
+                        ok = False
+                        break
+                    cost += nu2 * gain[i]
+                else:
+                    cost += epsilon * gain[i]
+            if not (ok and np.isfinite(cost)):
+                continue
+            out_g[f], out_m[f], out_c[f] = g, m, cost
+            out_x[f, 0], out_x[f, 1], out_x[f, 2] = px2, py2, b2
+            out_i[f] = inl
+            f += 1
+    return f, out_g, out_m, out_c, out_x, out_i
+
+
 def snapshot_candidates(z: np.ndarray, power_db: np.ndarray, bs_pose: np.ndarray, theta: np.ndarray,
                         subsets: np.ndarray, los_index: int = -1, epsilon: float = 0.1,
                         eta2_threshold: float = 0.1, _checked: bool = False) -> dict[str, np.ndarray]:
@@ -313,6 +471,13 @@ def snapshot_candidates(z: np.ndarray, power_db: np.ndarray, bs_pose: np.ndarray
                                  f"{MAX_SNAPSHOT_CANDIDATES:.3g} per step (MAX_SNAPSHOT_CANDIDATES): keep the "
                                  "strongest paths of each step or use fewer headings (n_orientations)")
     terms = _path_terms(z, power_db, bs, theta, los_index, eta2_threshold)
+    if jit_enabled():
+        t = terms
+        f, g, m, cost, x, inl = _candidates_kernel(np.ascontiguousarray(t.coef.transpose(1, 2, 0)), t.ex, t.ey, t.e2, t.vx, t.vy, t.ebx, t.eby, t.ebv,
+                                                   t.gamma_free, t.tau, t.gain, t.bs, float(t.tau_min), subsets,
+                                                   float(epsilon))
+        return {"g": g[:f].copy(), "m": m[:f].copy(), "cost": cost[:f].copy(), "x": x[:f].copy(),
+                "inliers": inl[:f].copy()}
     solved = _solve_minimal_subsets(terms, subsets)
     if solved is None:
         return empty

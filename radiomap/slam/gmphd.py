@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import register_config
+from ..jit import jit_enabled, njit
 
 __all__ = ["GMPHDConfig", "GMPHDFilter", "GaussianMixture", "gmphd_update", "reduce_mixture"]
 
@@ -184,6 +185,48 @@ def gmphd_update(mix: GaussianMixture, z: np.ndarray, r: np.ndarray, cfg: GMPHDC
     return out, associated
 
 
+@njit
+def _merge_kernel(w, m, p, merge_threshold):
+    """numba twin of :func:`reduce_mixture`'s merging (same greedy rule, the 2 x 2 inverses in closed form):
+    the merged (weights, means, covariances), groups in the order they were formed."""
+    n = w.size
+    inv = np.empty((n, 3))  # (a, b, c) of each component's inverse covariance [[a, b], [b, c]]
+    for i in range(n):
+        det = p[i, 0, 0] * p[i, 1, 1] - p[i, 0, 1] * p[i, 1, 0]
+        inv[i, 0], inv[i, 1], inv[i, 2] = p[i, 1, 1] / det, -p[i, 0, 1] / det, p[i, 0, 0] / det
+    label = np.full(n, -1, np.int64)
+    order = np.argsort(-w, kind="mergesort")
+    n_groups = 0
+    for j in order:  # the heaviest unassigned component absorbs every unassigned one close to it
+        if label[j] >= 0:
+            continue
+        for i in range(n):
+            if label[i] < 0:
+                dx, dy = m[i, 0] - m[j, 0], m[i, 1] - m[j, 1]
+                if i == j or inv[i, 0] * dx * dx + 2.0 * inv[i, 1] * dx * dy + inv[i, 2] * dy * dy <= merge_threshold:
+                    label[i] = n_groups
+        n_groups += 1
+    wt = np.zeros(n_groups)
+    mu = np.zeros((n_groups, 2))
+    for i in range(n):
+        wt[label[i]] += w[i]
+        mu[label[i], 0] += w[i] * m[i, 0]
+        mu[label[i], 1] += w[i] * m[i, 1]
+    for k in range(n_groups):
+        mu[k] /= wt[k]
+    cov = np.zeros((n_groups, 2, 2))
+    for i in range(n):
+        k = label[i]
+        dx, dy = m[i, 0] - mu[k, 0], m[i, 1] - mu[k, 1]
+        cov[k, 0, 0] += w[i] * (p[i, 0, 0] + dx * dx)
+        cov[k, 0, 1] += w[i] * (p[i, 0, 1] + dx * dy)
+        cov[k, 1, 0] += w[i] * (p[i, 1, 0] + dy * dx)
+        cov[k, 1, 1] += w[i] * (p[i, 1, 1] + dy * dy)
+    for k in range(n_groups):
+        cov[k] /= wt[k]
+    return wt, mu, cov
+
+
 def reduce_mixture(mix: GaussianMixture, prune_threshold: float, merge_threshold: float,
                    max_components: int) -> GaussianMixture:
     """Pruning and merging (Vo & Ma Table II): drop light components; repeatedly merge every component
@@ -193,6 +236,13 @@ def reduce_mixture(mix: GaussianMixture, prune_threshold: float, merge_threshold
     w, m, p = mix.weights[keep], mix.means[keep], mix.covs[keep]
     if w.size == 0:
         return GaussianMixture.empty()
+    if jit_enabled():
+        w, m, p = _merge_kernel(np.ascontiguousarray(w), np.ascontiguousarray(m), np.ascontiguousarray(p),
+                                float(merge_threshold))
+        if w.size > max_components:
+            top = np.argsort(-w, kind="stable")[:max_components]
+            w, m, p = w[top], m[top], p[top]
+        return GaussianMixture(w, m, p)
     pinv = np.linalg.inv(p)
     d = m[None, :, :] - m[:, None, :]                                  # d[j, i] = m_i - m_j
     maha = np.einsum("jia,iab,jib->ji", d, pinv, d)                    # in component i's covariance

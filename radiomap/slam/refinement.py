@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..bounds.bistatic import bistatic_model, los_model
+from ..jit import jit_enabled, njit
 
 __all__ = ["estimate_landmarks", "refine_joint"]
 
@@ -60,6 +61,9 @@ def estimate_landmarks(z: np.ndarray, bs_pose: np.ndarray, state: np.ndarray, pa
     gam = np.where(short | ~np.isfinite(gam), 0.5, gam)
     p = 0.5 * ((bs[:2] + (tau * gam)[:, None] * u) + (x[:2] + (tau * (1 - gam))[:, None] * v))
     winv = np.linalg.inv(channel_cov)
+    if jit_enabled():
+        return _landmarks_kernel(np.ascontiguousarray(zz), np.ascontiguousarray(p), winv, x, bs, int(max_iterations),
+                                 float(convergence_threshold))
 
     def model(p):
         d1 = bs[:2] - p
@@ -106,6 +110,65 @@ def estimate_landmarks(z: np.ndarray, bs_pose: np.ndarray, state: np.ndarray, pa
         active = better & (rel >= convergence_threshold)
     return p
 
+
+
+@njit
+def _landmark_model(z, p0, p1, winv, x, bs, jac):
+    """One landmark's residual (3,) and cost at (p0, p1), its Jacobian written into ``jac`` (3, 2)."""
+    d1x, d1y = bs[0] - p0, bs[1] - p1
+    d2x, d2y = p0 - x[0], p1 - x[1]
+    r1s, r2s = d1x * d1x + d1y * d1y, d2x * d2x + d2y * d2y
+    r1, r2 = np.sqrt(r1s), np.sqrt(r2s)
+    nu = np.empty(3)
+    nu[0] = z[0] - (r1 + r2 + x[3])
+    nu[1] = np.mod(z[1] - (np.arctan2(-d1y, -d1x) - bs[2]) + np.pi, 2 * np.pi) - np.pi
+    nu[2] = np.mod(z[2] - (np.arctan2(d2y, d2x) - x[2]) + np.pi, 2 * np.pi) - np.pi
+    jac[0, 0] = d2x / r2 - d1x / r1
+    jac[0, 1] = d2y / r2 - d1y / r1
+    jac[1, 0] = d1y / r1s
+    jac[1, 1] = -d1x / r1s
+    jac[2, 0] = -d2y / r2s
+    jac[2, 1] = d2x / r2s
+    cost = 0.0
+    for j in range(3):
+        for k in range(3):
+            cost += nu[j] * winv[j, k] * nu[k]
+    return nu, 0.5 * cost
+
+
+@njit
+def _landmarks_kernel(zz, p, winv, x, bs, max_iterations, convergence_threshold):
+    """numba twin of :func:`estimate_landmarks`' Gauss-Newton (the same steps, landmark by landmark)."""
+    out = p.copy()
+    jac, jac_n = np.empty((3, 2)), np.empty((3, 2))
+    for i in range(p.shape[0]):
+        p0, p1 = p[i, 0], p[i, 1]
+        nu, cost = _landmark_model(zz[i], p0, p1, winv, x, bs, jac)
+        active = np.isfinite(cost)
+        for _ in range(max(0, max_iterations - 1)):
+            if not active:
+                break
+            jw = np.zeros((2, 3))
+            for a_ in range(2):
+                for l_ in range(3):
+                    for k in range(3):
+                        jw[a_, l_] += jac[k, a_] * winv[k, l_]
+            a = jw @ jac
+            rhs = jw @ nu
+            det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+            dx = (a[1, 1] * rhs[0] - a[0, 1] * rhs[1]) / det
+            dy = (a[0, 0] * rhs[1] - a[1, 0] * rhs[0]) / det
+            dx = dx if np.isfinite(dx) else 0.0
+            dy = dy if np.isfinite(dy) else 0.0
+            nu_n, cost_n = _landmark_model(zz[i], p0 + dx, p1 + dy, winv, x, bs, jac_n)
+            better = np.isfinite(cost_n) and cost_n <= cost
+            rel = abs(cost - cost_n) / max(cost_n, 1e-300)
+            if better:
+                p0, p1, nu, cost = p0 + dx, p1 + dy, nu_n, cost_n
+                jac[:, :] = jac_n
+            active = better and rel >= convergence_threshold
+        out[i, 0], out[i, 1] = p0, p1
+    return out
 
 
 def _wrap_angles(nu: np.ndarray) -> np.ndarray:

@@ -32,7 +32,9 @@ Landmarks (incidence points) of the inlier NLoS paths: closed-form initial point
 ray points at ``gamma``), then Gauss-Newton on the (range, AoD, AoA) likelihood with covariance
 ``W = diag(c * 1 ns, 3 deg, 3 deg)^2``.
 
-Everything is vectorised over headings, subsets and paths with numpy (no Python loop over candidates).
+Everything is vectorised over headings, subsets and paths with numpy (no Python loop over candidates),
+or compiled by numba where it is installed (:mod:`radiomap.jit`; the candidate search, the per-heading
+choice and the landmark Gauss-Newton; the numpy code is the fallback and the tests' reference).
 
 Modules: :mod:`radiomap.slam.candidates` (the vectorised closed form, RANSAC and cost of every
 (heading, subset) candidate), :mod:`radiomap.slam.refinement` (landmarks given the UE state; joint
@@ -50,6 +52,7 @@ import numpy as np
 from ..bounds.bistatic import default_channel_cov
 from ..config import register_config
 from ..io import save_npz
+from ..jit import jit_enabled, njit
 from .candidates import check_snapshot_inputs, path_subsets, snapshot_candidates
 from .refinement import estimate_landmarks
 
@@ -187,6 +190,18 @@ def los_pathloss_test(distance_m: float, power_db: float, theta=(-13.0, -1.7, 1.
     return bool(ll >= threshold)
 
 
+@njit
+def _first_least_cost(g, cost, g_n):
+    """Per heading, the index of its least-cost candidate, the first of equal costs (-1 where none); the
+    candidates come in (heading, subset) order, so this is the lexsort rule of :func:`_best_per_heading`."""
+    best = np.full(g_n, -1, np.int64)
+    for i in range(g.size):
+        j = best[g[i]]
+        if j < 0 or cost[i] < cost[j]:
+            best[g[i]] = i
+    return best
+
+
 def _best_per_heading(cand: dict, theta: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The least-cost candidate per heading: ``theta_cost`` (G,) (inf where none), ``theta_state`` (G, 4)
     (x, y, heading, clock; NaN where none), ``theta_inliers`` (G, N) bool.
@@ -197,7 +212,14 @@ def _best_per_heading(cand: dict, theta: np.ndarray, n: int) -> tuple[np.ndarray
     theta_cost = np.full(g_n, np.inf)
     theta_state = np.full((g_n, 4), np.nan)
     theta_inl = np.zeros((g_n, n), bool)
-    if cand["g"].size:
+    if cand["g"].size and jit_enabled():
+        first = _first_least_cost(cand["g"], cand["cost"], g_n)
+        gs = np.flatnonzero(first >= 0)
+        first = first[gs]
+        theta_cost[gs] = cand["cost"][first]
+        theta_state[gs] = np.column_stack([cand["x"][first, :2], theta[gs], cand["x"][first, 2]])
+        theta_inl[gs] = cand["inliers"][first]
+    elif cand["g"].size:
         order = np.lexsort((cand["m"], cand["cost"], cand["g"]))
         g_sorted = cand["g"][order]
         first = order[np.r_[True, g_sorted[1:] != g_sorted[:-1]]]
