@@ -51,17 +51,17 @@ def test_diffuse_plus_specular_power_of_a_plane_wave_on_a_tiled_plate(pattern, a
     mat = Material("rough", 5.24, 0.0, 0.0462, 0.7822, scattering_coefficient=S, scattering_pattern=pattern,
                    scattering_alpha_r=alpha)
     # diffuse: equal-area (Fibonacci) receivers on a hemisphere of radius r around the plate
-    n, r = 3000, 2000.0
+    n, r = 2000, 2000.0
     z = (np.arange(n) + 0.5) / n
     phi = np.arange(n) * np.pi * (3 - np.sqrt(5))
     ues = r * np.column_stack([np.sqrt(1 - z ** 2) * np.cos(phi), np.sqrt(1 - z ** 2) * np.sin(phi), z])
     sc = _scene(mat, ues)
-    p = rm.tracing.trace(sc, max_order=1, include_los=False, diffuse_tile_m=1.0, progress=False)
+    p = rm.tracing.trace(sc, max_order=1, include_los=False, diffuse_tile_m=2.0, progress=False)
     dif = np.any(p.kinds == 1, axis=1)
-    assert dif.sum() == 400 * n  # every tile seen from every receiver
+    assert dif.sum() == 100 * n  # every tile seen from every receiver
     p_diffuse = float(np.sum(_density(p.gain[dif]))) * 2 * np.pi * r ** 2 / n
     inc, g2 = _incident_and_gamma2(mat, sc.bs_positions[0])
-    assert p_diffuse == pytest.approx(S ** 2 * g2 * inc, rel=0.02)
+    assert p_diffuse == pytest.approx(S ** 2 * g2 * inc, rel=0.005)  # measured: 1.0000 (Lambertian), 1.0002
     # specular: the reflected beam crossing the plane z = h, sampled on 0.2 m cells
     h = 30.0
     k = 1 + h / (D_BS * np.cos(THETA_I))  # the beam from the BS's image widens by this factor up to z = h
@@ -75,5 +75,5 @@ def test_diffuse_plus_specular_power_of_a_plane_wave_on_a_tiled_plate(pattern, a
     assert np.all(q.order == 1) and len(q) > 0.9 * (2 * HALF * k / cell) ** 2
     up = np.abs(np.sin(q.aoa[:, 1]))  # the beam's angle to the plane's normal
     p_specular = float(np.sum(_density(q.gain) * up)) * cell ** 2
-    assert p_specular == pytest.approx((1 - S ** 2) * g2 * inc, rel=0.02)
-    assert p_diffuse + p_specular == pytest.approx(g2 * inc, rel=0.02)
+    assert p_specular == pytest.approx((1 - S ** 2) * g2 * inc, rel=0.02)  # measured: 0.994 (the grid's edges)
+    assert p_diffuse + p_specular == pytest.approx(g2 * inc, rel=0.01)
