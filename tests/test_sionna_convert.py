@@ -157,3 +157,39 @@ def test_live_sionna_on_t_junction(tmp_path, mine):
     w = match(theirs, traced)
     assert w["delay_s"] < 1e-12 and w["direction_deg"] < 2e-3 and w["power_db"] < 0.01
     assert len(w["unmatched_radiomap"]) <= 2
+
+
+class _Tensor:
+    """Stands in for a Dr.Jit / Mitsuba tensor: only ``.numpy()``."""
+
+    def __init__(self, a):
+        self.a = np.asarray(a)
+
+    def numpy(self):
+        return self.a
+
+
+def test_from_a_sionna_like_object_and_no_valid_paths(mine):
+    """``from_sionna`` reads the object's tensors through ``.numpy()`` (sources / targets as Mitsuba's (3, N)
+    Point3f, also for 3 devices); a run without a valid path gives empty Paths on the same devices."""
+    arr = _arrays("syn_")
+
+    class FakePaths:
+        a = (_Tensor(arr["a_real"]), _Tensor(arr["a_imag"]))
+        synthetic_array = True
+
+    for k in ("tau", "theta_t", "phi_t", "theta_r", "phi_r", "interactions", "vertices", "valid"):
+        setattr(FakePaths, k, _Tensor(arr[k]))
+    FakePaths.sources, FakePaths.targets = _Tensor(arr["sources"].T), _Tensor(arr["targets"].T)
+    from radiomap.io.sionna import from_sionna, sionna_arrays
+
+    p = from_sionna(FakePaths(), devices=_devices(mine))
+    assert p == from_sionna_arrays(arr, devices=_devices(mine))
+    three = type("Three", (), {"sources": _Tensor(np.arange(9.0).reshape(3, 3)), "targets": _Tensor(np.zeros((3, 1))),
+                               "a": FakePaths.a, **{k: getattr(FakePaths, k) for k in ("tau", "theta_t", "phi_t",
+                                                                                       "theta_r", "phi_r",
+                                                                                       "interactions", "vertices",
+                                                                                       "valid")}})()
+    assert np.array_equal(sionna_arrays(three)["sources"], np.arange(9.0).reshape(3, 3).T)
+    empty = from_sionna_arrays({**arr, "valid": np.zeros_like(arr["valid"])}, devices=_devices(mine))
+    assert len(empty) == 0 and empty.n_bs == 2 and empty.n_ue == 10
