@@ -90,7 +90,7 @@ from ..geometry.facets import Facets
 from ..geometry.frames import directions_to_angles
 from ..geometry.raycast import RayCaster
 from .gains import bounce_fields, fresnel_coefficients, polarisation_vectors, unit_vectors
-from .paths import KIND_DIFFUSE, KIND_SPECULAR, Paths
+from .paths import KIND_DIFFUSE, KIND_SPECULAR, Paths, strongest_mask
 
 __all__ = ["Tiles", "facet_tiles", "scattering_pattern", "pattern_normalisation", "trace_diffuse",
            "reflection_reduction", "SCATTERING_PATTERNS"]
@@ -432,10 +432,8 @@ def _join(l1: _Leg, l2: _Leg, chunk: int):
         start = stop
 
 
-def _combine(l1: _Leg, l2: _Leg, ii, jj, tiles: Tiles, fc: Facets, mat: dict, meta: dict, width: int,
-             lam: float) -> Paths:
-    """Paths of the joined legs: gains (module docstring), angles, interaction records."""
-    a, b = l1.n, l2.n
+def _gains(l1: _Leg, l2: _Leg, ii, jj, tiles: Tiles, fc: Facets, mat: dict, lam: float):
+    """Complex gains (module docstring) and lengths [m] of the joined legs (ii, jj), each (N,)."""
     t = l1.tile[ii]
     f = tiles.facet[t]
     obj = fc.object[f]
@@ -465,6 +463,14 @@ def _combine(l1: _Leg, l2: _Leg, ii, jj, tiles: Tiles, fc: Facets, mat: dict, me
     length = l1_len + l2_len
     gain = (lam / (4.0 * np.pi) * mat["s"][obj] * gamma * np.sqrt(fs * cos_i * tiles.area[t]) / (l1_len * l2_len)
             * pol * np.exp(-2j * np.pi * length / lam))
+    return gain, length
+
+
+def _records(l1: _Leg, l2: _Leg, ii, jj, gain, length, tiles: Tiles, fc: Facets, meta: dict, width: int) -> Paths:
+    """Paths of the joined legs (ii, jj) with their gains and lengths: angles and interaction records."""
+    a, b = l1.n, l2.n
+    t = l1.tile[ii]
+    f = tiles.facet[t]
     n = len(ii)
     pts = np.full((n, width, 3), np.nan)
     facets = np.full((n, width), -1, np.int64)
@@ -521,6 +527,7 @@ def trace_diffuse(tracer, scene, fc: Facets, caster: RayCaster, eta_obj: np.ndar
     lam = SPEED_OF_LIGHT / scene.frequency_hz
     lmax = float(cfg.max_length_m) * (1.0 + 1e-9) + 1e-9
     n_max = cfg.max_order - 1  # bounces of one leg
+    n_ue = len(scene.ue_positions)
     out: list[Paths] = []
     with _dense(tracer, lmax):
         ue_legs = _ue_legs(tracer, scene.ue_positions, tiles, fc, caster, eta_obj, red_obj, n_max, lmax)
@@ -532,15 +539,15 @@ def trace_diffuse(tracer, scene, fc: Facets, caster: RayCaster, eta_obj: np.ndar
                         continue
                     for ii, jj in _join(l1, l2, max(1000, cfg.chunk // 4)):
                         n_pairs += len(ii)
-                        part = _combine(l1, l2, ii, jj, tiles, fc, mat, meta, width, lam)
-                        keep = part.length_m <= cfg.max_length_m
+                        gain, length = _gains(l1, l2, ii, jj, tiles, fc, mat, lam)
+                        keep = length <= cfg.max_length_m
                         if cfg.min_gain_db is not None:
                             with np.errstate(divide="ignore"):
-                                keep &= 20.0 * np.log10(np.abs(part.gain)) >= cfg.min_gain_db
-                        part = part.select(keep)
-                        if cfg.max_paths_per_link and len(part):
-                            part = part.strongest(cfg.max_paths_per_link)
-                        out.append(part)
+                                keep &= 20.0 * np.log10(np.abs(gain)) >= cfg.min_gain_db
+                        if cfg.max_paths_per_link:  # the chunk's strongest per link (the final cap picks among them)
+                            keep &= strongest_mask(l1.src[ii] * n_ue + l2.src[jj], np.abs(gain), cfg.max_paths_per_link)
+                        k = np.flatnonzero(keep)
+                        out.append(_records(l1, l2, ii[k], jj[k], gain[k], length[k], tiles, fc, meta, width))
                 if cfg.max_paths_per_link and len(out) > 1:  # bounded memory: the strongest so far
                     out = [Paths.concatenate(out).strongest(cfg.max_paths_per_link)]
     tracer.stats.update(diffuse_tiles=len(tiles), diffuse_pairs=n_pairs)

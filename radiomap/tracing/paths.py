@@ -20,7 +20,7 @@ from ..constants import SPEED_OF_LIGHT
 from ..io import load_npz, save_npz
 
 __all__ = ["Paths", "PATH_FIELDS", "INTERACTION_FIELDS", "ORDER_LOS", "ORDER_SCATTER", "SPEED_OF_LIGHT",
-           "KIND_SPECULAR", "KIND_DIFFUSE", "KIND_SCATTER", "kinds_from_order"]
+           "KIND_SPECULAR", "KIND_DIFFUSE", "KIND_SCATTER", "kinds_from_order", "strongest_mask"]
 
 ORDER_LOS = 0
 ORDER_SCATTER = -1
@@ -69,6 +69,16 @@ def kinds_from_order(order: np.ndarray, width: int) -> np.ndarray:
     out = np.where(col < order[:, None], KIND_SPECULAR, -1)
     out[:, 0] = np.where(order == ORDER_SCATTER, KIND_SCATTER, out[:, 0])
     return out.astype(np.int64)
+
+
+def strongest_mask(link: np.ndarray, magnitude: np.ndarray, k: int) -> np.ndarray:
+    """(N,) bool: the ``k`` rows of largest ``magnitude`` among the rows of each ``link`` id (ties: the earlier row)."""
+    o = np.lexsort((np.arange(len(link)), -np.asarray(magnitude), np.asarray(link)))
+    first = np.r_[0, np.flatnonzero(np.diff(link[o])) + 1] if len(o) else np.zeros(0, np.int64)
+    rank = np.arange(len(o)) - np.repeat(first, np.diff(np.r_[first, len(o)]))
+    keep = np.zeros(len(o), dtype=bool)
+    keep[o[rank < k]] = True
+    return keep
 
 
 def _pad_width(a: np.ndarray, name: str, width: int) -> np.ndarray:
@@ -266,10 +276,7 @@ class Paths:
         if isinstance(k, bool) or int(k) != k or k < 1:
             raise ValueError(f"k (paths kept per link) must be an integer >= 1; got {k!r}")
         link = self.bs * max(self.n_ue, int(self.ue.max(initial=-1)) + 1) + self.ue
-        o = np.lexsort((np.arange(len(self)), -np.abs(self.gain), link))
-        first = np.r_[0, np.flatnonzero(np.diff(link[o])) + 1] if len(o) else np.zeros(0, np.int64)
-        rank = np.arange(len(o)) - np.repeat(first, np.diff(np.r_[first, len(o)]))
-        return self.select(np.sort(o[rank < int(k)])).sorted()
+        return self.select(strongest_mask(link, np.abs(self.gain), int(k))).sorted()
 
     def __eq__(self, other: object) -> bool:  # exact equality, NaN == NaN
         if not isinstance(other, Paths):
