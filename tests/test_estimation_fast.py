@@ -121,10 +121,11 @@ def _refine_ml_naive(Y, nu_z, nu_x, nu_d, gain, iters=8):
             g_new = g + st[3] + 1j * st[4]
             c_new, r_new = cost(nu_new, g_new)
             if c_new < c:
+                drop = c - c_new
                 nu, g, c, r, lam, improved = nu_new, g_new, c_new, r_new, max(lam / 10, 1e-9), True
                 break
             lam *= 10
-        if not improved or np.max(np.abs(st[:3])) < 1e-12:
+        if not improved or np.max(np.abs(st[:3])) < 1e-12 or drop <= 1e-10 * c + 1e-14 * np.vdot(Y, Y).real:
             break
     return (*nu, g)
 

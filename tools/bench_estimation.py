@@ -4,6 +4,7 @@ Usage::
 
     python tools/bench_estimation.py                       # traced t_junction links, strides 1 2 4 8
     python tools/bench_estimation.py --links 8 --strides 4 8
+    python tools/bench_estimation.py --strides --pilot 4 --baseline bb912c2   # link-panel A/B only
 
 Setup: 8x8 URA, 400 MHz, 120 kHz (S = 3333 subcarriers), 12 symbols, 10 dBm, -174 dBm/Hz, 8 dB
 (the OFDMConfig defaults), noise from the link budget. Links: a seeded sample of the links of
@@ -16,6 +17,15 @@ beamspace reference measured in the same run, and the accuracy: the share of tru
 (within 0.3 m in range and 1 degree in angle) among the detectable ones (coherent SNR
 ``|g|^2 N / sigma^2`` above the detection threshold) and among all, the number of spurious
 estimates per link, and the LoS range and angle RMSE of the matched paths.
+
+``--pilot K`` (default 4) adds the pilot-based reproduction's workload: the link-panel tensors of its
+first run (scenes/t_junction, two back-to-back 8x8 panels per BS, every 8th subcarrier, up to 50 paths,
+complex64 synthesis as the pipeline), every K-th of them, estimated by ESPRIT per tensor with the
+current code and, interleaved tensor by tensor in the same process, with its numpy paths
+(``RADIOMAP_JIT=0``) and, with ``--baseline REV``, with the code of git revision REV (its ``radiomap``
+package extracted by ``git archive`` into a temporary folder and imported as ``radiomap_base``). It
+prints the median and mean CPU time per tensor, the ratios and whether the estimates agree (path
+counts and the largest parameter difference).
 """
 from __future__ import annotations
 
@@ -99,14 +109,112 @@ def run(paths: Paths, links: np.ndarray, stride: int, method: str, seed: int):
                 los_a=float(np.rad2deg(np.sqrt(np.mean(np.square(los_a))))) if los_a else np.nan)
 
 
+def pilot_tensors(every: int, seed: int):
+    """Every ``every``-th link-panel tensor of the pilot-based reproduction's first run (its defaults)."""
+    from radiomap.channel import array_from_dict
+    from radiomap.channel.panels import panel_paths
+    from radiomap.pipelines.pilot_based import PilotBasedConfig, prepare
+
+    cfg = PilotBasedConfig(runs=1)
+    setup = prepare(cfg)
+    rng = np.random.default_rng(seed)
+    ocfg = OFDMConfig(subcarrier_stride=int(cfg.subcarrier_stride))
+    Y, nv, arrays = [], [], []
+    for b in np.unique(setup.links[:, 0]):
+        lk = setup.links[setup.links[:, 0] == b]
+        pb = setup.paths.select(setup.paths.bs == b)
+        for panel in range(int(cfg.n_panels)):
+            obs = synthesise_ofdm(panel_paths(pb, panel, int(cfg.n_panels)), array_from_dict(setup.bs_arrays[b]), ocfg,
+                                  rng=rng, links=lk, dtype=np.complex64)
+            Y.extend(obs.Y)
+            nv.extend(obs.noise_var)
+            arrays.extend([dict(setup.bs_arrays[b])] * len(lk))
+    n_all = len(Y)
+    idx = np.arange(0, n_all, max(1, every))
+    return [Y[i].astype(np.complex128) for i in idx], [float(nv[i]) for i in idx], [arrays[i] for i in idx], \
+        obs.subcarrier_spacing_hz, int(cfg.max_paths), n_all
+
+
+def import_baseline(rev: str):
+    """``radiomap`` of git revision ``rev`` imported as ``radiomap_base`` (its imports are relative)."""
+    import importlib
+    import subprocess
+    import tarfile
+    import tempfile
+
+    tmp = Path(tempfile.mkdtemp(prefix="radiomap_base_"))
+    tar = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "radiomap"], check=True, capture_output=True).stdout
+    tar_path = tmp / "src.tar"
+    tar_path.write_bytes(tar)
+    with tarfile.open(tar_path) as t:
+        t.extractall(tmp, filter="data")
+    (tmp / "radiomap").rename(tmp / "radiomap_base")
+    sys.path.insert(0, str(tmp))
+    return importlib.import_module("radiomap_base.estimation")
+
+
+def pilot_ab(every: int, seed: int, baseline: str | None) -> None:
+    """Time ESPRIT per pilot-based link-panel tensor: current code vs its numpy paths (and a git revision)."""
+    import radiomap.estimation as current
+
+    Y, nv, arrays, df, max_paths, n_all = pilot_tensors(every, seed)
+    variants = {"current": (current, "1"), "numpy paths": (current, "0")}
+    if baseline:
+        variants[f"rev {baseline}"] = (import_baseline(baseline), "1")
+    times = {k: [] for k in variants}
+    ests = {k: [] for k in variants}
+
+    def one(name, i):
+        mod, jit = variants[name]
+        os.environ["RADIOMAP_JIT"] = jit
+        t0 = time.process_time()
+        e = mod.estimate_paths(Y[i], df, arrays[i], max_paths=max_paths, noise_var=nv[i])
+        return time.process_time() - t0, e
+
+    for name in variants:  # warm-up: imports, numba's compiled kernels
+        one(name, 0)
+    names = list(variants)
+    for i in range(len(Y)):
+        for name in (names if i % 2 == 0 else names[::-1]):  # alternate the order: the same load for all
+            t, e = one(name, i)
+            times[name].append(t)
+            ests[name].append(e)
+    os.environ.pop("RADIOMAP_JIT", None)
+    print()
+    print(f"pilot-based link-panel tensors: {len(Y)} of the {n_all} of one run (every {every}-th), 8x8 URA, "
+          f"{Y[0].shape[-1]} subcarriers, max_paths {max_paths}; CPU time per tensor, one thread")
+    hdr = f"{'code':<22} {'median ms':>10} {'mean ms':>9} {'ratio (mean)':>13} {'same counts':>12} {'max diff':>10}"
+    print(hdr)
+    print("-" * len(hdr))
+    ref = np.mean(times["current"])
+    for name in names:
+        same, dmax = 0, 0.0
+        for a, b in zip(ests[name], ests["current"]):
+            if len(a) == len(b):
+                same += 1
+                if len(a):
+                    dmax = max(dmax, float(np.max(np.abs(a.delay_s - b.delay_s))) * C,
+                               float(np.max(np.abs(a.azimuth - b.azimuth))), float(np.max(np.abs(a.elevation - b.elevation))))
+        print(f"{name:<22} {1e3 * np.median(times[name]):>10.1f} {1e3 * np.mean(times[name]):>9.1f} "
+              f"{np.mean(times[name]) / ref:>12.2f}x {same:>5d}/{len(Y):<6d} {dmax:>10.1e}")
+    print("ratio: mean time over the current code's in the same run; same counts: tensors with as many paths as "
+          "the current code's; max diff: largest range [m] / angle [rad] difference of those tensors' paths.")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--links", type=int, default=12, help="traced links sampled (seeded)")
-    ap.add_argument("--strides", type=int, nargs="+", default=[1, 2, 4, 8])
+    ap.add_argument("--strides", type=int, nargs="*", default=[1, 2, 4, 8], help="none: only the link-panel A/B")
     ap.add_argument("--methods", nargs="+", default=["esprit", "beamspace"])
     ap.add_argument("--paths", default=None, help="paths file instead of tracing scenes/t_junction")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--pilot", type=int, default=4, help="every K-th pilot-based link-panel tensor (0 = skip)")
+    ap.add_argument("--baseline", default=None, help="git revision to time on the link-panel tensors as well")
     args = ap.parse_args()
+    if not args.strides:
+        if args.pilot > 0:
+            pilot_ab(args.pilot, args.seed, args.baseline)
+        return
 
     paths, src = t_junction_paths(args.paths)
     all_links = np.unique(np.stack([paths.bs, paths.ue], 1), axis=0)
@@ -134,6 +242,8 @@ def main() -> None:
           "recovered (0.3 m, 1 deg) among the detectable ones (n = "
           "coherent SNR above ln(N/0.01)); rec/all: among all true paths; spur: unmatched estimates per link; "
           "LoS cm / deg: RMSE of the matched LoS range / angle. range_m: unambiguous range c/(k df).")
+    if args.pilot > 0:
+        pilot_ab(args.pilot, args.seed, args.baseline)
 
 
 if __name__ == "__main__":

@@ -376,12 +376,17 @@ def refine_ml(Y: np.ndarray, nu_z, nu_x, nu_d, gain, iters: int = 8, fix_z: bool
             g_new = g + st[j] + 1j * st[j + 1]
             c_new, f_new, sp_new = cost(nu_new, g_new)
             if c_new < c:
+                gain_ = c - c_new
                 nu, g, c, f, sp = nu_new, g_new, c_new, f_new, sp_new
                 lam = max(lam / 10, 1e-9)
                 improved = True
                 break
             lam *= 10
-        if not improved or np.max(np.abs(st[:j])) < 1e-12:
+        # converged: the last step lowered the cost by under 1e-10 of itself (about 1e-6 noise units per
+        # entry: parameters within ~1e-3 of their CRLB of the optimum) or by its rounding (the structured
+        # cost is a difference of terms as large as the data energy); further iterations would only
+        # fail their trials
+        if not improved or np.max(np.abs(st[:j])) < 1e-12 or gain_ <= 1e-10 * c + 1e-14 * y_energy:
             break
     return (*nu, g)
 
