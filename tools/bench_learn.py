@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """Training throughput of the radio point cloud network per preset, and what a full training would cost.
 
-For each preset (``cpu``, ``paper``) builds the network, feeds random inputs of the preset's shape and
-times full optimiser steps (forward, the eqs. 16-18 loss, backward, gradient clip, AdamW step) with the
+For each preset (``cpu``, ``cpu-regress`` = the cpu preset before the range-bin head, ``paper``) builds the network, feeds random inputs of the preset's shape and
+times full optimiser steps (forward, the head's loss (eqs. 16-18 or the range-bin loss), backward, gradient clip, AdamW step) with the
 preset's batch size and torch threads. Prints, per preset: parameters, median seconds per step over
 ``--steps`` timed steps (after one warm-up step), examples per second, the implied time of one epoch
 of ``--examples`` training examples and of the preset's whole schedule, and the ratio to ``cpu``
@@ -56,19 +56,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--examples", type=int, default=21600,
                     help="training examples per epoch (default: the cpu reproduction's 24000 minus 10 %% validation)")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: each preset's)")
-    ap.add_argument("--presets", nargs="+", default=["cpu", "paper"])
+    ap.add_argument("--presets", nargs="+", default=["cpu", "cpu-regress", "paper"])
     a = ap.parse_args(argv)
     if a.steps < 1 or a.examples < 1:
         ap.error(f"--steps and --examples must be >= 1; got {a.steps} and {a.examples}")
     rows = [_time_preset(p, a.steps, a.threads) for p in a.presets]
     ref = rows[0]["examples_per_s"]
     print(f"training throughput, {a.examples} examples per epoch, median of {a.steps} steps")
-    print(f"{'preset':8} {'params':>10} {'batch':>5} {'thr':>3} {'s/step':>8} {'ex/s':>8} {'epoch':>10} "
+    print(f"{'preset':12} {'params':>10} {'batch':>5} {'thr':>3} {'s/step':>8} {'ex/s':>8} {'epoch':>10} "
           f"{'schedule':>12} {'x ' + rows[0]['preset']:>8}")
     for r in rows:
         epoch_s = a.examples / r["examples_per_s"]
         total_h = epoch_s * r["epochs"] / 3600
-        print(f"{r['preset']:8} {r['params']:>10,} {r['batch']:>5} {r['threads']:>3} {r['s_per_step']:>8.3f} "
+        print(f"{r['preset']:12} {r['params']:>10,} {r['batch']:>5} {r['threads']:>3} {r['s_per_step']:>8.3f} "
               f"{r['examples_per_s']:>8.1f} {epoch_s / 60:>8.1f} m {r['epochs']:>4} ep {total_h:>5.1f} h "
               f"{ref / r['examples_per_s']:>7.1f}x")
     return 0

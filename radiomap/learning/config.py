@@ -54,6 +54,9 @@ class LearnModelConfig:
     ----------
     n_samples : int
         CIR length Z (delay samples).
+    input_samples : int
+        Delay samples the network reads, from the first (0 = all ``n_samples``): on ``two_buildings`` every
+        path arrives before sample 190 (a 230 m path at 245.76 MHz), so the rest of the CIR is noise.
     n_antennas : int
         UE antenna elements (2 x 2 = 4).
     n_directions : int
@@ -89,12 +92,13 @@ class LearnModelConfig:
         Bin width ``w`` [m] of the ``bins`` head.
     """
 
-    __config_bounds__ = {"n_samples": (1, 100_000), "n_antennas": (1, 1024), "n_directions": (1, 3600),
+    __config_bounds__ = {"n_samples": (1, 100_000), "input_samples": (0, 100_000), "n_antennas": (1, 1024), "n_directions": (1, 3600),
                          "patch": (1, 100_000), "d_model": (1, 8192), "n_heads": (1, 256), "n_encoder_layers": (1, 64),
                          "n_decoder_layers": (1, 64), "ff_dim": (1, 65536), "max_range_m": (1e-3, 1e7),
                          "range_bin_m": (1e-3, 1e7)}
 
     n_samples: int = 400
+    input_samples: int = 0
     n_antennas: int = 4
     n_directions: int = 36
     input_mode: str = "reim"
@@ -127,8 +131,11 @@ class LearnModelConfig:
                   "n_decoder_layers", "ff_dim"):
             if int(getattr(self, k)) < 1:
                 raise ValueError(f"{k} must be >= 1; got {getattr(self, k)}")
-        if self.n_samples % self.patch:
-            raise ValueError(f"patch must divide n_samples; got patch {self.patch} and n_samples {self.n_samples}")
+        if not 0 <= self.input_samples <= self.n_samples:
+            raise ValueError(f"input_samples must be in [0, n_samples = {self.n_samples}]; got {self.input_samples}")
+        if self.used_samples % self.patch:
+            raise ValueError(f"patch must divide the samples read (input_samples, or n_samples when 0); got patch "
+                             f"{self.patch} and {self.used_samples} samples")
         if self.d_model % self.n_heads:
             raise ValueError(f"n_heads must divide d_model; got {self.n_heads} and {self.d_model}")
         if not 0 < self.input_gamma <= 1:
@@ -170,8 +177,13 @@ class LearnModelConfig:
 
     @property
     def n_tokens(self) -> int:
-        """Tokens per CIR: ``n_samples / patch``."""
-        return self.n_samples // self.patch
+        """Tokens per CIR: ``used_samples / patch``."""
+        return self.used_samples // self.patch
+
+    @property
+    def used_samples(self) -> int:
+        """Delay samples the network reads: ``input_samples``, or ``n_samples`` when that is 0."""
+        return int(self.input_samples) or int(self.n_samples)
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> "LearnModelConfig":
@@ -179,8 +191,12 @@ class LearnModelConfig:
         presets = {
             "paper": dict(),
             # 50 tokens of 8 samples, D 64, 2 + 2 layers: a few hundredths of the paper's compute.
-            "cpu": dict(patch=8, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4, n_encoder_layers=2,
-                        n_decoder_layers=2, ff_dim=128, dropout=0.0),
+            "cpu": dict(patch=8, input_samples=208, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4,
+                        n_encoder_layers=2, n_decoder_layers=1, ff_dim=128, dropout=0.0, head="bins",
+                        range_bin_m=2.0),
+            # the cpu preset before the range-bin head (UE RMSE 0.72 m, final Chamfer 1.72 m; 838 s on 2 idle cores)
+            "cpu-regress": dict(patch=8, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4, n_encoder_layers=2,
+                                n_decoder_layers=2, ff_dim=128, dropout=0.0),
             "tiny": dict(patch=8, d_model=16, n_heads=2, n_encoder_layers=1, n_decoder_layers=1, ff_dim=32,
                          dropout=0.0),
         }
@@ -263,7 +279,8 @@ class LearnTrainConfig:
             # small batches: on 2 cores the number of optimiser steps, not samples, limits convergence
             # a fixed epoch count (no wall-clock cap) so that the same seed gives the same model on any
             # machine; 16 epochs of 24000 examples (21600 trained on) take 838 s on 2 idle cores
-            "cpu": dict(epochs=16, batch_size=16, lr=2e-3, warmup_epochs=1.0, threads=2),
+            "cpu": dict(epochs=5, batch_size=16, lr=2e-3, warmup_epochs=0.25, threads=2),
+            "cpu-regress": dict(epochs=16, batch_size=16, lr=2e-3, warmup_epochs=1.0, threads=2),
             "tiny": dict(epochs=200, batch_size=8, lr=3e-3, warmup_epochs=0.0, schedule="constant",
                          val_fraction=0.0, grad_clip=0.0, weight_decay=0.0),
         }

@@ -18,7 +18,7 @@ import logging
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["DEVICES", "resolve_device", "DevicePlan"]
+__all__ = ["DEVICES", "resolve_device", "DevicePlan", "inference_autocast"]
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +60,23 @@ def resolve_device(name: str = "auto"):
     return torch.device(n if n != "auto" else "cuda")
 
 
+def _amp_dtype():
+    """bfloat16 where the current GPU supports it, else float16."""
+    import torch
+
+    return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+
+
+def inference_autocast(device):
+    """Autocast for running a network on ``device`` (a ``torch.device``): mixed precision on CUDA, a no-op
+    elsewhere."""
+    import torch
+
+    if device.type != "cuda":
+        return contextlib.nullcontext()
+    return torch.autocast(device_type="cuda", dtype=_amp_dtype())
+
+
 @dataclass
 class DevicePlan:
     """How a run uses its device (see the module docstring).
@@ -88,9 +105,8 @@ class DevicePlan:
         torch.backends.cudnn.benchmark = True
         if not mixed_precision:
             return cls(dev)
-        if torch.cuda.is_bf16_supported():
-            return cls(dev, torch.bfloat16)
-        return cls(dev, torch.float16, torch.amp.GradScaler("cuda"))
+        dtype = _amp_dtype()
+        return cls(dev, dtype, torch.amp.GradScaler("cuda") if dtype == torch.float16 else None)
 
     @property
     def is_cuda(self) -> bool:

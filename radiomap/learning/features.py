@@ -75,11 +75,12 @@ def cir_features(cirs: np.ndarray, cfg: LearnModelConfig) -> np.ndarray:
 
     Returns
     -------
-    (N, Z / patch, patch * F) float32
+    (N, Z' / patch, patch * F) float32
+        ``Z' = cfg.used_samples`` (the first ``input_samples`` delay samples, or all Z).
         Per-example normalised (largest magnitude 1) features: F = 2A (re, im) for ``reim``,
         A for ``real`` and ``abs``, A^2 for ``cov`` (powers, then re and im of the cross products).
     """
-    c = _check_cirs(cirs, cfg.n_samples, cfg.n_antennas)
+    c = _check_cirs(cirs, cfg.n_samples, cfg.n_antennas)[:, :cfg.used_samples]
     scale = np.abs(c).reshape(len(c), -1).max(axis=1)
     scale[scale == 0] = 1.0
     c = c / scale[:, None, None]

@@ -28,7 +28,7 @@ import numpy as np
 
 from .config import LearnModelConfig
 
-__all__ = ["RangeNet", "output_scales", "range_loss", "bins_loss", "head_loss", "decode_bins", "predict", "torch_threads", "excess_labels", "excess_to_range"]
+__all__ = ["RangeNet", "output_scales", "range_loss", "bins_loss", "head_loss", "decode_bins", "decode", "predict", "torch_threads", "excess_labels", "excess_to_range"]
 
 
 def _build_module_classes():
@@ -264,16 +264,15 @@ def predict(model, x: np.ndarray, batch_size: int = 256) -> np.ndarray:
     """
     import torch
 
+    from .device import inference_autocast
+
     model.eval()
     out = []
     dev = next(model.parameters()).device
     with torch.no_grad():
         for i in range(0, len(x), batch_size):
             xb = torch.from_numpy(x[i:i + batch_size]).to(dev, non_blocking=True)
-            if dev.type == "cuda":
-                with torch.autocast("cuda", dtype=torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16):
-                    o = model(xb)
-            else:
+            with inference_autocast(dev):
                 o = model(xb)
             out.append(decode(o.float(), model.cfg).cpu().numpy())
     return np.concatenate(out) if out else np.zeros((0, 2, model.cfg.n_directions), np.float32)

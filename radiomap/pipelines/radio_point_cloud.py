@@ -221,6 +221,30 @@ def _train_or_load(args, scene, out: Path):
             {"learn_data": config_to_dict(dcfg)}, (ds, _val_indices(len(ds), tcfg)))
 
 
+def trajectory_config(data_info: dict, seed: int = 0, snr_db: float = 30.0):
+    """The evaluation trajectory's :class:`~radiomap.learning.LearnDataConfig`: the scene's 40 steps with noise
+    seed ``seed + 1000``, and the SNR, RP cross section and UE array of the training data (``data_info``'s
+    ``learn_data``, as stored in a checkpoint; ``snr_db`` and the defaults when absent)."""
+    from ..learning import LearnDataConfig
+
+    dd = data_info.get("learn_data", {})
+    return LearnDataConfig(sampling="trajectory", seed=seed + 1000, snr_db=float(dd.get("snr_db", snr_db)), workers=1,
+                           scatter_rcs_m2=float(dd.get("scatter_rcs_m2", 1000.0)),
+                           ue_array=dict(dd.get("ue_array", {"kind": "ue2x2", "spacing_wl": 0.25})))
+
+
+def network_figures(res: dict) -> dict:
+    """The figures recorded in a checkpoint's ``evaluation`` from one scene's results (:func:`run`'s per-scene
+    dict): the network alone with the heading known and by ICP, and the CLEAN baseline."""
+    f = {k: float(res[k]) for k in ("ue_rmse_m", "chamfer_first_m", "chamfer_final_m")}
+    f["rp_range_mae_m"] = float(res["ranges"]["rp_range_mae_m"])
+    if "icp" in res:
+        f.update({f"icp_{k}": float(res["icp"][k]) for k in ("ue_rmse_m", "chamfer_final_m", "heading_rmse_deg")})
+    if "baseline" in res:
+        f.update({f"baseline_{k}": float(res["baseline"][k]) for k in ("ue_rmse_m", "chamfer_final_m")})
+    return f
+
+
 def _val_indices(n: int, tcfg) -> np.ndarray:
     """The validation split :func:`radiomap.learning.train` held out, sorted."""
     return np.sort(validation_split(n, tcfg)[0])
@@ -246,7 +270,7 @@ def run(args) -> dict:
     """Run the reproduction (see the module docstring); returns the results dict written to results.json."""
     import torch
 
-    from ..learning import (CleanConfig, CleanEstimator, LearnDataConfig, RangeEstimates, RefineConfig, SnapConfig,
+    from ..learning import (CleanConfig, CleanEstimator, RangeEstimates, RefineConfig, SnapConfig,
                             generate_dataset, refine_ranges, snap_rp_ranges)
     from ..positioning.alignment import AlignConfig
 
@@ -256,10 +280,7 @@ def run(args) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     scene = load_scene(args.scene)
     est, train_seconds, info, val = _train_or_load(args, scene, out)
-    dd = info.get("learn_data", {})
-    ecfg = LearnDataConfig(sampling="trajectory", seed=args.seed + 1000, snr_db=float(dd.get("snr_db", args.snr_db)),
-                           workers=1, scatter_rcs_m2=float(dd.get("scatter_rcs_m2", 1000.0)),
-                           ue_array=dict(dd.get("ue_array", {"kind": "ue2x2", "spacing_wl": 0.25})))
+    ecfg = trajectory_config(info, args.seed, args.snr_db)
     acfg = AlignConfig()
     snap_cfg = SnapConfig()
     cut, cut_table = choose_snap_cut(est, val, args.snap_val_examples, snap_cfg)
@@ -320,6 +341,13 @@ def run(args) -> dict:
                                          "as printed (the sum)"})
     from ..io import atomic_write_bytes, strict_json_bytes
 
+    trained_here = out / "model.pt"
+    if not getattr(args, "pretrained", False) and not args.checkpoint and trained_here.exists():
+        from ..learning import record_evaluation
+
+        record_evaluation(trained_here, {"trajectory": "two_buildings, 40 steps, noise seed "
+                                                       f"{ecfg.seed}, network alone (no post-step)",
+                                         **{name: network_figures(r) for name, r in results["scenes"].items()}})
     atomic_write_bytes(out / "results.json", strict_json_bytes(results, indent=1))
     atomic_write_bytes(out / "results.md", results_markdown(results).encode())
     return results
@@ -388,7 +416,7 @@ def results_markdown(r: dict) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", "--out", dest="out", metavar="DIR", required=True, help="output folder")
-    p.add_argument("--preset", choices=["cpu", "paper"], default=None,
+    p.add_argument("--preset", choices=["cpu", "cpu-regress", "paper"], default=None,
                    help="model and training preset (default cpu; with --checkpoint the checkpoint's own)")
     p.add_argument("--checkpoint", help="load this checkpoint if it exists, else train and save it here")
     p.add_argument("--pretrained", action="store_true",
