@@ -193,3 +193,52 @@ def test_from_a_sionna_like_object_and_no_valid_paths(mine):
     assert np.array_equal(sionna_arrays(three)["sources"], np.arange(9.0).reshape(3, 3).T)
     empty = from_sionna_arrays({**arr, "valid": np.zeros_like(arr["valid"])}, devices=_devices(mine))
     assert len(empty) == 0 and empty.n_bs == 2 and empty.n_ue == 10
+
+
+DIFFUSE_RUN = """
+import dataclasses, sys, tempfile
+from pathlib import Path
+sys.path.insert(0, {tools!r})
+from sionna_paths import export, solve
+from record_sionna_fixture import radiomap_scene
+from radiomap.io.sionna import write_sionna_paths
+sc = radiomap_scene()
+sc.add_material(dataclasses.replace(sc.material("brick"), scattering_coefficient=0.3))
+with tempfile.TemporaryDirectory() as tmp:
+    sp = solve(export(sc, Path(tmp)), sc, 2, diffuse=True, samples=3000)
+write_sionna_paths(sp, {out!r}, devices=sc)
+"""
+
+
+@pytest.mark.skipif(not _sionna_runs(), reason="sionna-rt (and LLVM 19 for its CPU back end) not available")
+def test_live_sionna_diffuse_paths_are_consistent(tmp_path):
+    """Sionna RT's diffuse reflections (S = 0.3 on brick) convert into kind-1 interactions whose points lie on the
+    facades and whose segment lengths add up to c * delay; the AoD points at the first interaction."""
+    from radiomap.mapping import directions_from_bs_angles
+    from radiomap.metrics.maps import distances_to_mesh, facade_mesh
+
+    env = {**os.environ, "DRJIT_LIBLLVM_PATH": os.environ.get("DRJIT_LIBLLVM_PATH",
+                                                             "/usr/lib/x86_64-linux-gnu/libLLVM-19.so")}
+    out = tmp_path / "diffuse.npz"
+    cp = subprocess.run([sys.executable, "-c", DIFFUSE_RUN.format(tools=str(ROOT / "tools"), out=str(out))],
+                        capture_output=True, text=True, timeout=900, env=env, cwd=ROOT)
+    if cp.returncode:
+        pytest.skip(f"Sionna RT did not run here: {cp.stderr.strip().splitlines()[-1:]}")
+    p = read_path_file(out)
+    k = p.kinds
+    n = (k >= 0).sum(axis=1)
+    assert (k == 1).sum() > 100 and (k == 0).sum() > 0
+    seg_from = p.bs_positions[p.bs].copy()
+    length = np.zeros(len(p))
+    for i in range(k.shape[1]):
+        m = i < n
+        length[m] += np.linalg.norm(p.points[m, i] - seg_from[m], axis=1)
+        seg_from[m] = p.points[m, i]
+    length += np.linalg.norm(p.ue_positions[p.ue] - seg_from, axis=1)
+    assert np.abs(length - p.delay_s * rm.tracing.SPEED_OF_LIGHT).max() < 1e-3
+    sc_fv, sc_ft = facade_mesh(rm.Scene.load(ROOT / "scenes" / "t_junction"))
+    assert distances_to_mesh(p.points[k == 1], sc_fv, sc_ft).max() < 1e-3
+    first = np.where((n > 0)[:, None], p.points[:, 0], p.ue_positions[p.ue]) - p.bs_positions[p.bs]
+    first /= np.linalg.norm(first, axis=1, keepdims=True)
+    w = directions_from_bs_angles(p.aod[:, 0], p.aod[:, 1], p.bs_rotations[p.bs])
+    assert np.degrees(np.arccos(np.clip((w * first).sum(axis=1), -1, 1))).max() < 2e-3

@@ -36,6 +36,11 @@ def solve(xml: Path, scene, max_depth: int = 2, diffuse: bool = False, synthetic
 
     s = srt.load_scene(str(xml), merge_shapes=False)
     s.frequency = float(scene.frequency_hz)
+    # Sionna RT 2.2 reads each bsdf's thickness from the XML but not its scattering_coefficient (measured: 0
+    # after loading an export that says 0.3), so the coefficients are set again from radiomap's materials
+    for name, m in s.radio_materials.items():
+        mine = scene.material(name[4:] if name.startswith("itu_") else name)
+        m.scattering_coefficient = float(mine.scattering_coefficient)
     s.tx_array = srt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization="V")
     s.rx_array = srt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization="V")
     for i, p in enumerate(scene.bs_positions):
