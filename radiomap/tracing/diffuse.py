@@ -80,7 +80,7 @@ from __future__ import annotations
 
 import logging
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from scipy.special import comb
@@ -348,6 +348,12 @@ def _bs_legs(tracer, b: int, p: np.ndarray, tiles: Tiles, fc: Facets, caster, et
 def _chain_leg(rec, n: int, src_pos: np.ndarray, tiles: Tiles, fc: Facets, eta_obj, red_obj, polarization: str,
                to_tile: bool) -> _Leg:
     """A leg from a tracer record of n bounces from a source to tiles (``rec.ue`` = tile index)."""
+    front = fc.two_sided[tiles.facet[rec.ue]] | (np.einsum(
+        "ij,ij->i", rec.points[:, n - 1] - tiles.center[rec.ue], fc.normal[tiles.facet[rec.ue]]) > 0)
+    if not front.all():  # a closed object's tile scatters on its outer side only
+        k = np.flatnonzero(front)
+        rec = type(rec)(*(getattr(rec, f.name)[k] for f in fields(rec)))
+        src_pos = src_pos[k]
     tt = rec.ue
     r = len(tt)
     pts = rec.points[:, :n]
