@@ -1,5 +1,5 @@
-"""The estimators' fast paths against naive references: the structured mode covariance on short tensors, the
-beamspace grid against a double-precision padded FFT, CP-ALS compiled and in numpy, the tone search and
+"""The estimators' fast paths against naive references (the structured mode covariance is tested in
+test_estimation.py): the beamspace grid against a double-precision padded FFT, CP-ALS compiled and in numpy, the tone search and
 the Levenberg-Marquardt refinement against straightforward implementations of the same iterations."""
 import numpy as np
 import pytest
@@ -8,26 +8,11 @@ from scipy import fft as sfft
 from radiomap.estimation.beamspace import _BeamGrid
 from radiomap.estimation.common import refine_ml, synthesize, tone_refine
 from radiomap.estimation.cpd import _residual, cp_als
-from radiomap.estimation.esprit import augment, mode_covariance
 from radiomap.jit import jit_enabled
 
 
 def _crandn(rng, *shape):
     return rng.standard_normal(shape) + 1j * rng.standard_normal(shape)
-
-
-@pytest.mark.parametrize("shape, mz, mx", [((3, 2, 12), 3, 5), ((2, 2, 5), 1, 1), ((1, 4, 9), 0, 3), ((4, 1, 7), 2, 0),
-                                           ((2, 3, 4), 0, 0)])
-def test_mode_covariance_when_the_edge_subcarriers_overlap(shape, mz, mx):
-    """Short tensors: the edge sets of the trapezoid weights overlap or cover every subcarrier."""
-    rng = np.random.default_rng(sum(shape) + mz)
-    Y = _crandn(rng, *shape)
-    T = augment(Y, mz, mx)
-    for mode in (0, 1):
-        M = np.moveaxis(T, mode, 0).reshape(T.shape[mode], -1)
-        R, n = mode_covariance(Y, mz, mx, mode)
-        assert n == M.shape[1]
-        np.testing.assert_allclose(R, M @ M.conj().T / n, rtol=0, atol=1e-13)
 
 
 @pytest.mark.parametrize("nz, nx, S, Lz, Lx, Ls", [(8, 8, 417, 32, 32, 840), (1, 8, 50, 1, 32, 100),

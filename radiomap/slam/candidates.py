@@ -97,14 +97,7 @@ def _solve3(a, rhs):
 
     ``a``: (6, ...) and ``rhs``: (3, ...) arrays; returns (3, ...) (NaN/inf where singular).
     """
-    a00, a01, a02, a11, a12, a22 = a
-    c00 = a11 * a22 - a12 * a12
-    c01 = a02 * a12 - a01 * a22
-    c02 = a01 * a12 - a02 * a11
-    c11 = a00 * a22 - a02 * a02
-    c12 = a01 * a02 - a00 * a12
-    c22 = a00 * a11 - a01 * a01
-    det = a00 * c00 + a01 * c01 + a02 * c02
+    c00, c01, c02, c11, c12, c22, det = _cofactors.py(a)  # the compiled kernels' formulas, on arrays
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / det
         b0, b1, b2 = rhs
@@ -322,6 +315,28 @@ def _refit_and_cost(t: _PathTerms, gg, mm, inl, epsilon) -> dict[str, np.ndarray
 
 
 @njit
+def _cofactors(a):
+    """Cofactors ``(c00, c01, c02, c11, c12, c22)`` and determinant of the symmetric 3 x 3 matrix held as
+    ``a[:6] = (a00, a01, a02, a11, a12, a22)`` (as :func:`_solve3`)."""
+    a00, a01, a02, a11, a12, a22 = a[0], a[1], a[2], a[3], a[4], a[5]
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    return c00, c01, c02, c11, c12, c22, a00 * c00 + a01 * c01 + a02 * c02
+
+
+@njit
+def _residual2(qx, qy, s, vx, vy, ebx, eby, ebv):
+    """One path's squared residual ``nu^2`` (as :func:`_residuals`) for ``q = (qx, qy)`` and ``s = tau - b``."""
+    qv = qx * vx + qy * vy
+    ebr = ebx * qx + eby * qy + s * ebv
+    return max((qx * qx + qy * qy) + 2.0 * s * qv + s * s - ebr * ebr, 0.0)
+
+
+@njit
 def _candidates_kernel(coef, ex, ey, e2, vx, vy, ebx, eby, ebv, free, tau, gain, bs, tau_min, subsets, epsilon):
     """numba twin of steps 2-5 (:func:`_solve_minimal_subsets` to :func:`_refit_and_cost`) candidate by
     candidate, with the same formulas and tests; survivors in (heading, subset) order as numpy's. ``coef``
@@ -347,19 +362,12 @@ def _candidates_kernel(coef, ex, ey, e2, vx, vy, ebx, eby, ebv, free, tau, gain,
                 p = subsets[m, j]
                 for q in range(9):
                     a[q] += coef[g, p, q]
-            a00, a01, a02, a11, a12, a22, r0, r1, r2 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8]
-            c02 = a01 * a12 - a02 * a11
-            c12 = a01 * a02 - a00 * a12
-            c22 = a00 * a11 - a01 * a01
-            c00 = a11 * a22 - a12 * a12
-            c01 = a02 * a12 - a01 * a22
-            det = a00 * c00 + a01 * c01 + a02 * c02
-            b = (c02 * r0 + c12 * r1 + c22 * r2) / det
+            c00, c01, c02, c11, c12, c22, det = _cofactors(a)
+            b = (c02 * a[6] + c12 * a[7] + c22 * a[8]) / det
             if not b <= tau_min:
                 continue
-            c11 = a00 * a22 - a02 * a02
-            px = (c00 * r0 + c01 * r1 + c02 * r2) / det
-            py = (c01 * r0 + c11 * r1 + c12 * r2) / det
+            px = (c00 * a[6] + c01 * a[7] + c02 * a[8]) / det
+            py = (c01 * a[6] + c11 * a[7] + c12 * a[8]) / det
             if not (np.isfinite(px) and np.isfinite(py)):
                 continue
             ok = True
@@ -375,11 +383,7 @@ def _candidates_kernel(coef, ex, ey, e2, vx, vy, ebx, eby, ebv, free, tau, gain,
             qx, qy = px - bs[0], py - bs[1]
             count = 0
             for i in range(n):  # step 4: consensus
-                sp = tau[i] - b
-                qv = qx * vx[g, i] + qy * vy[g, i]
-                ebr = ebx[g, i] * qx + eby[g, i] * qy + sp * ebv[g, i]
-                nu2 = max((qx * qx + qy * qy) + 2.0 * sp * qv + sp * sp - ebr * ebr, 0.0)
-                inl[i] = not (nu2 > epsilon)
+                inl[i] = not (_residual2(qx, qy, tau[i] - b, vx[g, i], vy[g, i], ebx[g, i], eby[g, i], ebv[g, i]) > epsilon)
                 count += inl[i]
             if count < k_n:
                 continue
@@ -388,17 +392,11 @@ def _candidates_kernel(coef, ex, ey, e2, vx, vy, ebx, eby, ebv, free, tau, gain,
                 if inl[i]:
                     for q in range(9):
                         a[q] += coef[g, i, q]
-            a00, a01, a02, a11, a12, a22, r0, r1, r2 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8]
-            c00 = a11 * a22 - a12 * a12
-            c01 = a02 * a12 - a01 * a22
-            c02 = a01 * a12 - a02 * a11
-            c11 = a00 * a22 - a02 * a02
-            c12 = a01 * a02 - a00 * a12
-            c22 = a00 * a11 - a01 * a01
-            inv = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
-            px2 = (c00 * r0 + c01 * r1 + c02 * r2) * inv
-            py2 = (c01 * r0 + c11 * r1 + c12 * r2) * inv
-            b2 = (c02 * r0 + c12 * r1 + c22 * r2) * inv
+            c00, c01, c02, c11, c12, c22, det = _cofactors(a)
+            inv = 1.0 / det
+            px2 = (c00 * a[6] + c01 * a[7] + c02 * a[8]) * inv
+            py2 = (c01 * a[6] + c11 * a[7] + c12 * a[8]) * inv
+            b2 = (c02 * a[6] + c12 * a[7] + c22 * a[8]) * inv
             if not (b2 <= tau_min and np.isfinite(b2)):
                 continue
             qx, qy = px2 - bs[0], py2 - bs[1]
@@ -406,9 +404,7 @@ def _candidates_kernel(coef, ex, ey, e2, vx, vy, ebx, eby, ebv, free, tau, gain,
             for i in range(n):
                 sp = tau[i] - b2
                 if inl[i]:
-                    qv = qx * vx[g, i] + qy * vy[g, i]
-                    ebr = ebx[g, i] * qx + eby[g, i] * qy + sp * ebv[g, i]
-                    nu2 = max((qx * qx + qy * qy) + 2.0 * sp * qv + sp * sp - ebr * ebr, 0.0)
+                    nu2 = _residual2(qx, qy, sp, vx[g, i], vy[g, i], ebx[g, i], eby[g, i], ebv[g, i])
                     gam = (ex[g, i] * (qx + sp * vx[g, i]) + ey[g, i] * (qy + sp * vy[g, i])) / (sp * e2[g, i])
                     if not (((gam >= 0.0) and (gam <= 1.0)) or free[g, i]):
                         ok = False
