@@ -45,9 +45,12 @@ different positions.
 """
 from __future__ import annotations
 
+import io
 import json
 import logging
 import os
+import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -123,8 +126,7 @@ def path_kinds(paths: Paths) -> np.ndarray:
 def write_path_file(paths: Paths, path: str | os.PathLike) -> Path:
     """Write ``paths`` as a path file, atomically: CSV for a ``.csv`` suffix, npz otherwise.
 
-    Floats are written with 17 significant digits, so a CSV round trip is exact (angles up to the frame
-    change, ~1e-15 rad).
+    Floats are written as their shortest exact decimal (Python's ``repr``), so a CSV round trip is exact.
     """
     path = Path(path)
     cols, meta = paths_to_columns(paths)
@@ -135,13 +137,13 @@ def write_path_file(paths: Paths, path: str | os.PathLike) -> Path:
         lines.append(f"# {k} = {json.dumps(np.asarray(v).tolist())}")
     names = list(cols)
     lines.append(",".join(names))
-    if len(paths):
-        table = np.empty((len(paths), len(names)), dtype=object)
-        for j, k in enumerate(names):
-            v = cols[k]
-            table[:, j] = v.astype(str) if v.dtype.kind in "iu" else np.char.mod("%.17g", v)
-        lines.extend(",".join(r) for r in table.tolist())
-    return atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
+    buf = io.StringIO()
+    buf.write("\n".join(lines) + "\n")
+    if len(paths):  # integers as they are, floats as Python's shortest repr that reads back to the same double
+        text = [list(map(str if cols[k].dtype.kind in "iu" else repr, cols[k].tolist())) for k in names]
+        buf.write("\n".join(map(",".join, zip(*text))))
+        buf.write("\n")
+    return atomic_write_bytes(path, buf.getvalue().encode())
 
 
 # ---------------------------------------------------------------------------------------------- reading
@@ -195,41 +197,71 @@ def _parse_csv(path: Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]
     if k == len(lines):
         fail(path, "expected a header row of column names; got none")
     header = [c.strip() for c in lines[k].split(",")]
-    data = [ln for ln in lines[k + 1:]]
-    rows = [ln.split(",") for ln in data if ln.strip()]
-    line_no = np.array([k + 2 + j for j, ln in enumerate(data) if ln.strip()], dtype=np.int64)
-    counts = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
-    bad = np.flatnonzero(counts != len(header))
-    if bad.size:
-        j = int(bad[0])
-        fail(f"{path}: line {line_no[j]}", f"expected {len(header)} fields (as the header); got {counts[j]}")
-    cells = np.char.strip(np.array(rows, dtype=str).reshape(len(rows), len(header)))
+    for j, name in enumerate(header):
+        if name in header[:j]:
+            fail(path, f"column {name!r}: expected unique column names; got it twice")
+    check_column_names(path, header)
+    data = [(k + 2 + j, ln) for j, ln in enumerate(lines[k + 1:]) if ln.strip()]
+    table = _fast_table([ln for _, ln in data], len(header))
+    if table is None:  # something does not parse: find and name it
+        table = _slow_table(path, header, data)
     cols = {}
     for j, name in enumerate(header):
-        if name in cols:
-            fail(path, f"column {name!r}: expected unique column names; got it twice")
-        kind = column_kind(name)
-        if kind is None:
-            continue  # refused with the other unknown names in _check_names
-        c = cells[:, j]
-        empty = c == ""
-        try:
-            if kind == "f":
-                cols[name] = np.where(empty, "nan", c).astype(np.float64)
-            else:
-                fill = "-1" if name.split("_")[0] in _FILL_INT else "x"
-                cols[name] = np.where(empty, fill, c).astype(np.int64)
-        except ValueError:
-            conv = float if kind == "f" else int
-            for r in range(len(c)):
-                try:
-                    conv(c[r] if not (empty[r] and kind == "f") else "nan")
-                except ValueError:
-                    what = "a number" if kind == "f" else "an integer"
-                    fail(f"{path}: line {line_no[r]}", f"column {name!r}: expected {what}; got {str(c[r])!r}")
-            raise
+        v = table[:, j]
+        if column_kind(name) == "f":
+            cols[name] = v
+            continue
+        fill = name.split("_")[0] in _FILL_INT
+        bad = ~np.isfinite(v) & ~(np.isnan(v) & fill) | (np.isfinite(v) & ((v != np.round(v)) | (np.abs(v) > 2 ** 53)))
+        if bad.any():
+            r = int(np.flatnonzero(bad)[0])
+            cell = data[r][1].split(",")[j].strip()
+            fail(f"{path}: line {data[r][0]}", f"column {name!r}: expected an integer; got {cell!r}")
+        cols[name] = np.where(np.isnan(v), -1, v).astype(np.int64)
     check_column_names(path, header)
     return cols, meta
+
+
+_EMPTY_CELL = re.compile(r"(^|,)[ \t]*(?=,|$)", re.M)
+
+
+def _fast_table(rows: list[str], width: int) -> np.ndarray | None:
+    """(P, width) float64 of the data rows by numpy's C parser (empty cells NaN), or None when a row has the wrong
+    number of fields or a cell does not parse (then :func:`_slow_table` finds and names it)."""
+    if not rows:
+        return np.zeros((0, width))
+    text = "\n".join(rows)
+    if ",," in text or ",\n" in text or "\n," in text or text.startswith(",") or text.endswith(","):
+        text = _EMPTY_CELL.sub(r"\1nan", text)  # empty cells (radiomap writes none: it writes nan)
+    if any(ln.count(",") != width - 1 for ln in rows):
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)  # a cell that does not parse ends the parse early
+            flat = np.fromstring(text.replace("\n", ","), dtype=np.float64, sep=",")
+    except ValueError:
+        return None
+    return flat.reshape(len(rows), width) if flat.size == len(rows) * width else None
+
+
+def _slow_table(path: Path, header: list[str], data: list[tuple[int, str]]) -> np.ndarray:
+    """The data rows cell by cell, failing at the first row with the wrong number of fields or cell that is not a
+    number (naming the line, the column and the cell)."""
+    out = np.full((len(data), len(header)), np.nan)
+    for r, (line, text) in enumerate(data):
+        cells = text.split(",")
+        if len(cells) != len(header):
+            fail(f"{path}: line {line}", f"expected {len(header)} fields (as the header); got {len(cells)}")
+        for j, c in enumerate(cells):
+            c = c.strip()
+            if not c:
+                continue
+            try:
+                out[r, j] = float(c)
+            except ValueError:
+                what = "a number" if column_kind(header[j]) == "f" else "an integer"
+                fail(f"{path}: line {line}", f"column {header[j]!r}: expected {what}; got {c!r}")
+    return out
 
 
 def _read_npz(path: Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
