@@ -111,7 +111,7 @@ def main() -> int:
     for name, cfg in (("paper: NLoS snapshot + NN (RW+C) + GM-PHD", paper), ("extension: LoS detection + refinement", ext)):
         res = _pipeline(cfg, meas, ctrl, args.repeats)
         rows.append((name, *res[True]))
-        rows.append((name + " [numpy baseline]", *res[False]))
+        rows.append(("  baseline: the same, numpy paths", *res[False]))
     with blas_threads(1):
         sw, sc = _snapshot_only(meas, args.repeats)
         bw, bc = _per_heading_snapshot(meas, args.baseline_repeats)
