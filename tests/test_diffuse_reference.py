@@ -69,3 +69,18 @@ def test_single_diffuse_bounces_match_the_reference_generator(mod):
     gamma2 = np.abs(r_te * te) ** 2 + np.abs(r_tm) ** 2 * (1 - te ** 2)
     diff_db = p.power_db[it] - rs.attr("power_db")[ir, 0]
     np.testing.assert_allclose(diff_db, 10 * np.log10(gamma2), atol=1e-6)
+
+
+# tools/diffuse_vs_sionna.py with Sionna RT 2.2 (PathSolver, diffuse_reflection=True, 1e6 samples per source, seeds
+# 0-2 agree to 1e-7): total diffuse and specular power per UE on the 20 m plate, S = 0.5, Lambertian
+_SIONNA_DIFFUSE = [1.2916401889023765e-12, 4.133962269725622e-12, 1.3872826498673163e-12]
+_SIONNA_SPECULAR = [5.374150560330526e-13, 5.280437892496437e-11, 4.082383302933534e-12]
+
+
+def test_total_diffuse_power_matches_sionna_rt_on_a_plate():
+    spec = importlib.util.spec_from_file_location("diffuse_vs_sionna", ROOT / "tools" / "diffuse_vs_sionna.py")
+    m = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(m)
+    dif, spc = m.radiomap_powers(m.plate_scene(), 0.5)
+    np.testing.assert_allclose(dif, _SIONNA_DIFFUSE, rtol=2e-3)  # measured 0.9991 .. 0.9996
+    np.testing.assert_allclose(spc, _SIONNA_SPECULAR, rtol=3e-4)  # Sionna RT's float32
