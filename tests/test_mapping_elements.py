@@ -141,3 +141,101 @@ def test_spanning_element_is_flagged_and_line_iou():
     fp = [box(0, -10, 20, 10)]
     assert facade_line_iou([e_ok], fp) > 0.2
     assert facade_line_iou([e_bad], fp) < facade_line_iou([e_ok], fp)
+
+
+def test_closing_polygon_matches_the_exact_disc_union():
+    """The raster closing (used above 200 points) against shapely's exact union of discs, eroded."""
+    import shapely
+
+    from radiomap.mapping.planes import closing_polygon
+
+    rng = np.random.default_rng(10)
+    uv = np.column_stack([rng.uniform(0, 20, 3000), rng.uniform(0, 9, 3000)])
+    uv = uv[(uv[:, 0] < 8) | (uv[:, 1] < 3)]  # an L: the closing must stay concave
+    exact = shapely.union_all(shapely.buffer(shapely.points(uv), 1.5, quad_segs=8)).buffer(-1.25, quad_segs=8)
+    got = closing_polygon(uv, 1.5, 0.25)
+    assert got.symmetric_difference(exact).area < 0.05 * exact.area
+    assert shapely.contains_xy(got.buffer(1e-9), uv[:, 0], uv[:, 1]).all()
+    assert got.area < 0.9 * shapely.MultiPoint(uv).convex_hull.area  # the notch of the L (108 m2 of 141) stays open
+    # a single straight line of points: a strip 2 x margin wide, margin beyond both ends
+    line = np.column_stack([np.linspace(0, 20, 201), np.zeros(201)])
+    b = closing_polygon(line, 1.5, 0.25).bounds
+    np.testing.assert_allclose(b, [-0.25, -0.25, 20.25, 0.25], atol=0.3)
+    # element_polygon takes the raster path above its threshold and agrees with the exact one below it
+    big = element_polygon(uv, "buffer", 1.5, 0.25, exact_max_points=100)
+    small = element_polygon(uv, "buffer", 1.5, 0.25, exact_max_points=10 ** 6)
+    assert big.symmetric_difference(small).area < 0.05 * small.area
+
+
+def test_plane_pieces_are_the_components_of_the_eps_graph():
+    """The grid-DBSCAN components (min_points 1) against a naive union-find over all pairs within eps."""
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial.distance import cdist
+
+    from radiomap.mapping.planes import _components
+
+    rng = np.random.default_rng(11)
+    pts = np.concatenate([_wall_x(0.0, 0, 10, 0, 5, 150, rng), _wall_x(0.0, 14, 20, 0, 5, 80, rng),
+                          [[0.0, 11.5, 2.0], [0.0, 40.0, 0.0]]])
+    got = _components(pts, 3.0)
+    ref = connected_components(cdist(pts, pts) <= 3.0, directed=False)[1]
+    # same partition (labels may be numbered differently)
+    pairs = np.unique(np.column_stack([got, ref]), axis=0)
+    assert len(pairs) == len(np.unique(got)) == len(np.unique(ref)) == 2  # the bridging point joins the walls
+    assert got[-1] != got[0]
+
+
+def _street(rng, n_wall=400):
+    """Two buildings' facades at x = 0 (y < 0) and x = 20 (y > 0), a ground patch between them, devices above."""
+    wall = _wall_x(0.0, -30, 30, 1.0, 12.0, n_wall, rng)
+    ground = _ground(2.0, 18.0, -30, 30, 300, rng)
+    return wall, ground
+
+
+def test_mirror_ghosts_below_the_ground_are_rejected():
+    """Dense mirror images of a wall in the ground (ground-then-facade paths: IPs below the ground) form a
+    plane of their own; they are discarded, the wall and the ground stay."""
+    rng = np.random.default_rng(12)
+    wall, ground = _street(rng)
+    mirror = wall[:300] * [1.0, 1.0, -1.0]  # the wall's image in z = 0, one metre in front of nothing
+    pts = np.concatenate([wall, ground, mirror])
+    n = len(pts)
+    bs = np.tile([10.0, 0.0, 15.0], (n, 1))
+    ue = np.column_stack([np.full(n, 10.0), rng.uniform(-30, 30, n), np.full(n, 1.5)])
+    res = Mapper()(RadioCloud(pts, bs_position=bs, ue_position=ue))
+    nw, ng = len(wall), len(ground)
+    assert res.kept[:nw].mean() > 0.95 and res.kept[nw:nw + ng].mean() > 0.9
+    assert not res.kept[nw + ng:].any()
+    assert sorted({e.kind for e in res.elements if e is not None}) == ["facade", "ground"]
+
+
+def test_ghost_element_behind_a_wall_does_not_hide_the_wall():
+    """A dense ghost layer 3 m behind a wall (its own element) is hidden by the wall; the wall's IPs, whose
+    UE segments the ghost element's facade-on-the-ground occluder does not cross, all stay. Without the
+    trusted-element rule a ghost element in front of a second wall would hide it (checked below)."""
+    rng = np.random.default_rng(13)
+    wall = _wall_x(10.0, -20, 20, 1.0, 12.0, 500, rng)
+    ghost = _wall_x(13.0, -20, 20, 1.0, 12.0, 500, rng)
+    pts = np.concatenate([wall, ghost])
+    n = len(pts)
+    bs = np.tile([0.0, 0.0, 15.0], (n, 1))
+    ue = np.column_stack([np.zeros(n), rng.uniform(-20, 20, n), np.full(n, 1.5)])
+    res = Mapper()(RadioCloud(pts, bs_position=bs, ue_position=ue))
+    assert res.kept[:500].mean() > 0.97 and not res.kept[500:].any()
+
+
+def test_wide_gap_in_a_facade_plane_stays_open():
+    """Two coplanar walls 25 m apart (a street between them): the facade occluder covers each wall down to the
+    ground but not the street, so IPs seen through the street stay; a narrow gap (sparse IPs) is closed."""
+    from radiomap.mapping.mapper import facade_occluder
+    from radiomap.mapping.planes import make_element
+
+    rng = np.random.default_rng(14)
+    pts = np.concatenate([_wall_x(0.0, -40, -12.5, 2, 10, 200, rng), _wall_x(0.0, 12.5, 40, 2, 10, 200, rng)])
+    e = make_element(pts, np.arange(len(pts)), np.array([1.0, 0, 0]), 0.0, "facade")
+    occ = facade_occluder(e, 0.0)
+    v = occ.vertices
+    assert v[:, 2].min() == pytest.approx(0.0, abs=1e-6)  # down to the ground
+    assert occ.area_m2 == pytest.approx(2 * 27.5 * 10.25, rel=0.1)  # the two walls, not the 25 m street
+    closed = facade_occluder(e, 0.0, max_gap_m=30.0)
+    assert closed.area_m2 == pytest.approx(80.5 * 10.25, rel=0.05)

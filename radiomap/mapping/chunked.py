@@ -355,7 +355,9 @@ class ChunkedCloudWriter:
         The folder to create (replaced when it exists and ``overwrite``).
     tile_m : float
         Side [m] of the square x-y tiles. The tiled DBSCAN clusters one tile (plus a ``2 eps`` halo read from its
-        neighbours) per task, so a tile should hold what one worker can cluster, and be at least ``2 eps`` wide.
+        neighbours) per task, so a tile should hold what one worker can cluster: about 1e4 to 1e6 points (smaller
+        tiles cost more halo and per-task overhead: on ``tools/bench_map.py``'s city, 25 m tiles took twice the
+        time of 100 m ones).
     overwrite : bool
         Replace an existing ``folder``.
 
@@ -370,7 +372,7 @@ class ChunkedCloudWriter:
     [0, 1, 2]
     """
 
-    def __init__(self, folder: str | os.PathLike, tile_m: float = 25.0, overwrite: bool = False) -> None:
+    def __init__(self, folder: str | os.PathLike, tile_m: float = 100.0, overwrite: bool = False) -> None:
         if not (isinstance(tile_m, (int, float)) and math.isfinite(tile_m) and tile_m > 0):
             raise CloudError(f"tile_m must be a finite number > 0; got {tile_m!r}")
         self.folder = Path(folder)
@@ -521,7 +523,7 @@ def _write_manifest(folder: Path, n: int, tile_m: float, schema: dict, tiles: li
     atomic_write_bytes(folder / MANIFEST, strict_json_bytes(manifest))
 
 
-def write_chunked(cloud: RadioCloud, folder: str | os.PathLike, tile_m: float = 25.0, batch_points: int = 2_000_000,
+def write_chunked(cloud: RadioCloud, folder: str | os.PathLike, tile_m: float = 100.0, batch_points: int = 2_000_000,
                   overwrite: bool = False) -> ChunkedCloud:
     """Write an in-memory cloud as a chunked cloud (batches of ``batch_points``); returns it opened."""
     pts = cloud.points

@@ -10,7 +10,9 @@ Two methods (``MapConfig.method``):
 * ``"planar"`` (default): DBSCAN, then each cluster split into planar, connected map elements
   (:mod:`.planes`: RANSAC planes, connected pieces, kind facade / ground / other, a footprint
   polygon in the fitted plane); the obstruction test runs against the other *elements'* polygons;
-  the final elements' polygons are rebuilt from their kept IPs. Clustered IPs on no plane
+  the final elements' polygons are rebuilt from their kept IPs. IPs below the main ground element are
+  ghosts; only *trusted* elements block (decided in order of support: an element is trusted when most
+  of its IPs are visible against the trusted ones before it), and ghost elements lose their IPs. Clustered IPs on no plane
   (fewer than ``min_points`` coplanar neighbours) are discarded. Here ``hulls`` and
   ``final_hulls`` hold the elements' polygon meshes (one :class:`~.hulls.Hull` of kind ``planar`` per
   element, index = element id).
@@ -38,8 +40,8 @@ from .cloud import RadioCloud
 from .clustering import dbscan
 from .hulls import cluster_hulls
 from .hulls import Hull
-from .occlusion import occlusion_mask
-from .planes import KIND_CODES, MapElement, front_refit, make_element, polygon_mesh, segment_elements
+from .occlusion import below_ground, facade_occluder, occlusion_mask, trusted_visibility
+from .planes import KIND_CODES, MapElement, front_refit, make_element, segment_elements
 
 __all__ = ["MapConfig", "MapResult", "Mapper"]
 
@@ -103,6 +105,15 @@ class MapConfig:
         (:func:`facade_occluder`), not only over the band of heights its IPs cover.
     snap_vertical_rad : float
         ``planar``: planes within this angle of vertical are fitted as vertical planes (0: never).
+    trust_fraction : float or None
+        ``planar``: only *trusted* elements block in the obstruction test: those of which at least this
+        share of IPs is visible against the trusted ones (iterated from all; :meth:`Mapper._trusted_visibility`);
+        the IPs of the other (ghost) elements are discarded. None: every element blocks and an element's
+        visible IPs are kept whatever the share.
+    ranked_occlusion : bool
+        ``planar`` with ``trust_fraction``: an IP is hidden only by trusted elements with more IPs than its own
+        (for dense multipath, where planes chained through ghosts cross streets; on sparse specular clouds
+        it keeps ghosts that only a smaller wall hides, so it is off by default).
     seed : int
         ``planar``: RANSAC seed.
     """
@@ -129,6 +140,8 @@ class MapConfig:
     noise_plane_eps_factor: float = 2.0
     extend_facades: bool = True
     snap_vertical_rad: float = float(np.deg2rad(40.0))
+    trust_fraction: float | None = 0.5
+    ranked_occlusion: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -153,6 +166,8 @@ class MapConfig:
             raise ValueError(f"backend must be 'auto', 'open3d', 'kdtree' or 'grid'; got {self.backend!r}")
         if not 0 < self.concave_ratio <= 1:
             raise ValueError(f"concave_ratio must be in (0, 1]; got {self.concave_ratio}")
+        if self.trust_fraction is not None and not 0 <= self.trust_fraction <= 1:
+            raise ValueError(f"trust_fraction must be None or in [0, 1]; got {self.trust_fraction}")
 
 
 @dataclass
@@ -315,19 +330,6 @@ class MapResult:
         return folder
 
 
-def facade_occluder(element: MapElement, ground_z: float) -> Hull:
-    """A facade element as an opaque wall for the obstruction test: its horizontal extent, from
-    ``ground_z`` [m] up to its top (walls stand on the ground; the IPs of a facade show only the band
-    of heights where its reflection points fall, and the ghosts of facade-ground double bounces lie
-    behind the facade *below* that band)."""
-    from shapely.geometry import box
-
-    u0, u1, v0, v1 = element.extent
-    lo = min(v0, float(ground_z) - float(element.center[2]))
-    v, t = polygon_mesh(box(u0, lo, u1, v1), element)
-    return Hull(v, t, "planar", 0.0, float((u1 - u0) * (v1 - lo)), element.n_points)
-
-
 def element_hull(element: MapElement | None) -> Hull | None:
     """The polygon mesh of a map element as a flat :class:`~.hulls.Hull` (kind ``planar``)."""
     if element is None:
@@ -336,7 +338,7 @@ def element_hull(element: MapElement | None) -> Hull | None:
     return Hull(v, t, "planar", 0.0, element.area_m2, element.n_points)
 
 
-__all__ += ["element_hull", "facade_occluder"]
+__all__ += ["element_hull", "facade_occluder"]  # facade_occluder lives in .occlusion
 
 
 class Mapper:
@@ -475,11 +477,19 @@ class Mapper:
         return out
 
     @staticmethod
+    def _ground(elements: list) -> int | None:
+        """Index of the ground element with the most IPs (the true ground: mirror-image ghost layers
+        below it are sparser), or None."""
+        g = [(e.n_points, -k) for k, e in enumerate(elements) if e is not None and e.kind == "ground"]
+        return -max(g)[1] if g else None
+
+    @staticmethod
     def _ground_z(pts: np.ndarray, labels: np.ndarray, elements: list) -> float:
-        """Height [m] facades are extended down to: the lowest ground element, else the clustered IPs' 1st percentile."""
-        g = [e.center[2] for e in elements if e.kind == "ground"]
-        if g:
-            return float(min(g))
+        """Height [m] facades are extended down to: the main ground element (:meth:`_ground`), else the
+        clustered IPs' 1st percentile."""
+        g = Mapper._ground(elements)
+        if g is not None:
+            return float(elements[g].center[2])
         z = pts[labels >= 0, 2]
         z = z[np.isfinite(z)]
         return float(np.percentile(z, 1)) if len(z) else 0.0
@@ -533,6 +543,18 @@ class Mapper:
                     e.cluster = -1
                 el[idx[el2 >= 0]] = el2[el2 >= 0] + len(elements)
                 elements += more
+        ground = self._ground(elements)
+        if done and ground is not None and cfg.surface_depth_m is not None:
+            under = below_ground(pts, dev, elements[ground], cfg.surface_depth_m) & (el >= 0)
+            behind |= under
+            # elements with IPs below the ground lose them before their polygons become occluders (the mirror
+            # images of facades in the ground extend a facade's plane under the street)
+            for k in np.unique(el[under]):
+                e = elements[k]
+                rest = e.indices[~under[e.indices]]
+                if len(rest):
+                    elements[k] = make_element(pts, rest, e.normal, e.offset, e.kind, e.cluster,
+                                               **{**poly, "radius_m": e.polygon_radius_m})
         hulls = [element_hull(e) for e in elements]
         occluders = [facade_occluder(e, self._ground_z(pts, labels, elements)) if cfg.extend_facades and
                      e.kind == "facade" else h for e, h in zip(elements, hulls)]
@@ -543,7 +565,15 @@ class Mapper:
         visible = in_map.copy()
         if done:
             t0 = time.perf_counter()
-            visible = occlusion_mask(pts, el, occluders, dev[0], dev[1], cfg.margin_m).visible & ~behind
+            if cfg.trust_fraction is None:
+                visible = occlusion_mask(pts, el, occluders, dev[0], dev[1], cfg.margin_m).visible & ~behind
+            else:
+                visible, trusted = trusted_visibility(pts, el, in_map & ~behind, occluders, dev, cfg.margin_m,
+                                                            cfg.trust_fraction, cfg.ranked_occlusion)
+                notes_n = int((~trusted & (np.bincount(el[in_map], minlength=len(elements)) > 0)).sum())
+                if notes_n:
+                    log.info("%d of %d elements are ghost elements (mostly hidden behind trusted ones)", notes_n,
+                             len(elements))
             times["occlusion"] = time.perf_counter() - t0
         kept = in_map & visible
         t0 = time.perf_counter()

@@ -7,6 +7,12 @@ UE -> IP crosses the hull of any *other* cluster. All hulls go into one Open3D
 geometry ids and parametric distances ``t`` (hit = origin + t * direction), so a segment is
 blocked when a hit of another cluster's hull has ``t`` strictly between the end margins.
 Segments that start inside another hull count as blocked (the exit is hit before the IP).
+
+For the planar map: :func:`occlusion_pairs` keeps every (IP, blocking element) pair so that
+:func:`trusted_visibility` can decide, in order of support, which elements are true surfaces (most of
+their IPs visible) and which are ghost elements (most hidden behind trusted ones) without casting
+again; :func:`facade_occluder` stands a facade element on the ground (its wide gaps left open) and
+:func:`below_ground` flags IPs under the main ground plane.
 """
 from __future__ import annotations
 
@@ -16,8 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .hulls import Hull
+from .polygons import polygon_mesh
 
-__all__ = ["OcclusionResult", "occlusion_mask"]
+__all__ = ["OcclusionResult", "occlusion_mask", "occlusion_pairs", "facade_occluder", "below_ground",
+           "trusted_visibility"]
 
 log = logging.getLogger(__name__)
 
@@ -33,7 +41,7 @@ class OcclusionResult:
     blocked_bs, blocked_ue : (N,) bool
         Which segment was blocked.
     blocker : (N,) int64
-        Cluster of the first blocking hull found (-1 none).
+        Cluster of a blocking hull (the lowest index; -1 none).
     """
 
     visible: np.ndarray
@@ -42,8 +50,84 @@ class OcclusionResult:
     blocker: np.ndarray
 
 
+def _check(points, labels, bs_position, ue_position):
+    p = np.asarray(points, dtype=np.float64)
+    n = len(p)
+    lab = np.asarray(labels, dtype=np.int64)
+    b = np.asarray(bs_position, dtype=np.float64)
+    u = np.asarray(ue_position, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3); got {p.shape}")
+    if lab.shape != (n,) or b.shape != (n, 3) or u.shape != (n, 3):
+        raise ValueError(f"labels (N,), bs_position and ue_position (N, 3) with N = {n}; got {lab.shape}, "
+                         f"{b.shape}, {u.shape}")
+    clustered = (lab >= 0) & np.all(np.isfinite(p), 1) & np.all(np.isfinite(b), 1) & np.all(np.isfinite(u), 1)
+    return p, lab, b, u, clustered
+
+
+def occlusion_pairs(points: np.ndarray, labels: np.ndarray, hulls: list[Hull | None], bs_position: np.ndarray,
+                    ue_position: np.ndarray, margin_m: float = 1e-3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every (IP, blocking hull) pair: the hulls of other clusters that cross an IP's BS or UE segment.
+
+    One ray cast per segment (Open3D ``list_intersections``), as in :func:`occlusion_mask`; linear in
+    the IPs and their hits. Callers that decide which hulls to trust (the planar map's ghost elements
+    must not hide the surfaces in front of them) recount blocking from these pairs without casting again.
+
+    Parameters
+    ----------
+    points, labels, hulls, bs_position, ue_position, margin_m
+        As :func:`occlusion_mask`.
+
+    Returns
+    -------
+    point : (P,) int64
+        IP index of each pair (sorted, unique with ``hull`` and ``segment``).
+    hull : (P,) int64
+        Index of the blocking hull in ``hulls``.
+    segment : (P,) int8
+        0 the BS segment, 1 the UE segment.
+    """
+    import open3d as o3d
+
+    p, lab, b, u, clustered = _check(points, labels, bs_position, ue_position)
+    scene = o3d.t.geometry.RaycastingScene()
+    gid_to_cluster = {}
+    for k, h in enumerate(hulls):
+        if h is None or len(h.triangles) == 0:
+            continue
+        gid = scene.add_triangles(o3d.core.Tensor(h.vertices.astype(np.float32)),
+                                  o3d.core.Tensor(h.triangles.astype(np.uint32)))
+        gid_to_cluster[int(gid)] = k
+    idx = np.flatnonzero(clustered)
+    out_p, out_h, out_s = [np.zeros(0, dtype=np.int64)], [np.zeros(0, dtype=np.int64)], [np.zeros(0, dtype=np.int8)]
+    if gid_to_cluster and idx.size:
+        lut = np.full(max(gid_to_cluster) + 1, -1, dtype=np.int64)
+        for g, k in gid_to_cluster.items():
+            lut[g] = k
+        for seg, origin in enumerate((b, u)):
+            o = origin[idx]
+            d = p[idx] - o
+            length = np.linalg.norm(d, axis=1)
+            rays = np.concatenate([o, d], axis=1).astype(np.float32)
+            hits = scene.list_intersections(o3d.core.Tensor(rays))
+            t = hits["t_hit"].numpy().astype(np.float64)
+            gids = hits["geometry_ids"].numpy().astype(np.int64)
+            splits = hits["ray_splits"].numpy().astype(np.int64)
+            ray = np.repeat(np.arange(len(idx)), np.diff(splits))
+            lo = margin_m / np.maximum(length[ray], 1e-12)
+            hk = lut[gids]
+            hit = (hk != lab[idx][ray]) & (t > lo) & (t < 1.0 - lo)
+            out_p.append(idx[ray[hit]])
+            out_h.append(hk[hit])
+            out_s.append(np.full(int(hit.sum()), seg, dtype=np.int8))
+    pr = np.column_stack([np.concatenate(out_p), np.concatenate(out_h), np.concatenate(out_s).astype(np.int64)])
+    pr = np.unique(pr, axis=0) if len(pr) else pr
+    return pr[:, 0], pr[:, 1], pr[:, 2].astype(np.int8)
+
+
 def occlusion_mask(points: np.ndarray, labels: np.ndarray, hulls: list[Hull | None], bs_position: np.ndarray,
-                   ue_position: np.ndarray, margin_m: float = 1e-3) -> OcclusionResult:
+                   ue_position: np.ndarray, margin_m: float = 1e-3, trusted: np.ndarray | None = None,
+                   pairs: tuple | None = None) -> OcclusionResult:
     """Visibility of every clustered IP against the hulls of the other clusters.
 
     Parameters
@@ -58,60 +142,127 @@ def occlusion_mask(points: np.ndarray, labels: np.ndarray, hulls: list[Hull | No
         Segment origins [m] of each IP.
     margin_m : float
         Hits closer than this to either end of a segment are ignored [m].
+    trusted : (len(hulls),) bool, optional
+        Only these hulls block (default all).
+    pairs : tuple, optional
+        The output of :func:`occlusion_pairs` for the same inputs (not cast again).
 
     Returns
     -------
     OcclusionResult
+        ``blocker``: the lowest-index blocking hull of each IP (-1 none).
     """
-    import open3d as o3d
-
-    p = np.asarray(points, dtype=np.float64)
+    p, lab, b, u, clustered = _check(points, labels, bs_position, ue_position)
     n = len(p)
-    lab = np.asarray(labels, dtype=np.int64)
-    b = np.asarray(bs_position, dtype=np.float64)
-    u = np.asarray(ue_position, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise ValueError(f"points must be (N, 3); got {p.shape}")
-    if lab.shape != (n,) or b.shape != (n, 3) or u.shape != (n, 3):
-        raise ValueError(f"labels (N,), bs_position and ue_position (N, 3) with N = {n}; got {lab.shape}, "
-                         f"{b.shape}, {u.shape}")
-    clustered = (lab >= 0) & np.all(np.isfinite(p), 1) & np.all(np.isfinite(b), 1) & np.all(np.isfinite(u), 1)
+    pi, ph, ps = pairs if pairs is not None else occlusion_pairs(p, lab, hulls, b, u, margin_m)
+    if trusted is not None and len(ph):
+        keep = np.asarray(trusted, dtype=bool)[ph]
+        pi, ph, ps = pi[keep], ph[keep], ps[keep]
     blocked_bs = np.zeros(n, dtype=bool)
     blocked_ue = np.zeros(n, dtype=bool)
+    blocked_bs[pi[ps == 0]] = True
+    blocked_ue[pi[ps == 1]] = True
     blocker = np.full(n, -1, dtype=np.int64)
-    scene = o3d.t.geometry.RaycastingScene()
-    gid_to_cluster = {}
-    for k, h in enumerate(hulls):
-        if h is None or len(h.triangles) == 0:
-            continue
-        gid = scene.add_triangles(o3d.core.Tensor(h.vertices.astype(np.float32)),
-                                  o3d.core.Tensor(h.triangles.astype(np.uint32)))
-        gid_to_cluster[int(gid)] = k
-    idx = np.flatnonzero(clustered)
-    if gid_to_cluster and idx.size:
-        lut = np.full(max(gid_to_cluster) + 1, -1, dtype=np.int64)
-        for g, k in gid_to_cluster.items():
-            lut[g] = k
-        for origin, out in ((b, blocked_bs), (u, blocked_ue)):
-            o = origin[idx]
-            d = p[idx] - o
-            length = np.linalg.norm(d, axis=1)
-            rays = np.concatenate([o, d], axis=1).astype(np.float32)
-            hits = scene.list_intersections(o3d.core.Tensor(rays))
-            t = hits["t_hit"].numpy().astype(np.float64)
-            gids = hits["geometry_ids"].numpy().astype(np.int64)
-            splits = hits["ray_splits"].numpy().astype(np.int64)
-            ray = np.repeat(np.arange(len(idx)), np.diff(splits))
-            lo = margin_m / np.maximum(length[ray], 1e-12)
-            other = lut[gids] != lab[idx][ray]
-            hit = other & (t > lo) & (t < 1.0 - lo)
-            blocked_rays = np.unique(ray[hit])
-            out[idx[blocked_rays]] = True
-            first_hit = np.flatnonzero(hit)
-            if first_hit.size:
-                rr, first = np.unique(ray[first_hit], return_index=True)
-                sel = idx[rr]
-                newb = blocker[sel] < 0
-                blocker[sel[newb]] = lut[gids[first_hit[first]]][newb]
+    if len(pi):
+        first = np.r_[True, pi[1:] != pi[:-1]]  # pairs are sorted by point, then hull
+        blocker[pi[first]] = ph[first]
     visible = clustered & ~blocked_bs & ~blocked_ue
     return OcclusionResult(visible, blocked_bs, blocked_ue, blocker)
+
+
+def facade_occluder(element, ground_z: float, max_gap_m: float = 12.0, column_m: float | None = None
+                    ) -> Hull:
+    """A facade element as an opaque wall for the obstruction test: from ``ground_z`` [m] up to its top, over
+    its horizontal extent except its wide gaps (walls stand on the ground; the IPs of a facade show only
+    the band of heights where its reflection points fall, and the ghosts of facade-ground double bounces
+    lie behind the facade *below* that band).
+
+    The extent is cut into columns ``column_m`` wide (default half the element's polygon radius); a column
+    is wall when the polygon reaches into it, or when it lies in a run of empty columns no wider than
+    ``max_gap_m`` [m] (sparse IPs leave gaps in a real wall). A wider gap stays open: a street between
+    two coplanar walls, where dense multipath may still leave a piece of the plane, is not bridged by the
+    element's bounding box."""
+    import shapely
+
+    u0, u1, v0, v1 = element.extent
+    lo = min(v0, float(ground_z) - float(element.center[2]))
+    h = float(column_m) if column_m is not None else 0.5 * float(element.polygon_radius_m)
+    nc = max(1, int(np.ceil((u1 - u0) / h)))
+    edges = np.linspace(u0, u1, nc + 1)
+    strips = shapely.box(edges[:-1], v0 - 1.0, edges[1:], v1 + 1.0)
+    wall = ~shapely.is_empty(shapely.intersection(element.polygon, strips))
+    if not wall.any():
+        return Hull(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), "planar", 0.0, 0.0, element.n_points)
+    # fill the runs of empty columns between two wall columns that are at most max_gap_m wide
+    idx = np.flatnonzero(wall)
+    gaps = np.diff(idx) - 1
+    for a, g in zip(idx[:-1][(gaps > 0) & (gaps * (u1 - u0) / nc <= max_gap_m)],
+                    gaps[(gaps > 0) & (gaps * (u1 - u0) / nc <= max_gap_m)]):
+        wall[a + 1:a + 1 + g] = True
+    e = np.diff(np.concatenate([[0], wall.astype(np.int8), [0]]))
+    s0, s1 = np.flatnonzero(e == 1), np.flatnonzero(e == -1)
+    shape = shapely.union_all(shapely.box(edges[s0], lo, edges[s1], v1))
+    v, t = polygon_mesh(shape, element)
+    return Hull(v, t, "planar", 0.0, float(shape.area), element.n_points)
+
+
+def below_ground(pts: np.ndarray, dev, ground, depth_m: float) -> np.ndarray:
+    """(N,) bool: IPs deeper than ``max(depth_m, 4 rms)`` below the main ground element's plane while their
+    BS and UE are above it. The ground is opaque: an IP below it lies beyond the first bounce of its path
+    (a ground-then-facade path's IP is the mirror image of the facade point), so it is a ghost."""
+    n, d = ground.normal, ground.offset
+    if n[2] < 0:
+        n, d = -n, -d
+    tol = max(float(depth_m), 4.0 * float(ground.rms_m))
+    above = (dev[0] @ n - d > 0) & (dev[1] @ n - d > 0)
+    return (pts @ n - d < -tol) & above
+
+
+def trusted_visibility(pts: np.ndarray, el: np.ndarray, cand: np.ndarray, occluders: list, dev,
+                        margin_m: float, trust_fraction: float, ranked: bool = False
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Visibility against the *trusted* elements only, and which elements are trusted.
+
+    Dense multipath makes elements of ghosts (mirror images of facades below the ground, layers behind
+    walls, planes chained through ghost IPs across a street); as occluders they hide the true surface
+    IPs in front of them, and if every element blocks every other, the true walls and the ghosts hide
+    each other. A true surface is seen from its devices: most of its IPs are visible; a ghost lies
+    beyond the first bounce of its paths, so most of its IPs are hidden behind true surfaces. The
+    elements are therefore decided in order of support (most candidate IPs first): an element is
+    trusted when at least ``trust_fraction`` of its candidate IPs (``cand``) are visible against the
+    trusted elements ranked before it. An IP is then visible when no trusted element crosses its
+    segments, or with ``ranked`` no trusted element ranked before its own (a smaller element never hides
+    a larger one's IPs: on dense multipath the walls keep their IPs where a plane chained through ghosts
+    still crosses the street, but on sparse clouds a large element then keeps the ghosts that only a
+    smaller wall hides). The segments are cast once (:func:`occlusion_pairs`); the sweep only
+    recounts, O(IPs + hits).
+
+    Returns the (N,) bool visibility (False outside trusted elements) and the (E,) bool trusted mask.
+    """
+    lab = np.where(cand, el, -1)
+    pi, ph, _ = occlusion_pairs(pts, lab, occluders, dev[0], dev[1], margin_m)
+    ne = len(occluders)
+    size = np.bincount(lab[cand], minlength=ne)
+    order = np.argsort(-size, kind="stable")
+    rank = np.empty(ne, dtype=np.int64)
+    rank[order] = np.arange(ne)
+    pi_all, ph_all = pi, ph
+    own = lab[pi]
+    ahead = rank[ph] < rank[own]  # only pairs whose blocker is ranked before the IP's element can count
+    pi, ph, own = pi[ahead], ph[ahead], own[ahead]
+    o = np.argsort(rank[own], kind="stable")  # pairs grouped by the rank of the IP's element
+    pi, ph, own = pi[o], ph[o], own[o]
+    bounds = np.searchsorted(rank[own], np.arange(ne + 1))
+    trusted = np.zeros(ne, dtype=bool)
+    for r, k in enumerate(order):
+        if size[k] == 0:
+            break
+        s = slice(bounds[r], bounds[r + 1])
+        n_blocked = len(np.unique(pi[s][trusted[ph[s]]]))
+        trusted[k] = (size[k] - n_blocked) >= trust_fraction * size[k]
+    blocked = np.zeros(len(pts), dtype=bool)
+    if not ranked:
+        pi, ph = pi_all, ph_all
+    blocked[pi[trusted[ph]]] = True
+    vis = cand & ~blocked & np.append(trusted, False)[lab]
+    return vis, trusted

@@ -36,8 +36,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .polygons import closing_polygon, element_polygon, polygon_mesh
+
 __all__ = ["MapElement", "ELEMENT_KINDS", "KIND_CODES", "fit_plane", "ransac_plane", "segment_elements",
-           "element_polygon", "polygon_mesh", "plane_axes"]
+           "element_polygon", "polygon_mesh", "closing_polygon", "plane_axes"]
 
 log = logging.getLogger(__name__)
 
@@ -329,154 +331,6 @@ def plane_axes(normal: np.ndarray, kind: str, points: np.ndarray | None = None) 
     e1 = e1 / np.linalg.norm(e1)
     e2 = np.cross(n, e1)
     return np.stack([e1, e2 / np.linalg.norm(e2)])
-
-
-def element_polygon(uv: np.ndarray, method: str = "buffer", radius_m: float = 1.5, margin_m: float = 0.25,
-                    exact_max_points: int = 200):
-    """Footprint polygon of in-plane points (see the module docstring).
-
-    Parameters
-    ----------
-    uv : (M, 2) float64
-        In-plane coordinates [m].
-    method : str
-        ``"buffer"`` (closing of discs) or ``"convex"``.
-    radius_m, margin_m : float
-        ``"buffer"``: disc radius and the final margin outside the outermost points [m].
-    exact_max_points : int
-        ``"buffer"`` with more distinct points than this: the raster closing (:func:`closing_polygon`,
-        linear in the points, outline within one cell of ``radius_m / 5``); else the exact union of discs.
-
-    Returns
-    -------
-    shapely Polygon or MultiPolygon (never empty for M >= 1)
-    """
-    from shapely.geometry import MultiPoint, Polygon
-
-    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-    if len(uv) == 0:
-        return Polygon()
-    mp = MultiPoint(uv)
-    if method == "convex":
-        poly = mp.convex_hull
-        if poly.geom_type != "Polygon" or poly.area <= 0:
-            poly = poly.buffer(max(margin_m, 1e-3), quad_segs=2)
-        return poly
-    if method != "buffer":
-        raise ValueError(f"polygon method must be 'buffer' or 'convex'; got {method!r}")
-    uv = np.unique(uv, axis=0)
-    if len(uv) > exact_max_points:
-        return closing_polygon(uv, float(radius_m), float(margin_m))
-    import shapely
-
-    r = float(radius_m)
-    # few points: the exact closing (a cascaded union of discs; shapely's MultiPoint.buffer unions one by one)
-    discs = shapely.buffer(shapely.points(uv), r, quad_segs=4)
-    poly = shapely.union_all(discs).buffer(-(r - float(margin_m)), quad_segs=4)
-    if poly.is_empty:
-        poly = mp.buffer(max(margin_m, 1e-3), quad_segs=2)
-    return poly.simplify(0.05 * r, preserve_topology=True)
-
-
-def closing_polygon(uv: np.ndarray, radius_m: float, margin_m: float, cell_m: float | None = None,
-                    max_cells: int = 1_000_000):
-    """The closing of discs of ``radius_m`` around (M, 2) points, eroded to ``margin_m`` outside them, on a grid.
-
-    The exact union of M discs costs O(M log M) shapely work with a large constant (seconds for 1e5
-    points); on a raster it is linear: a grid of ``cell_m`` cells (default ``radius_m / 6``, coarsened so
-    that the grid holds at most ``max_cells`` cells); the dilation keeps the cells whose centre lies within
-    ``radius_m`` of a point (KD-tree distances to the points themselves, for the cells a distance transform
-    of the marked cells puts near them), a Euclidean distance transform (scipy.ndimage) erodes it by
-    ``radius_m - margin_m``; the cells left become row runs, their boxes one shapely union. The outline is
-    the exact closing's to within about half a cell, simplified to ``cell_m``. Cost: O(M + cells).
-
-    Returns
-    -------
-    shapely Polygon or MultiPolygon [m] (a disc of ``margin_m`` when the closing leaves no cell)
-    """
-    import shapely
-    from scipy.ndimage import distance_transform_edt
-    from scipy.spatial import cKDTree
-    from shapely.geometry import MultiPoint
-
-    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-    r, m = float(radius_m), float(margin_m)
-    lo, hi = uv.min(axis=0), uv.max(axis=0)
-    h = r / 6.0 if cell_m is None else float(cell_m)
-    pad = r + 2.0 * h
-    h = max(h, float(np.sqrt(np.prod(hi - lo + 2 * pad) / max_cells)))
-    pad_c = int(np.ceil(pad / h)) + 1
-    ij = np.floor((uv - lo) / h).astype(np.int64) + pad_c
-    shape = tuple(int(x) for x in ij.max(axis=0) + pad_c + 1)
-    # dilation: cells whose centre lies within r of a point (exact distances, not snapped), near the points only
-    occ = np.zeros(shape, dtype=bool)
-    occ[ij[:, 0], ij[:, 1]] = True
-    near = np.flatnonzero(distance_transform_edt(~occ) * h <= r + h)
-    centres = lo + (np.column_stack(np.unravel_index(near, shape)) - pad_c + 0.5) * h
-    dist, _ = cKDTree(uv).query(centres, k=1, distance_upper_bound=r * (1 + 1e-9))
-    dil = np.zeros(shape, dtype=bool)
-    dil.flat[near[np.isfinite(dist)]] = True
-    # erosion by r - m: cells whose centre is farther than that from every cell left out
-    closed = distance_transform_edt(dil) * h > (r - m)
-    if not closed.any():
-        return MultiPoint(uv).buffer(max(m, 1e-3), quad_segs=2)
-    # row runs of the closed cells -> boxes -> one union
-    pad_row = np.zeros((shape[0], 1), dtype=np.int8)
-    edge = np.diff(np.concatenate([pad_row, closed.astype(np.int8), pad_row], axis=1), axis=1)
-    ri, c0 = np.nonzero(edge == 1)
-    _, c1 = np.nonzero(edge == -1)
-    x0 = lo[0] + (ri - pad_c) * h
-    y0 = lo[1] + (c0 - pad_c) * h
-    y1 = lo[1] + (c1 - pad_c) * h
-    poly = shapely.union_all(shapely.box(x0, y0, x0 + h, y1))
-    return poly.simplify(h, preserve_topology=True)
-
-
-__all__ += ["closing_polygon"]
-
-
-def polygon_mesh(polygon, element: MapElement | None = None, center=None, axes=None) -> tuple[np.ndarray, np.ndarray]:
-    """Triangulate a shapely (Multi)Polygon, holes included, and place it in a plane.
-
-    Parameters
-    ----------
-    polygon : shapely Polygon or MultiPolygon
-        In-plane coordinates [m].
-    element : MapElement, optional
-        Supplies ``center`` and ``axes``; else give them.
-
-    Returns
-    -------
-    vertices (V, 3) float64 [m], triangles (F, 3) int64 (counter-clockwise about ``e1 x e2``)
-    """
-    import shapely
-    from scipy.spatial import cKDTree
-
-    if element is not None:
-        center, axes = element.center, element.axes
-    center = np.asarray(center, dtype=np.float64)
-    axes = np.asarray(axes, dtype=np.float64)
-    vs, fs, off = [], [], 0
-    for p in getattr(polygon, "geoms", [polygon]):
-        if p.is_empty or p.geom_type != "Polygon" or p.area <= 0:
-            continue
-        xy = np.concatenate([np.asarray(r.coords)[:-1, :2] for r in [p.exterior, *p.interiors]])
-        tris = shapely.get_parts(shapely.constrained_delaunay_triangles(p))
-        if len(tris) == 0:
-            continue
-        corners = shapely.get_coordinates(tris).reshape(len(tris), 4, 2)[:, :3]
-        _, f = cKDTree(xy).query(corners.reshape(-1, 2))
-        f = f.reshape(-1, 3).astype(np.int64)
-        a, b, c = xy[f[:, 0]], xy[f[:, 1]], xy[f[:, 2]]
-        cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-        f[cross < 0] = f[cross < 0][:, [0, 2, 1]]
-        f = f[cross != 0]
-        vs.append(center + xy[:, :1] * axes[0] + xy[:, 1:2] * axes[1])
-        fs.append(f + off)
-        off += len(xy)
-    if not vs:
-        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
-    return np.concatenate(vs), np.concatenate(fs)
 
 
 def _kind(normal: np.ndarray, max_tilt_rad: float) -> str:

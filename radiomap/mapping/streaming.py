@@ -122,7 +122,7 @@ def iter_cloud_batches(path: str | os.PathLike, batch_points: int = 2_000_000) -
     yield from gen
 
 
-def convert_to_chunks(source: str | os.PathLike, folder: str | os.PathLike, tile_m: float = 25.0,
+def convert_to_chunks(source: str | os.PathLike, folder: str | os.PathLike, tile_m: float = 100.0,
                       batch_points: int = 2_000_000, overwrite: bool = False, progress: bool = False) -> ChunkedCloud:
     """Convert a cloud file (.ply, .pcd, .npz) into a chunked cloud, ``batch_points`` points at a time.
 
