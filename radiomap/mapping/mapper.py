@@ -453,8 +453,8 @@ class Mapper:
         ok = np.isfinite(np.asarray(dist_nn).reshape(len(idx), k))
         rows, cols = np.nonzero(ok)
         cand = owner[j[rows, cols]]
-        pair = np.unique(np.column_stack([rows, cand]), axis=0)
-        rows, cand = pair[:, 0], pair[:, 1]
+        key = np.unique(rows * len(elements) + cand)  # unique (point, element) pairs on one int64 key
+        rows, cand = key // len(elements), key % len(elements)
         n = np.stack([e.normal for e in elements])
         d = np.array([e.offset for e in elements])
         ext = np.array([e.extent for e in elements])

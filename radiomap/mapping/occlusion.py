@@ -120,9 +120,9 @@ def occlusion_pairs(points: np.ndarray, labels: np.ndarray, hulls: list[Hull | N
             out_p.append(idx[ray[hit]])
             out_h.append(hk[hit])
             out_s.append(np.full(int(hit.sum()), seg, dtype=np.int8))
-    pr = np.column_stack([np.concatenate(out_p), np.concatenate(out_h), np.concatenate(out_s).astype(np.int64)])
-    pr = np.unique(pr, axis=0) if len(pr) else pr
-    return pr[:, 0], pr[:, 1], pr[:, 2].astype(np.int8)
+    nh = max(len(hulls), 1)
+    key = np.unique((np.concatenate(out_p) * nh + np.concatenate(out_h)) * 2 + np.concatenate(out_s))
+    return key // (2 * nh), (key // 2) % nh, (key % 2).astype(np.int8)
 
 
 def occlusion_mask(points: np.ndarray, labels: np.ndarray, hulls: list[Hull | None], bs_position: np.ndarray,

@@ -27,7 +27,7 @@ def element_polygon(uv: np.ndarray, method: str = "buffer", radius_m: float = 1.
     radius_m, margin_m : float
         ``"buffer"``: disc radius and the final margin outside the outermost points [m].
     exact_max_points : int
-        ``"buffer"`` with more distinct points than this: the raster closing (:func:`closing_polygon`,
+        ``"buffer"`` with more distinct points than this (or more than 4x as many points): the raster closing (:func:`closing_polygon`,
         linear in the points, outline within one cell of ``radius_m / 5``); else the exact union of discs.
 
     Returns
@@ -39,14 +39,15 @@ def element_polygon(uv: np.ndarray, method: str = "buffer", radius_m: float = 1.
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
     if len(uv) == 0:
         return Polygon()
-    mp = MultiPoint(uv)
     if method == "convex":
-        poly = mp.convex_hull
+        poly = MultiPoint(uv).convex_hull
         if poly.geom_type != "Polygon" or poly.area <= 0:
             poly = poly.buffer(max(margin_m, 1e-3), quad_segs=2)
         return poly
     if method != "buffer":
         raise ValueError(f"polygon method must be 'buffer' or 'convex'; got {method!r}")
+    if len(uv) > 4 * exact_max_points:  # no row-unique of a large set (a lexicographic sort: seconds at 1e6)
+        return closing_polygon(uv, float(radius_m), float(margin_m))
     uv = np.unique(uv, axis=0)
     if len(uv) > exact_max_points:
         return closing_polygon(uv, float(radius_m), float(margin_m))
@@ -57,7 +58,7 @@ def element_polygon(uv: np.ndarray, method: str = "buffer", radius_m: float = 1.
     discs = shapely.buffer(shapely.points(uv), r, quad_segs=4)
     poly = shapely.union_all(discs).buffer(-(r - float(margin_m)), quad_segs=4)
     if poly.is_empty:
-        poly = mp.buffer(max(margin_m, 1e-3), quad_segs=2)
+        poly = MultiPoint(uv).buffer(max(margin_m, 1e-3), quad_segs=2)
     return poly.simplify(0.05 * r, preserve_topology=True)
 
 
@@ -103,15 +104,21 @@ def closing_polygon(uv: np.ndarray, radius_m: float, margin_m: float, cell_m: fl
     closed = distance_transform_edt(dil) * h > (r - m)
     if not closed.any():
         return MultiPoint(uv).buffer(max(m, 1e-3), quad_segs=2)
-    # row runs of the closed cells -> boxes -> one union
+    # row runs of the closed cells; identical runs in consecutive rows merged into one rectangle; one union
     pad_row = np.zeros((shape[0], 1), dtype=np.int8)
     edge = np.diff(np.concatenate([pad_row, closed.astype(np.int8), pad_row], axis=1), axis=1)
     ri, c0 = np.nonzero(edge == 1)
     _, c1 = np.nonzero(edge == -1)
-    x0 = lo[0] + (ri - pad_c) * h
-    y0 = lo[1] + (c0 - pad_c) * h
-    y1 = lo[1] + (c1 - pad_c) * h
-    poly = shapely.union_all(shapely.box(x0, y0, x0 + h, y1))
+    o = np.lexsort((ri, c1, c0))
+    ri, c0, c1 = ri[o], c0[o], c1[o]
+    start = np.r_[True, (c0[1:] != c0[:-1]) | (c1[1:] != c1[:-1]) | (ri[1:] != ri[:-1] + 1)]
+    g = np.cumsum(start) - 1
+    r0 = ri[start]
+    r1 = np.zeros(int(g[-1]) + 1, dtype=np.int64)
+    np.maximum.at(r1, g, ri + 1)
+    x0, x1 = lo[0] + (r0 - pad_c) * h, lo[0] + (r1 - pad_c) * h
+    y0, y1 = lo[1] + (c0[start] - pad_c) * h, lo[1] + (c1[start] - pad_c) * h
+    poly = shapely.union_all(shapely.box(x0, y0, x1, y1))
     return poly.simplify(0.5 * h, preserve_topology=True)
 
 
