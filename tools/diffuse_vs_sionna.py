@@ -6,7 +6,10 @@ Lambertian), one BS at (-15, 3, 8) m, three UEs, 28 GHz, vertical polarisation a
 interactions only (order 1, no LoS). radiomap sums |gain|^2 over its diffuse paths (one per tile,
 ``--tiles`` edges); Sionna RT's ``PathSolver`` (``diffuse_reflection=True``, ``samples_per_src``
 rays) sums |a|^2 over its diffuse paths; the specular reflection (scaled by sqrt(1 - S^2) in both) is
-compared too. The scene goes to Sionna RT through ``Scene.to_mitsuba``. Needs ``sionna-rt`` and
+compared too. A second table adds a smooth concrete wall at y = 12 m (order 2) and compares the
+paths with one diffuse and one specular interaction, split by their order: specular then diffuse
+(BS -> wall -> plate -> UE) and diffuse then specular (BS -> plate -> wall -> UE). The scene goes to
+Sionna RT through ``Scene.to_mitsuba``. Needs ``sionna-rt`` and
 ``DRJIT_LIBLLVM_PATH`` pointing at ``libLLVM-19.so`` (set to Debian's path when unset).
 
     python tools/diffuse_vs_sionna.py [--tiles 1 0.5] [--samples 1000000]
@@ -32,12 +35,15 @@ BS = (-15.0, 3.0, 8.0)
 UES = np.array([[12.0, -4.0, 5.0], [3.0, 9.0, 12.0], [-2.0, -14.0, 3.0]])
 
 
-def plate_scene(s: float = 0.5) -> rm.Scene:
+def plate_scene(s: float = 0.5, wall: bool = False) -> rm.Scene:
     """The compared scene (module docstring)."""
     sc = rm.Scene(name="plate", frequency_hz=28e9)
     sc.add_material(Material("rough", 5.24, 0.0, 0.0462, 0.7822, scattering_coefficient=s))
     v = np.array([[-10, -10, 0], [10, -10, 0], [10, 10, 0], [-10, 10, 0]], float)
     sc.add_mesh("plate", (v, np.array([[0, 1, 2], [0, 2, 3]])), "rough")
+    if wall:
+        w = np.array([[-30, 12, 0], [30, 12, 0], [30, 12, 30], [-30, 12, 30]], float)
+        sc.add_mesh("wall", (w, np.array([[0, 1, 2], [0, 2, 3]])), "concrete")
     sc.add_base_station(BS)
     sc.add_trajectory(UES)
     return sc
@@ -52,7 +58,18 @@ def radiomap_powers(sc: rm.Scene, tile_m: float) -> tuple[np.ndarray, np.ndarray
             np.array([pw[~dif & (p.ue == u)].sum() for u in range(len(UES))]))
 
 
-def sionna_powers(sc: rm.Scene, samples: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def radiomap_mixed(sc: rm.Scene, tile_m: float) -> dict:
+    """Order 2: power sums per UE of the paths specular -> diffuse and diffuse -> specular."""
+    p = rm.tracing.trace(sc, max_order=2, include_los=False, diffuse_tile_m=tile_m, progress=False)
+    pw = np.abs(p.gain) ** 2
+    out = {}
+    for name, (k0, k1) in (("specular -> diffuse", (0, 1)), ("diffuse -> specular", (1, 0))):
+        m = (p.order == 2) & (p.kinds[:, 0] == k0) & (p.kinds[:, 1] == k1)
+        out[name] = np.array([pw[m & (p.ue == u)].sum() for u in range(len(UES))])
+    return out
+
+
+def _sionna_scene(sc: rm.Scene):
     os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM-19.so")
     import sionna.rt as srt
 
@@ -66,6 +83,28 @@ def sionna_powers(sc: rm.Scene, samples: int, seed: int = 0) -> tuple[np.ndarray
     scene.add(srt.Transmitter("tx", position=list(BS)))
     for i, q in enumerate(UES):
         scene.add(srt.Receiver(f"rx{i}", position=q.tolist()))
+    return srt, scene
+
+
+def sionna_mixed(sc: rm.Scene, samples: int, seed: int = 0) -> dict:
+    """Sionna RT's order-2 paths with one specular and one diffuse interaction, split like :func:`radiomap_mixed`."""
+    srt, scene = _sionna_scene(sc)
+    paths = srt.PathSolver()(scene, max_depth=2, samples_per_src=samples, los=False, specular_reflection=True,
+                             diffuse_reflection=True, refraction=False, synthetic_array=True, seed=seed)
+    a_re, a_im = paths.a
+    a = (np.asarray(a_re.numpy()) + 1j * np.asarray(a_im.numpy()))[:, 0, 0, 0, :]
+    it = np.asarray(paths.interactions.numpy())[:, :, 0, :]  # (depth, rx, path)
+    spec, dif = int(srt.InteractionType.SPECULAR), int(srt.InteractionType.DIFFUSE)
+    out = {}
+    for name, (k0, k1) in (("specular -> diffuse", (spec, dif)), ("diffuse -> specular", (dif, spec))):
+        m = (it[0] == k0) & (it[1] == k1)
+        out[name] = np.array([np.sum(np.abs(a[u][m[u]]) ** 2) for u in range(len(UES))])
+    return out
+
+
+def sionna_powers(sc: rm.Scene, samples: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Sionna RT's total diffuse and specular power per UE (order 1)."""
+    srt, scene = _sionna_scene(sc)
     out = []
     for spec, diff in ((False, True), (True, False)):
         paths = srt.PathSolver()(scene, max_depth=1, samples_per_src=samples, los=False, specular_reflection=spec,
@@ -91,6 +130,14 @@ def main(argv=None) -> int:
         cells = [f"{r[0][u]:.5g} ({r[0][u] / s_dif[u]:.4f})" for r in rows]
         print(f"| {u} | {s_dif[u]:.5g} | " + " | ".join(cells)
               + f" | {s_spec[u]:.5g} | {rows[0][1][u]:.5g} ({rows[0][1][u] / s_spec[u]:.5f}) |")
+    sw = plate_scene(wall=True)
+    mine, theirs = radiomap_mixed(sw, a.tiles[-1]), sionna_mixed(sw, a.samples)
+    print()
+    print(f"| order 2, plate + wall | UE | Sionna RT 2.2 | radiomap {a.tiles[-1]:g} m tiles (ratio) |")
+    print("| --- | --- | --- | --- |")
+    for name in mine:
+        for u in range(len(UES)):
+            print(f"| {name} | {u} | {theirs[name][u]:.4g} | {mine[name][u]:.4g} ({mine[name][u] / theirs[name][u]:.3g}) |")
     return 0
 
 
