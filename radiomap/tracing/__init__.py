@@ -3,6 +3,7 @@
 * :mod:`.tracer` — :class:`Tracer` / :func:`trace`: LoS, specular reflections, point scattering, blockage.
 * :mod:`.config` — :class:`TraceConfig` (``[trace]``).
 * :mod:`.gains` — Fresnel coefficients, polarisation, the gain of each kind of path.
+* :mod:`.diffuse` — diffuse scattering: tiled surfaces, scattering patterns, paths with a diffuse interaction.
 * :mod:`.paths` — :class:`Paths`, the per-path ground truth and its npz file (the entry point for paths
   from other tracers).
 """
