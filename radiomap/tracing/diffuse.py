@@ -53,7 +53,8 @@ polarisation. A single diffuse bounce (``a = b = 0``) with vertical polarisation
 ``w . e_s = 1`` and power ``(lambda / 4 pi)^2 S^2 Gamma^2 f_s cos(theta_i) dA / (d_1 d_2)^2``.
 Summed over a large plate lit by a plane wave, the diffuse power leaving it is
 ``S^2 Gamma^2`` times the power incident on it, the specular one ``(1 - S^2) Gamma^2`` times it
-(``tests/test_diffuse_energy.py``).
+(``tests/test_diffuse_energy.py``). On a tiled plate the total diffuse power at a receiver agrees
+with Sionna RT 2.2's own diffuse reflection to 0.1 % (``tools/diffuse_vs_sionna.py``).
 
 Geometry
 --------
