@@ -1,17 +1,20 @@
-"""The thread count of numpy's bundled OpenBLAS: ``with blas_threads(1): ...``.
+"""The thread count of the bundled OpenBLAS libraries (numpy's and scipy's): ``with blas_threads(1): ...``.
 
 The matrix products of snapshot SLAM and of the channel-parameter estimators are small; on a loaded
 machine a multi-threaded OpenBLAS spends more time waking its threads than computing (10x slower
 measured for snapshot SLAM, 14x for ESPRIT on 2 shared cores). The SLAM filter, the estimators, the
-reproductions and the benchmarks wrap their work in ``with blas_threads(1):``. The library
-is found through ``ctypes`` in numpy's ``numpy.libs`` folder (wheels); elsewhere everything here is a
-no-op.
+reproductions and the benchmarks wrap their work in ``with blas_threads(1):``. numpy and scipy wheels
+each bundle their own OpenBLAS (``numpy.libs``, ``scipy.libs``) and both are set: scipy's, left at its
+default, kept threads spinning beside the estimator in the pilot-based runs (7.3-7.8 s of CPU per run
+with both set, 9.2-10.5 s with numpy's alone, at a load average of 12). The libraries are found
+through ``ctypes``; where none is found everything here is a no-op.
 """
 from __future__ import annotations
 
 import contextlib
 import ctypes
 import glob
+import importlib.util
 import os
 from collections.abc import Callable, Iterator
 from functools import lru_cache
@@ -30,16 +33,15 @@ def blas_threads(n: int = 1) -> Iterator[None]:
     n : int
         Threads inside the ``with`` block; the previous count is restored on exit.
     """
-    lib = openblas_thread_functions()
-    if lib is None:
-        yield
-        return
-    old = int(lib[0]())
-    lib[1](int(n))
+    libs = _all_thread_functions()
+    old = [int(get()) for get, _ in libs]
+    for _, put in libs:
+        put(int(n))
     try:
         yield
     finally:
-        lib[1](old)
+        for (_, put), k in zip(libs, old):
+            put(k)
 
 
 @lru_cache(maxsize=1)
@@ -50,7 +52,20 @@ def openblas_thread_functions() -> tuple[Callable[[], int], Callable[[int], None
     ``[scipy_]openblas_{get,set}_num_threads`` (with the ``64_`` / ``_64_`` suffixes of the ILP64
     builds). Cached: the library is loaded once per process.
     """
-    libdir = os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs")
+    return _thread_functions(os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs"))
+
+
+@lru_cache(maxsize=1)
+def _all_thread_functions() -> tuple[tuple[Callable[[], int], Callable[[int], None]], ...]:
+    """The thread functions of numpy's and (when scipy is installed) scipy's bundled OpenBLAS."""
+    found = [openblas_thread_functions()]
+    spec = importlib.util.find_spec("scipy")
+    if spec is not None and spec.origin:
+        found.append(_thread_functions(os.path.join(os.path.dirname(spec.origin), os.pardir, "scipy.libs")))
+    return tuple(f for f in found if f is not None)
+
+
+def _thread_functions(libdir: str) -> tuple[Callable[[], int], Callable[[int], None]] | None:
     for path in glob.glob(os.path.join(libdir, "*openblas*.so*")):
         try:
             so = ctypes.CDLL(path)
