@@ -5,11 +5,12 @@ dozen entries, where numpy spends its time in call overhead. Where numba is inst
 ``fast`` extra, installed by ``tools/setup.sh``) such a kernel is compiled on its first call (cached
 on disk by numba); otherwise, or when the environment sets ``RADIOMAP_JIT=0``, :func:`jit_enabled`
 is False and every caller runs its numpy code path instead, which the tests compare with the
-compiled one. numba is imported only when a kernel is first compiled.
+compiled one. numba is imported by the first :func:`jit_enabled` that finds it installed.
 """
 from __future__ import annotations
 
 import importlib.util
+import logging
 import os
 import types
 from collections.abc import Callable
@@ -18,10 +19,20 @@ from typing import Any
 
 __all__ = ["njit", "jit_enabled"]
 
+log = logging.getLogger(__name__)
+
 
 @lru_cache(maxsize=1)
 def _numba_installed() -> bool:
-    return importlib.util.find_spec("numba") is not None
+    """Whether numba imports (a numba built for another numpy fails here, and the numpy paths run)."""
+    if importlib.util.find_spec("numba") is None:
+        return False
+    try:
+        import numba  # noqa: F401
+    except Exception as e:  # noqa: BLE001 - any import failure means: no compiled kernels
+        log.warning("numba is installed but does not import (%s): the numpy code paths run", e)
+        return False
+    return True
 
 
 def jit_enabled() -> bool:
