@@ -12,16 +12,32 @@ The cloud: t_junction-like street facades (three buildings, z 1.5..15 m) with 60
 on the facades (0.2 m noise) and 40 % clutter in the street volume (the multi-bounce ghosts), BS
 and UE positions per point. The area is fixed, so density (and neighbours per point) grows with N.
 
+A second table (``--scale N ...``) measures DBSCAN alone at city scale: a city of t_junction-like blocks
+(``--block`` IPs each, 200 m apart, 20 blocks a row: the area grows with N, the density does not), written
+as a chunked cloud (:mod:`radiomap.mapping.chunked`, ``--tile-m`` tiles) batch by batch, then clustered
+
+* in memory by the grid backend in one process (the baseline: the whole cloud and its cells in memory),
+* from the chunk files tile by tile in one process (``dbscan_chunked``, scheduler ``sync``),
+* from the chunk files as Dask tasks on a local cluster of ``--workers`` workers (start included),
+* over in-memory tiles as Dask tasks (``dbscan_tiled``; sizes up to ``--tiled-max``),
+
+each in its own subprocess; peak RSS is the sum over the case's process tree (workers included), polled.
+Labels are compared with the baseline's (``identical``: the same array).
+
     .venv/bin/python tools/bench_map.py                      # 1e3 1e4 1e5 1e6
     .venv/bin/python tools/bench_map.py --sizes 1000 10000 --repeats 3
+    .venv/bin/python tools/bench_map.py --sizes --scale 1000000 10000000   # DBSCAN at scale only
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import resource
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -82,34 +98,64 @@ def _rss_now_mb(pid: int) -> float:
     return 0.0
 
 
-def run_case(n: int, backend: str, repeats: int, limit_gb: float, timeout_s: float,
-             max_pairs_n: int = 1_000_000) -> dict:
-    code = CHILD.format(root=str(ROOT), n=n, backend=backend, repeats=repeats, max_pairs_n=max_pairs_n)
+def _tree_rss_mb(pid: int) -> float:
+    """Summed RSS of ``pid`` and all its descendants (Dask workers included)."""
+    children: dict[int, list[int]] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(d.name))
+    total, todo = 0.0, [pid]
+    while todo:
+        q = todo.pop()
+        total += _rss_now_mb(q)
+        todo += children.get(q, [])
+    return total
+
+
+def run_child(code: str, limit_gb: float, timeout_s: float, tree: bool = False) -> tuple[list, str, float, str | None]:
+    """Run ``code`` in a fresh interpreter, polling its RSS (its process tree's with ``tree``); kill it past the
+    limits. Returns (JSON records it printed, its stderr, the peak RSS seen [MB], why it was killed or None)."""
     env = dict(os.environ, OMP_NUM_THREADS="2")
+    cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         env=env)
+                         env=env, cwd=str(ROOT), start_new_session=tree)
     t0 = time.time()
     peak_seen = 0.0
     killed = None
     while p.poll() is None:
-        r = _rss_now_mb(p.pid)
+        r = _tree_rss_mb(p.pid) if tree else _rss_now_mb(p.pid)
         peak_seen = max(peak_seen, r)
         if r > limit_gb * 1024:
             killed = f"RSS {r / 1024:.1f} GB > limit {limit_gb:g} GB"
         elif time.time() - t0 > timeout_s:
             killed = f"time > {timeout_s:g} s"
         if killed:
-            p.kill()
+            os.killpg(p.pid, 9) if tree else p.kill()
             break
-        time.sleep(0.05)
+        time.sleep(0.1 if tree else 0.05)
     out, err = p.communicate()
+    cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     recs = [json.loads(x) for x in out.splitlines() if x.startswith("{")]
+    if recs:  # CPU seconds of the child and the descendants it waited for (Dask workers once closed)
+        recs[-1]["cpu_s"] = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
+    return recs, err, peak_seen, killed
+
+
+def run_case(n: int, backend: str, repeats: int, limit_gb: float, timeout_s: float,
+             max_pairs_n: int = 1_000_000) -> dict:
+    code = CHILD.format(root=str(ROOT), n=n, backend=backend, repeats=repeats, max_pairs_n=max_pairs_n)
+    t0 = time.time()
+    recs, err, peak_seen, killed = run_child(code, limit_gb, timeout_s)
     ready = next((r for r in recs if r["stage"] == "ready"), {})
     done = next((r for r in recs if r["stage"] == "done"), None)
     row = {"n": n, "backend": backend, "pairs": ready.get("pairs"), "base_rss_mb": ready.get("base_rss_mb"),
            "elapsed_s": time.time() - t0}
     if done is None:
-        row["failed"] = killed or (err.strip().splitlines()[-1] if err.strip() else f"exit {p.returncode}")
+        row["failed"] = killed or (err.strip().splitlines()[-1] if err.strip() else "no result")
         row["peak_rss_mb"] = peak_seen
     else:
         row.update(times=done["times"], peak_rss_mb=done["peak_rss_mb"], clusters=done["clusters"], kept=done["kept"])
@@ -118,11 +164,17 @@ def run_case(n: int, backend: str, repeats: int, limit_gb: float, timeout_s: flo
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000, 1000000])
+    ap.add_argument("--sizes", type=int, nargs="*", default=[1000, 10000, 100000, 1000000])
     ap.add_argument("--backends", nargs="+", default=["open3d", "kdtree", "grid"])
-    ap.add_argument("--tiled", type=int, default=0, metavar="N",
-                    help="also run the Dask-tiled DBSCAN on N points (2 local workers) and check its labels against "
-                         "the grid backend's")
+    ap.add_argument("--scale", type=int, nargs="*", default=[], metavar="N",
+                    help="DBSCAN at city scale on N IPs: chunked (one process and Dask) and tiled vs in-memory grid")
+    ap.add_argument("--block", type=int, default=50000, help="--scale: IPs per city block")
+    ap.add_argument("--tile-m", type=float, default=100.0, help="--scale: chunk tile side [m]")
+    ap.add_argument("--workers", type=int, default=2, help="--scale: local Dask workers")
+    ap.add_argument("--tiled-max", type=int, default=1_000_000, help="--scale: largest N for the in-memory tiled case")
+    ap.add_argument("--no-baseline-above", type=int, default=10_000_000,
+                    help="--scale: skip the in-memory grid baseline above this N")
+    ap.add_argument("--workdir", default=None, help="--scale: folder for the chunked clouds (default: a temporary one)")
     ap.add_argument("--repeats", type=int, default=3, help="repeats per case below 1e5 points (median reported)")
     ap.add_argument("--rss-limit-gb", type=float, default=6.0, help="kill a case whose RSS passes this")
     ap.add_argument("--timeout-s", type=float, default=900.0, help="kill a case running longer")
@@ -134,10 +186,24 @@ def main(argv=None) -> int:
             r = run_case(n, b, a.repeats if n < 100000 else 1, a.rss_limit_gb, a.timeout_s)
             rows.append(r)
             print(f"  done n={n} {b}: {r.get('failed') or 'ok'} ({r['elapsed_s']:.1f} s)", file=sys.stderr, flush=True)
+    print_main_table(rows)
+    if a.scale:
+        scale_rows = scale_table(a)
+        rows.append({"scale": scale_rows})
+    if a.json:
+        Path(a.json).write_text(json.dumps(rows, indent=2))
+    return 0
+
+
+def print_main_table(rows: list[dict]) -> None:
+    """The post-processing table (one row per size and backend; ratios to Open3D's total and KD-tree's DBSCAN)."""
+    if not rows:
+        return
     print("| IPs | DBSCAN backend | neighbour pairs | Open3D lists (pred.) | DBSCAN s | hulls s | occlusion s | "
-          "total s | vs open3d | peak RSS MB | RSS increase MB | clusters |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+          "total s | vs open3d | DBSCAN vs kdtree | peak RSS MB | RSS increase MB | clusters |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     base_total = {r["n"]: r["times"]["total"] for r in rows if r["backend"] == "open3d" and "times" in r}
+    base_kd = {r["n"]: r["times"]["dbscan"] for r in rows if r["backend"] == "kdtree" and "times" in r}
     for r in rows:
         pred = f"{r['pairs'] * 12 / 1e6:.0f} MB" if r.get("pairs") is not None else "not counted"
         if "times" in r:
@@ -148,42 +214,129 @@ def main(argv=None) -> int:
             inc = r["peak_rss_mb"] - r["base_rss_mb"]
             pairs = "not counted" if r["pairs"] is None else f"{r['pairs']:.3g}"
             print(f"| {r['n']:.0e} | {r['backend']} | {pairs} | {pred} | {t.get('dbscan', float('nan')):.3f} | {t.get('hulls', t.get('elements', float('nan'))):.3f} | "
-                  f"{t.get('occlusion', float('nan')):.3f} | {t['total']:.3f} | {ratio} | {r['peak_rss_mb']:.0f} | "
+                  f"{t.get('occlusion', float('nan')):.3f} | {t['total']:.3f} | {ratio} | "
+                  f"{format(t['dbscan'] / base_kd[r['n']], '.3g') + 'x' if r['n'] in base_kd else 'n/a'} | "
+                  f"{r['peak_rss_mb']:.0f} | "
                   f"{inc:.0f} | {r['clusters']} |")
         else:
             print(f"| {r['n']:.0e} | {r['backend']} | {r['pairs'] if r['pairs'] is None else format(r['pairs'], '.3g')} "
-                  f"| {pred} | FAILED: {r['failed']} | | | | | {r['peak_rss_mb']:.0f} (at kill) | | |")
-    if a.tiled:
-        print(tiled_check(a.tiled))
-    if a.json:
-        Path(a.json).write_text(json.dumps(rows, indent=2))
-    return 0
+                  f"| {pred} | FAILED: {r['failed']} | | | | | | {r['peak_rss_mb']:.0f} (at kill) | | |")
 
 
-TILED = r"""
-import json, sys, time
+SCALE = r"""
+import json, resource, sys, time
 import numpy as np
 sys.path.insert(0, {root!r})
 exec({cloud_src!r})
-from radiomap.mapping.clustering import dbscan_grid
-from radiomap.mapping.tiled import dbscan_tiled
-p = cloud({n}).points
-t0 = time.perf_counter(); ref = dbscan_grid(p, 3.0, 5); t1 = time.perf_counter()
-got = dbscan_tiled(p, 3.0, 5, scheduler=None, n_workers=2); t2 = time.perf_counter()
-print(json.dumps({{"grid_s": t1 - t0, "tiled_s": t2 - t1, "identical": bool(np.array_equal(ref, got)),
-                  "clusters": int(ref.max() + 1)}}))
+
+def city(n, block):
+    # blocks of `block` IPs (cloud(block, seed=1000 + k)), 200 m apart, 20 a row: (points, attrs) per block
+    for k, s in enumerate(range(0, n, block)):
+        c = cloud(min(block, n - s), seed=1000 + k)
+        off = np.array([200.0 * (k % 20), 200.0 * (k // 20), 0.0])
+        yield c.points + off, {{a: c.attr(a) + (off if a.endswith("position") else 0) for a in c.attributes}}
+
+def rss_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+n, block, case, folder, out = {n}, {block}, {case!r}, {folder!r}, {out!r}
+t0, c0 = time.perf_counter(), time.process_time()
+if case == "write":
+    from radiomap.mapping.chunked import ChunkedCloudWriter
+    with ChunkedCloudWriter(folder, tile_m={tile_m}, overwrite=True) as w:
+        for p, a in city(n, block):
+            w.append(p, **a)
+    lab = None
+elif case in ("grid", "tiled"):
+    p = np.concatenate([p for p, _ in city(n, block)])
+    t0, c0 = time.perf_counter(), time.process_time()
+    if case == "grid":
+        from radiomap.mapping.clustering import dbscan_grid
+        lab = dbscan_grid(p, 3.0, 5)
+    else:
+        from radiomap.mapping.tiled import dbscan_tiled
+        lab = dbscan_tiled(p, 3.0, 5, scheduler="local", n_workers={workers})
+else:
+    from radiomap.mapping.tiled import dbscan_chunked
+    lab = dbscan_chunked(folder, 3.0, 5, scheduler="sync" if case == "chunked" else "local", n_workers={workers})
+dt, dc = time.perf_counter() - t0, time.process_time() - c0
+if lab is not None:
+    np.save(out, lab)
+print(json.dumps({{"seconds": dt, "own_cpu_s": dc, "ru_maxrss_mb": rss_mb(),
+                  "clusters": None if lab is None else int(lab.max() + 1),
+                  "noise": None if lab is None else int((lab < 0).sum())}}), flush=True)
 """
 
+SCALE_CASES = [("write", "write the chunked cloud", "1"), ("grid", "grid, in memory", "1"),
+               ("chunked", "grid per tile, from chunk files", "1"),
+               ("chunked-dask", "grid per tile, from chunk files, Dask", "{w} workers + client"),
+               ("tiled", "grid per tile, in-memory tiles, Dask", "{w} workers + client")]
 
-def tiled_check(n: int) -> str:
-    """The Dask-tiled DBSCAN (a local cluster of 2 workers, cluster start included) against the grid backend."""
+
+def scale_table(a: argparse.Namespace) -> list[dict]:
+    """DBSCAN at city scale (see the module docstring): one row per (N, case), ratios against the in-memory grid."""
+    import numpy as np
+
     src = CHILD[CHILD.index("def cloud("):CHILD.index("n, backend, repeats")]
-    code = TILED.format(root=str(ROOT), cloud_src="from radiomap.mapping import RadioCloud\n" + src, n=n)
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    r = json.loads(out.strip().splitlines()[-1])
-    return (f"tiled DBSCAN on {n:.0e} points, 2 local Dask workers: {r['tiled_s']:.1f} s (grid backend in one "
-            f"process: {r['grid_s']:.1f} s); labels identical to the single-machine run: {r['identical']}; "
-            f"{r['clusters']} clusters")
+    src = "from radiomap.mapping import RadioCloud\n" + src
+    work = Path(a.workdir) if a.workdir else Path(tempfile.mkdtemp(prefix="bench_map_"))
+    rows = []
+    try:
+        for n in a.scale:
+            folder = work / f"city_{n}"
+            labels = {}
+            for case, _, _ in SCALE_CASES:
+                if (case == "tiled" and n > a.tiled_max) or (case == "grid" and n > a.no_baseline_above):
+                    continue
+                out = work / f"labels_{n}_{case}.npy"
+                code = SCALE.format(root=str(ROOT), cloud_src=src, n=n, block=a.block, case=case, folder=str(folder),
+                                    out=str(out), tile_m=a.tile_m, workers=a.workers)
+                t0 = time.time()
+                recs, err, peak, killed = run_child(code, a.rss_limit_gb, a.timeout_s, tree=True)
+                row = {"n": n, "case": case, "elapsed_s": time.time() - t0}
+                if recs:
+                    row.update(recs[-1])
+                    row["peak_rss_mb"] = max(peak, recs[-1]["ru_maxrss_mb"])
+                    if out.exists():
+                        labels[case] = np.load(out)
+                        out.unlink()
+                else:
+                    row["failed"] = killed or (err.strip().splitlines()[-1] if err.strip() else "no output")
+                    row["peak_rss_mb"] = peak
+                rows.append(row)
+                print(f"  done scale n={n} {case}: {row.get('failed') or 'ok'} ({row['elapsed_s']:.1f} s)",
+                      file=sys.stderr, flush=True)
+            for row in rows:
+                if row["n"] == n and row["case"] in labels and "grid" in labels and row["case"] != "grid":
+                    row["identical"] = bool(np.array_equal(labels[row["case"]], labels["grid"]))
+            shutil.rmtree(folder, ignore_errors=True)
+    finally:
+        if not a.workdir:
+            shutil.rmtree(work, ignore_errors=True)
+    load = os.getloadavg()[0]
+    print(f"\nDBSCAN at city scale (eps 3 m, 5 points; blocks of {a.block} IPs 200 m apart; chunk tiles "
+          f"{a.tile_m:g} m; s: wall time of the DBSCAN (Dask: cluster start included); DBSCAN CPU s: the "
+          f"client process's during it; CPU s: all the case's processes, cloud generation included; peak RSS summed over them; load average {load:.1f} on "
+          f"{os.cpu_count()} CPUs)\n")
+    print("| IPs | DBSCAN | processes | s | vs grid in memory | DBSCAN CPU s (client) | CPU s (all processes) | "
+          "peak RSS MB | labels identical to grid's | clusters | noise |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    base = {r["n"]: r["seconds"] for r in rows if r["case"] == "grid" and "seconds" in r}
+    names = {c: (d, p.format(w=a.workers)) for c, d, p in SCALE_CASES}
+    for r in rows:
+        desc, procs = names[r["case"]]
+        if "failed" in r:
+            print(f"| {r['n']:.0e} | {desc} | {procs} | FAILED: {r['failed']} | | | | {r['peak_rss_mb']:.0f} (at kill) "
+                  "| | | |")
+            continue
+        ratio = "baseline" if r["case"] == "grid" else (
+            f"{r['seconds'] / base[r['n']]:.2f}x" if r["n"] in base and r["case"] != "write" else "n/a")
+        ident = {True: "yes", False: "NO"}.get(r.get("identical"), "n/a" if r["case"] != "grid" else "(reference)")
+        print(f"| {r['n']:.0e} | {desc} | {procs} | {r['seconds']:.1f} | {ratio} | {r['own_cpu_s']:.1f} | "
+              f"{r['cpu_s']:.1f} | "
+              f"{r['peak_rss_mb']:.0f} | {ident} | "
+              f"{r['clusters'] if r['clusters'] is not None else ''} | {r['noise'] if r['noise'] is not None else ''} |")
+    return rows
 
 
 if __name__ == "__main__":

@@ -41,12 +41,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("chunk", help="convert a cloud file into a chunked cloud folder (x-y tiles + manifest)",
                        formatter_class=FORMATTER, description=__doc__.split("\n\n", 1)[1],
-                       epilog="examples:\n  radiomap chunk big.ply -o big_chunks/ --tile-m 25\n"
+                       epilog="examples:\n  radiomap chunk big.ply -o big_chunks/ --tile-m 100\n"
                               "  radiomap map big_chunks/ -o out/map --scheduler local --clusters-only")
     p.add_argument("cloud", help="cloud file (.ply, .pcd or radiomap .npz)")
     p.add_argument("-o", "--output", required=True, help="chunked cloud folder to write (new)")
-    p.add_argument("--tile-m", type=float, default=25.0,
-                   help="tile side [m]: one tile (and its 2-eps halo) is what one DBSCAN task holds")
+    p.add_argument("--tile-m", type=float, default=100.0,
+                   help="tile side [m]: one tile and its 2-eps halo is what one DBSCAN task holds; aim at 1e4 .. 1e6 "
+                        "points a tile (smaller tiles cost more halo and per-task overhead)")
     p.add_argument("--batch-points", type=int, default=2_000_000, help="points read and split at a time")
     p.add_argument("--force", action="store_true", help="replace an existing chunked cloud folder")
     p.set_defaults(func=_run)
