@@ -3,6 +3,7 @@ single-machine ones."""
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 
@@ -34,3 +35,23 @@ def test_map_scheduler_on_a_local_dask_cluster_of_two_workers(tmp_path, capsys):
     assert np.array_equal(full.attr("kept")[:, 0].astype(bool), ref.kept)
     assert json.loads((tmp_path / "out2" / "summary.json").read_text())["backend"] == "tiled"
     assert "tiled DBSCAN" in capsys.readouterr().out
+
+
+def test_chunk_command_refuses_to_replace_what_it_did_not_write(tmp_path, capsys):
+    c = _cloud(seed=7, n=300)
+    c.save(tmp_path / "c.npz")
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep me")
+    assert main(["chunk", str(tmp_path / "c.npz"), "-o", str(tmp_path / "mine"), "--force"]) != 0
+    assert "exists and is not a chunked cloud" in capsys.readouterr().err
+    assert os.listdir(tmp_path / "mine") == ["notes.txt"]
+    assert main(["chunk", str(tmp_path / "c.npz"), "-o", str(tmp_path / "cc"), "--tile-m", "10"]) == 0
+    assert main(["chunk", str(tmp_path / "c.npz"), "-o", str(tmp_path / "cc"), "--tile-m", "10"]) != 0  # no --force
+    assert main(["chunk", str(tmp_path / "c.npz"), "-o", str(tmp_path / "cc"), "--tile-m", "20", "--force"]) == 0
+    assert ChunkedCloud(tmp_path / "cc").tile_m == 20.0
+    # the whole map chain on a chunked folder (tiles in this process), labels as the single-machine run's
+    cfg = MapConfig(eps_m=2.5, occlusion=False, backend="grid", method="hulls")
+    assert main(["map", str(tmp_path / "cc"), "-o", str(tmp_path / "out"), "--eps", "2.5", "--method", "hulls",
+                 "--no-occlusion", "--no-figure"]) == 0
+    got = RadioCloud.load(tmp_path / "out" / "cloud.ply").attr("label")[:, 0]
+    assert np.array_equal(got, Mapper(cfg)(c).labels)
