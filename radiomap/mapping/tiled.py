@@ -284,14 +284,16 @@ def map_tiled(cloud, config=None, scheduler: str | None = "local", n_workers: in
     if isinstance(cloud, (str, os.PathLike, ChunkedCloud)):
         cc = cloud if isinstance(cloud, ChunkedCloud) else ChunkedCloud(cloud)
         labels = dbscan_chunked(cc, cfg.eps_m, cfg.min_points, scheduler, n_workers, progress)
+        dt = time.perf_counter() - t0
         cloud = cc.load()
     else:
         if not isinstance(cloud, RadioCloud):
             cloud = RadioCloud(np.asarray(cloud, dtype=float))
+        t0 = time.perf_counter()
         labels = dbscan_tiled(cloud.points, cfg.eps_m, cfg.min_points, tile_m, scheduler, n_workers)
-    dt = time.perf_counter() - t0
+        dt = time.perf_counter() - t0
     res = Mapper(cfg)(cloud, sidecar=sidecar, labels=labels, labels_from="tiled")
-    res.timings_s["dbscan"] = dt
+    res.timings_s["dbscan"] = dt  # the tiled DBSCAN's wall time (Dask: cluster start included)
     return res
 
 
