@@ -239,3 +239,46 @@ def test_wide_gap_in_a_facade_plane_stays_open():
     assert occ.area_m2 == pytest.approx(2 * 27.5 * 10.25, rel=0.1)  # the two walls, not the 25 m street
     closed = facade_occluder(e, 0.0, max_gap_m=30.0)
     assert closed.area_m2 == pytest.approx(80.5 * 10.25, rel=0.05)
+
+
+def _ray_ellipsoid(b, d, u, length):
+    """Point at distance s along the unit ray b + s d with |X - b| + |X - u| = length (closed form)."""
+    bu = u - b
+    s = (length ** 2 - np.sum(bu ** 2, axis=1)) / (2.0 * (length - np.sum(d * bu, axis=1)))
+    return b + s[:, None] * d
+
+
+def test_facade_ground_ghosts_a_few_tenths_behind_the_facade_are_rejected():
+    """Ghosts of facade-then-ground double bounces lie 0.05-0.4 m behind the facade (inside the noise band of
+    the front-envelope test); the per-link excess-length test rejects them, keeps the single bounces, and
+    does nothing without a ground element."""
+    from radiomap.mapping.planes import ground_bounce_ghosts, make_element
+
+    rng = np.random.default_rng(15)
+    n = 400
+    bs = np.tile([0.0, 0.0, 12.0], (n, 1))
+    ue = np.column_stack([rng.uniform(1, 4, n), rng.uniform(-25, 25, n), np.full(n, 1.5)])
+    w = np.column_stack([np.full(n, 10.0), rng.uniform(-25, 25, n), rng.uniform(1.0, 10.0, n)])  # bounce points
+    d = (w - bs) / np.linalg.norm(w - bs, axis=1, keepdims=True)
+    ue_img = ue * [1.0, 1.0, -1.0]
+    ghost_len = np.linalg.norm(w - bs, axis=1) + np.linalg.norm(w - ue_img, axis=1)
+    ghost = _ray_ellipsoid(bs, d, ue, ghost_len)
+    noise = lambda m: rng.normal(0, 0.03, (m, 3))  # noqa: E731
+    true = w + noise(n)
+    depth = ghost[:, 0] - 10.0
+    assert 0.02 < np.median(depth) < 0.5  # the ghosts sit a few tenths behind the wall
+    pts = np.concatenate([true, ghost + noise(n)])
+    b2, u2 = np.concatenate([bs, bs]), np.concatenate([ue, ue])
+    e = make_element(pts, np.arange(2 * n), np.array([1.0, 0, 0]), 10.0, "facade")
+    flag = ground_bounce_ghosts(pts, e, b2, u2, np.array([0, 0, 1.0]), 0.0)
+    assert flag[:n].mean() < 0.05 and flag[n:].mean() > 0.6
+    # the whole chain with a ground patch in front of the wall
+    gnd = _ground(1.0, 9.5, -25, 25, 300, rng)
+    gb = np.tile([0.0, 0.0, 12.0], (300, 1))
+    gu = np.column_stack([rng.uniform(1, 4, 300), rng.uniform(-25, 25, 300), np.full(300, 1.5)])
+    cloud = RadioCloud(np.concatenate([pts, gnd]), bs_position=np.concatenate([b2, gb]),
+                       ue_position=np.concatenate([u2, gu]))
+    res = Mapper()(cloud)
+    assert res.kept[:n].mean() > 0.95 and res.kept[n:2 * n].mean() < 0.4
+    off = Mapper(MapConfig(ground_ghost_separation=None))(cloud)
+    assert off.kept[n:2 * n].mean() > res.kept[n:2 * n].mean() + 0.3

@@ -41,7 +41,7 @@ from .clustering import dbscan
 from .hulls import cluster_hulls
 from .hulls import Hull
 from .occlusion import below_ground, facade_occluder, occlusion_mask, trusted_visibility
-from .planes import KIND_CODES, MapElement, front_refit, make_element, segment_elements
+from .planes import KIND_CODES, MapElement, front_refit, ground_bounce_ghosts, make_element, segment_elements
 
 __all__ = ["MapConfig", "MapResult", "Mapper"]
 
@@ -114,6 +114,10 @@ class MapConfig:
         ``planar`` with ``trust_fraction``: an IP is hidden only by trusted elements with more IPs than its own
         (for dense multipath, where planes chained through ghosts cross streets; on sparse specular clouds
         it keeps ghosts that only a smaller wall hides, so it is off by default).
+    ground_ghost_separation : float or None
+        ``planar`` with a ground element and devices: facade IPs whose excess length matches the facade-then-ground
+        double bounce better than the single bounce are ghosts, where the two hypotheses are at least this many
+        noise sigmas apart (:func:`~.planes.ground_bounce_ghosts`); None skips the test.
     seed : int
         ``planar``: RANSAC seed.
     """
@@ -142,6 +146,7 @@ class MapConfig:
     snap_vertical_rad: float = float(np.deg2rad(40.0))
     trust_fraction: float | None = 0.5
     ranked_occlusion: bool = False
+    ground_ghost_separation: float | None = 2.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -453,7 +458,8 @@ class Mapper:
         ok = np.isfinite(np.asarray(dist_nn).reshape(len(idx), k))
         rows, cols = np.nonzero(ok)
         cand = owner[j[rows, cols]]
-        key = np.unique(rows * len(elements) + cand)  # unique (point, element) pairs on one int64 key
+        key = np.sort(rows * len(elements) + cand)  # unique (point, element) pairs on one int64 key
+        key = key[np.r_[True, key[1:] != key[:-1]]] if len(key) else key
         rows, cand = key // len(elements), key % len(elements)
         n = np.stack([e.normal for e in elements])
         d = np.array([e.offset for e in elements])
@@ -546,6 +552,12 @@ class Mapper:
         ground = self._ground(elements)
         if done and ground is not None and cfg.surface_depth_m is not None:
             under = below_ground(pts, dev, elements[ground], cfg.surface_depth_m) & (el >= 0)
+            if cfg.ground_ghost_separation is not None:
+                gn, gd = elements[ground].normal, elements[ground].offset
+                for e in elements:
+                    if e.kind == "facade":
+                        under[e.indices] |= ground_bounce_ghosts(pts, e, dev[0], dev[1], gn, gd,
+                                                                 cfg.ground_ghost_separation)
             behind |= under
             # elements with IPs below the ground lose them before their polygons become occluders (the mirror
             # images of facades in the ground extend a facade's plane under the street)

@@ -121,7 +121,8 @@ def occlusion_pairs(points: np.ndarray, labels: np.ndarray, hulls: list[Hull | N
             out_h.append(hk[hit])
             out_s.append(np.full(int(hit.sum()), seg, dtype=np.int8))
     nh = max(len(hulls), 1)
-    key = np.unique((np.concatenate(out_p) * nh + np.concatenate(out_h)) * 2 + np.concatenate(out_s))
+    key = np.sort((np.concatenate(out_p) * nh + np.concatenate(out_h)) * 2 + np.concatenate(out_s))
+    key = key[np.r_[True, key[1:] != key[:-1]]] if len(key) else key  # sort + runs: faster than np.unique's hash
     return key // (2 * nh), (key // 2) % nh, (key % 2).astype(np.int8)
 
 
@@ -250,7 +251,7 @@ def trusted_visibility(pts: np.ndarray, el: np.ndarray, cand: np.ndarray, occlud
     own = lab[pi]
     ahead = rank[ph] < rank[own]  # only pairs whose blocker is ranked before the IP's element can count
     pi, ph, own = pi[ahead], ph[ahead], own[ahead]
-    o = np.argsort(rank[own], kind="stable")  # pairs grouped by the rank of the IP's element
+    o = np.lexsort((pi, rank[own]))  # pairs grouped by the rank of the IP's element, then by IP
     pi, ph, own = pi[o], ph[o], own[o]
     bounds = np.searchsorted(rank[own], np.arange(ne + 1))
     trusted = np.zeros(ne, dtype=bool)
@@ -258,7 +259,8 @@ def trusted_visibility(pts: np.ndarray, el: np.ndarray, cand: np.ndarray, occlud
         if size[k] == 0:
             break
         s = slice(bounds[r], bounds[r + 1])
-        n_blocked = len(np.unique(pi[s][trusted[ph[s]]]))
+        hit = pi[s][trusted[ph[s]]]  # sorted: its distinct IPs are its runs
+        n_blocked = int(np.count_nonzero(hit[1:] != hit[:-1])) + 1 if len(hit) else 0
         trusted[k] = (size[k] - n_blocked) >= trust_fraction * size[k]
     blocked = np.zeros(len(pts), dtype=bool)
     if not ranked:

@@ -518,3 +518,62 @@ def front_refit(points: np.ndarray, element: MapElement, bs_position: np.ndarray
 
 
 __all__ += ["front_refit"]
+
+
+def ground_bounce_ghosts(points: np.ndarray, element: MapElement, bs_position: np.ndarray, ue_position: np.ndarray,
+                         ground_normal: np.ndarray, ground_offset: float, min_separation: float = 2.0) -> np.ndarray:
+    """Per-link test of the facade-then-ground double bounce: which of a facade element's IPs are its ghosts.
+
+    For an IP ``X`` of element plane ``P`` with devices ``B`` and ``U``, let ``W`` be where the ray
+    ``B -> X`` meets ``P`` (the first bounce if ``X`` is a ghost of it). Its measured excess length
+    ``e = |BX| + |XU| - |BW| - |WU|`` is 0 for a single bounce at ``W`` (up to noise) and, for the path
+    ``B -> W -> ground -> U``, equals ``g = |W U'| - |W U|`` with ``U'`` the UE mirrored in the ground
+    plane (image method). ``g`` grows with the bounce height and the UE height and falls with range
+    (``g ~ 2 h_W h_U / rho``); such a ghost lies ``~ g / 2`` behind the facade, inside the noise band of
+    the front-envelope test when ``g`` is small. Given ``g`` per IP, the two hypotheses are told apart by
+    ``e > g / 2`` (equal noise on both, equal priors), wherever they are far enough apart to decide:
+    ``g > min_separation * sigma_e``, with ``sigma_e`` the RMS of the negative excesses (true IPs scatter
+    on both sides of 0, ghosts only above it). Elsewhere nothing is flagged.
+
+    Parameters
+    ----------
+    points : (N, 3) float
+        The cloud [m]; ``element.indices`` index it.
+    element : MapElement
+        A facade element (its plane).
+    bs_position, ue_position : (N, 3) float
+        Per-point devices [m].
+    ground_normal, ground_offset : (3,) float, float
+        The ground plane ``n . x = offset``.
+    min_separation : float
+        Smallest ``g / sigma_e`` at which the test decides.
+
+    Returns
+    -------
+    (M,) bool
+        For each of ``element.indices``: a ghost of the facade-ground double bounce.
+    """
+    idx = element.indices
+    x = np.asarray(points, dtype=np.float64)[idx]
+    b = np.asarray(bs_position, dtype=np.float64)[idx]
+    u = np.asarray(ue_position, dtype=np.float64)[idx]
+    n, d = element.normal, float(element.offset)
+    sb, sx = b @ n - d, x @ n - d
+    den = sb - sx
+    ok = np.abs(den) > 1e-9
+    t = np.where(ok, sb / np.where(ok, den, 1.0), np.nan)
+    ok &= t > 0
+    w = b + t[:, None] * (x - b)
+    ng = np.asarray(ground_normal, dtype=np.float64)
+    u_img = u - 2.0 * (u @ ng - float(ground_offset))[:, None] * ng
+    nrm = np.linalg.norm
+    g = nrm(w - u_img, axis=1) - nrm(w - u, axis=1)
+    e = nrm(x - b, axis=1) + nrm(x - u, axis=1) - nrm(w - b, axis=1) - nrm(w - u, axis=1)
+    neg = e[ok & (e < 0)]
+    if len(neg) < 3:
+        return np.zeros(len(idx), dtype=bool)
+    sigma = float(np.sqrt(np.mean(neg ** 2)))
+    return ok & (g > float(min_separation) * sigma) & (e > 0.5 * g)
+
+
+__all__ += ["ground_bounce_ghosts"]

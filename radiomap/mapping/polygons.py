@@ -71,8 +71,9 @@ def closing_polygon(uv: np.ndarray, radius_m: float, margin_m: float, cell_m: fl
     that the grid holds at most ``max_cells`` cells); the dilation keeps the cells whose centre lies within
     ``radius_m`` of a point (KD-tree distances to the points themselves, for the cells a distance transform
     of the marked cells puts near them), a Euclidean distance transform (scipy.ndimage) erodes it by
-    ``radius_m - margin_m``; the cells left become row runs, their boxes one shapely union. The outline is
-    the exact closing's to within about half a cell, simplified to half a cell. Cost: O(M + cells).
+    ``radius_m - margin_m``; the outline of the cells left is traced by contourpy (the 0.5 level, midway
+    between cell centres in and out). It is the exact closing's to within about half a cell, simplified
+    to half a cell. Cost: O(M + cells).
 
     Returns
     -------
@@ -104,21 +105,20 @@ def closing_polygon(uv: np.ndarray, radius_m: float, margin_m: float, cell_m: fl
     closed = distance_transform_edt(dil) * h > (r - m)
     if not closed.any():
         return MultiPoint(uv).buffer(max(m, 1e-3), quad_segs=2)
-    # row runs of the closed cells; identical runs in consecutive rows merged into one rectangle; one union
-    pad_row = np.zeros((shape[0], 1), dtype=np.int8)
-    edge = np.diff(np.concatenate([pad_row, closed.astype(np.int8), pad_row], axis=1), axis=1)
-    ri, c0 = np.nonzero(edge == 1)
-    _, c1 = np.nonzero(edge == -1)
-    o = np.lexsort((ri, c1, c0))
-    ri, c0, c1 = ri[o], c0[o], c1[o]
-    start = np.r_[True, (c0[1:] != c0[:-1]) | (c1[1:] != c1[:-1]) | (ri[1:] != ri[:-1] + 1)]
-    g = np.cumsum(start) - 1
-    r0 = ri[start]
-    r1 = np.zeros(int(g[-1]) + 1, dtype=np.int64)
-    np.maximum.at(r1, g, ri + 1)
-    x0, x1 = lo[0] + (r0 - pad_c) * h, lo[0] + (r1 - pad_c) * h
-    y0, y1 = lo[1] + (c0[start] - pad_c) * h, lo[1] + (c1[start] - pad_c) * h
-    poly = shapely.union_all(shapely.box(x0, y0, x1, y1))
+    # the outline: the 0.5 level of the closed cells (contourpy, matplotlib's contour engine), midway between
+    # cell centres in and out, rings with their holes
+    import contourpy
+    from shapely.geometry import MultiPolygon, Polygon
+
+    gen = contourpy.contour_generator(z=closed.astype(np.float64), fill_type="OuterOffset")
+    polys = []
+    for xy, off in zip(*gen.filled(0.5, 1.5)):
+        ring_uv = np.column_stack([lo[0] + (xy[:, 1] - pad_c + 0.5) * h, lo[1] + (xy[:, 0] - pad_c + 0.5) * h])
+        rings = [ring_uv[off[i]:off[i + 1]] for i in range(len(off) - 1)]
+        polys.append(Polygon(rings[0], [r_ for r_ in rings[1:] if len(r_) >= 4]))
+    poly = polys[0] if len(polys) == 1 else MultiPolygon(polys)
+    if not poly.is_valid:
+        poly = shapely.make_valid(poly)
     return poly.simplify(0.5 * h, preserve_topology=True)
 
 
