@@ -252,7 +252,8 @@ def test_facade_ground_ghosts_a_few_tenths_behind_the_facade_are_rejected():
     """Ghosts of facade-then-ground double bounces lie 0.05-0.4 m behind the facade (inside the noise band of
     the front-envelope test); the per-link excess-length test rejects them, keeps the single bounces, and
     does nothing without a ground element."""
-    from radiomap.mapping.planes import ground_bounce_ghosts, make_element
+    from radiomap.mapping.ghosts import ground_bounce_ghosts
+    from radiomap.mapping.planes import make_element
 
     rng = np.random.default_rng(15)
     n = 400

@@ -40,8 +40,9 @@ from .cloud import RadioCloud
 from .clustering import dbscan
 from .hulls import cluster_hulls
 from .hulls import Hull
-from .occlusion import below_ground, facade_occluder, occlusion_mask, trusted_visibility
-from .planes import KIND_CODES, MapElement, front_refit, ground_bounce_ghosts, make_element, segment_elements
+from .ghosts import below_ground, ground_bounce_ghosts, reassign_behind
+from .occlusion import facade_occluder, occlusion_mask, trusted_visibility
+from .planes import KIND_CODES, MapElement, front_refit, make_element, segment_elements
 
 __all__ = ["MapConfig", "MapResult", "Mapper"]
 
@@ -434,55 +435,6 @@ class Mapper:
         return dev
 
     @staticmethod
-    def _reassign(pts: np.ndarray, el: np.ndarray, elements: list, behind: np.ndarray, depth_m: float,
-                  margin_m: float, k_nearest: int = 16) -> np.ndarray:
-        """Points flagged behind their element, or clustered in none, that lie on another element (within
-        ``depth_m`` of its plane, within ``margin_m`` of its in-plane extent: a point where two walls meet, given
-        to the larger one, or one of a piece too small to be an element; candidates: the elements of its
-        ``k_nearest`` nearest element IPs) move to that element (``el`` is updated in place); the others stay flagged (points in no element stay in none). Returns the new ``behind`` mask."""
-        idx = np.flatnonzero(behind)
-        if not len(idx) or len(elements) < 2:
-            return behind
-        from scipy.spatial import cKDTree
-
-        # candidates: the elements of the k nearest element IPs within margin + depth (linear; a dense
-        # M x E test costs 1e5 x 1e3 on dense multipath)
-        members = np.concatenate([e.indices for e in elements])
-        owner = np.repeat(np.arange(len(elements)), [len(e.indices) for e in elements])
-        if not len(members):
-            return behind
-        k = min(k_nearest, len(members))
-        q = pts[idx]
-        dist_nn, j = cKDTree(pts[members]).query(q, k=k, distance_upper_bound=margin_m + depth_m)
-        j = j.reshape(len(idx), k)
-        ok = np.isfinite(np.asarray(dist_nn).reshape(len(idx), k))
-        rows, cols = np.nonzero(ok)
-        cand = owner[j[rows, cols]]
-        key = np.sort(rows * len(elements) + cand)  # unique (point, element) pairs on one int64 key
-        key = key[np.r_[True, key[1:] != key[:-1]]] if len(key) else key
-        rows, cand = key // len(elements), key % len(elements)
-        n = np.stack([e.normal for e in elements])
-        d = np.array([e.offset for e in elements])
-        ext = np.array([e.extent for e in elements])
-        cen = np.stack([e.center for e in elements])
-        axes = np.stack([e.axes for e in elements])
-        x = q[rows]
-        dist = np.abs(np.einsum("ij,ij->i", x, n[cand]) - d[cand])
-        uv = np.einsum("ij,ikj->ik", x - cen[cand], axes[cand])
-        m, ex = margin_m, ext[cand]
-        good = ((dist <= depth_m) & (uv[:, 0] >= ex[:, 0] - m) & (uv[:, 0] <= ex[:, 1] + m)
-                & (uv[:, 1] >= ex[:, 2] - m) & (uv[:, 1] <= ex[:, 3] + m) & (cand != el[idx[rows]]))
-        rows, cand, dist = rows[good], cand[good], dist[good]
-        o = np.lexsort((dist, rows))  # nearest plane first within each point
-        rows, cand = rows[o], cand[o]
-        first = np.r_[True, rows[1:] != rows[:-1]] if len(rows) else np.zeros(0, dtype=bool)
-        el[idx[rows[first]]] = cand[first]
-        out = behind.copy()
-        out[idx[rows[first]]] = False
-        out[el < 0] = False
-        return out
-
-    @staticmethod
     def _ground(elements: list) -> int | None:
         """Index of the ground element with the most IPs (the true ground: mirror-image ghost layers
         below it are sparser), or None."""
@@ -522,7 +474,7 @@ class Mapper:
                 elements[k], _, b = front_refit(pts, e, dev[0], dev[1], cfg.surface_depth_m, cfg.max_tilt_rad,
                                                 **{**poly, "radius_m": e.polygon_radius_m})
                 behind[e.indices[b]] = True
-            behind = self._reassign(pts, el, elements, behind | ((labels >= 0) & (el < 0)), cfg.surface_depth_m,
+            behind = reassign_behind(pts, el, elements, behind | ((labels >= 0) & (el < 0)), cfg.surface_depth_m,
                                     cfg.polygon_radius_m)
             times["front_refit"] = time.perf_counter() - t0
         if cfg.noise_planes:

@@ -24,7 +24,7 @@ import numpy as np
 from .hulls import Hull
 from .polygons import polygon_mesh
 
-__all__ = ["OcclusionResult", "occlusion_mask", "occlusion_pairs", "facade_occluder", "below_ground",
+__all__ = ["OcclusionResult", "occlusion_mask", "occlusion_pairs", "facade_occluder", 
            "trusted_visibility"]
 
 log = logging.getLogger(__name__)
@@ -205,18 +205,6 @@ def facade_occluder(element, ground_z: float, max_gap_m: float = 12.0, column_m:
     shape = shapely.union_all(shapely.box(edges[s0], lo, edges[s1], v1))
     v, t = polygon_mesh(shape, element)
     return Hull(v, t, "planar", 0.0, float(shape.area), element.n_points)
-
-
-def below_ground(pts: np.ndarray, dev, ground, depth_m: float) -> np.ndarray:
-    """(N,) bool: IPs deeper than ``max(depth_m, 4 rms)`` below the main ground element's plane while their
-    BS and UE are above it. The ground is opaque: an IP below it lies beyond the first bounce of its path
-    (a ground-then-facade path's IP is the mirror image of the facade point), so it is a ghost."""
-    n, d = ground.normal, ground.offset
-    if n[2] < 0:
-        n, d = -n, -d
-    tol = max(float(depth_m), 4.0 * float(ground.rms_m))
-    above = (dev[0] @ n - d > 0) & (dev[1] @ n - d > 0)
-    return (pts @ n - d < -tol) & above
 
 
 def trusted_visibility(pts: np.ndarray, el: np.ndarray, cand: np.ndarray, occluders: list, dev,

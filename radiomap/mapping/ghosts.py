@@ -1,0 +1,135 @@
+"""Geometric tests of multi-bounce ghosts in a planar map, beyond the front envelope of :func:`.planes.front_refit`.
+
+The IP of a path with two interactions, computed from its delay and its departure direction, lies
+beyond its first bounce point on the BS ray. Three tests use that:
+
+* :func:`below_ground`: the ground is opaque, so an IP below the main ground plane (devices above it)
+  is a ghost (a ground-then-facade path's IP is the facade point's mirror image);
+* :func:`ground_bounce_ghosts`: a facade IP whose excess length matches the facade-then-ground double
+  bounce predicted by the image method better than the single bounce (ghosts a few tenths behind
+  the facade, inside the front-envelope test's noise band);
+* :func:`reassign_behind`: IPs flagged behind their element that lie on another element (where two
+  walls meet) move to it instead of being discarded.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["below_ground", "ground_bounce_ghosts", "reassign_behind"]
+
+
+def below_ground(pts: np.ndarray, dev, ground, depth_m: float) -> np.ndarray:
+    """(N,) bool: IPs deeper than ``max(depth_m, 4 rms)`` below the main ground element's plane while their
+    BS and UE are above it. The ground is opaque: an IP below it lies beyond the first bounce of its path
+    (a ground-then-facade path's IP is the mirror image of the facade point), so it is a ghost."""
+    n, d = ground.normal, ground.offset
+    if n[2] < 0:
+        n, d = -n, -d
+    tol = max(float(depth_m), 4.0 * float(ground.rms_m))
+    above = (dev[0] @ n - d > 0) & (dev[1] @ n - d > 0)
+    return (pts @ n - d < -tol) & above
+
+
+def ground_bounce_ghosts(points: np.ndarray, element, bs_position: np.ndarray, ue_position: np.ndarray,
+                         ground_normal: np.ndarray, ground_offset: float, min_separation: float = 2.0) -> np.ndarray:
+    """Per-link test of the facade-then-ground double bounce: which of a facade element's IPs are its ghosts.
+
+    For an IP ``X`` of element plane ``P`` with devices ``B`` and ``U``, let ``W`` be where the ray
+    ``B -> X`` meets ``P`` (the first bounce if ``X`` is a ghost of it). Its measured excess length
+    ``e = |BX| + |XU| - |BW| - |WU|`` is 0 for a single bounce at ``W`` (up to noise) and, for the path
+    ``B -> W -> ground -> U``, equals ``g = |W U'| - |W U|`` with ``U'`` the UE mirrored in the ground
+    plane (image method). ``g`` grows with the bounce height and the UE height and falls with range
+    (``g ~ 2 h_W h_U / rho``); such a ghost lies ``~ g / 2`` behind the facade, inside the noise band of
+    the front-envelope test when ``g`` is small. Given ``g`` per IP, the two hypotheses are told apart by
+    ``e > g / 2`` (equal noise on both, equal priors), wherever they are far enough apart to decide:
+    ``g > min_separation * sigma_e``, with ``sigma_e`` the RMS of the negative excesses (true IPs scatter
+    on both sides of 0, ghosts only above it). Elsewhere nothing is flagged.
+
+    Parameters
+    ----------
+    points : (N, 3) float
+        The cloud [m]; ``element.indices`` index it.
+    element : MapElement
+        A facade element (its plane).
+    bs_position, ue_position : (N, 3) float
+        Per-point devices [m].
+    ground_normal, ground_offset : (3,) float, float
+        The ground plane ``n . x = offset``.
+    min_separation : float
+        Smallest ``g / sigma_e`` at which the test decides.
+
+    Returns
+    -------
+    (M,) bool
+        For each of ``element.indices``: a ghost of the facade-ground double bounce.
+    """
+    idx = element.indices
+    x = np.asarray(points, dtype=np.float64)[idx]
+    b = np.asarray(bs_position, dtype=np.float64)[idx]
+    u = np.asarray(ue_position, dtype=np.float64)[idx]
+    n, d = element.normal, float(element.offset)
+    sb, sx = b @ n - d, x @ n - d
+    den = sb - sx
+    ok = np.abs(den) > 1e-9
+    t = np.where(ok, sb / np.where(ok, den, 1.0), np.nan)
+    ok &= t > 0
+    w = b + t[:, None] * (x - b)
+    ng = np.asarray(ground_normal, dtype=np.float64)
+    u_img = u - 2.0 * (u @ ng - float(ground_offset))[:, None] * ng
+    nrm = np.linalg.norm
+    g = nrm(w - u_img, axis=1) - nrm(w - u, axis=1)
+    e = nrm(x - b, axis=1) + nrm(x - u, axis=1) - nrm(w - b, axis=1) - nrm(w - u, axis=1)
+    neg = e[ok & (e < 0)]
+    if len(neg) < 3:
+        return np.zeros(len(idx), dtype=bool)
+    sigma = float(np.sqrt(np.mean(neg ** 2)))
+    return ok & (g > float(min_separation) * sigma) & (e > 0.5 * g)
+
+
+def reassign_behind(pts: np.ndarray, el: np.ndarray, elements: list, behind: np.ndarray, depth_m: float,
+              margin_m: float, k_nearest: int = 16) -> np.ndarray:
+    """Points flagged behind their element, or clustered in none, that lie on another element (within
+    ``depth_m`` of its plane, within ``margin_m`` of its in-plane extent: a point where two walls meet, given
+    to the larger one, or one of a piece too small to be an element; candidates: the elements of its
+    ``k_nearest`` nearest element IPs) move to that element (``el`` is updated in place); the others stay flagged (points in no element stay in none). Returns the new ``behind`` mask."""
+    idx = np.flatnonzero(behind)
+    if not len(idx) or len(elements) < 2:
+        return behind
+    from scipy.spatial import cKDTree
+
+    # candidates: the elements of the k nearest element IPs within margin + depth (linear; a dense
+    # M x E test costs 1e5 x 1e3 on dense multipath)
+    members = np.concatenate([e.indices for e in elements])
+    owner = np.repeat(np.arange(len(elements)), [len(e.indices) for e in elements])
+    if not len(members):
+        return behind
+    k = min(k_nearest, len(members))
+    q = pts[idx]
+    dist_nn, j = cKDTree(pts[members]).query(q, k=k, distance_upper_bound=margin_m + depth_m)
+    j = j.reshape(len(idx), k)
+    ok = np.isfinite(np.asarray(dist_nn).reshape(len(idx), k))
+    rows, cols = np.nonzero(ok)
+    cand = owner[j[rows, cols]]
+    key = np.sort(rows * len(elements) + cand)  # unique (point, element) pairs on one int64 key
+    key = key[np.r_[True, key[1:] != key[:-1]]] if len(key) else key
+    rows, cand = key // len(elements), key % len(elements)
+    n = np.stack([e.normal for e in elements])
+    d = np.array([e.offset for e in elements])
+    ext = np.array([e.extent for e in elements])
+    cen = np.stack([e.center for e in elements])
+    axes = np.stack([e.axes for e in elements])
+    x = q[rows]
+    dist = np.abs(np.einsum("ij,ij->i", x, n[cand]) - d[cand])
+    uv = np.einsum("ij,ikj->ik", x - cen[cand], axes[cand])
+    m, ex = margin_m, ext[cand]
+    good = ((dist <= depth_m) & (uv[:, 0] >= ex[:, 0] - m) & (uv[:, 0] <= ex[:, 1] + m)
+            & (uv[:, 1] >= ex[:, 2] - m) & (uv[:, 1] <= ex[:, 3] + m) & (cand != el[idx[rows]]))
+    rows, cand, dist = rows[good], cand[good], dist[good]
+    o = np.lexsort((dist, rows))  # nearest plane first within each point
+    rows, cand = rows[o], cand[o]
+    first = np.r_[True, rows[1:] != rows[:-1]] if len(rows) else np.zeros(0, dtype=bool)
+    el[idx[rows[first]]] = cand[first]
+    out = behind.copy()
+    out[idx[rows[first]]] = False
+    out[el < 0] = False
+    return out
