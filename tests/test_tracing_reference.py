@@ -176,6 +176,120 @@ def reference_paths(vertices, triangles, bs, ue, max_order=2, eps_m=1e-3):
     return out
 
 
+def _in_tri_v(p, v0, v1, v2):
+    """Vectorised ``_in_tri``: points p (K, 3) against triangles (K, 3) x 3, the same formula and tolerances."""
+    e1, e2, w = v1 - v0, v2 - v0, p - v0
+    d00, d01, d11 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
+    d20, d21 = (w * e1).sum(1), (w * e2).sum(1)
+    den = d00 * d11 - d01 * d01
+    b1 = (d11 * d20 - d01 * d21) / den
+    b2 = (d00 * d21 - d01 * d20) / den
+    return (b1 >= -BARY_TOL) & (b2 >= -BARY_TOL) & (b1 + b2 <= 1 + BARY_TOL)
+
+
+def _cross_plane_v(a, b, n, d):
+    """Vectorised ``_cross_plane`` (a, b, n (K, 3), d (K,)): crossing points (K, 3) and where they exist (K,)."""
+    sa, sb = (n * a).sum(1) - d, (n * b).sum(1) - d
+    ok = (sa * sb < 0) & (np.abs(sa) > SIDE_TOL) & (np.abs(sb) > SIDE_TOL)
+    t = sa / np.where(ok, sa - sb, 1.0)
+    return a + t[:, None] * (b - a), ok
+
+
+def reference_paths_vectorised(vertices, triangles, bs, ue, max_order=3, eps_m=1e-3):
+    """:func:`reference_paths` with its triangle loops vectorised in numpy, for scenes of a few hundred triangles.
+
+    The same rules, tests and tolerances (every sequence of triangles with consecutive ones distinct, no
+    pruning: all ``T (T - 1)^(m - 1)`` sequences of order m are evaluated); the reflection points are traced back
+    for every sequence at once (chunked by the first triangle), and only the sequences whose points all lie in
+    their triangles go to the segment-by-segment blockage test and the duplicate merge of the loop version.
+    Still independent of ``radiomap.tracing``. Returns the same list of dicts.
+    """
+    V, T = np.asarray(vertices, float), np.asarray(triangles)
+    v0, v1, v2 = V[T[:, 0]], V[T[:, 1]], V[T[:, 2]]
+    nt = len(T)
+    nrm = np.cross(v1 - v0, v2 - v0)
+    nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    dd = (nrm * v0).sum(1)
+    tri = (v0, v1, v2)
+    out = []
+
+    def free(a, b):
+        return not seg_blocked(a, b, v0, v1, v2, eps_m)
+
+    def mirror(x, t):
+        return x - 2.0 * ((nrm[t] * x).sum(1) - dd[t])[:, None] * nrm[t]
+
+    def chains(s, m, t1):
+        """Sequences (K, m) starting with triangle t1 whose images all exist, and their images (K, m, 3)."""
+        if abs(nrm[t1] @ s - dd[t1]) <= SIDE_TOL:
+            return np.zeros((0, m), np.int64), np.zeros((0, m, 3))
+        seq = np.array([[t1]])
+        img = _mirror(s, nrm[t1], dd[t1])[None, None, :]
+        for _ in range(m - 1):
+            k = np.tile(np.arange(nt), len(seq))
+            r = np.repeat(np.arange(len(seq)), nt)
+            keep = k != seq[r, -1]
+            k, r = k[keep], r[keep]
+            prev = img[r, -1]
+            keep = np.abs((nrm[k] * prev).sum(1) - dd[k]) > SIDE_TOL
+            k, r, prev = k[keep], r[keep], prev[keep]
+            seq = np.column_stack([seq[r], k])
+            img = np.concatenate([img[r], mirror(prev, k)[:, None, :]], axis=1)
+        return seq, img
+
+    for bi, s in enumerate(np.asarray(bs, float)):
+        ues = np.asarray(ue, float)
+        found = [[] for _ in ues]
+        for ui, r in enumerate(ues):
+            if free(s, r):
+                found[ui].append((0, (), [], float(np.linalg.norm(r - s))))
+            if max_order >= 1:
+                ss, sr = nrm @ s - dd, nrm @ r - dd
+                t = np.flatnonzero((ss * sr > 0) & (np.abs(ss) > SIDE_TOL) & (np.abs(sr) > SIDE_TOL))
+                im = mirror(np.tile(s, (len(t), 1)), t)
+                p, ok = _cross_plane_v(im, np.tile(r, (len(t), 1)), nrm[t], dd[t])
+                ok &= _in_tri_v(p, *(x[t] for x in tri))
+                for j in np.flatnonzero(ok):
+                    if free(s, p[j]) and free(p[j], r):
+                        found[ui].append((1, (int(t[j]),), [p[j]],
+                                          float(np.linalg.norm(p[j] - s) + np.linalg.norm(r - p[j]))))
+        for m in range(2, max_order + 1):
+            for t1 in range(nt):
+                seq, img = chains(s, m, t1)
+                if not len(seq):
+                    continue
+                for ui, r in enumerate(ues):
+                    idx = np.arange(len(seq))
+                    pts = [None] * m
+                    nxt = np.tile(r, (len(seq), 1))
+                    for j in range(m - 1, -1, -1):  # back-trace: the point on the j-th triangle, last first
+                        t = seq[idx, j]
+                        p, ok = _cross_plane_v(img[idx, j], nxt, nrm[t], dd[t])
+                        ok &= _in_tri_v(p, *(x[t] for x in tri))
+                        idx, p = idx[ok], p[ok]
+                        pts = [None if q is None else q[ok] for q in pts]
+                        pts[j] = p
+                        nxt = p
+                    if m == 2 and len(idx):  # the loop version's extra order-2 test: the source on p2's side
+                        t = seq[idx, 0]
+                        ok = ((nrm[t] @ s) - dd[t]) * ((nrm[t] * pts[1]).sum(1) - dd[t]) > 0
+                        idx, pts = idx[ok], [q[ok] for q in pts]
+                    for c in range(len(idx)):
+                        chain = [s] + [q[c] for q in pts] + [r]
+                        if all(free(a, b) for a, b in zip(chain[:-1], chain[1:])):
+                            L = float(sum(np.linalg.norm(b - a) for a, b in zip(chain[:-1], chain[1:])))
+                            found[ui].append((m, tuple(int(x) for x in seq[idx[c]]), [q[c] for q in pts], L))
+        for ui in range(len(ues)):
+            kept = []
+            for f in found[ui]:  # merge duplicates (a point on an edge shared by two coplanar triangles), as the loops
+                if not any(g[0] == f[0] and abs(g[3] - f[3]) <= 1e-9 * f[3] and all(
+                        np.linalg.norm(a - b) < 1e-7 for a, b in zip(g[2], f[2])) for g in kept):
+                    kept.append(f)
+            for order, tris, pts, L in kept:
+                out.append(dict(bs=bi, ue=ui, order=order, tris=tris, points=pts, length=L))
+    return out
+
+
 # ---------------------------------------------------------------------- tests against the reference
 import pytest  # noqa: E402
 
@@ -325,3 +439,18 @@ def test_brute_force_identical_on_irregular_cities_order_3(seed):
     sc = small_irregular_city(seed, jagged=False)
     paths, ref = compare_with_reference(sc, max_order=3, **VIS_ON)
     assert (paths.order == 3).sum() >= 2
+
+
+@pytest.mark.parametrize("seed,ground", [(4, True), (5, False)])
+def test_vectorised_reference_is_the_loop_reference(seed, ground):
+    """The numpy reference (used on the Munich sub-area in tools/bench_trace.py --munich-crop) gives the loop
+    reference's paths, sequences, points and lengths, orders 0-3."""
+    sc = random_city(seed, n_boxes=3, n_ue=2, ground=ground, extent=30.0)
+    mesh, _ = sc.merged_mesh()
+    a = reference_paths(mesh.vertices, mesh.triangles, sc.bs_positions, sc.ue_positions, 3)
+    b = reference_paths_vectorised(mesh.vertices, mesh.triangles, sc.bs_positions, sc.ue_positions, 3)
+    assert [(r["ue"], r["order"], r["tris"]) for r in a] == [(r["ue"], r["order"], r["tris"]) for r in b]
+    assert {1, 3} <= {r["order"] for r in a}
+    np.testing.assert_allclose([r["length"] for r in a], [r["length"] for r in b], rtol=1e-12)
+    for r, q in zip(a, b):
+        np.testing.assert_allclose(np.reshape(r["points"], (-1, 3)), np.reshape(q["points"], (-1, 3)), atol=1e-9)

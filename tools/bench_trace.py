@@ -157,13 +157,20 @@ def brute_force_check(facades: bool = False) -> str:
     t = time.perf_counter()
     ref = reference_paths(mesh.vertices, mesh.triangles, sc.bs_positions, sc.ue_positions, 2)
     t_ref = time.perf_counter() - t
-    rk = sorted((r["ue"], r["order"], tuple(int(fc.tri_facet[x]) for x in r["tris"])) for r in ref)
-    gk = sorted((int(u), int(o), tuple(int(x) for x in f[:o])) for u, o, f in zip(p.ue, p.order, p.facets))
-    rl = np.sort([r["length"] for r in ref])
-    same = rk == gk and np.allclose(np.sort(p.length_m), rl, rtol=1e-9, atol=0)
+    same = same_as_reference(p, ref, fc)
     return (f"brute-force reference on a {len(sc.objects)}-object citygen city ({sc.n_triangles} triangles, "
             f"{len(sc.ue_positions)} UE samples, order <= 2): {len(ref)} reference paths, {len(p)} traced, "
             f"{'IDENTICAL' if same else 'DIFFERENT'} (reference took {t_ref:.1f} s)")
+
+
+def same_as_reference(p: rm.Paths, ref: list[dict], fc, max_order: int = 3) -> bool:
+    """Whether traced paths ``p`` are the reference's of order <= ``max_order``: the same (UE, order, facet
+    sequence) multiset (reference triangles mapped to facets by ``fc.tri_facet``) and lengths within 1e-9."""
+    ref = [r for r in ref if r["order"] <= max_order]
+    rk = sorted((r["ue"], r["order"], tuple(int(fc.tri_facet[x]) for x in r["tris"])) for r in ref)
+    gk = sorted((int(u), int(o), tuple(int(x) for x in f[:o])) for u, o, f in zip(p.ue, p.order, p.facets))
+    rl = np.sort([r["length"] for r in ref])
+    return rk == gk and len(rl) == len(p) and np.allclose(np.sort(p.length_m), rl, rtol=1e-9, atol=0)
 
 
 SIONNA_SCENES = ("munich", "etoile")
@@ -212,7 +219,60 @@ def scene_xml(name: str) -> Path | None:
         if not (out / "scene.xml").exists():
             rm.Scene.load(REPO / "scenes" / "t_junction").to_mitsuba(out)
         return out / "scene.xml"
+    if name == "munich_crop":
+        out = Path(f"/tmp/bench_trace_munich_crop{CROP_HALF_M:g}_mitsuba")
+        if not (out / "scene.xml").exists():
+            munich_crop(0)[0].to_mitsuba(out)
+            _sionna_itu_materials(out / "scene.xml", sionna_scene_xml("munich"))
+        return out / "scene.xml"
     return sionna_scene_xml(name)
+
+
+def _sionna_itu_materials(xml: Path, original: Path) -> None:
+    """Give back ITU bsdfs to the export: radiomap's ITU table lacks ``marble``, so ``to_mitsuba`` writes Munich's
+    marble as a ``radio-material`` named ``mat-marble``, which Sionna RT 2.2 refuses (an ITU name on a non-ITU
+    bsdf); every material that ``original`` declares as ``itu-radio-material`` is written back as one."""
+    import xml.etree.ElementTree as ET
+
+    itu = {e.get("value") for b in ET.parse(original).getroot().iter("bsdf") if b.get("type") == "itu-radio-material"
+           for e in b.iter("string") if e.get("name") == "type"}
+    tree = ET.parse(xml)
+    for b in tree.getroot().iter("bsdf"):
+        name = (b.get("id") or "").removeprefix("mat-")
+        if b.get("type") == "radio-material" and name in itu:
+            b.set("type", "itu-radio-material")
+            for e in [e for e in b if e.get("name") in ("relative_permittivity", "conductivity")]:
+                b.remove(e)
+            b.insert(0, ET.Element("string", name="type", value=name))
+    tree.write(xml, encoding="utf-8", xml_declaration=True)
+
+
+MUNICH_BS = np.array([8.5, 21.0, 27.0])
+CROP_BS = np.array([-53.5, -17.4, 10.0])  # a street point of Munich, 10 m up
+CROP_HALF_M = 30.0
+
+
+def munich_crop(n_ue: int, half_m: float = CROP_HALF_M) -> tuple[rm.Scene, np.ndarray]:
+    """Munich's triangles whose xy bounding box meets the square of half-side ``half_m`` around a BS 10 m
+    above a street at ``CROP_BS`` (each object keeps its name and material; cut objects are open
+    surfaces; the ground's two large triangles are kept whole), the BS, and ``n_ue`` seeded street points
+    within ``0.8 half_m`` of it."""
+    full = rm.Scene.from_mitsuba(sionna_scene_xml("munich"))
+    sc = rm.Scene(name="munich_crop", frequency_hz=full.frequency_hz)
+    for mat in full.materials.values():
+        sc.add_material(mat)
+    for o in full.objects:
+        v, f = np.asarray(o.mesh.vertices), np.asarray(o.mesh.triangles)
+        xy = v[f][:, :, :2]
+        keep = np.all((xy.min(axis=1) <= CROP_BS[:2] + half_m) & (xy.max(axis=1) >= CROP_BS[:2] - half_m), axis=1)
+        if keep.any():
+            used, inv = np.unique(f[keep], return_inverse=True)
+            sc.add_mesh(o.name, (v[used], inv.reshape(-1, 3)), o.material)
+    sc.add_base_station(CROP_BS)
+    ue = street_points(sc, n_ue, CROP_BS, 0.8 * half_m, seed=0) if n_ue else np.zeros((0, 3))
+    if n_ue:
+        sc.add_trajectory(ue)
+    return sc, ue
 
 
 def real_scene(name: str, n_ue: int) -> tuple[rm.Scene, np.ndarray]:
@@ -225,11 +285,13 @@ def real_scene(name: str, n_ue: int) -> tuple[rm.Scene, np.ndarray]:
         sc.add_base_station(full.bs_positions[0])
         sc.add_trajectory(full.ue_positions)
         return sc, full.ue_positions
+    if name == "munich_crop":
+        return munich_crop(n_ue)
     if name in SIONNA_SCENES:
         sc = rm.Scene.from_mitsuba(sionna_scene_xml(name))
         lo, hi = sc.bounds()
         if name == "munich":
-            bs = np.array([8.5, 21.0, 27.0])
+            bs = MUNICH_BS
         else:
             c = 0.5 * (lo + hi)
             bs = street_points(sc, 1, c, 120.0, seed=7, height_m=25.0)[0]
@@ -260,7 +322,7 @@ def run_case(spec: str) -> dict:
                orders=np.bincount(p.order[p.order >= 0], minlength=int(order) + 1).tolist(),
                rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, rate=ray_rate(sc, n=200_000),
                t_ue_vis=tr.stats.get("t_ue_visibility_s", 0.0), hidden_bs=tr.stats.get("facets_hidden_bs", 0))
-    if name in SIONNA_SCENES + ("t_junction",):
+    if name in SIONNA_SCENES + ("t_junction", "munich_crop"):
         np.save(f"/tmp/bench_trace_{name}_{n_ue}_ue.npy", ue)
         p.save(f"/tmp/bench_trace_{name}_{n_ue}_{order}.npz")
         out["bs"] = sc.bs_positions[0].tolist()
@@ -358,6 +420,59 @@ def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool) -> No
           "has (same UE and order, delay within 1e-6, points within 5 cm).")
 
 
+def crop_table(n_ue: int, sionna: bool, sionna_ues: int) -> None:
+    """Munich sub-area (:func:`munich_crop`): the brute-force reference against the tracer with ``n_ue`` UEs, orders
+    1-3 (default visibility and ``visibility="on"``), and with ``sionna`` Sionna RT at ``max_depth`` 2 and 3 against
+    the tracer on ``sionna_ues`` other street UEs (seeded the same way)."""
+    sys.path.insert(0, str(REPO / "tests"))
+    from test_tracing_reference import reference_paths_vectorised  # noqa: E402
+
+    from radiomap.geometry.facets import scene_facets
+
+    sc, ue = munich_crop(n_ue)
+    mesh, _ = sc.merged_mesh()
+    fc = scene_facets(sc)
+    print(f"Munich sub-area: {2 * CROP_HALF_M:g} m square around the BS at {CROP_BS.tolist()}, {sc.n_triangles} "
+          f"triangles, {len(fc)} facets, {len(sc.objects)} objects, 1 BS x {len(ue)} street UEs; load average "
+          f"{os.getloadavg()[0]:.1f}")
+    t = time.perf_counter()
+    ref = reference_paths_vectorised(mesh.vertices, mesh.triangles, sc.bs_positions, sc.ue_positions, 3)
+    t_ref = time.perf_counter() - t
+    counts = np.bincount([r["order"] for r in ref], minlength=4)
+    print(f"brute-force reference (every triangle, pair and triple; tests/test_tracing_reference.py): "
+          f"{len(ref)} paths, LoS/1/2/3 = {'/'.join(map(str, counts))}, {t_ref:.1f} s")
+    hdr = f"{'max_order':>10}{'visibility':>12}{'paths':>8}{'LoS/1/2/3':>16}{'time s':>9}{'brute force':>13}"
+    print(hdr)
+    print("-" * len(hdr))
+    for order in (1, 2, 3):
+        for vis in ("auto", "on"):
+            t = time.perf_counter()
+            p = rm.trace(sc, max_order=order, scatter=False, visibility=vis, visibility_resolution=64)
+            el = time.perf_counter() - t
+            same = same_as_reference(p, ref, fc, order)
+            print(f"{order:>10}{vis:>12}{len(p):>8}{'/'.join(map(str, np.bincount(p.order, minlength=4))):>16}"
+                  f"{el:>9.2f}{'IDENTICAL' if same else 'DIFFERENT':>13}", flush=True)
+    if not sionna:
+        return
+    print(f"against Sionna RT 2.2 (1e6 samples per source, specular only), 1 BS x {sionna_ues} street UEs:")
+    hdr = f"{'max_order':>10}{'radiomap s':>12}{'paths LoS/1/2/3':>18}{'sionna s':>10}{'ratio':>7}{'sionna paths':>16}" \
+          f"{'found':>10}"
+    print(hdr)
+    print("-" * len(hdr))
+    for order in (2, 3):
+        r = _subprocess_json(["--case", f"munich_crop:{sionna_ues}:{order}"])
+        if r is None:
+            continue
+        q = _subprocess_json(["--sionna-case", f"munich_crop:{sionna_ues}:{order}:{','.join(map(str, r['bs']))}"])
+        if q is None:
+            continue
+        print(f"{order:>10}{r['t']:>12.2f}{'/'.join(map(str, r['orders'])):>18}{q['t_sionna']:>10.2f}"
+              f"{q['t_sionna'] / r['t']:>7.2f}{'/'.join(map(str, q['orders_sionna'])):>16}"
+              f"{q['found']}/{q['n_sionna']:<}".rjust(10), flush=True)
+    print("ratio: Sionna RT time / radiomap time; found: Sionna RT paths that radiomap also has (same UE and order, "
+          "delay within 1e-6, points within 5 cm).")
+
+
 def diffuse_table(repeats: int, tile_m: float, orders: list[int]) -> None:
     """Diffuse scattering on t_junction (module docstring): one row per case, ratio to the specular trace."""
     from radiomap.scene.materials import ITU_MATERIALS
@@ -415,6 +530,8 @@ def main() -> int:
     ap.add_argument("--diffuse", action="store_true", help="only the diffuse-scattering table (t_junction)")
     ap.add_argument("--tile", type=float, default=2.0, help="with --diffuse: tile edge [m]")
     ap.add_argument("--diffuse-orders", type=int, nargs="+", default=[2, 3], help="with --diffuse: max orders")
+    ap.add_argument("--munich-crop", type=int, metavar="N_UE", help="only the Munich sub-area check: brute-force "
+                    "reference, orders 1-3, N_UE street UEs (with --sionna: Sionna RT at max_depth 2 and 3 on --ues UEs)")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     ap.add_argument("--sionna-case", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -422,6 +539,9 @@ def main() -> int:
         import json
 
         print(json.dumps(run_case(args.case) if args.case else sionna_case(args.sionna_case)))
+        return 0
+    if args.munich_crop:
+        crop_table(args.munich_crop, args.sionna, args.ues[0])
         return 0
     if args.real:
         real_table(args.ues, args.sionna, args.orders, args.big)
