@@ -1,6 +1,6 @@
 """``radiomap chunk CLOUD -o FOLDER``: convert a cloud file into a chunked cloud (x-y tiles + manifest.json).
 
-The file is read in batches of ``--batch-points`` points (binary PLY memory-mapped, radiomap .npz streamed
+The file is read in batches of ``--batch-points`` points (binary PLY read a batch at a time, radiomap .npz streamed
 member by member; ASCII PLY and PCD are read whole first) and split into square x-y tiles of ``--tile-m``
 metres: one geometry file (``index``, ``points``) and one attribute file per tile, with their sizes and
 SHA-256 digests in ``manifest.json``. The folder is written atomically. ``radiomap map FOLDER`` clusters it

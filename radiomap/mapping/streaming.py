@@ -1,6 +1,6 @@
 """Cloud files read in batches and converted into chunked clouds (:mod:`.chunked`) without holding them whole.
 
-Binary PLY clouds (a fixed-size ``vertex`` element first) are memory-mapped; radiomap ``.npz`` clouds are read
+Binary PLY clouds (a fixed-size ``vertex`` element first) are read ``batch_points`` rows at a time; radiomap ``.npz`` clouds are read
 member by member as streams (``points`` and every ``attr_<name>``, side by side, ``batch_points`` rows at a
 time); ASCII PLY and PCD files are read whole (a log line says so) and then cut into batches.
 """
@@ -83,19 +83,24 @@ def _npz_batches(path: Path, batch_points: int) -> Iterator[RadioCloud]:
 
 
 def _ply_batches(path: Path, batch_points: int) -> Iterator[RadioCloud] | None:
-    """Batches of a binary PLY whose first element is a fixed-size ``vertex`` (memory-mapped); None otherwise."""
-    hdr = read_ply_header(path)
+    """Batches of a binary PLY whose first element is a fixed-size ``vertex`` (read ``batch_points`` rows at a time
+    from their offset, so only one batch is ever in memory); None otherwise."""
+    hdr = read_ply_header(path)  # checked against the file size: every batch below is there
     if hdr.format == "ascii" or not hdr.elements or hdr.elements[0].name != "vertex" or not hdr.elements[0].fixed:
         return None
     e = hdr.elements[0]
     dt = e.dtype("<" if hdr.format == "binary_little_endian" else ">")
-    mm = np.memmap(path, dtype=dt, mode="r", offset=hdr.data_offset, shape=(e.count,)) if e.count else None
 
     def gen() -> Iterator[RadioCloud]:
-        for s in range(0, e.count, batch_points):
-            rows = np.array(mm[s:s + batch_points])
-            yield RadioCloud.from_columns({n: rows[n].astype(rows[n].dtype.newbyteorder("=")) for n in rows.dtype.names},
-                                          path)
+        with open(path, "rb") as fh:
+            fh.seek(hdr.data_offset)
+            for s in range(0, e.count, batch_points):
+                m = min(batch_points, e.count - s)
+                rows = np.fromfile(fh, dtype=dt, count=m)
+                if len(rows) != m:
+                    raise CloudError(f"{path}: PLY vertex data ends after {s + len(rows)} of {e.count} rows")
+                yield RadioCloud.from_columns({n: rows[n].astype(rows[n].dtype.newbyteorder("="))
+                                               for n in rows.dtype.names}, path)
 
     return gen()
 
@@ -103,7 +108,7 @@ def _ply_batches(path: Path, batch_points: int) -> Iterator[RadioCloud] | None:
 def iter_cloud_batches(path: str | os.PathLike, batch_points: int = 2_000_000) -> Iterator[RadioCloud]:
     """A cloud file as batches of at most ``batch_points`` points, in file order.
 
-    Binary PLY (a fixed-size ``vertex`` element first) is memory-mapped and radiomap ``.npz`` clouds are read
+    Binary PLY (a fixed-size ``vertex`` element first) is read a batch at a time and radiomap ``.npz`` clouds are read
     member by member as streams, so neither is ever whole in memory; ASCII PLY and PCD files are read whole (a
     log line says so) and then cut into batches.
     """
