@@ -175,3 +175,15 @@ def test_map_tiled_api_on_a_chunked_cloud_equals_mapper(tmp_path):
     assert res.backend == "tiled"
     assert np.array_equal(res.labels, ref.labels) and np.array_equal(res.kept, ref.kept)
     assert res.n_elements == ref.n_elements
+
+
+def test_convert_refuses_truncated_or_foreign_files_naming_them(tmp_path):
+    src = _cloud(n=400).save(tmp_path / "c.ply")
+    data = src.read_bytes()
+    (tmp_path / "cut.ply").write_bytes(data[:-100])
+    with pytest.raises(ValueError, match=r"cut.ply: .*truncated"):
+        convert_to_chunks(tmp_path / "cut.ply", tmp_path / "cc")
+    np.savez(tmp_path / "other.npz", points=np.zeros((3, 3)))
+    with pytest.raises(CloudError, match="other.npz: not a radiomap cloud npz"):
+        convert_to_chunks(tmp_path / "other.npz", tmp_path / "cc")
+    assert not (tmp_path / "cc").exists() and sorted(os.listdir(tmp_path)) == ["c.ply", "cut.ply", "other.npz"]
