@@ -84,6 +84,8 @@ def _run(args: argparse.Namespace) -> int:
     inputs = [path, args.devices, args.scene, path.with_name(path.stem + ".devices.json")]
     check_output_dir(args.output, inputs, args.force)  # before any work: never lose a user's file
     chunked = is_chunked_cloud(path)
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1; got {args.workers}")
     side = _sidecar(path, args.devices)
     if args.clusters_only:
         return _clusters_only(args, path, chunked, inputs, side)
