@@ -561,3 +561,30 @@ def test_open_wall_with_mixed_triangle_windings_reflects_once():
     # the union-of-triangles test honours each triangle's own winding
     pts = np.array([[10, 2, 1], [10, 3, 1.5], [10, -9.9, 0.1], [10, 10.5, 5]], float)
     assert fa._in_triangles(pts, np.zeros(4, int), 1e-9).tolist() == [True, True, True, False]
+
+
+def test_compiled_cone_join_gives_the_numpy_pairs(monkeypatch):
+    """The numba two-level cone join (tracer._cone_pairs_kernel) returns the numpy path's (row, column) pairs, in
+    the same order, on random beams and balls, narrow and wide cones, with the same member-test count."""
+    from radiomap.jit import jit_enabled
+    from radiomap.tracing.tracer import _sphere_groups
+
+    if not jit_enabled():
+        pytest.skip("numba not installed")
+    rng = np.random.default_rng(3)
+    ctr = rng.uniform(-50, 50, (400, 3))
+    rad = rng.uniform(0.0, 4.0, 400)
+    ap = rng.uniform(-60, 60, (30, 3))
+    axis = rng.normal(size=(30, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    half = rng.uniform(0.01, 1.7, 30)
+    wide = half >= 0.5 * np.pi
+    groups = _sphere_groups(ctr, rad)
+    out = {}
+    for flag in ("0", "1"):
+        monkeypatch.setenv("RADIOMAP_JIT", flag)
+        tr = Tracer(TraceConfig())
+        rr, kk = tr._cone_pairs(ap, axis, half, wide, ctr, rad, groups)
+        out[flag] = (rr.tolist(), kk.tolist(), tr.stats["cone_member_tests"])
+    assert out["0"] == out["1"]
+    assert 0 < len(out["0"][0]) < 30 * 400

@@ -49,6 +49,12 @@ Exact pruning: each step below removes only candidates that provably give no pat
    circular-cone test on spatial groups of UE samples (a sparse join instead of the dense
    chain x UE matrix).
 
+The two-level circular-cone join (steps 3 and 7, :meth:`Tracer._cone_pairs`, most of the time on
+real meshes) runs as a compiled loop (:mod:`radiomap.jit`, numba) where numba is installed: the same
+scalar test in the same operation order, so it keeps exactly the pairs of the numpy code (which runs
+with ``RADIOMAP_JIT=0`` or without numba); it prunes nothing more, it only avoids the (rows, groups)
+temporaries.
+
 Chains are produced and evaluated in chunks of ``chunk`` rows (memory stays bounded whatever the
 number of chains), sorted by facet sequence, so within a link the paths come out in the same order
 whatever the chunking.
@@ -91,6 +97,7 @@ from ..constants import SPEED_OF_LIGHT
 from ..geometry.facets import Facets, scene_facets
 from ..geometry.frames import angles_to_directions, directions_to_angles
 from ..geometry.raycast import RayCaster
+from ..jit import jit_enabled, njit
 from .config import TraceConfig
 from .diffuse import reflection_reduction, trace_diffuse
 from .gains import specular_polarisation_factor, unit_vectors
@@ -185,6 +192,58 @@ def _sphere_groups(ctr: np.ndarray, rad: np.ndarray, per_group: int = 8):
     g_rad = np.zeros(len(start))
     np.maximum.at(g_rad, owner, np.linalg.norm(ctr[members] - g_ctr[owner], axis=1) + rad[members])
     return g_ctr, g_rad * (1.0 + 1e-12) + 1e-12, indptr, members.astype(np.int64)
+
+
+@njit
+def _cone_meets(dx: float, dy: float, dz: float, ax: float, ay: float, az: float, r: float, c: float, s: float,
+                tol: float) -> bool:
+    """Scalar form of the lenient ball-meets-cone test of :meth:`Tracer._cone_pairs` (same operations, same order):
+    ``d`` apex-to-centre, unit ``axis``, ball radius ``r``, cone ``cos``/``sin`` of the half-angle."""
+    d2 = dx * dx + dy * dy + dz * dz
+    x = dx * ax + dy * ay + dz * az
+    y = np.sqrt(max(d2 - x * x, 0.0))
+    slack = 1e-9 * (1.0 + np.sqrt(d2))
+    return (y * c - x * s <= r + tol + slack) or (d2 <= (r + tol + slack) ** 2)
+
+
+@njit
+def _cone_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.ndarray, wide: np.ndarray,
+                       ctr: np.ndarray, rad: np.ndarray, g_ctr: np.ndarray, g_rad: np.ndarray, indptr: np.ndarray,
+                       members: np.ndarray, tol: float):
+    """Compiled two-level cone join of :meth:`Tracer._cone_pairs`: for each row its groups, then the members of the
+    groups that pass, in one loop without (R, G) temporaries. Returns rows (P,), columns (P,) sorted by row then
+    column, and the number of member tests."""
+    n_r, n_g = ap.shape[0], g_ctr.shape[0]
+    cap = max(16, 4 * n_r)
+    out_r = np.empty(cap, np.int64)
+    out_k = np.empty(cap, np.int64)
+    n = 0
+    tests = 0
+    for i in range(n_r):
+        a0, a1, a2 = ap[i, 0], ap[i, 1], ap[i, 2]
+        x0, x1, x2 = axis[i, 0], axis[i, 1], axis[i, 2]
+        c, s, w = ch[i], sh[i], wide[i]
+        start = n
+        for g in range(n_g):
+            if not (w or _cone_meets(g_ctr[g, 0] - a0, g_ctr[g, 1] - a1, g_ctr[g, 2] - a2, x0, x1, x2, g_rad[g], c, s,
+                                     tol)):
+                continue
+            for j in range(indptr[g], indptr[g + 1]):
+                k = members[j]
+                tests += 1
+                if w or _cone_meets(ctr[k, 0] - a0, ctr[k, 1] - a1, ctr[k, 2] - a2, x0, x1, x2, rad[k], c, s, tol):
+                    if n == cap:
+                        cap *= 2
+                        grown_r = np.empty(cap, np.int64)
+                        grown_k = np.empty(cap, np.int64)
+                        grown_r[:n] = out_r[:n]
+                        grown_k[:n] = out_k[:n]
+                        out_r, out_k = grown_r, grown_k
+                    out_r[n] = i
+                    out_k[n] = k
+                    n += 1
+        out_k[start:n] = np.sort(out_k[start:n])
+    return out_r[:n], out_k[:n], tests
 
 
 def _crossing_in_facet(fc: Facets, src: np.ndarray, src_u: np.ndarray, src_v: np.ndarray, dst: np.ndarray,
@@ -572,6 +631,15 @@ class Tracer:
         tol = self.cfg.side_tol_m
         g_ctr, g_rad, indptr, members = groups
         ch, sh = np.cos(half), np.sin(half)
+        st = self.stats
+        st["cone_group_tests"] = st.get("cone_group_tests", 0) + len(ap) * len(g_ctr)
+        if jit_enabled() and len(ap) and len(g_ctr):  # the same test compiled (identical pairs; tests compare both)
+            c = np.ascontiguousarray
+            rr, kk, tests = _cone_pairs_kernel(c(ap, dtype=float), c(axis, dtype=float), c(ch), c(sh), c(wide, dtype=bool),
+                                               c(ctr, dtype=float), c(rad, dtype=float), c(g_ctr), c(g_rad),
+                                               c(indptr, dtype=np.int64), c(members, dtype=np.int64), float(tol))
+            st["cone_member_tests"] = st.get("cone_member_tests", 0) + int(tests)
+            return rr, kk
 
         def meets(d, x, r, c, s_, w):
             d2 = np.einsum("...j,...j->...", d, d)
@@ -587,8 +655,6 @@ class Tracer:
         rr = np.repeat(rg, cnt)
         local = np.arange(len(rr)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
         kk = members[np.repeat(indptr[gg], cnt) + local]
-        st = self.stats
-        st["cone_group_tests"] = st.get("cone_group_tests", 0) + len(ap) * len(g_ctr)
         st["cone_member_tests"] = st.get("cone_member_tests", 0) + len(kk)
         d = ctr[kk] - ap[rr]
         keep = meets(d, np.einsum("pj,pj->p", d, axis[rr]), rad[kk], ch[rr], sh[rr], wide[rr])
