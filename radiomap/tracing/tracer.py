@@ -209,9 +209,10 @@ def _cone_meets(dx: float, dy: float, dz: float, ax: float, ay: float, az: float
 @njit
 def _cone_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.ndarray, wide: np.ndarray,
                        ctr: np.ndarray, rad: np.ndarray, g_ctr: np.ndarray, g_rad: np.ndarray, indptr: np.ndarray,
-                       members: np.ndarray, tol: float):
+                       members: np.ndarray, tol: float, pl: np.ndarray, po: np.ndarray, pc: np.ndarray):
     """Compiled two-level cone join of :meth:`Tracer._cone_pairs`: for each row its groups, then the members of the
-    groups that pass, in one loop without (R, G) temporaries. Returns rows (P,), columns (P,) sorted by row then
+    groups that pass, then (``pc[row]`` > 0) the row's side planes ``pl`` (R, M, 3), offsets ``po`` (R, M) against
+    the member's ball, in one loop without (R, G) temporaries. Returns rows (P,), columns (P,) sorted by row then
     column, and the number of member tests."""
     n_r, n_g = ap.shape[0], g_ctr.shape[0]
     cap = max(16, 4 * n_r)
@@ -232,6 +233,14 @@ def _cone_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.
                 k = members[j]
                 tests += 1
                 if w or _cone_meets(ctr[k, 0] - a0, ctr[k, 1] - a1, ctr[k, 2] - a2, x0, x1, x2, rad[k], c, s, tol):
+                    inside = True
+                    for e in range(pc[i]):  # the ball not entirely outside one side plane of the beam
+                        v = pl[i, e, 0] * ctr[k, 0] + pl[i, e, 1] * ctr[k, 1] + pl[i, e, 2] * ctr[k, 2] - po[i, e]
+                        if not v >= -rad[k] - tol:
+                            inside = False
+                            break
+                    if not inside:
+                        continue
                     if n == cap:
                         cap *= 2
                         grown_r = np.empty(cap, np.int64)
@@ -555,22 +564,15 @@ class Tracer:
             #     convex beam) against the bounding spheres, on the full (R, K) matrix by two matrix products. With
             #     x along the axis and y across, a ball of radius r meets the cone of half-angle h iff
             #     y cos h - x sin h <= r or |d| <= r (the first is also true for some balls beyond the apex: lenient)
+            # 1b. (in the same join) beam test on bounding spheres: facet k entirely outside one side plane of the cone
             axis, half, wide = _beam_cone(fc, li, ap)
-            rr, kk = self._cone_pairs(ap, axis, half, wide, ctr_c, rad_c, groups)
+            off = np.einsum("rmk,rk->rm", cone[:, :me], ap)
+            rr, kk = self._cone_pairs(ap, axis, half, wide, ctr_c, rad_c, groups, (cone[:, :me], off, cnt))
             if bounded:
                 gap = np.linalg.norm(fc.center[li[rr]] - ctr_c[kk], axis=1) - fc.radius[li[rr]] - rad_c[kk]
                 keep = (ch.dist[rs][rr] + np.maximum(gap, 0.0)) <= lmax
                 rr, kk = rr[keep], kk[keep]
             self.stats["extend_cone_kept"] = self.stats.get("extend_cone_kept", 0) + len(rr)
-            # 1b. beam test on bounding spheres: facet k entirely outside one side plane of the cone
-            off = np.einsum("rmk,rk->rm", cone[:, :me], ap)
-            inb = np.ones(len(rr), dtype=bool)
-            ecnt = fc.hull_count[li[rr]]
-            for e in range(me):
-                sel = np.flatnonzero(ecnt > e)  # padded edges always pass
-                inb[sel] &= np.einsum("pk,pk->p", cone[rr[sel], e], ctr_c[kk[sel]]) - off[rr[sel], e] \
-                    >= -rad_c[kk[sel]] - tol
-            rr, kk = rr[inb], kk[inb]
             kk = cols[kk]
             q = rr + r0
             keep = kk != last[q]
@@ -619,8 +621,12 @@ class Tracer:
                           np.column_stack([ch.sg[q], np.sign(s_k)]), np.column_stack([ch.a[q], np.abs(s_k)]),
                           ch.dist[q] + np.maximum(gap, 0.0))
 
-    def _cone_pairs(self, ap, axis, half, wide, ctr, rad, groups) -> tuple[np.ndarray, np.ndarray]:
+    def _cone_pairs(self, ap, axis, half, wide, ctr, rad, groups, planes=None) -> tuple[np.ndarray, np.ndarray]:
         """(row, column) pairs whose ball (``ctr``, ``rad``) may meet row's circular cone, sorted by row then column.
+
+        With ``planes`` = (unit normals (R, M, 3), offsets (R, M), counts (R,)) of each row's beam side planes
+        (interior positive), a pair is also dropped when the ball lies entirely outside one of the row's first
+        ``counts`` planes by more than ``side_tol_m`` (the bounding-sphere beam test of :meth:`_extend`).
 
         Tested first on the balls of spatial groups of columns (one (R, G) matrix), then on the members
         of the groups that pass. With ``x`` along the axis and ``y`` across, a ball of radius ``r`` meets
@@ -633,11 +639,15 @@ class Tracer:
         ch, sh = np.cos(half), np.sin(half)
         st = self.stats
         st["cone_group_tests"] = st.get("cone_group_tests", 0) + len(ap) * len(g_ctr)
+        if planes is None:
+            planes = (np.zeros((len(ap), 1, 3)), np.zeros((len(ap), 1)), np.zeros(len(ap), np.int64))
         if jit_enabled() and len(ap) and len(g_ctr):  # the same test compiled (identical pairs; tests compare both)
             c = np.ascontiguousarray
             rr, kk, tests = _cone_pairs_kernel(c(ap, dtype=float), c(axis, dtype=float), c(ch), c(sh), c(wide, dtype=bool),
                                                c(ctr, dtype=float), c(rad, dtype=float), c(g_ctr), c(g_rad),
-                                               c(indptr, dtype=np.int64), c(members, dtype=np.int64), float(tol))
+                                               c(indptr, dtype=np.int64), c(members, dtype=np.int64), float(tol),
+                                               c(planes[0], dtype=float), c(planes[1], dtype=float),
+                                               c(planes[2], dtype=np.int64))
             st["cone_member_tests"] = st.get("cone_member_tests", 0) + int(tests)
             return rr, kk
 
@@ -659,6 +669,13 @@ class Tracer:
         d = ctr[kk] - ap[rr]
         keep = meets(d, np.einsum("pj,pj->p", d, axis[rr]), rad[kk], ch[rr], sh[rr], wide[rr])
         rr, kk = rr[keep], kk[keep]
+        pl, po, pc = planes
+        inb = np.ones(len(rr), dtype=bool)
+        ecnt = pc[rr]
+        for e in range(int(pc.max(initial=0))):
+            sel = np.flatnonzero(ecnt > e)  # padded edges always pass
+            inb[sel] &= np.einsum("pk,pk->p", pl[rr[sel], e], ctr[kk[sel]]) - po[rr[sel], e] >= -rad[kk[sel]] - tol
+        rr, kk = rr[inb], kk[inb]
         order = np.lexsort((kk, rr))
         return rr[order], kk[order]
 
