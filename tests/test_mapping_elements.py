@@ -283,3 +283,21 @@ def test_facade_ground_ghosts_a_few_tenths_behind_the_facade_are_rejected():
     assert res.kept[:n].mean() > 0.95 and res.kept[n:2 * n].mean() < 0.4
     off = Mapper(MapConfig(ground_ghost_separation=None))(cloud)
     assert off.kept[n:2 * n].mean() > res.kept[n:2 * n].mean() + 0.3
+
+
+def test_main_ground_lies_below_its_devices():
+    """A dense horizontal ghost plane above the UEs (dense multipath without a ground, t_junction: 5414 IPs at
+    z = 10.9 m) is not taken for the ground; the low patch below every device is."""
+    from radiomap.mapping.planes import make_element
+
+    rng = np.random.default_rng(16)
+    high = _ground(0, 20, 0, 20, 600, rng) + [0, 0, 10.9]
+    low = _ground(0, 10, 0, 10, 100, rng)
+    pts = np.concatenate([high, low])
+    up = np.array([0, 0, 1.0])
+    els = [make_element(pts, np.arange(600), up, 10.9, "ground"), make_element(pts, np.arange(600, 700), up, 0.0,
+                                                                               "ground")]
+    dev = (np.tile([0.0, 0.0, 15.0], (700, 1)), np.tile([5.0, 5.0, 1.5], (700, 1)))
+    assert Mapper._ground(els) == 0  # by support alone
+    assert Mapper._ground(els, dev) == 1
+    assert Mapper._ground(els[:1], dev) is None

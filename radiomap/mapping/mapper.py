@@ -435,17 +435,21 @@ class Mapper:
         return dev
 
     @staticmethod
-    def _ground(elements: list) -> int | None:
+    def _ground(elements: list, dev=None) -> int | None:
         """Index of the ground element with the most IPs (the true ground: mirror-image ghost layers
-        below it are sparser), or None."""
-        g = [(e.n_points, -k) for k, e in enumerate(elements) if e is not None and e.kind == "ground"]
+        below it are sparser), or None. With device positions only ground elements below every BS and UE
+        of their IPs count (dense multipath makes horizontal ghost planes at any height)."""
+        def below(e):
+            return dev is None or e.center[2] < min(dev[0][e.indices, 2].min(), dev[1][e.indices, 2].min())
+
+        g = [(e.n_points, -k) for k, e in enumerate(elements)
+             if e is not None and e.kind == "ground" and len(e.indices) and below(e)]
         return -max(g)[1] if g else None
 
     @staticmethod
-    def _ground_z(pts: np.ndarray, labels: np.ndarray, elements: list) -> float:
-        """Height [m] facades are extended down to: the main ground element (:meth:`_ground`), else the
+    def _ground_z(pts: np.ndarray, labels: np.ndarray, elements: list, g: int | None) -> float:
+        """Height [m] facades are extended down to: the main ground element ``g`` (:meth:`_ground`), else the
         clustered IPs' 1st percentile."""
-        g = Mapper._ground(elements)
         if g is not None:
             return float(elements[g].center[2])
         z = pts[labels >= 0, 2]
@@ -501,7 +505,7 @@ class Mapper:
                     e.cluster = -1
                 el[idx[el2 >= 0]] = el2[el2 >= 0] + len(elements)
                 elements += more
-        ground = self._ground(elements)
+        ground = self._ground(elements, dev)
         if done and ground is not None and cfg.surface_depth_m is not None:
             under = below_ground(pts, dev, elements[ground], cfg.surface_depth_m) & (el >= 0)
             if cfg.ground_ghost_separation is not None:
@@ -520,7 +524,8 @@ class Mapper:
                     elements[k] = make_element(pts, rest, e.normal, e.offset, e.kind, e.cluster,
                                                **{**poly, "radius_m": e.polygon_radius_m})
         hulls = [element_hull(e) for e in elements]
-        occluders = [facade_occluder(e, self._ground_z(pts, labels, elements)) if cfg.extend_facades and
+        ground_z = self._ground_z(pts, labels, elements, ground)
+        occluders = [facade_occluder(e, ground_z) if cfg.extend_facades and
                      e.kind == "facade" else h for e, h in zip(elements, hulls)]
         in_map = el >= 0
         if not cfg.keep_other and elements:
