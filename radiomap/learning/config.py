@@ -3,17 +3,22 @@ and its training loop (:class:`LearnTrainConfig`, ``[learn_train]``), each with 
 
 Presets: ``paper`` is Table I (D 256, 8 heads, 4 + 4 layers, F 2048, one token per delay sample,
 ``reim``; AdamW 5e-4, batch 128, 200 epochs): 2.3 examples/s on 2 threads (``tools/bench_learn.py``), so it cannot be
-trained on the 2-core machine this was written on. ``cpu`` trains in about 14 minutes on 2 idle
-cores (838 s measured, 24000 examples): 8 delay samples per token (50 tokens), the ``cov`` input with
-``input_gamma = 0.5``, D 64, 4 heads, 2 + 2 layers, F 128, AdamW 2e-3 with batch 16 for 16 epochs with
-a cosine schedule, 2 torch threads. The shape was chosen with a wall-clock cap of 840 s on 6000
+trained on the 2-core machine this was written on (a GPU run: ``--device cuda``, mixed precision).
+``cpu`` (the range-bin head): the ``cov`` input with ``input_gamma = 0.5`` over the first 208 delay
+samples (every path of ``two_buildings`` arrives before sample 190), 8 samples per token (26 tokens),
+D 64, 4 heads, 2 encoder layers + 1 decoder layer, F 128, ``head = "bins"`` (2 m range bins plus an
+offset, cross entropy with the empty class weighted ``lambda = 0.5``), AdamW 2e-3 with batch 16 for 5
+epochs (a quarter-epoch warm-up, cosine), trained by the reproduction on 48000 examples.
+``tools/bench_learn.py`` measures 1.9x the examples per second of ``cpu-regress`` in the same run, so
+its 5 epochs of 43200 take about 4.6 min at ``cpu-regress``'s pace on 2 idle cores (1993 s measured with
+1 thread on a shared, loaded machine): UE RMSE 0.07 m, final Chamfer 1.55 m (the shipped model; README).
+``cpu-regress`` is the previous ``cpu`` preset (sigmoid
+regression heads, all 400 samples as 50 tokens, 2 + 2 layers, 16 epochs, 838 s on 2 idle cores): UE
+RMSE 0.72 m, final Chamfer 1.72 m. Its shape was chosen with a wall-clock cap of 840 s on 6000
 examples (38 epochs); that model overfitted (validation loss 0.0109 against 0.0037 on the training
-split, validation BS loss rising after epoch 21). Data is cheap (24000 examples in 6 s), so the
-preset now sees 4 x the examples for fewer epochs: validation loss 0.0061 after 10 epochs (no gap to
-the training loss), and on the evaluation trajectory UE RMSE 1.15 -> 0.72 m and final Chamfer 2.02
--> 1.72 m after 16 epochs. A fixed epoch count (no wall-clock cap) makes the same seed give the same
-model on any machine with the same thread count (``max_seconds`` and ``anneal_by_time`` remain
-available as options). ``tiny`` is for tests.
+split); 24000 examples for 16 epochs did not (0.0044 / 0.0055). A fixed epoch count (no wall-clock
+cap) makes the same seed give the same model on any machine with the same thread count
+(``max_seconds`` and ``anneal_by_time`` remain available as options). ``tiny`` is for tests.
 ``rp_target = "excess"`` (regress the RP's bistatic excess path length, the RP delay minus the LoS
 delay, and convert it on the UE-BS ellipse) was tried for ``cpu`` and is not used by any preset:
 after the same 840 s its validation RP range MAE was 6.6 m against 4.2 m for the plain range.

@@ -1,6 +1,6 @@
 """Radio point cloud positioning and mapping (Cha et al.): reproduce Figs. 2-3 and the 0.4 m / 0.25 m figures.
 
-Pipeline (``radiomap reproduce radio-point-cloud -o DIR [--preset cpu|paper] [--checkpoint F]``):
+Pipeline (``radiomap reproduce radio-point-cloud -o DIR [--preset cpu|cpu-regress|paper] [--checkpoint F | --pretrained] [--device D]``):
 
 1. training set from ``scenes/two_buildings`` (:mod:`radiomap.learning.data`): UE samples
    uniform in x in [-40, 35] m, y in [5, 95] m except the strip |x| < 2 m around the evaluation
@@ -423,7 +423,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="evaluate the model shipped with radiomap (no training; the snap SNR cut takes its default)")
     p.add_argument("--resume", action="store_true", help="continue training from --checkpoint (or DIR/model.pt)")
     p.add_argument("--scene", default="two_buildings", help="scene folder or name under scenes/")
-    p.add_argument("--train-examples", type=int, default=24000, help="training samples")
+    p.add_argument("--train-examples", type=int, default=48000, help="training samples (the cpu preset: 48000)")
     p.add_argument("--epochs", type=int, default=0, help="override the preset's epochs (0 = preset)")
     p.add_argument("--max-train-seconds", type=float, default=None, help="override the preset's time limit")
     p.add_argument("--snr-db", type=float, default=30.0, help="CIR SNR [dB]")
