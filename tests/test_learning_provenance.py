@@ -12,7 +12,8 @@ import pytest
 torch = pytest.importorskip("torch")
 torch.set_num_threads(1)
 
-from radiomap.learning import LearnModelConfig, LearnTrainConfig, RangeEstimator, train  # noqa: E402
+from radiomap.learning import (PRETRAINED_CHECKPOINT, LearnModelConfig, LearnTrainConfig, RangeEstimator,  # noqa: E402
+                               train)
 from radiomap.learning.checkpoint import (ARCHITECTURE, PROVENANCE_FIELDS, CheckpointError,  # noqa: E402
                                           export_checkpoint, load_checkpoint, record_evaluation, weights_sha256)
 from radiomap.learning.device import DevicePlan, resolve_device  # noqa: E402
@@ -165,3 +166,37 @@ def test_bins_head_learns_the_toy_ranges(tmp_path):
     e = est(data["cir"])
     assert np.array_equal(e.bs_valid, data["bs_mask"])
     np.testing.assert_allclose(np.sum(e.bs_range_m * e.bs_valid, 1), np.sum(data["bs_range_m"], 1), atol=1.0)
+
+
+def test_resumed_checkpoint_names_every_command(tmp_path):
+    from radiomap.results import command_context
+
+    tiny = LearnTrainConfig.preset("tiny", epochs=1)
+    with command_context(["learn", "train", "d.npz", "-o", "m.pt"], {}):
+        train(_toy_data(8), _cfg(), tiny, tmp_path / "m.pt", progress=False)
+    assert load_checkpoint(tmp_path / "m.pt")["provenance"]["command"] == "radiomap learn train d.npz -o m.pt"
+    with command_context(["learn", "train", "d.npz", "-o", "m.pt", "--resume", "--epochs", "2"], {}):
+        res = train(_toy_data(8), _cfg(), LearnTrainConfig.preset("tiny", epochs=2), tmp_path / "m.pt", resume=True,
+                    progress=False)
+    assert len(res.history) == 2
+    assert load_checkpoint(tmp_path / "m.pt")["provenance"]["command"] == (
+        "radiomap learn train d.npz -o m.pt; resumed by radiomap learn train d.npz -o m.pt --resume --epochs 2")
+
+
+def test_learn_eval_defaults_to_the_shipped_model_and_device_falls_back(no_cuda, tmp_path, capsys, caplog):
+    from radiomap.cli import main
+    from radiomap.learning import generate_dataset
+    from radiomap.pipelines.radio_point_cloud import load_scene, trajectory_config
+
+    ds = generate_dataset(load_scene("two_buildings"), trajectory_config({}), progress=False)
+    ds.save(tmp_path / "eval.npz")
+    with caplog.at_level(logging.WARNING):
+        assert main(["learn", "eval", str(tmp_path / "eval.npz"), "--device", "cuda"]) == 0
+    assert "running on the CPU" in caplog.text
+    out = json.loads(capsys.readouterr().out)
+    rec = load_checkpoint(PRETRAINED_CHECKPOINT)
+    assert out["checkpoint"] == "shipped pretrained model"
+    assert out["weights_sha256"] == rec["provenance"]["weights_sha256"]
+    assert abs(out["ue_rmse_m"] - rec["evaluation"]["two_buildings"]["ue_rmse_m"]) < 0.02
+    with pytest.raises(SystemExit):
+        main(["learn", "eval"])

@@ -6,7 +6,8 @@ Format (version 3; an uncompressed npz written atomically by :func:`radiomap.io.
 * ``header``: a JSON text with ``architecture`` (:data:`ARCHITECTURE`), ``model_config`` /
   ``train_config`` / ``data_info`` (plain tables), ``epoch`` (epochs completed), ``history`` (per-epoch
   losses), ``valid_threshold_m``, ``train_seconds``, the optimiser's ``param_groups`` and scalar state,
-  the scheduler's state, ``provenance`` (:data:`PROVENANCE_FIELDS`: the command that trained it, its
+  the scheduler's state, ``provenance`` (:data:`PROVENANCE_FIELDS`: the command that trained it (``A; resumed
+  by B`` after a resume), its
   training seed, the radiomap and torch versions, ``weights_sha256`` = :func:`weights_sha256` of the
   network tensors) and ``evaluation`` (figures measured on the model, e.g. by the radio point cloud
   reproduction; :func:`record_evaluation` adds them without touching the weights);

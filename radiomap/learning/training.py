@@ -237,6 +237,7 @@ class _Session:
     tcfg: LearnTrainConfig
     data_info: dict | None
     plan: DevicePlan
+    earlier_command: str | None = None
 
     @classmethod
     def start(cls, mcfg: LearnModelConfig, tcfg: LearnTrainConfig, n_train: int, data_info: dict | None,
@@ -265,6 +266,7 @@ class _Session:
         self.opt.load_state_dict(ck["optimizer"])
         self.sched.load_state_dict(ck["scheduler"])
         start_epoch, history, spent = int(ck["epoch"]), list(ck["history"]), float(ck["train_seconds"])
+        self.earlier_command = str(ck["provenance"].get("command") or "an unrecorded command")
         if ck.get("rng") is not None:
             torch.set_rng_state(ck["rng"])
         log.info("resuming from %s at epoch %d", path, start_epoch)
@@ -279,7 +281,14 @@ class _Session:
                 "data_info": dict(self.data_info or {}), "model": self.model.state_dict(),
                 "optimizer": self.opt.state_dict(), "scheduler": self.sched.state_dict(), "epoch": epoch,
                 "history": history, "valid_threshold_m": threshold, "rng": torch.get_rng_state(),
-                "train_seconds": self.clock.seconds()}
+                "train_seconds": self.clock.seconds(), "provenance": {"command": self.command()}}
+
+    def command(self) -> str:
+        """The command training now, after the one(s) that trained the resumed checkpoint (``A; resumed by B``)."""
+        from radiomap.results import current_command
+
+        now = current_command() or "python -m radiomap.learning (API)"
+        return now if self.earlier_command is None else f"{self.earlier_command}; resumed by {now}"
 
     def train_epoch(self, epoch: int, tr_idx: np.ndarray, xt, yt, mt) -> dict:
         """One pass over the training examples in this epoch's seeded order; the history entry so far."""
