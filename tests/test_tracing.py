@@ -588,3 +588,28 @@ def test_compiled_cone_join_gives_the_numpy_pairs(monkeypatch):
         out[flag] = (rr.tolist(), kk.tolist(), tr.stats["cone_member_tests"])
     assert out["0"] == out["1"]
     assert 0 < len(out["0"][0]) < 30 * 400
+
+
+def test_compiled_extension_gives_the_numpy_chains_and_paths(monkeypatch):
+    """With numba, _extend's steps 2-6 run in tracer._extend_tests_kernel: the second-order candidate pairs and
+    the order-3 paths (visibility on) are the numpy path's, element for element."""
+    from radiomap.jit import jit_enabled
+    from radiomap.scene.citygen import irregular_city
+
+    if not jit_enabled():
+        pytest.skip("numba not installed")
+    sc = irregular_city(n_buildings=3, seed=4, n_ue=4, ue_spacing_m=15.0, ground_cell_m=30.0, block_m=25.0,
+                        street_m=12.0, bs_height_m=6.0, jagged_fraction=0.5)
+    fc = scene_facets(sc)
+    p = sc.bs_positions[0]
+    sd = fc.normal @ p - fc.offset
+    ok = (np.abs(sd) > 1e-9) & (fc.two_sided | (sd > 0))
+    img = p - 2.0 * sd[:, None] * fc.normal
+    out = {}
+    for flag in ("0", "1"):
+        monkeypatch.setenv("RADIOMAP_JIT", flag)
+        ii, jj = Tracer(TraceConfig()).order2_pairs(p, fc, sd, ok, img)
+        paths = trace(sc, max_order=3, visibility="on", visibility_resolution=64)
+        out[flag] = (ii.tolist(), jj.tolist(), paths.ue.tolist(), paths.facets.tolist(), paths.delay_s.tolist())
+    assert out["0"] == out["1"]
+    assert len(out["0"][0]) > 100 and 3 in set(np.asarray(trace(sc, max_order=3).order).tolist())

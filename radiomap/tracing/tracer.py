@@ -49,11 +49,13 @@ Exact pruning: each step below removes only candidates that provably give no pat
    circular-cone test on spatial groups of UE samples (a sparse join instead of the dense
    chain x UE matrix).
 
-The two-level circular-cone join (steps 3 and 7, :meth:`Tracer._cone_pairs`, most of the time on
-real meshes) runs as a compiled loop (:mod:`radiomap.jit`, numba) where numba is installed: the same
-scalar test in the same operation order, so it keeps exactly the pairs of the numpy code (which runs
-with ``RADIOMAP_JIT=0`` or without numba); it prunes nothing more, it only avoids the (rows, groups)
-temporaries.
+The two-level circular-cone join (steps 3 and 7, :meth:`Tracer._cone_pairs`, with the beam's
+side planes against the bounding spheres) and the extension's per-pair tests (the sides, reach and
+exact beam tests of :meth:`Tracer._extend`, :func:`_extend_tests_kernel`), most of the time on real
+meshes, run as compiled loops (:mod:`radiomap.jit`, numba) where numba is installed: the same scalar
+tests with the same ``side_tol_m`` slacks, so they keep exactly the candidates of the numpy code
+(which runs with ``RADIOMAP_JIT=0`` or without numba; tests compare both); they prune nothing more,
+they only avoid the (rows, groups) and (pairs, hull vertices) temporaries.
 
 Chains are produced and evaluated in chunks of ``chunk`` rows (memory stays bounded whatever the
 number of chains), sorted by facet sequence, so within a link the paths come out in the same order
@@ -253,6 +255,72 @@ def _cone_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.
                     n += 1
         out_k[start:n] = np.sort(out_k[start:n])
     return out_r[:n], out_k[:n], tests
+
+
+@njit
+def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np.ndarray, apex: np.ndarray,
+                         sg_last: np.ndarray, cone: np.ndarray, normal: np.ndarray, offset: np.ndarray,
+                         two_sided: np.ndarray, center: np.ndarray, radius: np.ndarray, hull: np.ndarray,
+                         hull_count: np.ndarray, tol: float):
+    """Compiled steps 2-6 of :meth:`Tracer._extend` for each (parent ``q``, beam row ``rr``, facet ``kk``) pair:
+    ``k != f_n``, the apex on a reflecting side of plane k, the sphere and hull reach tests and the exact beam test
+    on k's hull, in the numpy code's formulas (each a necessary condition with the ``tol`` slack). Returns the kept
+    mask (P,) and the apex's signed distance to plane k (P,)."""
+    n = q.shape[0]
+    keep = np.zeros(n, np.bool_)
+    s_out = np.zeros(n)
+    for p in range(n):
+        k, i, r = kk[p], q[p], rr[p]
+        lf = last[i]
+        if k == lf:
+            continue
+        a0, a1, a2 = apex[i, 0], apex[i, 1], apex[i, 2]
+        s = a0 * normal[k, 0] + a1 * normal[k, 1] + a2 * normal[k, 2] - offset[k]
+        if not (abs(s) > tol and (two_sided[k] or s > 0)):
+            continue
+        sg = sg_last[i]
+        sk = 1.0 if s > 0 else -1.0
+        v = center[k, 0] * normal[lf, 0] + center[k, 1] * normal[lf, 1] + center[k, 2] * normal[lf, 2] - offset[lf]
+        if not (v * sg + radius[k] > -tol):
+            continue
+        v = center[lf, 0] * normal[k, 0] + center[lf, 1] * normal[k, 1] + center[lf, 2] * normal[k, 2] - offset[k]
+        if not (v * sk + radius[lf] > -tol):
+            continue
+        ok = False
+        for j in range(hull_count[k]):  # 4. k reaches in front of the last facet
+            v = hull[k, j, 0] * normal[lf, 0] + hull[k, j, 1] * normal[lf, 1] + hull[k, j, 2] * normal[lf, 2] \
+                - offset[lf]
+            if v * sg > -tol:
+                ok = True
+                break
+        if not ok:
+            continue
+        ok = False
+        for j in range(hull_count[lf]):  # 5. the last facet reaches to the apex's side of plane k
+            v = hull[lf, j, 0] * normal[k, 0] + hull[lf, j, 1] * normal[k, 1] + hull[lf, j, 2] * normal[k, 2] \
+                - offset[k]
+            if v * sk > -tol:
+                ok = True
+                break
+        if not ok:
+            continue
+        outside = False
+        for e in range(hull_count[lf]):  # 6. k's hull entirely outside one side plane of the beam
+            allout = True
+            for j in range(hull_count[k]):
+                r0, r1, r2 = hull[k, j, 0] - a0, hull[k, j, 1] - a1, hull[k, j, 2] - a2
+                val = cone[r, e, 0] * r0 + cone[r, e, 1] * r1 + cone[r, e, 2] * r2
+                if not (val < -1e-9 * np.sqrt(r0 * r0 + r1 * r1 + r2 * r2) - tol):
+                    allout = False
+                    break
+            if allout:
+                outside = True
+                break
+        if outside:
+            continue
+        keep[p] = True
+        s_out[p] = s
+    return keep, s_out
 
 
 def _crossing_in_facet(fc: Facets, src: np.ndarray, src_u: np.ndarray, src_v: np.ndarray, dst: np.ndarray,
@@ -528,9 +596,9 @@ class Tracer:
             return
         m = fc.hull.shape[1]
         hull = fc.hull
-        last = ch.fac[:, -1]
-        apex = ch.img[:, -1]
-        sg_last = ch.sg[:, -1]
+        last = np.ascontiguousarray(ch.fac[:, -1])
+        apex = np.ascontiguousarray(ch.img[:, -1])
+        sg_last = np.ascontiguousarray(ch.sg[:, -1])
         lmax = self._lmax
         bounded = np.isfinite(lmax)
         if cols is None:
@@ -575,44 +643,7 @@ class Tracer:
             self.stats["extend_cone_kept"] = self.stats.get("extend_cone_kept", 0) + len(rr)
             kk = cols[kk]
             q = rr + r0
-            keep = kk != last[q]
-            q, rr, kk = q[keep], rr[keep], kk[keep]
-            # 2. the apex on a reflecting side of plane k
-            s_k = np.einsum("pk,pk->p", apex[q], fc.normal[kk]) - fc.offset[kk]
-            keep = (np.abs(s_k) > tol) & (fc.two_sided[kk] | (s_k > 0))
-            # 3. bounding-sphere versions of the reach tests 4 and 5
-            lq = last[q]
-            keep &= (np.einsum("pk,pk->p", fc.center[kk], fc.normal[lq]) - fc.offset[lq]) * sg_last[q] \
-                + fc.radius[kk] > -tol
-            keep &= (np.einsum("pk,pk->p", fc.center[lq], fc.normal[kk]) - fc.offset[kk]) * np.sign(s_k) \
-                + fc.radius[lq] > -tol
-            q, rr, kk, s_k = q[keep], rr[keep], kk[keep], s_k[keep]
-            lq = last[q]
-            # 4. facet k reaches into the half-space in front of the last facet (where the reflected wave travels)
-            if len(q) == 0:
-                continue
-            mk = int(fc.hull_count[kk].max())  # padded hull vertices repeat the last one: slicing keeps every test
-            vk = np.einsum("pmk,pk->pm", hull[kk, :mk], fc.normal[lq]) - fc.offset[lq][:, None]
-            keep = np.max(vk * sg_last[q][:, None], axis=1) > -tol
-            # 5. the last facet reaches to the side of plane k that faces the apex
-            vl = np.einsum("pmk,pk->pm", hull[lq, :me], fc.normal[kk]) - fc.offset[kk][:, None]
-            keep &= np.max(vl * np.sign(s_k)[:, None], axis=1) > -tol
-            q, rr, kk, s_k = q[keep], rr[keep], kk[keep], s_k[keep]
-            if len(q) == 0:
-                continue
-            # 6. exact beam test: facet k's hull not entirely outside one side plane of the cone
-            outside = np.zeros(len(q), dtype=bool)
-            ce, cv = fc.hull_count[last[q]], fc.hull_count[kk]
-            for e_lo, e_hi in _BUCKETS:
-                for v_lo, v_hi in _BUCKETS:
-                    sel = np.flatnonzero((ce > e_lo) & (ce <= e_hi) & (cv > v_lo) & (cv <= v_hi))
-                    if len(sel) == 0:
-                        continue
-                    rel = hull[kk[sel], :min(v_hi, m)] - apex[q[sel]][:, None, :]
-                    vals = np.einsum("pek,pmk->pem", cone[rr[sel], :min(e_hi, m)], rel)
-                    outside[sel] = np.any(np.all(vals < -1e-9 * np.linalg.norm(rel, axis=2)[:, None, :] - tol,
-                                                 axis=2), axis=1)
-            q, kk, s_k = q[~outside], kk[~outside], s_k[~outside]
+            q, kk, s_k = self._extend_tests(fc, q, rr, kk, last, apex, sg_last, cone, me)
             if len(q) == 0:
                 continue
             new_img = apex[q] - 2.0 * s_k[:, None] * fc.normal[kk]
@@ -620,6 +651,60 @@ class Tracer:
             yield _Chains(np.column_stack([ch.fac[q], kk]), np.concatenate([ch.img[q], new_img[:, None]], axis=1),
                           np.column_stack([ch.sg[q], np.sign(s_k)]), np.column_stack([ch.a[q], np.abs(s_k)]),
                           ch.dist[q] + np.maximum(gap, 0.0))
+
+    def _extend_tests(self, fc: Facets, q, rr, kk, last, apex, sg_last, cone, me: int):
+        """Steps 2-6 of :meth:`_extend` on (parent ``q``, beam row ``rr``, facet ``kk``) pairs; returns the kept
+        parents, facets and the apex's signed distance ``s_k`` to plane k (numpy, or the compiled
+        :func:`_extend_tests_kernel`: the same tests)."""
+        tol = self.cfg.side_tol_m
+        hull, m = fc.hull, fc.hull.shape[1]
+        if jit_enabled() and len(q):
+            c = np.ascontiguousarray
+            keep, s_all = _extend_tests_kernel(c(q, dtype=np.int64), c(rr, dtype=np.int64), c(kk, dtype=np.int64),
+                                               c(last, dtype=np.int64), c(apex, dtype=float), c(sg_last, dtype=float),
+                                               c(cone, dtype=float), c(fc.normal), c(fc.offset), c(fc.two_sided),
+                                               c(fc.center), c(fc.radius), c(hull), c(fc.hull_count, dtype=np.int64),
+                                               float(tol))
+            return q[keep], kk[keep], s_all[keep]
+        keep = kk != last[q]
+        q, rr, kk = q[keep], rr[keep], kk[keep]
+        # 2. the apex on a reflecting side of plane k
+        s_k = np.einsum("pk,pk->p", apex[q], fc.normal[kk]) - fc.offset[kk]
+        keep = (np.abs(s_k) > tol) & (fc.two_sided[kk] | (s_k > 0))
+        # 3. bounding-sphere versions of the reach tests 4 and 5
+        lq = last[q]
+        keep &= (np.einsum("pk,pk->p", fc.center[kk], fc.normal[lq]) - fc.offset[lq]) * sg_last[q] \
+            + fc.radius[kk] > -tol
+        keep &= (np.einsum("pk,pk->p", fc.center[lq], fc.normal[kk]) - fc.offset[kk]) * np.sign(s_k) \
+            + fc.radius[lq] > -tol
+        q, rr, kk, s_k = q[keep], rr[keep], kk[keep], s_k[keep]
+        lq = last[q]
+        # 4. facet k reaches into the half-space in front of the last facet (where the reflected wave travels)
+        if len(q) == 0:
+            return q, kk, np.zeros(0)
+        mk = int(fc.hull_count[kk].max())  # padded hull vertices repeat the last one: slicing keeps every test
+        vk = np.einsum("pmk,pk->pm", hull[kk, :mk], fc.normal[lq]) - fc.offset[lq][:, None]
+        keep = np.max(vk * sg_last[q][:, None], axis=1) > -tol
+        # 5. the last facet reaches to the side of plane k that faces the apex
+        vl = np.einsum("pmk,pk->pm", hull[lq, :me], fc.normal[kk]) - fc.offset[kk][:, None]
+        keep &= np.max(vl * np.sign(s_k)[:, None], axis=1) > -tol
+        q, rr, kk, s_k = q[keep], rr[keep], kk[keep], s_k[keep]
+        if len(q) == 0:
+            return q, kk, np.zeros(0)
+        # 6. exact beam test: facet k's hull not entirely outside one side plane of the cone
+        outside = np.zeros(len(q), dtype=bool)
+        ce, cv = fc.hull_count[last[q]], fc.hull_count[kk]
+        for e_lo, e_hi in _BUCKETS:
+            for v_lo, v_hi in _BUCKETS:
+                sel = np.flatnonzero((ce > e_lo) & (ce <= e_hi) & (cv > v_lo) & (cv <= v_hi))
+                if len(sel) == 0:
+                    continue
+                rel = hull[kk[sel], :min(v_hi, m)] - apex[q[sel]][:, None, :]
+                vals = np.einsum("pek,pmk->pem", cone[rr[sel], :min(e_hi, m)], rel)
+                outside[sel] = np.any(np.all(vals < -1e-9 * np.linalg.norm(rel, axis=2)[:, None, :] - tol,
+                                             axis=2), axis=1)
+        q, kk, s_k = q[~outside], kk[~outside], s_k[~outside]
+        return q, kk, s_k
 
     def _cone_pairs(self, ap, axis, half, wide, ctr, rad, groups, planes=None) -> tuple[np.ndarray, np.ndarray]:
         """(row, column) pairs whose ball (``ctr``, ``rad``) may meet row's circular cone, sorted by row then column.
