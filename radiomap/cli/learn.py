@@ -174,8 +174,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                      formatter_class=FORMATTER,
                      epilog="examples:\n  radiomap learn eval model.pt eval.npz\n  radiomap learn eval model.pt eval.npz -o ranges.npz\n"
                             "  radiomap learn eval eval.npz --device cuda   # the shipped pretrained model")
-    e.add_argument("paths", nargs="+", metavar="[CHECKPOINT] DATA",
-                   help="checkpoint (.pt; default: the shipped pretrained model) and dataset (.npz)")
+    e.add_argument("paths", nargs="+", metavar="PATH",
+                   help="[CHECKPOINT] DATA: a checkpoint (.pt; default: the shipped pretrained model) and a dataset "
+                        "(.npz)")
     e.add_argument("-o", "--output", help="write the range estimates (.npz)")
     e.add_argument("--threads", type=int, default=None, help="torch threads on the CPU (default 1)")
     _device_argument(e)
