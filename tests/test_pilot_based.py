@@ -42,11 +42,23 @@ def test_noise_free_true_paths_are_exact(small):
     exact = replace(cfg, sigma_delay_s=1e-15, sigma_angle_rad=1e-12)
     r = run_once(setup, exact, 0)
     assert np.nanmax(r["errors_m"]) < 1e-4
-    # single-bounce IPs from exact measurements lie on the facades
+    # single-bounce IPs from exact measurements lie on the facades or on the ground (z = 0, kept by default)
     pts, order = r["arrays"]["points"], r["arrays"]["order"]
     from radiomap.metrics.maps import distances_to_mesh
-    d = distances_to_mesh(pts[order == 1], setup.facade_vertices, setup.facade_triangles)
-    assert np.max(d) < 1e-3
+    single = pts[order == 1]
+    on_facade = distances_to_mesh(single, setup.facade_vertices, setup.facade_triangles) < 1e-3
+    on_ground = np.abs(single[:, 2]) < 1e-3
+    assert np.all(on_facade | on_ground)
+    assert on_facade.sum() > on_ground.sum() > 0
+
+
+def test_ground_kept_by_default_and_dropped_on_request():
+    """The pilot-based default traces the ground (the planar map holds on it); --ground drop is the paper's scene."""
+    assert PilotBasedConfig().drop_objects == ()
+    kept = prepare(PilotBasedConfig(measurements="true-noisy", ue_stride=9))
+    dropped = prepare(PilotBasedConfig(measurements="true-noisy", ue_stride=9, drop_objects=("ground",)))
+    assert "ground" in [o.name for o in kept.scene.objects]
+    assert "ground" not in [o.name for o in dropped.scene.objects]
 
 
 def testmatch_true_orders(small):

@@ -2,8 +2,9 @@
 
 Pipeline (``radiomap reproduce pilot-based -o DIR``):
 
-1. once: load ``scenes/t_junction`` (the ground plane is dropped by default: the paper has three
-   buildings only, and its ground truth IPs all lie on facades), trace LoS + 1 + 2 bounces, keep
+1. once: load ``scenes/t_junction`` (the ground plane is kept by default since the planar map holds on
+   it; ``drop_objects = ("ground",)`` / ``--ground drop`` gives the paper's scene of three buildings
+   only, whose ground truth IPs all lie on facades), trace LoS + 1 + 2 bounces, keep
    the links whose BS-UE distance is within the 70 m coverage;
 2. per Monte Carlo run (seed = ``seed + run``), as independent Dask tasks (:mod:`radiomap.sweep`):
 
@@ -92,7 +93,7 @@ class PilotBasedConfig:
     scene : str
         Scene folder, Mitsuba XML file or shipped scene name (:func:`radiomap.scenes.load`).
     drop_objects : tuple of str
-        Scene objects left out (default the ground plane, absent from the paper).
+        Scene objects left out (default none; ``("ground",)`` is the paper's scene, without the ground).
     max_order : int
         Tracing order.
     multipath : str
@@ -156,7 +157,7 @@ class PilotBasedConfig:
     """
 
     scene: str = "t_junction"
-    drop_objects: tuple = ("ground",)
+    drop_objects: tuple = ()
     max_order: int = 2
     multipath: str = "specular"
     diffuse_scattering: float = 0.3
@@ -790,7 +791,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="estimated: panels per BS, evenly spaced in yaw (default 2, back to back; 4 = one per side)")
     p.add_argument("--scene", default=None, help="scene folder, Mitsuba XML or shipped name (default t_junction)")
     p.add_argument("--ground", choices=("drop", "keep"), default=None,
-                   help="leave the scene's ground object out (default, the paper's scene) or trace it")
+                   help="trace the scene's ground object (default) or leave it out (the paper's scene)")
     p.add_argument("--paths", default=None, metavar="FILE",
                    help="use these paths instead of tracing: a path file (.csv / .npz, e.g. from Sionna RT, see "
                         "`pydoc radiomap.tracing.pathfile`) or a radiomap paths npz, on the scene's devices")
