@@ -613,3 +613,25 @@ def test_compiled_extension_gives_the_numpy_chains_and_paths(monkeypatch):
         out[flag] = (ii.tolist(), jj.tolist(), paths.ue.tolist(), paths.facets.tolist(), paths.delay_s.tolist())
     assert out["0"] == out["1"]
     assert len(out["0"][0]) > 100 and 3 in set(np.asarray(trace(sc, max_order=3).order).tolist())
+
+
+def test_compiled_beam_cone_is_the_numpy_cone(monkeypatch):
+    """tracer._beam_cone_kernel gives the numpy axes and half-angles (to rounding) on a city's facets seen from
+    random apexes, narrow and wide beams alike."""
+    from radiomap.jit import jit_enabled
+    from radiomap.scene.citygen import irregular_city
+    from radiomap.tracing.tracer import _beam_cone
+
+    if not jit_enabled():
+        pytest.skip("numba not installed")
+    fc = scene_facets(irregular_city(n_buildings=3, seed=4, n_ue=2, ground_cell_m=30.0, block_m=25.0))
+    rng = np.random.default_rng(0)
+    facet = rng.integers(0, len(fc), 500)
+    apex = fc.center[facet] + rng.normal(scale=20.0, size=(500, 3))
+    out = {}
+    for flag in ("0", "1"):
+        monkeypatch.setenv("RADIOMAP_JIT", flag)
+        out[flag] = _beam_cone(fc, facet, apex)
+    np.testing.assert_allclose(out["1"][0], out["0"][0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out["1"][1], out["0"][1], rtol=0, atol=1e-12)
+    assert np.array_equal(out["1"][2], out["0"][2]) and out["0"][2].any() and not out["0"][2].all()

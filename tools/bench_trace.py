@@ -468,7 +468,7 @@ def crop_table(n_ue: int, sionna: bool, sionna_ues: int) -> None:
             continue
         print(f"{order:>10}{r['t']:>12.2f}{'/'.join(map(str, r['orders'])):>18}{q['t_sionna']:>10.2f}"
               f"{q['t_sionna'] / r['t']:>7.2f}{'/'.join(map(str, q['orders_sionna'])):>16}"
-              f"{q['found']}/{q['n_sionna']:<}".rjust(10), flush=True)
+              f"{str(q['found']) + '/' + str(q['n_sionna']):>10}", flush=True)
     print("ratio: Sionna RT time / radiomap time; found: Sionna RT paths that radiomap also has (same UE and order, "
           "delay within 1e-6, points within 5 cm).")
 

@@ -153,10 +153,40 @@ class _Chains:
 _BUCKETS = ((0, 3), (3, 4), (4, 8), (8, 1 << 30))  # hull-size classes: tests run on each class's own width
 
 
+@njit
+def _beam_cone_kernel(hull: np.ndarray, hull_count: np.ndarray, center: np.ndarray, facet: np.ndarray,
+                      apex: np.ndarray):
+    """Compiled :func:`_beam_cone` (unit axes (R, 3) and half-angles (R,) [rad], the same formulas)."""
+    n = facet.shape[0]
+    axis = np.zeros((n, 3))
+    half = np.zeros(n)
+    for i in range(n):
+        f = facet[i]
+        x0, x1, x2 = center[f, 0] - apex[i, 0], center[f, 1] - apex[i, 1], center[f, 2] - apex[i, 2]
+        nn = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        if nn > 0:
+            x0, x1, x2 = x0 / nn, x1 / nn, x2 / nn
+        axis[i, 0], axis[i, 1], axis[i, 2] = x0, x1, x2
+        h = 0.0
+        for j in range(hull_count[f]):
+            a0, a1, a2 = hull[f, j, 0] - apex[i, 0], hull[f, j, 1] - apex[i, 1], hull[f, j, 2] - apex[i, 2]
+            c0, c1, c2 = a1 * x2 - a2 * x1, a2 * x0 - a0 * x2, a0 * x1 - a1 * x0
+            ang = np.arctan2(np.sqrt(c0 * c0 + c1 * c1 + c2 * c2), a0 * x0 + a1 * x1 + a2 * x2)
+            if ang > h:
+                h = ang
+        half[i] = h
+    return axis, half
+
+
 def _beam_cone(fc: Facets, facet: np.ndarray, apex: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Circular cone around each beam from ``apex`` (R, 3) through facet ``facet`` (R,): unit axis (R, 3) towards
     the hull centroid, half-angle (R,) [rad] of the widest hull vertex (angles by atan2), and whether the beam is
     wide (half-angle >= 90 deg: the cone would not hold it; no pruning)."""
+    if jit_enabled() and len(facet):  # the same formulas compiled, without the (R, M, 3) temporaries
+        c = np.ascontiguousarray
+        axis, half = _beam_cone_kernel(c(fc.hull), c(fc.hull_count, dtype=np.int64), c(fc.center),
+                                       c(facet, dtype=np.int64), c(apex, dtype=float))
+        return axis, half, half >= 0.5 * np.pi
     me = int(fc.hull_count[facet].max()) if len(facet) else 1
     a = fc.hull[facet, :me] - apex[:, None, :]
     axis, _ = unit_vectors(fc.center[facet] - apex)
