@@ -121,7 +121,8 @@ def _radio_map(scene, out: Path, size, fast: bool) -> tuple[str, list[Path]]:
             ("incidence points", f"{r['ips_total']}", f"{r['ips_kept']} kept ({1 - r['discard_rate']:.1%})"),
             ("outlier removal", f"precision {r['outlier_precision']:.3f}", f"recall {r['outlier_recall']:.3f} "
              f"(a single bounce is a true surface point)"),
-            ("kept IPs within 2 m of a facade", f"{r['ips_within_2m_after']}", f"of {r['ips_kept']}"),
+            ("kept IPs on a surface", f"precision {r['kept_precision']:.3f}",
+             f"recall {r['kept_recall']:.3f} (facades and the ground; {r['ips_within_2m_after']} within 2 m of a facade)"),
             ("time", f"{seconds:.1f} s", "positioning, mapping and scoring included")]
     w = max(len(a) for a, _, _ in rows)
     table = "radio map (pilot-based chain, run 0):\n" + "\n".join(f"  {a:<{w}}  {b:<22} {c_}" for a, b, c_ in rows)
