@@ -288,6 +288,17 @@ def _cone_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.
 
 
 @njit
+def _hull_reaches(hull: np.ndarray, hull_count: np.ndarray, f: int, normal: np.ndarray, offset: np.ndarray, g: int,
+                  sgn: float, tol: float) -> bool:
+    """Whether some hull vertex of facet ``f`` lies on side ``sgn`` of facet ``g``'s plane (``> -tol``)."""
+    for j in range(hull_count[f]):
+        v = hull[f, j, 0] * normal[g, 0] + hull[f, j, 1] * normal[g, 1] + hull[f, j, 2] * normal[g, 2] - offset[g]
+        if v * sgn > -tol:
+            return True
+    return False
+
+
+@njit
 def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np.ndarray, apex: np.ndarray,
                          sg_last: np.ndarray, cone: np.ndarray, normal: np.ndarray, offset: np.ndarray,
                          two_sided: np.ndarray, center: np.ndarray, radius: np.ndarray, hull: np.ndarray,
@@ -316,23 +327,9 @@ def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np
         v = center[lf, 0] * normal[k, 0] + center[lf, 1] * normal[k, 1] + center[lf, 2] * normal[k, 2] - offset[k]
         if not (v * sk + radius[lf] > -tol):
             continue
-        ok = False
-        for j in range(hull_count[k]):  # 4. k reaches in front of the last facet
-            v = hull[k, j, 0] * normal[lf, 0] + hull[k, j, 1] * normal[lf, 1] + hull[k, j, 2] * normal[lf, 2] \
-                - offset[lf]
-            if v * sg > -tol:
-                ok = True
-                break
-        if not ok:
-            continue
-        ok = False
-        for j in range(hull_count[lf]):  # 5. the last facet reaches to the apex's side of plane k
-            v = hull[lf, j, 0] * normal[k, 0] + hull[lf, j, 1] * normal[k, 1] + hull[lf, j, 2] * normal[k, 2] \
-                - offset[k]
-            if v * sk > -tol:
-                ok = True
-                break
-        if not ok:
+        # 4. k reaches in front of the last facet; 5. the last facet reaches to the apex's side of plane k
+        if not (_hull_reaches(hull, hull_count, k, normal, offset, lf, sg, tol)
+                and _hull_reaches(hull, hull_count, lf, normal, offset, k, sk, tol)):
             continue
         outside = False
         for e in range(hull_count[lf]):  # 6. k's hull entirely outside one side plane of the beam
