@@ -296,6 +296,32 @@ def test_export_writes_thickness_and_scattering_coefficient(tmp_path):
     assert (m.thickness_m, m.scattering_coefficient) == (0.25, 0.3)
 
 
+def test_export_marble_and_plywood_stay_itu_materials(tmp_path):
+    """Regression: marble (Sionna RT's munich) was exported as a radio-material named mat-marble, which Sionna RT
+    2.2 refuses; the ITU materials Sionna RT knows and radiomap's table lacks stay itu-radio-materials."""
+    import xml.etree.ElementTree as ET
+
+    from radiomap.scene.mitsuba import SIONNA_EXTRA_ITU
+
+    scene = rm.Scene.load(Path(__file__).resolve().parents[1] / "scenes" / "t_junction")
+    for name in ("marble", "plywood"):
+        scene.add_material(SIONNA_EXTRA_ITU[name])
+    scene.objects[0].material, scene.objects[1].material = "marble", "plywood"
+    xml = write_mitsuba(scene, tmp_path / "x")
+    bsdfs = {e.get("id"): e for e in ET.parse(xml).getroot().iter("bsdf")}
+    for name in ("marble", "plywood"):
+        b = bsdfs[f"mat-itu_{name}"]
+        assert b.get("type") == "itu-radio-material"
+        assert [e.get("value") for e in b.iter("string") if e.get("name") == "type"] == [name]
+    back = rm.Scene.from_mitsuba(xml)
+    assert back.objects[0].material == "marble" and back.material("marble") == SIONNA_EXTRA_ITU["marble"]
+    # a marble with other coefficients is a custom material, written with its permittivity
+    m = SIONNA_EXTRA_ITU["marble"]
+    scene.add_material(type(m)("marble", m.a * 2, m.b, m.c, m.d, m.freq_range_ghz))
+    bsdfs = {e.get("id"): e for e in ET.parse(write_mitsuba(scene, tmp_path / "y")).getroot().iter("bsdf")}
+    assert bsdfs["mat-marble"].get("type") == "radio-material"
+
+
 @pytest.mark.parametrize("field, value", [("thickness_m", 0.0), ("thickness_m", float("nan")),
                                           ("scattering_coefficient", 1.5), ("scattering_coefficient", -0.1)])
 def test_material_rejects_bad_thickness_and_scattering(field, value):

@@ -223,28 +223,8 @@ def scene_xml(name: str) -> Path | None:
         out = Path(f"/tmp/bench_trace_munich_crop{CROP_HALF_M:g}_mitsuba")
         if not (out / "scene.xml").exists():
             munich_crop(0)[0].to_mitsuba(out)
-            _sionna_itu_materials(out / "scene.xml", sionna_scene_xml("munich"))
         return out / "scene.xml"
     return sionna_scene_xml(name)
-
-
-def _sionna_itu_materials(xml: Path, original: Path) -> None:
-    """Give back ITU bsdfs to the export: radiomap's ITU table lacks ``marble``, so ``to_mitsuba`` writes Munich's
-    marble as a ``radio-material`` named ``mat-marble``, which Sionna RT 2.2 refuses (an ITU name on a non-ITU
-    bsdf); every material that ``original`` declares as ``itu-radio-material`` is written back as one."""
-    import xml.etree.ElementTree as ET
-
-    itu = {e.get("value") for b in ET.parse(original).getroot().iter("bsdf") if b.get("type") == "itu-radio-material"
-           for e in b.iter("string") if e.get("name") == "type"}
-    tree = ET.parse(xml)
-    for b in tree.getroot().iter("bsdf"):
-        name = (b.get("id") or "").removeprefix("mat-")
-        if b.get("type") == "radio-material" and name in itu:
-            b.set("type", "itu-radio-material")
-            for e in [e for e in b if e.get("name") in ("relative_permittivity", "conductivity")]:
-                b.remove(e)
-            b.insert(0, ET.Element("string", name="type", value=name))
-    tree.write(xml, encoding="utf-8", xml_declaration=True)
 
 
 MUNICH_BS = np.array([8.5, 21.0, 27.0])

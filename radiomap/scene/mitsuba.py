@@ -414,7 +414,8 @@ def write_mitsuba(scene: Any, folder: str | os.PathLike) -> Path:
 
     Notes
     -----
-    ITU materials (an ITU name with the ITU coefficients, whatever its thickness and scattering
+    ITU materials (an ITU name with the ITU coefficients, ``marble`` and ``plywood`` of
+    :data:`SIONNA_EXTRA_ITU` included, whatever its thickness and scattering
     coefficient) become ``itu-radio-material`` bsdfs (id ``mat-itu_<name>``); other materials become
     ``radio-material`` bsdfs (id ``mat-<name>``) with ``relative_permittivity`` and ``conductivity``
     evaluated at the scene frequency (their frequency laws go to the side file). Every bsdf carries
@@ -432,7 +433,7 @@ def write_mitsuba(scene: Any, folder: str | os.PathLike) -> Path:
         mat = scene.material(o.material)
         if mat.name in ids:
             continue
-        itu = ITU_MATERIALS.get(mat.name)
+        itu = ITU_MATERIALS.get(mat.name, SIONNA_EXTRA_ITU.get(mat.name))  # an ITU name Sionna RT knows
         custom = itu is None or (mat.a, mat.b, mat.c, mat.d) != (itu.a, itu.b, itu.c, itu.d)
         mid = _mat_id(mat.name, custom)
         ids[mat.name] = mid
