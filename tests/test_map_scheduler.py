@@ -55,3 +55,22 @@ def test_chunk_command_refuses_to_replace_what_it_did_not_write(tmp_path, capsys
                  "--no-occlusion", "--no-figure"]) == 0
     got = RadioCloud.load(tmp_path / "out" / "cloud.ply").attr("label")[:, 0]
     assert np.array_equal(got, Mapper(cfg)(c).labels)
+
+
+def test_dask_is_quiet_unless_verbose(tmp_path):
+    """Issue 16: a command on a local Dask cluster prints no INFO lines of `distributed` by default; -v shows them."""
+    import subprocess
+    import sys
+
+    _cloud(seed=3, n=400).save(tmp_path / "c.npz")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DASK_")}
+
+    def run(*extra):
+        cmd = [sys.executable, "-c", "import sys; from radiomap.cli import main; sys.exit(main())", "map", str(tmp_path / "c.npz"), "-o", str(tmp_path / f"o{len(extra)}"),
+               "--scheduler", "local", "--workers", "2", "--clusters-only", *extra]
+        cp = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+        assert cp.returncode == 0, cp.stderr
+        return cp.stderr
+
+    assert "INFO distributed" not in run()
+    assert "INFO distributed" in run("-v")

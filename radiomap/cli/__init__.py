@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import pkgutil
 import sys
 
@@ -62,6 +63,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _quiet_dask() -> None:
+    """Dask's ``distributed`` loggers at WARNING, here and in the worker processes a local cluster spawns.
+
+    ``distributed`` sets its loggers from its own configuration (INFO) when it is imported, in this process
+    and in every worker: the environment variable reaches both (dask reads ``DASK_*`` at import), and the
+    logger level covers a ``distributed`` imported before (a test calling :func:`main`). A user's own
+    ``DASK_LOGGING__DISTRIBUTED`` wins.
+    """
+    os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "warning")
+    if "distributed" in sys.modules:
+        logging.getLogger("distributed").setLevel(logging.WARNING)
+
+
 def main(argv: list[str] | None = None) -> int:
     from radiomap.results import command_context
 
@@ -70,6 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)],
                         format="%(levelname)s %(name)s: %(message)s")
+    if not args.verbose:  # Dask's scheduler and workers log at INFO by their own config: quiet unless -v
+        _quiet_dask()
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
