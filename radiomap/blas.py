@@ -21,7 +21,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["blas_threads", "openblas_thread_functions"]
+__all__ = ["blas_threads", "openblas_thread_functions", "dask_worker_environ"]
 
 
 @contextlib.contextmanager
@@ -81,3 +81,22 @@ def _thread_functions(libdir: str) -> tuple[Callable[[], int], Callable[[int], N
                 put.argtypes = [ctypes.c_int]
                 return get, put
     return None
+
+
+def dask_worker_environ() -> dict[str, str]:
+    """The environment for the worker processes of a local Dask cluster: Dask's own pre-spawn variables
+    (single-threaded OpenBLAS, MKL and OpenMP) without ``MALLOC_TRIM_THRESHOLD_``.
+
+    Dask sets ``MALLOC_TRIM_THRESHOLD_=65536`` in its workers to give memory back to the system sooner;
+    setting it turns off glibc's dynamic mmap threshold, so the estimators' many short-lived arrays of a
+    few hundred kB are mapped and unmapped each time: the pilot-based runs spent 25 % more wall time
+    in the kernel with it (2 runs in one process: 3.8 s of system time against 0.6 s). Use as
+    ``with dask.config.set({"distributed.nanny.pre-spawn-environ": dask_worker_environ()}):`` around the
+    cluster's creation. Needs ``distributed`` (imported here, only when called).
+    """
+    import dask
+    import distributed  # noqa: F401  (registers its configuration defaults)
+
+    env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    return {str(k): str(v) for k, v in env.items()}

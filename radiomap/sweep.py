@@ -310,7 +310,12 @@ def _run_dask(fn, todo, out, scheduler, n_workers, progress, desc, total, initia
 
     cluster = None
     if scheduler is None:
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=":0")
+        import dask
+
+        from .blas import dask_worker_environ
+
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": dask_worker_environ()}):
+            cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=":0")
         client = Client(cluster)
     else:
         client = Client(scheduler)

@@ -16,3 +16,21 @@ def test_blas_threads_sets_and_restores_every_openblas():
             pass
         assert [get() for get, _ in libs] == [1] * len(libs)
     assert [get() for get, _ in libs] == before
+
+
+def _worker_env(_run_id):
+    import os
+
+    return {"trim": os.environ.get("MALLOC_TRIM_THRESHOLD_", ""), "blas": os.environ.get("OPENBLAS_NUM_THREADS", "")}
+
+
+def test_local_dask_workers_single_threaded_blas_without_malloc_trim(tmp_path):
+    """Regression: Dask's MALLOC_TRIM_THRESHOLD_=65536 in the sweep's workers cost the pilot-based runs 25 % in
+    system time; the workers keep single-threaded OpenBLAS and lose only that variable."""
+    from radiomap.blas import dask_worker_environ
+    from radiomap.sweep import run_sweep
+
+    env = dask_worker_environ()
+    assert "MALLOC_TRIM_THRESHOLD_" not in env and env.get("OPENBLAS_NUM_THREADS") == "1"
+    got = run_sweep(_worker_env, [0, 1], tmp_path / "s", n_workers=2, progress=False)
+    assert [(g["trim"], g["blas"]) for g in got] == [("", "1")] * 2

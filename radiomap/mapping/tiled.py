@@ -302,8 +302,13 @@ def _client(scheduler: str | None, n_workers: int):
     from distributed import Client, LocalCluster
 
     if scheduler in (None, "local"):
-        cluster = LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=logging.WARNING)
+        import dask
+
+        from ..blas import dask_worker_environ
+
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": dask_worker_environ()}):
+            cluster = LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
+                                   dashboard_address=":0", silence_logs=logging.WARNING)
         return Client(cluster), cluster
     return Client(scheduler), None
 
