@@ -6,7 +6,7 @@ import pytest
 from scipy import fft as sfft
 
 from radiomap.estimation.beamspace import _BeamGrid
-from radiomap.estimation.common import refine_ml, synthesize, tone_refine
+from radiomap.estimation.common import phasors, refine_ml, synthesize, tone_refine
 from radiomap.estimation.cpd import _residual, cp_als
 from radiomap.jit import jit_enabled
 
@@ -130,6 +130,18 @@ def test_refine_ml_equals_the_reference_with_the_residual_formed():
     r_fast = Y - synthesize(*fast, (nz, nx, S))
     r_start = Y - synthesize(*start, g_true * 0.9, (nz, nx, S))
     assert np.vdot(r_fast, r_fast).real < np.vdot(r_start, r_start).real
+
+
+@pytest.mark.parametrize("n", [1, 8, 32, 33, 417, 3333])
+def test_phasors_equal_the_complex_exponential(n):
+    """The two-table phasors equal exp(j 2 pi k nu) to the rounding of the argument (about 2 pi n eps, the
+    error of np.exp itself), any length, no column too."""
+    nu = np.array([-0.5, -0.123456789, 0.0, 1e-9, 0.3, 0.4999999])
+    ref = np.exp(2j * np.pi * np.outer(np.arange(n), nu))
+    out = phasors(n, nu)
+    assert out.shape == (n, len(nu))
+    np.testing.assert_allclose(out, ref, rtol=0, atol=2e-15 * max(n, 32))
+    assert phasors(n, np.zeros(0)).shape == (n, 0)
 
 
 def test_jit_switch_and_python_fallback(monkeypatch):

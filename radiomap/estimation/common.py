@@ -243,15 +243,28 @@ def angles_to_nu(az: np.ndarray, el: np.ndarray, arr: Array) -> tuple[np.ndarray
     return arr.spacing_z_wl * np.sin(el), arr.spacing_x_wl * np.cos(el) * np.sin(az)
 
 
+def phasors(n: int, nu) -> np.ndarray:
+    """(n, R) complex ``exp(j 2 pi k nu_r)`` for ``k = 0..n-1``: a steering / delay factor.
+
+    For long factors (n > 32) the products of two tables, ``exp(j 2 pi (B h) nu) exp(j 2 pi l nu)`` with
+    ``k = B h + l`` and ``B = ceil(sqrt(n))``: 2 sqrt(n) complex exponentials per column instead of n, a
+    quarter of the time at n = 417, equal to ``np.exp`` within its own argument rounding (~1e-13).
+    """
+    nu = np.asarray(nu, dtype=np.float64).reshape(-1)
+    if n <= 32:
+        return np.exp(2j * np.pi * np.outer(np.arange(n), nu))
+    B = math.isqrt(n - 1) + 1
+    lo = np.exp(2j * np.pi * np.outer(np.arange(B), nu))
+    hi = np.exp(2j * np.pi * np.outer(np.arange(0, n, B), nu))
+    return (hi[:, None, :] * lo[None, :, :]).reshape(len(hi) * B, len(nu))[:n]
+
+
 def steering_factors(nu_z, nu_x, nu_d, nz: int, nx: int, S: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The three CPD factor matrices of unit-gain paths: (N_z, R), (N_x, R), (S, R) complex.
 
     ``[a_z]_n = exp(j 2 pi n nu_z)``, likewise for ``nu_x`` and the delay phase ``nu_d = -df tau``.
     """
-    az_ = np.exp(2j * np.pi * np.outer(np.arange(nz), nu_z))
-    ax_ = np.exp(2j * np.pi * np.outer(np.arange(nx), nu_x))
-    d_ = np.exp(2j * np.pi * np.outer(np.arange(S), nu_d))
-    return az_, ax_, d_
+    return phasors(nz, nu_z), phasors(nx, nu_x), phasors(S, nu_d)
 
 
 def response_matrix(nu_z, nu_x, nu_d, shape) -> np.ndarray:
@@ -309,9 +322,11 @@ def refine_ml(Y: np.ndarray, nu_z, nu_x, nu_d, gain, iters: int = 8, fix_z: bool
     """Joint maximum-likelihood refinement (Levenberg-Marquardt on ``||Y - mu||^2``) of all paths at once.
 
     Parameters per path: (nu_z, nu_x, nu_d, Re rho, Im rho); ``fix_z`` / ``fix_x`` keep a spatial frequency
-    (a dimension of length 1). Each column of the Jacobian is a Kronecker product of three factors, so
-    ``D^H D`` is a Hadamard product of three small Grams and ``D^H r`` a contraction: O(N R) per
-    iteration. A step is taken only when it lowers the cost, so the result is never worse than the start.
+    (a dimension of length 1). Each column of the Jacobian is a Kronecker product of three factors, each
+    factor a path's steering vector ``f`` or its derivative ``df``, so ``D^H D`` is a Hadamard product of
+    three Grams of ``[f, df]`` (2R columns per mode, indexed out to the K R columns of the Jacobian) and
+    ``D^H r`` a contraction of ``Y [f_d, df_d]^*``: O(N R) per iteration, the residual never formed. A step
+    is taken only when it lowers the cost, so the result is never worse than the start.
 
     Returns
     -------
@@ -319,20 +334,26 @@ def refine_ml(Y: np.ndarray, nu_z, nu_x, nu_d, gain, iters: int = 8, fix_z: bool
     gain : (R,) complex
     """
     nz, nx, S = Y.shape
+    dims = (nz, nx, S)
     nu = [np.array(nu_z, dtype=float), np.array(nu_x, dtype=float), np.array(nu_d, dtype=float)]
     g = np.array(gain, dtype=complex)
     R = len(g)
     if R == 0 or iters <= 0:
         return (*nu, g)
-    free = [not fix_z, not fix_x, True]
-    idx = [np.arange(nz), np.arange(nx), np.arange(S)]
+    free = [k for k, fixed in enumerate((fix_z, fix_x, False)) if not fixed]
+    # Jacobian column blocks: one per free frequency (its mode's factor is df, the coefficient g), then Re rho
+    # and Im rho (all factors f, coefficients 1 and j); sel[k] indexes mode k's [f, df] columns per block
+    blocks = [*free, -1, -1]
+    r_ = np.arange(R)
+    sel = [np.concatenate([r_ + R * (b == k) for b in blocks]) for k in range(3)]
+    ramp = [2j * np.pi * np.arange(n)[:, None] for n in dims]
 
     y2 = Y.reshape(nz * nx, S)
     y_energy = float(np.vdot(y2, y2).real)
 
     def cost(nu_, g_):
         # ||Y - mu||^2 = ||Y||^2 - 2 Re g^H B^H y + g^H (B^H B) g, from the Kronecker factors (mu never formed)
-        f_ = [np.exp(2j * np.pi * np.outer(idx[k], nu_[k])) for k in range(3)]  # (n_k, R) steering factors
+        f_ = [phasors(dims[k], nu_[k]) for k in range(3)]  # (n_k, R) steering factors
         sp = (f_[0][:, None, :] * f_[1][None, :, :]).reshape(nz * nx, R)
         proj = np.einsum("nr,nr->r", sp.conj(), y2 @ f_[2].conj())
         gram = (f_[0].conj().T @ f_[0]) * (f_[1].conj().T @ f_[1]) * (f_[2].conj().T @ f_[2])
@@ -342,22 +363,15 @@ def refine_ml(Y: np.ndarray, nu_z, nu_x, nu_d, gain, iters: int = 8, fix_z: bool
     c, f, sp = cost(nu, g)
     lam = 1e-3
     for _ in range(iters):
-        df_ = [f[k] * (2j * np.pi * idx[k][:, None]) for k in range(3)]
-        # columns: for each free nu_k: g * (df_k in mode k, f elsewhere); gain re: f f f; gain im: j f f f
-        cols = []
-        for k in range(3):
-            if free[k]:
-                fac = [f[0], f[1], f[2]]
-                fac[k] = df_[k]
-                cols.append((fac[0] * g, fac[1], fac[2]))
-        cols.append((f[0], f[1], f[2]))
-        cols.append((1j * f[0], f[1], f[2]))
-        Fz = np.concatenate([c_[0] for c_ in cols], axis=1)  # (nz, K R)
-        Fx = np.concatenate([c_[1] for c_ in cols], axis=1)
-        Fd = np.concatenate([c_[2] for c_ in cols], axis=1)
-        H = np.real((Fz.conj().T @ Fz) * (Fx.conj().T @ Fx) * (Fd.conj().T @ Fd))
-        t = (y2 @ Fd.conj() - (sp * g) @ (f[2].T @ Fd.conj())).reshape(nz, nx, -1)  # r @ conj(Fd), r never formed
-        grad = np.real(np.einsum("ijr,ir,jr->r", t, Fz.conj(), Fx.conj()))
+        D = [np.concatenate([f[k], f[k] * ramp[k]], axis=1) for k in range(3)]  # (n_k, 2R): [f, df]
+        G = [D[k].conj().T @ D[k] for k in range(3)]  # (2R, 2R)
+        coef = np.concatenate([g] * len(free) + [np.ones(R), np.full(R, 1j)])  # (K R,)
+        H = np.real(np.outer(coef.conj(), coef) * G[0][np.ix_(sel[0], sel[0])] * G[1][np.ix_(sel[1], sel[1])]
+                    * G[2][np.ix_(sel[2], sel[2])])
+        # r @ conj([f_d, df_d]) = y2 conj(D_d) - (sp g) (f_d^T conj(D_d)), and f_d^T conj(D_d) = conj(G_d[:R])
+        t = (y2 @ D[2].conj() - (sp * g) @ G[2][:R].conj()).reshape(nz, nx, 2 * R)
+        grad = np.real(coef.conj() * np.einsum("ijc,ic,jc->c", t[:, :, sel[2]], D[0][:, sel[0]].conj(),
+                                               D[1][:, sel[1]].conj()))
         dH = np.diag(H).copy()
         improved = False
         for _ in range(6):
@@ -369,10 +383,9 @@ def refine_ml(Y: np.ndarray, nu_z, nu_x, nu_d, gain, iters: int = 8, fix_z: bool
             st = step.reshape(-1, R)
             j = 0
             nu_new = [n.copy() for n in nu]
-            for k in range(3):
-                if free[k]:
-                    nu_new[k] = nu[k] + st[j]
-                    j += 1
+            for k in free:
+                nu_new[k] = nu[k] + st[j]
+                j += 1
             g_new = g + st[j] + 1j * st[j + 1]
             c_new, f_new, sp_new = cost(nu_new, g_new)
             if c_new < c:

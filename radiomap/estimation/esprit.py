@@ -97,6 +97,10 @@ class EspritConfig:
         refine, kept when the penalised cost drops (0 = off; needs ``ml_refine``).
     merge_candidates : int
         Close paths tried per merge round (weakest first).
+    residual_oversample_space : int
+        Spatial zero-padding factor of the order update's beamspace grid (2: a quarter of the grid of
+        the beamspace estimator's default 4, up to 1.4 dB more scalloping loss on the grid's test; on the
+        pilot-based tensors the same recovery within 0.1 %, fewer false alarms).
     """
 
     max_paths: int = 50
@@ -113,6 +117,7 @@ class EspritConfig:
     ml_iters: int = 8
     merge_tries: int = 5
     merge_candidates: int = 8
+    residual_oversample_space: int = 2
 
     def __post_init__(self) -> None:
         if isinstance(self.max_paths, bool) or int(self.max_paths) != self.max_paths or self.max_paths < 1:
@@ -129,6 +134,9 @@ class EspritConfig:
             raise ValueError(f"esprit order_passes must be >= 1; got {self.order_passes}")
         if self.als_iters < 1:
             raise ValueError(f"esprit als_iters must be >= 1; got {self.als_iters}")
+        if isinstance(self.residual_oversample_space, bool) or int(self.residual_oversample_space) < 1:
+            raise ValueError(f"esprit residual_oversample_space must be an integer >= 1; got "
+                             f"{self.residual_oversample_space}")
 
 
 # ---------------------------------------------------------------------------------------------- SA
@@ -343,7 +351,8 @@ class EspritEstimator:
             if room <= 0 or sigma2 <= 0:
                 break
             resid = y - synthesize(*nus, g, y.shape)
-            extra = BeamspaceEstimator(BeamspaceConfig(max_paths=room, pfa=cfg.pfa, refine_sweeps=1))(
+            extra = BeamspaceEstimator(BeamspaceConfig(
+                max_paths=room, pfa=cfg.pfa, refine_sweeps=1, oversample_space=int(cfg.residual_oversample_space)))(
                 resid, df, arr, noise_var=sigma2, strict=False)
             if not len(extra):
                 break
