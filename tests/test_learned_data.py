@@ -4,8 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from radiomap.learning import LearnDataConfig, LearnDataset, generate_dataset, labels_from_paths, sample_ue_poses
-from radiomap.pipelines.radio_point_cloud import load_scene, variant_scene
+from radiomap.learning import (LearnDataConfig, LearnDataset, concatenate_datasets, generate_dataset, labels_from_paths,
+                               sample_ue_poses)
+from radiomap.pipelines.radio_point_cloud import load_scene, randomised_scene, training_dataset, variant_scene
 
 
 @pytest.fixture(scope="module")
@@ -85,6 +86,46 @@ def test_trajectory_set_and_variants(scene):
         sc = variant_scene(scene, kind)
         d = generate_dataset(sc, LearnDataConfig(sampling="trajectory", workers=1), progress=False)
         assert d.rp_mask.sum() > 200
+
+
+def test_randomised_scenes_and_the_mixed_training_set(scene, small):
+    a = [randomised_scene(scene, np.random.default_rng([0, 14])) for _ in range(2)]
+    rng = np.random.default_rng([0, 14])
+    many = [randomised_scene(scene, rng) for _ in range(16)]
+    np.testing.assert_array_equal(a[0][0].objects[0].mesh.vertices, a[1][0].objects[0].mesh.vertices)  # seeded
+    assert a[0][1] == a[1][1]
+    n_cyl = 0
+    for sc, (lo, hi) in many:
+        assert [o.name for o in sc.objects] == ["building1", "building2"]
+        x1 = sc.objects[0].mesh.vertices[:, 0].max()          # building 1's face, building 2's face
+        x2 = sc.objects[1].mesh.vertices[:, 0].min()
+        assert -56 - 1e-6 <= x1 <= -38 + 0.2 and 32 - 0.2 <= x2 <= 52 + 1e-6
+        assert lo >= max(-40.0, x1 + 3.0 - 0.2) and hi <= min(35.0, x2 - 3.0 + 0.2) and lo < hi
+        n_cyl += sum(len(o.mesh.vertices) > 8 for o in sc.objects)
+        np.testing.assert_array_equal(sc.base_stations[0].position, scene.base_stations[0].position)
+    assert 0 < n_cyl < 32                                     # both walls and cylinders occur
+    cfg = LearnDataConfig(n_examples=40, chunk_size=20, workers=1, seed=3)
+    ds = training_dataset(scene, cfg, "randomised", n_scenes=4, progress=False)
+    assert len(ds) == 40 and ds.config.n_examples == 40
+    base = generate_dataset(scene, LearnDataConfig(n_examples=20, chunk_size=20, workers=1, seed=3), progress=False)
+    np.testing.assert_array_equal(ds.cir[:20], base.cir)      # the first half is the scene itself, same seed
+    assert ds.rp_mask[20:].sum() > 0 and np.isfinite(ds.rp_points[ds.rp_mask]).all()
+    with pytest.raises(ValueError, match="train geometry"):
+        training_dataset(scene, cfg, "city", progress=False)
+    with pytest.raises(ValueError, match="at least 5"):
+        training_dataset(scene, LearnDataConfig(n_examples=6, workers=1), "randomised", n_scenes=4, progress=False)
+
+
+def test_concatenate_datasets(small):
+    both = concatenate_datasets([small, small.subset(slice(0, 5))])
+    assert len(both) == 29 and both.config.n_examples == 29
+    np.testing.assert_array_equal(both.rp_range_m[24:], small.rp_range_m[:5])
+    other = small.subset(slice(0, 3))
+    other.bs_position = small.bs_position + 1.0
+    with pytest.raises(ValueError, match="bs_position"):
+        concatenate_datasets([small, other])
+    with pytest.raises(ValueError, match="at least one"):
+        concatenate_datasets([])
 
 
 def test_labels_from_empty_paths():

@@ -157,6 +157,29 @@ def test_bins_decode_and_loss_by_hand():
         LearnModelConfig(head="mixture")
 
 
+def test_bins_mean_decode_is_the_posterior_mean():
+    cfg = LearnModelConfig.preset("tiny", n_samples=32, n_directions=2, max_range_m=10.0, head="bins", range_bin_m=2.0,
+                                  bins_decode="mean")
+    k = cfg.n_range_bins
+    out = torch.full((1, 2, 2, 2 * k + 1), -30.0)
+    out[..., k + 1:] = 0.0
+    out[0, :, :, 0] = -30.0                       # nothing empty
+    # direction 0 of the RP head: bins 1 and 2 with probabilities 1/4 and 3/4, offsets +0.2 and -0.4
+    out[0, 1, 0, 1 + 1], out[0, 1, 0, 1 + 2] = 0.0, float(np.log(3.0))
+    out[0, 1, 0, k + 1 + 1], out[0, 1, 0, k + 1 + 2] = 0.2, -0.4
+    out[0, :, 1, 1 + 4] = 10.0                    # direction 1: bin 4 alone, offset 0
+    r = decode_bins(out, cfg)
+    expect = 2.0 * (0.25 * (1.5 + 0.2) + 0.75 * (2.5 - 0.4))
+    assert float(r[0, 1, 0]) == pytest.approx(expect, abs=1e-5)
+    assert float(r[0, 1, 1]) == pytest.approx(9.0, abs=1e-3)
+    # argmax reads bin 2 with its offset
+    r_arg = decode_bins(out, LearnModelConfig.preset("tiny", n_samples=32, n_directions=2, max_range_m=10.0,
+                                                     head="bins", range_bin_m=2.0))
+    assert float(r_arg[0, 1, 0]) == pytest.approx(2.0 * 2.1, abs=1e-5)
+    with pytest.raises(ValueError, match="bins_decode must be one of"):
+        LearnModelConfig(bins_decode="median")
+
+
 def test_bins_head_learns_the_toy_ranges(tmp_path):
     cfg = _cfg(head="bins", range_bin_m=4.0)
     data = _toy_data(16)

@@ -39,7 +39,8 @@ from .checkpoint import (CHECKPOINT_FORMAT, PRETRAINED_CHECKPOINT, CheckpointErr
                          model_config_from_checkpoint, record_evaluation, weights_sha256)
 from .clean import CleanConfig, CleanEstimator
 from .config import LearnModelConfig, LearnTrainConfig
-from .data import DATASET_FORMAT, LearnDataConfig, LearnDataset, generate_dataset, labels_from_paths, sample_ue_poses
+from .data import (DATASET_FORMAT, LearnDataConfig, LearnDataset, concatenate_datasets, generate_dataset, labels_from_paths,
+                   sample_ue_poses)
 from .estimates import RangeEstimates
 from .estimator import RangeEstimator
 from .evaluate import evaluate_sequence, range_accuracy, statistical_outlier_filter
@@ -65,7 +66,7 @@ __all__ = [
     "RangeEstimates", "RangeEstimator", "CleanEstimator", "refine_ranges", "snap_rp_ranges", "SnapResult",
     "per_example_chamfer", "choose_snr_cut",
     # data
-    "LearnDataset", "generate_dataset", "sample_ue_poses", "labels_from_paths", "DATASET_FORMAT",
+    "LearnDataset", "generate_dataset", "concatenate_datasets", "sample_ue_poses", "labels_from_paths", "DATASET_FORMAT",
     # scores
     "range_accuracy", "evaluate_sequence", "statistical_outlier_filter",
 ]

@@ -36,7 +36,7 @@ from typing import Any
 from ..config import register_config
 from .features import INPUT_MODES, features_per_sample
 
-__all__ = ["LearnModelConfig", "LearnTrainConfig", "RP_TARGETS", "HEADS", "replace", "MAX_PARAMETERS"]
+__all__ = ["LearnModelConfig", "LearnTrainConfig", "RP_TARGETS", "HEADS", "BINS_DECODES", "replace", "MAX_PARAMETERS"]
 
 MAX_PARAMETERS = 100_000_000
 """Largest network (parameters) a model configuration may describe (400 MB of float32; the paper's
@@ -48,6 +48,9 @@ RP_TARGETS = ("range", "excess")
 HEADS = ("regress", "bins")
 """Range heads (``LearnModelConfig.head``): ``regress`` (the paper's sigmoid regression) or ``bins``
 (classification over range bins plus an empty class, and an offset within the bin)."""
+
+BINS_DECODES = ("argmax", "mean")
+"""How the ``bins`` head's range is read (``LearnModelConfig.bins_decode``)."""
 
 
 @register_config("learn_model")
@@ -95,6 +98,10 @@ class LearnModelConfig:
         (:func:`radiomap.learning.model.decode_bins`).
     range_bin_m : float
         Bin width ``w`` [m] of the ``bins`` head.
+    bins_decode : str
+        How the ``bins`` head's range is read (:data:`BINS_DECODES`): ``argmax`` (the most likely bin and
+        its offset) or ``mean`` (the posterior mean of the range over the non-empty bins, each bin at its
+        centre plus its offset: the least-squares estimate under the network's own bin probabilities).
     """
 
     __config_bounds__ = {"n_samples": (1, 100_000), "input_samples": (0, 100_000), "n_antennas": (1, 1024), "n_directions": (1, 3600),
@@ -120,8 +127,11 @@ class LearnModelConfig:
     rp_target: str = "range"
     head: str = "regress"
     range_bin_m: float = 2.0
+    bins_decode: str = "argmax"
 
     def __post_init__(self) -> None:
+        if self.bins_decode not in BINS_DECODES:
+            raise ValueError(f"bins_decode must be one of {BINS_DECODES}; got {self.bins_decode!r}")
         if self.head not in HEADS:
             raise ValueError(f"head must be one of {HEADS}; got {self.head!r}")
         if not (math.isfinite(self.range_bin_m) and 0 < self.range_bin_m <= self.max_range_m):
@@ -199,6 +209,10 @@ class LearnModelConfig:
             "cpu": dict(patch=8, input_samples=208, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4,
                         n_encoder_layers=2, n_decoder_layers=1, ff_dim=128, dropout=0.0, head="bins",
                         range_bin_m=2.0),
+            # the cpu shape with the posterior-mean range read-out (trained on the randomised geometry)
+            "cpu-mix": dict(patch=8, input_samples=208, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4,
+                            n_encoder_layers=2, n_decoder_layers=1, ff_dim=128, dropout=0.0, head="bins",
+                            range_bin_m=2.0, bins_decode="mean"),
             # the cpu preset before the range-bin head (UE RMSE 0.72 m, final Chamfer 1.72 m; 838 s on 2 idle cores)
             "cpu-regress": dict(patch=8, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4, n_encoder_layers=2,
                                 n_decoder_layers=2, ff_dim=128, dropout=0.0),
@@ -285,6 +299,7 @@ class LearnTrainConfig:
             # a fixed epoch count (no wall-clock cap) so that the same seed gives the same model on any
             # machine; 16 epochs of 24000 examples (21600 trained on) take 838 s on 2 idle cores
             "cpu": dict(epochs=5, batch_size=16, lr=2e-3, warmup_epochs=0.25, threads=2),
+            "cpu-mix": dict(epochs=5, batch_size=16, lr=2e-3, warmup_epochs=0.25, threads=2),
             "cpu-regress": dict(epochs=16, batch_size=16, lr=2e-3, warmup_epochs=1.0, threads=2),
             "tiny": dict(epochs=200, batch_size=8, lr=3e-3, warmup_epochs=0.0, schedule="constant",
                          val_fraction=0.0, grad_clip=0.0, weight_decay=0.0),

@@ -49,7 +49,7 @@ from ..config import config_from_dict, config_to_dict, register_config
 from ..io import load_npz, save_npz
 
 __all__ = ["LearnDataConfig", "LearnDataset", "generate_dataset", "sample_ue_poses", "labels_from_paths",
-           "DATASET_FORMAT"]
+           "concatenate_datasets", "DATASET_FORMAT"]
 
 log = logging.getLogger(__name__)
 
@@ -353,6 +353,36 @@ def generate_dataset(scene, cfg: LearnDataConfig | None = None, progress: bool =
     log.info("dataset: %d examples, %.1f RP directions and %.2f BS directions per example", len(ds),
              ds.rp_mask.sum(1).mean(), ds.bs_mask.sum(1).mean())
     return ds
+
+
+def concatenate_datasets(parts: list[LearnDataset], config: LearnDataConfig | None = None) -> LearnDataset:
+    """The examples of several datasets of the same BS, in order (e.g. made on different scenes).
+
+    Parameters
+    ----------
+    parts : list of LearnDataset
+        At least one; all with the same ``bs_position`` and the same CIR and direction shapes.
+    config : LearnDataConfig, optional
+        The config recorded with the result (default: the first part's, with ``n_examples`` the total).
+
+    Returns
+    -------
+    LearnDataset
+    """
+    if not parts:
+        raise ValueError("concatenate_datasets needs at least one dataset; got none")
+    bs = parts[0].bs_position
+    for i, d in enumerate(parts[1:], 1):
+        if not np.allclose(d.bs_position, bs):
+            raise ValueError(f"dataset {i}: bs_position must equal the first dataset's {bs.tolist()}; "
+                             f"got {np.asarray(d.bs_position).tolist()}")
+        if d.cir.shape[1:] != parts[0].cir.shape[1:] or d.rp_mask.shape[1:] != parts[0].rp_mask.shape[1:]:
+            raise ValueError(f"dataset {i}: CIRs {d.cir.shape[1:]} and directions {d.rp_mask.shape[1:]} must match "
+                             f"the first dataset's {parts[0].cir.shape[1:]} and {parts[0].rp_mask.shape[1:]}")
+    n = sum(len(d) for d in parts)
+    cfg = config or dataclasses.replace(parts[0].config, n_examples=max(n, 1))
+    return LearnDataset(**{k: np.concatenate([getattr(d, k) for d in parts]) for k in _FIELDS},
+                        bs_position=np.asarray(bs).copy(), config=cfg)
 
 
 def with_config(cfg: LearnDataConfig, **kw: Any) -> LearnDataConfig:

@@ -209,7 +209,8 @@ def decode_bins(out, cfg: LearnModelConfig):
 
     A direction has a path where the empty class has probability below 0.5 (RP), and for the BS in the
     single direction where it is least likely (eq. 11's single-BS case); its range is
-    ``(k* + 0.5 + offset[k*]) w`` for the most likely bin ``k*`` (0-based), at least 1 mm.
+    ``(k* + 0.5 + offset[k*]) w`` for the most likely bin ``k*`` (0-based) with ``bins_decode = "argmax"``,
+    or ``w sum_k p(k | not empty) (k + 0.5 + offset[k])`` with ``"mean"``; at least 1 mm.
 
     Parameters
     ----------
@@ -227,8 +228,13 @@ def decode_bins(out, cfg: LearnModelConfig):
     k = cfg.n_range_bins
     logits, offsets = out[..., :k + 1].float(), out[..., k + 1:].float()
     p_empty = torch.softmax(logits, dim=-1)[..., 0]
-    kb = torch.argmax(logits[..., 1:], dim=-1, keepdim=True)
-    rng = ((kb.float() + 0.5 + torch.gather(offsets, -1, kb)) * cfg.range_bin_m).squeeze(-1).clamp(min=1e-3)
+    if cfg.bins_decode == "mean":   # posterior mean over the non-empty bins
+        pb = torch.softmax(logits[..., 1:], dim=-1)
+        centres = torch.arange(k, dtype=pb.dtype, device=pb.device) + 0.5 + offsets
+        rng = ((pb * centres).sum(-1) * cfg.range_bin_m).clamp(min=1e-3)
+    else:
+        kb = torch.argmax(logits[..., 1:], dim=-1, keepdim=True)
+        rng = ((kb.float() + 0.5 + torch.gather(offsets, -1, kb)) * cfg.range_bin_m).squeeze(-1).clamp(min=1e-3)
     det_rp = p_empty[:, 1] < 0.5
     det_bs = torch.zeros_like(det_rp)
     det_bs.scatter_(1, torch.argmin(p_empty[:, 0], dim=1, keepdim=True), True)

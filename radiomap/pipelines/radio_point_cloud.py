@@ -92,6 +92,74 @@ def variant_scene(base, kind: str):
     return sc
 
 
+TRAIN_GEOMETRIES = ("two_buildings", "randomised")
+"""Training geometries of the reproduction (``--train-geometry``): the scene alone, or half the examples on
+:func:`randomised_scene` variants of it."""
+
+
+def randomised_scene(base, rng: np.random.Generator):
+    """A random variant of ``two_buildings`` for training (same BS, same trajectory, 30 m concrete buildings).
+
+    Building 1's face at ``x1 ~ U(-56, -38)`` m, Building 2's at ``x2 ~ U(32, 52)`` m; each is, independently with
+    probability 0.4, a cylinder (64 facets) of radius ``U(10, 40)`` m whose face touches that x at
+    ``y_c ~ U(20, 80)`` m, else a wall over y = 0..110 m. The evaluation variants (:func:`variant_scene`) are
+    members of this family with probability zero.
+
+    Returns
+    -------
+    scene : radiomap.Scene
+    x_range_m : (float, float)
+        The training box in x [m] that stays 3 m clear of both faces (within two_buildings' [-40, 35]).
+    """
+    sc = base.copy()
+    sc.objects = []
+    y0, y1, h = 0.0, 110.0, 30.0
+    x1, x2 = float(rng.uniform(-56.0, -38.0)), float(rng.uniform(32.0, 52.0))
+    for name, x, side in (("building1", x1, -1.0), ("building2", x2, 1.0)):
+        if rng.random() < 0.4:
+            r, yc = float(rng.uniform(10.0, 40.0)), float(rng.uniform(20.0, 80.0))
+            sc.add_cylinder(name, (x + side * r, yc), r, h, material="concrete", segments=64)
+        else:
+            seg = [[x, y0], [x, y1]] if side < 0 else [[x, y1], [x, y0]]
+            sc.add_walls(name, [seg], h, material="concrete")
+    sc.name = f"{base.name}_randomised"
+    return sc, (max(-40.0, x1 + 3.0), min(35.0, x2 - 3.0))
+
+
+def training_dataset(scene, dcfg, geometry: str = "two_buildings", n_scenes: int = 16, random_share: float = 0.5,
+                     progress: bool = True):
+    """The reproduction's training set: ``dcfg.n_examples`` examples on ``scene`` (``geometry =
+    "two_buildings"``), or (``"randomised"``) a ``random_share`` of them spread over ``n_scenes``
+    :func:`randomised_scene` variants (geometry seeded by ``[dcfg.seed, 14]``, scene ``i``'s poses and noise
+    by ``dcfg.seed + 1 + i``) and the rest on ``scene`` itself (seed ``dcfg.seed``).
+
+    Returns
+    -------
+    LearnDataset
+        Its ``config`` is ``dcfg`` (with the total ``n_examples``).
+    """
+    from ..learning import concatenate_datasets, generate_dataset
+    from ..learning.data import with_config
+
+    if geometry not in TRAIN_GEOMETRIES:
+        raise ValueError(f"train geometry must be one of {TRAIN_GEOMETRIES}; got {geometry!r}")
+    if geometry == "two_buildings":
+        return generate_dataset(scene, dcfg, progress=progress)
+    n = int(dcfg.n_examples)
+    n_rand = int(round(n * random_share))
+    if n - n_rand < 1 or n_rand < n_scenes:
+        raise ValueError(f"--train-examples must be at least {n_scenes + 1} for the randomised geometry; got {n}")
+    parts = [generate_dataset(scene, with_config(dcfg, n_examples=n - n_rand), progress=progress)]
+    rng = np.random.default_rng([int(dcfg.seed), 14])
+    per = np.full(n_scenes, n_rand // n_scenes)
+    per[: n_rand % n_scenes] += 1
+    for i, k in enumerate(per):
+        sc, xr = randomised_scene(scene, rng)
+        parts.append(generate_dataset(sc, with_config(dcfg, n_examples=int(k), seed=int(dcfg.seed) + 1 + i,
+                                                      x_range_m=xr), progress=progress))
+    return concatenate_datasets(parts, dcfg)
+
+
 def _jsonable(d):
     return jsonable(d, drop=("alignment",))
 
@@ -206,19 +274,20 @@ def _train_or_load(args, scene, out: Path):
     if args.max_train_seconds is not None:
         over["max_seconds"] = args.max_train_seconds
     tcfg = LearnTrainConfig.preset(preset, **over)
-    data_file = out / "train.npz"
+    geometry = getattr(args, "train_geometry", "two_buildings")
+    data_file = out / ("train.npz" if geometry == "two_buildings" else f"train_{geometry}.npz")
     ds = None
     if data_file.exists():
         ds = LearnDataset.load(data_file)
         if config_to_dict(dataclasses.replace(ds.config, workers=dcfg.workers)) != config_to_dict(dcfg):
             ds = None
     if ds is None:
-        ds = generate_dataset(scene, dcfg, progress=args.progress)
+        ds = training_dataset(scene, dcfg, geometry, progress=args.progress)
         ds.save(data_file)
-    res = train(ds, mcfg, tcfg, ck, resume=args.resume, progress=args.progress,
-                data_info={"learn_data": config_to_dict(dcfg), "n_examples": len(ds)}, device=device)
+    info = {"learn_data": config_to_dict(dcfg), "n_examples": len(ds), "train_geometry": geometry}
+    res = train(ds, mcfg, tcfg, ck, resume=args.resume, progress=args.progress, data_info=info, device=device)
     return (RangeEstimator.from_result(res, threads=args.threads, device=device), res.train_seconds,
-            {"learn_data": config_to_dict(dcfg)}, (ds, _val_indices(len(ds), tcfg)))
+            info, (ds, _val_indices(len(ds), tcfg)))
 
 
 def trajectory_config(data_info: dict, seed: int = 0, snr_db: float = 30.0):
@@ -416,7 +485,7 @@ def results_markdown(r: dict) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", "--out", dest="out", metavar="DIR", required=True, help="output folder")
-    p.add_argument("--preset", choices=["cpu", "cpu-regress", "paper"], default=None,
+    p.add_argument("--preset", choices=["cpu", "cpu-mix", "cpu-regress", "paper"], default=None,
                    help="model and training preset (default cpu; with --checkpoint the checkpoint's own)")
     p.add_argument("--checkpoint", help="load this checkpoint if it exists, else train and save it here")
     p.add_argument("--pretrained", action="store_true",
@@ -424,6 +493,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", action="store_true", help="continue training from --checkpoint (or DIR/model.pt)")
     p.add_argument("--scene", default="two_buildings", help="scene folder or name under scenes/")
     p.add_argument("--train-examples", type=int, default=48000, help="training samples (the cpu preset: 48000)")
+    p.add_argument("--train-geometry", choices=list(TRAIN_GEOMETRIES), default="two_buildings",
+                   help="training scenes: the scene alone, or half the examples on 16 random variants of it (walls "
+                        "and cylinders at random positions; see randomised_scene)")
     p.add_argument("--epochs", type=int, default=0, help="override the preset's epochs (0 = preset)")
     p.add_argument("--max-train-seconds", type=float, default=None, help="override the preset's time limit")
     p.add_argument("--snr-db", type=float, default=30.0, help="CIR SNR [dB]")

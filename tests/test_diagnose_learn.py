@@ -1,0 +1,40 @@
+"""tools/diagnose_learn.py: its figures agree with the evaluation they decompose (shipped model, two_buildings)."""
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+
+def _load():
+    p = Path(__file__).resolve().parents[1] / "tools" / "diagnose_learn.py"
+    spec = importlib.util.spec_from_file_location("diagnose_learn", p)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_diagnosis_decomposes_the_shipped_models_chamfer(capsys):
+    from radiomap.learning import RangeEstimator, generate_dataset
+    from radiomap.pipelines.radio_point_cloud import load_scene, trajectory_config
+
+    mod = _load()
+    est = RangeEstimator.pretrained(threads=1, device="cpu")
+    ds = generate_dataset(load_scene("two_buildings"), trajectory_config(est.checkpoint["data_info"]), progress=False)
+    d = mod.diagnose(est, ds)
+    # the Chamfer distance is the mean of its two halves; the detection counts add up to the true bins
+    assert d["chamfer_final_m"] == pytest.approx(0.5 * (d["est_to_true_m"] + d["true_to_est_m"]), rel=1e-9)
+    assert d["rp_detected"] + d["rp_missed"] == d["reference_points"] == int(ds.rp_mask.sum())
+    assert sum(d["per_direction"]["true"]) == d["reference_points"]
+    assert sum(d["per_direction"]["false_alarms"]) == d["rp_false_alarms"]
+    assert sum(n for n, _, _ in d["bands"].values()) == d["rp_detected"]
+    assert 0 <= d["share_within_1m"] <= 1 and d["abs_quantiles_m"]["50"] == pytest.approx(d["rp_range_median_m"])
+    # the model's own read-out (argmax, p_empty < 0.5) reproduces the model's figure in the grid
+    own = d["readout_grid"][f"{est.cfg.bins_decode}, p_empty < 0.5"]
+    assert own[0] == pytest.approx(d["chamfer_final_m"], abs=1e-9)
+    assert own[1] == d["n_points"] and own[2] == d["rp_false_alarms"]
+    assert np.isfinite(d["worst_step_mean_m"]) and 0 <= d["worst_step"] < 40
+    mod._print("two_buildings", d)
+    assert "Chamfer halves" in capsys.readouterr().out

@@ -1,0 +1,158 @@
+#!/usr/bin/env python
+"""Where a range network's Chamfer distance comes from, on the reproduction's 40-step trajectories.
+
+For a checkpoint (default: the shipped model) and each scene (two_buildings, curved, moved; the evaluation
+noise seed of ``radiomap reproduce radio-point-cloud``), network alone, heading known, prints:
+
+* detection: RP bins detected / missed / false alarms, the empty-class probability of the false alarms
+  and of the true detections (``bins`` head);
+* range errors on the detected true bins: signed mean and median, quantiles of the absolute error, the
+  share of gross errors (> 5 m), the error by true range band, and per direction bin;
+* the two halves of the Chamfer distance (mean NN distance estimate -> truth and truth -> estimate), the
+  share of map points more than 5 m from any true RP, and the step whose points lie farthest from the truth;
+* with a ``bins`` head: the final Chamfer for each range read-out (``argmax``, ``mean``) and RP detection
+  threshold on the empty-class probability (0.5 is the model's rule; the others are diagnostics on the
+  evaluation trajectory itself, not a way to choose a threshold).
+
+    .venv/bin/python tools/diagnose_learn.py [CHECKPOINT] [--scenes two_buildings curved moved] [--threads 1]
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+
+def _raw_outputs(est, cirs: np.ndarray) -> np.ndarray:
+    """(N, 2, M, 2 K + 1) raw head outputs of a ``bins`` network."""
+    import torch
+
+    from radiomap.learning import cir_features
+    from radiomap.learning.model import torch_threads
+
+    with torch_threads(est.threads), torch.no_grad():
+        x = torch.from_numpy(cir_features(cirs, est.cfg)).to(est.device)
+        return est.model(x).float().cpu().numpy()
+
+
+def diagnose(est, ds) -> dict:
+    """The figures listed in the module docstring for range estimator ``est`` on trajectory dataset ``ds``."""
+    from scipy.spatial import cKDTree
+
+    from radiomap.learning import evaluate_sequence, range_accuracy
+
+    r = est(ds.cir)
+    res = evaluate_sequence(r, ds, with_icp=False)
+    acc = range_accuracy(r, ds)
+    both = r.rp_valid & ds.rp_mask
+    err = r.rp_range_m - ds.rp_range_m
+    e = err[both]
+    tr = ds.rp_range_m[both]
+    bands = {}
+    for lo, hi in ((0, 40), (40, 60), (60, 100), (100, 1e9)):
+        s = (tr >= lo) & (tr < hi)
+        if s.any():
+            bands[f"{lo}-{hi if hi < 1e9 else 'inf'} m"] = (int(s.sum()), float(np.abs(e[s]).mean()), float(e[s].mean()))
+    al = res["alignment"]
+    pts, ref = al.map_points(), ds.true_map
+    d_et = cKDTree(ref).query(pts)[0]
+    d_te = cKDTree(pts).query(ref)[0]
+    step = np.repeat(np.arange(len(ds)), r.rp_valid.sum(1))
+    per_step = np.array([d_et[step == t].mean() if np.any(step == t) else np.nan for t in range(len(ds))])
+    out = {"ue_rmse_m": res["ue_rmse_m"], "chamfer_first_m": res["chamfer_first_m"],
+           "chamfer_final_m": res["chamfer_final_m"], "n_points": len(pts), "reference_points": len(ref), **acc,
+           "signed_mean_m": float(e.mean()), "signed_median_m": float(np.median(e)),
+           "abs_quantiles_m": dict(zip(("50", "75", "90", "95", "99"), np.quantile(np.abs(e), [.5, .75, .9, .95, .99]).tolist())),
+           "share_within_1m": float((np.abs(e) < 1).mean()), "share_over_5m": float((np.abs(e) > 5).mean()),
+           "bands": bands, "est_to_true_m": float(d_et.mean()), "true_to_est_m": float(d_te.mean()),
+           "map_points_over_5m": float((d_et > 5).mean()),
+           "worst_step": int(np.nanargmax(per_step)), "worst_step_mean_m": float(np.nanmax(per_step)),
+           "median_step_mean_m": float(np.nanmedian(per_step)),
+           "per_direction": {"true": ds.rp_mask.sum(0).tolist(), "detected": both.sum(0).tolist(),
+                             "false_alarms": (r.rp_valid & ~ds.rp_mask).sum(0).tolist(),
+                             "mae_m": [float(np.abs(err[both[:, i], i]).mean()) if both[:, i].any() else float("nan")
+                                       for i in range(both.shape[1])]}}
+    if est.cfg.head == "bins":
+        from radiomap.learning import RangeEstimates
+        from radiomap.learning.model import decode_bins
+
+        import torch
+
+        raw = _raw_outputs(est, ds.cir)
+        k = est.cfg.n_range_bins
+        lg = raw[..., :k + 1]
+        p = np.exp(lg - lg.max(-1, keepdims=True))
+        p_empty = (p / p.sum(-1, keepdims=True))[..., 0]
+        fa = r.rp_valid & ~ds.rp_mask
+        out["p_empty_false_alarms"] = float(p_empty[:, 1][fa].mean()) if fa.any() else float("nan")
+        out["p_empty_true_detections"] = float(p_empty[:, 1][both].mean()) if both.any() else float("nan")
+        grid = {}
+        for mode in ("argmax", "mean"):
+            rng = decode_bins(torch.from_numpy(raw), dataclasses.replace(est.cfg, bins_decode=mode)).numpy()
+            # undo decode_bins' detection to read every direction's range, then apply each threshold
+            cfg1 = dataclasses.replace(est.cfg, bins_decode=mode)
+            lg_t = torch.from_numpy(raw.copy())
+            lg_t[..., 0] = -1e4                           # every direction "detected": the range of each
+            every = decode_bins(lg_t, cfg1).numpy()
+            for thr in (0.5, 0.3, 0.1):
+                det = p_empty[:, 1] < thr
+                e2 = RangeEstimates(rng[:, 0], np.where(det, every[:, 1], 0.0), rng[:, 0] > 0, det, r.directions_rad,
+                                    0.0)
+                g = evaluate_sequence(e2, ds, with_icp=False)
+                grid[f"{mode}, p_empty < {thr}"] = (g["chamfer_final_m"], int(det.sum()), int((det & ~ds.rp_mask).sum()))
+        out["readout_grid"] = grid
+    return out
+
+
+def _print(name: str, d: dict) -> None:
+    print(f"\n## {name}: UE RMSE {d['ue_rmse_m']:.3f} m, Chamfer step 1 {d['chamfer_first_m']:.2f} m, "
+          f"step 40 {d['chamfer_final_m']:.2f} m ({d['n_points']} map points, {d['reference_points']} true RPs)")
+    print(f"RP bins: detected {d['rp_detected']}, missed {d['rp_missed']}, false alarms {d['rp_false_alarms']}"
+          + (f" (p_empty of false alarms {d['p_empty_false_alarms']:.2f}, of true detections "
+             f"{d['p_empty_true_detections']:.2f})" if "p_empty_false_alarms" in d else ""))
+    q = d["abs_quantiles_m"]
+    print(f"RP range error on detected bins: MAE {d['rp_range_mae_m']:.2f} m, signed mean {d['signed_mean_m']:+.2f} / "
+          f"median {d['signed_median_m']:+.2f} m; |e| quantiles 50/75/90/95/99 %: {q['50']:.2f} / {q['75']:.2f} / "
+          f"{q['90']:.2f} / {q['95']:.2f} / {q['99']:.2f} m; within 1 m {100 * d['share_within_1m']:.0f} %, "
+          f"over 5 m {100 * d['share_over_5m']:.0f} %")
+    print("by true range: " + "; ".join(f"{b}: {n} bins, MAE {m:.2f} m, bias {s:+.2f} m" for b, (n, m, s) in d["bands"].items()))
+    print(f"Chamfer halves: estimate -> truth {d['est_to_true_m']:.2f} m, truth -> estimate {d['true_to_est_m']:.2f} m; "
+          f"map points over 5 m from a true RP: {100 * d['map_points_over_5m']:.0f} %; worst step {d['worst_step']} "
+          f"({d['worst_step_mean_m']:.2f} m mean NN distance against a median step's {d['median_step_mean_m']:.2f} m)")
+    pd = d["per_direction"]
+    used = [i for i, n in enumerate(pd["true"]) if n or pd["false_alarms"][i]]
+    print("direction [deg] | " + " | ".join(str(10 * i) for i in used))
+    for key, fmt in (("true", "{}"), ("detected", "{}"), ("false_alarms", "{}"), ("mae_m", "{:.1f}")):
+        print(f"{key:15s} | " + " | ".join(fmt.format(pd[key][i]) for i in used))
+    for k, (c, n, fa) in d.get("readout_grid", {}).items():
+        print(f"  read-out {k:20s}: final Chamfer {c:.2f} m ({n} RP detections, {fa} false alarms)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    from radiomap.learning import RangeEstimator, generate_dataset
+    from radiomap.pipelines.radio_point_cloud import load_scene, trajectory_config, variant_scene
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[1])
+    ap.add_argument("checkpoint", nargs="?", help="a checkpoint (default: the shipped model)")
+    ap.add_argument("--scenes", nargs="+", default=["two_buildings", "curved", "moved"],
+                    choices=["two_buildings", "curved", "moved"])
+    ap.add_argument("--threads", type=int, default=1)
+    a = ap.parse_args(argv)
+    est = (RangeEstimator.from_checkpoint(a.checkpoint, threads=a.threads, device="cpu") if a.checkpoint
+           else RangeEstimator.pretrained(threads=a.threads, device="cpu"))
+    base = load_scene("two_buildings")
+    print(f"checkpoint: {a.checkpoint or 'shipped'} (head {est.cfg.head}, read-out {est.cfg.bins_decode})")
+    for name in a.scenes:
+        sc = base if name == "two_buildings" else variant_scene(base, name)
+        ds = generate_dataset(sc, trajectory_config(est.checkpoint.get("data_info", {})), progress=False)
+        _print(name, diagnose(est, ds))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
