@@ -87,11 +87,14 @@ def ground_bounce_ghosts(points: np.ndarray, element, bs_position: np.ndarray, u
 
 
 def reassign_behind(pts: np.ndarray, el: np.ndarray, elements: list, behind: np.ndarray, depth_m: float,
-              margin_m: float, k_nearest: int = 16) -> np.ndarray:
+              margin_m: float, k_nearest: int = 16, dev: tuple | None = None,
+              clearance_m: float | None = None) -> np.ndarray:
     """Points flagged behind their element, or clustered in none, that lie on another element (within
     ``depth_m`` of its plane, within ``margin_m`` of its in-plane extent: a point where two walls meet, given
     to the larger one, or one of a piece too small to be an element; candidates: the elements of its
-    ``k_nearest`` nearest element IPs) move to that element (``el`` is updated in place); the others stay flagged (points in no element stay in none). Returns the new ``behind`` mask."""
+    ``k_nearest`` nearest element IPs) move to that element (``el`` is updated in place); the others stay flagged (points in no element stay in none). With ``dev`` (per-point BS and UE
+    positions) and ``clearance_m`` a point moves only to a plane that can serve its devices
+    (:func:`~.planes.plane_serves`). Returns the new ``behind`` mask."""
     idx = np.flatnonzero(behind)
     if not len(idx) or len(elements) < 2:
         return behind
@@ -124,6 +127,12 @@ def reassign_behind(pts: np.ndarray, el: np.ndarray, elements: list, behind: np.
     m, ex = margin_m, ext[cand]
     good = ((dist <= depth_m) & (uv[:, 0] >= ex[:, 0] - m) & (uv[:, 0] <= ex[:, 1] + m)
             & (uv[:, 1] >= ex[:, 2] - m) & (uv[:, 1] <= ex[:, 3] + m) & (cand != el[idx[rows]]))
+    if dev is not None and clearance_m is not None:
+        from .planes import sides_serve
+
+        pt = idx[rows]
+        good &= sides_serve(np.einsum("ij,ij->i", dev[0][pt], n[cand]) - d[cand],
+                            np.einsum("ij,ij->i", dev[1][pt], n[cand]) - d[cand], clearance_m)
     rows, cand, dist = rows[good], cand[good], dist[good]
     o = np.lexsort((dist, rows))  # nearest plane first within each point
     rows, cand = rows[o], cand[o]

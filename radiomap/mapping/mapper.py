@@ -44,9 +44,22 @@ from .ghosts import below_ground, ground_bounce_ghosts, reassign_behind
 from .occlusion import facade_occluder, occlusion_mask, trusted_visibility
 from .planes import KIND_CODES, MapElement, front_refit, make_element, segment_elements
 
-__all__ = ["MapConfig", "MapResult", "Mapper"]
+__all__ = ["MapConfig", "MapResult", "Mapper", "DISCARD_REASONS"]
 
 log = logging.getLogger(__name__)
+
+
+DISCARD_REASONS: tuple[str, ...] = ("kept", "noise", "off_plane", "behind_surface", "below_ground",
+                                     "ground_bounce_ghost", "ghost_element", "occluded", "other_kind")
+"""Why an IP is not in the map, by code (``MapResult.discard_reason``, the ``discard_reason`` attribute of a
+saved cloud): 0 kept; 1 DBSCAN noise (or non-finite) and in no noise-plane element; 2 clustered but on no
+plane piece of ``min_points`` IPs (or in an element that the ghost tests 3-5 emptied: at least half of its IPs
+flagged and fewer than ``min_points`` left); 3 deeper than the tolerance behind its element's front envelope
+(:func:`~.planes.front_refit`); 4 below the main ground element (:func:`~.ghosts.below_ground`); 5 a
+facade-then-ground double bounce by its excess length (:func:`~.ghosts.ground_bounce_ghosts`); 6 in an
+element that is not trusted (most of its IPs hidden behind trusted ones, :func:`~.occlusion.trusted_visibility`);
+7 a segment to its BS or UE crosses a (trusted) element; 8 in an element of kind ``other`` with
+``keep_other=False``. The first test that discards an IP names it, in this order: 1-2, 3-5, 8, 6, 7."""
 
 
 @register_config("map")
@@ -119,6 +132,12 @@ class MapConfig:
         ``planar`` with a ground element and devices: facade IPs whose excess length matches the facade-then-ground
         double bounce better than the single bounce are ghosts, where the two hypotheses are at least this many
         noise sigmas apart (:func:`~.planes.ground_bounce_ghosts`); None skips the test.
+    established_fraction : float or None
+        ``planar`` with ``trust_fraction`` and without ``ranked_occlusion``: an IP hidden only by trusted elements
+        with fewer IPs than its own stays when at least this share of its element's IPs is visible against all
+        trusted elements (:func:`~.occlusion.trusted_visibility`: a small occluder can expose a larger ghost
+        element, hidden whole behind it, but does not overrule a larger surface that is mostly seen). None: every
+        trusted element hides every IP behind it.
     seed : int
         ``planar``: RANSAC seed.
     """
@@ -148,6 +167,7 @@ class MapConfig:
     trust_fraction: float | None = 0.5
     ranked_occlusion: bool = False
     ground_ghost_separation: float | None = 2.0
+    established_fraction: float | None = 0.5
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -174,6 +194,8 @@ class MapConfig:
             raise ValueError(f"concave_ratio must be in (0, 1]; got {self.concave_ratio}")
         if self.trust_fraction is not None and not 0 <= self.trust_fraction <= 1:
             raise ValueError(f"trust_fraction must be None or in [0, 1]; got {self.trust_fraction}")
+        if self.established_fraction is not None and not 0 <= self.established_fraction <= 1:
+            raise ValueError(f"established_fraction must be None or in [0, 1]; got {self.established_fraction}")
 
 
 @dataclass
@@ -214,6 +236,8 @@ class MapResult:
         ``planar``: the elements before the obstruction test.
     element_labels : (N,) int64
         Element of each point (-1 none); kept points keep theirs, the others -1 in :attr:`final_element_labels`.
+    discard_reason : (N,) int8
+        Why each point is not in the map (:data:`DISCARD_REASONS`; 0 kept). ``hulls``: 1 noise, 7 occluded.
     """
 
     cloud: RadioCloud
@@ -232,10 +256,13 @@ class MapResult:
     elements: list = field(default_factory=list)
     initial_elements: list = field(default_factory=list)
     element_labels: np.ndarray | None = None
+    discard_reason: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.element_labels is None:
             self.element_labels = np.full(len(self.labels), -1, dtype=np.int64)
+        if self.discard_reason is None:
+            self.discard_reason = np.where(self.kept, 0, np.where(self.labels < 0, 1, 7)).astype(np.int8)
 
     @property
     def n_points(self) -> int:
@@ -287,6 +314,8 @@ class MapResult:
             "n_noise": int((self.labels < 0).sum()),
             "n_occluded": int((((self.labels >= 0) if self.method == "hulls" else in_el) & ~self.visible).sum()),
             "n_kept": int(self.kept.sum()),
+            "n_by_discard_reason": {name: int(c) for name, c in
+                                    zip(DISCARD_REASONS, np.bincount(self.discard_reason, minlength=len(DISCARD_REASONS)))},
             "discard_rate": self.discard_rate if n else None,
             "backend": self.backend,
             "occlusion_done": self.occlusion_done,
@@ -324,6 +353,7 @@ class MapResult:
             c.set_attr("occluded", (base & ~self.visible).astype(np.int64))
             c.set_attr("element", self.final_element_labels)
             c.set_attr("element_kind", self.element_kinds)
+            c.set_attr("discard_reason", self.discard_reason.astype(np.int64))
             c.save(tmp / "cloud.ply")
             for sub, hulls in (("hulls", self.final_hulls), ("hulls_initial", self.hulls)):
                 (tmp / sub).mkdir()
@@ -476,10 +506,10 @@ class Mapper:
             t0 = time.perf_counter()
             for k, e in enumerate(elements):
                 elements[k], _, b = front_refit(pts, e, dev[0], dev[1], cfg.surface_depth_m, cfg.max_tilt_rad,
-                                                **{**poly, "radius_m": e.polygon_radius_m})
+                                                clearance_m=cfg.plane_inlier_m, **{**poly, "radius_m": e.polygon_radius_m})
                 behind[e.indices[b]] = True
             behind = reassign_behind(pts, el, elements, behind | ((labels >= 0) & (el < 0)), cfg.surface_depth_m,
-                                    cfg.polygon_radius_m)
+                                     cfg.polygon_radius_m, dev=dev, clearance_m=cfg.plane_inlier_m)
             times["front_refit"] = time.perf_counter() - t0
         if cfg.noise_planes:
             noise = (labels < 0) & np.all(np.isfinite(pts), axis=1)
@@ -505,15 +535,19 @@ class Mapper:
                     e.cluster = -1
                 el[idx[el2 >= 0]] = el2[el2 >= 0] + len(elements)
                 elements += more
+        reason = np.zeros(len(pts), dtype=np.int8)
+        reason[behind] = 3
         ground = self._ground(elements, dev)
         if done and ground is not None and cfg.surface_depth_m is not None:
             under = below_ground(pts, dev, elements[ground], cfg.surface_depth_m) & (el >= 0)
+            reason[under & ~behind] = 4
             if cfg.ground_ghost_separation is not None:
                 gn, gd = elements[ground].normal, elements[ground].offset
                 for e in elements:
                     if e.kind == "facade":
                         under[e.indices] |= ground_bounce_ghosts(pts, e, dev[0], dev[1], gn, gd,
                                                                  cfg.ground_ghost_separation)
+            reason[under & ~behind & (reason == 0)] = 5
             behind |= under
             # elements with IPs below the ground lose them before their polygons become occluders (the mirror
             # images of facades in the ground extend a facade's plane under the street)
@@ -527,7 +561,14 @@ class Mapper:
         ground_z = self._ground_z(pts, labels, elements, ground)
         occluders = [facade_occluder(e, ground_z) if cfg.extend_facades and
                      e.kind == "facade" else h for e, h in zip(elements, hulls)]
-        in_map = el >= 0
+        # an element that the ghost tests mostly emptied, leaving fewer than min_points IPs, is itself a ghost (as an
+        # occluder its one or two remaining IPs would stand a wall on the ground)
+        left = np.bincount(el[(el >= 0) & ~behind], minlength=len(elements))
+        total = np.bincount(el[el >= 0], minlength=len(elements))
+        small = np.append((left < cfg.min_points) & (2 * left <= total), False)
+        occluders = [None if small[k] else o for k, o in enumerate(occluders)]
+        in_map = (el >= 0) & ~small[el]
+        reason[small[el] & ~behind] = 2
         if not cfg.keep_other and elements:
             other = np.array([e.kind == "other" for e in elements] + [False])
             in_map &= ~other[el]
@@ -538,13 +579,18 @@ class Mapper:
                 visible = occlusion_mask(pts, el, occluders, dev[0], dev[1], cfg.margin_m).visible & ~behind
             else:
                 visible, trusted = trusted_visibility(pts, el, in_map & ~behind, occluders, dev, cfg.margin_m,
-                                                            cfg.trust_fraction, cfg.ranked_occlusion)
+                                                      cfg.trust_fraction, cfg.ranked_occlusion, cfg.established_fraction)
+                reason[in_map & ~behind & ~np.append(trusted, True)[el]] = 6
                 notes_n = int((~trusted & (np.bincount(el[in_map], minlength=len(elements)) > 0)).sum())
                 if notes_n:
                     log.info("%d of %d elements are ghost elements (mostly hidden behind trusted ones)", notes_n,
                              len(elements))
             times["occlusion"] = time.perf_counter() - t0
         kept = in_map & visible
+        reason[in_map & ~kept & (reason == 0)] = 7
+        reason[(el >= 0) & ~in_map & (reason == 0)] = 8
+        reason[el < 0] = np.where(labels[el < 0] < 0, 1, 2)
+        reason[kept] = 0
         t0 = time.perf_counter()
         final = []
         for k, e in enumerate(elements):
@@ -558,4 +604,4 @@ class Mapper:
         final_labels = np.where(kept, labels, -1)
         return MapResult(cloud, labels, hulls, visible, kept, final_labels, [element_hull(e) for e in final], backend,
                          done, notes, times, cfg, method="planar", elements=final, initial_elements=elements,
-                         element_labels=el)
+                         element_labels=el, discard_reason=reason)

@@ -208,8 +208,8 @@ def facade_occluder(element, ground_z: float, max_gap_m: float = 12.0, column_m:
 
 
 def trusted_visibility(pts: np.ndarray, el: np.ndarray, cand: np.ndarray, occluders: list, dev,
-                        margin_m: float, trust_fraction: float, ranked: bool = False
-                        ) -> tuple[np.ndarray, np.ndarray]:
+                        margin_m: float, trust_fraction: float, ranked: bool = False,
+                        established_fraction: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Visibility against the *trusted* elements only, and which elements are trusted.
 
     Dense multipath makes elements of ghosts (mirror images of facades below the ground, layers behind
@@ -223,8 +223,15 @@ def trusted_visibility(pts: np.ndarray, el: np.ndarray, cand: np.ndarray, occlud
     segments, or with ``ranked`` no trusted element ranked before its own (a smaller element never hides
     a larger one's IPs: on dense multipath the walls keep their IPs where a plane chained through ghosts
     still crosses the street, but on sparse clouds a large element then keeps the ghosts that only a
-    smaller wall hides). The segments are cast once (:func:`occlusion_pairs`); the sweep only
-    recounts, O(IPs + hits).
+    smaller wall hides). Between the two, ``established_fraction``: an IP hidden only by trusted elements
+    ranked after its own stays visible when its element is *established*, at least this share of its
+    IPs visible against every trusted element. A ghost plane behind a true wall is hidden whole by that
+    wall (in the specular clouds of t_junction 100 % of such an element's IPs), whereas a small element in
+    front of a true wall (a few IPs of one link placed 0.7 m off the wall, a patch of estimates around a
+    BS that its ground-standing occluder turns into a wall across the street) hides 2-50 % of a larger
+    true surface's IPs: a small, uncertain occluder may expose a larger element as a ghost, but not
+    overrule a larger surface that is mostly seen. The segments are cast once (:func:`occlusion_pairs`);
+    the sweep only recounts, O(IPs + hits).
 
     Returns the (N,) bool visibility (False outside trusted elements) and the (E,) bool trusted mask.
     """
@@ -251,8 +258,18 @@ def trusted_visibility(pts: np.ndarray, el: np.ndarray, cand: np.ndarray, occlud
         n_blocked = int(np.count_nonzero(hit[1:] != hit[:-1])) + 1 if len(hit) else 0
         trusted[k] = (size[k] - n_blocked) >= trust_fraction * size[k]
     blocked = np.zeros(len(pts), dtype=bool)
-    if not ranked:
-        pi, ph = pi_all, ph_all
-    blocked[pi[trusted[ph]]] = True
+    blocked_all = np.zeros(len(pts), dtype=bool)
+    blocked_all[pi_all[trusted[ph_all]]] = True
+    if ranked:
+        blocked[pi[trusted[ph]]] = True
+    elif established_fraction is not None:
+        seen = np.bincount(lab[cand & ~blocked_all], minlength=ne)
+        est = np.append(seen >= float(established_fraction) * np.maximum(size, 1), False)
+        # a blocker ranked before the IP's element always counts; one ranked after it only against an element
+        # that is not established
+        before = rank[ph_all] < rank[lab[pi_all]]
+        blocked[pi_all[trusted[ph_all] & (before | ~est[lab[pi_all]])]] = True
+    else:
+        blocked = blocked_all
     vis = cand & ~blocked & np.append(trusted, False)[lab]
     return vis, trusted

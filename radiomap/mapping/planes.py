@@ -189,9 +189,12 @@ def plane_scores(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray, t
     inside a thick layer or bridges two parallel layers (a facade and the multi-bounce ghosts behind
     it, which a slightly rotated plane can join when they do not overlap); a surface with ghosts on
     one side only (behind it) keeps its full score. With device positions, an inlier counts only
-    when its BS and UE lie on the same side of the plane: a surface reflects or scatters towards its
-    own side only, so a plane with the BS on one side and the UE on the other (a horizontal plane
-    through a facade strip between the BS and UE heights) explains none of its points.
+    when its BS and UE lie on the same side of the plane, each farther than ``tol_m`` from it: a surface
+    reflects or scatters towards its own side only, so a plane with the BS on one side and the UE on
+    the other (a horizontal plane through a facade strip between the BS and UE heights) explains none
+    of its points, and neither does a plane through a device (a device stands in free space, not on a
+    wall: estimates whose departure direction points away from the UE, e.g. a front-back ambiguity of
+    the BS array, put IPs on a cap around the BS, and a plane through that cap contains the BS).
 
     Parameters
     ----------
@@ -220,7 +223,7 @@ def plane_scores(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray, t
         t = p[s:s + rows] @ nrm.T - off
         a = np.abs(t)
         if bs_position is not None and ue_position is not None:
-            same = (bs_position[s:s + rows] @ nrm.T > off) == (ue_position[s:s + rows] @ nrm.T > off)
+            same = plane_serves(nrm.T, off, bs_position[s:s + rows], ue_position[s:s + rows], tol_m)
             inl += np.count_nonzero((a <= tol_m) & same, axis=0)
         else:
             inl += np.count_nonzero(a <= tol_m, axis=0)
@@ -259,6 +262,8 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
     -------
     normal (3,), offset float, inliers (N,) bool
         A PCA refit (on the inliers) replaces the best candidate only when it scores at least as well.
+        The inliers are the points the plane explains (:func:`plane_inliers`: with device positions, only
+        those whose BS and UE it can serve).
     """
     p = np.asarray(points, dtype=np.float64)
     n = len(p)
@@ -304,10 +309,35 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
         nv, d, sc = n2, d2, s2
     if nv[int(np.argmax(np.abs(nv)))] < 0:
         nv, d = -nv, -d
-    return nv, float(d), np.abs(p @ nv - d) <= tol_m
+    return nv, float(d), plane_inliers(p, nv, d, tol_m, bs_position, ue_position)
 
 
-__all__ += ["plane_scores"]
+def plane_inliers(points: np.ndarray, normal: np.ndarray, offset: float, tol_m: float,
+                  bs_position: np.ndarray | None = None, ue_position: np.ndarray | None = None) -> np.ndarray:
+    """(N,) bool: the points a plane explains, as :func:`plane_scores` counts them: within ``tol_m`` of it and,
+    with device positions, with their BS and UE on one side of it, each farther than ``tol_m``."""
+    p = np.asarray(points, dtype=np.float64)
+    inl = np.abs(p @ normal - offset) <= tol_m
+    if bs_position is not None and ue_position is not None:
+        inl &= plane_serves(normal, offset, bs_position, ue_position, tol_m)
+    return inl
+
+
+def plane_serves(normal: np.ndarray, offset: float, bs_position: np.ndarray, ue_position: np.ndarray,
+                 clearance_m: float) -> np.ndarray:
+    """(N,) bool: the plane ``normal . x = offset`` can reflect or scatter between each (BS, UE) pair: both
+    on one side of it, each farther than ``clearance_m`` [m] from it."""
+    sb = np.asarray(bs_position, dtype=np.float64) @ normal - offset
+    su = np.asarray(ue_position, dtype=np.float64) @ normal - offset
+    return sides_serve(sb, su, clearance_m)
+
+
+def sides_serve(bs_depth: np.ndarray, ue_depth: np.ndarray, clearance_m: float) -> np.ndarray:
+    """:func:`plane_serves` from the devices' signed distances to the plane [m] (any matching shapes)."""
+    return (bs_depth * ue_depth > 0) & (np.abs(bs_depth) > clearance_m) & (np.abs(ue_depth) > clearance_m)
+
+
+__all__ += ["plane_scores", "plane_inliers", "plane_serves", "sides_serve"]
 
 
 def plane_axes(normal: np.ndarray, kind: str, points: np.ndarray | None = None) -> np.ndarray:
@@ -450,7 +480,7 @@ def segment_elements(points: np.ndarray, labels: np.ndarray, eps_m: float = 3.0,
 
 def front_refit(points: np.ndarray, element: MapElement, bs_position: np.ndarray, ue_position: np.ndarray,
                 depth_m: float = 0.3, max_tilt_rad: float = float(np.deg2rad(15.0)), iterations: int = 3,
-                **polygon_kw) -> tuple[MapElement, np.ndarray, np.ndarray]:
+                clearance_m: float | None = None, **polygon_kw) -> tuple[MapElement, np.ndarray, np.ndarray]:
     """Refit an element's plane to its front envelope and flag the points behind it.
 
     A single-bounce IP lies on the surface; the IP of a multi-bounce path (computed from its delay and
@@ -480,6 +510,10 @@ def front_refit(points: np.ndarray, element: MapElement, bs_position: np.ndarray
         Smallest tolerance behind the front plane [m].
     max_tilt_rad : float
         Kind thresholds, as in :func:`segment_elements`.
+    clearance_m : float, optional
+        With it, points whose BS and UE the refitted plane cannot serve (:func:`plane_serves`: not both on
+        one side, each farther than ``clearance_m``) are flagged too: the refit may move a plane onto a
+        device.
     **polygon_kw
         ``polygon``, ``radius_m``, ``margin_m`` of :func:`element_polygon`.
 
@@ -490,7 +524,7 @@ def front_refit(points: np.ndarray, element: MapElement, bs_position: np.ndarray
     depth : (M,) float64
         Signed depth of each of the element's points [m] (positive in front).
     behind : (M,) bool
-        Points flagged as behind the surface (ghosts).
+        Points flagged as behind the surface (ghosts), or not served by it (``clearance_m``).
     """
     idx = element.indices
     q = np.asarray(points, dtype=np.float64)[idx]
@@ -510,6 +544,9 @@ def front_refit(points: np.ndarray, element: MapElement, bs_position: np.ndarray
     ahead = t[t > 0]
     sigma = float(np.sqrt(np.mean(ahead ** 2))) if len(ahead) > 2 else 0.0
     behind = t < -max(float(depth_m), 4.0 * sigma)
+    if clearance_m is not None:  # the refitted plane must still stand clear of each IP's devices
+        behind |= ~plane_serves(n, d, np.asarray(bs_position, dtype=np.float64)[idx],
+                                np.asarray(ue_position, dtype=np.float64)[idx], float(clearance_m))
     kind = _kind(n, max_tilt_rad)
     if n[int(np.argmax(np.abs(n)))] < 0:
         n, d = -n, -d

@@ -1,0 +1,122 @@
+"""The planar map on the artefacts of *estimated* paths (hand-built clouds): IPs around a BS from departure
+directions that point away from the UE, small patches of mislocated IPs in front of a wall, and the
+discard reason of every IP."""
+import numpy as np
+import pytest
+
+from radiomap.mapping import MapConfig, Mapper, RadioCloud
+from radiomap.mapping.mapper import DISCARD_REASONS
+from radiomap.mapping.planes import plane_inliers, plane_serves
+
+
+def _wall_x(x, y0, y1, z0, z1, n, rng, noise=0.02):
+    return np.column_stack([x + rng.normal(0, noise, n), rng.uniform(y0, y1, n), rng.uniform(z0, z1, n)])
+
+
+def _street_devices(n, rng, bs=(0.0, 0.0, 15.0), x_ue=(-2.0, 2.0)):
+    b = np.tile(np.asarray(bs, dtype=float), (n, 1))
+    u = np.column_stack([rng.choice(np.asarray(x_ue), n), rng.uniform(-30, 30, n), np.full(n, 1.5)])
+    return b, u
+
+
+def test_plane_serves_analytic():
+    """Both devices on one side, each farther than the clearance: x = 10 serves (0, 0) and (5, 3) but not a
+    pair across it, nor a device 0.3 m from it."""
+    n = np.array([1.0, 0, 0])
+    bs = np.array([[0, 0, 15.0], [0, 0, 15.0], [9.7, 0, 15.0], [20, 0, 15]])
+    ue = np.array([[5, 3, 1.5], [12, 3, 1.5], [5, 3, 1.5], [15, 0, 1.5]])
+    assert plane_serves(n, 10.0, bs, ue, 0.5).tolist() == [True, False, False, True]
+    pts = np.array([[10.2, 0, 5], [10.2, 0, 5], [10.2, 0, 5], [11.0, 0, 5]])
+    assert plane_inliers(pts, n, 10.0, 0.5, bs, ue).tolist() == [True, False, False, False]
+    assert plane_inliers(pts, n, 10.0, 0.5).tolist() == [True, True, True, False]
+
+
+def test_ips_around_a_bs_make_no_wall_across_the_street():
+    """Estimates whose departure direction points away from the UE (a front-back ambiguity of the BS array)
+    put IPs on a cap a few metres around the BS; in t_junction (run 1 of the estimated diffuse reproduction) 28
+    of them made a facade element through the BS whose ground-standing occluder hid 783 true IPs. A plane
+    through a device serves none of its IPs: they make no element, and the wall behind keeps its IPs."""
+    rng = np.random.default_rng(20)
+    wall = _wall_x(-10.0, -25, 25, 0.5, 12.0, 500, rng)
+    cap = np.column_stack([rng.normal(0, 0.05, 40), rng.uniform(-3, 3, 40), rng.uniform(12.5, 17.5, 40)])
+    pts = np.concatenate([wall, cap])
+    bs, ue = _street_devices(len(pts), rng)
+    res = Mapper()(RadioCloud(pts, bs_position=bs, ue_position=ue))
+    assert res.kept[:500].mean() > 0.97
+    assert not res.kept[500:].any()
+    assert set(res.discard_reason[500:]) <= {DISCARD_REASONS.index(r) for r in ("noise", "off_plane", "behind_surface")}
+    for e in res.elements:  # every element of the map can serve its IPs' devices
+        assert e is None or plane_serves(e.normal, e.offset, bs[e.indices], ue[e.indices], 0.5).all()
+
+
+def test_small_patch_in_front_of_a_wall_does_not_hide_it():
+    """Six IPs of one link placed 0.7 m in front of a wall (a biased estimate) make a small element; stood on
+    the ground as an occluder it crosses the segments of the wall's IPs behind it. A small occluder does not
+    overrule a larger surface that is mostly seen (``established_fraction``): the wall keeps those IPs;
+    with the rule off they are lost."""
+    rng = np.random.default_rng(21)
+    wall = _wall_x(-10.0, -25, 25, 0.5, 12.0, 600, rng)
+    patch = _wall_x(-9.3, -2, 2, 2.0, 5.0, 6, rng, noise=0.01)
+    pts = np.concatenate([wall, patch])
+    bs, ue = _street_devices(len(pts), rng, x_ue=(0.0,))
+    cloud = RadioCloud(pts, bs_position=bs, ue_position=ue)
+    res = Mapper()(cloud)
+    off = Mapper(MapConfig(established_fraction=None))(cloud)
+    behind = (np.abs(wall[:, 1]) < 3.0) & (wall[:, 2] < 5.0)  # behind the patch's occluder seen from the BS
+    assert behind.sum() > 10
+    assert off.kept[:600][behind].mean() < 0.5  # the patch hides them without the rule
+    assert res.kept[:600].mean() > 0.97 and res.kept[:600][behind].mean() > 0.9
+    assert (off.discard_reason[:600][behind] == DISCARD_REASONS.index("occluded")).mean() > 0.5
+
+
+def test_larger_ghost_layer_hidden_whole_by_a_wall_is_still_discarded():
+    """The counter-case of the rule above: a ghost layer behind a wall with *more* IPs than the wall (dense
+    multipath), hidden whole by it, loses every IP, as before."""
+    rng = np.random.default_rng(22)
+    wall = _wall_x(-10.0, -20, 20, 1.0, 12.0, 300, rng)
+    ghost = _wall_x(-13.0, -20, 20, 1.0, 12.0, 700, rng)
+    pts = np.concatenate([wall, ghost])
+    bs, ue = _street_devices(len(pts), rng, x_ue=(0.0,))
+    res = Mapper()(RadioCloud(pts, bs_position=bs, ue_position=ue))
+    assert res.kept[:300].mean() > 0.97
+    assert res.kept[300:].mean() < 0.02
+    assert np.all(np.isin(res.discard_reason[300:][~res.kept[300:]],
+                          [DISCARD_REASONS.index("ghost_element"), DISCARD_REASONS.index("occluded")]))
+
+
+def test_discard_reasons_name_each_step(tmp_path):
+    """Every IP gets one reason: kept wall IPs 0, scattered points noise, a ghost layer 0.8 m behind the wall
+    behind_surface or ghost_element; the counts go to the summary and the saved cloud."""
+    rng = np.random.default_rng(23)
+    wall = _wall_x(-10.0, -20, 20, 6.0, 9.0, 300, rng)
+    ghost = _wall_x(-10.8, -20, 20, 3.0, 6.0, 200, rng)
+    noise = rng.uniform([-30, -60, 0], [30, 60, 30], (20, 3))
+    pts = np.concatenate([wall, ghost, noise])
+    bs, ue = _street_devices(len(pts), rng, x_ue=(0.0,))
+    res = Mapper()(RadioCloud(pts, bs_position=bs, ue_position=ue))
+    r = res.discard_reason
+    assert r.dtype == np.int8 and r.shape == (len(pts),)
+    assert np.array_equal(r == 0, res.kept)
+    # the ghosts: behind the wall's front envelope, or a ghost element of their own hidden behind the wall
+    assert set(r[300:500]) <= {DISCARD_REASONS.index(k) for k in ("behind_surface", "ghost_element", "occluded")}
+    assert (r[300:500] == DISCARD_REASONS.index("behind_surface")).any()
+    assert (r[500:] == DISCARD_REASONS.index("noise")).mean() > 0.8
+    counts = res.summary()["n_by_discard_reason"]
+    assert sum(counts.values()) == len(pts) and counts["kept"] == int(res.kept.sum())
+    res.save(tmp_path / "m")
+    saved = RadioCloud.load(tmp_path / "m" / "cloud.ply")
+    assert np.array_equal(saved.attr("discard_reason")[:, 0], r.astype(np.int64))
+    hulls = Mapper(MapConfig(method="hulls"))(RadioCloud(pts, bs_position=bs, ue_position=ue))
+    assert set(np.unique(hulls.discard_reason)) <= {0, 1, 7}
+    assert np.array_equal(hulls.discard_reason == 0, hulls.kept)
+
+
+def test_empty_cloud_reasons():
+    res = Mapper()(RadioCloud(np.zeros((0, 3))))
+    assert res.discard_reason.shape == (0,)
+    assert res.summary()["n_by_discard_reason"]["kept"] == 0
+
+
+def test_established_fraction_validated():
+    with pytest.raises(ValueError, match="established_fraction"):
+        MapConfig(established_fraction=1.5)
