@@ -9,7 +9,7 @@ torch = pytest.importorskip("torch")
 
 from radiomap.learning import (PRETRAINED_CHECKPOINT, RangeEstimator, evaluate_sequence,  # noqa: E402
                                generate_dataset, load_checkpoint, weights_sha256)
-from radiomap.pipelines.radio_point_cloud import load_scene, trajectory_config  # noqa: E402
+from radiomap.pipelines.radio_point_cloud import load_scene, trajectory_config, variant_scene  # noqa: E402
 
 TOL_M = 0.02
 """Recorded figures must hold to 2 cm: the same weights on another CPU or thread count may differ in the
@@ -29,10 +29,13 @@ def test_shipped_checkpoint_is_small_and_carries_provenance():
     assert ev["train_seconds"] == pytest.approx(ck["train_seconds"])
 
 
-def test_shipped_model_still_gives_its_recorded_figures():
+@pytest.mark.parametrize("scene", ["two_buildings", "curved"])
+def test_shipped_model_still_gives_its_recorded_figures(scene):
     est = RangeEstimator.pretrained(threads=1, device="cpu")
-    rec = est.checkpoint["evaluation"]["two_buildings"]
-    ds = generate_dataset(load_scene("two_buildings"), trajectory_config(est.checkpoint["data_info"]), progress=False)
+    rec = est.checkpoint["evaluation"][scene]
+    base = load_scene("two_buildings")
+    sc = base if scene == "two_buildings" else variant_scene(base, scene)
+    ds = generate_dataset(sc, trajectory_config(est.checkpoint["data_info"]), progress=False)
     assert len(ds) == 40
     res = evaluate_sequence(est(ds.cir), ds, with_icp=False)
     for k in ("ue_rmse_m", "chamfer_first_m", "chamfer_final_m"):
