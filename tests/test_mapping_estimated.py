@@ -120,3 +120,50 @@ def test_empty_cloud_reasons():
 def test_established_fraction_validated():
     with pytest.raises(ValueError, match="established_fraction"):
         MapConfig(established_fraction=1.5)
+
+
+def test_front_layer_of_a_wall_is_no_second_surface():
+    """Twelve IPs 0.8 m in front of a wall, spread enough to make their own element (a link's estimates placed off
+    the wall), are a front layer: they leave the map (reason front_layer), the wall stays whole. The same patch
+    3 m in front of the wall (deeper than ``front_layer_depth_m``) is a surface of its own and stays."""
+    rng = np.random.default_rng(24)
+    wall = _wall_x(-10.0, -25, 25, 0.5, 12.0, 600, rng)
+    for x, layer in ((-9.2, True), (-7.0, False)):
+        patch = _wall_x(x, -3, 3, 6.0, 10.0, 12, rng, noise=0.02)
+        pts = np.concatenate([wall, patch])
+        bs, ue = _street_devices(len(pts), rng, x_ue=(0.0,))
+        res = Mapper()(RadioCloud(pts, bs_position=bs, ue_position=ue, bs=np.zeros(len(pts), dtype=np.int64),
+                                  ue=np.arange(len(pts)) % 50))
+        assert res.kept[:600].mean() > 0.97
+        if layer:
+            assert not res.kept[600:].any()
+            assert (res.discard_reason[600:] == DISCARD_REASONS.index("front_layer")).mean() > 0.9
+        else:
+            assert res.kept[600:].mean() > 0.9
+    off = Mapper(MapConfig(front_layer_depth_m=None))(RadioCloud(np.concatenate([wall, _wall_x(-9.2, -3, 3, 6, 10, 12,
+                                                                                                  rng)]),
+                                                                 bs_position=np.tile([0.0, 0, 15], (612, 1)),
+                                                                 ue_position=_street_devices(612, rng, x_ue=(0.0,))[1]))
+    assert off.kept[600:].mean() > 0.9  # without the rule the patch is an element of its own
+
+
+def test_element_of_one_link_is_not_in_the_map():
+    """All IPs of one link share its UE fix: with the fix 13 m off they are moved together and can be coplanar.
+    An element seen by one link only is no element (reason one_link) and hides nothing; two links suffice."""
+    rng = np.random.default_rng(25)
+    wall = _wall_x(-10.0, -25, 25, 0.5, 12.0, 600, rng)
+    junk = _wall_x(-4.0, -3, 3, 3.0, 8.0, 15, rng)  # a patch in the street in front of the wall
+    pts = np.concatenate([wall, junk])
+    bs, ue = _street_devices(len(pts), rng, x_ue=(0.0,))
+    link_ue = np.r_[np.arange(600) % 40, np.full(15, 99)]
+    cloud = RadioCloud(pts, bs_position=bs, ue_position=ue, bs=np.zeros(len(pts), dtype=np.int64), ue=link_ue)
+    res = Mapper()(cloud)
+    assert not res.kept[600:].any()
+    assert (res.discard_reason[600:] == DISCARD_REASONS.index("one_link")).all()
+    assert res.kept[:600].mean() > 0.97
+    two = RadioCloud(pts, bs_position=bs, ue_position=ue, bs=np.zeros(len(pts), dtype=np.int64),
+                     ue=np.r_[link_ue[:600], np.arange(15) % 2 + 98])
+    assert Mapper()(two).kept[600:].mean() > 0.9
+    assert Mapper(MapConfig(min_links=1))(cloud).kept[600:].mean() > 0.9
+    with pytest.raises(ValueError, match="min_links"):
+        MapConfig(min_links=0)

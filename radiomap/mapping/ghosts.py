@@ -9,13 +9,15 @@ beyond its first bounce point on the BS ray. Three tests use that:
   bounce predicted by the image method better than the single bounce (ghosts a few tenths behind
   the facade, inside the front-envelope test's noise band);
 * :func:`reassign_behind`: IPs flagged behind their element that lie on another element (where two
-  walls meet) move to it instead of being discarded.
+  walls meet) move to it instead of being discarded;
+* :func:`front_layers`: a small element just *in front of* a larger, established one and parallel to it is
+  a duplicate of that surface (estimates of its paths placed off it), not a surface of its own.
 """
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["below_ground", "ground_bounce_ghosts", "reassign_behind"]
+__all__ = ["below_ground", "ground_bounce_ghosts", "reassign_behind", "front_layers"]
 
 
 def below_ground(pts: np.ndarray, dev, ground, depth_m: float) -> np.ndarray:
@@ -141,4 +143,77 @@ def reassign_behind(pts: np.ndarray, el: np.ndarray, elements: list, behind: np.
     out = behind.copy()
     out[idx[rows[first]]] = False
     out[el < 0] = False
+    return out
+
+
+def front_layers(pts: np.ndarray, elements: list, el: np.ndarray, members: np.ndarray, dev, established: np.ndarray,
+                 max_depth_m: float = 1.5, margin_m: float = 1.5, max_angle_rad: float = float(np.deg2rad(10.0)),
+                 min_overlap: float = 0.5) -> np.ndarray:
+    """(E,) bool: elements that are front layers of a larger established element of their kind.
+
+    Ghosts lie *behind* a surface (:func:`~.planes.front_refit`); in front of it, within a metre or so, lie
+    the surface's own IPs from estimates placed off it (a delay or departure-angle bias shared by a few paths
+    of one link: in the estimated diffuse reproduction of t_junction, patches of 5-13 matched single bounces
+    0.7-0.9 m in front of the walls, and layers of 30-70 IPs 0.5-0.9 m above the ground). Such a patch makes
+    a small element of its own, parallel to the surface; it is no second surface, and as an occluder it
+    stands a wall in front of the true one. Element ``S`` is a front layer of ``L`` when both have the same
+    kind, their normals are within ``max_angle_rad``, ``L`` has more IPs and is *established* (most of its
+    IPs seen: a ghost plane hidden behind a true wall is not, so the wall in front of it is never taken for
+    its layer), the median depth of ``S``'s IPs in front of ``L``'s plane (on the side of ``L``'s devices)
+    is in (0, ``max_depth_m``], and at least ``min_overlap`` of them project into ``L``'s in-plane extent
+    grown by ``margin_m``.
+
+    Parameters
+    ----------
+    pts : (N, 3) float
+        The cloud [m].
+    elements : list of MapElement
+    el : (N,) int
+        Element of each IP (-1 none).
+    members : (N,) bool
+        The IPs that count (e.g. in the map and not flagged as ghosts).
+    dev : ((N, 3), (N, 3)) float
+        Per-IP BS and UE positions [m].
+    established : (E,) bool
+        Elements most of whose IPs are seen (:func:`~.occlusion.trusted_visibility`).
+
+    Returns
+    -------
+    (E,) bool
+    """
+    ne = len(elements)
+    out = np.zeros(ne, dtype=bool)
+    if ne < 2:
+        return out
+    m = np.asarray(members, dtype=bool) & (el >= 0)
+    size = np.bincount(el[m], minlength=ne)
+    nrm = np.stack([e.normal for e in elements])
+    off = np.array([e.offset for e in elements])
+    kind = np.array([e.kind for e in elements])
+    # the front side of each element: where most of its IPs' devices are
+    idx = np.flatnonzero(m)
+    depth_dev = np.concatenate([np.einsum("ij,ij->i", dev[0][idx], nrm[el[idx]]) - off[el[idx]],
+                                np.einsum("ij,ij->i", dev[1][idx], nrm[el[idx]]) - off[el[idx]]])
+    owner = np.concatenate([el[idx], el[idx]])
+    side = np.ones(ne)
+    for k in np.unique(owner):
+        side[k] = 1.0 if np.median(depth_dev[owner == k]) >= 0 else -1.0
+    parallel = np.abs(nrm @ nrm.T) >= np.cos(max_angle_rad)
+    cand = (parallel & (kind[:, None] == kind[None, :]) & (size[None, :] > size[:, None]) & (size[:, None] > 0)
+            & np.asarray(established, dtype=bool)[None, :])
+    np.fill_diagonal(cand, False)
+    for a, b in zip(*np.nonzero(cand)):  # a: the small element, b: the larger one (candidate pairs are few)
+        if out[a]:
+            continue
+        q = pts[m & (el == a)]
+        t = side[b] * (q @ nrm[b] - off[b])
+        dmed = float(np.median(t))
+        if not 0.0 < dmed <= max_depth_m:
+            continue
+        e = elements[b]
+        uv = (q - e.center) @ e.axes.T
+        u0, u1, v0, v1 = e.extent
+        inside = ((uv[:, 0] >= u0 - margin_m) & (uv[:, 0] <= u1 + margin_m) & (uv[:, 1] >= v0 - margin_m)
+                  & (uv[:, 1] <= v1 + margin_m))
+        out[a] = inside.mean() >= min_overlap
     return out

@@ -40,7 +40,7 @@ from .cloud import RadioCloud
 from .clustering import dbscan
 from .hulls import cluster_hulls
 from .hulls import Hull
-from .ghosts import below_ground, ground_bounce_ghosts, reassign_behind
+from .ghosts import below_ground, front_layers, ground_bounce_ghosts, reassign_behind
 from .occlusion import facade_occluder, occlusion_mask, trusted_visibility
 from .planes import KIND_CODES, MapElement, front_refit, make_element, segment_elements
 
@@ -50,7 +50,8 @@ log = logging.getLogger(__name__)
 
 
 DISCARD_REASONS: tuple[str, ...] = ("kept", "noise", "off_plane", "behind_surface", "below_ground",
-                                     "ground_bounce_ghost", "ghost_element", "occluded", "other_kind")
+                                     "ground_bounce_ghost", "ghost_element", "occluded", "other_kind", "front_layer",
+                                     "one_link")
 """Why an IP is not in the map, by code (``MapResult.discard_reason``, the ``discard_reason`` attribute of a
 saved cloud): 0 kept; 1 DBSCAN noise (or non-finite) and in no noise-plane element; 2 clustered but on no
 plane piece of ``min_points`` IPs (or in an element that the ghost tests 3-5 emptied: at least half of its IPs
@@ -59,7 +60,9 @@ flagged and fewer than ``min_points`` left); 3 deeper than the tolerance behind 
 facade-then-ground double bounce by its excess length (:func:`~.ghosts.ground_bounce_ghosts`); 6 in an
 element that is not trusted (most of its IPs hidden behind trusted ones, :func:`~.occlusion.trusted_visibility`);
 7 a segment to its BS or UE crosses a (trusted) element; 8 in an element of kind ``other`` with
-``keep_other=False``. The first test that discards an IP names it, in this order: 1-2, 3-5, 8, 6, 7."""
+``keep_other=False``; 9 in a front layer of a larger established element (:func:`~.ghosts.front_layers`); 10 in
+an element of fewer than ``min_links`` links. The first test that discards an IP names it, in this order:
+1-2, 3-5, 10, 8, 6, 7, 9."""
 
 
 @register_config("map")
@@ -138,6 +141,16 @@ class MapConfig:
         trusted elements (:func:`~.occlusion.trusted_visibility`: a small occluder can expose a larger ghost
         element, hidden whole behind it, but does not overrule a larger surface that is mostly seen). None: every
         trusted element hides every IP behind it.
+    front_layer_depth_m : float or None
+        ``planar`` with ``trust_fraction``: a smaller element parallel to an established one of its kind, at most this
+        far in front of it and overlapping it, is a duplicate of that surface (estimates placed off it) and loses its
+        IPs (:func:`~.ghosts.front_layers`); None: off.
+    min_links : int
+        ``planar`` with ``bs`` and ``ue`` attributes: an element must hold IPs of at least this many
+        distinct (BS, UE sample) links, else it is no element and no occluder. The IPs of one link share its UE fix
+        and its estimator run: a wrong LoS fix (in the estimated diffuse reproduction of t_junction, a UE placed
+        13 m off) moves all of them by one error, and they are coplanar enough to make an element that no other
+        link corroborates. 1: off; skipped when the whole cloud holds fewer links.
     seed : int
         ``planar``: RANSAC seed.
     """
@@ -168,6 +181,8 @@ class MapConfig:
     ranked_occlusion: bool = False
     ground_ghost_separation: float | None = 2.0
     established_fraction: float | None = 0.5
+    front_layer_depth_m: float | None = 1.5
+    min_links: int = 2
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -182,6 +197,8 @@ class MapConfig:
         if not (self.polygon_radius_m > 0 and 0 <= self.polygon_margin_m <= self.polygon_radius_m):
             raise ValueError(f"need polygon_radius_m > 0 and 0 <= polygon_margin_m <= polygon_radius_m; got "
                              f"{self.polygon_radius_m}, {self.polygon_margin_m}")
+        if isinstance(self.min_links, bool) or int(self.min_links) != self.min_links or self.min_links < 1:
+            raise ValueError(f"min_links must be an integer >= 1; got {self.min_links!r}")
         if int(self.ransac_iterations) < 1:
             raise ValueError(f"ransac_iterations must be >= 1; got {self.ransac_iterations}")
         if not (np.isfinite(self.eps_m) and self.eps_m > 0):
@@ -194,6 +211,8 @@ class MapConfig:
             raise ValueError(f"concave_ratio must be in (0, 1]; got {self.concave_ratio}")
         if self.trust_fraction is not None and not 0 <= self.trust_fraction <= 1:
             raise ValueError(f"trust_fraction must be None or in [0, 1]; got {self.trust_fraction}")
+        if self.front_layer_depth_m is not None and not self.front_layer_depth_m > 0:
+            raise ValueError(f"front_layer_depth_m must be None or > 0; got {self.front_layer_depth_m}")
         if self.established_fraction is not None and not 0 <= self.established_fraction <= 1:
             raise ValueError(f"established_fraction must be None or in [0, 1]; got {self.established_fraction}")
 
@@ -465,6 +484,20 @@ class Mapper:
         return dev
 
     @staticmethod
+    def _few_links(cloud: RadioCloud, el: np.ndarray, members: np.ndarray, n_elements: int, min_links: int) -> np.ndarray:
+        """(E,) bool: elements whose ``members`` come from fewer than ``min_links`` distinct (bs, ue) links (all False
+        when the cloud has no ``bs`` and ``ue`` attributes)."""
+        names = set(cloud.attributes)
+        if min_links <= 1 or not {"bs", "ue"} <= names or not n_elements:
+            return np.zeros(n_elements, dtype=bool)
+        pair = np.column_stack([cloud.attr("bs")[:, 0].astype(np.int64), cloud.attr("ue")[:, 0].astype(np.int64)])
+        if len(np.unique(pair, axis=0)) < int(min_links):  # the whole cloud is one link (or fewer than asked)
+            return np.zeros(n_elements, dtype=bool)
+        idx = np.flatnonzero(members)
+        link = np.unique(np.column_stack([el[idx], pair[idx]]), axis=0)
+        return np.bincount(link[:, 0], minlength=n_elements) < int(min_links)
+
+    @staticmethod
     def _ground(elements: list, dev=None) -> int | None:
         """Index of the ground element with the most IPs (the true ground: mirror-image ghost layers
         below it are sparser), or None. With device positions only ground elements below every BS and UE
@@ -566,9 +599,11 @@ class Mapper:
         left = np.bincount(el[(el >= 0) & ~behind], minlength=len(elements))
         total = np.bincount(el[el >= 0], minlength=len(elements))
         small = np.append((left < cfg.min_points) & (2 * left <= total), False)
-        occluders = [None if small[k] else o for k, o in enumerate(occluders)]
-        in_map = (el >= 0) & ~small[el]
+        few = np.append(self._few_links(cloud, el, (el >= 0) & ~behind, len(elements), cfg.min_links), False) & ~small
+        occluders = [None if small[k] or few[k] else o for k, o in enumerate(occluders)]
+        in_map = (el >= 0) & ~small[el] & ~few[el]
         reason[small[el] & ~behind] = 2
+        reason[few[el] & ~behind] = 10
         if not cfg.keep_other and elements:
             other = np.array([e.kind == "other" for e in elements] + [False])
             in_map &= ~other[el]
@@ -578,9 +613,15 @@ class Mapper:
             if cfg.trust_fraction is None:
                 visible = occlusion_mask(pts, el, occluders, dev[0], dev[1], cfg.margin_m).visible & ~behind
             else:
-                visible, trusted = trusted_visibility(pts, el, in_map & ~behind, occluders, dev, cfg.margin_m,
-                                                      cfg.trust_fraction, cfg.ranked_occlusion, cfg.established_fraction)
+                visible, trusted, established = trusted_visibility(
+                    pts, el, in_map & ~behind, occluders, dev, cfg.margin_m, cfg.trust_fraction, cfg.ranked_occlusion,
+                    cfg.established_fraction)
                 reason[in_map & ~behind & ~np.append(trusted, True)[el]] = 6
+                if cfg.front_layer_depth_m is not None:
+                    layer = np.append(front_layers(pts, elements, el, in_map & ~behind, dev, established,
+                                                   cfg.front_layer_depth_m, cfg.polygon_radius_m), False)
+                    reason[in_map & ~behind & visible & layer[el]] = 9
+                    visible &= ~layer[el]
                 notes_n = int((~trusted & (np.bincount(el[in_map], minlength=len(elements)) > 0)).sum())
                 if notes_n:
                     log.info("%d of %d elements are ghost elements (mostly hidden behind trusted ones)", notes_n,

@@ -233,7 +233,9 @@ def trusted_visibility(pts: np.ndarray, el: np.ndarray, cand: np.ndarray, occlud
     overrule a larger surface that is mostly seen. The segments are cast once (:func:`occlusion_pairs`);
     the sweep only recounts, O(IPs + hits).
 
-    Returns the (N,) bool visibility (False outside trusted elements) and the (E,) bool trusted mask.
+    Returns the (N,) bool visibility (False outside trusted elements), the (E,) bool trusted mask and the
+    (E,) bool established mask (trusted, with at least ``established_fraction``, else ``trust_fraction``, of
+    their IPs visible against every trusted element).
     """
     lab = np.where(cand, el, -1)
     pi, ph, _ = occlusion_pairs(pts, lab, occluders, dev[0], dev[1], margin_m)
@@ -260,11 +262,13 @@ def trusted_visibility(pts: np.ndarray, el: np.ndarray, cand: np.ndarray, occlud
     blocked = np.zeros(len(pts), dtype=bool)
     blocked_all = np.zeros(len(pts), dtype=bool)
     blocked_all[pi_all[trusted[ph_all]]] = True
+    seen = np.bincount(lab[cand & ~blocked_all], minlength=ne)
+    frac = float(trust_fraction if established_fraction is None else established_fraction)
+    established = trusted & (size > 0) & (seen >= frac * size)
+    est = np.append(established, False)
     if ranked:
         blocked[pi[trusted[ph]]] = True
     elif established_fraction is not None:
-        seen = np.bincount(lab[cand & ~blocked_all], minlength=ne)
-        est = np.append(seen >= float(established_fraction) * np.maximum(size, 1), False)
         # a blocker ranked before the IP's element always counts; one ranked after it only against an element
         # that is not established
         before = rank[ph_all] < rank[lab[pi_all]]
@@ -272,4 +276,4 @@ def trusted_visibility(pts: np.ndarray, el: np.ndarray, cand: np.ndarray, occlud
     else:
         blocked = blocked_all
     vis = cand & ~blocked & np.append(trusted, False)[lab]
-    return vis, trusted
+    return vis, trusted, established
