@@ -80,6 +80,24 @@ def test_tone_refine_equals_the_naive_newton_ascent():
     np.testing.assert_allclose(tone_refine(x, start), _tone_refine_naive(x, start), rtol=0, atol=1e-11)
 
 
+@pytest.mark.parametrize("N, R", [(8, 1), (64, 6), (417, 3)])
+def test_tone_refine_compiled_equals_numpy(N, R, monkeypatch):
+    """The numba Newton ascent takes the numpy iterations' steps (rows that stop early included): the same
+    frequencies to rounding (at the maximum P is flat: its rounding, 1e-16 relative, moves the maximiser by
+    about sqrt(1e-16) of the resolution 1 / N, and the last steps are taken or refused by it: 1e-7 / N)."""
+    if not jit_enabled():
+        pytest.skip("numba not installed: only the numpy path runs")
+    rng = np.random.default_rng(N + R)
+    nu_true = rng.uniform(-0.5, 0.5, R)
+    x = np.exp(2j * np.pi * nu_true[:, None] * np.arange(N)) + 0.3 * _crandn(rng, R, N)
+    start = nu_true + rng.uniform(-0.3, 0.3, R) / N
+    fast = tone_refine(x, start)
+    monkeypatch.setenv("RADIOMAP_JIT", "0")
+    ref = tone_refine(x, start)
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-7 / N)
+    np.testing.assert_allclose(ref, _tone_refine_naive(x, start), rtol=0, atol=1e-7 / N)
+
+
 def _refine_ml_naive(Y, nu_z, nu_x, nu_d, gain, iters=8):
     """The Levenberg-Marquardt refinement with the residual formed explicitly (the reference)."""
     nz, nx, S = Y.shape

@@ -27,6 +27,7 @@ import numpy as np
 from ..channel.arrays import Array, array_from_dict
 from ..constants import SPEED_OF_LIGHT
 from ..io import load_npz, save_npz
+from ..jit import jit_enabled, njit
 
 __all__ = ["PathEstimates", "check_tensor", "prepare_link", "tone_refine", "tone_grid", "gains_ls", "response_matrix",
            "steering_factors", "synthesize", "noise_floor", "detection_threshold", "nu_to_angles", "angles_to_nu",
@@ -162,33 +163,94 @@ def _tone_power(x: np.ndarray, nu: np.ndarray) -> np.ndarray:
     return np.abs(np.sum(x * np.exp(-2j * np.pi * nu[:, None] * n), axis=-1)) ** 2
 
 
+@njit
+def _tone_refine_kernel(x, nu, iters):
+    """numba twin of :func:`tone_refine`'s numpy iterations (the same steps, rows in a loop)."""
+    R, N = x.shape
+    s = np.zeros((R, 3), np.complex128)
+    for r in range(R):
+        s[r, 0], s[r, 1], s[r, 2] = _tone_sums(x[r], nu[r])
+    p_old = np.empty(R)
+    for r in range(R):
+        p_old[r] = abs(s[r, 0]) ** 2
+    step = np.zeros(R)
+    live = np.ones(R, np.bool_)
+    for _ in range(iters):
+        n_live = 0
+        for r in range(R):
+            if not live[r]:
+                continue
+            c, c1, c2 = s[r, 0], s[r, 1], s[r, 2]
+            g = 2 * (np.conj(c) * c1).real
+            h = 2 * (abs(c1) ** 2 + (np.conj(c) * c2).real)
+            st = -g / h if h < 0 else np.sign(g) * 0.05 / N
+            st = min(max(st, -0.25 / N), 0.25 / N)
+            step[r] = st
+            cand = nu[r] + st
+            a, b, d = _tone_sums(x[r], cand)
+            p_new = abs(a) ** 2
+            if p_new >= p_old[r]:
+                nu[r], p_old[r] = cand, p_new
+                s[r, 0], s[r, 1], s[r, 2] = a, b, d
+                n_live += 1
+            else:
+                live[r] = False
+        if n_live == 0 or np.all(np.abs(step) < 1e-13):
+            break
+    return nu
+
+
+@njit
+def _tone_sums(x, nu):
+    """``sum_n x[n] e_n``, ``sum_n x[n] e_n (-j 2 pi n)`` and ``sum_n x[n] e_n (-(2 pi n)^2)`` with
+    ``e_n = exp(-j 2 pi nu n)``."""
+    a = 0j
+    b = 0j
+    d = 0j
+    w = -2.0 * np.pi * nu
+    for n in range(x.shape[0]):
+        v = x[n] * np.exp(1j * (w * n))
+        a += v
+        b += v * (-2j * np.pi * n)
+        d += v * (-((2 * np.pi * n) ** 2))
+    return a, b, d
+
+
 def tone_refine(x: np.ndarray, nu0: np.ndarray, iters: int = 10) -> np.ndarray:
     """Newton ascent of ``P(nu) = |sum_n x[r, n] exp(-j 2 pi nu n)|^2`` from ``nu0`` (R,), vectorised over rows.
 
-    Steps are limited to a quarter of the Rayleigh resolution ``1/N`` and only taken when they raise P.
+    Steps are limited to a quarter of the Rayleigh resolution ``1/N`` and only taken when they raise P. A
+    row whose step was refused is final (its state, hence its next step, would be the same): only the
+    others go on. Compiled where numba is available (:mod:`radiomap.jit`: a call refines a handful of rows,
+    where numpy spends its time in call overhead), else numpy; the two agree to rounding.
     """
     x = np.atleast_2d(np.asarray(x, dtype=np.complex128))
     nu = np.asarray(nu0, dtype=np.float64).reshape(-1).copy()
     N = x.shape[-1]
     if N < 2:
         return nu
+    if jit_enabled():
+        return _tone_refine_kernel(np.ascontiguousarray(x), nu, int(iters))
     n = np.arange(N)
     w = np.stack([np.ones(N), -2j * np.pi * n, -(2 * np.pi * n) ** 2], axis=1)  # sum, d/dnu, d2/dnu2
-    c, c1, c2 = ((x * np.exp(-2j * np.pi * nu[:, None] * n)) @ w).T  # at the current nu (kept across steps)
-    p_old = np.abs(c) ** 2
+    s = (x * np.exp(-2j * np.pi * nu[:, None] * n)) @ w  # (R, 3): the sums at the current nu (kept across steps)
+    p_old = np.abs(s[:, 0]) ** 2
+    step = np.zeros(len(nu))
+    live = np.arange(len(nu))  # rows whose last step was taken
     for _ in range(iters):
+        c, c1, c2 = s[live].T
         g = 2 * np.real(np.conj(c) * c1)
         h = 2 * (np.abs(c1) ** 2 + np.real(np.conj(c) * c2))
-        step = np.where(h < 0, -g / np.where(h < 0, h, -1.0), np.sign(g) * 0.05 / N)
-        step = np.clip(step, -0.25 / N, 0.25 / N)
-        cand = nu + step
-        s_new = (x * np.exp(-2j * np.pi * cand[:, None] * n)) @ w
+        st = np.where(h < 0, -g / np.where(h < 0, h, -1.0), np.sign(g) * 0.05 / N)
+        step[live] = st = np.clip(st, -0.25 / N, 0.25 / N)
+        cand = nu[live] + st
+        s_new = (x[live] * np.exp(-2j * np.pi * cand[:, None] * n)) @ w
         p_new = np.abs(s_new[:, 0]) ** 2
-        ok = p_new >= p_old
-        nu = np.where(ok, cand, nu)
-        p_old = np.where(ok, p_new, p_old)
-        c, c1, c2 = np.where(ok[:, None], s_new, np.stack([c, c1, c2], axis=1)).T
-        if np.all(np.abs(step) < 1e-13):
+        ok = p_new >= p_old[live]
+        took = live[ok]
+        nu[took], p_old[took], s[took] = cand[ok], p_new[ok], s_new[ok]
+        live = took
+        if not len(live) or np.all(np.abs(step) < 1e-13):
             break
     return nu
 
@@ -373,6 +435,7 @@ def refine_ml(Y: np.ndarray, nu_z, nu_x, nu_d, gain, iters: int = 8, fix_z: bool
         grad = np.real(coef.conj() * np.einsum("ijc,ic,jc->c", t[:, :, sel[2]], D[0][:, sel[0]].conj(),
                                                D[1][:, sel[1]].conj()))
         dH = np.diag(H).copy()
+        tol = 1e-10 * c + 1e-14 * y_energy
         improved = False
         for _ in range(6):
             try:
@@ -381,6 +444,10 @@ def refine_ml(Y: np.ndarray, nu_z, nu_x, nu_d, gain, iters: int = 8, fix_z: bool
                 lam *= 10
                 continue
             st = step.reshape(-1, R)
+            # the Gauss-Newton model's decrease of the cost for this step: below the stopping tolerance
+            # (see below) the step, taken or not, would end the iterations; stop without trying it
+            if 2 * float(grad @ step) - float(step @ H @ step) <= tol:
+                return (*nu, g)
             j = 0
             nu_new = [n.copy() for n in nu]
             for k in free:
@@ -399,7 +466,7 @@ def refine_ml(Y: np.ndarray, nu_z, nu_x, nu_d, gain, iters: int = 8, fix_z: bool
         # entry: parameters within ~1e-3 of their CRLB of the optimum) or by its rounding (the structured
         # cost is a difference of terms as large as the data energy); further iterations would only
         # fail their trials
-        if not improved or np.max(np.abs(st[:j])) < 1e-12 or gain_ <= 1e-10 * c + 1e-14 * y_energy:
+        if not improved or np.max(np.abs(st[:j])) < 1e-12 or gain_ <= tol:
             break
     return (*nu, g)
 
