@@ -167,3 +167,31 @@ def test_element_of_one_link_is_not_in_the_map():
     assert Mapper(MapConfig(min_links=1))(cloud).kept[600:].mean() > 0.9
     with pytest.raises(ValueError, match="min_links"):
         MapConfig(min_links=0)
+
+
+def test_estimated_surface_truth_hand_labelled():
+    """The geometric definition for estimates: a merge of two neighbouring tiles (unmatched, on the wall between
+    them) is a true surface point; a matched single bounce 1.5 m off the wall is not; a double bounce on the
+    wall is not; an unmatched IP on the wall far from its link's single bounces, or of a link without any, is not."""
+    from radiomap.metrics.elements import estimated_surface_truth, surface_point_scores
+
+    wall = (np.array([[10.0, -50, 0], [10.0, 50, 0], [10.0, 50, 30], [10.0, -50, 30]]), np.array([[0, 1, 2], [0, 2, 3]]))
+    true_pts = np.array([[10.0, 0, 5], [10.0, 2, 5], [np.nan, np.nan, np.nan]])
+    true_link = np.array([[0, 0], [0, 0], [0, 0]])
+    pts = np.array([[10.0, 1, 5], [11.5, 0, 5], [10.0, 0.5, 5], [10.0, 20, 5], [10.0, 1, 5], [10.1, 0, 5]])
+    order = np.array([-2, 1, 2, -2, -2, 1])
+    link = np.array([[0, 0], [0, 0], [0, 0], [0, 0], [0, 1], [0, 0]])
+    t = estimated_surface_truth(pts, order, link, true_pts, true_link, [wall, None])
+    assert t.tolist() == [True, False, False, False, False, True]
+    # tolerances: 1.6 m to the surface takes the mislocated single bounce in
+    assert estimated_surface_truth(pts, order, link, true_pts, true_link, [wall], surface_tol_m=1.6)[1]
+    kept = np.array([1, 0, 0, 0, 0, 1], dtype=bool)  # the merge and the well-placed single bounce
+    old = surface_point_scores(kept, order)
+    new = surface_point_scores(kept, order, truth=t)
+    assert old["precision"] == pytest.approx(1 / 2) and old["recall"] == pytest.approx(1 / 2)
+    assert new["precision"] == pytest.approx(1.0) and new["recall"] == pytest.approx(1.0)
+    assert new["n_true"] == 2 and new["n_kept_true"] == 2
+    assert not estimated_surface_truth(np.zeros((0, 3)), np.zeros(0, int), np.zeros((0, 2), int), true_pts, true_link,
+                                       [wall]).any()
+    with pytest.raises(ValueError, match="one row per IP"):
+        estimated_surface_truth(pts, order[:2], link, true_pts, true_link, [wall])

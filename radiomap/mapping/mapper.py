@@ -22,6 +22,9 @@ Two methods (``MapConfig.method``):
     folder/cloud.ply        the input cloud + attributes label, final_label, kept, occluded, element, element_kind
     folder/hulls/hull_NNN.ply  final hull / element meshes (NNN = cluster label or element id); initial in hulls_initial/
     folder/summary.json     counts, per-cluster hull or per-element summaries, timings, notes
+
+Long module: the configuration (every field documented), the result with its files and the two chains that
+compose the steps of :mod:`.planes`, :mod:`.ghosts`, :mod:`.occlusion` and :mod:`.polygons` read best together.
 """
 from __future__ import annotations
 

@@ -8,6 +8,19 @@ How each figure is computed:
   its path has a single interaction of any kind: a specular bounce (``order == 1``, kind 0), a diffuse
   bounce (kind 1) or a point scatterer (``order == -1``, kind 2). Precision = |kept & true| / |kept|,
   recall = |kept & true| / |true|, overall and per kind of the (first) interaction.
+* **for estimated paths** (:func:`estimated_surface_truth`), an estimate's order comes from matching it to
+  the traced paths of its link (delay and departure angles within a gate, :func:`radiomap.estimation.evaluate.
+  match_true_orders`), which fails where the estimator merges paths: with diffuse scattering, neighbouring
+  tiles of one wall a few tenths of a nanosecond apart become one estimate that matches neither (order -2),
+  yet its IP lies on the wall about 1 m from either tile (t_junction, run 0 of the estimated diffuse
+  reproduction: median 0.97 m). Conversely a matched single bounce whose IP the estimation errors (angles,
+  the LoS fix of the UE) place a metre off every surface is no map point. The definition used for estimates
+  therefore looks at where the IP is, given what it may come from: an IP is a true surface point when its
+  estimate matches no traced path of another order (LoS or two interactions and more: a ghost stays a
+  ghost), it lies within ``surface_tol_m`` (0.5 m, the planar map's plane tolerance) of a true surface, and
+  within ``link_tol_m`` (2 m, one diffuse tile) of a true single-bounce interaction point *of its own link*
+  (it is explained by that link's single bounces, not by chance nearness to some wall). The match-based
+  definition (true = matched single bounce) is reported beside it.
 * **near-surface fractions** (:func:`element_kind_checks`): the share of the IPs kept in facade elements
   within ``threshold_m`` of a true facade (vertical triangles), and the share of the true ground IPs
   (single bounce, within ``ground_tol_m`` of a horizontal triangle and farther from every facade) kept
@@ -32,8 +45,8 @@ import numpy as np
 
 from .maps import distances_to_mesh, sample_mesh_points
 
-__all__ = ["INTERACTION_KINDS", "surface_point_scores", "horizontal_mesh", "element_kind_checks",
-           "element_area_scores", "facade_line_iou"]
+__all__ = ["INTERACTION_KINDS", "surface_point_scores", "estimated_surface_truth", "horizontal_mesh",
+           "element_kind_checks", "element_area_scores", "facade_line_iou"]
 
 INTERACTION_KINDS: tuple[str, ...] = ("specular", "diffuse", "scatter")
 """Interaction kind codes of a path's first interaction: 0 specular, 1 diffuse, 2 point scatterer."""
@@ -44,7 +57,7 @@ def _ratio(a: int, b: int) -> float:
 
 
 def surface_point_scores(kept: np.ndarray, order: np.ndarray, kind: np.ndarray | None = None,
-                         n_interactions: np.ndarray | None = None) -> dict:
+                         n_interactions: np.ndarray | None = None, truth: np.ndarray | None = None) -> dict:
     """Precision / recall of the kept IPs against the single-bounce surface points, overall and per kind.
 
     Parameters
@@ -59,6 +72,9 @@ def surface_point_scores(kept: np.ndarray, order: np.ndarray, kind: np.ndarray |
     n_interactions : (N,) int, optional
         Interactions per path when ``order`` does not give it (a diffuse bounce may record order 1);
         default ``|order|`` with -1 counting as one.
+    truth : (N,) bool, optional
+        Which IPs are true surface points, when another definition decides (:func:`estimated_surface_truth`);
+        default: a single interaction.
 
     Returns
     -------
@@ -78,6 +94,10 @@ def surface_point_scores(kept: np.ndarray, order: np.ndarray, kind: np.ndarray |
             raise ValueError(f"kind must be ({len(o)},); got {kd.shape}")
     ni = np.where(o == -1, 1, o) if n_interactions is None else np.asarray(n_interactions, dtype=np.int64).reshape(-1)
     true = ni == 1
+    if truth is not None:
+        true = np.asarray(truth, dtype=bool).reshape(-1)
+        if true.shape != o.shape:
+            raise ValueError(f"truth must be ({len(o)},); got {true.shape}")
 
     def score(m):
         kt = int((k & true & m).sum())
@@ -86,6 +106,64 @@ def surface_point_scores(kept: np.ndarray, order: np.ndarray, kind: np.ndarray |
 
     out = score(np.ones(len(k), dtype=bool))
     out["per_kind"] = {name: score(kd == c) for c, name in enumerate(INTERACTION_KINDS) if (kd == c).any()}
+    return out
+
+
+def estimated_surface_truth(points: np.ndarray, order: np.ndarray, link: np.ndarray, true_points: np.ndarray,
+                            true_link: np.ndarray, surfaces: list, surface_tol_m: float = 0.5,
+                            link_tol_m: float = 2.0) -> np.ndarray:
+    """Which IPs of estimated paths are true surface points (the definition of the module docstring).
+
+    Parameters
+    ----------
+    points : (N, 3) float
+        IPs [m].
+    order : (N,) int
+        Matched true order of each estimate (-2 unmatched, -1 point scatterer, 0 LoS, 1, 2, ...).
+    link : (N, 2) int
+        (BS, UE sample) of each IP.
+    true_points : (G, 3) float
+        Interaction points of the traced single-bounce paths [m] (non-finite rows ignored).
+    true_link : (G, 2) int
+        Their (BS, UE sample).
+    surfaces : list of (vertices, triangles)
+        True surface meshes (facades, ground); None or empty entries skipped.
+    surface_tol_m, link_tol_m : float
+        Largest distance [m] to a true surface, and to a true single-bounce point of the IP's own link.
+
+    Returns
+    -------
+    (N,) bool
+    """
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    o = np.asarray(order, dtype=np.int64).reshape(-1)
+    lk = np.asarray(link, dtype=np.int64).reshape(-1, 2)
+    tp = np.asarray(true_points, dtype=np.float64).reshape(-1, 3)
+    tl = np.asarray(true_link, dtype=np.int64).reshape(-1, 2)
+    if not (len(o) == len(lk) == len(p)) or len(tp) != len(tl):
+        raise ValueError(f"points, order and link need one row per IP, true_points and true_link one per true point; "
+                         f"got {len(p)}, {len(o)}, {len(lk)} and {len(tp)}, {len(tl)}")
+    ok = np.isin(o, (1, -1, -2)) & np.all(np.isfinite(p), axis=1)
+    fin = np.all(np.isfinite(tp), axis=1)
+    tp, tl = tp[fin], tl[fin]
+    if not ok.any() or not len(tp):
+        return np.zeros(len(p), dtype=bool)
+    d_surf = np.full(len(p), np.inf)
+    for m in surfaces:
+        if m is not None and len(m[1]):
+            d_surf[ok] = np.minimum(d_surf[ok], _dist(p[ok], m))
+    # nearest true single-bounce point of the same link: the link index as a fourth coordinate, spaced farther
+    # apart than any distance in the data, so a KD-tree never pairs points of two links within link_tol_m
+    _, inv = np.unique(np.concatenate([lk[ok], tl]), axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    both = np.concatenate([p[ok], tp])
+    gap = 10.0 * (float(np.ptp(both, axis=0).max()) + float(link_tol_m) + 1.0)
+    tree = cKDTree(np.column_stack([tp, inv[ok.sum():] * gap]))
+    d_link, _ = tree.query(np.column_stack([p[ok], inv[:ok.sum()] * gap]), distance_upper_bound=float(link_tol_m) * 1.001)
+    out = np.zeros(len(p), dtype=bool)
+    out[ok] = (d_surf[ok] <= surface_tol_m) & (d_link <= link_tol_m)
     return out
 
 

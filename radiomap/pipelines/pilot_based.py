@@ -56,8 +56,9 @@ from ..config import register_config
 from ..estimation.evaluate import match_true_orders
 from ..io import atomic_write_bytes, strict_json_bytes
 from ..mapping import MapConfig, Mapper, RadioCloud, directions_from_bs_angles, incidence_points
-from ..metrics.elements import (element_area_scores, element_kind_checks, facade_line_iou, horizontal_mesh,
-                                surface_point_scores)
+from ..mapping.mapper import DISCARD_REASONS
+from ..metrics.elements import (element_area_scores, element_kind_checks, estimated_surface_truth, facade_line_iou,
+                                horizontal_mesh, surface_point_scores)
 from ..metrics.maps import (building_footprints, chamfer_distance, facade_coverage, facade_mesh, hull_footprint_iou,
                             outlier_precision_recall, within_distance)
 from ..metrics.position import mae, position_errors, rmse, submeter_rate
@@ -404,11 +405,25 @@ def _map_scores(setup: Setup, cfg: PilotBasedConfig, cloud: RadioCloud, res, run
                           rng=int(run_id), z_range=tuple(cfg.facade_band_m))
     iou = hull_footprint_iou(res.final_hulls, setup.footprints)
     sp = surface_point_scores(res.kept, order)
+    # the geometric definition for estimates (radiomap.metrics.elements): on a true surface, near a true single
+    # bounce of its own link, and matched to no path of another order
+    p = setup.paths
+    single = np.isin(p.order, (1, -1)) & np.isfinite(p.points[:, 0]).all(axis=1)
+    link = np.column_stack([cloud.attr("bs")[:, 0], cloud.attr("ue")[:, 0]]).astype(np.int64)
+    geo = estimated_surface_truth(pts, order, link, p.points[single, 0], np.column_stack([p.bs[single], p.ue[single]]),
+                                  [(setup.facade_vertices, setup.facade_triangles), setup.horizontal])
+    sg = surface_point_scores(res.kept, order, truth=geo)
     out = {"ips_within_2m_before": int(n_before), "ips_within_2m_after": int(n_after),
            "discard_occluded": int(np.sum(occ_removed)), "outlier_precision": prec, "outlier_recall": rec,
            "occlusion_precision": prec_occ, "occlusion_recall": rec_occ, "chamfer_before_m": chamfer_before,
            "chamfer_m": chamfer_after, "facade_coverage": cov, "hull_iou": iou,
-           "kept_precision": sp["precision"], "kept_recall": sp["recall"]}
+           "kept_precision": sp["precision"], "kept_recall": sp["recall"],
+           "kept_precision_geometric": sg["precision"], "kept_recall_geometric": sg["recall"],
+           "ips_true_geometric": int(geo.sum()),
+           "ips_single_off_surface": int(np.sum((order == 1) & ~geo)),
+           "ips_unmatched_on_surface": int(np.sum((order == -2) & geo))}
+    reasons = np.bincount(res.discard_reason[geo], minlength=len(DISCARD_REASONS))
+    out.update({f"true_discarded_{name}": int(c) for name, c in zip(DISCARD_REASONS[1:], reasons[1:])})
     if res.method == "planar":
         fac = (setup.facade_vertices, setup.facade_triangles)
         chk = element_kind_checks(pts, res.element_kinds, order, fac, setup.horizontal, res.elements, rng=int(run_id))
@@ -470,7 +485,8 @@ def run_once(setup: Setup, cfg: PilotBasedConfig, run_id: int, keep_arrays: bool
         "facade_coverage": scores["facade_coverage"], "hull_iou": scores["hull_iou"],
         "n_clusters": res.n_clusters, "dbscan_backend": res.backend,
         **{k: v for k, v in scores.items() if k.startswith(("kept_", "facade_element", "ground_ips", "elements_",
-                                                            "element_area", "facade_line", "n_elements"))},
+                                                            "element_area", "facade_line", "n_elements", "ips_true_geo",
+                                                            "ips_single_off", "ips_unmatched_on", "true_discarded_"))},
         "times_s": times,
     }
     if keep_arrays if keep_arrays is not None else run_id == 0:
@@ -515,7 +531,9 @@ def aggregate(results: list[dict]) -> dict:
               "outlier_recall", "occlusion_precision", "occlusion_recall", "chamfer_before_m", "chamfer_m",
               "facade_coverage", "hull_iou", "n_clusters", "kept_precision", "kept_recall",
               "facade_element_ips_within_2m", "ground_ips_in_ground_elements", "ground_ips_true", "elements_spanning",
-              "element_area_precision", "element_area_recall", "facade_line_iou", "n_elements"):
+              "element_area_precision", "element_area_recall", "facade_line_iou", "n_elements",
+              "kept_precision_geometric", "kept_recall_geometric", "ips_true_geometric", "ips_single_off_surface",
+              "ips_unmatched_on_surface", *[f"true_discarded_{n}" for n in DISCARD_REASONS[1:]]):
         if not all(k in r for r in results):
             continue
         out[k] = mean(k)
@@ -557,9 +575,19 @@ def _markdown(agg: dict, cfg: PilotBasedConfig, extra: dict) -> str:
         (f"facade coverage (facade z in {list(cfg.facade_band_m)} m within 1 m of a hull)", "n/a",
          pct(agg["facade_coverage"])),
         ("hull footprint IoU with buildings", "n/a", f(agg["hull_iou"])),
-        ("kept IPs vs single-bounce surface points: precision / recall", "n/a",
+        ("kept IPs vs single-bounce surface points (matched order): precision / recall", "n/a",
          f"{pct(agg.get('kept_precision'))} / {pct(agg.get('kept_recall'))}"),
+        ("kept IPs vs single-bounce surface points (geometric: on a surface, near a single bounce of the link): "
+         "precision / recall", "n/a",
+         f"{pct(agg.get('kept_precision_geometric'))} / {pct(agg.get('kept_recall_geometric'))}"),
+        ("  matched single bounces off every surface / unmatched IPs on a surface (per run)", "n/a",
+         f"{f(agg.get('ips_single_off_surface'), '{:.1f}')} / {f(agg.get('ips_unmatched_on_surface'), '{:.1f}')}"),
     ]
+    lost = [(n, agg.get(f"true_discarded_{n}")) for n in DISCARD_REASONS[1:]]
+    lost = [(n, v) for n, v in lost if v is not None and np.isfinite(v) and v > 0]
+    if lost:
+        rows.append(("  true surface points (geometric) discarded, by step (per run)", "n/a",
+                     ", ".join(f"{n.replace('_', ' ')} {v:.1f}" for n, v in lost)))
     if "n_elements" in agg:
         rows += [
             ("map elements (per run); elements spanning two surfaces", "n/a",
