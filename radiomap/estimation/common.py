@@ -408,6 +408,8 @@ def refine_ml(Y: np.ndarray, nu_z, nu_x, nu_d, gain, iters: int = 8, fix_z: bool
     blocks = [*free, -1, -1]
     r_ = np.arange(R)
     sel = [np.concatenate([r_ + R * (b == k) for b in blocks]) for k in range(3)]
+    flat = [(sel[k][:, None] * (2 * R) + sel[k][None, :]).ravel() for k in range(3)]  # into the (2R, 2R) Grams
+    KR = len(blocks) * R
     ramp = [2j * np.pi * np.arange(n)[:, None] for n in dims]
 
     y2 = Y.reshape(nz * nx, S)
@@ -417,21 +419,23 @@ def refine_ml(Y: np.ndarray, nu_z, nu_x, nu_d, gain, iters: int = 8, fix_z: bool
         # ||Y - mu||^2 = ||Y||^2 - 2 Re g^H B^H y + g^H (B^H B) g, from the Kronecker factors (mu never formed)
         f_ = [phasors(dims[k], nu_[k]) for k in range(3)]  # (n_k, R) steering factors
         sp = (f_[0][:, None, :] * f_[1][None, :, :]).reshape(nz * nx, R)
-        proj = np.einsum("nr,nr->r", sp.conj(), y2 @ f_[2].conj())
+        yd = y2 @ f_[2].conj()  # (nz nx, R), kept for the next gradient
+        proj = np.einsum("nr,nr->r", sp.conj(), yd)
         gram = (f_[0].conj().T @ f_[0]) * (f_[1].conj().T @ f_[1]) * (f_[2].conj().T @ f_[2])
         c_ = y_energy - 2 * float(np.vdot(g_, proj).real) + float(np.real(g_.conj() @ gram @ g_))
-        return c_, f_, sp
+        return c_, (f_, sp, yd)
 
-    c, f, sp = cost(nu, g)
+    c, state = cost(nu, g)
     lam = 1e-3
     for _ in range(iters):
+        f, sp, yd = state
         D = [np.concatenate([f[k], f[k] * ramp[k]], axis=1) for k in range(3)]  # (n_k, 2R): [f, df]
         G = [D[k].conj().T @ D[k] for k in range(3)]  # (2R, 2R)
         coef = np.concatenate([g] * len(free) + [np.ones(R), np.full(R, 1j)])  # (K R,)
-        H = np.real(np.outer(coef.conj(), coef) * G[0][np.ix_(sel[0], sel[0])] * G[1][np.ix_(sel[1], sel[1])]
-                    * G[2][np.ix_(sel[2], sel[2])])
+        H = (np.outer(coef.conj(), coef) * (G[0].take(flat[0]) * G[1].take(flat[1]) * G[2].take(flat[2])
+                                             ).reshape(KR, KR)).real
         # r @ conj([f_d, df_d]) = y2 conj(D_d) - (sp g) (f_d^T conj(D_d)), and f_d^T conj(D_d) = conj(G_d[:R])
-        t = (y2 @ D[2].conj() - (sp * g) @ G[2][:R].conj()).reshape(nz, nx, 2 * R)
+        t = (np.concatenate([yd, y2 @ D[2][:, R:].conj()], axis=1) - (sp * g) @ G[2][:R].conj()).reshape(nz, nx, 2 * R)
         grad = np.real(coef.conj() * np.einsum("ijc,ic,jc->c", t[:, :, sel[2]], D[0][:, sel[0]].conj(),
                                                D[1][:, sel[1]].conj()))
         dH = np.diag(H).copy()
@@ -454,10 +458,10 @@ def refine_ml(Y: np.ndarray, nu_z, nu_x, nu_d, gain, iters: int = 8, fix_z: bool
                 nu_new[k] = nu[k] + st[j]
                 j += 1
             g_new = g + st[j] + 1j * st[j + 1]
-            c_new, f_new, sp_new = cost(nu_new, g_new)
+            c_new, state_new = cost(nu_new, g_new)
             if c_new < c:
                 gain_ = c - c_new
-                nu, g, c, f, sp = nu_new, g_new, c_new, f_new, sp_new
+                nu, g, c, state = nu_new, g_new, c_new, state_new
                 lam = max(lam / 10, 1e-9)
                 improved = True
                 break
