@@ -564,35 +564,45 @@ def test_open_wall_with_mixed_triangle_windings_reflects_once():
 
 
 def test_compiled_cone_join_gives_the_numpy_pairs(monkeypatch):
-    """The numba two-level cone join (tracer._cone_pairs_kernel) returns the numpy path's (row, column) pairs, in
-    the same order, on random beams and balls, narrow and wide cones, with the same member-test count."""
+    """The numba cone join down a ball tree (tracer._tree_pairs_kernel) returns the numpy two-level join's (row,
+    column) pairs, in the same order, on random beams and balls, narrow and wide cones, with and without side
+    planes, and on flat point sets (UE samples at one height: the tree and the groups must not degenerate)."""
     from radiomap.jit import jit_enabled
-    from radiomap.tracing.tracer import _sphere_groups
 
     if not jit_enabled():
         pytest.skip("numba not installed")
     rng = np.random.default_rng(3)
-    ctr = rng.uniform(-50, 50, (400, 3))
-    rad = rng.uniform(0.0, 4.0, 400)
-    ap = rng.uniform(-60, 60, (30, 3))
-    axis = rng.normal(size=(30, 3))
-    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
-    half = rng.uniform(0.01, 1.7, 30)
-    wide = half >= 0.5 * np.pi
-    groups = _sphere_groups(ctr, rad)
-    out = {}
-    for flag in ("0", "1"):
-        monkeypatch.setenv("RADIOMAP_JIT", flag)
-        tr = Tracer(TraceConfig())
-        rr, kk = tr._cone_pairs(ap, axis, half, wide, ctr, rad, groups)
-        out[flag] = (rr.tolist(), kk.tolist(), tr.stats["cone_member_tests"])
-    assert out["0"] == out["1"]
-    assert 0 < len(out["0"][0]) < 30 * 400
+    for flat in (False, True):
+        ctr = rng.uniform(-50, 50, (400, 3))
+        rad = rng.uniform(0.0, 4.0, 400)
+        if flat:
+            ctr[:, 2], rad[:] = 1.5, 0.0
+        ap = rng.uniform(-60, 60, (30, 3))
+        axis = rng.normal(size=(30, 3))
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        half = rng.uniform(0.01, 1.7, 30)
+        wide = half >= 0.5 * np.pi
+        pl = rng.normal(size=(30, 2, 3))
+        pl /= np.linalg.norm(pl, axis=2, keepdims=True)
+        planes = (pl, np.einsum("rmk,rk->rm", pl, ap) - 5.0, rng.integers(0, 3, 30))
+        for pln in (None, planes):
+            out = {}
+            for flag in ("0", "1"):
+                monkeypatch.setenv("RADIOMAP_JIT", flag)
+                tr = Tracer(TraceConfig())
+                groups = tr._join_index(ctr, rad)
+                assert groups[0] == ("tree" if flag == "1" else "groups")
+                rr, kk = tr._cone_pairs(ap, axis, half, wide, ctr, rad, groups, pln)
+                out[flag] = (rr.tolist(), kk.tolist(), tr.stats["cone_member_tests"])
+            assert out["0"][:2] == out["1"][:2]
+            assert 0 < len(out["0"][0]) < 30 * 400
+            assert out["1"][2] <= out["0"][2]  # the tree opens no more members than the groups
 
 
 def test_compiled_extension_gives_the_numpy_chains_and_paths(monkeypatch):
-    """With numba, _extend's steps 2-6 run in tracer._extend_tests_kernel: the second-order candidate pairs and
-    the order-3 paths (visibility on) are the numpy path's, element for element."""
+    """With numba, _extend's steps 2-5 and 8 run in tracer._extend_tests_kernel: the second-order candidate pairs
+    are a strict subset of the numpy path's (the lit-polygon cut) and the order-3 paths (visibility on) are the numpy
+    path's, element for element."""
     from radiomap.jit import jit_enabled
     from radiomap.scene.citygen import irregular_city
 
@@ -611,7 +621,11 @@ def test_compiled_extension_gives_the_numpy_chains_and_paths(monkeypatch):
         ii, jj = Tracer(TraceConfig()).order2_pairs(p, fc, sd, ok, img)
         paths = trace(sc, max_order=3, visibility="on", visibility_resolution=64)
         out[flag] = (ii.tolist(), jj.tolist(), paths.ue.tolist(), paths.facets.tolist(), paths.delay_s.tolist())
-    assert out["0"] == out["1"]
+    # the compiled extension also cuts each candidate's hull to the whole beam (the lit polygon, step 8): a subset
+    # of the numpy pairs, and the same paths
+    numpy_pairs, compiled_pairs = set(zip(out["0"][0], out["0"][1])), set(zip(out["1"][0], out["1"][1]))
+    assert compiled_pairs <= numpy_pairs and len(compiled_pairs) < len(numpy_pairs)
+    assert out["0"][2:] == out["1"][2:]
     assert len(out["0"][0]) > 100 and 3 in set(np.asarray(trace(sc, max_order=3).order).tolist())
 
 

@@ -59,7 +59,9 @@ class TraceConfig:
         from every UE sample, with conservative depth cube maps (exact, see
         :mod:`radiomap.tracing.visibility`).
     visibility_resolution : int
-        Cube-map pixels per face edge around each BS (a power of two; 6 (N + 1)^2 rays).
+        Cube-map pixels per face edge around each BS (a power of two; 6 (N + 1)^2 rays). 256 by default:
+        on Munich x 100 UEs order <= 2, 512 proves 9280 of 26319 facets hidden from the BS, 256 proves
+        7629 (3 % more second-order chains) for a quarter of the rays (5.0 against 7.6 s CPU time).
     visibility_ue_resolution : int
         The same around each UE sample (a power of two; 0, the default, = no UE-side maps: with the
         beam join of UE samples they cost more than they save, 41.5 s against 35.0 s on Munich x 100
@@ -107,7 +109,7 @@ class TraceConfig:
     inside_tol_m: float = 1e-9
     shadow_prune: bool = True
     visibility: str = "auto"
-    visibility_resolution: int = 512
+    visibility_resolution: int = 256
     visibility_ue_resolution: int = 0
     visibility_min_facets: int = 2000
     progress: bool = True

@@ -45,17 +45,37 @@ Exact pruning: each step below removes only candidates that provably give no pat
    ``visibility_ue_resolution > 0`` per UE sample only the facets not proved hidden are joined as
    last facets, and the last extension only looks at facets some UE may see.
 7. *UE beams* (with ``visibility`` on): the UE lies on the ray from ``I_n`` through the point on
-   ``f_n``, so inside the chain's last beam; (chain, UE) candidates come from the same two-level
-   circular-cone test on spatial groups of UE samples (a sparse join instead of the dense
-   chain x UE matrix).
+   ``f_n``, so inside the chain's last beam; (chain, UE) candidates come from the same circular-cone
+   test on a spatial index of the UE samples (a sparse join instead of the dense chain x UE matrix).
+8. *Lit polygons* (compiled kernels, ``inside_tol_m <= 1e-9``; :func:`_lit_rows_kernel`): the point ``p_m`` on ``f_m`` lies
+   in a convex polygon ``A_m``: ``A_1`` is ``f_1``'s hull, and ``A_(m+1)`` is ``f_(m+1)``'s hull cut
+   (Sutherland-Hodgman) to the beam from ``I_m`` through ``A_m``: the side planes through ``I_m``
+   and each edge of ``A_m``, and the side of plane ``f_m`` that the reflected wave enters. Safe by
+   induction: ``p_(m+1) = I_m + t (p_m - I_m)`` with ``t > 1`` lies in that beam and on ``f_(m+1)``.
+   Hence a chain whose ``A_n`` is empty is dropped (extension: facet ``k``'s hull cut to the whole
+   beam must keep a vertex, which is stronger than 3 and 4 one plane at a time), the next facet must
+   meet the beam through ``A_n`` rather than through ``f_n``'s hull, and a UE must lie in the beam
+   through ``A_n`` (step 7): on Munich x 100 UEs this removes 94 % of the (chain, UE) candidate pairs
+   (4.2 M -> 0.24 M; most of them had the back-traced point on ``f_1`` outside ``f_1``) and 9 % of
+   the second-order chains. Margins:
+   a ``p_m`` accepted ``inside_tol_m`` (1e-9 m) outside ``A_m`` is at most ``t <= D / a`` times as
+   far off a side plane at distance ``D`` from the apex (``a``: the apex's distance to plane
+   ``f_m``, which ``p_m`` lies on), so every cut keeps ``side_tol_m + 1e-8 (1 + D) max(1, D / a)``
+   (:func:`_beam_slack`, also covering float64 rounding), the circular cones around the lit beams
+   are widened by ``1e-8 max(1, 1 / a)`` rad, a side plane that cannot be oriented reliably (an
+   edge shorter than 1e-6 of its distance, the apex nearly in the polygon's plane, a vertex on its
+   negative side) is left out, and a sliver ``A_m`` (fewer than 3 vertices after the cut) or one
+   too large for the buffers is replaced by ``f_m``'s hull: each of these only enlarges the region.
 
-The two-level circular-cone join (steps 3 and 7, :meth:`Tracer._cone_pairs`, with the beam's
-side planes against the bounding spheres) and the extension's per-pair tests (the sides, reach and
-exact beam tests of :meth:`Tracer._extend`, :func:`_extend_tests_kernel`), most of the time on real
-meshes, run as compiled loops (:mod:`radiomap.jit`, numba) where numba is installed: the same scalar
-tests with the same ``side_tol_m`` slacks, so they keep exactly the candidates of the numpy code
-(which runs with ``RADIOMAP_JIT=0`` or without numba; tests compare both); they prune nothing more,
-they only avoid the (rows, groups) and (pairs, hull vertices) temporaries.
+The circular-cone joins (steps 3 and 7, :meth:`Tracer._cone_pairs`, with the beam's side planes
+against the bounding spheres), the extension's per-pair tests (the sides, reach and exact beam tests
+of :meth:`Tracer._extend`, :func:`_extend_tests_kernel`) and step 8 run as compiled loops
+(:mod:`radiomap.jit`, numba) where numba is installed. The compiled join walks a balanced tree of
+balls (:func:`_ball_tree`; a node is opened when its ball passes the member tests, each 1-Lipschitz in
+the ball's centre, with the node's radius and distance in the slacks, so no passing member is missed)
+and gives the numpy two-level join's pairs (tests compare both); the numpy code (``RADIOMAP_JIT=0`` or
+without numba) runs steps 1-7 without step 8, so it keeps a superset of the compiled candidates and
+finds the same paths (tests compare both).
 
 Chains are produced and evaluated in chunks of ``chunk`` rows (memory stays bounded whatever the
 number of chains), sorted by facet sequence, so within a link the paths come out in the same order
@@ -195,6 +215,19 @@ def _beam_cone(fc: Facets, facet: np.ndarray, apex: np.ndarray) -> tuple[np.ndar
     return axis, half, half >= 0.5 * np.pi
 
 
+def _poly_cone(poly: np.ndarray, cnt: np.ndarray, mean: np.ndarray, apex: np.ndarray, dist_a: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_beam_cone` of the beams from ``apex`` (R, 3) through convex polygons ``poly`` (R, W, 3) with ``cnt`` (R,)
+    >= 1 vertices, the axis towards ``mean`` (R, 3), a point of the polygon (compiled). The half-angle is widened by
+    ``1e-8 max(1, 1 / a)`` [rad] (``a`` = ``dist_a`` (R,), the apex's distance to the polygon's plane): a point 1e-9 m
+    outside the polygon (the in-facet tolerance) is at most 1e-9 / a off its cone, plus rounding."""
+    c = np.ascontiguousarray
+    axis, half = _beam_cone_kernel(c(poly), c(cnt, dtype=np.int64), c(mean), np.arange(len(cnt), dtype=np.int64),
+                                   c(apex, dtype=float))
+    half = half + 1e-8 * np.maximum(1.0, 1.0 / np.maximum(dist_a, 1e-300))
+    return axis, half, half >= 0.5 * np.pi
+
+
 def _sphere_groups(ctr: np.ndarray, rad: np.ndarray, per_group: int = 8):
     """Spatial groups of balls (centres (K, 3), radii (K,)) for two-level cone tests.
 
@@ -207,7 +240,15 @@ def _sphere_groups(ctr: np.ndarray, rad: np.ndarray, per_group: int = 8):
         return np.zeros((0, 3)), np.zeros(0), np.zeros(1, np.int64), np.zeros(0, np.int64)
     lo, hi = ctr.min(axis=0), ctr.max(axis=0)
     ext = np.maximum(hi - lo, 1e-9)
-    cell = float(np.cbrt(np.prod(ext) * per_group / k)) if k > per_group else float(ext.max()) + 1.0
+    cell = float(ext.max()) + 1.0
+    if k > per_group:  # about k / per_group occupied cells; a flat (or thin) set is one cell thick in its thin axes
+        thick = np.ones(3, dtype=bool)
+        for _ in range(3):
+            cell = float((np.prod(ext[thick]) * per_group / k) ** (1.0 / thick.sum()))
+            thin = thick & (ext < cell)
+            if not thin.any() or thin.sum() == thick.sum():
+                break
+            thick &= ~thin
     cell = max(cell, float(ext.max()) / 1e5)
     idx = np.floor((ctr - lo) / cell).astype(np.int64)
     dims = idx.max(axis=0) + 1
@@ -238,51 +279,146 @@ def _cone_meets(dx: float, dy: float, dz: float, ax: float, ay: float, az: float
     return (y * c - x * s <= r + tol + slack) or (d2 <= (r + tol + slack) ** 2)
 
 
+def _ball_tree(ctr: np.ndarray, rad: np.ndarray, leaf: int = 4):
+    """Balanced binary tree of balls (centres (K, 3), radii (K,)) for the compiled cone join.
+
+    Heap layout: node ``j`` has children ``2 j + 1``, ``2 j + 2``; the root covers every ball, each node's range
+    of ``members`` is halved at its middle after sorting its balls along the node's longest extent, down to at
+    most ``leaf`` balls (``depth`` levels below the root). Each node's ball (centre (N, 3), radius (N,)) holds
+    its members' balls (computed from the members, inflated by 1e-12 relative and absolute for rounding; empty
+    nodes get radius -1). Returns node centres, radii, range starts (N,), ends (N,), ``members`` (K,) and depth.
+    """
+    k = len(ctr)
+    depth = 0
+    while k > leaf << depth:
+        depth += 1
+    n_nodes = (1 << (depth + 1)) - 1
+    lo = np.zeros(n_nodes, np.int64)
+    hi = np.zeros(n_nodes, np.int64)
+    hi[0] = k
+    order = np.arange(k, dtype=np.int64)
+    for d in range(depth + 1):
+        first = (1 << d) - 1
+        nodes = np.arange(first, first + (1 << d))
+        if d < depth:
+            mid = (lo[nodes] + hi[nodes]) // 2
+            lo[2 * nodes + 1], hi[2 * nodes + 1] = lo[nodes], mid
+            lo[2 * nodes + 2], hi[2 * nodes + 2] = mid, hi[nodes]
+        if d == depth or k == 0:
+            continue
+        # sort each node's members along its longest extent (stable: deterministic)
+        owner = np.repeat(nodes, hi[nodes] - lo[nodes])
+        pts = ctr[order]
+        big = np.full((len(nodes), 3), -np.inf)
+        small = np.full((len(nodes), 3), np.inf)
+        np.maximum.at(big, owner - first, pts)
+        np.minimum.at(small, owner - first, pts)
+        ax = np.argmax(big - small, axis=1)
+        key = pts[np.arange(k), ax[owner - first]]
+        order = order[np.lexsort((key, owner))]
+    n_ctr = np.zeros((n_nodes, 3))
+    n_rad = np.full(n_nodes, -1.0)
+    cnt = hi - lo
+    for d in range(depth + 1):
+        first = (1 << d) - 1
+        nodes = np.arange(first, first + (1 << d))
+        nodes = nodes[cnt[nodes] > 0]
+        if len(nodes) == 0:
+            continue
+        owner = np.repeat(nodes, cnt[nodes])
+        c_m, r_m = ctr[order], rad[order]
+        s = np.zeros((n_nodes, 3))
+        np.add.at(s, owner, c_m)
+        n_ctr[nodes] = s[nodes] / cnt[nodes][:, None]
+        r = np.full(n_nodes, -np.inf)
+        np.maximum.at(r, owner, np.linalg.norm(c_m - n_ctr[owner], axis=1) + r_m)
+        n_rad[nodes] = r[nodes] * (1.0 + 1e-12) + 1e-12
+    return n_ctr, n_rad, lo, hi, order, depth
+
+
 @njit
-def _cone_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.ndarray, wide: np.ndarray,
-                       ctr: np.ndarray, rad: np.ndarray, g_ctr: np.ndarray, g_rad: np.ndarray, indptr: np.ndarray,
-                       members: np.ndarray, tol: float, pl: np.ndarray, po: np.ndarray, pc: np.ndarray):
-    """Compiled two-level cone join of :meth:`Tracer._cone_pairs`: for each row its groups, then the members of the
-    groups that pass, then (``pc[row]`` > 0) the row's side planes ``pl`` (R, M, 3), offsets ``po`` (R, M) against
-    the member's ball, in one loop without (R, G) temporaries. Returns rows (P,), columns (P,) sorted by row then
-    column, and the number of member tests."""
-    n_r, n_g = ap.shape[0], g_ctr.shape[0]
+def _tree_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.ndarray, wide: np.ndarray,
+                       ctr: np.ndarray, rad: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray,
+                       hi: np.ndarray, members: np.ndarray, depth: int, tol: float, pl: np.ndarray, po: np.ndarray,
+                       pc: np.ndarray, pa: np.ndarray):
+    """Compiled cone join of :meth:`Tracer._cone_pairs` down a :func:`_ball_tree`: for each row (apex ``ap``, unit
+    ``axis``, cos / sin of the half-angle, ``wide``) a node is opened when its ball passes the lenient cone test
+    (:func:`_cone_meets`) and lies not entirely outside one of the row's ``pc`` side planes ``pl``, ``po`` (by more
+    than ``tol``, or the :func:`_beam_slack` margin where ``pa`` > 0), with the node's radius and distance in the
+    slacks: each test is 1-Lipschitz in the centre, so a node whose ball holds a passing member ball passes. The
+    members of the leaves reached get the same tests on their own balls. Returns rows (P,), columns (P,) sorted by
+    row then column (the numpy two-level join's pairs), and the number of member tests."""
+    n_r = ap.shape[0]
     cap = max(16, 4 * n_r)
     out_r = np.empty(cap, np.int64)
     out_k = np.empty(cap, np.int64)
+    stack = np.empty(2 * depth + 4, np.int64)
     n = 0
     tests = 0
+    first_leaf = (1 << depth) - 1
     for i in range(n_r):
         a0, a1, a2 = ap[i, 0], ap[i, 1], ap[i, 2]
         x0, x1, x2 = axis[i, 0], axis[i, 1], axis[i, 2]
         c, s, w = ch[i], sh[i], wide[i]
         start = n
-        for g in range(n_g):
-            if not (w or _cone_meets(g_ctr[g, 0] - a0, g_ctr[g, 1] - a1, g_ctr[g, 2] - a2, x0, x1, x2, g_rad[g], c, s,
-                                     tol)):
+        top = 0
+        if n_rad.shape[0] and n_rad[0] >= 0.0:
+            stack[0] = 0
+            top = 1
+        while top > 0:
+            top -= 1
+            j = stack[top]
+            r = n_rad[j]
+            if not (w or _cone_meets(n_ctr[j, 0] - a0, n_ctr[j, 1] - a1, n_ctr[j, 2] - a2, x0, x1, x2,
+                                     r * (1.0 + 1e-9), c, s, tol)):
                 continue
-            for j in range(indptr[g], indptr[g + 1]):
-                k = members[j]
+            ok = True
+            if pc[i] > 0:
+                ptol = tol
+                if pa[i] > 0.0:
+                    dd = np.sqrt((n_ctr[j, 0] - a0) ** 2 + (n_ctr[j, 1] - a1) ** 2 + (n_ctr[j, 2] - a2) ** 2) + r
+                    ptol = _beam_slack(dd, pa[i], tol)
+                for e in range(pc[i]):
+                    v = pl[i, e, 0] * n_ctr[j, 0] + pl[i, e, 1] * n_ctr[j, 1] + pl[i, e, 2] * n_ctr[j, 2] - po[i, e]
+                    if not v >= -r - ptol:
+                        ok = False
+                        break
+            if not ok:
+                continue
+            if j < first_leaf:
+                for ch_j in (2 * j + 2, 2 * j + 1):
+                    if n_rad[ch_j] >= 0.0:
+                        stack[top] = ch_j
+                        top += 1
+                continue
+            for jj in range(lo[j], hi[j]):
+                k = members[jj]
                 tests += 1
-                if w or _cone_meets(ctr[k, 0] - a0, ctr[k, 1] - a1, ctr[k, 2] - a2, x0, x1, x2, rad[k], c, s, tol):
-                    inside = True
-                    for e in range(pc[i]):  # the ball not entirely outside one side plane of the beam
-                        v = pl[i, e, 0] * ctr[k, 0] + pl[i, e, 1] * ctr[k, 1] + pl[i, e, 2] * ctr[k, 2] - po[i, e]
-                        if not v >= -rad[k] - tol:
-                            inside = False
-                            break
-                    if not inside:
-                        continue
-                    if n == cap:
-                        cap *= 2
-                        grown_r = np.empty(cap, np.int64)
-                        grown_k = np.empty(cap, np.int64)
-                        grown_r[:n] = out_r[:n]
-                        grown_k[:n] = out_k[:n]
-                        out_r, out_k = grown_r, grown_k
-                    out_r[n] = i
-                    out_k[n] = k
-                    n += 1
+                if not (w or _cone_meets(ctr[k, 0] - a0, ctr[k, 1] - a1, ctr[k, 2] - a2, x0, x1, x2, rad[k], c, s,
+                                         tol)):
+                    continue
+                inside = True
+                ptol = tol
+                if pa[i] > 0.0 and pc[i] > 0:
+                    dd = np.sqrt((ctr[k, 0] - a0) ** 2 + (ctr[k, 1] - a1) ** 2 + (ctr[k, 2] - a2) ** 2) + rad[k]
+                    ptol = _beam_slack(dd, pa[i], tol)
+                for e in range(pc[i]):  # the ball not entirely outside one side plane of the beam
+                    v = pl[i, e, 0] * ctr[k, 0] + pl[i, e, 1] * ctr[k, 1] + pl[i, e, 2] * ctr[k, 2] - po[i, e]
+                    if not v >= -rad[k] - ptol:
+                        inside = False
+                        break
+                if not inside:
+                    continue
+                if n == cap:
+                    cap *= 2
+                    grown_r = np.empty(cap, np.int64)
+                    grown_k = np.empty(cap, np.int64)
+                    grown_r[:n] = out_r[:n]
+                    grown_k[:n] = out_k[:n]
+                    out_r, out_k = grown_r, grown_k
+                out_r[n] = i
+                out_k[n] = k
+                n += 1
         out_k[start:n] = np.sort(out_k[start:n])
     return out_r[:n], out_k[:n], tests
 
@@ -302,14 +438,19 @@ def _hull_reaches(hull: np.ndarray, hull_count: np.ndarray, f: int, normal: np.n
 def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np.ndarray, apex: np.ndarray,
                          sg_last: np.ndarray, cone: np.ndarray, normal: np.ndarray, offset: np.ndarray,
                          two_sided: np.ndarray, center: np.ndarray, radius: np.ndarray, hull: np.ndarray,
-                         hull_count: np.ndarray, tol: float):
+                         hull_count: np.ndarray, tol: float, ecnt: np.ndarray, dist_a: np.ndarray, cut: bool):
     """Compiled steps 2-6 of :meth:`Tracer._extend` for each (parent ``q``, beam row ``rr``, facet ``kk``) pair:
     ``k != f_n``, the apex on a reflecting side of plane k, the sphere and hull reach tests and the exact beam test
-    on k's hull, in the numpy code's formulas (each a necessary condition with the ``tol`` slack). Returns the kept
-    mask (P,) and the apex's signed distance to plane k (P,)."""
+    on k's hull, in the numpy code's formulas (each a necessary condition with the ``tol`` slack). With ``cut``
+    (``cone`` then holds the side planes of the beams through the parents' lit polygons, ``ecnt`` (R,) of them per
+    row, ``dist_a`` (Q,) the apexes' distances to the last facet's plane), step 6 becomes the lit-polygon cut of
+    step 8 of the module docstring: k's hull cut to the whole beam must keep a vertex. Returns the kept mask (P,)
+    and the apex's signed distance to plane k (P,)."""
     n = q.shape[0]
     keep = np.zeros(n, np.bool_)
     s_out = np.zeros(n)
+    buf = np.zeros((hull.shape[1] + cone.shape[1] + 4, 3))
+    tmp = np.zeros_like(buf)
     for p in range(n):
         k, i, r = kk[p], q[p], rr[p]
         lf = last[i]
@@ -331,6 +472,13 @@ def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np
         if not (_hull_reaches(hull, hull_count, k, normal, offset, lf, sg, tol)
                 and _hull_reaches(hull, hull_count, lf, normal, offset, k, sk, tol)):
             continue
+        if cut:  # 8. k's hull cut to the beam through the parent's lit polygon keeps a vertex
+            if _beam_cut(hull, hull_count, k, cone[r], ecnt[r], apex[i], dist_a[i], normal[lf], offset[lf], sg, tol,
+                         buf, tmp) == 0:
+                continue
+            keep[p] = True
+            s_out[p] = s
+            continue
         outside = False
         for e in range(hull_count[lf]):  # 6. k's hull entirely outside one side plane of the beam
             allout = True
@@ -348,6 +496,174 @@ def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np
         keep[p] = True
         s_out[p] = s
     return keep, s_out
+
+
+# ---------------------------------------------------------------- lit polygons (compiled only; module docstring, step 8)
+@njit
+def _clip_into(src: np.ndarray, ns: int, dst: np.ndarray, nx: float, ny: float, nz: float, d: float, tol: float) -> int:
+    """Sutherland-Hodgman: the convex polygon ``src[:ns]`` cut to ``n . x - d >= -tol``, written to ``dst``; returns
+    the new vertex count (0: empty; -1: ``dst`` too short)."""
+    m = 0
+    cap = dst.shape[0]
+    for i in range(ns):
+        j = i + 1 if i + 1 < ns else 0
+        vi = nx * src[i, 0] + ny * src[i, 1] + nz * src[i, 2] - d + tol
+        vj = nx * src[j, 0] + ny * src[j, 1] + nz * src[j, 2] - d + tol
+        if vi >= 0.0:
+            if m == cap:
+                return -1
+            dst[m, 0], dst[m, 1], dst[m, 2] = src[i, 0], src[i, 1], src[i, 2]
+            m += 1
+        if (vi >= 0.0) != (vj >= 0.0) and ns > 1:
+            if m == cap:
+                return -1
+            t = vi / (vi - vj)
+            for c in range(3):
+                dst[m, c] = src[i, c] + t * (src[j, c] - src[i, c])
+            m += 1
+    return m
+
+
+@njit
+def _poly_planes(poly: np.ndarray, cnt: int, apex: np.ndarray, planes: np.ndarray) -> None:
+    """Unit side planes (through ``apex``, interior positive) of the beam from ``apex`` through the convex polygon
+    ``poly[:cnt]``, one per edge into ``planes[:cnt]``; a plane that cannot be oriented reliably (short edge,
+    apex nearly in the polygon's plane, a polygon vertex on its negative side) is left zero (no constraint)."""
+    c0 = c1 = c2 = 0.0
+    for i in range(cnt):
+        c0 += poly[i, 0]
+        c1 += poly[i, 1]
+        c2 += poly[i, 2]
+    c0, c1, c2 = c0 / cnt - apex[0], c1 / cnt - apex[1], c2 / cnt - apex[2]
+    cn = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    for e in range(planes.shape[0]):
+        planes[e, 0] = planes[e, 1] = planes[e, 2] = 0.0
+    if cnt < 3:
+        return
+    for e in range(cnt):
+        f = e + 1 if e + 1 < cnt else 0
+        a0, a1, a2 = poly[e, 0] - apex[0], poly[e, 1] - apex[1], poly[e, 2] - apex[2]
+        b0, b1, b2 = poly[f, 0] - apex[0], poly[f, 1] - apex[1], poly[f, 2] - apex[2]
+        la = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        lb = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+        le = np.sqrt((a0 - b0) ** 2 + (a1 - b1) ** 2 + (a2 - b2) ** 2)
+        if not le > 1e-6 * max(la, lb):
+            continue
+        n0, n1, n2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+        nn = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if not nn > 1e-12 * la * lb:
+            continue
+        s = n0 * c0 + n1 * c1 + n2 * c2
+        if not abs(s) > 1e-9 * nn * cn:
+            continue
+        if s < 0:
+            n0, n1, n2 = -n0, -n1, -n2
+        n0, n1, n2 = n0 / nn, n1 / nn, n2 / nn
+        ok = True
+        for i in range(cnt):
+            r0, r1, r2 = poly[i, 0] - apex[0], poly[i, 1] - apex[1], poly[i, 2] - apex[2]
+            if n0 * r0 + n1 * r1 + n2 * r2 < -1e-9 * np.sqrt(r0 * r0 + r1 * r1 + r2 * r2):
+                ok = False
+                break
+        if ok:
+            planes[e, 0], planes[e, 1], planes[e, 2] = n0, n1, n2
+
+
+@njit
+def _beam_slack(dist: float, a: float, tol: float) -> float:
+    """Lenient margin [m] of the lit-polygon cuts at ``dist`` [m] from an apex ``a`` [m] from the beam's base plane:
+    a point within 1e-9 m of the base polygon (``inside_tol_m``, at most 1e-9 where step 8 runs) moves at most
+    ``dist / a`` times as far off a side plane at ``dist``; ``1e-8 (1 + dist)`` covers that (twice: the hull point
+    next to it too) and float64 rounding of coordinates up to ``dist``."""
+    return tol + 1e-8 * (1.0 + dist) * max(1.0, dist / max(a, 1e-300))
+
+
+@njit
+def _beam_cut(hull: np.ndarray, hull_count: np.ndarray, k: int, planes: np.ndarray, ne: int, apex: np.ndarray,
+              a: float, nf: np.ndarray, of: float, sgf: float, tol: float, buf: np.ndarray, tmp: np.ndarray) -> int:
+    """Facet ``k``'s hull cut to the beam (side ``planes[:ne]`` through ``apex``, then the side ``sgf`` of the base plane
+    ``nf . x = of`` that the reflected wave enters) with :func:`_beam_slack` margins; the polygon in ``buf``, returns
+    its vertex count (0: the beam misses the hull; -1: a buffer overflowed, no cut)."""
+    n = hull_count[k]
+    dk = 0.0
+    for j in range(n):
+        buf[j, 0], buf[j, 1], buf[j, 2] = hull[k, j, 0], hull[k, j, 1], hull[k, j, 2]
+        r0, r1, r2 = hull[k, j, 0] - apex[0], hull[k, j, 1] - apex[1], hull[k, j, 2] - apex[2]
+        dk = max(dk, np.sqrt(r0 * r0 + r1 * r1 + r2 * r2))
+    sl = _beam_slack(dk, a, tol)
+    n = _clip_into(buf, n, tmp, sgf * nf[0], sgf * nf[1], sgf * nf[2], sgf * of, sl)
+    if n <= 0:
+        return n
+    for j in range(n):
+        buf[j, 0], buf[j, 1], buf[j, 2] = tmp[j, 0], tmp[j, 1], tmp[j, 2]
+    for e in range(ne):
+        p0, p1, p2 = planes[e, 0], planes[e, 1], planes[e, 2]
+        if p0 == 0.0 and p1 == 0.0 and p2 == 0.0:
+            continue
+        n = _clip_into(buf, n, tmp, p0, p1, p2, p0 * apex[0] + p1 * apex[1] + p2 * apex[2], sl)
+        if n <= 0:
+            return n
+        for j in range(n):
+            buf[j, 0], buf[j, 1], buf[j, 2] = tmp[j, 0], tmp[j, 1], tmp[j, 2]
+    return n
+
+
+@njit
+def _lit_rows_kernel(fac: np.ndarray, img: np.ndarray, sg: np.ndarray, dist_a: np.ndarray, hull: np.ndarray,
+                     hull_count: np.ndarray, normal: np.ndarray, offset: np.ndarray, tol: float, width: int):
+    """Lit polygon of each chain's last facet and its beam's side planes (module docstring, step 8).
+
+    ``A_1`` is facet f_1's hull; ``A_(m+1)`` is f_(m+1)'s hull cut to the beam from image ``I_m`` through ``B_m``
+    (:func:`_beam_cut`), where ``B_m`` is ``A_m``, or f_m's hull when ``A_m`` has fewer than 3 vertices (a sliver
+    whose side planes are unreliable) or a cut overflowed. Returns ``B_n`` (R, width, 3), its vertex count (R,)
+    (0: empty, the chain gives no path) and the unit side planes (R, width, 3) of the beam from ``I_n`` through it
+    (:func:`_poly_planes`; zero rows: no constraint), and the vertex mean (R, 3) of ``B_n``."""
+    n_r, n = fac.shape[0], fac.shape[1]
+    cap = n * hull.shape[1] + 8
+    poly = np.zeros((n_r, width, 3))
+    cnt = np.zeros(n_r, np.int64)
+    planes = np.zeros((n_r, width, 3))
+    mean = np.zeros((n_r, 3))
+    cur = np.zeros((cap, 3))
+    nxt = np.zeros((cap, 3))
+    tmp = np.zeros((cap, 3))
+    pl = np.zeros((cap, 3))
+    for i in range(n_r):
+        f = fac[i, 0]
+        c = hull_count[f]
+        for j in range(c):
+            cur[j, 0], cur[j, 1], cur[j, 2] = hull[f, j, 0], hull[f, j, 1], hull[f, j, 2]
+        for m in range(n - 1):
+            _poly_planes(cur, c, img[i, m], pl)
+            g = fac[i, m + 1]
+            c2 = _beam_cut(hull, hull_count, g, pl, c, img[i, m], dist_a[i, m], normal[fac[i, m]], offset[fac[i, m]],
+                           sg[i, m], tol, nxt, tmp)
+            if c2 == 0:
+                c = 0
+                break
+            if c2 < 3:  # a sliver or an overflow: the facet's hull (a superset) carries the beam on
+                c2 = hull_count[g]
+                for j in range(c2):
+                    nxt[j, 0], nxt[j, 1], nxt[j, 2] = hull[g, j, 0], hull[g, j, 1], hull[g, j, 2]
+            c = c2
+            for j in range(c):
+                cur[j, 0], cur[j, 1], cur[j, 2] = nxt[j, 0], nxt[j, 1], nxt[j, 2]
+        if c > width:  # does not fit: the last facet's hull (a superset)
+            f = fac[i, n - 1]
+            c = hull_count[f]
+            for j in range(c):
+                cur[j, 0], cur[j, 1], cur[j, 2] = hull[f, j, 0], hull[f, j, 1], hull[f, j, 2]
+        cnt[i] = c
+        if c == 0:
+            continue
+        for j in range(c):
+            poly[i, j, 0], poly[i, j, 1], poly[i, j, 2] = cur[j, 0], cur[j, 1], cur[j, 2]
+            for d in range(3):
+                mean[i, d] += cur[j, d] / c
+        _poly_planes(cur, c, img[i, n - 1], pl)
+        for j in range(c):
+            planes[i, j, 0], planes[i, j, 1], planes[i, j, 2] = pl[j, 0], pl[j, 1], pl[j, 2]
+    return poly, cnt, planes, mean
 
 
 def _crossing_in_facet(fc: Facets, src: np.ndarray, src_u: np.ndarray, src_v: np.ndarray, dst: np.ndarray,
@@ -583,6 +899,9 @@ class Tracer:
                 recs.extend(self._higher_orders(b, p, ue, fc, caster, ch, order + 1, t_stage))
         return recs
 
+    def _count(self, key: str, n: int) -> None:
+        self.stats[key] = self.stats.get(key, 0) + int(n)
+
     def _los(self, b: int, p: np.ndarray, ue: np.ndarray, caster: RayCaster) -> _Rec:
         cfg = self.cfg
         length = np.linalg.norm(ue - p, axis=1)
@@ -635,34 +954,32 @@ class Tracer:
         if len(cols) == 0:
             return
         ctr_c, rad_c = fc.center[cols], fc.radius[cols]
-        groups = _sphere_groups(ctr_c, rad_c)
-        rows = max(1, cfg.chunk // max(len(groups[0]), 1))
+        groups = self._join_index(ctr_c, rad_c)
+        rows = self._join_rows(groups, 1 << 12)
+        lit = self._lit_on()
         for r0 in range(0, len(ch), rows):
             rs = slice(r0, r0 + rows)
             li, ap = last[rs], apex[rs]
-            me = int(fc.hull_count[li].max())
-            # beam side planes of each parent: through the apex and each hull edge of its last facet, interior positive
-            a = hull[li, :me] - ap[:, None, :]
-            # edge e joins hull vertex e to e + 1 (the last one back to vertex 0): edges beyond the count are padding
-            cnt = fc.hull_count[li]
-            ar = np.arange(me)[None, :]
-            nxt = np.where(ar + 1 < cnt[:, None], ar + 1, 0)
-            cone = np.cross(a, np.take_along_axis(a, nxt[:, :, None], axis=1))  # (R, M, 3)
-            cone[ar >= cnt[:, None]] = 0.0
-            cone, cn = unit_vectors(cone)
-            sgn = np.sign(np.einsum("fmk,fk->fm", cone, fc.center[li] - ap))
-            cone *= np.where(sgn == 0, 1.0, sgn)[:, :, None]
-            cone[cn < 1e-12] = 0.0
-            if me < m:
-                cone = np.concatenate([cone, np.zeros((len(li), m - me, 3))], axis=1)
-            # 1a. the circular cone around the beam (apex, axis to the hull centroid, widest hull vertex: it holds the
-            #     convex beam) against the bounding spheres, on the full (R, K) matrix by two matrix products. With
-            #     x along the axis and y across, a ball of radius r meets the cone of half-angle h iff
-            #     y cos h - x sin h <= r or |d| <= r (the first is also true for some balls beyond the apex: lenient)
-            # 1b. (in the same join) beam test on bounding spheres: facet k entirely outside one side plane of the cone
-            axis, half, wide = _beam_cone(fc, li, ap)
-            off = np.einsum("rmk,rk->rm", cone[:, :me], ap)
-            rr, kk = self._cone_pairs(ap, axis, half, wide, ctr_c, rad_c, groups, (cone[:, :me], off, cnt))
+            if lit:  # 8. the beams through the parents' lit polygons (compiled only)
+                poly, cnt, cone, mean, live = self._lit_polygons(fc, ch, rs)
+                me = int(cnt.max())
+                axis, half, wide = _poly_cone(poly, cnt, mean, ap, ch.a[rs, -1])
+                off = np.einsum("rmk,rk->rm", cone[:, :me], ap)
+                rr, kk = self._cone_pairs(ap, axis, half, wide, ctr_c, rad_c, groups, (cone[:, :me], off, cnt),
+                                          ch.a[rs, -1])
+                keep = live[rr]
+                rr, kk = rr[keep], kk[keep]
+            else:
+                me = int(fc.hull_count[li].max())
+                cone, cnt = self._hull_planes(fc, li, ap, me, m)
+                # 1a. the circular cone around the beam (apex, axis to the hull centroid, widest hull vertex: it holds
+                #     the convex beam) against the bounding spheres. With x along the axis and y across, a ball of
+                #     radius r meets the cone of half-angle h iff y cos h - x sin h <= r or |d| <= r (the first is
+                #     also true for some balls beyond the apex: lenient)
+                # 1b. (in the same join) beam test on bounding spheres: facet k entirely outside one side plane
+                axis, half, wide = _beam_cone(fc, li, ap)
+                off = np.einsum("rmk,rk->rm", cone[:, :me], ap)
+                rr, kk = self._cone_pairs(ap, axis, half, wide, ctr_c, rad_c, groups, (cone[:, :me], off, cnt))
             if bounded:
                 gap = np.linalg.norm(fc.center[li[rr]] - ctr_c[kk], axis=1) - fc.radius[li[rr]] - rad_c[kk]
                 keep = (ch.dist[rs][rr] + np.maximum(gap, 0.0)) <= lmax
@@ -670,7 +987,8 @@ class Tracer:
             self.stats["extend_cone_kept"] = self.stats.get("extend_cone_kept", 0) + len(rr)
             kk = cols[kk]
             q = rr + r0
-            q, kk, s_k = self._extend_tests(fc, q, rr, kk, last, apex, sg_last, cone, me)
+            q, kk, s_k = self._extend_tests(fc, q, rr, kk, last, apex, sg_last, cone, me,
+                                            (cnt, ch.a[:, -1]) if lit else None)
             if len(q) == 0:
                 continue
             new_img = apex[q] - 2.0 * s_k[:, None] * fc.normal[kk]
@@ -679,19 +997,69 @@ class Tracer:
                           np.column_stack([ch.sg[q], np.sign(s_k)]), np.column_stack([ch.a[q], np.abs(s_k)]),
                           ch.dist[q] + np.maximum(gap, 0.0))
 
-    def _extend_tests(self, fc: Facets, q, rr, kk, last, apex, sg_last, cone, me: int):
+    @staticmethod
+    def _hull_planes(fc: Facets, li: np.ndarray, ap: np.ndarray, me: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """Unit side planes (R, m, 3) (interior positive, zero: padding) of the beams from ``ap`` (R, 3) through the
+        hulls of facets ``li`` (R,), and their counts (R,)."""
+        hull = fc.hull
+        a = hull[li, :me] - ap[:, None, :]
+        # edge e joins hull vertex e to e + 1 (the last one back to vertex 0): edges beyond the count are padding
+        cnt = fc.hull_count[li]
+        ar = np.arange(me)[None, :]
+        nxt = np.where(ar + 1 < cnt[:, None], ar + 1, 0)
+        cone = np.cross(a, np.take_along_axis(a, nxt[:, :, None], axis=1))  # (R, M, 3)
+        cone[ar >= cnt[:, None]] = 0.0
+        cone, cn = unit_vectors(cone)
+        sgn = np.sign(np.einsum("fmk,fk->fm", cone, fc.center[li] - ap))
+        cone *= np.where(sgn == 0, 1.0, sgn)[:, :, None]
+        cone[cn < 1e-12] = 0.0
+        if me < m:
+            cone = np.concatenate([cone, np.zeros((len(li), m - me, 3))], axis=1)
+        return cone, cnt
+
+    def _lit_on(self) -> bool:
+        """Whether step 8 (lit polygons) runs: compiled kernels, and its margins hold (``inside_tol_m <= 1e-9``)."""
+        return jit_enabled() and self.cfg.inside_tol_m <= 1e-9
+
+    def _lit_polygons(self, fc: Facets, ch: _Chains, rs: slice):
+        """Lit polygons of chains ``ch[rs]`` (:func:`_lit_rows_kernel`): polygons (R, W, 3), vertex counts (R,), side
+        planes of their beams (R, W, 3), and which rows are live (a chain whose lit polygon is empty gives no path;
+        its row gets its last facet's hull and no planes, and the caller drops its pairs)."""
+        c = np.ascontiguousarray
+        width = max(12, int(fc.hull_count[ch.fac[rs, -1]].max(initial=0)))  # larger polygons: the hull (fits)
+        poly, cnt, planes, mean = _lit_rows_kernel(c(ch.fac[rs], dtype=np.int64), c(ch.img[rs], dtype=float),
+                                             c(ch.sg[rs], dtype=float), c(ch.a[rs], dtype=float), c(fc.hull),
+                                             c(fc.hull_count, dtype=np.int64), c(fc.normal), c(fc.offset),
+                                             float(self.cfg.side_tol_m), width)
+        live = cnt > 0
+        if not live.all():
+            dead = np.flatnonzero(~live)
+            f = ch.fac[rs][dead, -1]
+            h = fc.hull.shape[1]
+            poly[dead] = 0.0
+            poly[dead, :min(h, width)] = fc.hull[f, :width]
+            cnt[dead] = fc.hull_count[f]
+            mean[dead] = fc.center[f]
+            planes[dead] = 0.0
+        self._count(f"lit_empty_order{ch.fac.shape[1]}", int((~live).sum()))
+        return poly, cnt, planes, mean, live
+
+    def _extend_tests(self, fc: Facets, q, rr, kk, last, apex, sg_last, cone, me: int, lit=None):
         """Steps 2-6 of :meth:`_extend` on (parent ``q``, beam row ``rr``, facet ``kk``) pairs; returns the kept
         parents, facets and the apex's signed distance ``s_k`` to plane k (numpy, or the compiled
-        :func:`_extend_tests_kernel`: the same tests)."""
+        :func:`_extend_tests_kernel`: the same tests; with ``lit`` = (edges per beam row (R,), the apexes' distances
+        to their last facet's plane (Q,)) the kernel runs step 8 on the lit-polygon beams ``cone`` instead of 6)."""
         tol = self.cfg.side_tol_m
         hull, m = fc.hull, fc.hull.shape[1]
         if jit_enabled() and len(q):
             c = np.ascontiguousarray
+            ecnt, dist_a = lit if lit is not None else (np.zeros(1, np.int64), np.zeros(1))
             keep, s_all = _extend_tests_kernel(c(q, dtype=np.int64), c(rr, dtype=np.int64), c(kk, dtype=np.int64),
                                                c(last, dtype=np.int64), c(apex, dtype=float), c(sg_last, dtype=float),
                                                c(cone, dtype=float), c(fc.normal), c(fc.offset), c(fc.two_sided),
                                                c(fc.center), c(fc.radius), c(hull), c(fc.hull_count, dtype=np.int64),
-                                               float(tol))
+                                               float(tol), c(ecnt, dtype=np.int64), c(dist_a, dtype=float),
+                                               lit is not None)
             return q[keep], kk[keep], s_all[keep]
         keep = kk != last[q]
         q, rr, kk = q[keep], rr[keep], kk[keep]
@@ -733,35 +1101,56 @@ class Tracer:
         q, kk, s_k = q[~outside], kk[~outside], s_k[~outside]
         return q, kk, s_k
 
-    def _cone_pairs(self, ap, axis, half, wide, ctr, rad, groups, planes=None) -> tuple[np.ndarray, np.ndarray]:
+    @staticmethod
+    def _join_index(ctr: np.ndarray, rad: np.ndarray):
+        """Spatial index of balls (centres (K, 3), radii (K,)) for :meth:`_cone_pairs`: ``("tree", _ball_tree)`` where
+        the compiled kernels run, else ``("groups", _sphere_groups)``."""
+        return ("tree", _ball_tree(ctr, rad)) if jit_enabled() else ("groups", _sphere_groups(ctr, rad))
+
+    def _join_rows(self, groups, compiled_rows: int) -> int:
+        """Rows per :meth:`_cone_pairs` call: ``compiled_rows`` for a tree, else as many as keep the (R, G) matrix
+        within ``chunk`` entries."""
+        if groups[0] == "tree":
+            return compiled_rows
+        return max(1, self.cfg.chunk // max(len(groups[1][0]), 1))
+
+    def _cone_pairs(self, ap, axis, half, wide, ctr, rad, groups, planes=None,
+                    pa=None) -> tuple[np.ndarray, np.ndarray]:
         """(row, column) pairs whose ball (``ctr``, ``rad``) may meet row's circular cone, sorted by row then column.
 
         With ``planes`` = (unit normals (R, M, 3), offsets (R, M), counts (R,)) of each row's beam side planes
         (interior positive), a pair is also dropped when the ball lies entirely outside one of the row's first
-        ``counts`` planes by more than ``side_tol_m`` (the bounding-sphere beam test of :meth:`_extend`).
+        ``counts`` planes by more than ``side_tol_m`` (the bounding-sphere beam test of :meth:`_extend`), or by more
+        than :func:`_beam_slack` for rows with ``pa`` (R,) > 0 (beams through lit polygons, compiled only: ``pa`` is
+        the apex's distance to the polygon's plane).
 
-        Tested first on the balls of spatial groups of columns (one (R, G) matrix), then on the members
-        of the groups that pass. With ``x`` along the axis and ``y`` across, a ball of radius ``r`` meets
-        the cone of half-angle ``h`` iff ``y cos h - x sin h <= r`` or ``|d| <= r`` (the first also holds for
+        ``groups`` is :meth:`_join_index` of the balls. Tested first on the balls of spatial groups of columns (one
+        (R, G) matrix), then on the members of the groups that pass (compiled: down a :func:`_ball_tree`). With
+        ``x`` along the axis and ``y`` across, a ball of radius ``r`` meets the cone of half-angle ``h`` iff ``y cos h - x sin h <= r`` or ``|d| <= r`` (the first also holds for
         some balls behind the apex: lenient, never losing one). Angles and distances come from direct
         differences; a ``1e-9`` relative slack covers rounding.
         """
         tol = self.cfg.side_tol_m
-        g_ctr, g_rad, indptr, members = groups
+        kind, index = groups
         ch, sh = np.cos(half), np.sin(half)
         st = self.stats
-        st["cone_group_tests"] = st.get("cone_group_tests", 0) + len(ap) * len(g_ctr)
         if planes is None:
             planes = (np.zeros((len(ap), 1, 3)), np.zeros((len(ap), 1)), np.zeros(len(ap), np.int64))
-        if jit_enabled() and len(ap) and len(g_ctr):  # the same test compiled (identical pairs; tests compare both)
+        if kind == "tree":  # compiled: the tree gives the two-level join's pairs (tests compare both)
+            if len(ap) == 0 or len(ctr) == 0:
+                return np.zeros(0, np.int64), np.zeros(0, np.int64)
             c = np.ascontiguousarray
-            rr, kk, tests = _cone_pairs_kernel(c(ap, dtype=float), c(axis, dtype=float), c(ch), c(sh), c(wide, dtype=bool),
-                                               c(ctr, dtype=float), c(rad, dtype=float), c(g_ctr), c(g_rad),
-                                               c(indptr, dtype=np.int64), c(members, dtype=np.int64), float(tol),
+            n_ctr, n_rad, lo, hi, members, depth = index
+            rr, kk, tests = _tree_pairs_kernel(c(ap, dtype=float), c(axis, dtype=float), c(ch), c(sh),
+                                               c(wide, dtype=bool), c(ctr, dtype=float), c(rad, dtype=float), n_ctr,
+                                               n_rad, lo, hi, members, int(depth), float(tol),
                                                c(planes[0], dtype=float), c(planes[1], dtype=float),
-                                               c(planes[2], dtype=np.int64))
+                                               c(planes[2], dtype=np.int64),
+                                               c(np.zeros(len(ap)) if pa is None else pa, dtype=float))
             st["cone_member_tests"] = st.get("cone_member_tests", 0) + int(tests)
             return rr, kk
+        g_ctr, g_rad, indptr, members = index
+        st["cone_group_tests"] = st.get("cone_group_tests", 0) + len(ap) * len(g_ctr)
 
         def meets(d, x, r, c, s_, w):
             d2 = np.einsum("...j,...j->...", d, d)
@@ -837,19 +1226,33 @@ class Tracer:
             t = a / (a + su)
             inside, q = _crossing_in_facet(fc, i_n[kk], i_u[kk], i_v[kk], ue[uu], t, last[kk], cfg.inside_tol_m)
             us.append(uu[inside]), ks.append(kk[inside]), ps.append(q)
+            self._count(f"o{n}_pairs_side", len(kk))
+            self._count(f"o{n}_pairs_in_last", len(q))
 
         if self._use_vis:  # sparse: only UE samples inside the chain's beam (and not hidden from the last facet)
             if self._ue_groups is None:
-                self._ue_groups = _sphere_groups(ue, np.zeros(len(ue)))
+                self._ue_groups = self._join_index(ue, np.zeros(len(ue)))
             if self._ue_csr is not None:
                 indptr, ue_list = self._ue_csr
                 seen = np.repeat(np.arange(len(fc), dtype=np.int64), np.diff(indptr)) * len(ue) + ue_list  # sorted
-            rows = max(1, cfg.chunk // max(len(self._ue_groups[0]), 1))
+            lit = self._lit_on() and n >= 2  # 8. UE samples inside the beam through the chain's lit polygon
+            rows = self._join_rows(self._ue_groups, 1 << 14)
             for k0 in range(0, len(ch), rows):
                 sl = slice(k0, k0 + rows)
-                axis, half, wide = _beam_cone(fc, last[sl], i_n[sl])
-                rr, uu = self._cone_pairs(i_n[sl], axis, half, wide, ue, np.zeros(len(ue)), self._ue_groups)
+                if lit:
+                    poly, cnt, planes, mean, live = self._lit_polygons(fc, ch, sl)
+                    axis, half, wide = _poly_cone(poly, cnt, mean, i_n[sl], ch.a[sl, -1])
+                    me = int(cnt.max())
+                    off = np.einsum("rmk,rk->rm", planes[:, :me], i_n[sl])
+                    rr, uu = self._cone_pairs(i_n[sl], axis, half, wide, ue, np.zeros(len(ue)), self._ue_groups,
+                                              (planes[:, :me], off, cnt), ch.a[sl, -1])
+                    keep = live[rr]
+                    rr, uu = rr[keep], uu[keep]
+                else:
+                    axis, half, wide = _beam_cone(fc, last[sl], i_n[sl])
+                    rr, uu = self._cone_pairs(i_n[sl], axis, half, wide, ue, np.zeros(len(ue)), self._ue_groups)
                 kk = rr + k0
+                self._count(f"o{n}_pairs_cone", len(kk))
                 if self._ue_csr is not None:
                     key = last[kk] * len(ue) + uu
                     pos = np.minimum(np.searchsorted(seen, key), max(len(seen) - 1, 0))
@@ -888,6 +1291,7 @@ class Tracer:
             pts = [q[inside] for q in pts] + [pm[inside]]
         pts = pts[::-1]  # from the BS side
         cnt = len(uu)
+        self._count(f"o{n}_pairs_traced", cnt)
         starts = np.concatenate([np.broadcast_to(p, pts[0].shape)] + pts)
         ends = np.concatenate(pts + [ue[uu]])
         free = ~caster.blocked(starts, ends, cfg.eps_m).reshape(n + 1, cnt).any(axis=0)
