@@ -222,3 +222,17 @@ def test_bad_synthesis_inputs():
         synthesise_ofdm(q, [ura(2, 2), ura(3, 3)])
     with pytest.raises(ValueError):
         Array(np.zeros((0, 3)))
+
+
+def test_complex_noise_is_the_scaled_normal_pairs():
+    """complex_noise scales the seeded (re, im) normal pairs in place: the same values as the product of the
+    complex numbers they form with sqrt(var / 2), per link; empty shapes give empty arrays."""
+    from radiomap.channel.link_budget import complex_noise
+
+    var = np.array([1.0, 4.0, 0.0])
+    w = np.random.default_rng(3).standard_normal((3, 5, 7, 2))
+    ref = (w[..., 0] + 1j * w[..., 1]) * np.sqrt(var / 2)[:, None, None]
+    out = complex_noise(np.random.default_rng(3), (3, 5, 7), var)
+    assert out.shape == (3, 5, 7) and out.dtype == np.complex128
+    np.testing.assert_array_equal(out, ref)
+    assert complex_noise(np.random.default_rng(0), (0, 4), np.zeros(0)).shape == (0, 4)

@@ -69,9 +69,9 @@ def noise_variances(mode: str, snr_db: float, link_power: np.ndarray, budget_var
 
 def complex_noise(rng: np.random.Generator, shape: tuple, var: np.ndarray) -> np.ndarray:
     """Circular complex Gaussian noise of ``shape`` with variance ``var[i]`` along the first axis."""
-    w = rng.standard_normal((*shape, 2))
-    std = np.sqrt(np.asarray(var, dtype=np.float64) / 2.0).reshape(-1, *([1] * (len(shape) - 1)))
-    return (w[..., 0] + 1j * w[..., 1]) * std
+    w = rng.standard_normal((*shape, 2))  # (..., re / im), scaled in place and viewed as complex: no temporaries
+    w *= np.sqrt(np.asarray(var, dtype=np.float64) / 2.0).reshape(-1, *([1] * len(shape)))
+    return w.view(np.complex128)[..., 0]
 
 
 @dataclass

@@ -198,7 +198,7 @@ def _synthesise_ofdm(paths: Paths, array, cfg: OFDMConfig | None = None, rng=0, 
         w = a[sl] * g[sl, :, None]
         y = np.swapaxes(w, 1, 2) @ d
         if cfg.noise != "none":
-            y = y + complex_noise(gen, y.shape, nv[sl])
+            y += complex_noise(gen, y.shape, nv[sl])
         out[sl] = y
         bar.update(sl.stop - sl.start)
     bar.close()
