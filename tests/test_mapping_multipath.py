@@ -42,5 +42,9 @@ def test_planar_map_holds_on_diffuse_like_multipath_with_the_ground(synth):
     assert r["facade_element_within_2m"] >= 0.95
     assert r["ground_in_ground"] >= 0.9
     assert r["spanning"] == 0
+    # the discarded single bounces, by mapping step, add up to those not kept
+    lost = sum(r["true_discarded_by_step"].values())
+    n_true = int(np.sum(cloud.attr("n_interactions")[:, 0] == 1))
+    assert lost == n_true - round(r["recall"] * n_true)
     h = mod.evaluate(scene, cloud, "hulls")
     assert r["precision"] >= h["precision"] - 0.01

@@ -29,7 +29,8 @@ interaction: 0 specular, 1 diffuse, 2 point scatterer), ``n_interactions``, ``po
 
 ``python tools/synth_multipath.py`` prints the mapping's figures (planar elements and the paper's
 hulls) on the tracer's diffuse multipath of t_junction for the cases of issue 11, as a table
-(``--no-cap``: also every diffuse path, no ground; ``--reference``: the reference generator's cloud).
+(``--no-cap``: also every diffuse path, no ground; ``--reference``: the reference generator's cloud),
+then for each planar case the single-bounce IPs it discards, by mapping step.
 """
 from __future__ import annotations
 
@@ -305,6 +306,10 @@ def evaluate(scene, cloud: RadioCloud, method: str = "planar") -> dict:
         out.update(facade_element_within_2m=chk["facade_within_fraction"],
                    ground_in_ground=chk["ground_in_ground_fraction"], n_ground_true=chk["ground_ips_true"],
                    spanning=chk["n_elements_spanning"], n_elements=res.n_elements)
+        from radiomap.mapping.mapper import DISCARD_REASONS
+
+        c = np.bincount(res.discard_reason[order == 1], minlength=len(DISCARD_REASONS))
+        out["true_discarded_by_step"] = {n: int(v) for n, v in zip(DISCARD_REASONS[1:], c[1:]) if v}
     return out
 
 
@@ -339,6 +344,7 @@ def main(argv=None) -> int:
           "single bounce | diffuse single bounces: recall | kept within 2 m of a facade | facade-element IPs within "
           "2 m | ground IPs in ground elements | elements spanning | seconds |" % len(links))
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    lost = []
     for name, kw in cases:
         t0 = time.perf_counter()
         if kw is None:
@@ -357,6 +363,12 @@ def main(argv=None) -> int:
                   f"{100 * r.get('facade_element_within_2m', float('nan')):.1f} % | "
                   f"{100 * r.get('ground_in_ground', float('nan')):.1f} % | {r.get('spanning', 'n/a')} | "
                   f"{dt:.1f} (generation {t_gen:.1f}) |")
+            if "true_discarded_by_step" in r:
+                lost.append(f"{name}, {method}: " + (", ".join(f"{k.replace('_', ' ')} {v}" for k, v in
+                                                           r["true_discarded_by_step"].items()) or "none"))
+    print("\nSingle-bounce IPs the planar map discards, by step (radiomap.mapping.mapper.DISCARD_REASONS):")
+    for line in lost:
+        print(f"- {line}")
     return 0
 
 
