@@ -195,3 +195,28 @@ def test_estimated_surface_truth_hand_labelled():
                                        [wall]).any()
     with pytest.raises(ValueError, match="one row per IP"):
         estimated_surface_truth(pts, order[:2], link, true_pts, true_link, [wall])
+
+
+def test_front_layer_needs_a_much_larger_surface():
+    """A true wall strip in front of an established ghost layer not much larger than it (true paths + noise,
+    t_junction with the ground, run 11: 17 wall IPs 1.1 m in front of 41 ghosts) is not a front layer; a patch
+    of 8 IPs in front of a 300-IP wall is."""
+    from radiomap.mapping.ghosts import front_layers
+    from radiomap.mapping.planes import make_element
+
+    rng = np.random.default_rng(26)
+    x = np.array([1.0, 0, 0])
+
+    def case(n_front, n_back):
+        front = _wall_x(-10.0, -5, 5, 6, 9, n_front, rng)
+        back = _wall_x(-11.1, -20, 20, 3, 9, n_back, rng)
+        pts = np.concatenate([front, back])
+        n = len(pts)
+        els = [make_element(pts, np.arange(n_front), x, -10.0, "facade"),
+               make_element(pts, np.arange(n_front, n), x, -11.1, "facade")]
+        el = np.r_[np.zeros(n_front, int), np.ones(n_back, int)]
+        dev = _street_devices(n, rng, x_ue=(0.0,))
+        return front_layers(pts, els, el, np.ones(n, bool), dev, np.array([True, True]))
+
+    assert case(17, 41).tolist() == [False, False]
+    assert case(8, 300).tolist() == [True, False]

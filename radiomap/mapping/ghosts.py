@@ -148,7 +148,7 @@ def reassign_behind(pts: np.ndarray, el: np.ndarray, elements: list, behind: np.
 
 def front_layers(pts: np.ndarray, elements: list, el: np.ndarray, members: np.ndarray, dev, established: np.ndarray,
                  max_depth_m: float = 1.5, margin_m: float = 1.5, max_angle_rad: float = float(np.deg2rad(10.0)),
-                 min_overlap: float = 0.5) -> np.ndarray:
+                 min_overlap: float = 0.5, min_ratio: float = 4.0) -> np.ndarray:
     """(E,) bool: elements that are front layers of a larger established element of their kind.
 
     Ghosts lie *behind* a surface (:func:`~.planes.front_refit`); in front of it, within a metre or so, lie
@@ -157,9 +157,12 @@ def front_layers(pts: np.ndarray, elements: list, el: np.ndarray, members: np.nd
     0.7-0.9 m in front of the walls, and layers of 30-70 IPs 0.5-0.9 m above the ground). Such a patch makes
     a small element of its own, parallel to the surface; it is no second surface, and as an occluder it
     stands a wall in front of the true one. Element ``S`` is a front layer of ``L`` when both have the same
-    kind, their normals are within ``max_angle_rad``, ``L`` has more IPs and is *established* (most of its
-    IPs seen: a ghost plane hidden behind a true wall is not, so the wall in front of it is never taken for
-    its layer), the median depth of ``S``'s IPs in front of ``L``'s plane (on the side of ``L``'s devices)
+    kind, their normals are within ``max_angle_rad``, ``L`` has at least ``min_ratio`` times as many IPs and
+    is *established* (most of its IPs seen). Both guard the true wall in front of a ghost layer: a ghost plane
+    hidden behind the wall is not established, and one that is (the wall's IPs cover only a band of heights)
+    is not much larger than the wall (true paths + noise, t_junction with the ground, run 11: a 17-IP strip
+    of the wall 1.1 m in front of a 41-IP ghost element; the duplicates of the estimated runs are 1/8 to
+    1/60 of their surface). The median depth of ``S``'s IPs in front of ``L``'s plane (on the side of ``L``'s devices)
     is in (0, ``max_depth_m``], and at least ``min_overlap`` of them project into ``L``'s in-plane extent
     grown by ``margin_m``.
 
@@ -199,7 +202,7 @@ def front_layers(pts: np.ndarray, elements: list, el: np.ndarray, members: np.nd
     for k in np.unique(owner):
         side[k] = 1.0 if np.median(depth_dev[owner == k]) >= 0 else -1.0
     parallel = np.abs(nrm @ nrm.T) >= np.cos(max_angle_rad)
-    cand = (parallel & (kind[:, None] == kind[None, :]) & (size[None, :] > size[:, None]) & (size[:, None] > 0)
+    cand = (parallel & (kind[:, None] == kind[None, :]) & (size[None, :] >= min_ratio * size[:, None]) & (size[:, None] > 0)
             & np.asarray(established, dtype=bool)[None, :])
     np.fill_diagonal(cand, False)
     for a, b in zip(*np.nonzero(cand)):  # a: the small element, b: the larger one (candidate pairs are few)
