@@ -30,6 +30,12 @@ def test_reduced_run_metrics_sane(small):
     assert r["outlier_precision"] > false_frac and r["outlier_recall"] > 0.5  # better than removing at random
     assert r["ips_within_2m_after"] / max(r["ips_kept"], 1) > r["ips_within_2m_before"] / r["ips_total"]
     assert 0 <= r["facade_coverage"] <= 1
+    # the geometric definition (true paths + noise: nearly the matched one); its true points are kept or
+    # discarded by one named step
+    assert abs(r["kept_precision_geometric"] - r["kept_precision"]) < 0.05
+    assert abs(r["kept_recall_geometric"] - r["kept_recall"]) < 0.05
+    lost = sum(v for k, v in r.items() if k.startswith("true_discarded_"))
+    assert lost == r["ips_true_geometric"] - round(r["kept_recall_geometric"] * r["ips_true_geometric"])
     # same seed, same numbers; another seed, other numbers
     r2 = run_once(setup, cfg, 0)
     np.testing.assert_array_equal(r["errors_m"], r2["errors_m"])
