@@ -31,6 +31,25 @@ def test_beam_grid_peak_equals_the_padded_fft(nz, nx, S, Lz, Lx, Ls):
         assert v == pytest.approx(P.max(), rel=1e-5)
 
 
+def test_beam_grid_residual_peak_equals_the_residual_s_grid():
+    """The residual's grid from y's whole grid minus the detected paths' separable grids (the SIC's update
+    on small grids) gives the peak cell and power of the grid computed from the residual itself."""
+    rng = np.random.default_rng(11)
+    nz, nx, S, Lz, Lx, Ls = 8, 8, 60, 16, 16, 120
+    grid = _BeamGrid(nz, nx, S, Lz, Lx, Ls)
+    nus = [rng.uniform(-0.5, 0.5, 3) for _ in range(3)]
+    g = np.array([3.0, 1.0 - 2.0j, 0.5j])
+    y = synthesize(*nus, g, (nz, nx, S)) + 0.2 * _crandn(rng, nz, nx, S)
+    Fy = grid.transform(y)
+    k0, v0 = grid.peak(y)
+    assert grid.residual_peak(Fy, grid.path_factors(*(n[:0] for n in nus)), np.zeros(0)) == (k0, pytest.approx(v0, rel=1e-5))
+    for P in (1, 2, 3):  # after P detections, with the gains re-fitted (here: perturbed true ones)
+        gp = g[:P] * 0.97
+        k, v = grid.residual_peak(Fy, grid.path_factors(*(n[:P] for n in nus)), gp)
+        kr, vr = grid.peak(y - synthesize(*(n[:P] for n in nus), gp, (nz, nx, S)))
+        assert k == kr and v == pytest.approx(vr, rel=1e-4)
+
+
 @pytest.mark.parametrize("rank", [1, 2, 4, 7])
 def test_cp_als_compiled_equals_numpy(rank, monkeypatch):
     """The numba ALS loop and the numpy sweeps give the same factors (a well-posed noisy rank-R core)."""

@@ -80,6 +80,9 @@ class _BeamGrid:
     The delay transform is an FFT; the two spatial ones, from N_z (N_x) samples to Lz (Lx) bins, are
     products with the (Lz, N_z) and (Lx, N_x) DFT matrices: the zero padding is never stored and the
     products run at BLAS speed (twice as fast as padded FFTs on the 8 x 8 URA at 4x oversampling).
+    Grids of at most ``_WHOLE_GRID_CELLS`` cells (ESPRIT's residual search: 16 x 16 x 840) are instead
+    transformed once per search (:meth:`transform`) and the residual's grid after each detection is that
+    minus one product of the detected paths' separable grids (:meth:`residual_peak`).
     """
 
     def __init__(self, nz: int, nx: int, S: int, Lz: int, Lx: int, Ls: int) -> None:
@@ -114,8 +117,51 @@ class _BeamGrid:
                 best, k_best = float(p.flat[k]), int((iz * Lx + ix) * Ls + s0 + isub)
         return k_best, best ** 2 * float(Ls) ** 2
 
+    def transform(self, r: np.ndarray) -> np.ndarray:
+        """The whole grid ``F`` of r, (Lz, Lx, Ls) complex64, unnormalised: ``|F|^2`` is :meth:`peak`'s power."""
+        from scipy import fft as sfft
+
+        nz, nx, S = self.n
+        Lz, Lx, Ls = self.L
+        self.a[:, :S] = r.reshape(nz * nx, S)
+        self.a[:, S:] = 0
+        f = sfft.ifft(self.a, axis=1, norm="forward")  # (nz nx, Ls): sum_s r[s] exp(+j 2 pi s k / Ls)
+        t = (self.fz @ f.reshape(nz, nx * Ls)).reshape(Lz, nx, Ls)
+        return np.matmul(self.fx, t)
+
+    def path_factors(self, nu_z: np.ndarray, nu_x: np.ndarray, nu_d: np.ndarray):
+        """Separable grids of unit paths ``exp(j 2 pi (z nu_z + x nu_x + s nu_d))``: (Lz, P), (Lx, P) and
+        (Ls, P) complex64 factors whose outer product per column is the path's :meth:`transform`."""
+        from scipy import fft as sfft
+
+        nz, nx, S = self.n
+        kz = self.fz @ np.exp(2j * np.pi * np.outer(np.arange(nz), nu_z)).astype(np.complex64)
+        kx = self.fx[0] @ np.exp(2j * np.pi * np.outer(np.arange(nx), nu_x)).astype(np.complex64)
+        kd = sfft.ifft(np.exp(2j * np.pi * np.outer(np.arange(S), nu_d)), n=self.L[2], axis=0, norm="forward")
+        return kz, kx, kd.astype(np.complex64)
+
+    def residual_peak(self, Fy: np.ndarray, factors, gain: np.ndarray) -> tuple[int, float]:
+        """:meth:`peak` of ``r = y - sum_p gain_p (unit path p)`` from y's whole grid ``Fy`` (:meth:`transform`)
+        and the paths' :meth:`path_factors`: the grid is linear in r, so the residual's is y's minus one
+        product of the (Lz Lx, P) spatial and (P, Ls) delay factors (buffers reused)."""
+        Lz, Lx, Ls = self.L
+        if getattr(self, "_whole", None) is None:
+            self._whole = (np.empty((Lz, Lx, Ls), np.complex64), np.empty((Lz, Lx, Ls), np.float32))
+        F, p = self._whole
+        if len(gain):
+            kz, kx, kd = factors
+            np.matmul(((kz * gain.astype(np.complex64))[:, None, :] * kx[None, :, :]).reshape(Lz * Lx, -1), kd.T,
+                      out=F.reshape(Lz * Lx, Ls))
+            np.subtract(Fy, F, out=F)
+        else:
+            F = Fy
+        np.abs(F, out=p)
+        k = int(np.argmax(p))
+        return k, float(p.flat[k]) ** 2
+
 
 _GRIDS = threading.local()
+_WHOLE_GRID_CELLS = 1 << 18  # grids up to this many cells (2 MB of complex64) are updated, not recomputed
 
 
 def _beam_grid(*dims: int) -> _BeamGrid:
@@ -154,10 +200,14 @@ class BeamspaceEstimator:
         r = y.copy()
         g = np.zeros(0, complex)
         grid = _beam_grid(nz, nx, S, Lz, Lx, Ls)
+        whole = Lz * Lx * Ls <= _WHOLE_GRID_CELLS
+        if whole:  # a small grid: y's once, the residual's from it and the detected paths' (it is linear)
+            Fy = grid.transform(y)
+            factors = grid.path_factors(nu_z, nu_x, nu_d)
         for _ in range(rmax):
             # beamspace power on the oversampled grid, in single precision (the test compares it with
             # eta ~ ln(N / pfa)); the peak is then refined in double precision on the residual
-            k, peak = grid.peak(r)
+            k, peak = grid.residual_peak(Fy, factors, g) if whole else grid.peak(r)
             if peak / (N * floor) < eta:
                 break
             iz, ix, isub = np.unravel_index(k, (Lz, Lx, Ls))
@@ -172,6 +222,9 @@ class BeamspaceEstimator:
             a, e = nu_to_angles(np.array([nz0]), np.array([nx0]), arr)
             z1, x1 = angles_to_nu(a, e, arr)
             nu_z, nu_x, nu_d = np.append(nu_z, z1), np.append(nu_x, x1), np.append(nu_d, nd0)
+            if whole:
+                factors = tuple(np.concatenate([a, b], axis=1) for a, b in
+                                zip(factors, grid.path_factors(z1, x1, np.array([nd0]))))
             g, _ = gains_ls(y, nu_z, nu_x, nu_d)
             r = y - synthesize(nu_z, nu_x, nu_d, g, y.shape)
         if not len(g):
