@@ -26,7 +26,11 @@ Pipeline (``radiomap reproduce pilot-based -o DIR``):
      (:class:`~radiomap.mapping.Mapper`: DBSCAN 3 m / 5, convex hulls, obstruction-based removal);
    * metrics against the truth: the true order of each estimated path comes from matching it to
      the traced paths of its link (normalised delay/angle distance); an IP is a *true* landmark when
-     its path is a single bounce, a false one otherwise (double bounce or no match).
+     its path is a single bounce, a false one otherwise (double bounce or no match); beside it the
+     geometric definition of :func:`radiomap.metrics.elements.estimated_surface_truth` (on a true
+     surface, near a true single bounce of its link, matched to no path of another order: merged
+     diffuse tiles count, single bounces placed off every surface do not), and the true surface points
+     each mapping step discarded (:data:`radiomap.mapping.mapper.DISCARD_REASONS`).
 
 3. ``DIR/results.json`` (flat, pooled over runs), ``DIR/results.md`` (beside the paper's numbers),
    ``DIR/fig3_ips_2d.png``, ``DIR/fig4_map_2d.png`` (run 0) and, when :mod:`radiomap.render` is
