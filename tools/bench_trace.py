@@ -25,7 +25,9 @@ Sionna RT, with ``--sionna`` only) and
 OpenStreetMap-like cities from :func:`radiomap.scene.citygen.irregular_city`, 1 BS x 100 (and,
 with ``--ues 1000``, x 1000) UE samples, orders 2 and 3. On the real scenes the UEs are seeded
 street points (open sky above, 1.5 m over the ground) within 150 m of the BS. Each case runs in a
-fresh process, for its peak memory (max RSS). Columns: wall time of the ``trace`` call, paths per
+fresh process, for its peak memory (max RSS), after a small trace that loads the numba kernels (so
+their compilation is excluded, as Sionna RT's is). Columns: wall time of the ``trace`` call, its
+CPU time (all threads of the process), of which the facet grouping and Open3D scene build, paths per
 order, peak RSS, Open3D's ray rate on the scene, and, with ``--sionna`` (Sionna RT importable, with
 ``DRJIT_LIBLLVM_PATH`` pointing at ``libLLVM-19.so``), Sionna RT 2.2's ``PathSolver`` time for the
 same links in the same run (1e6 samples per source, specular reflection only: ``refraction=False``,
@@ -288,17 +290,29 @@ def real_scene(name: str, n_ue: int) -> tuple[rm.Scene, np.ndarray]:
     return sc, sc.ue_positions
 
 
+def warm_up_kernels() -> None:
+    """Load (or compile) the tracer's numba kernels on a small irregular city at order 3 with every pruning step on,
+    so that a timed trace excludes them, as Sionna RT's time excludes its first (compiling) call."""
+    from radiomap.scene.citygen import irregular_city
+
+    sc = irregular_city(n_buildings=3, seed=4, n_ue=4, ue_spacing_m=15.0, ground_cell_m=30.0, block_m=25.0,
+                        street_m=12.0, bs_height_m=6.0, jagged_fraction=0.5)
+    Tracer(TraceConfig(max_order=3, scatter=False, visibility="on", visibility_resolution=16))(sc)
+
+
 def run_case(spec: str) -> dict:
     """One ``--real`` case ``scene:n_ue:order`` (run in its own process by :func:`main`)."""
     import resource
 
     name, n_ue, order = spec.split(":")
+    warm_up_kernels()
     sc, ue = real_scene(name, int(n_ue))
     tr = Tracer(TraceConfig(max_order=int(order), scatter=False))
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     p = tr(sc)
-    el = time.perf_counter() - t
+    el, cpu = time.perf_counter() - t, time.process_time() - c
     out = dict(name=name, tri=sc.n_triangles, facets=tr.stats["n_facets"], ues=len(ue), order=int(order), t=el,
+               cpu=cpu, setup=tr.stats.get("t_setup_s", 0.0),
                orders=np.bincount(p.order[p.order >= 0], minlength=int(order) + 1).tolist(),
                rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, rate=ray_rate(sc, n=200_000),
                t_ue_vis=tr.stats.get("t_ue_visibility_s", 0.0), hidden_bs=tr.stats.get("facets_hidden_bs", 0))
@@ -326,12 +340,13 @@ def sionna_case(spec: str) -> dict:
     kw = dict(max_depth=int(order), samples_per_src=10 ** 6, los=True, specular_reflection=True,
               diffuse_reflection=False, refraction=False, synthetic_array=True)
     paths = solver(scene, **kw)  # compiles the kernels
-    times = []
+    times, cpus = [], []
     for _ in range(2):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         paths = solver(scene, **kw)
         np.asarray(paths.tau.numpy())
         times.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
     tau = np.asarray(paths.tau.numpy())
     inter = np.asarray(paths.interactions.numpy())
     verts = np.asarray(paths.vertices.numpy())
@@ -349,7 +364,8 @@ def sionna_case(spec: str) -> dict:
                 ok = True
                 break
         found += ok
-    return dict(t_sionna=statistics.median(times), n_sionna=int(len(rx)), found=int(found),
+    return dict(t_sionna=statistics.median(times), cpu_sionna=statistics.median(cpus), n_sionna=int(len(rx)),
+                found=int(found),
                 orders_sionna=np.bincount(depth, minlength=int(order) + 1).tolist())
 
 
@@ -365,16 +381,20 @@ def _subprocess_json(args: list[str]) -> dict | None:
     return json.loads(lines[-1])
 
 
-def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool) -> None:
+def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool, only: list[str] | None = None) -> None:
     names = [n for n in SIONNA_SCENES if sionna_scene_xml(n) is not None]
     if not names:
         print("(sionna-rt not installed: munich and etoile skipped)")
     sionna_ok = sionna and bool(names)
     names = ["t_junction"] * sionna_ok + names + ["irregular_10k"] + (["irregular_268k"] if big else [])
+    if only:
+        names = [n for n in names if n in only]
     print(f"radiomap tracer on real and irregular meshes: 1 BS, no scattering, one run each in its own process, "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
-    hdr = (f"{'scene':<16}{'triangles':>10}{'facets':>8}{'UEs':>6}{'order':>6}{'time s':>9}{'paths LoS/1/2/3':>18}"
-           f"{'peak GB':>9}{'o3d rays/s':>12}{'sionna s':>10}{'ratio':>7}{'sionna paths':>18}{'found':>10}")
+    hdr = (f"{'scene':<16}{'triangles':>10}{'facets':>8}{'UEs':>6}{'order':>6}{'time s':>9}{'cpu s':>8}{'setup s':>8}"
+           f"{'paths LoS/1/2/3':>18}"
+           f"{'peak GB':>9}{'o3d rays/s':>12}{'sionna s':>10}{'cpu s':>8}{'ratio':>7}{'sionna paths':>18}"
+           f"{'found':>10}")
     print(hdr)
     print("-" * len(hdr))
     for name in names:
@@ -385,18 +405,21 @@ def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool) -> No
                 r = _subprocess_json(["--case", f"{name}:{n_ue}:{order}"])
                 if r is None:
                     continue
-                sio = "-", "-", "-", "-"
+                sio = "-", "-", "-", "-", "-"
                 if name == "t_junction" and (n_ue != ues[0] or not sionna_ok):
                     continue
                 if sionna and name in SIONNA_SCENES + ("t_junction",):
                     q = _subprocess_json(["--sionna-case", f"{name}:{n_ue}:{order}:{','.join(map(str, r['bs']))}"])
                     if q:
                         sio = (f"{q['t_sionna']:.2f}", f"{q['t_sionna'] / r['t']:.2f}",
-                               "/".join(map(str, q["orders_sionna"])), f"{q['found']}/{q['n_sionna']}")
-                print(f"{name:<16}{r['tri']:>10}{r['facets']:>8}{r['ues']:>6}{order:>6}{r['t']:>9.2f}"
+                               "/".join(map(str, q["orders_sionna"])), f"{q['found']}/{q['n_sionna']}",
+                               f"{q['cpu_sionna']:.2f}")
+                print(f"{name:<16}{r['tri']:>10}{r['facets']:>8}{r['ues']:>6}{order:>6}{r['t']:>9.2f}{r['cpu']:>8.2f}"
+                      f"{r['setup']:>8.2f}"
                       f"{'/'.join(map(str, r['orders'])):>18}{r['rss_gb']:>9.2f}{r['rate']:>12.3g}{sio[0]:>10}"
-                      f"{sio[1]:>7}{sio[2]:>18}{sio[3]:>10}", flush=True)
-    print("ratio: Sionna RT time / radiomap time (> 1: radiomap faster); found: Sionna RT paths that radiomap also "
+                      f"{sio[4]:>8}{sio[1]:>7}{sio[2]:>18}{sio[3]:>10}", flush=True)
+    print("cpu s: CPU time of all the process's threads during the timed call; ratio: Sionna RT time / radiomap time "
+          "(> 1: radiomap faster); found: Sionna RT paths that radiomap also "
           "has (same UE and order, delay within 1e-6, points within 5 cm).")
 
 
@@ -505,6 +528,8 @@ def main() -> int:
     ap.add_argument("--sionna", action="store_true", help="with --real: time Sionna RT on the same links")
     ap.add_argument("--ues", type=int, nargs="+", default=[100], help="with --real: UE counts")
     ap.add_argument("--orders", type=int, nargs="+", default=[2, 3], help="with --real: max orders")
+    ap.add_argument("--scenes", nargs="+", help="with --real: only these rows (t_junction, munich, etoile, "
+                    "irregular_10k, irregular_268k)")
     ap.add_argument("--big", action="store_true", help="with --real: add the 268k-triangle irregular city "
                                                        "(1000 UEs, order 2)")
     ap.add_argument("--diffuse", action="store_true", help="only the diffuse-scattering table (t_junction)")
@@ -524,7 +549,7 @@ def main() -> int:
         crop_table(args.munich_crop, args.sionna, args.ues[0])
         return 0
     if args.real:
-        real_table(args.ues, args.sionna, args.orders, args.big)
+        real_table(args.ues, args.sionna, args.orders, args.big, args.scenes)
         return 0
     if args.diffuse:
         diffuse_table(args.repeats, args.tile, args.diffuse_orders)

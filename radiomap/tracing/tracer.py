@@ -47,6 +47,9 @@ Exact pruning: each step below removes only candidates that provably give no pat
 7. *UE beams* (with ``visibility`` on): the UE lies on the ray from ``I_n`` through the point on
    ``f_n``, so inside the chain's last beam; (chain, UE) candidates come from the same circular-cone
    test on a spatial index of the UE samples (a sparse join instead of the dense chain x UE matrix).
+   Compiled, at the last order, the join runs while the chains are extended
+   (:func:`_child_ue_kernel`), and only chains with a candidate UE are built (on Munich x 100 UEs,
+   85k of 1.36 M second-order chains).
 8. *Lit polygons* (compiled kernels, ``inside_tol_m <= 1e-9``; :func:`_lit_rows_kernel`): the point ``p_m`` on ``f_m`` lies
    in a convex polygon ``A_m``: ``A_1`` is ``f_1``'s hull, and ``A_(m+1)`` is ``f_(m+1)``'s hull cut
    (Sutherland-Hodgman) to the beam from ``I_m`` through ``A_m``: the side planes through ``I_m``
@@ -151,7 +154,8 @@ class _Chains:
 
     fac : (Q, n) int64 facet ids f_1 .. f_n; img : (Q, n, 3) images I_1 .. I_n of the source;
     sg : (Q, n) sign of I_(m-1) with respect to plane f_m (the reflecting side); a : (Q, n) distance
-    |I_(m-1) - plane f_m| [m]; dist : (Q,) lower bound [m] of the length from the source to f_n.
+    |I_(m-1) - plane f_m| [m]; dist : (Q,) lower bound [m] of the length from the source to f_n;
+    ue_pairs : optional (chain row (P,), UE sample (P,)) candidates of step 7 already joined (sorted by row).
     """
 
     fac: np.ndarray
@@ -159,6 +163,7 @@ class _Chains:
     sg: np.ndarray
     a: np.ndarray
     dist: np.ndarray
+    ue_pairs: tuple | None = None
 
     def __len__(self) -> int:
         return int(len(self.fac))
@@ -167,7 +172,12 @@ class _Chains:
     def concat(cls, items: list["_Chains"]) -> "_Chains":
         if len(items) == 1:
             return items[0]
-        return cls(*(np.concatenate([getattr(c, k) for c in items]) for k in ("fac", "img", "sg", "a", "dist")))
+        out = cls(*(np.concatenate([getattr(c, k) for c in items]) for k in ("fac", "img", "sg", "a", "dist")))
+        if all(c.ue_pairs is not None for c in items):
+            start = np.cumsum([0] + [len(c) for c in items[:-1]])
+            out.ue_pairs = (np.concatenate([c.ue_pairs[0] + s0 for c, s0 in zip(items, start)]),
+                            np.concatenate([c.ue_pairs[1] for c in items]))
+        return out
 
 
 _BUCKETS = ((0, 3), (3, 4), (4, 8), (8, 1 << 30))  # hull-size classes: tests run on each class's own width
@@ -337,6 +347,78 @@ def _ball_tree(ctr: np.ndarray, rad: np.ndarray, leaf: int = 4):
 
 
 @njit
+def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, x2: float, c: float, s: float,
+               w: bool, ctr: np.ndarray, rad: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray,
+               hi: np.ndarray, members: np.ndarray, depth: int, tol: float, pl: np.ndarray, po: np.ndarray, pc: int,
+               pa: float, out_r: np.ndarray, out_k: np.ndarray, n: int, stack: np.ndarray):
+    """One row of :func:`_tree_pairs_kernel` (apex ``a``, unit axis ``x``, cone cos / sin, ``wide``; side planes
+    ``pl[:pc]`` with offsets ``po``): appends (row, column) pairs at ``n`` (growing the arrays); returns them, the new
+    count and the member tests."""
+    tests = 0
+    start = n
+    first_leaf = (1 << depth) - 1
+    top = 0
+    if n_rad.shape[0] and n_rad[0] >= 0.0:
+        stack[0] = 0
+        top = 1
+    while top > 0:
+        top -= 1
+        j = stack[top]
+        r = n_rad[j]
+        if not (w or _cone_meets(n_ctr[j, 0] - a0, n_ctr[j, 1] - a1, n_ctr[j, 2] - a2, x0, x1, x2, r * (1.0 + 1e-9),
+                                 c, s, tol)):
+            continue
+        ok = True
+        if pc > 0:
+            ptol = tol
+            if pa > 0.0:
+                dd = np.sqrt((n_ctr[j, 0] - a0) ** 2 + (n_ctr[j, 1] - a1) ** 2 + (n_ctr[j, 2] - a2) ** 2) + r
+                ptol = _beam_slack(dd, pa, tol)
+            for e in range(pc):
+                v = pl[e, 0] * n_ctr[j, 0] + pl[e, 1] * n_ctr[j, 1] + pl[e, 2] * n_ctr[j, 2] - po[e]
+                if not v >= -r - ptol:
+                    ok = False
+                    break
+        if not ok:
+            continue
+        if j < first_leaf:
+            for ch_j in (2 * j + 2, 2 * j + 1):
+                if n_rad[ch_j] >= 0.0:
+                    stack[top] = ch_j
+                    top += 1
+            continue
+        for jj in range(lo[j], hi[j]):
+            k = members[jj]
+            tests += 1
+            if not (w or _cone_meets(ctr[k, 0] - a0, ctr[k, 1] - a1, ctr[k, 2] - a2, x0, x1, x2, rad[k], c, s, tol)):
+                continue
+            inside = True
+            ptol = tol
+            if pa > 0.0 and pc > 0:
+                dd = np.sqrt((ctr[k, 0] - a0) ** 2 + (ctr[k, 1] - a1) ** 2 + (ctr[k, 2] - a2) ** 2) + rad[k]
+                ptol = _beam_slack(dd, pa, tol)
+            for e in range(pc):  # the ball not entirely outside one side plane of the beam
+                v = pl[e, 0] * ctr[k, 0] + pl[e, 1] * ctr[k, 1] + pl[e, 2] * ctr[k, 2] - po[e]
+                if not v >= -rad[k] - ptol:
+                    inside = False
+                    break
+            if not inside:
+                continue
+            if n == out_r.shape[0]:
+                cap = 2 * n
+                grown_r = np.empty(cap, np.int64)
+                grown_k = np.empty(cap, np.int64)
+                grown_r[:n] = out_r[:n]
+                grown_k[:n] = out_k[:n]
+                out_r, out_k = grown_r, grown_k
+            out_r[n] = row
+            out_k[n] = k
+            n += 1
+    out_k[start:n] = np.sort(out_k[start:n])
+    return out_r, out_k, n, tests
+
+
+@njit
 def _tree_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.ndarray, wide: np.ndarray,
                        ctr: np.ndarray, rad: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray,
                        hi: np.ndarray, members: np.ndarray, depth: int, tol: float, pl: np.ndarray, po: np.ndarray,
@@ -349,77 +431,78 @@ def _tree_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.
     members of the leaves reached get the same tests on their own balls. Returns rows (P,), columns (P,) sorted by
     row then column (the numpy two-level join's pairs), and the number of member tests."""
     n_r = ap.shape[0]
-    cap = max(16, 4 * n_r)
-    out_r = np.empty(cap, np.int64)
-    out_k = np.empty(cap, np.int64)
+    out_r = np.empty(max(16, 4 * n_r), np.int64)
+    out_k = np.empty(max(16, 4 * n_r), np.int64)
     stack = np.empty(2 * depth + 4, np.int64)
     n = 0
     tests = 0
-    first_leaf = (1 << depth) - 1
     for i in range(n_r):
-        a0, a1, a2 = ap[i, 0], ap[i, 1], ap[i, 2]
-        x0, x1, x2 = axis[i, 0], axis[i, 1], axis[i, 2]
-        c, s, w = ch[i], sh[i], wide[i]
-        start = n
-        top = 0
-        if n_rad.shape[0] and n_rad[0] >= 0.0:
-            stack[0] = 0
-            top = 1
-        while top > 0:
-            top -= 1
-            j = stack[top]
-            r = n_rad[j]
-            if not (w or _cone_meets(n_ctr[j, 0] - a0, n_ctr[j, 1] - a1, n_ctr[j, 2] - a2, x0, x1, x2,
-                                     r * (1.0 + 1e-9), c, s, tol)):
-                continue
-            ok = True
-            if pc[i] > 0:
-                ptol = tol
-                if pa[i] > 0.0:
-                    dd = np.sqrt((n_ctr[j, 0] - a0) ** 2 + (n_ctr[j, 1] - a1) ** 2 + (n_ctr[j, 2] - a2) ** 2) + r
-                    ptol = _beam_slack(dd, pa[i], tol)
-                for e in range(pc[i]):
-                    v = pl[i, e, 0] * n_ctr[j, 0] + pl[i, e, 1] * n_ctr[j, 1] + pl[i, e, 2] * n_ctr[j, 2] - po[i, e]
-                    if not v >= -r - ptol:
-                        ok = False
-                        break
-            if not ok:
-                continue
-            if j < first_leaf:
-                for ch_j in (2 * j + 2, 2 * j + 1):
-                    if n_rad[ch_j] >= 0.0:
-                        stack[top] = ch_j
-                        top += 1
-                continue
-            for jj in range(lo[j], hi[j]):
-                k = members[jj]
-                tests += 1
-                if not (w or _cone_meets(ctr[k, 0] - a0, ctr[k, 1] - a1, ctr[k, 2] - a2, x0, x1, x2, rad[k], c, s,
-                                         tol)):
-                    continue
-                inside = True
-                ptol = tol
-                if pa[i] > 0.0 and pc[i] > 0:
-                    dd = np.sqrt((ctr[k, 0] - a0) ** 2 + (ctr[k, 1] - a1) ** 2 + (ctr[k, 2] - a2) ** 2) + rad[k]
-                    ptol = _beam_slack(dd, pa[i], tol)
-                for e in range(pc[i]):  # the ball not entirely outside one side plane of the beam
-                    v = pl[i, e, 0] * ctr[k, 0] + pl[i, e, 1] * ctr[k, 1] + pl[i, e, 2] * ctr[k, 2] - po[i, e]
-                    if not v >= -rad[k] - ptol:
-                        inside = False
-                        break
-                if not inside:
-                    continue
-                if n == cap:
-                    cap *= 2
-                    grown_r = np.empty(cap, np.int64)
-                    grown_k = np.empty(cap, np.int64)
-                    grown_r[:n] = out_r[:n]
-                    grown_k[:n] = out_k[:n]
-                    out_r, out_k = grown_r, grown_k
-                out_r[n] = i
-                out_k[n] = k
-                n += 1
-        out_k[start:n] = np.sort(out_k[start:n])
+        out_r, out_k, n, t = _tree_walk(i, ap[i, 0], ap[i, 1], ap[i, 2], axis[i, 0], axis[i, 1], axis[i, 2], ch[i],
+                                        sh[i], wide[i], ctr, rad, n_ctr, n_rad, lo, hi, members, depth, tol, pl[i],
+                                        po[i], pc[i], pa[i], out_r, out_k, n, stack)
+        tests += t
+    return out_r[:n], out_k[:n], tests
+
+
+@njit
+def _child_ue_kernel(rr: np.ndarray, kk: np.ndarray, img_new: np.ndarray, a_new: np.ndarray, cone: np.ndarray,
+                     ecnt: np.ndarray, apex: np.ndarray, dist_a: np.ndarray, last: np.ndarray, sg_last: np.ndarray,
+                     hull: np.ndarray, hull_count: np.ndarray, normal: np.ndarray, offset: np.ndarray, tol: float,
+                     ue: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                     members: np.ndarray, depth: int):
+    """Step 7 with 8 for new chains of the last order before they are built (:meth:`Tracer._extend` with
+    ``ue_join``): for new chain p (beam row ``rr[p]`` of its parent, facet ``kk[p]``, image ``img_new[p]`` at
+    ``a_new[p]`` from plane k) its lit polygon (k's hull cut to the parent's beam, as in :func:`_lit_rows_kernel`),
+    that beam's side planes and circular cone, and the UE samples of the :func:`_ball_tree` ``n_*`` inside them
+    (:func:`_tree_walk`). Returns (chain, UE) pairs (P,), (P,) sorted by chain then UE, and the member tests."""
+    n_p = kk.shape[0]
+    cap = hull.shape[1] + cone.shape[1] + 4
+    buf = np.zeros((cap, 3))
+    tmp = np.zeros((cap, 3))
+    pl = np.zeros((cap, 3))
+    po = np.zeros(cap)
+    zero = np.zeros(ue.shape[0])
+    out_r = np.empty(max(16, n_p), np.int64)
+    out_k = np.empty(max(16, n_p), np.int64)
+    stack = np.empty(2 * depth + 4, np.int64)
+    n = 0
+    tests = 0
+    for p in range(n_p):
+        k, r = kk[p], rr[p]
+        lf = last[r]
+        c = _beam_cut(hull, hull_count, k, cone[r], ecnt[r], apex[r], dist_a[r], normal[lf], offset[lf], sg_last[r],
+                      tol, buf, tmp)
+        if c == 0:
+            continue
+        if c < 3:  # a sliver or an overflow: k's hull
+            c = hull_count[k]
+            for j in range(c):
+                buf[j, 0], buf[j, 1], buf[j, 2] = hull[k, j, 0], hull[k, j, 1], hull[k, j, 2]
+        ap = img_new[p]
+        _poly_planes(buf, c, ap, pl)
+        m0 = m1 = m2 = 0.0
+        for j in range(c):
+            m0 += buf[j, 0] / c
+            m1 += buf[j, 1] / c
+            m2 += buf[j, 2] / c
+        x0, x1, x2 = m0 - ap[0], m1 - ap[1], m2 - ap[2]
+        nn = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        if nn > 0:
+            x0, x1, x2 = x0 / nn, x1 / nn, x2 / nn
+        half = 0.0
+        for j in range(c):
+            b0, b1, b2 = buf[j, 0] - ap[0], buf[j, 1] - ap[1], buf[j, 2] - ap[2]
+            c0, c1, c2 = b1 * x2 - b2 * x1, b2 * x0 - b0 * x2, b0 * x1 - b1 * x0
+            ang = np.arctan2(np.sqrt(c0 * c0 + c1 * c1 + c2 * c2), b0 * x0 + b1 * x1 + b2 * x2)
+            if ang > half:
+                half = ang
+        half += 1e-8 * max(1.0, 1.0 / max(a_new[p], 1e-300))
+        for e in range(c):
+            po[e] = pl[e, 0] * ap[0] + pl[e, 1] * ap[1] + pl[e, 2] * ap[2]
+        out_r, out_k, n, t = _tree_walk(p, ap[0], ap[1], ap[2], x0, x1, x2, np.cos(half), np.sin(half),
+                                        half >= 0.5 * np.pi, ue, zero, n_ctr, n_rad, lo, hi, members, depth, tol, pl,
+                                        po, c, a_new[p], out_r, out_k, n, stack)
+        tests += t
     return out_r[:n], out_k[:n], tests
 
 
@@ -886,7 +969,8 @@ class Tracer:
         cols = None
         if self._ue_csr is not None and order == self.cfg.max_order:  # the last facet must be seen by some UE
             cols = np.flatnonzero(np.diff(self._ue_csr[0]) > 0)
-        for ch in self._batches(self._extend(parents, fc, cols)):
+        ue_join = self._use_vis and self._lit_on() and order == self.cfg.max_order
+        for ch in self._batches(self._extend(parents, fc, cols, ue if ue_join else None)):
             if self._bar is not None:
                 self._bar.update(len(ch))
             t = time.perf_counter()
@@ -921,7 +1005,8 @@ class Tracer:
         dist = np.maximum(np.linalg.norm(fc.center[fi] - p, axis=1) - fc.radius[fi], 0.0)
         return _Chains(fi[:, None], img[fi][:, None, :], np.sign(sd[fi])[:, None], np.abs(sd[fi])[:, None], dist)
 
-    def _extend(self, ch: _Chains, fc: Facets, cols: np.ndarray | None = None) -> Iterator[_Chains]:
+    def _extend(self, ch: _Chains, fc: Facets, cols: np.ndarray | None = None,
+                ue: np.ndarray | None = None) -> Iterator[_Chains]:
         """Chains one reflection longer, in parent chunks, sorted lexicographically by facet sequence.
 
         A chain ``(f_1 .. f_n)`` with image ``I_n`` is extended by facet ``k`` only if (all exact: a
@@ -933,7 +1018,9 @@ class Tracer:
         ``f_n`` reaches to the side of plane ``k`` that faces ``I_n`` (the point on ``f_n`` lies
         between ``I_n`` and the point on ``k``); and the chain's length lower bound (bounding-sphere
         gaps) stays within the length bound. ``cols`` restricts the facets ``k`` (a superset of
-        every facet that can be next; default all).
+        every facet that can be next; default all). With ``ue`` (UE samples (U, 3); compiled, last order) step 7
+        runs here on each new chain's lit beam (:func:`_child_ue_kernel`) and only chains with a candidate UE
+        are built, with their pairs in ``ue_pairs``.
         """
         cfg = self.cfg
         tol = cfg.side_tol_m
@@ -992,10 +1079,31 @@ class Tracer:
             if len(q) == 0:
                 continue
             new_img = apex[q] - 2.0 * s_k[:, None] * fc.normal[kk]
+            pairs = None
+            if ue is not None and lit:
+                self._count(f"chains_order{ch.fac.shape[1] + 1}_joined", len(q))
+                if self._ue_groups is None:
+                    self._ue_groups = self._join_index(ue, np.zeros(len(ue)))
+                n_ctr, n_rad, lo, hi, members, depth = self._ue_groups[1]
+                c = np.ascontiguousarray
+                pq, pu, tests = _child_ue_kernel(c(q - r0, dtype=np.int64), c(kk, dtype=np.int64), c(new_img),
+                                                 c(np.abs(s_k)), c(cone), c(cnt, dtype=np.int64), c(ap, dtype=float),
+                                                 c(ch.a[rs, -1], dtype=float), c(li, dtype=np.int64),
+                                                 c(sg_last[rs], dtype=float), c(fc.hull),
+                                                 c(fc.hull_count, dtype=np.int64), c(fc.normal), c(fc.offset),
+                                                 float(cfg.side_tol_m), c(ue, dtype=float), n_ctr, n_rad, lo, hi,
+                                                 members, int(depth))
+                self._count("cone_member_tests", tests)
+                has = np.zeros(len(q), dtype=bool)
+                has[pq] = True
+                pairs = ((np.cumsum(has) - 1)[pq], pu)
+                q, kk, s_k, new_img = q[has], kk[has], s_k[has], new_img[has]
+                if len(q) == 0:
+                    continue
             gap = np.linalg.norm(fc.center[last[q]] - fc.center[kk], axis=1) - fc.radius[last[q]] - fc.radius[kk]
             yield _Chains(np.column_stack([ch.fac[q], kk]), np.concatenate([ch.img[q], new_img[:, None]], axis=1),
                           np.column_stack([ch.sg[q], np.sign(s_k)]), np.column_stack([ch.a[q], np.abs(s_k)]),
-                          ch.dist[q] + np.maximum(gap, 0.0))
+                          ch.dist[q] + np.maximum(gap, 0.0), pairs)
 
     @staticmethod
     def _hull_planes(fc: Facets, li: np.ndarray, ap: np.ndarray, me: int, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -1239,7 +1347,11 @@ class Tracer:
             rows = self._join_rows(self._ue_groups, 1 << 14)
             for k0 in range(0, len(ch), rows):
                 sl = slice(k0, k0 + rows)
-                if lit:
+                if ch.ue_pairs is not None:  # joined while the chains were built (_extend with ue)
+                    if k0 > 0:
+                        break
+                    rr, uu = ch.ue_pairs
+                elif lit:
                     poly, cnt, planes, mean, live = self._lit_polygons(fc, ch, sl)
                     axis, half, wide = _poly_cone(poly, cnt, mean, i_n[sl], ch.a[sl, -1])
                     me = int(cnt.max())
