@@ -236,16 +236,16 @@ class BeamspaceEstimator:
     def _refine(self, r: np.ndarray, nu_z: float, nu_x: float, nu_d: float) -> tuple[float, float, float]:
         """Coordinate-wise 1-D Newton refinement of one path's (nu_z, nu_x, nu_d) on the residual."""
         nz, nx, S = r.shape
+        r2 = r.reshape(nz * nx, S)
         for _ in range(self.cfg.refine_sweeps):
             az_, ax_, d_ = steering_factors(np.array([nu_z]), np.array([nu_x]), np.array([nu_d]), nz, nx, S)
+            rd = (r2 @ d_[:, 0].conj()).reshape(nz, nx)  # r contracted with the delay factor (kept this sweep)
             if nz > 1:
-                xz = np.einsum("ijk,j,k->i", r, ax_[:, 0].conj(), d_[:, 0].conj())
-                nu_z = float(tone_refine(xz[None], np.array([nu_z]))[0])
+                nu_z = float(tone_refine((rd @ ax_[:, 0].conj())[None], np.array([nu_z]))[0])
                 az_ = np.exp(2j * np.pi * np.arange(nz) * nu_z)[:, None]
             if nx > 1:
-                xx = np.einsum("ijk,i,k->j", r, az_[:, 0].conj(), d_[:, 0].conj())
-                nu_x = float(tone_refine(xx[None], np.array([nu_x]))[0])
+                nu_x = float(tone_refine((az_[:, 0].conj() @ rd)[None], np.array([nu_x]))[0])
                 ax_ = np.exp(2j * np.pi * np.arange(nx) * nu_x)[:, None]
-            xd = np.einsum("ijk,i,j->k", r, az_[:, 0].conj(), ax_[:, 0].conj())
+            xd = (az_[:, 0].conj()[:, None] * ax_[:, 0].conj()[None, :]).reshape(-1) @ r2
             nu_d = float(tone_refine(xd[None], np.array([nu_d]))[0])
         return nu_z, nu_x, nu_d
