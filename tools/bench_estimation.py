@@ -5,6 +5,7 @@ Usage::
     python tools/bench_estimation.py                       # traced t_junction links, strides 1 2 4 8
     python tools/bench_estimation.py --links 8 --strides 4 8
     python tools/bench_estimation.py --strides --pilot 4 --baseline bb912c2   # link-panel A/B only
+    python tools/bench_estimation.py --strides --pilot 4 --ground both --baseline 36915d1
 
 Setup: 8x8 URA, 400 MHz, 120 kHz (S = 3333 subcarriers), 12 symbols, 10 dBm, -174 dBm/Hz, 8 dB
 (the OFDMConfig defaults), noise from the link budget. Links: a seeded sample of the links of
@@ -20,9 +21,10 @@ estimates per link, and the LoS range and angle RMSE of the matched paths.
 
 ``--pilot K`` (default 4) adds the pilot-based reproduction's workload: the link-panel tensors of its
 first run (scenes/t_junction, two back-to-back 8x8 panels per BS, every 8th subcarrier, up to 50 paths,
-complex64 synthesis as the pipeline), every K-th of them, estimated by ESPRIT per tensor with the
-current code and, interleaved tensor by tensor in the same process, with its numpy paths
-(``RADIOMAP_JIT=0``) and, with ``--baseline REV``, with the code of git revision REV (its ``radiomap``
+complex64 synthesis as the pipeline), every K-th of them, with the ground kept (the reproduction's
+default: about 8 paths per link) and / or dropped (``--ground drop``: the paper's scene, 5 per link),
+estimated by ESPRIT per tensor with the current code and, interleaved tensor by tensor in the same
+process, with its numpy paths (``RADIOMAP_JIT=0``) and, with ``--baseline REV``, with the code of git revision REV (its ``radiomap``
 package extracted by ``git archive`` into a temporary folder and imported as ``radiomap_base``). It
 prints the median and mean CPU time per tensor, the ratios and whether the estimates agree (path
 counts and the largest parameter difference).
@@ -109,13 +111,14 @@ def run(paths: Paths, links: np.ndarray, stride: int, method: str, seed: int):
                 los_a=float(np.rad2deg(np.sqrt(np.mean(np.square(los_a))))) if los_a else np.nan)
 
 
-def pilot_tensors(every: int, seed: int):
-    """Every ``every``-th link-panel tensor of the pilot-based reproduction's first run (its defaults)."""
+def pilot_tensors(every: int, seed: int, ground: str = "keep"):
+    """Every ``every``-th link-panel tensor of the pilot-based reproduction's first run (its defaults; ``ground``
+    ``"drop"``: without the ground plane, the paper's scene)."""
     from radiomap.channel import array_from_dict
     from radiomap.channel.panels import panel_paths
     from radiomap.pipelines.pilot_based import PilotBasedConfig, prepare
 
-    cfg = PilotBasedConfig(runs=1)
+    cfg = PilotBasedConfig(runs=1, drop_objects=("ground",) if ground == "drop" else ())
     setup = prepare(cfg)
     rng = np.random.default_rng(seed)
     ocfg = OFDMConfig(subcarrier_stride=int(cfg.subcarrier_stride))
@@ -133,6 +136,9 @@ def pilot_tensors(every: int, seed: int):
     idx = np.arange(0, n_all, max(1, every))
     return [Y[i].astype(np.complex128) for i in idx], [float(nv[i]) for i in idx], [arrays[i] for i in idx], \
         obs.subcarrier_spacing_hz, int(cfg.max_paths), n_all
+
+
+_BASELINES: dict = {}  # one import per revision: its package is always named radiomap_base
 
 
 def import_baseline(rev: str):
@@ -153,14 +159,15 @@ def import_baseline(rev: str):
     return importlib.import_module("radiomap_base.estimation")
 
 
-def pilot_ab(every: int, seed: int, baseline: str | None) -> None:
+def pilot_ab(every: int, seed: int, baseline: str | None, ground: str = "keep") -> None:
     """Time ESPRIT per pilot-based link-panel tensor: current code vs its numpy paths (and a git revision)."""
     import radiomap.estimation as current
 
-    Y, nv, arrays, df, max_paths, n_all = pilot_tensors(every, seed)
+    Y, nv, arrays, df, max_paths, n_all = pilot_tensors(every, seed, ground)
     variants = {"current": (current, "1"), "numpy paths": (current, "0")}
     if baseline:
-        variants[f"rev {baseline}"] = (import_baseline(baseline), "1")
+        variants[f"rev {baseline}"] = (_BASELINES.get(baseline) or import_baseline(baseline), "1")
+        _BASELINES[baseline] = variants[f"rev {baseline}"][0]
     times = {k: [] for k in variants}
     ests = {k: [] for k in variants}
 
@@ -181,8 +188,9 @@ def pilot_ab(every: int, seed: int, baseline: str | None) -> None:
             ests[name].append(e)
     os.environ.pop("RADIOMAP_JIT", None)
     print()
-    print(f"pilot-based link-panel tensors: {len(Y)} of the {n_all} of one run (every {every}-th), 8x8 URA, "
-          f"{Y[0].shape[-1]} subcarriers, max_paths {max_paths}; CPU time per tensor, one thread")
+    scene = "ground kept (the default)" if ground == "keep" else "ground dropped (the paper's scene)"
+    print(f"pilot-based link-panel tensors, {scene}: {len(Y)} of the {n_all} of one run (every {every}-th), 8x8 "
+          f"URA, {Y[0].shape[-1]} subcarriers, max_paths {max_paths}; CPU time per tensor, one thread")
     hdr = f"{'code':<22} {'median ms':>10} {'mean ms':>9} {'ratio (mean)':>13} {'same counts':>12} {'max diff':>10}"
     print(hdr)
     print("-" * len(hdr))
@@ -210,10 +218,15 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--pilot", type=int, default=4, help="every K-th pilot-based link-panel tensor (0 = skip)")
     ap.add_argument("--baseline", default=None, help="git revision to time on the link-panel tensors as well")
+    ap.add_argument("--ground", choices=("keep", "drop", "both"), default="keep",
+                    help="link-panel tensors with the ground kept (default, the reproduction's default), dropped "
+                         "(the paper's scene) or both")
     args = ap.parse_args()
+    grounds = ("keep", "drop") if args.ground == "both" else (args.ground,)
     if not args.strides:
         if args.pilot > 0:
-            pilot_ab(args.pilot, args.seed, args.baseline)
+            for gr in grounds:
+                pilot_ab(args.pilot, args.seed, args.baseline, gr)
         return
 
     paths, src = t_junction_paths(args.paths)
@@ -243,7 +256,8 @@ def main() -> None:
           "coherent SNR above ln(N/0.01)); rec/all: among all true paths; spur: unmatched estimates per link; "
           "LoS cm / deg: RMSE of the matched LoS range / angle. range_m: unambiguous range c/(k df).")
     if args.pilot > 0:
-        pilot_ab(args.pilot, args.seed, args.baseline)
+        for gr in grounds:
+            pilot_ab(args.pilot, args.seed, args.baseline, gr)
 
 
 if __name__ == "__main__":
