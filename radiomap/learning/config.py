@@ -12,6 +12,10 @@ epochs (a quarter-epoch warm-up, cosine), trained by the reproduction on 48000 e
 ``tools/bench_learn.py`` measures 1.9x the examples per second of ``cpu-regress`` in the same run, so
 its 5 epochs of 43200 take about 4.6 min at ``cpu-regress``'s pace on 2 idle cores (1993 s measured with
 1 thread on a shared, loaded machine): UE RMSE 0.07 m, final Chamfer 1.55 m (the shipped model; README).
+``cpu-mix`` is the ``cpu`` shape with ``bins_decode = "mean"`` (the posterior-mean range instead of the
+most likely bin's), meant for the reproduction's ``--train-geometry randomised`` (half the examples on
+random wall / cylinder variants of the scene); ``cpu-mix-1m`` the same with 1 m bins. Their figures are
+in the README's table of variants.
 ``cpu-regress`` is the previous ``cpu`` preset (sigmoid
 regression heads, all 400 samples as 50 tokens, 2 + 2 layers, 16 epochs, 838 s on 2 idle cores): UE
 RMSE 0.72 m, final Chamfer 1.72 m. Its shape was chosen with a wall-clock cap of 840 s on 6000
@@ -202,7 +206,8 @@ class LearnModelConfig:
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> "LearnModelConfig":
-        """``paper`` (Table I), ``cpu`` (small: trains in minutes on 2 cores) or ``tiny`` (tests), with overrides."""
+        """``paper`` (Table I), ``cpu`` (small: trains in minutes on 2 cores), ``cpu-mix`` / ``cpu-mix-1m`` (the cpu
+        shape with the posterior-mean read-out, 2 m / 1 m bins), ``cpu-regress`` or ``tiny`` (tests), with overrides."""
         presets = {
             "paper": dict(),
             # 50 tokens of 8 samples, D 64, 2 + 2 layers: a few hundredths of the paper's compute.
@@ -213,6 +218,9 @@ class LearnModelConfig:
             "cpu-mix": dict(patch=8, input_samples=208, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4,
                             n_encoder_layers=2, n_decoder_layers=1, ff_dim=128, dropout=0.0, head="bins",
                             range_bin_m=2.0, bins_decode="mean"),
+            "cpu-mix-1m": dict(patch=8, input_samples=208, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4,
+                               n_encoder_layers=2, n_decoder_layers=1, ff_dim=128, dropout=0.0, head="bins",
+                               range_bin_m=1.0, bins_decode="mean"),
             # the cpu preset before the range-bin head (UE RMSE 0.72 m, final Chamfer 1.72 m; 838 s on 2 idle cores)
             "cpu-regress": dict(patch=8, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4, n_encoder_layers=2,
                                 n_decoder_layers=2, ff_dim=128, dropout=0.0),
@@ -300,6 +308,7 @@ class LearnTrainConfig:
             # machine; 16 epochs of 24000 examples (21600 trained on) take 838 s on 2 idle cores
             "cpu": dict(epochs=5, batch_size=16, lr=2e-3, warmup_epochs=0.25, threads=2),
             "cpu-mix": dict(epochs=5, batch_size=16, lr=2e-3, warmup_epochs=0.25, threads=2),
+            "cpu-mix-1m": dict(epochs=5, batch_size=16, lr=2e-3, warmup_epochs=0.25, threads=2),
             "cpu-regress": dict(epochs=16, batch_size=16, lr=2e-3, warmup_epochs=1.0, threads=2),
             "tiny": dict(epochs=200, batch_size=8, lr=3e-3, warmup_epochs=0.0, schedule="constant",
                          val_fraction=0.0, grad_clip=0.0, weight_decay=0.0),

@@ -485,7 +485,7 @@ def results_markdown(r: dict) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", "--out", dest="out", metavar="DIR", required=True, help="output folder")
-    p.add_argument("--preset", choices=["cpu", "cpu-mix", "cpu-regress", "paper"], default=None,
+    p.add_argument("--preset", choices=["cpu", "cpu-mix", "cpu-mix-1m", "cpu-regress", "paper"], default=None,
                    help="model and training preset (default cpu; with --checkpoint the checkpoint's own)")
     p.add_argument("--checkpoint", help="load this checkpoint if it exists, else train and save it here")
     p.add_argument("--pretrained", action="store_true",
