@@ -11,11 +11,13 @@ offset, cross entropy with the empty class weighted ``lambda = 0.5``), AdamW 2e-
 epochs (a quarter-epoch warm-up, cosine), trained by the reproduction on 48000 examples.
 ``tools/bench_learn.py`` measures 1.9x the examples per second of ``cpu-regress`` in the same run, so
 its 5 epochs of 43200 take about 4.6 min at ``cpu-regress``'s pace on 2 idle cores (1993 s measured with
-1 thread on a shared, loaded machine): UE RMSE 0.07 m, final Chamfer 1.55 m (the shipped model; README).
+1 thread on a shared, loaded machine): UE RMSE 0.07 m, final Chamfer 1.55 m (the model shipped before
+``cpu-mix``; README).
 ``cpu-mix`` is the ``cpu`` shape with ``bins_decode = "mean"`` (the posterior-mean range instead of the
 most likely bin's), meant for the reproduction's ``--train-geometry randomised`` (half the examples on
-random wall / cylinder variants of the scene); ``cpu-mix-1m`` the same with 1 m bins. Their figures are
-in the README's table of variants.
+random wall / cylinder variants of the scene): the shipped model (775 s on the shared machine; UE RMSE 0.07
+m, final Chamfer 1.09 m; curved building 2.22 m); ``cpu-mix-1m`` the same with 1 m bins (its BS direction
+did not train in 5 epochs). The figures of every variant are in the README's table.
 ``cpu-regress`` is the previous ``cpu`` preset (sigmoid
 regression heads, all 400 samples as 50 tokens, 2 + 2 layers, 16 epochs, 838 s on 2 idle cores): UE
 RMSE 0.72 m, final Chamfer 1.72 m. Its shape was chosen with a wall-clock cap of 840 s on 6000
