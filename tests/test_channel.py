@@ -236,3 +236,18 @@ def test_complex_noise_is_the_scaled_normal_pairs():
     assert out.shape == (3, 5, 7) and out.dtype == np.complex128
     np.testing.assert_array_equal(out, ref)
     assert complex_noise(np.random.default_rng(0), (0, 4), np.zeros(0)).shape == (0, 4)
+
+
+def test_ofdm_tensors_do_not_depend_on_the_link_chunks(monkeypatch):
+    """Links are synthesised in memory-bounded chunks: the tensors (noise included, drawn in link order) are
+    the same bytes whatever the chunk size."""
+    import radiomap.channel.ofdm as ofdm_mod
+    from radiomap.channel.links import link_chunks
+
+    paths = _two_link_paths()
+    cfg = OFDMConfig(subcarrier_stride=64)
+    whole = synthesise_ofdm(paths, ura(4, 2), cfg, rng=9)
+    monkeypatch.setattr(ofdm_mod, "link_chunks", lambda L, per, budget=0: link_chunks(L, per, budget=per))
+    chunked = synthesise_ofdm(paths, ura(4, 2), cfg, rng=9)  # one link per chunk
+    assert len(whole) >= 3
+    np.testing.assert_array_equal(chunked.Y, whole.Y)

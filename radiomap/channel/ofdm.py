@@ -190,7 +190,7 @@ def _synthesise_ofdm(paths: Paths, array, cfg: OFDMConfig | None = None, rng=0, 
     power = np.sum(np.abs(g) ** 2, axis=1)
     nv = cfg.noise_variances(power)
     out = np.zeros((L, M, S), dtype=dtype)
-    starts, step = link_chunks(L, tau.shape[1] * (S + M))
+    starts, step = link_chunks(L, tau.shape[1] * (S + M) + 3 * M * S, budget=1 << 21)  # ~32 MB of temporaries
     bar = progress_bar(progress, L, "OFDM links")
     for s0 in starts:
         sl = slice(s0, min(s0 + step, L))
