@@ -1,5 +1,6 @@
 """tools/diagnose_learn.py: its figures agree with the evaluation they decompose (shipped model, two_buildings)."""
-import importlib.util
+import importlib
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -9,11 +10,10 @@ torch = pytest.importorskip("torch")
 
 
 def _load():
-    p = Path(__file__).resolve().parents[1] / "tools" / "diagnose_learn.py"
-    spec = importlib.util.spec_from_file_location("diagnose_learn", p)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    tools = str(Path(__file__).resolve().parents[1] / "tools")
+    if tools not in sys.path:
+        sys.path.insert(0, tools)
+    return importlib.import_module("diagnose_learn")
 
 
 def test_diagnosis_decomposes_the_shipped_models_chamfer(capsys):
