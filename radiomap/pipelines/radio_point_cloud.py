@@ -1,10 +1,12 @@
 """Radio point cloud positioning and mapping (Cha et al.): reproduce Figs. 2-3 and the 0.4 m / 0.25 m figures.
 
-Pipeline (``radiomap reproduce radio-point-cloud -o DIR [--preset cpu|cpu-regress|paper] [--checkpoint F | --pretrained] [--device D]``):
+Pipeline (``radiomap reproduce radio-point-cloud -o DIR [--preset cpu|cpu-mix|cpu-mix-1m|cpu-regress|paper]
+[--train-geometry two_buildings|randomised] [--checkpoint F | --pretrained] [--device D]``):
 
 1. training set from ``scenes/two_buildings`` (:mod:`radiomap.learning.data`): UE samples
    uniform in x in [-40, 35] m, y in [5, 95] m except the strip |x| < 2 m around the evaluation
-   trajectory (the y axis), headings +-90 degrees +- 15 degrees; traced with the directional point
+   trajectory (the y axis), headings +-90 degrees +- 15 degrees (``--train-geometry randomised``: half of
+   them on 16 :func:`randomised_scene` variants, random walls and cylinders); traced with the directional point
    scatterers (36 UE-frame rays, 10 degrees apart); 2x2 CIRs (Z = 400, 245.76 MHz, 100 MHz) at 30 dB;
 2. train the range network (:mod:`radiomap.learning`, preset ``cpu`` or ``paper``) or
    load ``--checkpoint``;
