@@ -49,7 +49,7 @@ Exact pruning: each step below removes only candidates that provably give no pat
    test on a spatial index of the UE samples (a sparse join instead of the dense chain x UE matrix).
    Compiled, at the last order, the join runs while the chains are extended
    (:func:`_child_ue_kernel`), and only chains with a candidate UE are built (on Munich x 100 UEs,
-   85k of 1.36 M second-order chains).
+   77k of 1.36 M second-order chains).
 8. *Lit polygons* (compiled kernels, ``inside_tol_m <= 1e-9``; :func:`_lit_rows_kernel`): the point ``p_m`` on ``f_m`` lies
    in a convex polygon ``A_m``: ``A_1`` is ``f_1``'s hull, and ``A_(m+1)`` is ``f_(m+1)``'s hull cut
    (Sutherland-Hodgman) to the beam from ``I_m`` through ``A_m``: the side planes through ``I_m``
@@ -350,10 +350,12 @@ def _ball_tree(ctr: np.ndarray, rad: np.ndarray, leaf: int = 4):
 def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, x2: float, c: float, s: float,
                w: bool, ctr: np.ndarray, rad: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray,
                hi: np.ndarray, members: np.ndarray, depth: int, tol: float, pl: np.ndarray, po: np.ndarray, pc: int,
-               pa: float, out_r: np.ndarray, out_k: np.ndarray, n: int, stack: np.ndarray):
+               pa: float, out_r: np.ndarray, out_k: np.ndarray, n: int, stack: np.ndarray, hn: np.ndarray,
+               ho: float):
     """One row of :func:`_tree_pairs_kernel` (apex ``a``, unit axis ``x``, cone cos / sin, ``wide``; side planes
-    ``pl[:pc]`` with offsets ``po``): appends (row, column) pairs at ``n`` (growing the arrays); returns them, the new
-    count and the member tests."""
+    ``pl[:pc]`` with offsets ``po``; a column must also lie strictly in the half-space ``hn . x - ho > tol``, a ball
+    reach into it; ``hn = 0``, ``ho = -inf``: none): appends (row, column) pairs at ``n`` (growing the arrays); returns
+    them, the new count and the member tests."""
     tests = 0
     start = n
     first_leaf = (1 << depth) - 1
@@ -365,6 +367,8 @@ def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, 
         top -= 1
         j = stack[top]
         r = n_rad[j]
+        if not hn[0] * n_ctr[j, 0] + hn[1] * n_ctr[j, 1] + hn[2] * n_ctr[j, 2] - ho + r * (1.0 + 1e-9) > tol:
+            continue
         if not (w or _cone_meets(n_ctr[j, 0] - a0, n_ctr[j, 1] - a1, n_ctr[j, 2] - a2, x0, x1, x2, r * (1.0 + 1e-9),
                                  c, s, tol)):
             continue
@@ -390,6 +394,8 @@ def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, 
         for jj in range(lo[j], hi[j]):
             k = members[jj]
             tests += 1
+            if not hn[0] * ctr[k, 0] + hn[1] * ctr[k, 1] + hn[2] * ctr[k, 2] - ho + rad[k] > tol:
+                continue
             if not (w or _cone_meets(ctr[k, 0] - a0, ctr[k, 1] - a1, ctr[k, 2] - a2, x0, x1, x2, rad[k], c, s, tol)):
                 continue
             inside = True
@@ -436,10 +442,11 @@ def _tree_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.
     stack = np.empty(2 * depth + 4, np.int64)
     n = 0
     tests = 0
+    hn = np.zeros(3)
     for i in range(n_r):
         out_r, out_k, n, t = _tree_walk(i, ap[i, 0], ap[i, 1], ap[i, 2], axis[i, 0], axis[i, 1], axis[i, 2], ch[i],
                                         sh[i], wide[i], ctr, rad, n_ctr, n_rad, lo, hi, members, depth, tol, pl[i],
-                                        po[i], pc[i], pa[i], out_r, out_k, n, stack)
+                                        po[i], pc[i], pa[i], out_r, out_k, n, stack, hn, -np.inf)
         tests += t
     return out_r[:n], out_k[:n], tests
 
@@ -454,7 +461,9 @@ def _child_ue_kernel(rr: np.ndarray, kk: np.ndarray, img_new: np.ndarray, a_new:
     ``ue_join``): for new chain p (beam row ``rr[p]`` of its parent, facet ``kk[p]``, image ``img_new[p]`` at
     ``a_new[p]`` from plane k) its lit polygon (k's hull cut to the parent's beam, as in :func:`_lit_rows_kernel`),
     that beam's side planes and circular cone, and the UE samples of the :func:`_ball_tree` ``n_*`` inside them
-    (:func:`_tree_walk`). Returns (chain, UE) pairs (P,), (P,) sorted by chain then UE, and the member tests."""
+    (:func:`_tree_walk`) that lie strictly on the reflecting side of plane k (the side test of :meth:`Tracer._evaluate`,
+    here also on the tree's balls). Returns (chain, UE) pairs (P,), (P,) sorted by chain then UE, and the member
+    tests."""
     n_p = kk.shape[0]
     cap = hull.shape[1] + cone.shape[1] + 4
     buf = np.zeros((cap, 3))
@@ -467,6 +476,7 @@ def _child_ue_kernel(rr: np.ndarray, kk: np.ndarray, img_new: np.ndarray, a_new:
     stack = np.empty(2 * depth + 4, np.int64)
     n = 0
     tests = 0
+    hn = np.zeros(3)
     for p in range(n_p):
         k, r = kk[p], rr[p]
         lf = last[r]
@@ -499,9 +509,13 @@ def _child_ue_kernel(rr: np.ndarray, kk: np.ndarray, img_new: np.ndarray, a_new:
         half += 1e-8 * max(1.0, 1.0 / max(a_new[p], 1e-300))
         for e in range(c):
             po[e] = pl[e, 0] * ap[0] + pl[e, 1] * ap[1] + pl[e, 2] * ap[2]
+        # the UE strictly on the reflecting side of plane k: the side of the parent's image (I_n, the apex)
+        sk = 1.0 if apex[r, 0] * normal[k, 0] + apex[r, 1] * normal[k, 1] + apex[r, 2] * normal[k, 2] > offset[k] else -1.0
+        for d in range(3):
+            hn[d] = sk * normal[k, d]
         out_r, out_k, n, t = _tree_walk(p, ap[0], ap[1], ap[2], x0, x1, x2, np.cos(half), np.sin(half),
                                         half >= 0.5 * np.pi, ue, zero, n_ctr, n_rad, lo, hi, members, depth, tol, pl,
-                                        po, c, a_new[p], out_r, out_k, n, stack)
+                                        po, c, a_new[p], out_r, out_k, n, stack, hn, sk * offset[k])
         tests += t
     return out_r[:n], out_k[:n], tests
 
@@ -1042,7 +1056,7 @@ class Tracer:
             return
         ctr_c, rad_c = fc.center[cols], fc.radius[cols]
         groups = self._join_index(ctr_c, rad_c)
-        rows = self._join_rows(groups, 1 << 12)
+        rows = self._join_rows(groups, 1 << 10)  # parents per join: their (parent, facet) pairs stay small
         lit = self._lit_on()
         for r0 in range(0, len(ch), rows):
             rs = slice(r0, r0 + rows)
