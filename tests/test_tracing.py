@@ -649,3 +649,63 @@ def test_compiled_beam_cone_is_the_numpy_cone(monkeypatch):
     np.testing.assert_allclose(out["1"][0], out["0"][0], rtol=0, atol=1e-12)
     np.testing.assert_allclose(out["1"][1], out["0"][1], rtol=0, atol=1e-12)
     assert np.array_equal(out["1"][2], out["0"][2]) and out["0"][2].any() and not out["0"][2].all()
+
+
+def test_lit_polygons_hold_every_path(monkeypatch):
+    """Step 8's claim (tracer._lit_rows_kernel): the lit polygon of every order-2 and order-3 path's facet chain is not
+    empty, and the path's last point and its UE lie inside the beam through it (every side plane, to 1e-9 m). The
+    paths come from the numpy tracer (RADIOMAP_JIT=0), which never uses the lit polygons."""
+    from radiomap.jit import jit_enabled
+    from radiomap.scene.citygen import irregular_city
+    from radiomap.tracing.tracer import _lit_rows_kernel
+
+    if not jit_enabled():
+        pytest.skip("numba not installed")
+    sc = irregular_city(n_buildings=4, seed=4, n_ue=40, ue_spacing_m=2.0, ground_cell_m=30.0, block_m=25.0,
+                        street_m=12.0, bs_height_m=6.0, jagged_fraction=0.5)
+    monkeypatch.setenv("RADIOMAP_JIT", "0")
+    paths = trace(sc, max_order=3)
+    monkeypatch.setenv("RADIOMAP_JIT", "1")
+    fc = scene_facets(sc)
+    checked = 0
+    for n in (2, 3):
+        sel = np.flatnonzero(paths.order == n)
+        assert len(sel) > 5
+        fac = paths.facets[sel, :n]
+        src = paths.bs_positions[paths.bs[sel]]
+        img, sg, a = np.zeros((len(sel), n, 3)), np.zeros((len(sel), n)), np.zeros((len(sel), n))
+        for m in range(n):  # the images of the BS along the chain, as the tracer builds them
+            d = np.einsum("ij,ij->i", src, fc.normal[fac[:, m]]) - fc.offset[fac[:, m]]
+            sg[:, m], a[:, m] = np.sign(d), np.abs(d)
+            src = src - 2.0 * d[:, None] * fc.normal[fac[:, m]]
+            img[:, m] = src
+        poly, cnt, planes, _ = _lit_rows_kernel(fac.astype(np.int64), img, sg, a, fc.hull,
+                                                fc.hull_count.astype(np.int64), fc.normal, fc.offset, 1e-9,
+                                                int(fc.hull.shape[1]) + 12)
+        assert np.all(cnt > 0)
+        for who in (paths.points[sel, n - 1], paths.ue_positions[paths.ue[sel]]):
+            vals = np.einsum("pek,pk->pe", planes, who - img[:, -1])
+            assert vals.min() > -1e-9
+        checked += len(sel)
+    assert checked > 20
+
+
+def test_ball_tree_nodes_hold_their_members():
+    """tracer._ball_tree: every node's ball holds the balls of the members in its range, ranges halve down to
+    leaves of at most `leaf` balls, and every ball is listed once (also for one ball and for none)."""
+    from radiomap.tracing.tracer import _ball_tree
+
+    rng = np.random.default_rng(5)
+    for k in (0, 1, 7, 300):
+        ctr = rng.uniform(-100, 100, (k, 3))
+        ctr[:, 2] *= 0.01
+        rad = rng.uniform(0.0, 5.0, k)
+        n_ctr, n_rad, lo, hi, members, depth = _ball_tree(ctr, rad, leaf=4)
+        assert sorted(members.tolist()) == list(range(k))
+        assert np.all(hi[(1 << depth) - 1:] - lo[(1 << depth) - 1:] <= 4)
+        for j in range(len(lo)):
+            m = members[lo[j]:hi[j]]
+            if len(m) == 0:
+                assert n_rad[j] < 0
+                continue
+            assert np.all(np.linalg.norm(ctr[m] - n_ctr[j], axis=1) + rad[m] <= n_rad[j])
