@@ -27,6 +27,14 @@ Labels are compared with the baseline's (``identical``: the same array).
     .venv/bin/python tools/bench_map.py                      # 1e3 1e4 1e5 1e6
     .venv/bin/python tools/bench_map.py --sizes 1000 10000 --repeats 3
     .venv/bin/python tools/bench_map.py --sizes --scale 1000000 10000000   # DBSCAN at scale only
+
+``--baseline-root DIR`` runs every case of the first table also with the radiomap of another checkout (``git worktree add
+DIR COMMIT``), alternating, ``--rounds`` times, and prints the phase times of both, the speed-up and whether the
+outputs are identical (a digest of labels, kept, element labels and the elements). The whole planar chain (the
+default ``radiomap map`` chain: grid DBSCAN, planar elements, front refit, occlusion, polygons) on 1e6 IPs against
+the code before the speed-ups:
+
+    .venv/bin/python tools/bench_map.py --sizes 1000000 --backends grid --baseline-root /tmp/base --rounds 3
 """
 from __future__ import annotations
 
@@ -44,9 +52,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
-import json, resource, sys, time
+import hashlib, json, resource, sys, time
 import numpy as np
 sys.path.insert(0, {root!r})
+import radiomap
 from radiomap.mapping import MapConfig, Mapper, RadioCloud
 from radiomap.mapping.clustering import neighbour_counts
 
@@ -83,8 +92,15 @@ for _ in range(repeats):
     res = Mapper(MapConfig(backend=backend))(c)
     rows.append(dict(res.timings_s, total=time.perf_counter() - t0))
 med = {{k: float(np.median([r[k] for r in rows])) for k in rows[0]}}
+h = hashlib.sha256()  # the outputs compared across checkouts: labels, kept, element labels, the elements' planes and IPs
+for a in (res.labels, res.kept, res.element_labels, res.visible):
+    h.update(np.ascontiguousarray(a).tobytes())
+for e in res.elements + res.initial_elements:
+    if e is not None:
+        h.update(e.kind.encode() + e.normal.tobytes() + np.float64(e.offset).tobytes() + e.indices.tobytes() + e.polygon.wkb)
 print(json.dumps({{"stage": "done", "times": med, "peak_rss_mb": rss_mb(), "base_rss_mb": base, "pairs": pairs,
-                  "clusters": res.n_clusters, "kept": int(res.kept.sum())}}), flush=True)
+                  "clusters": res.n_clusters, "kept": int(res.kept.sum()), "digest": h.hexdigest(),
+                  "radiomap": radiomap.__file__}}), flush=True)
 """
 
 
@@ -146,8 +162,8 @@ def run_child(code: str, limit_gb: float, timeout_s: float, tree: bool = False) 
 
 
 def run_case(n: int, backend: str, repeats: int, limit_gb: float, timeout_s: float,
-             max_pairs_n: int = 1_000_000) -> dict:
-    code = CHILD.format(root=str(ROOT), n=n, backend=backend, repeats=repeats, max_pairs_n=max_pairs_n)
+             max_pairs_n: int = 1_000_000, root: Path = ROOT) -> dict:
+    code = CHILD.format(root=str(root), n=n, backend=backend, repeats=repeats, max_pairs_n=max_pairs_n)
     t0 = time.time()
     recs, err, peak_seen, killed = run_child(code, limit_gb, timeout_s)
     ready = next((r for r in recs if r["stage"] == "ready"), {})
@@ -158,7 +174,8 @@ def run_case(n: int, backend: str, repeats: int, limit_gb: float, timeout_s: flo
         row["failed"] = killed or (err.strip().splitlines()[-1] if err.strip() else "no result")
         row["peak_rss_mb"] = peak_seen
     else:
-        row.update(times=done["times"], peak_rss_mb=done["peak_rss_mb"], clusters=done["clusters"], kept=done["kept"])
+        row.update(times=done["times"], peak_rss_mb=done["peak_rss_mb"], clusters=done["clusters"], kept=done["kept"],
+                   digest=done["digest"])
     return row
 
 
@@ -179,20 +196,69 @@ def main(argv=None) -> int:
     ap.add_argument("--rss-limit-gb", type=float, default=6.0, help="kill a case whose RSS passes this")
     ap.add_argument("--timeout-s", type=float, default=900.0, help="kill a case running longer")
     ap.add_argument("--json", default=None, help="also write the rows here")
+    ap.add_argument("--baseline-root", default=None, metavar="DIR",
+                    help="also run every case with the radiomap of this checkout (e.g. `git worktree add DIR COMMIT`), "
+                         "alternating with this one, and print a table of the ratios and whether the outputs are identical")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="--baseline-root: rounds of (this, baseline) subprocesses per case (medians reported)")
     a = ap.parse_args(argv)
     rows = []
+    pairs = []
     for n in a.sizes:
         for b in a.backends:
-            r = run_case(n, b, a.repeats if n < 100000 else 1, a.rss_limit_gb, a.timeout_s)
+            reps = a.repeats if n < 100000 else 1
+            if a.baseline_root:
+                runs = {"this": [], "baseline": []}
+                for _ in range(max(1, a.rounds)):
+                    for side, root in (("this", ROOT), ("baseline", Path(a.baseline_root).resolve())):
+                        r = run_case(n, b, reps, a.rss_limit_gb, a.timeout_s, root=root)
+                        runs[side].append(r)
+                        print(f"  done n={n} {b} {side}: {r.get('failed') or 'ok'} ({r['elapsed_s']:.1f} s)",
+                              file=sys.stderr, flush=True)
+                pairs.append((n, b, runs))
+                rows.append(runs["this"][0])
+                continue
+            r = run_case(n, b, reps, a.rss_limit_gb, a.timeout_s)
             rows.append(r)
             print(f"  done n={n} {b}: {r.get('failed') or 'ok'} ({r['elapsed_s']:.1f} s)", file=sys.stderr, flush=True)
     print_main_table(rows)
+    if pairs:
+        print_baseline_table(pairs, a.baseline_root)
     if a.scale:
         scale_rows = scale_table(a)
         rows.append({"scale": scale_rows})
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=2))
     return 0
+
+
+def print_baseline_table(pairs: list, baseline_root: str) -> None:
+    """This checkout against ``--baseline-root`` per (size, backend): medians over the rounds of each phase's time,
+    the ratio baseline / this, peak RSS, and whether every round of both gave the same outputs (digest of labels,
+    kept, element labels, visibility and the elements' planes, IPs and polygons)."""
+    import numpy as np
+
+    load = os.getloadavg()
+    print(f"\nThis checkout ({ROOT}) against the baseline ({baseline_root}), each case in its own subprocess, "
+          f"alternating; medians over the rounds; load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1 / 5 / "
+          f"15 min) on {os.cpu_count()} CPUs at the end\n")
+    print("| IPs | backend | phase | this s | baseline s | speed-up (baseline / this) | rounds |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for n, b, runs in pairs:
+        ok = {k: [r for r in v if "times" in r] for k, v in runs.items()}
+        if not ok["this"] or not ok["baseline"]:
+            print(f"| {n:.0e} | {b} | FAILED | {runs['this'][0].get('failed', '')} | {runs['baseline'][0].get('failed', '')} "
+                  "| | |")
+            continue
+        phases = [k for k in ok["this"][0]["times"] if k != "total"] + ["total"]
+        for ph in phases:
+            t = float(np.median([r["times"].get(ph, np.nan) for r in ok["this"]]))
+            tb = float(np.median([r["times"].get(ph, np.nan) for r in ok["baseline"]]))
+            print(f"| {n:.0e} | {b} | {ph} | {t:.2f} | {tb:.2f} | {tb / t:.2f}x | {len(ok['this'])} |")
+        rss = [float(np.median([r["peak_rss_mb"] for r in ok[k]])) for k in ("this", "baseline")]
+        digests = {r["digest"] for r in ok["this"] + ok["baseline"]}
+        print(f"| {n:.0e} | {b} | peak RSS MB | {rss[0]:.0f} | {rss[1]:.0f} | {rss[1] / rss[0]:.2f}x | |")
+        print(f"| {n:.0e} | {b} | outputs identical | {'yes' if len(digests) == 1 else 'NO'} | | | |")
 
 
 def print_main_table(rows: list[dict]) -> None:

@@ -35,11 +35,17 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 __all__ = ["dbscan", "dbscan_open3d", "dbscan_kdtree", "dbscan_grid", "grid_core_mask", "grid_core_clusters",
-           "cell_offsets", "neighbour_counts", "relabel", "check_points"]
+           "cell_offsets", "neighbour_counts", "relabel", "check_points", "query_workers"]
 
 log = logging.getLogger(__name__)
 
 BYTES_PER_NEIGHBOUR_OPEN3D = 12  # int index + double distance per pair in Open3D's neighbour lists
+
+
+def query_workers(n_queries: int, min_queries: int = 20000) -> int:
+    """``workers`` for a KD-tree query of ``n_queries`` points: all cores (-1) for large queries, 1 for small ones
+    (thread start-up). Each query point's answer is the same either way."""
+    return -1 if n_queries >= min_queries else 1
 
 
 def check_points(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
@@ -283,7 +289,8 @@ def grid_core_mask(points: np.ndarray, eps: float, min_points: int, subset: np.n
     out = size[sub] >= min_points
     sparse = np.flatnonzero(~out)
     if len(sparse):
-        n_nb = cKDTree(q).query_ball_point(q[sub[sparse]], eps, return_length=True)
+        n_nb = cKDTree(q).query_ball_point(q[sub[sparse]], eps, return_length=True,
+                                           workers=query_workers(len(sparse)))
         out[sparse[np.asarray(n_nb) >= min_points]] = True
     return out
 
@@ -451,7 +458,7 @@ def dbscan_grid(points: np.ndarray, eps: float = 3.0, min_points: int = 5,
         sub[ci] = grid_core_clusters(q[ci], eps, int(max_pairs_per_chunk))
         border = np.flatnonzero(~core)
         if len(border):
-            d, j = cKDTree(q[ci]).query(q[border], k=1, distance_upper_bound=eps)
+            d, j = cKDTree(q[ci]).query(q[border], k=1, distance_upper_bound=eps, workers=query_workers(len(border)))
             ok = np.isfinite(d) & (d <= eps)
             sub[border[ok]] = sub[ci[j[ok]]]
     lab[fin] = sub

@@ -102,6 +102,8 @@ def reassign_behind(pts: np.ndarray, el: np.ndarray, elements: list, behind: np.
         return behind
     from scipy.spatial import cKDTree
 
+    from .clustering import query_workers
+
     # candidates: the elements of the k nearest element IPs within margin + depth (linear; a dense
     # M x E test costs 1e5 x 1e3 on dense multipath)
     members = np.concatenate([e.indices for e in elements])
@@ -110,7 +112,8 @@ def reassign_behind(pts: np.ndarray, el: np.ndarray, elements: list, behind: np.
         return behind
     k = min(k_nearest, len(members))
     q = pts[idx]
-    dist_nn, j = cKDTree(pts[members]).query(q, k=k, distance_upper_bound=margin_m + depth_m)
+    dist_nn, j = cKDTree(pts[members]).query(q, k=k, distance_upper_bound=margin_m + depth_m,
+                                             workers=query_workers(len(q)))
     j = j.reshape(len(idx), k)
     ok = np.isfinite(np.asarray(dist_nn).reshape(len(idx), k))
     rows, cols = np.nonzero(ok)

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..jit import jit_enabled, njit
 from .hulls import Hull
 from .polygons import polygon_mesh
 
@@ -65,18 +66,136 @@ def _check(points, labels, bs_position, ue_position):
     return p, lab, b, u, clustered
 
 
+@njit
+def _useful_hits_kernel(splits, t_hit, gids, lut, own, lo):
+    """numba twin of the hit filter in :func:`_useful_hits`: per ray its number of useful hits, and their hulls."""
+    n = splits.size - 1
+    count = np.zeros(n, np.int64)
+    hull = np.empty(splits[n], np.int64)
+    m = 0
+    for r in range(n):
+        for h in range(splits[r], splits[r + 1]):
+            k = lut[gids[h]]
+            t = np.float64(t_hit[h])
+            if k != own[r] and t > lo[r] and t < 1.0 - lo[r]:
+                hull[m] = k
+                m += 1
+                count[r] += 1
+    return count, hull[:m]
+
+
+def _useful_hits(hits, lut: np.ndarray, own: np.ndarray, lo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The hits of one batch of rays that block: of another hull than the ray's IP's (``own``) and strictly between
+    the end margins (``lo < t < 1 - lo``). Returns the (R,) int64 count per ray and the (H,) int64 hulls, in ray
+    order."""
+    splits = hits["ray_splits"].numpy().astype(np.int64)
+    t = hits["t_hit"].numpy()
+    gids = hits["geometry_ids"].numpy()
+    if jit_enabled():
+        return _useful_hits_kernel(splits, t, gids, lut, own, lo)
+    ray = np.repeat(np.arange(len(own)), np.diff(splits))
+    t = t.astype(np.float64)
+    hk = lut[gids.astype(np.int64)]
+    hit = (hk != own[ray]) & (t > lo[ray]) & (t < 1.0 - lo[ray])
+    return np.bincount(ray[hit], minlength=len(own)), hk[hit]
+
+
+@njit
+def _merge_pairs_kernel(points, start_bs, count_bs, hull_bs, start_ue, count_ue, hull_ue):
+    """numba twin of the key sort in :func:`occlusion_pairs`: each point's (hull, segment) pairs of both
+    segments (point ``r``'s hulls of a segment: ``hull[start[r]:start[r] + count[r]]``), sorted and unique,
+    points in input order (``points`` ascending)."""
+    n = points.size
+    total = hull_bs.size + hull_ue.size
+    out_p = np.empty(total, np.int64)
+    out_h = np.empty(total, np.int64)
+    out_s = np.empty(total, np.int8)
+    width = 1
+    for r in range(n):
+        width = max(width, count_bs[r] + count_ue[r])
+    buf = np.empty(width, np.int64)
+    m = 0
+    for r in range(n):
+        k = 0
+        for j in range(start_bs[r], start_bs[r] + count_bs[r]):
+            buf[k] = 2 * hull_bs[j]
+            k += 1
+        for j in range(start_ue[r], start_ue[r] + count_ue[r]):
+            buf[k] = 2 * hull_ue[j] + 1
+            k += 1
+        for i in range(1, k):  # insertion sort: a handful of hits per ray
+            x = buf[i]
+            j = i - 1
+            while j >= 0 and buf[j] > x:
+                buf[j + 1] = buf[j]
+                j -= 1
+            buf[j + 1] = x
+        for i in range(k):
+            if i == 0 or buf[i] != buf[i - 1]:
+                out_p[m] = points[r]
+                out_h[m] = buf[i] >> 1
+                out_s[m] = buf[i] & 1
+                m += 1
+    return out_p[:m], out_h[:m], out_s[:m]
+
+
+def _hull_scene(hulls: list):
+    """An Open3D ``RaycastingScene`` of the hulls with triangles, and the lookup geometry id -> hull index
+    (None, None when no hull has triangles)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    gid_to_hull = {}
+    for k, h in enumerate(hulls):
+        if h is None or len(h.triangles) == 0:
+            continue
+        gid = scene.add_triangles(o3d.core.Tensor(h.vertices.astype(np.float32)),
+                                  o3d.core.Tensor(h.triangles.astype(np.uint32)))
+        gid_to_hull[int(gid)] = k
+    if not gid_to_hull:
+        return None, None
+    lut = np.full(max(gid_to_hull) + 1, -1, dtype=np.int64)
+    for g, k in gid_to_hull.items():
+        lut[g] = k
+    return scene, lut
+
+
+def _coherent_order(points: np.ndarray, origins: np.ndarray, origin_cell_m: float = 8.0, point_cell_m: float = 2.0
+                    ) -> np.ndarray:
+    """A permutation of rays (origin -> point) that groups them by origin cell, then by end-point cell: coherent rays
+    traverse the same BVH nodes one after the other (1.5-2x faster casts than the cloud's order; each ray's hits are
+    its own whatever the order)."""
+    def cells(x: np.ndarray, side: float) -> np.ndarray:
+        lo, hi = x.min(axis=0), x.max(axis=0)
+        dims = np.floor((hi - lo) / side).astype(np.int64) + 1
+        while float(np.prod(dims.astype(np.float64))) >= 2.0 ** 62:  # coarser cells for a huge extent
+            side *= 2.0
+            dims = np.floor((hi - lo) / side).astype(np.int64) + 1
+        c = ((x - lo) * (1.0 / side)).astype(np.int64)  # >= 0: truncation is the floor
+        return (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
+
+    return np.lexsort((cells(points, point_cell_m), cells(origins, origin_cell_m)))
+
+
 def occlusion_pairs(points: np.ndarray, labels: np.ndarray, hulls: list[Hull | None], bs_position: np.ndarray,
-                    ue_position: np.ndarray, margin_m: float = 1e-3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    ue_position: np.ndarray, margin_m: float = 1e-3, batch_rays: int = 1 << 17
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every (IP, blocking hull) pair: the hulls of other clusters that cross an IP's BS or UE segment.
 
     One ray cast per segment (Open3D ``list_intersections``), as in :func:`occlusion_mask`; linear in
     the IPs and their hits. Callers that decide which hulls to trust (the planar map's ghost elements
     must not hide the surfaces in front of them) recount blocking from these pairs without casting again.
+    The rays are cast in a spatially coherent order (:func:`_coherent_order`), in batches of ``batch_rays``
+    (Open3D's hit lists of all rays at once take about 20 bytes per hit, and dense clouds have tens of hits per
+    ray); with numba (:mod:`radiomap.jit`) the hits are filtered and merged into sorted pairs in one pass each,
+    else by numpy (the same pairs).
 
     Parameters
     ----------
     points, labels, hulls, bs_position, ue_position, margin_m
         As :func:`occlusion_mask`.
+    batch_rays : int
+        Rays per ``list_intersections`` call.
 
     Returns
     -------
@@ -90,38 +209,40 @@ def occlusion_pairs(points: np.ndarray, labels: np.ndarray, hulls: list[Hull | N
     import open3d as o3d
 
     p, lab, b, u, clustered = _check(points, labels, bs_position, ue_position)
-    scene = o3d.t.geometry.RaycastingScene()
-    gid_to_cluster = {}
-    for k, h in enumerate(hulls):
-        if h is None or len(h.triangles) == 0:
-            continue
-        gid = scene.add_triangles(o3d.core.Tensor(h.vertices.astype(np.float32)),
-                                  o3d.core.Tensor(h.triangles.astype(np.uint32)))
-        gid_to_cluster[int(gid)] = k
+    scene, lut = _hull_scene(hulls)
     idx = np.flatnonzero(clustered)
-    out_p, out_h, out_s = [np.zeros(0, dtype=np.int64)], [np.zeros(0, dtype=np.int64)], [np.zeros(0, dtype=np.int8)]
-    if gid_to_cluster and idx.size:
-        lut = np.full(max(gid_to_cluster) + 1, -1, dtype=np.int64)
-        for g, k in gid_to_cluster.items():
-            lut[g] = k
-        for seg, origin in enumerate((b, u)):
-            o = origin[idx]
-            d = p[idx] - o
-            length = np.linalg.norm(d, axis=1)
+    empty = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int8))
+    if scene is None or not idx.size:
+        return empty
+    step = max(1, int(batch_rays))
+    starts, counts, found, rows = [], [], [], []
+    for origin in (b, u):
+        perm = _coherent_order(p[idx], origin[idx])
+        order = idx[perm]
+        own = lab[order]
+        cs, hs = [], []
+        for s in range(0, len(order), step):
+            j = order[s:s + step]
+            o = origin[j]
+            d = p[j] - o
+            lo = margin_m / np.maximum(np.linalg.norm(d, axis=1), 1e-12)
             rays = np.concatenate([o, d], axis=1).astype(np.float32)
-            hits = scene.list_intersections(o3d.core.Tensor(rays))
-            t = hits["t_hit"].numpy().astype(np.float64)
-            gids = hits["geometry_ids"].numpy().astype(np.int64)
-            splits = hits["ray_splits"].numpy().astype(np.int64)
-            ray = np.repeat(np.arange(len(idx)), np.diff(splits))
-            lo = margin_m / np.maximum(length[ray], 1e-12)
-            hk = lut[gids]
-            hit = (hk != lab[idx][ray]) & (t > lo) & (t < 1.0 - lo)
-            out_p.append(idx[ray[hit]])
-            out_h.append(hk[hit])
-            out_s.append(np.full(int(hit.sum()), seg, dtype=np.int8))
+            c, h = _useful_hits(scene.list_intersections(o3d.core.Tensor(rays)), lut, own[s:s + step], lo)
+            cs.append(c)
+            hs.append(h)
+        c = np.concatenate(cs)
+        start, count = np.empty(len(idx), dtype=np.int64), np.empty(len(idx), dtype=np.int64)
+        start[perm] = np.cumsum(c) - c  # by the rays' positions in idx
+        count[perm] = c
+        starts.append(start)
+        counts.append(count)
+        found.append(np.concatenate(hs))
+        if not jit_enabled():
+            rows.append(np.repeat(order, c))
+    if jit_enabled():
+        return _merge_pairs_kernel(idx, starts[0], counts[0], found[0], starts[1], counts[1], found[1])
     nh = max(len(hulls), 1)
-    key = np.sort((np.concatenate(out_p) * nh + np.concatenate(out_h)) * 2 + np.concatenate(out_s))
+    key = np.sort(np.concatenate([(r * nh + h) * 2 + seg for seg, (r, h) in enumerate(zip(rows, found))]))
     key = key[np.r_[True, key[1:] != key[:-1]]] if len(key) else key  # sort + runs: faster than np.unique's hash
     return key // (2 * nh), (key // 2) % nh, (key % 2).astype(np.int8)
 
@@ -248,7 +369,9 @@ def trusted_visibility(pts: np.ndarray, el: np.ndarray, cand: np.ndarray, occlud
     own = lab[pi]
     ahead = rank[ph] < rank[own]  # only pairs whose blocker is ranked before the IP's element can count
     pi, ph, own = pi[ahead], ph[ahead], own[ahead]
-    o = np.lexsort((pi, rank[own]))  # pairs grouped by the rank of the IP's element, then by IP
+    # pairs grouped by the rank of the IP's element, then by IP: a stable sort by rank (the pairs are sorted by IP;
+    # 16-bit ranks take numpy's radix sort)
+    o = np.argsort(rank[own].astype(np.int16 if ne < 1 << 15 else np.int64), kind="stable")
     pi, ph, own = pi[o], ph[o], own[o]
     bounds = np.searchsorted(rank[own], np.arange(ne + 1))
     trusted = np.zeros(ne, dtype=bool)

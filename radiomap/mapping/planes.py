@@ -65,7 +65,9 @@ class MapElement:
     axes : (2, 3) float64
         In-plane unit axes ``e1``, ``e2`` (``e1 x e2 = normal``).
     polygon : shapely Polygon or MultiPolygon
-        Footprint in in-plane coordinates ``(u, v) = ((x - center) . e1, (x - center) . e2)`` [m].
+        Footprint in in-plane coordinates ``(u, v) = ((x - center) . e1, (x - center) . e2)`` [m]. Given as a
+        :class:`LazyPolygon` (as :func:`make_element` does), it is built on first access and kept: the chain
+        replaces most elements (front refit, ground ghosts) before anything reads their polygons.
     indices : (M,) int64
         Indices of the element's points in the cloud.
     cluster : int
@@ -144,6 +146,43 @@ class MapElement:
                 "normal": self.normal.tolist(), "offset_m": float(self.offset), "center": self.center.tolist(),
                 "axes": self.axes.tolist(), "extent_uv_m": list(self.extent), "area_m2": self.area_m2,
                 "rms_m": float(self.rms_m), "bounds_min": lo, "bounds_max": hi}
+
+
+class LazyPolygon:
+    """The arguments of :func:`~.polygons.element_polygon` for a :class:`MapElement` polygon built when first read.
+
+    Parameters
+    ----------
+    uv : (M, 2) float64
+        In-plane coordinates [m].
+    method, radius_m, margin_m
+        As :func:`~.polygons.element_polygon`.
+    """
+
+    __slots__ = ("uv", "method", "radius_m", "margin_m")
+
+    def __init__(self, uv: np.ndarray, method: str, radius_m: float, margin_m: float) -> None:
+        self.uv, self.method, self.radius_m, self.margin_m = uv, method, radius_m, margin_m
+
+    def build(self):
+        """The shapely (Multi)Polygon."""
+        return element_polygon(self.uv, self.method, self.radius_m, self.margin_m)
+
+
+def _get_polygon(self: MapElement):
+    poly = self.__dict__["_polygon"]
+    if isinstance(poly, LazyPolygon):
+        poly = self.__dict__["_polygon"] = poly.build()
+    return poly
+
+
+def _set_polygon(self: MapElement, value) -> None:
+    self.__dict__["_polygon"] = value
+
+
+# a property over the dataclass field: its generated __init__, repr and comparison go through it
+MapElement.polygon = property(_get_polygon, _set_polygon, doc="Footprint polygon (see :class:`MapElement`).")
+__all__ += ["LazyPolygon"]
 
 
 def fit_plane(points: np.ndarray, vertical: bool = False) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
@@ -235,8 +274,8 @@ def plane_scores(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray, t
 
 def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, iterations: int = 256,
                  snap_vertical_rad: float = 0.0, bs_position: np.ndarray | None = None,
-                 ue_position: np.ndarray | None = None, score_points: int = 4096
-                 ) -> tuple[np.ndarray, float, np.ndarray]:
+                 ue_position: np.ndarray | None = None, score_points: int = 4096,
+                 device_rows: np.ndarray | None = None) -> tuple[np.ndarray, float, np.ndarray]:
     """The best of ``iterations`` random-triplet planes (:func:`plane_scores`), refined by PCA.
 
     Parameters
@@ -257,6 +296,9 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
     score_points : int
         Candidates are scored on a random subset of at most this many points, the PCA refinement on one
         of at most ``4 * score_points``; the inliers returned are over all points.
+    device_rows : (N,) int, optional
+        Row of each point in ``bs_position`` and ``ue_position`` (the whole cloud's device arrays, so that a
+        caller does not gather them for every plane; only the scored subsets are gathered).
 
     Returns
     -------
@@ -285,8 +327,12 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
         nrm[snap] = h / np.linalg.norm(h, axis=1, keepdims=True)
     off = np.einsum("ij,ij->i", nrm, a[ok])
     dv = dict(bs_position=bs_position, ue_position=ue_position)
+
+    def rows(sel):
+        return sel if device_rows is None else np.asarray(device_rows)[sel]
+
     sub = np.sort(rng.choice(n, size=score_points, replace=False)) if n > score_points else slice(None)
-    dsub = {k: (None if v is None else np.asarray(v)[sub]) for k, v in dv.items()}
+    dsub = {k: (None if v is None else np.asarray(v)[rows(sub)]) for k, v in dv.items()}
     score = plane_scores(p[sub], nrm, off, tol_m, **dsub)
     best = int(np.argmax(score))
     nv, d = nrm[best], float(off[best])
@@ -294,7 +340,7 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
     # enough, and the cost per plane stays bounded however large the cluster
     ref = np.sort(rng.choice(n, size=4 * score_points, replace=False)) if n > 4 * score_points else slice(None)
     pr = p[ref]
-    dvr = {k: (None if v is None else np.asarray(v)[ref]) for k, v in dv.items()}
+    dvr = {k: (None if v is None else np.asarray(v)[rows(ref)]) for k, v in dv.items()}
     sc = float(plane_scores(pr, nv[None], np.array([d]), tol_m, **dvr)[0])
     for _ in range(2):
         inl = np.abs(pr @ nv - d) <= tol_m
@@ -392,7 +438,9 @@ def make_element(points: np.ndarray, indices: np.ndarray, normal: np.ndarray, of
     c = c - (n @ c - d) * n
     ax = plane_axes(n, kind, q)
     uv = (q - c) @ ax.T
-    poly = element_polygon(uv, polygon, radius_m, margin_m)
+    if polygon not in ("buffer", "convex"):
+        raise ValueError(f"polygon method must be 'buffer' or 'convex'; got {polygon!r}")
+    poly = LazyPolygon(uv, polygon, float(radius_m), float(margin_m))  # built when first read
     rms = float(np.sqrt(np.mean((q @ n - d) ** 2)))
     return MapElement(kind, n, d, c, ax, poly, np.asarray(indices, dtype=np.int64), int(cluster), rms, float(radius_m))
 
@@ -453,15 +501,16 @@ def segment_elements(points: np.ndarray, labels: np.ndarray, eps_m: float = 3.0,
     sl = np.where(valid, lab, -1)[order]
     nc = int(sl.max() + 1) if valid.any() else 0
     bounds = np.searchsorted(sl, np.arange(nc + 1))
+    dv = {} if bs_position is None or ue_position is None else \
+        dict(bs_position=np.asarray(bs_position, float), ue_position=np.asarray(ue_position, float))
     for k in range(nc):
         rest = order[bounds[k]:bounds[k + 1]]
         rng = np.random.default_rng([int(seed), k])
         for _ in range(int(max_planes)):
             if len(rest) < max(int(min_points), 3):
                 break
-            dv = {} if bs_position is None or ue_position is None else \
-                dict(bs_position=np.asarray(bs_position, float)[rest], ue_position=np.asarray(ue_position, float)[rest])
-            nv, d, inl = ransac_plane(p[rest], plane_tol_m, rng, ransac_iterations, snap_vertical_rad, **dv)
+            nv, d, inl = ransac_plane(p[rest], plane_tol_m, rng, ransac_iterations, snap_vertical_rad, **dv,
+                                      device_rows=rest if dv else None)
             if inl.sum() < int(min_points):
                 break
             idx = rest[inl]

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..jit import jit_enabled, njit
+
 __all__ = ["element_polygon", "closing_polygon", "polygon_mesh"]
 
 
@@ -62,6 +64,31 @@ def element_polygon(uv: np.ndarray, method: str = "buffer", radius_m: float = 1.
     return poly.simplify(0.05 * r, preserve_topology=True)
 
 
+@njit
+def _dilate_kernel(uv, ij, lo, h, pad_c, bound, n0, n1):
+    """numba twin of the KD-tree dilation in :func:`closing_polygon`: the (n0, n1) bool cells whose centre
+    ``lo + (index - pad_c + 0.5) h`` lies strictly within ``bound`` of a point, by the KD-tree's test
+    (squared distance ``dx * dx + dy * dy < bound * bound``, summed in that order)."""
+    dil = np.zeros((n0, n1), np.bool_)
+    b2 = bound * bound
+    w = int(np.ceil(bound / h)) + 2
+    for k in range(uv.shape[0]):
+        x, y = uv[k, 0], uv[k, 1]
+        i0, j0 = ij[k, 0], ij[k, 1]
+        for i in range(max(i0 - w, 0), min(i0 + w + 1, n0)):
+            dx = x - (lo[0] + ((i - pad_c) + 0.5) * h)
+            dx2 = dx * dx
+            if dx2 >= b2:
+                continue
+            for j in range(max(j0 - w, 0), min(j0 + w + 1, n1)):
+                if dil[i, j]:
+                    continue
+                dy = y - (lo[1] + ((j - pad_c) + 0.5) * h)
+                if dx2 + dy * dy < b2:
+                    dil[i, j] = True
+    return dil
+
+
 def closing_polygon(uv: np.ndarray, radius_m: float, margin_m: float, cell_m: float | None = None,
                     max_cells: int = 1_000_000):
     """The closing of discs of ``radius_m`` around (M, 2) points, eroded to ``margin_m`` outside them, on a grid.
@@ -93,14 +120,18 @@ def closing_polygon(uv: np.ndarray, radius_m: float, margin_m: float, cell_m: fl
     pad_c = int(np.ceil(pad / h)) + 1
     ij = np.floor((uv - lo) / h).astype(np.int64) + pad_c
     shape = tuple(int(x) for x in ij.max(axis=0) + pad_c + 1)
-    # dilation: cells whose centre lies within r of a point (exact distances, not snapped), near the points only
-    occ = np.zeros(shape, dtype=bool)
-    occ[ij[:, 0], ij[:, 1]] = True
-    near = np.flatnonzero(distance_transform_edt(~occ) * h <= r + h)
-    centres = lo + (np.column_stack(np.unravel_index(near, shape)) - pad_c + 0.5) * h
-    dist, _ = cKDTree(uv).query(centres, k=1, distance_upper_bound=r * (1 + 1e-9))
-    dil = np.zeros(shape, dtype=bool)
-    dil.flat[near[np.isfinite(dist)]] = True
+    # dilation: cells whose centre lies within r of a point (exact distances, not snapped)
+    bound = r * (1 + 1e-9)
+    if jit_enabled():  # each point marks the cells around it
+        dil = _dilate_kernel(uv, ij, lo, h, pad_c, bound, shape[0], shape[1])
+    else:  # the cells a distance transform of the marked cells puts near the points, KD-tree distances
+        occ = np.zeros(shape, dtype=bool)
+        occ[ij[:, 0], ij[:, 1]] = True
+        near = np.flatnonzero(distance_transform_edt(~occ) * h <= r + h)
+        centres = lo + (np.column_stack(np.unravel_index(near, shape)) - pad_c + 0.5) * h
+        dist, _ = cKDTree(uv).query(centres, k=1, distance_upper_bound=bound)
+        dil = np.zeros(shape, dtype=bool)
+        dil.flat[near[np.isfinite(dist)]] = True
     # erosion by r - m: cells whose centre is farther than that from every cell left out
     closed = distance_transform_edt(dil) * h > (r - m)
     if not closed.any():
