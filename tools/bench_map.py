@@ -211,7 +211,7 @@ def main(argv=None) -> int:
                 runs = {"this": [], "baseline": []}
                 for _ in range(max(1, a.rounds)):
                     for side, root in (("this", ROOT), ("baseline", Path(a.baseline_root).resolve())):
-                        r = run_case(n, b, reps, a.rss_limit_gb, a.timeout_s, root=root)
+                        r = run_case(n, b, reps, a.rss_limit_gb, a.timeout_s, max_pairs_n=0, root=root)  # no pair count
                         runs[side].append(r)
                         print(f"  done n={n} {b} {side}: {r.get('failed') or 'ok'} ({r['elapsed_s']:.1f} s)",
                               file=sys.stderr, flush=True)

@@ -451,7 +451,8 @@ def dbscan_grid(points: np.ndarray, eps: float = 3.0, min_points: int = 5,
     if len(fin) == 0:
         return lab
     q = p[fin]
-    core = grid_core_mask(q, eps, int(min_points))
+    # with min_points = 1 every point is core (its own neighbourhood): no cell counts
+    core = np.ones(len(q), dtype=bool) if int(min_points) <= 1 else grid_core_mask(q, eps, int(min_points))
     sub = np.full(len(q), -1, dtype=np.int64)
     if core.any():
         ci = np.flatnonzero(core)

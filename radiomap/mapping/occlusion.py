@@ -312,7 +312,7 @@ def facade_occluder(element, ground_z: float, max_gap_m: float = 12.0, column_m:
     nc = max(1, int(np.ceil((u1 - u0) / h)))
     edges = np.linspace(u0, u1, nc + 1)
     strips = shapely.box(edges[:-1], v0 - 1.0, edges[1:], v1 + 1.0)
-    wall = ~shapely.is_empty(shapely.intersection(element.polygon, strips))
+    wall = shapely.intersects(element.polygon, strips)  # a predicate: no overlay computed (10x faster)
     if not wall.any():
         return Hull(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), "planar", 0.0, 0.0, element.n_points)
     # fill the runs of empty columns between two wall columns that are at most max_gap_m wide
