@@ -123,7 +123,7 @@ def test_occlusion_pairs_degenerate(monkeypatch):
         assert not np.isin(pi, np.arange(50)).any()
 
 
-def _naive_trust(pts, el, cand, occluders, dev, margin, frac):
+def _naive_trust(pts, el, cand, occluders, dev, margin, frac, ranked=False):
     """trusted_visibility's rule with sets, element by element in order of support."""
     lab = np.where(cand, el, -1)
     pi, ph, _ = _old_occlusion_pairs(pts, lab, occluders, dev[0], dev[1], margin)
@@ -140,17 +140,25 @@ def _naive_trust(pts, el, cand, occluders, dev, margin, frac):
         ahead = {j for j in order[:r] if trusted[j]}
         n_blocked = sum(1 for i in np.flatnonzero(lab == k) if blockers.get(i, set()) & ahead)
         trusted[k] = size[k] - n_blocked >= frac * size[k]
-    vis = np.array([bool(c) and trusted[lab[i]] and not (blockers.get(i, set()) & set(np.flatnonzero(trusted)))
-                    for i, c in enumerate(cand)])
+    rank = {k: r for r, k in enumerate(order)}
+
+    def hides(i):
+        return {j for j in blockers.get(i, set()) if trusted[j] and (not ranked or rank[j] < rank[lab[i]])}
+
+    vis = np.array([bool(c) and trusted[lab[i]] and not hides(i) for i, c in enumerate(cand)])
     return vis, trusted
 
 
-@pytest.mark.parametrize("seed, frac", [(0, 0.5), (4, 0.7), (5, 0.85)])
-def test_trusted_visibility_equals_a_naive_sweep(seed, frac):
+@pytest.mark.parametrize("jit", ["0", "1"])
+@pytest.mark.parametrize("seed, frac, ranked", [(0, 0.5, False), (4, 0.7, True), (5, 0.85, False), (0, 0.5, True)])
+def test_trusted_visibility_equals_a_naive_sweep(monkeypatch, jit, seed, frac, ranked):
+    if jit == "1" and not jit_enabled():
+        pytest.skip("numba not installed")
+    monkeypatch.setenv("RADIOMAP_JIT", jit)
     pts, lab, hulls, bs, ue = _walls_and_rays(seed=seed)
-    cand = lab >= 0
-    vis, trusted = trusted_visibility(pts, np.where(cand, lab, -1), cand, hulls, (bs, ue), 1e-3, frac)
-    v2, t2 = _naive_trust(pts, np.where(cand, lab, -1), cand, hulls, (bs, ue), 1e-3, frac)
+    cand = (lab >= 0) & (np.arange(len(lab)) % 7 != 0)  # some IPs of the elements are no candidates
+    vis, trusted = trusted_visibility(pts, lab, cand, hulls, (bs, ue), 1e-3, frac, ranked)
+    v2, t2 = _naive_trust(pts, lab, cand, hulls, (bs, ue), 1e-3, frac, ranked)
     assert np.array_equal(trusted, t2) and np.array_equal(vis, v2)
     assert 0 < trusted.sum() < len(trusted)  # some rectangles are hidden ghosts here
 

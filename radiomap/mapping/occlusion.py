@@ -71,7 +71,7 @@ def _useful_hits_kernel(splits, t_hit, gids, lut, own, lo):
     """numba twin of the hit filter in :func:`_useful_hits`: per ray its number of useful hits, and their hulls."""
     n = splits.size - 1
     count = np.zeros(n, np.int64)
-    hull = np.empty(splits[n], np.int64)
+    hull = np.empty(splits[n], np.int32)
     m = 0
     for r in range(n):
         for h in range(splits[r], splits[r + 1]):
@@ -81,12 +81,12 @@ def _useful_hits_kernel(splits, t_hit, gids, lut, own, lo):
                 hull[m] = k
                 m += 1
                 count[r] += 1
-    return count, hull[:m]
+    return count, hull[:m].copy()
 
 
 def _useful_hits(hits, lut: np.ndarray, own: np.ndarray, lo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The hits of one batch of rays that block: of another hull than the ray's IP's (``own``) and strictly between
-    the end margins (``lo < t < 1 - lo``). Returns the (R,) int64 count per ray and the (H,) int64 hulls, in ray
+    the end margins (``lo < t < 1 - lo``). Returns the (R,) int64 count per ray and the (H,) int32 hulls, in ray
     order."""
     splits = hits["ray_splits"].numpy().astype(np.int64)
     t = hits["t_hit"].numpy()
@@ -97,7 +97,7 @@ def _useful_hits(hits, lut: np.ndarray, own: np.ndarray, lo: np.ndarray) -> tupl
     t = t.astype(np.float64)
     hk = lut[gids.astype(np.int64)]
     hit = (hk != own[ray]) & (t > lo[ray]) & (t < 1.0 - lo[ray])
-    return np.bincount(ray[hit], minlength=len(own)), hk[hit]
+    return np.bincount(ray[hit], minlength=len(own)), hk[hit].astype(np.int32)
 
 
 @njit
@@ -165,16 +165,20 @@ def _coherent_order(points: np.ndarray, origins: np.ndarray, origin_cell_m: floa
     """A permutation of rays (origin -> point) that groups them by origin cell, then by end-point cell: coherent rays
     traverse the same BVH nodes one after the other (1.5-2x faster casts than the cloud's order; each ray's hits are
     its own whatever the order)."""
-    def cells(x: np.ndarray, side: float) -> np.ndarray:
+    def cells(x: np.ndarray, side: float) -> tuple[np.ndarray, float]:
         lo, hi = x.min(axis=0), x.max(axis=0)
         dims = np.floor((hi - lo) / side).astype(np.int64) + 1
         while float(np.prod(dims.astype(np.float64))) >= 2.0 ** 62:  # coarser cells for a huge extent
             side *= 2.0
             dims = np.floor((hi - lo) / side).astype(np.int64) + 1
         c = ((x - lo) * (1.0 / side)).astype(np.int64)  # >= 0: truncation is the floor
-        return (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
+        return (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2], float(np.prod(dims.astype(np.float64)))
 
-    return np.lexsort((cells(points, point_cell_m), cells(origins, origin_cell_m)))
+    kp, n_p = cells(points, point_cell_m)
+    ko, n_o = cells(origins, origin_cell_m)
+    if n_p * n_o < 2.0 ** 62:  # one key: one sort
+        return np.argsort(ko * int(n_p) + kp)
+    return np.lexsort((kp, ko))
 
 
 def occlusion_pairs(points: np.ndarray, labels: np.ndarray, hulls: list[Hull | None], bs_position: np.ndarray,
@@ -328,6 +332,52 @@ def facade_occluder(element, ground_z: float, max_gap_m: float = 12.0, column_m:
     return Hull(v, t, "planar", 0.0, float(shape.area), element.n_points)
 
 
+@njit
+def _trust_sweep_kernel(pi, ph, lab, rank, order, size, trust_fraction, ranked, n_points):
+    """numba twin of :func:`trusted_visibility`'s sweep: the pairs whose blocker is ranked before the IP's element,
+    bucketed by that element's rank (a counting sort, stable: by IP within a bucket), each element's distinct IPs
+    blocked by trusted elements counted in rank order; returns the (E,) trusted and the (N,) blocked masks."""
+    ne = order.size
+    start = np.zeros(ne + 1, np.int64)
+    for q in range(pi.size):
+        ro = rank[lab[pi[q]]]
+        if rank[ph[q]] < ro:
+            start[ro + 1] += 1
+    for r in range(ne):
+        start[r + 1] += start[r]
+    fill = start[:ne].copy()
+    bp = np.empty(start[ne], np.int64)
+    bh = np.empty(start[ne], np.int64)
+    for q in range(pi.size):
+        ro = rank[lab[pi[q]]]
+        if rank[ph[q]] < ro:
+            bp[fill[ro]] = pi[q]
+            bh[fill[ro]] = ph[q]
+            fill[ro] += 1
+    trusted = np.zeros(ne, np.bool_)
+    for r in range(ne):
+        k = order[r]
+        if size[k] == 0:
+            break
+        n_blocked = 0
+        last = -1
+        for q in range(start[r], start[r + 1]):
+            if trusted[bh[q]] and bp[q] != last:
+                n_blocked += 1
+                last = bp[q]
+        trusted[k] = (size[k] - n_blocked) >= trust_fraction * size[k]
+    blocked = np.zeros(n_points, np.bool_)
+    if ranked:
+        for q in range(start[ne]):
+            if trusted[bh[q]]:
+                blocked[bp[q]] = True
+    else:
+        for q in range(pi.size):
+            if trusted[ph[q]]:
+                blocked[pi[q]] = True
+    return trusted, blocked
+
+
 def trusted_visibility(pts: np.ndarray, el: np.ndarray, cand: np.ndarray, occluders: list, dev,
                         margin_m: float, trust_fraction: float, ranked: bool = False,
                         established_fraction: float | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -365,6 +415,10 @@ def trusted_visibility(pts: np.ndarray, el: np.ndarray, cand: np.ndarray, occlud
     order = np.argsort(-size, kind="stable")
     rank = np.empty(ne, dtype=np.int64)
     rank[order] = np.arange(ne)
+    if jit_enabled():
+        trusted, blocked = _trust_sweep_kernel(pi, ph, lab, rank, order, size, float(trust_fraction), bool(ranked),
+                                               len(pts))
+        return cand & ~blocked & np.append(trusted, False)[lab], trusted
     pi_all, ph_all = pi, ph
     own = lab[pi]
     ahead = rank[ph] < rank[own]  # only pairs whose blocker is ranked before the IP's element can count
