@@ -226,3 +226,19 @@ def test_planar_chain_identical_with_and_without_numba(monkeypatch):
     assert res.n_elements > 3 and res.kept.sum() > 500
     assert len(out["0"]) == len(out["1"])
     assert all(a.dtype == b.dtype and np.array_equal(a, b) for a, b in zip(out["0"], out["1"]))
+
+
+@pytest.mark.parametrize("eps, min_points", [(1.2, 5), (1.0, 1), (0.4, 3)])
+def test_grid_dbscan_cell_links_kernel_equals_numpy(monkeypatch, eps, min_points):
+    """The numba offset loop of grid_core_clusters gives the numpy loop's clusters (dense facades, sparse clutter,
+    cells at every offset)."""
+    if not jit_enabled():
+        pytest.skip("numba not installed")
+    from radiomap.mapping.clustering import dbscan_grid
+
+    pts, _, _ = _street(20000, seed=5)
+    out = {}
+    for jit in ("0", "1"):
+        monkeypatch.setenv("RADIOMAP_JIT", jit)
+        out[jit] = dbscan_grid(pts, eps, min_points)
+    assert np.array_equal(out["0"], out["1"]) and out["1"].max() > 0

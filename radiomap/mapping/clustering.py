@@ -34,6 +34,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from ..jit import jit_enabled, njit
+
 __all__ = ["dbscan", "dbscan_open3d", "dbscan_kdtree", "dbscan_grid", "grid_core_mask", "grid_core_clusters",
            "cell_offsets", "neighbour_counts", "relabel", "check_points", "query_workers"]
 
@@ -357,9 +359,13 @@ def grid_core_clusters(core_points: np.ndarray, eps: float, max_pairs: int = 4_0
     is_best = d_c == best[cell_of]
     rep = np.zeros(n_cells, dtype=np.int64)
     rep[cell_of[is_best][::-1]] = np.flatnonzero(is_best)[::-1]  # the first such point of each cell
+    offsets = cell_offsets(half=True) @ strides
+    if jit_enabled():
+        ea, eb, ca, cb = _cell_links_kernel(ucell, offsets, lo, hi, cp, rep, float(eps) * float(eps))
+        return _join_cells(cp, cstart, ccount, cell_of, order, n_cells, ea, eb, ca, cb, eps, max_pairs, len(qc))
     ra, rb, cand_a, cand_b = [], [], [], []
-    for off in cell_offsets(half=True):
-        target = ucell + int(off @ strides)
+    for off in offsets:
+        target = ucell + int(off)
         j = np.searchsorted(ucell, target)
         ok = j < n_cells
         ok[ok] = ucell[j[ok]] == target[ok]
@@ -379,6 +385,12 @@ def grid_core_clusters(core_points: np.ndarray, eps: float, max_pairs: int = 4_0
     eb = np.concatenate(rb) if rb else np.zeros(0, np.int64)
     ca = np.concatenate(cand_a) if cand_a else np.zeros(0, np.int64)
     cb = np.concatenate(cand_b) if cand_b else np.zeros(0, np.int64)
+    return _join_cells(cp, cstart, ccount, cell_of, order, n_cells, ea, eb, ca, cb, eps, max_pairs, len(qc))
+
+
+def _join_cells(cp, cstart, ccount, cell_of, order, n_cells, ea, eb, ca, cb, eps, max_pairs, n) -> np.ndarray:
+    """:func:`grid_core_clusters`' last step: components of the representative links ``ea - eb``, the candidate
+    pairs ``ca - cb`` still apart tested exactly, and each core point's cluster (input order)."""
     g = coo_matrix((np.ones(len(ea), dtype=np.int8), (ea, eb)), shape=(n_cells, n_cells))
     _, comp = connected_components(g, directed=False)
     open_ = comp[ca] != comp[cb]
@@ -391,9 +403,67 @@ def grid_core_clusters(core_points: np.ndarray, eps: float, max_pairs: int = 4_0
         eb = np.concatenate([eb, cb[exact]])
         g = coo_matrix((np.ones(len(ea), dtype=np.int8), (ea, eb)), shape=(n_cells, n_cells))
         _, comp = connected_components(g, directed=False)
-    out = np.empty(len(qc), dtype=np.int64)
+    out = np.empty(n, dtype=np.int64)
     out[order] = comp[cell_of]
     return out
+
+
+@njit
+def _grow(a, m):
+    """``a`` with room for at least ``m + 1`` entries (doubling)."""
+    if m < a.size:
+        return a
+    b = np.empty(2 * a.size, a.dtype)
+    b[:a.size] = a
+    return b
+
+
+@njit
+def _cell_links_kernel(ucell, offsets, lo, hi, cp, rep, eps2):
+    """numba twin of :func:`grid_core_clusters`' loop over cell offsets: for each offset and each core cell ``i``
+    (``ucell`` sorted) the cell ``j`` at that offset, when present and its box within eps (``sum(gap**2) <= eps2``)
+    goes to the representative links (representatives within eps) or to the candidates of the exact test, in the
+    numpy loop's order. A pointer walk replaces the binary searches (the targets grow with ``i``)."""
+    n = ucell.size
+    ea = np.empty(max(n, 16), np.int64)
+    eb = np.empty(max(n, 16), np.int64)
+    ca = np.empty(max(n, 16), np.int64)
+    cb = np.empty(max(n, 16), np.int64)
+    ne = 0
+    nc = 0
+    for off in offsets:
+        j = 0
+        for i in range(n):
+            target = ucell[i] + off
+            while j < n and ucell[j] < target:
+                j += 1
+            if j >= n:
+                break
+            if ucell[j] != target:
+                continue
+            g2 = 0.0
+            for d in range(3):
+                g = max(0.0, max(lo[j, d] - hi[i, d], lo[i, d] - hi[j, d]))
+                g2 += g * g
+            if not g2 <= eps2:
+                continue
+            r2 = 0.0
+            for d in range(3):
+                x = cp[rep[i], d] - cp[rep[j], d]
+                r2 += x * x
+            if r2 <= eps2:
+                ea = _grow(ea, ne)
+                eb = _grow(eb, ne)
+                ea[ne] = i
+                eb[ne] = j
+                ne += 1
+            else:
+                ca = _grow(ca, nc)
+                cb = _grow(cb, nc)
+                ca[nc] = i
+                cb[nc] = j
+                nc += 1
+    return ea[:ne].copy(), eb[:ne].copy(), ca[:nc].copy(), cb[:nc].copy()
 
 
 def dbscan_grid(points: np.ndarray, eps: float = 3.0, min_points: int = 5,
