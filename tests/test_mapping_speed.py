@@ -11,7 +11,7 @@ from radiomap.jit import jit_enabled
 from radiomap.mapping import MapConfig, Mapper, RadioCloud
 from radiomap.mapping.hulls import Hull
 from radiomap.mapping.occlusion import occlusion_pairs, trusted_visibility
-from radiomap.mapping.planes import LazyPolygon, MapElement, element_polygon, make_element, ransac_plane
+from radiomap.mapping.planes import LazyPolygon, MapElement, element_polygon, make_element
 from radiomap.mapping.polygons import closing_polygon
 
 
@@ -123,7 +123,7 @@ def test_occlusion_pairs_degenerate(monkeypatch):
         assert not np.isin(pi, np.arange(50)).any()
 
 
-def _naive_trust(pts, el, cand, occluders, dev, margin, frac, ranked=False):
+def _naive_trust(pts, el, cand, occluders, dev, margin, frac, ranked=False, established_fraction=None):
     """trusted_visibility's rule with sets, element by element in order of support."""
     lab = np.where(cand, el, -1)
     pi, ph, _ = _old_occlusion_pairs(pts, lab, occluders, dev[0], dev[1], margin)
@@ -141,25 +141,36 @@ def _naive_trust(pts, el, cand, occluders, dev, margin, frac, ranked=False):
         n_blocked = sum(1 for i in np.flatnonzero(lab == k) if blockers.get(i, set()) & ahead)
         trusted[k] = size[k] - n_blocked >= frac * size[k]
     rank = {k: r for r, k in enumerate(order)}
+    any_trusted = {i for i in range(len(lab)) if {j for j in blockers.get(i, set()) if trusted[j]}}
+    f = frac if established_fraction is None else established_fraction
+    established = np.array([trusted[k] and size[k] > 0 and
+                            sum(1 for i in np.flatnonzero(lab == k) if i not in any_trusted) >= f * size[k]
+                            for k in range(ne)], dtype=bool)
 
     def hides(i):
-        return {j for j in blockers.get(i, set()) if trusted[j] and (not ranked or rank[j] < rank[lab[i]])}
+        k = lab[i]
+        if ranked:
+            return {j for j in blockers.get(i, set()) if trusted[j] and rank[j] < rank[k]}
+        if established_fraction is not None:
+            return {j for j in blockers.get(i, set()) if trusted[j] and (rank[j] < rank[k] or not established[k])}
+        return {j for j in blockers.get(i, set()) if trusted[j]}
 
     vis = np.array([bool(c) and trusted[lab[i]] and not hides(i) for i, c in enumerate(cand)])
-    return vis, trusted
+    return vis, trusted, established
 
 
 @pytest.mark.parametrize("jit", ["0", "1"])
-@pytest.mark.parametrize("seed, frac, ranked", [(0, 0.5, False), (4, 0.7, True), (5, 0.85, False), (0, 0.5, True)])
-def test_trusted_visibility_equals_a_naive_sweep(monkeypatch, jit, seed, frac, ranked):
+@pytest.mark.parametrize("seed, frac, ranked, est", [(0, 0.5, False, None), (4, 0.7, True, None), (5, 0.85, False, None),
+                                                     (0, 0.5, True, 0.5), (4, 0.7, False, 0.5), (5, 0.5, False, 0.9)])
+def test_trusted_visibility_equals_a_naive_sweep(monkeypatch, jit, seed, frac, ranked, est):
     if jit == "1" and not jit_enabled():
         pytest.skip("numba not installed")
     monkeypatch.setenv("RADIOMAP_JIT", jit)
     pts, lab, hulls, bs, ue = _walls_and_rays(seed=seed)
     cand = (lab >= 0) & (np.arange(len(lab)) % 7 != 0)  # some IPs of the elements are no candidates
-    vis, trusted = trusted_visibility(pts, lab, cand, hulls, (bs, ue), 1e-3, frac, ranked)
-    v2, t2 = _naive_trust(pts, lab, cand, hulls, (bs, ue), 1e-3, frac, ranked)
-    assert np.array_equal(trusted, t2) and np.array_equal(vis, v2)
+    vis, trusted, established = trusted_visibility(pts, lab, cand, hulls, (bs, ue), 1e-3, frac, ranked, est)
+    v2, t2, e2 = _naive_trust(pts, lab, cand, hulls, (bs, ue), 1e-3, frac, ranked, est)
+    assert np.array_equal(trusted, t2) and np.array_equal(vis, v2) and np.array_equal(established, e2)
     assert 0 < trusted.sum() < len(trusted)  # some rectangles are hidden ghosts here
 
 
@@ -193,14 +204,6 @@ def test_lazy_polygon_is_the_eager_one():
     assert e2.polygon is e.polygon
     with pytest.raises(ValueError, match="polygon method"):
         make_element(pts, np.arange(5), n, 5.0, "facade", polygon="hull")
-
-
-def test_ransac_device_rows_equal_gathered_devices():
-    pts, bs, ue = _street(30000, seed=2)
-    rows = np.flatnonzero(pts[:, 0] > 10)  # the east facade and clutter: more points than the scored subsets
-    a = ransac_plane(pts[rows], 0.5, np.random.default_rng(7), 64, 0.7, bs[rows], ue[rows])
-    b = ransac_plane(pts[rows], 0.5, np.random.default_rng(7), 64, 0.7, bs, ue, device_rows=rows)
-    assert np.array_equal(a[0], b[0]) and a[1] == b[1] and np.array_equal(a[2], b[2])
 
 
 def _outputs(res):

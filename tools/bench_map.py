@@ -93,8 +93,9 @@ for _ in range(repeats):
     rows.append(dict(res.timings_s, total=time.perf_counter() - t0))
 med = {{k: float(np.median([r[k] for r in rows])) for k in rows[0]}}
 h = hashlib.sha256()  # the outputs compared across checkouts: labels, kept, element labels, the elements' planes and IPs
-for a in (res.labels, res.kept, res.element_labels, res.visible):
-    h.update(np.ascontiguousarray(a).tobytes())
+for a in (res.labels, res.kept, res.element_labels, res.visible, getattr(res, "discard_reason", None)):
+    if a is not None:
+        h.update(np.ascontiguousarray(a).tobytes())
 for e in res.elements + res.initial_elements:
     if e is not None:
         h.update(e.kind.encode() + e.normal.tobytes() + np.float64(e.offset).tobytes() + e.indices.tobytes() + e.polygon.wkb)

@@ -378,6 +378,20 @@ def _trust_sweep_kernel(pi, ph, lab, rank, order, size, trust_fraction, ranked, 
     return trusted, blocked
 
 
+@njit
+def _established_blocked_kernel(pi, ph, lab, rank, trusted, est, n_points):
+    """numba twin of :func:`_trusted_tail`'s established rule: IPs with a trusted blocker ranked before their
+    element, or any trusted blocker when their element is not established."""
+    blocked = np.zeros(n_points, np.bool_)
+    for q in range(pi.size):
+        h = ph[q]
+        if trusted[h]:
+            own = lab[pi[q]]
+            if rank[h] < rank[own] or not est[own]:
+                blocked[pi[q]] = True
+    return blocked
+
+
 def trusted_visibility(pts: np.ndarray, el: np.ndarray, cand: np.ndarray, occluders: list, dev,
                         margin_m: float, trust_fraction: float, ranked: bool = False,
                         established_fraction: float | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -415,11 +429,12 @@ def trusted_visibility(pts: np.ndarray, el: np.ndarray, cand: np.ndarray, occlud
     order = np.argsort(-size, kind="stable")
     rank = np.empty(ne, dtype=np.int64)
     rank[order] = np.arange(ne)
-    if jit_enabled():
-        trusted, blocked = _trust_sweep_kernel(pi, ph, lab, rank, order, size, float(trust_fraction), bool(ranked),
-                                               len(pts))
-        return cand & ~blocked & np.append(trusted, False)[lab], trusted
     pi_all, ph_all = pi, ph
+    if jit_enabled():  # the sweep in one pass; blocked: by trusted elements ranked ahead (ranked), else by any
+        trusted, blocked_k = _trust_sweep_kernel(pi, ph, lab, rank, order, size, float(trust_fraction), bool(ranked),
+                                                 len(pts))
+        return _trusted_tail(pts, lab, cand, pi_all, ph_all, trusted, blocked_k, rank, size, trust_fraction, ranked,
+                             established_fraction)
     own = lab[pi]
     ahead = rank[ph] < rank[own]  # only pairs whose blocker is ranked before the IP's element can count
     pi, ph, own = pi[ahead], ph[ahead], own[ahead]
@@ -436,20 +451,40 @@ def trusted_visibility(pts: np.ndarray, el: np.ndarray, cand: np.ndarray, occlud
         hit = pi[s][trusted[ph[s]]]  # sorted: its distinct IPs are its runs
         n_blocked = int(np.count_nonzero(hit[1:] != hit[:-1])) + 1 if len(hit) else 0
         trusted[k] = (size[k] - n_blocked) >= trust_fraction * size[k]
+    blocked_r = None
+    if ranked:
+        blocked_r = np.zeros(len(pts), dtype=bool)
+        blocked_r[pi[trusted[ph]]] = True
+    return _trusted_tail(pts, lab, cand, pi_all, ph_all, trusted, blocked_r, rank, size, trust_fraction, ranked,
+                         established_fraction)
+
+
+def _trusted_tail(pts, lab, cand, pi_all, ph_all, trusted, blocked_r, rank, size, trust_fraction, ranked,
+                  established_fraction):
+    """:func:`trusted_visibility` after the sweep: the established elements and the visibility. ``blocked_r``:
+    with ``ranked`` the IPs blocked by trusted elements ranked before their own, else None or the IPs blocked by
+    any trusted element."""
+    ne = len(trusted)
     blocked = np.zeros(len(pts), dtype=bool)
-    blocked_all = np.zeros(len(pts), dtype=bool)
-    blocked_all[pi_all[trusted[ph_all]]] = True
+    if ranked or blocked_r is None:
+        blocked_all = np.zeros(len(pts), dtype=bool)
+        blocked_all[pi_all[trusted[ph_all]]] = True
+    else:
+        blocked_all = blocked_r
     seen = np.bincount(lab[cand & ~blocked_all], minlength=ne)
     frac = float(trust_fraction if established_fraction is None else established_fraction)
     established = trusted & (size > 0) & (seen >= frac * size)
     est = np.append(established, False)
     if ranked:
-        blocked[pi[trusted[ph]]] = True
+        blocked = blocked_r
     elif established_fraction is not None:
         # a blocker ranked before the IP's element always counts; one ranked after it only against an element
         # that is not established
-        before = rank[ph_all] < rank[lab[pi_all]]
-        blocked[pi_all[trusted[ph_all] & (before | ~est[lab[pi_all]])]] = True
+        if jit_enabled():
+            blocked = _established_blocked_kernel(pi_all, ph_all, lab, rank, trusted, est, len(pts))
+        else:
+            before = rank[ph_all] < rank[lab[pi_all]]
+            blocked[pi_all[trusted[ph_all] & (before | ~est[lab[pi_all]])]] = True
     else:
         blocked = blocked_all
     vis = cand & ~blocked & np.append(trusted, False)[lab]
