@@ -11,7 +11,7 @@ from radiomap.jit import jit_enabled
 from radiomap.mapping import MapConfig, Mapper, RadioCloud
 from radiomap.mapping.hulls import Hull
 from radiomap.mapping.occlusion import occlusion_pairs, trusted_visibility
-from radiomap.mapping.planes import LazyPolygon, MapElement, element_polygon, make_element
+from radiomap.mapping.planes import LazyPolygon, MapElement, element_polygon, make_element, ransac_plane
 from radiomap.mapping.polygons import closing_polygon
 
 
@@ -204,6 +204,21 @@ def test_lazy_polygon_is_the_eager_one():
     assert e2.polygon is e.polygon
     with pytest.raises(ValueError, match="polygon method"):
         make_element(pts, np.arange(5), n, 5.0, "facade", polygon="hull")
+
+
+def test_ransac_device_rows_equal_gathered_devices():
+    """Devices gathered only for the scored subsets and the plane's inliers give the plane and inliers of the
+    per-plane gather (and plane_inliers tests the devices of the points near the plane only)."""
+    from radiomap.mapping.planes import plane_inliers, plane_serves
+
+    pts, bs, ue = _street(30000, seed=2)
+    rows = np.flatnonzero(pts[:, 0] > 10)  # the east facade and clutter: more points than the scored subsets
+    a = ransac_plane(pts[rows], 0.5, np.random.default_rng(7), 64, 0.7, bs[rows], ue[rows])
+    b = ransac_plane(pts[rows], 0.5, np.random.default_rng(7), 64, 0.7, bs, ue, device_rows=rows)
+    assert np.array_equal(a[0], b[0]) and a[1] == b[1] and np.array_equal(a[2], b[2]) and a[2].sum() > 1000
+    n, d = a[0], a[1]
+    naive = (np.abs(pts[rows] @ n - d) <= 0.5) & plane_serves(n, d, bs[rows], ue[rows], 0.5)
+    assert np.array_equal(plane_inliers(pts[rows], n, d, 0.5, bs, ue, rows), naive)
 
 
 def _outputs(res):

@@ -274,8 +274,8 @@ def plane_scores(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray, t
 
 def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, iterations: int = 256,
                  snap_vertical_rad: float = 0.0, bs_position: np.ndarray | None = None,
-                 ue_position: np.ndarray | None = None, score_points: int = 4096
-                 ) -> tuple[np.ndarray, float, np.ndarray]:
+                 ue_position: np.ndarray | None = None, score_points: int = 4096,
+                 device_rows: np.ndarray | None = None) -> tuple[np.ndarray, float, np.ndarray]:
     """The best of ``iterations`` random-triplet planes (:func:`plane_scores`), refined by PCA.
 
     Parameters
@@ -296,6 +296,9 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
     score_points : int
         Candidates are scored on a random subset of at most this many points, the PCA refinement on one
         of at most ``4 * score_points``; the inliers returned are over all points.
+    device_rows : (N,) int, optional
+        Row of each point in ``bs_position`` and ``ue_position`` (the whole cloud's device arrays: only the
+        scored subsets and the plane's inliers are gathered, not all the points' devices for every plane).
 
     Returns
     -------
@@ -324,8 +327,12 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
         nrm[snap] = h / np.linalg.norm(h, axis=1, keepdims=True)
     off = np.einsum("ij,ij->i", nrm, a[ok])
     dv = dict(bs_position=bs_position, ue_position=ue_position)
+
+    def rows(sel):
+        return sel if device_rows is None else np.asarray(device_rows)[sel]
+
     sub = np.sort(rng.choice(n, size=score_points, replace=False)) if n > score_points else slice(None)
-    dsub = {k: (None if v is None else np.asarray(v)[sub]) for k, v in dv.items()}
+    dsub = {k: (None if v is None else np.asarray(v)[rows(sub)]) for k, v in dv.items()}
     score = plane_scores(p[sub], nrm, off, tol_m, **dsub)
     best = int(np.argmax(score))
     nv, d = nrm[best], float(off[best])
@@ -333,7 +340,7 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
     # enough, and the cost per plane stays bounded however large the cluster
     ref = np.sort(rng.choice(n, size=4 * score_points, replace=False)) if n > 4 * score_points else slice(None)
     pr = p[ref]
-    dvr = {k: (None if v is None else np.asarray(v)[ref]) for k, v in dv.items()}
+    dvr = {k: (None if v is None else np.asarray(v)[rows(ref)]) for k, v in dv.items()}
     sc = float(plane_scores(pr, nv[None], np.array([d]), tol_m, **dvr)[0])
     for _ in range(2):
         inl = np.abs(pr @ nv - d) <= tol_m
@@ -348,17 +355,22 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
         nv, d, sc = n2, d2, s2
     if nv[int(np.argmax(np.abs(nv)))] < 0:
         nv, d = -nv, -d
-    return nv, float(d), plane_inliers(p, nv, d, tol_m, bs_position, ue_position)
+    return nv, float(d), plane_inliers(p, nv, d, tol_m, bs_position, ue_position, device_rows)
 
 
 def plane_inliers(points: np.ndarray, normal: np.ndarray, offset: float, tol_m: float,
-                  bs_position: np.ndarray | None = None, ue_position: np.ndarray | None = None) -> np.ndarray:
+                  bs_position: np.ndarray | None = None, ue_position: np.ndarray | None = None,
+                  device_rows: np.ndarray | None = None) -> np.ndarray:
     """(N,) bool: the points a plane explains, as :func:`plane_scores` counts them: within ``tol_m`` of it and,
-    with device positions, with their BS and UE on one side of it, each farther than ``tol_m``."""
+    with device positions, with their BS and UE on one side of it, each farther than ``tol_m``. The device test
+    runs on the points within ``tol_m`` only; with ``device_rows`` (N,) the device arrays are the whole cloud's and
+    ``device_rows[i]`` is point ``i``'s row (no gather of all rows)."""
     p = np.asarray(points, dtype=np.float64)
     inl = np.abs(p @ normal - offset) <= tol_m
     if bs_position is not None and ue_position is not None:
-        inl &= plane_serves(normal, offset, bs_position, ue_position, tol_m)
+        sel = np.flatnonzero(inl)
+        rows = sel if device_rows is None else np.asarray(device_rows)[sel]
+        inl[sel] = plane_serves(normal, offset, np.asarray(bs_position)[rows], np.asarray(ue_position)[rows], tol_m)
     return inl
 
 
@@ -494,15 +506,16 @@ def segment_elements(points: np.ndarray, labels: np.ndarray, eps_m: float = 3.0,
     sl = np.where(valid, lab, -1)[order]
     nc = int(sl.max() + 1) if valid.any() else 0
     bounds = np.searchsorted(sl, np.arange(nc + 1))
+    dv = {} if bs_position is None or ue_position is None else \
+        dict(bs_position=np.asarray(bs_position, float), ue_position=np.asarray(ue_position, float))
     for k in range(nc):
         rest = order[bounds[k]:bounds[k + 1]]
         rng = np.random.default_rng([int(seed), k])
         for _ in range(int(max_planes)):
             if len(rest) < max(int(min_points), 3):
                 break
-            dv = {} if bs_position is None or ue_position is None else \
-                dict(bs_position=np.asarray(bs_position, float)[rest], ue_position=np.asarray(ue_position, float)[rest])
-            nv, d, inl = ransac_plane(p[rest], plane_tol_m, rng, ransac_iterations, snap_vertical_rad, **dv)
+            nv, d, inl = ransac_plane(p[rest], plane_tol_m, rng, ransac_iterations, snap_vertical_rad, **dv,
+                                      device_rows=rest if dv else None)  # devices gathered only where needed
             if inl.sum() < int(min_points):
                 break
             idx = rest[inl]
