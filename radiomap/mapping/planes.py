@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .polygons import closing_polygon, element_polygon, polygon_mesh
+from .polygons import LazyPolygon, closing_polygon, element_polygon, polygon_mesh
 
 __all__ = ["MapElement", "ELEMENT_KINDS", "KIND_CODES", "fit_plane", "ransac_plane", "segment_elements",
            "element_polygon", "polygon_mesh", "closing_polygon", "plane_axes"]
@@ -146,27 +146,6 @@ class MapElement:
                 "normal": self.normal.tolist(), "offset_m": float(self.offset), "center": self.center.tolist(),
                 "axes": self.axes.tolist(), "extent_uv_m": list(self.extent), "area_m2": self.area_m2,
                 "rms_m": float(self.rms_m), "bounds_min": lo, "bounds_max": hi}
-
-
-class LazyPolygon:
-    """The arguments of :func:`~.polygons.element_polygon` for a :class:`MapElement` polygon built when first read.
-
-    Parameters
-    ----------
-    uv : (M, 2) float64
-        In-plane coordinates [m].
-    method, radius_m, margin_m
-        As :func:`~.polygons.element_polygon`.
-    """
-
-    __slots__ = ("uv", "method", "radius_m", "margin_m")
-
-    def __init__(self, uv: np.ndarray, method: str, radius_m: float, margin_m: float) -> None:
-        self.uv, self.method, self.radius_m, self.margin_m = uv, method, radius_m, margin_m
-
-    def build(self):
-        """The shapely (Multi)Polygon."""
-        return element_polygon(self.uv, self.method, self.radius_m, self.margin_m)
 
 
 def _get_polygon(self: MapElement):

@@ -5,7 +5,8 @@
   their convex hull;
 * :func:`closing_polygon`: the same closing on a raster, linear in the points, for large elements;
 * :func:`polygon_mesh`: a (Multi)Polygon with holes triangulated (constrained Delaunay) and placed in a
-  plane.
+  plane;
+* :class:`LazyPolygon`: the arguments of an element polygon, built when first read.
 """
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import numpy as np
 
 from ..jit import jit_enabled, njit
 
-__all__ = ["element_polygon", "closing_polygon", "polygon_mesh"]
+__all__ = ["element_polygon", "closing_polygon", "polygon_mesh", "LazyPolygon"]
 
 
 def element_polygon(uv: np.ndarray, method: str = "buffer", radius_m: float = 1.5, margin_m: float = 0.25,
@@ -62,6 +63,27 @@ def element_polygon(uv: np.ndarray, method: str = "buffer", radius_m: float = 1.
     if poly.is_empty:
         poly = MultiPoint(uv).buffer(max(margin_m, 1e-3), quad_segs=2)
     return poly.simplify(0.05 * r, preserve_topology=True)
+
+
+class LazyPolygon:
+    """The arguments of :func:`element_polygon` for a :class:`~.planes.MapElement` polygon built when first read.
+
+    Parameters
+    ----------
+    uv : (M, 2) float64
+        In-plane coordinates [m].
+    method, radius_m, margin_m
+        As :func:`element_polygon`.
+    """
+
+    __slots__ = ("uv", "method", "radius_m", "margin_m")
+
+    def __init__(self, uv: np.ndarray, method: str, radius_m: float, margin_m: float) -> None:
+        self.uv, self.method, self.radius_m, self.margin_m = uv, method, radius_m, margin_m
+
+    def build(self):
+        """The shapely (Multi)Polygon."""
+        return element_polygon(self.uv, self.method, self.radius_m, self.margin_m)
 
 
 @njit
