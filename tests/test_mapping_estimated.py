@@ -220,3 +220,88 @@ def test_front_layer_needs_a_much_larger_surface():
 
     assert case(17, 41).tolist() == [False, False]
     assert case(8, 300).tolist() == [True, False]
+
+
+def _naive_link_residuals(pts, el, members, link, normals, offsets, k, floor, min_ips):
+    """Reference: loops over elements and (element, link) groups."""
+    out = np.zeros(len(el), dtype=bool)
+    for e in set(el[members & (el >= 0)].tolist()):
+        m = np.flatnonzero(members & (el == e))
+        r = pts[m] @ normals[e] - offsets[e]
+        dev = np.abs(r - np.median(r))
+        gate = max(k * 1.4826 * np.median(dev), floor)
+        for j, i in enumerate(m):
+            same = np.sum((link[m] == link[i]).all(axis=1))
+            out[i] = same >= min_ips and dev[j] > gate
+    return out
+
+
+def test_link_residual_outliers_against_a_naive_reference():
+    """Per element its median residual and 1.4826 MAD; only (element, link) groups of >= min_link_ips IPs are
+    judged. Hand cases: an IP 0.8 m off a 0.1 m-spread element among 5 of its link is flagged, the same offset as
+    a link's single IP is not; on a 1 cm-spread element an IP 0.2 m off stays (the 0.4 m floor). Random cases
+    agree with the loop reference."""
+    from radiomap.mapping.ghosts import link_residual_outliers
+
+    rng = np.random.default_rng(30)
+    normals = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    offsets = np.array([0.0, 5.0])
+    # element 0 (x = 0, spread 0.1 m): link (0, 1) five IPs, the last 0.8 m off; link (0, 2) one IP 0.8 m off
+    r0 = np.r_[rng.normal(0, 0.1, 40), 0.8, 0.8]
+    lk0 = np.r_[[[0, k % 8 + 10] for k in range(36)], [[0, 1]] * 5, [[0, 2]]]
+    p0 = np.column_stack([r0, rng.uniform(-10, 10, 42), rng.uniform(0, 10, 42)])
+    # element 1 (y = 5, spread 1 cm): link (1, 3) four IPs, one 0.2 m off
+    r1 = np.r_[rng.normal(0, 0.01, 20), 0.2]
+    lk1 = np.r_[[[1, k % 5 + 20] for k in range(17)], [[1, 3]] * 4]
+    p1 = np.column_stack([rng.uniform(-10, 10, 21), 5.0 + r1, rng.uniform(0, 10, 21)])
+    pts = np.concatenate([p0, p1])
+    el = np.r_[np.zeros(42, dtype=np.int64), np.ones(21, dtype=np.int64)]
+    link = np.concatenate([lk0, lk1]).astype(np.int64)
+    members = np.ones(len(pts), dtype=bool)
+    got = link_residual_outliers(pts, el, members, link, normals, offsets, 2.5, 0.4, 3)
+    assert got[40] and not got[41]
+    assert not got[42:].any()
+    assert got.sum() == 1
+    np.testing.assert_array_equal(got, _naive_link_residuals(pts, el, members, link, normals, offsets, 2.5, 0.4, 3))
+    for seed in range(5):  # random elements, links and members against the reference
+        g = np.random.default_rng(seed)
+        n = 300
+        e = g.integers(-1, 4, n)
+        nv = g.normal(size=(4, 3))
+        nv /= np.linalg.norm(nv, axis=1, keepdims=True)
+        off = g.normal(size=4)
+        p = g.normal(0, 3, (n, 3))
+        lk = np.column_stack([g.integers(0, 2, n), g.integers(0, 6, n)])
+        mem = g.random(n) < 0.8
+        for k, fl, mi in ((2.5, 0.4, 3), (1.0, 0.0, 1), (3.0, 1.0, 5)):
+            np.testing.assert_array_equal(link_residual_outliers(p, e, mem, lk, nv, off, k, fl, mi),
+                                          _naive_link_residuals(p, e, mem, lk, nv, off, k, fl, mi))
+    assert not link_residual_outliers(np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool),
+                                      np.zeros((0, 2), dtype=np.int64), normals, offsets).any()
+
+
+def test_link_residual_in_the_map():
+    """A wall sampled 15 times by each of 40 links (diffuse tiles), 0.05 m noise: 12 IPs of those links 0.45 m in
+    front (inside the 0.5 m RANSAC band) are discarded as link_residual with a 0.3 m floor; the same 12 IPs as the
+    only IP of their links on the wall (specular bounces) are kept; the default floor (the 0.5 m RANSAC
+    tolerance) and residual_sigma=None keep them all."""
+    rng = np.random.default_rng(31)
+    wall = _wall_x(-10.0, -25, 25, 0.5, 12.0, 600, rng, noise=0.05)
+    off = _wall_x(-9.55, -20, 20, 2.0, 10.0, 12, rng, noise=0.0)
+    pts = np.concatenate([wall, off])
+    bs, ue = _street_devices(len(pts), rng, x_ue=(0.0,))
+    ue_id = np.r_[np.arange(600) % 40, np.arange(12)]
+    cloud = RadioCloud(pts, bs_position=bs, ue_position=ue, bs=np.zeros(len(pts), dtype=np.int64), ue=ue_id)
+    cfg = MapConfig(residual_floor_m=0.3)
+    res = Mapper(cfg)(cloud)
+    assert (res.discard_reason[600:] == DISCARD_REASONS.index("link_residual")).all()
+    assert res.kept[:600].mean() > 0.99
+    single = RadioCloud(pts, bs_position=bs, ue_position=ue, bs=np.zeros(len(pts), dtype=np.int64),
+                        ue=np.r_[ue_id[:600], np.arange(12) + 100])
+    assert Mapper(cfg)(single).kept[600:].all()
+    assert Mapper()(cloud).kept[600:].all()
+    assert Mapper(MapConfig(residual_sigma=None, residual_floor_m=0.3))(cloud).kept[600:].all()
+    with pytest.raises(ValueError, match="residual_sigma"):
+        MapConfig(residual_sigma=0.0)
+    with pytest.raises(ValueError, match="residual_min_link_ips"):
+        MapConfig(residual_min_link_ips=0)

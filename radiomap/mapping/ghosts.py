@@ -11,7 +11,9 @@ beyond its first bounce point on the BS ray. Three tests use that:
 * :func:`reassign_behind`: IPs flagged behind their element that lie on another element (where two
   walls meet) move to it instead of being discarded;
 * :func:`front_layers`: a small element just *in front of* a larger, established one and parallel to it is
-  a duplicate of that surface (estimates of its paths placed off it), not a surface of its own.
+  a duplicate of that surface (estimates of its paths placed off it), not a surface of its own;
+* :func:`link_residual_outliers`: among several IPs of one link on one element, those off its plane by more
+  than the element's own robust spread are outliers of their estimates.
 """
 from __future__ import annotations
 
@@ -223,3 +225,77 @@ def front_layers(pts: np.ndarray, elements: list, el: np.ndarray, members: np.nd
                   & (uv[:, 1] <= v1 + margin_m))
         out[a] = inside.mean() >= min_overlap
     return out
+
+
+def link_residual_outliers(pts: np.ndarray, el: np.ndarray, members: np.ndarray, link: np.ndarray, normals: np.ndarray,
+                           offsets: np.ndarray, k_sigma: float = 2.5, floor_m: float = 0.5,
+                           min_link_ips: int = 3) -> np.ndarray:
+    """(N,) bool: IPs off their element's plane by more than the element's own robust spread, among links that put
+    several IPs on it.
+
+    A link that meets an element once (a specular bounce) gives it one IP, whose offset from the plane is that link's
+    error (its UE fix, its estimates) and cannot be told from the surface's own spread. A link with many IPs on
+    one element (diffuse scattering off its tiles: up to tens per wall among the strongest 50 paths) samples the
+    wall many times with one fix; among those, one lying far off the plane is an outlier of its estimate, not a
+    displaced surface. Per element, over its ``members`` IPs: the signed residuals ``r`` to its plane, their median
+    ``m`` and robust spread ``s = 1.4826 MAD(r)``; an IP is flagged when its (element, link) group has at least
+    ``min_link_ips`` member IPs and ``|r - m| > max(k_sigma s, floor_m)``. Each element is judged against its
+    own noise (tight specular planes, spread diffuse ones); the floor (the RANSAC tolerance by default) keeps a
+    very tight element from rejecting IPs a few tenths off. IPs of links seen fewer than ``min_link_ips`` times on the element are never
+    flagged, so a specular map (one IP per link and wall) is left as it is.
+
+    Parameters
+    ----------
+    pts : (N, 3) float
+        The cloud [m].
+    el : (N,) int
+        Element of each IP (-1 none).
+    members : (N,) bool
+        The IPs that count (e.g. the ones kept so far); only these are flagged and only these set ``m`` and ``s``.
+    link : (N, 2) int
+        (BS, UE sample) of each IP.
+    normals, offsets : (E, 3), (E,) float
+        Each element's plane ``n . x = offset``.
+    k_sigma, floor_m : float
+        Gate in robust sigmas, and its smallest value [m].
+    min_link_ips : int
+        Smallest (element, link) group the gate applies to.
+
+    Returns
+    -------
+    (N,) bool
+    """
+    el = np.asarray(el, dtype=np.int64)
+    out = np.zeros(len(el), dtype=bool)
+    idx = np.flatnonzero(np.asarray(members, dtype=bool) & (el >= 0))
+    if not len(idx):
+        return out
+    e = el[idx]
+    r = np.einsum("ij,ij->i", np.asarray(pts, dtype=np.float64)[idx], np.asarray(normals, dtype=np.float64)[e]) \
+        - np.asarray(offsets, dtype=np.float64)[e]
+    ne = int(e.max()) + 1
+    med = _group_median(r, e, ne)
+    dev = np.abs(r - med[e])
+    s = 1.4826 * _group_median(dev, e, ne)
+    lk = np.asarray(link, dtype=np.int64)[idx]
+    _, inv, cnt = np.unique(np.column_stack([e, lk]), axis=0, return_inverse=True, return_counts=True)
+    grouped = cnt[inv.reshape(-1)] >= int(min_link_ips)
+    out[idx] = grouped & (dev > np.maximum(float(k_sigma) * s[e], float(floor_m)))
+    return out
+
+
+def _group_median(values: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
+    """(n_groups,) float: the median of ``values`` per ``group`` label (NaN for an empty group), by one sort."""
+    o = np.lexsort((values, group))
+    v, g = values[o], group[o]
+    start = np.searchsorted(g, np.arange(n_groups))
+    cnt = np.bincount(g, minlength=n_groups)
+    out = np.full(n_groups, np.nan)
+    ok = cnt > 0
+    lo = start[ok] + (cnt[ok] - 1) // 2
+    hi = start[ok] + cnt[ok] // 2
+    out[ok] = 0.5 * (v[lo] + v[hi])
+    return out
+
+
+__all__ += ["link_residual_outliers"]

@@ -43,7 +43,7 @@ from .cloud import RadioCloud
 from .clustering import dbscan
 from .hulls import cluster_hulls
 from .hulls import Hull
-from .ghosts import below_ground, front_layers, ground_bounce_ghosts, reassign_behind
+from .ghosts import below_ground, front_layers, ground_bounce_ghosts, link_residual_outliers, reassign_behind
 from .occlusion import facade_occluder, occlusion_mask, trusted_visibility
 from .planes import KIND_CODES, MapElement, front_refit, make_element, segment_elements
 
@@ -54,7 +54,7 @@ log = logging.getLogger(__name__)
 
 DISCARD_REASONS: tuple[str, ...] = ("kept", "noise", "off_plane", "behind_surface", "below_ground",
                                      "ground_bounce_ghost", "ghost_element", "occluded", "other_kind", "front_layer",
-                                     "one_link")
+                                     "one_link", "link_residual")
 """Why an IP is not in the map, by code (``MapResult.discard_reason``, the ``discard_reason`` attribute of a
 saved cloud): 0 kept; 1 DBSCAN noise (or non-finite) and in no noise-plane element; 2 clustered but on no
 plane piece of ``min_points`` IPs (or in an element that the ghost tests 3-5 emptied: at least half of its IPs
@@ -64,8 +64,9 @@ facade-then-ground double bounce by its excess length (:func:`~.ghosts.ground_bo
 element that is not trusted (most of its IPs hidden behind trusted ones, :func:`~.occlusion.trusted_visibility`);
 7 a segment to its BS or UE crosses a (trusted) element; 8 in an element of kind ``other`` with
 ``keep_other=False``; 9 in a front layer of a larger established element (:func:`~.ghosts.front_layers`); 10 in
-an element of fewer than ``min_links`` links. The first test that discards an IP names it, in this order:
-1-2, 3-5, 10, 8, 6, 7, 9."""
+an element of fewer than ``min_links`` links; 11 off its element's plane by more than the element's robust spread,
+among several IPs of its link on that element (:func:`~.ghosts.link_residual_outliers`). The first test that
+discards an IP names it, in this order: 1-2, 3-5, 10, 8, 6, 7, 9, 11."""
 
 
 @register_config("map")
@@ -154,6 +155,18 @@ class MapConfig:
         and its estimator run: a wrong LoS fix (in the estimated diffuse reproduction of t_junction, a UE placed
         13 m off) moves all of them by one error, and they are coplanar enough to make an element that no other
         link corroborates. 1: off; skipped when the whole cloud holds fewer links.
+    residual_sigma : float or None
+        ``planar`` with devices and ``bs`` / ``ue`` attributes: after the obstruction test, a kept IP whose link has at
+        least ``residual_min_link_ips`` kept IPs on its element, and that lies off the element's plane by more than
+        ``max(residual_sigma * 1.4826 MAD, residual_floor_m)`` of the element's kept IPs' residuals, is an outlier of
+        its estimate (:func:`~.ghosts.link_residual_outliers`: each element against its own spread; specular maps,
+        one IP per link and wall, are untouched). In the estimated diffuse reproduction of t_junction, diffuse IPs
+        0.5-0.7 m off walls inside true elements. None: off.
+    residual_floor_m : float
+        See ``residual_sigma`` [m]; by default the RANSAC tolerance ``plane_inlier_m``, so no IP that the plane
+        search would admit is rejected for being too far from a very tight element.
+    residual_min_link_ips : int
+        See ``residual_sigma``.
     seed : int
         ``planar``: RANSAC seed.
     """
@@ -186,6 +199,9 @@ class MapConfig:
     established_fraction: float | None = 0.5
     front_layer_depth_m: float | None = 1.5
     min_links: int = 2
+    residual_sigma: float | None = 2.5
+    residual_floor_m: float = 0.5
+    residual_min_link_ips: int = 3
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -204,6 +220,13 @@ class MapConfig:
             raise ValueError(f"min_links must be an integer >= 1; got {self.min_links!r}")
         if int(self.ransac_iterations) < 1:
             raise ValueError(f"ransac_iterations must be >= 1; got {self.ransac_iterations}")
+        if self.residual_sigma is not None and not (np.isfinite(self.residual_sigma) and self.residual_sigma > 0):
+            raise ValueError(f"residual_sigma must be None or > 0; got {self.residual_sigma}")
+        if not (np.isfinite(self.residual_floor_m) and self.residual_floor_m >= 0):
+            raise ValueError(f"residual_floor_m must be >= 0; got {self.residual_floor_m}")
+        if (isinstance(self.residual_min_link_ips, bool) or int(self.residual_min_link_ips) != self.residual_min_link_ips
+                or self.residual_min_link_ips < 1):
+            raise ValueError(f"residual_min_link_ips must be an integer >= 1; got {self.residual_min_link_ips!r}")
         if not (np.isfinite(self.eps_m) and self.eps_m > 0):
             raise ValueError(f"eps_m must be > 0; got {self.eps_m}")
         if int(self.min_points) < 1:
@@ -631,6 +654,13 @@ class Mapper:
                              len(elements))
             times["occlusion"] = time.perf_counter() - t0
         kept = in_map & visible
+        if done and cfg.residual_sigma is not None and {"bs", "ue"} <= set(cloud.attributes) and elements:
+            link = np.column_stack([cloud.attr("bs")[:, 0], cloud.attr("ue")[:, 0]]).astype(np.int64)
+            off = link_residual_outliers(pts, el, kept, link, np.stack([e.normal for e in elements]),
+                                         np.array([e.offset for e in elements]), cfg.residual_sigma,
+                                         cfg.residual_floor_m, cfg.residual_min_link_ips)
+            reason[off] = 11
+            kept &= ~off
         reason[in_map & ~kept & (reason == 0)] = 7
         reason[(el >= 0) & ~in_map & (reason == 0)] = 8
         reason[el < 0] = np.where(labels[el < 0] < 0, 1, 2)
