@@ -15,8 +15,9 @@ its 5 epochs of 43200 take about 4.6 min at ``cpu-regress``'s pace on 2 idle cor
 ``cpu-mix``; README).
 ``cpu-mix`` is the ``cpu`` shape with ``bins_decode = "mean"`` (the posterior-mean range instead of the
 most likely bin's), meant for the reproduction's ``--train-geometry randomised`` (half the examples on
-random wall / cylinder variants of the scene): the shipped model (775 s on the shared machine; UE RMSE 0.07
-m, final Chamfer 1.09 m; curved building 2.22 m); ``cpu-mix-1m`` the same with 1 m bins (its BS direction
+random wall / cylinder variants of the scene): 775 s on the shared machine, UE RMSE 0.07 m, final Chamfer
+1.09 m, curved building 2.22 m; with ``--epochs 10`` (1561 s) 0.08 m / 0.80 m / 1.91 m, the shipped model;
+``cpu-mix-1m`` the same with 1 m bins (its BS direction
 did not train in 5 epochs). The figures of every variant are in the README's table.
 ``cpu-regress`` is the previous ``cpu`` preset (sigmoid
 regression heads, all 400 samples as 50 tokens, 2 + 2 layers, 16 epochs, 838 s on 2 idle cores): UE
