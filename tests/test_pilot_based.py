@@ -144,3 +144,30 @@ def test_panels_partition_paths_and_convert_azimuths(small):
             np.testing.assert_array_equal(q.aod[:, 1], p.select(panel_of(az, n) == k).aod[:, 1])
     with pytest.raises(ValueError, match="n_panels"):
         PilotBasedConfig(n_panels=0)
+
+
+def test_residual_oversample_reaches_the_estimator(small, monkeypatch):
+    """The pilot-based setting is ESPRIT's order-update grid (default 4, the accurate one); bad values are refused."""
+    import radiomap.estimation as estimation
+    from radiomap.pipelines import pilot_based
+
+    assert PilotBasedConfig().residual_oversample_space == 4
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="residual_oversample_space"):
+            PilotBasedConfig(residual_oversample_space=bad)
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def spy(*args, config=None, **kwargs):
+        seen.append(config)
+        raise Stop
+
+    monkeypatch.setattr(estimation, "estimate_paths", spy)
+    cfg, setup = small
+    for k in (2, 4):
+        with pytest.raises(Stop):
+            pilot_based._estimated(setup, replace(cfg, measurements="estimated", residual_oversample_space=k),
+                                   np.random.default_rng(0), {})
+    assert [c.residual_oversample_space for c in seen] == [2, 4]

@@ -98,9 +98,12 @@ class EspritConfig:
     merge_candidates : int
         Close paths tried per merge round (weakest first).
     residual_oversample_space : int
-        Spatial zero-padding factor of the order update's beamspace grid (2: a quarter of the grid of
-        the beamspace estimator's default 4, up to 1.4 dB more scalloping loss on the grid's test; on the
-        pilot-based tensors the same recovery within 0.1 %, fewer false alarms).
+        Spatial zero-padding factor of the order update's beamspace grid (default 4, the beamspace
+        estimator's). 2 is a quarter of the grid and about 1.5x less estimation CPU in the pilot-based
+        run, with up to 1.4 dB more scalloping loss on the grid's test: the same recovery within 0.1 % on
+        the pilot-based tensors and fewer false alarms, but on 8 runs of the paper's scene its map keeps
+        about 10 more wrong IPs per run (kept precision 91.5 % against 94.1 %, Chamfer after 0.48 m
+        against 0.31 m), so it is not the default.
     """
 
     max_paths: int = 50
@@ -117,7 +120,7 @@ class EspritConfig:
     ml_iters: int = 8
     merge_tries: int = 5
     merge_candidates: int = 8
-    residual_oversample_space: int = 2
+    residual_oversample_space: int = 4
 
     def __post_init__(self) -> None:
         if isinstance(self.max_paths, bool) or int(self.max_paths) != self.max_paths or self.max_paths < 1:

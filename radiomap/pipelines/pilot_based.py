@@ -138,6 +138,12 @@ class PilotBasedConfig:
         closest to its azimuth (ideal isolation between panels). 2 = back to back (default): paths near
         the panels' common plane arrive near endfire, where an 8 x 8 y-z panel resolves azimuth poorly;
         4 = one panel per side, every path within 45 deg of a boresight (twice the tensors to estimate).
+    residual_oversample_space : int
+        ``estimated``: spatial oversampling of ESPRIT's order-update grid
+        (:attr:`radiomap.estimation.EspritConfig.residual_oversample_space`). 4 (default) keeps the
+        estimator's accuracy; 2 takes about 1.5x less estimation CPU, the same table with the ground and
+        the planar map (100 runs), but a worse one for the paper's scene with hulls (kept precision
+        91.5 % against 94.1 % on 8 runs).
     los_sigma_delay_s, los_sigma_angle_rad : float
         R of the LoS ML (measurement standard deviations assumed by the positioning).
     los_dynamic_range_db : float
@@ -180,6 +186,7 @@ class PilotBasedConfig:
     max_paths: int = 50
     multi_panel: bool = True
     n_panels: int = 2
+    residual_oversample_space: int = 4
     los_sigma_delay_s: float = 0.1e-9
     los_sigma_angle_rad: float = float(np.deg2rad(0.2))
     los_dynamic_range_db: float = 20.0
@@ -201,6 +208,10 @@ class PilotBasedConfig:
             raise ValueError(f"measurements must be 'estimated' or 'true-noisy'; got {self.measurements!r}")
         if isinstance(self.n_panels, bool) or int(self.n_panels) != self.n_panels or self.n_panels < 1:
             raise ValueError(f"n_panels must be an integer >= 1; got {self.n_panels}")
+        if isinstance(self.residual_oversample_space, bool) or int(self.residual_oversample_space) != \
+                self.residual_oversample_space or self.residual_oversample_space < 1:
+            raise ValueError(f"residual_oversample_space must be an integer >= 1; got "
+                             f"{self.residual_oversample_space!r}")
         if int(self.runs) < 1:
             raise ValueError(f"runs must be >= 1; got {self.runs}")
         if self.paths and int(self.ue_stride) != 1:
@@ -309,12 +320,13 @@ def _true_noisy(setup: Setup, cfg: PilotBasedConfig, rng: np.random.Generator) -
 
 def _estimated(setup: Setup, cfg: PilotBasedConfig, rng: np.random.Generator, times: dict) -> dict:
     from ..channel import OFDMConfig, array_from_dict, synthesise_ofdm
-    from ..estimation import estimate_paths
+    from ..estimation import EspritConfig, estimate_paths
 
     ocfg = OFDMConfig(subcarrier_stride=int(cfg.subcarrier_stride))
     n_panels = int(cfg.n_panels) if cfg.multi_panel else 1
     yaws = panel_yaws(n_panels)
     out = {k: [] for k in ("bs", "ue", "delay_s", "azimuth", "elevation", "power_db")}
+    ecfg = EspritConfig(residual_oversample_space=int(cfg.residual_oversample_space))
     t_syn = t_est = 0.0
     for b in np.unique(setup.links[:, 0]):
         arr = array_from_dict(setup.bs_arrays[b])
@@ -328,7 +340,7 @@ def _estimated(setup: Setup, cfg: PilotBasedConfig, rng: np.random.Generator, ti
             t0 = time.perf_counter()
             for i in range(len(lk)):
                 est = estimate_paths(obs.Y[i].astype(np.complex128), obs.subcarrier_spacing_hz, arr,
-                                     max_paths=int(cfg.max_paths), noise_var=float(obs.noise_var[i]))
+                                     max_paths=int(cfg.max_paths), noise_var=float(obs.noise_var[i]), config=ecfg)
                 k = len(est)
                 az = est.azimuth + yaws[panel]
                 out["bs"].append(np.full(k, lk[i, 0]))
@@ -821,6 +833,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ue-stride", type=int, default=None, help="use every k-th UE sample")
     p.add_argument("--panels", type=int, default=None,
                    help="estimated: panels per BS, evenly spaced in yaw (default 2, back to back; 4 = one per side)")
+    p.add_argument("--residual-oversample", type=int, default=None, metavar="K",
+                   help="estimated: spatial oversampling of ESPRIT's order-update grid (default 4; 2 is about "
+                        "1.5x faster and less accurate, see README)")
     p.add_argument("--scene", default=None, help="scene folder, Mitsuba XML or shipped name (default t_junction)")
     p.add_argument("--ground", choices=("drop", "keep"), default=None,
                    help="trace the scene's ground object (default) or leave it out (the paper's scene)")
@@ -852,6 +867,8 @@ def run_cli(args: argparse.Namespace) -> int:
         over["scene"] = args.scene
     if args.panels is not None:
         over["n_panels"] = args.panels
+    if args.residual_oversample is not None:
+        over["residual_oversample_space"] = args.residual_oversample
     if args.ground is not None:
         over["drop_objects"] = ("ground",) if args.ground == "drop" else ()
     if args.map_method is not None:
