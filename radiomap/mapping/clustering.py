@@ -283,6 +283,8 @@ def grid_core_mask(points: np.ndarray, eps: float, min_points: int, subset: np.n
     out = np.zeros(len(sub), dtype=bool)
     if not len(q) or not len(sub):
         return out
+    if int(min_points) <= 1:  # every point is core (its own neighbourhood): no cell counts
+        return np.ones(len(sub), dtype=bool)
     key, _ = _cell_keys(q, _cell_side(eps))
     order = np.argsort(key, kind="stable")
     _, _, count = _segments(key[order])
@@ -521,8 +523,7 @@ def dbscan_grid(points: np.ndarray, eps: float = 3.0, min_points: int = 5,
     if len(fin) == 0:
         return lab
     q = p[fin]
-    # with min_points = 1 every point is core (its own neighbourhood): no cell counts
-    core = np.ones(len(q), dtype=bool) if int(min_points) <= 1 else grid_core_mask(q, eps, int(min_points))
+    core = grid_core_mask(q, eps, int(min_points))
     sub = np.full(len(q), -1, dtype=np.int64)
     if core.any():
         ci = np.flatnonzero(core)

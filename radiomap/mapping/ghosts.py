@@ -1,7 +1,8 @@
 """Geometric tests of multi-bounce ghosts in a planar map, beyond the front envelope of :func:`.planes.front_refit`.
 
 The IP of a path with two interactions, computed from its delay and its departure direction, lies
-beyond its first bounce point on the BS ray. Three tests use that:
+beyond its first bounce point on the BS ray. The tests here use that (and, last, the IPs' spread on their
+element):
 
 * :func:`below_ground`: the ground is opaque, so an IP below the main ground plane (devices above it)
   is a ghost (a ground-then-facade path's IP is the facade point's mirror image);

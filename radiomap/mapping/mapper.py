@@ -128,7 +128,7 @@ class MapConfig:
         ``planar``: planes within this angle of vertical are fitted as vertical planes (0: never).
     trust_fraction : float or None
         ``planar``: only *trusted* elements block in the obstruction test: those of which at least this
-        share of IPs is visible against the trusted ones (iterated from all; :meth:`Mapper._trusted_visibility`);
+        share of IPs is visible against the trusted ones (iterated from all; :func:`~.occlusion.trusted_visibility`);
         the IPs of the other (ghost) elements are discarded. None: every element blocks and an element's
         visible IPs are kept whatever the share.
     ranked_occlusion : bool
@@ -138,7 +138,7 @@ class MapConfig:
     ground_ghost_separation : float or None
         ``planar`` with a ground element and devices: facade IPs whose excess length matches the facade-then-ground
         double bounce better than the single bounce are ghosts, where the two hypotheses are at least this many
-        noise sigmas apart (:func:`~.planes.ground_bounce_ghosts`); None skips the test.
+        noise sigmas apart (:func:`~.ghosts.ground_bounce_ghosts`); None skips the test.
     established_fraction : float or None
         ``planar`` with ``trust_fraction`` and without ``ranked_occlusion``: an IP hidden only by trusted elements
         with fewer IPs than its own stays when at least this share of its element's IPs is visible against all

@@ -12,7 +12,7 @@ For the planar map: :func:`occlusion_pairs` keeps every (IP, blocking element) p
 :func:`trusted_visibility` can decide, in order of support, which elements are true surfaces (most of
 their IPs visible) and which are ghost elements (most hidden behind trusted ones) without casting
 again; :func:`facade_occluder` stands a facade element on the ground (its wide gaps left open) and
-:func:`below_ground` flags IPs under the main ground plane.
+:func:`~.ghosts.below_ground` flags IPs under the main ground plane.
 """
 from __future__ import annotations
 
@@ -252,8 +252,7 @@ def occlusion_pairs(points: np.ndarray, labels: np.ndarray, hulls: list[Hull | N
 
 
 def occlusion_mask(points: np.ndarray, labels: np.ndarray, hulls: list[Hull | None], bs_position: np.ndarray,
-                   ue_position: np.ndarray, margin_m: float = 1e-3, trusted: np.ndarray | None = None,
-                   pairs: tuple | None = None) -> OcclusionResult:
+                   ue_position: np.ndarray, margin_m: float = 1e-3) -> OcclusionResult:
     """Visibility of every clustered IP against the hulls of the other clusters.
 
     Parameters
@@ -268,10 +267,6 @@ def occlusion_mask(points: np.ndarray, labels: np.ndarray, hulls: list[Hull | No
         Segment origins [m] of each IP.
     margin_m : float
         Hits closer than this to either end of a segment are ignored [m].
-    trusted : (len(hulls),) bool, optional
-        Only these hulls block (default all).
-    pairs : tuple, optional
-        The output of :func:`occlusion_pairs` for the same inputs (not cast again).
 
     Returns
     -------
@@ -280,10 +275,7 @@ def occlusion_mask(points: np.ndarray, labels: np.ndarray, hulls: list[Hull | No
     """
     p, lab, b, u, clustered = _check(points, labels, bs_position, ue_position)
     n = len(p)
-    pi, ph, ps = pairs if pairs is not None else occlusion_pairs(p, lab, hulls, b, u, margin_m)
-    if trusted is not None and len(ph):
-        keep = np.asarray(trusted, dtype=bool)[ph]
-        pi, ph, ps = pi[keep], ph[keep], ps[keep]
+    pi, ph, ps = occlusion_pairs(p, lab, hulls, b, u, margin_m)
     blocked_bs = np.zeros(n, dtype=bool)
     blocked_ue = np.zeros(n, dtype=bool)
     blocked_bs[pi[ps == 0]] = True

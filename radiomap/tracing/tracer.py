@@ -898,13 +898,13 @@ class Tracer:
                     hidden = self._shadowed(p, cand, fc, caster)
                     ok = ok.copy()
                     ok[cand[hidden]] = False
-                    self.stats["facets_shadowed"] = self.stats.get("facets_shadowed", 0) + int(hidden.sum())
+                    self._count("facets_shadowed", hidden.sum())
                 if self._use_vis and ok.any():
                     cand = np.flatnonzero(ok)
                     hidden, _ = hidden_facets(caster, fc, p, cand, cfg.visibility_resolution, cfg.eps_m)
                     ok = ok.copy()
                     ok[cand[hidden]] = False
-                    self.stats["facets_hidden_bs"] = self.stats.get("facets_hidden_bs", 0) + int(hidden.sum())
+                    self._count("facets_hidden_bs", hidden.sum())
                 self._src = p
                 chains = self._first_chains(p, fc, sd, ok, img)
                 recs.append(self._evaluate(b, p, ue, fc, caster, chains))
@@ -988,7 +988,7 @@ class Tracer:
             if self._bar is not None:
                 self._bar.update(len(ch))
             t = time.perf_counter()
-            self.stats[f"chains_order{order}"] = self.stats.get(f"chains_order{order}", 0) + len(ch)
+            self._count(f"chains_order{order}", len(ch))
             if order == 2:
                 self.stats["pairs_order2"] += len(ch)
             recs.append(self._evaluate(b, p, ue, fc, caster, ch))
@@ -1085,7 +1085,7 @@ class Tracer:
                 gap = np.linalg.norm(fc.center[li[rr]] - ctr_c[kk], axis=1) - fc.radius[li[rr]] - rad_c[kk]
                 keep = (ch.dist[rs][rr] + np.maximum(gap, 0.0)) <= lmax
                 rr, kk = rr[keep], kk[keep]
-            self.stats["extend_cone_kept"] = self.stats.get("extend_cone_kept", 0) + len(rr)
+            self._count("extend_cone_kept", len(rr))
             kk = cols[kk]
             q = rr + r0
             q, kk, s_k = self._extend_tests(fc, q, rr, kk, last, apex, sg_last, cone, me,
