@@ -211,19 +211,15 @@ class LearnModelConfig:
     def preset(cls, name: str, **overrides: Any) -> "LearnModelConfig":
         """``paper`` (Table I), ``cpu`` (small: trains in minutes on 2 cores), ``cpu-mix`` / ``cpu-mix-1m`` (the cpu
         shape with the posterior-mean read-out, 2 m / 1 m bins), ``cpu-regress`` or ``tiny`` (tests), with overrides."""
+        # 26 tokens of 8 samples, D 64, 2 + 1 layers, range bins: a few hundredths of the paper's compute.
+        cpu = dict(patch=8, input_samples=208, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4,
+                   n_encoder_layers=2, n_decoder_layers=1, ff_dim=128, dropout=0.0, head="bins", range_bin_m=2.0)
         presets = {
             "paper": dict(),
-            # 50 tokens of 8 samples, D 64, 2 + 2 layers: a few hundredths of the paper's compute.
-            "cpu": dict(patch=8, input_samples=208, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4,
-                        n_encoder_layers=2, n_decoder_layers=1, ff_dim=128, dropout=0.0, head="bins",
-                        range_bin_m=2.0),
+            "cpu": cpu,
             # the cpu shape with the posterior-mean range read-out (trained on the randomised geometry)
-            "cpu-mix": dict(patch=8, input_samples=208, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4,
-                            n_encoder_layers=2, n_decoder_layers=1, ff_dim=128, dropout=0.0, head="bins",
-                            range_bin_m=2.0, bins_decode="mean"),
-            "cpu-mix-1m": dict(patch=8, input_samples=208, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4,
-                               n_encoder_layers=2, n_decoder_layers=1, ff_dim=128, dropout=0.0, head="bins",
-                               range_bin_m=1.0, bins_decode="mean"),
+            "cpu-mix": {**cpu, "bins_decode": "mean"},
+            "cpu-mix-1m": {**cpu, "bins_decode": "mean", "range_bin_m": 1.0},
             # the cpu preset before the range-bin head (UE RMSE 0.72 m, final Chamfer 1.72 m; 838 s on 2 idle cores)
             "cpu-regress": dict(patch=8, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4, n_encoder_layers=2,
                                 n_decoder_layers=2, ff_dim=128, dropout=0.0),
@@ -309,9 +305,9 @@ class LearnTrainConfig:
             # small batches: on 2 cores the number of optimiser steps, not samples, limits convergence
             # a fixed epoch count (no wall-clock cap) so that the same seed gives the same model on any
             # machine; 16 epochs of 24000 examples (21600 trained on) take 838 s on 2 idle cores
-            "cpu": dict(epochs=5, batch_size=16, lr=2e-3, warmup_epochs=0.25, threads=2),
-            "cpu-mix": dict(epochs=5, batch_size=16, lr=2e-3, warmup_epochs=0.25, threads=2),
-            "cpu-mix-1m": dict(epochs=5, batch_size=16, lr=2e-3, warmup_epochs=0.25, threads=2),
+            "cpu": (cpu := dict(epochs=5, batch_size=16, lr=2e-3, warmup_epochs=0.25, threads=2)),
+            "cpu-mix": cpu,
+            "cpu-mix-1m": cpu,
             "cpu-regress": dict(epochs=16, batch_size=16, lr=2e-3, warmup_epochs=1.0, threads=2),
             "tiny": dict(epochs=200, batch_size=8, lr=3e-3, warmup_epochs=0.0, schedule="constant",
                          val_fraction=0.0, grad_clip=0.0, weight_decay=0.0),
