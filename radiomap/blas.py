@@ -21,7 +21,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["blas_threads", "openblas_thread_functions", "dask_worker_environ"]
+__all__ = ["blas_threads", "openblas_thread_functions", "dask_worker_environ", "dask_client"]
 
 
 @contextlib.contextmanager
@@ -100,3 +100,38 @@ def dask_worker_environ() -> dict[str, str]:
     env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
     env.pop("MALLOC_TRIM_THRESHOLD_", None)
     return {str(k): str(v) for k, v in env.items()}
+
+
+@contextlib.contextmanager
+def dask_client(scheduler: str | None, n_workers: int = 2, **cluster_kwargs) -> Iterator:
+    """A ``distributed.Client`` for ``scheduler``, closed on exit (with the local cluster it started, if any).
+
+    Parameters
+    ----------
+    scheduler : str or None
+        A scheduler address (``"tcp://host:8786"``), or None / ``"local"`` for a ``LocalCluster`` of
+        ``n_workers`` single-threaded worker processes started with :func:`dask_worker_environ`.
+    n_workers : int
+        Worker processes of the local cluster (>= 1); ignored for an address.
+    **cluster_kwargs
+        Further ``LocalCluster`` arguments (e.g. ``silence_logs``).
+    """
+    import dask
+    from distributed import Client, LocalCluster
+
+    cluster = None
+    if scheduler in (None, "local"):
+        if int(n_workers) < 1:
+            raise ValueError(f"n_workers must be >= 1; got {n_workers}")
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": dask_worker_environ()}):
+            cluster = LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
+                                   dashboard_address=":0", **cluster_kwargs)
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

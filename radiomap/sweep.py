@@ -306,20 +306,11 @@ def run_sweep(fn: Callable[[Any], Any], run_ids: Iterable, out_dir: str | os.Pat
 
 
 def _run_dask(fn, todo, out, scheduler, n_workers, progress, desc, total, initial, failures) -> None:
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import as_completed
 
-    cluster = None
-    if scheduler is None:
-        import dask
+    from .blas import dask_client
 
-        from .blas import dask_worker_environ
-
-        with dask.config.set({"distributed.nanny.pre-spawn-environ": dask_worker_environ()}):
-            cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=":0")
-        client = Client(cluster)
-    else:
-        client = Client(scheduler)
-    try:
+    with dask_client(scheduler, n_workers) as client:
         futures = {client.submit(_timed, fn, r, pure=False, key=f"run-{_check_id(r)}-{time.time_ns()}"): r
                    for r in todo}
         with _bar(total, initial, desc, progress) as bar:
@@ -334,7 +325,3 @@ def _run_dask(fn, todo, out, scheduler, n_workers, progress, desc, total, initia
                     _store(out, r, res, s)
                 bar.update(1)
                 fut.release()
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()

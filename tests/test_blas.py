@@ -34,3 +34,19 @@ def test_local_dask_workers_single_threaded_blas_without_malloc_trim(tmp_path):
     assert "MALLOC_TRIM_THRESHOLD_" not in env and env.get("OPENBLAS_NUM_THREADS") == "1"
     got = run_sweep(_worker_env, [0, 1], tmp_path / "s", n_workers=2, progress=False)
     assert [(g["trim"], g["blas"]) for g in got] == [("", "1")] * 2
+
+
+def test_dask_client_local_cluster_closed_and_checked():
+    """The shared client of the sweep and the tiled DBSCAN: a local cluster's workers get the single-threaded
+    BLAS environment, the cluster is closed on exit, and a worker count below 1 is refused before starting."""
+    import pytest
+
+    from radiomap.blas import dask_client
+
+    with pytest.raises(ValueError, match="n_workers must be >= 1; got 0"):
+        with dask_client(None, 0):
+            pass
+    with dask_client("local", 1) as client:
+        env = client.submit(_worker_env, 0, pure=False).result()
+        assert env == {"trim": "", "blas": "1"}
+    assert client.status == "closed"

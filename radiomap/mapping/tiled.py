@@ -297,22 +297,6 @@ def map_tiled(cloud, config=None, scheduler: str | None = "local", n_workers: in
     return res
 
 
-def _client(scheduler: str | None, n_workers: int):
-    """(client, cluster or None) for an address, or a quiet local cluster for None / ``"local"``."""
-    from distributed import Client, LocalCluster
-
-    if scheduler in (None, "local"):
-        import dask
-
-        from ..blas import dask_worker_environ
-
-        with dask.config.set({"distributed.nanny.pre-spawn-environ": dask_worker_environ()}):
-            cluster = LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=logging.WARNING)
-        return Client(cluster), cluster
-    return Client(scheduler), None
-
-
 def run_tasks(fn, jobs: list[tuple], scheduler: str | None, n_workers: int = 2, progress: bool = False) -> list:
     """``[fn(*job) for job in jobs]``, in order: in this process for ``"sync"``, else as Dask tasks (a local cluster
     of ``n_workers`` processes for None / ``"local"``, closed afterwards; or the cluster at an address)."""
@@ -328,18 +312,17 @@ def run_tasks(fn, jobs: list[tuple], scheduler: str | None, n_workers: int = 2, 
         return out
     from distributed import as_completed
 
-    client, cluster = _client(scheduler, n_workers)
+    from ..blas import dask_client
+
     try:
-        futures = [client.submit(fn, *job, pure=False) for job in jobs]
-        pos = {f.key: k for k, f in enumerate(futures)}
-        out = [None] * len(jobs)
-        for f in as_completed(futures):
-            out[pos[f.key]] = f.result()
-            f.release()
-            bar.update()
-        return out
+        with dask_client(scheduler, n_workers, silence_logs=logging.WARNING) as client:
+            futures = [client.submit(fn, *job, pure=False) for job in jobs]
+            pos = {f.key: k for k, f in enumerate(futures)}
+            out = [None] * len(jobs)
+            for f in as_completed(futures):
+                out[pos[f.key]] = f.result()
+                f.release()
+                bar.update()
+            return out
     finally:
         bar.close()
-        client.close()
-        if cluster is not None:
-            cluster.close()
