@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy import fft as sfft
 
-from radiomap.estimation.beamspace import _BeamGrid
+from radiomap.estimation.beamspace import _BeamGrid, _x_fft_tables
 from radiomap.estimation.common import phasors, refine_ml, synthesize, tone_refine
 from radiomap.estimation.cpd import _residual, cp_als
 from radiomap.jit import jit_enabled
@@ -29,6 +29,33 @@ def test_beam_grid_peak_equals_the_padded_fft(nz, nx, S, Lz, Lx, Ls):
         k, v = grid.peak(r)
         assert k == int(np.argmax(P))
         assert v == pytest.approx(P.max(), rel=1e-5)
+
+
+@pytest.mark.parametrize("nz, nx, S, Lz, Lx, Ls", [(8, 8, 417, 32, 32, 840), (2, 4, 30, 8, 12, 60),
+                                                  (1, 2, 17, 1, 8, 34), (3, 16, 40, 12, 64, 80)])
+def test_beam_grid_peak_compiled_x_fft_equals_numpy(nz, nx, S, Lz, Lx, Ls, monkeypatch):
+    """The compiled peak (x transform by radix-2 FFTs) finds the numpy path's cell and power: noise, a planted
+    path on noise, a zero residual (cell 0) and tensors scaled by 1e-30 / 1e30 (its power-of-two prescaling)."""
+    if not jit_enabled():
+        pytest.skip("numba not installed: only the numpy path runs")
+    rng = np.random.default_rng(nx + S)
+    grid = _BeamGrid(nz, nx, S, Lz, Lx, Ls)
+    assert grid.x_fft is not None
+    cases = [_crandn(rng, nz, nx, S) for _ in range(4)]
+    cases += [c + 20 * synthesize(*rng.uniform(-0.5, 0.5, (3, 1)), np.array([1.0]), (nz, nx, S)) for c in cases[:3]]
+    cases += [np.zeros((nz, nx, S), complex), 1e-30 * cases[4], 1e30 * cases[5]]
+    fast = [grid.peak(r) for r in cases]
+    monkeypatch.setenv("RADIOMAP_JIT", "0")
+    for r, (k, v) in zip(cases, fast):
+        k0, v0 = grid.peak(r)
+        assert k == k0
+        assert v == pytest.approx(v0, rel=1e-5, abs=0.0)
+    assert fast[7][0] == 0
+
+
+def test_beam_grid_x_fft_tables_only_for_powers_of_two():
+    assert _x_fft_tables(8, 32) is not None and _x_fft_tables(4, 12) is not None
+    assert _x_fft_tables(5, 20) is None and _x_fft_tables(1, 1) is None and _x_fft_tables(8, 36) is None
 
 
 def test_beam_grid_residual_peak_equals_the_residual_s_grid():

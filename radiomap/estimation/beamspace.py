@@ -24,6 +24,7 @@ import numpy as np
 
 from ..blas import blas_threads
 from ..config import register_config
+from ..jit import jit_enabled, njit
 from .common import (PathEstimates, angles_to_nu, detection_threshold, gains_ls, nu_to_angles, nu_to_delay,
                      prepare_link, steering_factors, synthesize, tone_refine)
 
@@ -94,6 +95,7 @@ class _BeamGrid:
         self.block = max(1, min(Ls, 131072 // max(Lz * Lx, 1)))  # about 1 MB of complex64 per block
         self.b = np.empty((Lz, Lx, self.block), dtype=np.complex64)
         self.p = np.empty((Lz, Lx, self.block), dtype=np.float32)
+        self.x_fft = _x_fft_tables(nx, Lx)
 
     def peak(self, r: np.ndarray) -> tuple[int, float]:
         """Flat index of the largest ``|F|^2`` and its value (``F`` the delay-inverse, space-forward DFT of r)."""
@@ -103,8 +105,18 @@ class _BeamGrid:
         Lz, Lx, Ls = self.L
         self.a[:, :S] = r.reshape(nz * nx, S)
         self.a[:, S:] = 0
+        fast = self.x_fft is not None and jit_enabled()
+        scale = 1.0
+        if fast:
+            # a power of two (exact) that brings the largest entry near 1, so |F|^2 stays finite in float32
+            top = float(np.max(np.abs(self.a[:, :S])))
+            scale = 2.0 ** -min(max(int(np.frexp(top)[1]), -120), 120) if top > 0 else 1.0
+            self.a[:, :S] *= np.float32(scale)
         f = sfft.ifft(self.a, axis=1, overwrite_x=True)  # (nz nx, Ls)
         t = (self.fz @ f.reshape(nz, nx * Ls)).reshape(Lz, nx, Ls)
+        if fast:  # the x transform by FFTs, compiled (the matrix products below are its numpy twin)
+            k, p = _peak_x_fft_kernel(t.view(np.float32), *self.x_fft, Lx)
+            return int(k), float(p) / scale ** 2 * float(Ls) ** 2
         best, k_best = -1.0, 0
         for s0 in range(0, Ls, self.block):  # delay blocks that stay in the L2 cache
             w = min(self.block, Ls - s0)
@@ -158,6 +170,108 @@ class _BeamGrid:
         np.abs(F, out=p)
         k = int(np.argmax(p))
         return k, float(p.flat[k]) ** 2
+
+
+def _x_fft_tables(nx: int, Lx: int):
+    """Tables of :func:`_peak_x_fft_kernel` for an nx-point x transform zero-padded to Lx bins, or None when it
+    does not apply (nx not a power of two >= 2, or Lx not a multiple of nx)."""
+    if nx < 2 or nx & (nx - 1) or Lx % nx:
+        return None
+    Q = Lx // nx
+    tw = np.exp(-2j * np.pi * np.outer(np.arange(Q), np.arange(nx)) / Lx)
+    w = np.exp(-2j * np.pi * np.arange(nx // 2) / nx)
+    bits = nx.bit_length() - 1
+    rev = np.array([int(format(i, f"0{bits}b")[::-1], 2) for i in range(nx)], dtype=np.int64)
+    f32 = np.float32
+    return (np.ascontiguousarray(tw.real, f32), np.ascontiguousarray(tw.imag, f32), np.ascontiguousarray(w.real, f32),
+            np.ascontiguousarray(w.imag, f32), rev)
+
+
+@njit
+def _peak_x_fft_kernel(tv, twr, twi, wr, wi, rev, Lx):
+    """Peak of ``|F[iz, ix, s]|^2`` with ``F[iz, ix, s] = sum_n exp(-2 pi j n ix / Lx) t[iz, n, s]``: the flat
+    index ``(iz Lx + ix) Ls + s`` of the largest (the first in that order among equal ones) and its value.
+
+    ``tv`` is t (Lz, nx, Ls) complex64 viewed as float32 (Lz, nx, 2 Ls). The x transform, zero-padded from nx
+    (a power of two) to ``Lx = Q nx`` bins, is Q nx-point FFTs of t modulated by ``twr + j twi`` (Q, nx):
+    bin ``ix = q + Q m`` is bin m of the q-th (radix-2 decimation in frequency; its output in bit-reversed
+    order ``rev``; ``wr + j wi`` the nx-point twiddles). About 5x fewer operations than the (Lx, nx) DFT-matrix
+    product of :meth:`_BeamGrid.peak`'s numpy path, in single precision like it: the two agree on the cell
+    except where two cells are within rounding (~1e-7) of each other, and on the power to ~1e-6.
+    """
+    Lz, nx, Ls2 = tv.shape
+    Ls = Ls2 // 2
+    Q = Lx // nx
+    C = 128  # delay bins per chunk: the chunk's nx rows stay in the L1 cache
+    ur = np.empty((nx, C), np.float32)
+    ui = np.empty((nx, C), np.float32)
+    p = np.empty((nx, C), np.float32)
+    lanes = np.empty(16, np.float32)
+    best = np.float32(-1.0)
+    kb = 0
+    for iz in range(Lz):
+        for q in range(Q):
+            for c0 in range(0, Ls, C):
+                w = min(C, Ls - c0)
+                for n in range(nx):
+                    a = twr[q, n]
+                    b = twi[q, n]
+                    x = tv[iz, n, 2 * c0:2 * (c0 + w)]
+                    rr = ur[n]
+                    ii = ui[n]
+                    for s in range(w):
+                        xr = x[2 * s]
+                        xi = x[2 * s + 1]
+                        rr[s] = a * xr - b * xi
+                        ii[s] = a * xi + b * xr
+                h = nx // 2
+                stride = 1
+                while h >= 1:  # radix-2 stages, in place
+                    for g0 in range(0, nx, 2 * h):
+                        for j in range(h):
+                            a = wr[j * stride]
+                            b = wi[j * stride]
+                            r0 = ur[g0 + j]
+                            i0 = ui[g0 + j]
+                            r1 = ur[g0 + j + h]
+                            i1 = ui[g0 + j + h]
+                            for s in range(w):
+                                dr = r0[s] - r1[s]
+                                di = i0[s] - i1[s]
+                                r0[s] = r0[s] + r1[s]
+                                i0[s] = i0[s] + i1[s]
+                                r1[s] = a * dr - b * di
+                                i1[s] = a * di + b * dr
+                    h //= 2
+                    stride *= 2
+                m = np.float32(-1.0)
+                for n in range(nx):
+                    rr = ur[n]
+                    ii = ui[n]
+                    pp = p[n]
+                    for s in range(w):
+                        pp[s] = rr[s] * rr[s] + ii[s] * ii[s]
+                    for k in range(16):  # a 16-lane maximum (vectorises; a scalar one is latency-bound)
+                        lanes[k] = -1.0
+                    for s0 in range(0, w - 15, 16):
+                        for k in range(16):
+                            v = pp[s0 + k]
+                            lanes[k] = v if v > lanes[k] else lanes[k]
+                    for s in range(w - w % 16, w):
+                        m = max(m, pp[s])
+                    for k in range(16):
+                        m = max(m, lanes[k])
+                if m >= best:
+                    for n in range(nx):
+                        ix = q + Q * rev[n]
+                        for s in range(w):
+                            v = p[n, s]
+                            if v >= best:
+                                k = (iz * Lx + ix) * Ls + c0 + s
+                                if v > best or k < kb:
+                                    best = v
+                                    kb = k
+    return kb, best
 
 
 _GRIDS = threading.local()
