@@ -6,7 +6,7 @@ import pytest
 from scipy import fft as sfft
 
 from radiomap.estimation.beamspace import _BeamGrid, _x_fft_tables
-from radiomap.estimation.common import phasors, refine_ml, synthesize, tone_refine
+from radiomap.estimation.common import _phasors_kernel, phasors, refine_ml, synthesize, tone_refine
 from radiomap.estimation.cpd import _residual, cp_als
 from radiomap.jit import jit_enabled
 
@@ -194,6 +194,39 @@ def test_refine_ml_equals_the_reference_with_the_residual_formed():
     r_fast = Y - synthesize(*fast, (nz, nx, S))
     r_start = Y - synthesize(*start, g_true * 0.9, (nz, nx, S))
     assert np.vdot(r_fast, r_fast).real < np.vdot(r_start, r_start).real
+
+
+@pytest.mark.parametrize("shape, R, fix", [((8, 8, 417), 10, (False, False)), ((4, 5, 40), 3, (False, False)),
+                                           ((1, 8, 60), 4, (True, False)), ((6, 1, 50), 2, (False, True))])
+def test_refine_ml_compiled_equals_numpy(shape, R, fix, monkeypatch):
+    """The compiled Levenberg-Marquardt iterations take the numpy path's steps: the same refined parameters to
+    rounding (well-posed noisy paths from a perturbed start; a dimension of length 1 keeps its frequency)."""
+    if not jit_enabled():
+        pytest.skip("numba not installed: only the numpy path runs")
+    rng = np.random.default_rng(R)
+    nu = [rng.uniform(-0.45, 0.45, R) * (n > 1) for n in shape]
+    g = (1.0 + rng.uniform(size=R)) * np.exp(2j * np.pi * rng.uniform(size=R))
+    Y = synthesize(*nu, g, shape) + 0.05 * _crandn(rng, *shape)
+    start = [(n + rng.uniform(-0.2, 0.2, R) / m) * (m > 1) for n, m in zip(nu, shape)]
+    fast = refine_ml(Y, *start, 0.9 * g, fix_z=fix[0], fix_x=fix[1])
+    monkeypatch.setenv("RADIOMAP_JIT", "0")
+    ref = refine_ml(Y, *start, 0.9 * g, fix_z=fix[0], fix_x=fix[1])
+    for a, b in zip(fast, ref):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
+    if fix[0]:
+        assert np.all(fast[0] == start[0])
+    if fix[1]:
+        assert np.all(fast[1] == start[1])
+    r_fast, r_start = (Y - synthesize(*p, shape) for p in (fast, (*start, 0.9 * g)))
+    assert np.vdot(r_fast, r_fast).real < np.vdot(r_start, r_start).real
+
+
+@pytest.mark.parametrize("n", [1, 8, 32, 33, 417])
+def test_phasors_kernel_equals_phasors(n):
+    if not jit_enabled():
+        pytest.skip("numba not installed: only the numpy path runs")
+    nu = np.random.default_rng(n).uniform(-0.5, 0.5, 7)
+    np.testing.assert_allclose(_phasors_kernel(n, nu), phasors(n, nu), rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("n", [1, 8, 32, 33, 417, 3333])
