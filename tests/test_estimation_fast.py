@@ -6,7 +6,8 @@ import pytest
 from scipy import fft as sfft
 
 from radiomap.estimation.beamspace import _BeamGrid, _x_fft_tables
-from radiomap.estimation.common import _phasors_kernel, phasors, refine_ml, synthesize, tone_refine
+from radiomap.estimation.common import (_phasors_kernel, gains_ls, phasors, refine_ml, response_matrix, synthesize,
+                                        tone_refine)
 from radiomap.estimation.cpd import _residual, cp_als
 from radiomap.jit import jit_enabled
 
@@ -219,6 +220,24 @@ def test_refine_ml_compiled_equals_numpy(shape, R, fix, monkeypatch):
         assert np.all(fast[1] == start[1])
     r_fast, r_start = (Y - synthesize(*p, shape) for p in (fast, (*start, 0.9 * g)))
     assert np.vdot(r_fast, r_fast).real < np.vdot(r_start, r_start).real
+
+
+@pytest.mark.parametrize("shape, R", [((8, 8, 417), 10), ((1, 8, 50), 3), ((4, 5, 40), 1), ((3, 3, 20), 0)])
+def test_gains_ls_compiled_equals_numpy(shape, R, monkeypatch):
+    """Compiled and numpy least-squares gains and inverse Grams agree to rounding, and the gains are the
+    least-squares solution of the formed response matrix."""
+    rng = np.random.default_rng(R)
+    nu = [rng.uniform(-0.5, 0.5, R) for _ in shape]
+    Y = synthesize(*nu, _crandn(rng, R), shape) + 0.05 * _crandn(rng, *shape) if R else _crandn(rng, *shape)
+    fast = gains_ls(Y, *nu)
+    monkeypatch.setenv("RADIOMAP_JIT", "0")
+    ref = gains_ls(Y, *nu)
+    assert fast[0].shape == (R,) and fast[1].shape == (R, R)
+    for a, b in zip(fast, ref):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * max(1.0, np.abs(b).max(initial=0.0)))
+    if R:
+        B = response_matrix(*nu, shape)
+        np.testing.assert_allclose(fast[0], np.linalg.lstsq(B, Y.ravel(), rcond=None)[0], rtol=1e-8, atol=1e-10)
 
 
 @pytest.mark.parametrize("n", [1, 8, 32, 33, 417])

@@ -335,12 +335,44 @@ def response_matrix(nu_z, nu_x, nu_d, shape) -> np.ndarray:
     return np.einsum("ir,jr,kr->ijkr", az_, ax_, d_).reshape(-1, len(np.atleast_1d(nu_z)))
 
 
+@njit
+def _gains_ls_kernel(y2, nz, nx, nu_z, nu_x, nu_d, ridge):
+    """:func:`gains_ls` compiled (the same sums; the (nz nx, S) x (S, R) product a BLAS call): (gain, inverse
+    Gram) for y2 = Y (nz nx, S) complex."""
+    S = y2.shape[1]
+    R = nu_z.shape[0]
+    az = _phasors_kernel(nz, nu_z)
+    ax = _phasors_kernel(nx, nu_x)
+    d = _phasors_kernel(S, nu_d)
+    gram = (np.conj(az.T) @ az) * (np.conj(ax.T) @ ax) * (np.conj(d.T) @ d)
+    t = y2 @ np.conj(d)  # (nz nx, R)
+    rhs = np.zeros(R, np.complex128)
+    for i in range(nz):
+        for j in range(nx):
+            for r in range(R):
+                rhs[r] += t[i * nx + j, r] * np.conj(az[i, r]) * np.conj(ax[j, r])
+    tr = 0.0
+    for r in range(R):
+        tr += gram[r, r].real
+    for r in range(R):
+        gram[r, r] += ridge * tr / R
+    inv = np.linalg.inv(gram)
+    return inv @ rhs, inv
+
+
 def gains_ls(Y: np.ndarray, nu_z, nu_x, nu_d, ridge: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares gains ``rho = B^+ vec(Y)`` using the Kronecker structure of B's columns.
 
     ``nu_d = -df tau``. Returns (gain (R,), inverse Gram (R, R)). Cost O(N_z N_x S R) instead of forming B.
+    Compiled where numba is available (:func:`_gains_ls_kernel`), else numpy; the two agree to rounding.
     """
     nz, nx, S = Y.shape
+    if jit_enabled():
+        nus = [np.ascontiguousarray(np.atleast_1d(n), dtype=np.float64) for n in (nu_z, nu_x, nu_d)]
+        if not len(nus[0]):
+            return np.zeros(0, complex), np.zeros((0, 0), complex)
+        return _gains_ls_kernel(np.ascontiguousarray(Y.reshape(nz * nx, S), dtype=np.complex128), nz, nx, *nus,
+                                float(ridge))
     az_, ax_, d_ = steering_factors(np.atleast_1d(nu_z), np.atleast_1d(nu_x), np.atleast_1d(nu_d), nz, nx, S)
     R = az_.shape[1]
     if R == 0:
