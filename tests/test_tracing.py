@@ -709,3 +709,24 @@ def test_ball_tree_nodes_hold_their_members():
                 assert n_rad[j] < 0
                 continue
             assert np.all(np.linalg.norm(ctr[m] - n_ctr[j], axis=1) + rad[m] <= n_rad[j])
+
+
+def test_repeated_trace_reuses_the_facets_until_a_mesh_changes():
+    """The facet grouping and the Open3D scene are kept for the next trace of the same meshes (tracer._scene_geometry):
+    a second trace gives the same paths and ray count (not accumulated); a mesh edited in place is grouped again and
+    traced as edited (a wall moved by 5 m moves its first-order path's delay)."""
+    sc = two_buildings_scene(10)
+    tr = Tracer(TraceConfig(max_order=2))
+    a = tr(sc)
+    fc_a, rays_a = tr.facets, tr.n_rays
+    b = tr(sc)
+    assert tr.facets is fc_a and tr.n_rays == rays_a > 0
+    assert np.array_equal(a.delay_s, b.delay_s) and np.array_equal(a.facets, b.facets)
+    other = Tracer(TraceConfig(max_order=2))
+    other(sc)
+    assert other.facets is fc_a  # shared across tracers too
+    sc.objects[1].mesh.vertices[:, 0] += 5.0  # building2 from x = 40 to x = 45, in place
+    c = tr(sc)
+    assert tr.facets is not fc_a and np.isclose(tr.facets.center[tr.facets.object == 1, 0], 45.0).all()
+    first = lambda p: np.sort(p.delay_s[(p.order == 1) & (p.objects[:, 0] == 1)])  # noqa: E731
+    assert len(first(c)) == len(first(a)) > 0 and np.all(first(c) > first(a))

@@ -27,7 +27,9 @@ with ``--ues 1000``, x 1000) UE samples, orders 2 and 3. On the real scenes the 
 street points (open sky above, 1.5 m over the ground) within 150 m of the BS. Each case runs in a
 fresh process, for its peak memory (max RSS), after a small trace that loads the numba kernels (so
 their compilation is excluded, as Sionna RT's is). Columns: wall time of the ``trace`` call, its
-CPU time (all threads of the process), of which the facet grouping and Open3D scene build, paths per
+CPU time (all threads of the process), of which the facet grouping and Open3D scene build, the median
+time of ``--warm`` later calls on the same scene (the tracer keeps the facets and the Open3D scene of the
+last traced meshes, as Sionna RT's timed calls reuse its loaded scene), paths per
 order, peak RSS, Open3D's ray rate on the scene, and, with ``--sionna`` (Sionna RT importable, with
 ``DRJIT_LIBLLVM_PATH`` pointing at ``libLLVM-19.so``), Sionna RT 2.2's ``PathSolver`` time for the
 same links in the same run (1e6 samples per source, specular reflection only: ``refraction=False``,
@@ -304,15 +306,22 @@ def run_case(spec: str) -> dict:
     """One ``--real`` case ``scene:n_ue:order`` (run in its own process by :func:`main`)."""
     import resource
 
-    name, n_ue, order = spec.split(":")
+    name, n_ue, order, warm = spec.split(":")
     warm_up_kernels()
     sc, ue = real_scene(name, int(n_ue))
     tr = Tracer(TraceConfig(max_order=int(order), scatter=False))
     t, c = time.perf_counter(), time.process_time()
     p = tr(sc)
     el, cpu = time.perf_counter() - t, time.process_time() - c
+    setup = tr.stats.get("t_setup_s", 0.0)
+    again = []  # later calls on the same scene (its facets and Open3D scene kept): Sionna RT's protocol
+    for _ in range(int(warm)):
+        t, c = time.perf_counter(), time.process_time()
+        tr(sc)
+        again.append((time.perf_counter() - t, time.process_time() - c))
     out = dict(name=name, tri=sc.n_triangles, facets=tr.stats["n_facets"], ues=len(ue), order=int(order), t=el,
-               cpu=cpu, setup=tr.stats.get("t_setup_s", 0.0),
+               cpu=cpu, setup=setup, t_warm=statistics.median([a for a, _ in again]) if again else None,
+               cpu_warm=statistics.median([b for _, b in again]) if again else None,
                orders=np.bincount(p.order[p.order >= 0], minlength=int(order) + 1).tolist(),
                rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, rate=ray_rate(sc, n=200_000),
                t_ue_vis=tr.stats.get("t_ue_visibility_s", 0.0), hidden_bs=tr.stats.get("facets_hidden_bs", 0))
@@ -369,6 +378,10 @@ def sionna_case(spec: str) -> dict:
                 orders_sionna=np.bincount(depth, minlength=int(order) + 1).tolist())
 
 
+def _num(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
 def _subprocess_json(args: list[str]) -> dict | None:
     import json
     import subprocess
@@ -381,7 +394,8 @@ def _subprocess_json(args: list[str]) -> dict | None:
     return json.loads(lines[-1])
 
 
-def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool, only: list[str] | None = None) -> None:
+def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool, only: list[str] | None = None,
+               warm: int = 2) -> None:
     names = [n for n in SIONNA_SCENES if sionna_scene_xml(n) is not None]
     if not names:
         print("(sionna-rt not installed: munich and etoile skipped)")
@@ -392,8 +406,9 @@ def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool, only:
     print(f"radiomap tracer on real and irregular meshes: 1 BS, no scattering, one run each in its own process, "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
     hdr = (f"{'scene':<16}{'triangles':>10}{'facets':>8}{'UEs':>6}{'order':>6}{'time s':>9}{'cpu s':>8}{'setup s':>8}"
+           f"{'warm s':>8}{'cpu s':>8}"
            f"{'paths LoS/1/2/3':>18}"
-           f"{'peak GB':>9}{'o3d rays/s':>12}{'sionna s':>10}{'cpu s':>8}{'ratio':>7}{'sionna paths':>18}"
+           f"{'peak GB':>9}{'o3d rays/s':>12}{'sionna s':>10}{'cpu s':>8}{'ratio':>7}{'warm':>7}{'sionna paths':>18}"
            f"{'found':>10}")
     print(hdr)
     print("-" * len(hdr))
@@ -402,10 +417,10 @@ def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool, only:
             for order in orders:
                 if name == "irregular_268k" and (n_ue < 1000 or order > 2):
                     continue
-                r = _subprocess_json(["--case", f"{name}:{n_ue}:{order}"])
+                r = _subprocess_json(["--case", f"{name}:{n_ue}:{order}:{warm}"])
                 if r is None:
                     continue
-                sio = "-", "-", "-", "-", "-"
+                sio = "-", "-", "-", "-", "-", "-"
                 if name == "t_junction" and (n_ue != ues[0] or not sionna_ok):
                     continue
                 if sionna and name in SIONNA_SCENES + ("t_junction",):
@@ -413,13 +428,16 @@ def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool, only:
                     if q:
                         sio = (f"{q['t_sionna']:.2f}", f"{q['t_sionna'] / r['t']:.2f}",
                                "/".join(map(str, q["orders_sionna"])), f"{q['found']}/{q['n_sionna']}",
-                               f"{q['cpu_sionna']:.2f}")
+                               f"{q['cpu_sionna']:.2f}",
+                               f"{q['t_sionna'] / r['t_warm']:.2f}" if r.get("t_warm") else "-")
                 print(f"{name:<16}{r['tri']:>10}{r['facets']:>8}{r['ues']:>6}{order:>6}{r['t']:>9.2f}{r['cpu']:>8.2f}"
-                      f"{r['setup']:>8.2f}"
+                      f"{r['setup']:>8.2f}{_num(r.get('t_warm')):>8}{_num(r.get('cpu_warm')):>8}"
                       f"{'/'.join(map(str, r['orders'])):>18}{r['rss_gb']:>9.2f}{r['rate']:>12.3g}{sio[0]:>10}"
-                      f"{sio[4]:>8}{sio[1]:>7}{sio[2]:>18}{sio[3]:>10}", flush=True)
-    print("cpu s: CPU time of all the process's threads during the timed call; ratio: Sionna RT time / radiomap time "
-          "(> 1: radiomap faster); found: Sionna RT paths that radiomap also "
+                      f"{sio[4]:>8}{sio[1]:>7}{sio[5]:>7}{sio[2]:>18}{sio[3]:>10}", flush=True)
+    print("cpu s: CPU time of all the process's threads during the timed call; warm s: the median of later calls on "
+          "the same scene (facet grouping and Open3D scene kept, as Sionna RT's timed calls reuse its loaded scene); "
+          "ratio: Sionna RT time / radiomap time (> 1: radiomap faster), warm: the same with the warm time; found: "
+          "Sionna RT paths that radiomap also "
           "has (same UE and order, delay within 1e-6, points within 5 cm).")
 
 
@@ -532,6 +550,7 @@ def main() -> int:
                     "irregular_10k, irregular_268k)")
     ap.add_argument("--big", action="store_true", help="with --real: add the 268k-triangle irregular city "
                                                        "(1000 UEs, order 2)")
+    ap.add_argument("--warm", type=int, default=2, help="with --real: later calls timed on the same scene (median)")
     ap.add_argument("--diffuse", action="store_true", help="only the diffuse-scattering table (t_junction)")
     ap.add_argument("--tile", type=float, default=2.0, help="with --diffuse: tile edge [m]")
     ap.add_argument("--diffuse-orders", type=int, nargs="+", default=[2, 3], help="with --diffuse: max orders")
@@ -549,7 +568,7 @@ def main() -> int:
         crop_table(args.munich_crop, args.sionna, args.ues[0])
         return 0
     if args.real:
-        real_table(args.ues, args.sionna, args.orders, args.big, args.scenes)
+        real_table(args.ues, args.sionna, args.orders, args.big, args.scenes, args.warm)
         return 0
     if args.diffuse:
         diffuse_table(args.repeats, args.tile, args.diffuse_orders)

@@ -48,7 +48,7 @@ Exact pruning: each step below removes only candidates that provably give no pat
    ``f_n``, so inside the chain's last beam; (chain, UE) candidates come from the same circular-cone
    test on a spatial index of the UE samples (a sparse join instead of the dense chain x UE matrix).
    Compiled, at the last order, the join runs while the chains are extended
-   (:func:`_child_ue_kernel`), and only chains with a candidate UE are built (on Munich x 100 UEs,
+   (:func:`_child_ue_walk`, on the polygon cut by step 8), and only chains with a candidate UE are built (on Munich x 100 UEs,
    77k of 1.36 M second-order chains).
 8. *Lit polygons* (compiled kernels, ``inside_tol_m <= 1e-9``; :func:`_lit_rows_kernel`): the point ``p_m`` on ``f_m`` lies
    in a convex polygon ``A_m``: ``A_1`` is ``f_1``'s hull, and ``A_(m+1)`` is ``f_(m+1)``'s hull cut
@@ -82,7 +82,11 @@ finds the same paths (tests compare both).
 
 Chains are produced and evaluated in chunks of ``chunk`` rows (memory stays bounded whatever the
 number of chains), sorted by facet sequence, so within a link the paths come out in the same order
-whatever the chunking.
+whatever the chunking; the (chain, UE) candidates of a chunk are traced back and tested for blockage one
+join chunk at a time (:meth:`Tracer._trace_back`), the segments one after the other (the UE's first), each
+cast only for the candidates still unblocked: the same per-ray test, fewer rays. A scene's facets and
+Open3D scene are kept for the next trace of the same meshes (:func:`_scene_geometry`, keyed by a digest
+of the meshes).
 
 Nothing is sampled: every geometrically valid, unblocked path of order <= ``max_order`` (at most 3)
 is found (up to the tolerances of :class:`TraceConfig`). Facets of open objects (thin walls, ground)
@@ -111,6 +115,7 @@ Angles: ``aod`` (azimuth, elevation) [rad] of the departure direction in the BS'
 """
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 from collections.abc import Iterator
@@ -452,72 +457,73 @@ def _tree_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.
 
 
 @njit
-def _child_ue_kernel(rr: np.ndarray, kk: np.ndarray, img_new: np.ndarray, a_new: np.ndarray, cone: np.ndarray,
-                     ecnt: np.ndarray, apex: np.ndarray, dist_a: np.ndarray, last: np.ndarray, sg_last: np.ndarray,
-                     hull: np.ndarray, hull_count: np.ndarray, normal: np.ndarray, offset: np.ndarray, tol: float,
-                     ue: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                     members: np.ndarray, depth: int):
-    """Step 7 with 8 for new chains of the last order before they are built (:meth:`Tracer._extend` with
-    ``ue_join``): for new chain p (beam row ``rr[p]`` of its parent, facet ``kk[p]``, image ``img_new[p]`` at
-    ``a_new[p]`` from plane k) its lit polygon (k's hull cut to the parent's beam, as in :func:`_lit_rows_kernel`),
-    that beam's side planes and circular cone, and the UE samples of the :func:`_ball_tree` ``n_*`` inside them
-    (:func:`_tree_walk`) that lie strictly on the reflecting side of plane k (the side test of :meth:`Tracer._evaluate`,
-    here also on the tree's balls). Returns (chain, UE) pairs (P,), (P,) sorted by chain then UE, and the member
+def _child_ue_walk(p: int, buf: np.ndarray, c: int, k: int, ap: np.ndarray, a_new: float, apex: np.ndarray,
+                   hull: np.ndarray, hull_count: np.ndarray, normal: np.ndarray, offset: np.ndarray, tol: float,
+                   ue: np.ndarray, zero: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray,
+                   hi: np.ndarray, members: np.ndarray, depth: int, pl: np.ndarray, po: np.ndarray, hn: np.ndarray,
+                   out_r: np.ndarray, out_k: np.ndarray, n: int, stack: np.ndarray):
+    """Step 7 with 8 for one new chain p of the last order before it is built: its lit polygon ``buf[:c]`` (facet k's
+    hull cut to the parent's beam by :func:`_beam_cut`, ``c != 0``; a sliver or an overflow, ``c < 3``, is replaced by
+    k's hull), the circular cone and side planes of the beam from its image ``ap`` (at ``a_new`` from plane k) through
+    it, and the UE samples of the :func:`_ball_tree` ``n_*`` inside them (:func:`_tree_walk`) that lie strictly on the
+    reflecting side of plane k, the side of the parent's image ``apex`` (the side test of :meth:`Tracer._evaluate`,
+    here also on the tree's balls). Appends (p, UE) pairs at ``n``; returns the arrays, the count and the member
     tests."""
-    n_p = kk.shape[0]
-    cap = hull.shape[1] + cone.shape[1] + 4
-    buf = np.zeros((cap, 3))
-    tmp = np.zeros((cap, 3))
-    pl = np.zeros((cap, 3))
-    po = np.zeros(cap)
-    zero = np.zeros(ue.shape[0])
-    out_r = np.empty(max(16, n_p), np.int64)
-    out_k = np.empty(max(16, n_p), np.int64)
-    stack = np.empty(2 * depth + 4, np.int64)
-    n = 0
-    tests = 0
-    hn = np.zeros(3)
-    for p in range(n_p):
-        k, r = kk[p], rr[p]
-        lf = last[r]
-        c = _beam_cut(hull, hull_count, k, cone[r], ecnt[r], apex[r], dist_a[r], normal[lf], offset[lf], sg_last[r],
-                      tol, buf, tmp)
-        if c == 0:
-            continue
-        if c < 3:  # a sliver or an overflow: k's hull
-            c = hull_count[k]
-            for j in range(c):
-                buf[j, 0], buf[j, 1], buf[j, 2] = hull[k, j, 0], hull[k, j, 1], hull[k, j, 2]
-        ap = img_new[p]
-        _poly_planes(buf, c, ap, pl)
-        m0 = m1 = m2 = 0.0
+    if c < 3:  # a sliver or an overflow: k's hull
+        c = hull_count[k]
         for j in range(c):
-            m0 += buf[j, 0] / c
-            m1 += buf[j, 1] / c
-            m2 += buf[j, 2] / c
-        x0, x1, x2 = m0 - ap[0], m1 - ap[1], m2 - ap[2]
-        nn = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-        if nn > 0:
-            x0, x1, x2 = x0 / nn, x1 / nn, x2 / nn
-        half = 0.0
-        for j in range(c):
-            b0, b1, b2 = buf[j, 0] - ap[0], buf[j, 1] - ap[1], buf[j, 2] - ap[2]
-            c0, c1, c2 = b1 * x2 - b2 * x1, b2 * x0 - b0 * x2, b0 * x1 - b1 * x0
-            ang = np.arctan2(np.sqrt(c0 * c0 + c1 * c1 + c2 * c2), b0 * x0 + b1 * x1 + b2 * x2)
-            if ang > half:
-                half = ang
-        half += 1e-8 * max(1.0, 1.0 / max(a_new[p], 1e-300))
+            buf[j, 0], buf[j, 1], buf[j, 2] = hull[k, j, 0], hull[k, j, 1], hull[k, j, 2]
+    m0 = m1 = m2 = 0.0
+    for j in range(c):
+        m0 += buf[j, 0] / c
+        m1 += buf[j, 1] / c
+        m2 += buf[j, 2] / c
+    x0, x1, x2 = m0 - ap[0], m1 - ap[1], m2 - ap[2]
+    nn = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    if nn > 0:
+        x0, x1, x2 = x0 / nn, x1 / nn, x2 / nn
+    half = 0.0
+    for j in range(c):
+        b0, b1, b2 = buf[j, 0] - ap[0], buf[j, 1] - ap[1], buf[j, 2] - ap[2]
+        c0, c1, c2 = b1 * x2 - b2 * x1, b2 * x0 - b0 * x2, b0 * x1 - b1 * x0
+        ang = np.arctan2(np.sqrt(c0 * c0 + c1 * c1 + c2 * c2), b0 * x0 + b1 * x1 + b2 * x2)
+        if ang > half:
+            half = ang
+    half += 1e-8 * max(1.0, 1.0 / max(a_new, 1e-300))
+    # the UE strictly on the reflecting side of plane k: the side of the parent's image (I_n, the apex)
+    sk = 1.0 if apex[0] * normal[k, 0] + apex[1] * normal[k, 1] + apex[2] * normal[k, 2] > offset[k] else -1.0
+    for d in range(3):
+        hn[d] = sk * normal[k, d]
+    # the walk with the circular cone and the side only; the side planes (costlier to build) are then tested on
+    # the members it found, with _tree_walk's member test: the same members as one walk with the planes (the node
+    # tests only prune), and most new chains have none
+    n0 = n
+    out_r, out_k, n, t = _tree_walk(p, ap[0], ap[1], ap[2], x0, x1, x2, np.cos(half), np.sin(half),
+                                    half >= 0.5 * np.pi, ue, zero, n_ctr, n_rad, lo, hi, members, depth, tol, pl,
+                                    po, 0, a_new, out_r, out_k, n, stack, hn, sk * offset[k])
+    if n == n0:
+        return out_r, out_k, n, t
+    _poly_planes(buf, c, ap, pl)
+    for e in range(c):
+        po[e] = pl[e, 0] * ap[0] + pl[e, 1] * ap[1] + pl[e, 2] * ap[2]
+    m = n0
+    for jj in range(n0, n):
+        u = out_k[jj]
+        ptol = tol
+        if a_new > 0.0 and c > 0:
+            dd = np.sqrt((ue[u, 0] - ap[0]) ** 2 + (ue[u, 1] - ap[1]) ** 2 + (ue[u, 2] - ap[2]) ** 2) + zero[u]
+            ptol = _beam_slack(dd, a_new, tol)
+        inside = True
         for e in range(c):
-            po[e] = pl[e, 0] * ap[0] + pl[e, 1] * ap[1] + pl[e, 2] * ap[2]
-        # the UE strictly on the reflecting side of plane k: the side of the parent's image (I_n, the apex)
-        sk = 1.0 if apex[r, 0] * normal[k, 0] + apex[r, 1] * normal[k, 1] + apex[r, 2] * normal[k, 2] > offset[k] else -1.0
-        for d in range(3):
-            hn[d] = sk * normal[k, d]
-        out_r, out_k, n, t = _tree_walk(p, ap[0], ap[1], ap[2], x0, x1, x2, np.cos(half), np.sin(half),
-                                        half >= 0.5 * np.pi, ue, zero, n_ctr, n_rad, lo, hi, members, depth, tol, pl,
-                                        po, c, a_new[p], out_r, out_k, n, stack, hn, sk * offset[k])
-        tests += t
-    return out_r[:n], out_k[:n], tests
+            v = pl[e, 0] * ue[u, 0] + pl[e, 1] * ue[u, 1] + pl[e, 2] * ue[u, 2] - po[e]
+            if not v >= -zero[u] - ptol:
+                inside = False
+                break
+        if inside:
+            out_k[m] = u
+            m += 1
+    n = m
+    return out_r, out_k, n, t
 
 
 @njit
@@ -535,19 +541,35 @@ def _hull_reaches(hull: np.ndarray, hull_count: np.ndarray, f: int, normal: np.n
 def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np.ndarray, apex: np.ndarray,
                          sg_last: np.ndarray, cone: np.ndarray, normal: np.ndarray, offset: np.ndarray,
                          two_sided: np.ndarray, center: np.ndarray, radius: np.ndarray, hull: np.ndarray,
-                         hull_count: np.ndarray, tol: float, ecnt: np.ndarray, dist_a: np.ndarray, cut: bool):
+                         hull_count: np.ndarray, tol: float, ecnt: np.ndarray, dist_a: np.ndarray, cut: bool,
+                         ue_join: bool, ue: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray,
+                         hi: np.ndarray, members: np.ndarray, depth: int):
     """Compiled steps 2-6 of :meth:`Tracer._extend` for each (parent ``q``, beam row ``rr``, facet ``kk``) pair:
-    ``k != f_n``, the apex on a reflecting side of plane k, the sphere and hull reach tests and the exact beam test
-    on k's hull, in the numpy code's formulas (each a necessary condition with the ``tol`` slack). With ``cut``
-    (``cone`` then holds the side planes of the beams through the parents' lit polygons, ``ecnt`` (R,) of them per
-    row, ``dist_a`` (Q,) the apexes' distances to the last facet's plane), step 6 becomes the lit-polygon cut of
-    step 8 of the module docstring: k's hull cut to the whole beam must keep a vertex. Returns the kept mask (P,)
-    and the apex's signed distance to plane k (P,)."""
+    ``k != f_n``, the apex on a reflecting side of plane k, the sphere and hull reach tests and the exact beam test on
+    k's hull, in the numpy code's formulas (each a necessary condition with the ``tol`` slack).
+    With ``cut`` (``cone`` then holds the side planes of the beams through the parents' lit polygons, ``ecnt`` (R,) of
+    them per row, ``dist_a`` (Q,) the apexes' distances to the last facet's plane), step 6 becomes the lit-polygon cut
+    of step 8 of the module docstring: k's hull cut to the whole beam must keep a vertex; with ``ue_join`` too (the
+    last order) the cut polygon goes on to step 7 (:func:`_child_ue_walk` on the UE tree ``n_*``) and a pair is kept
+    only with a candidate UE. Returns the kept mask (P,), the apex's signed distance to plane k (P,), the (pair, UE)
+    candidates (sorted), the pairs through the cut and the UE member tests."""
     n = q.shape[0]
     keep = np.zeros(n, np.bool_)
     s_out = np.zeros(n)
-    buf = np.zeros((hull.shape[1] + cone.shape[1] + 4, 3))
+    cap_b = hull.shape[1] + cone.shape[1] + 4
+    buf = np.zeros((cap_b, 3))
     tmp = np.zeros_like(buf)
+    pl = np.zeros((cap_b, 3))
+    po = np.zeros(cap_b)
+    zero = np.zeros(ue.shape[0])
+    ap = np.zeros(3)
+    hn = np.zeros(3)
+    pr = np.empty(16, np.int64)
+    pu = np.empty(16, np.int64)
+    stack = np.empty(2 * depth + 4, np.int64)
+    n_pairs = 0
+    joined = 0
+    tests = 0
     for p in range(n):
         k, i, r = kk[p], q[p], rr[p]
         lf = last[i]
@@ -570,9 +592,22 @@ def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np
                 and _hull_reaches(hull, hull_count, lf, normal, offset, k, sk, tol)):
             continue
         if cut:  # 8. k's hull cut to the beam through the parent's lit polygon keeps a vertex
-            if _beam_cut(hull, hull_count, k, cone[r], ecnt[r], apex[i], dist_a[i], normal[lf], offset[lf], sg, tol,
-                         buf, tmp) == 0:
+            c = _beam_cut(hull, hull_count, k, cone[r], ecnt[r], apex[i], dist_a[i], normal[lf], offset[lf], sg, tol,
+                          buf, tmp)
+            if c == 0:
                 continue
+            if ue_join:  # 7. a UE in the beam through the new chain's lit polygon (that cut polygon)
+                joined += 1
+                ap[0] = a0 - 2.0 * s * normal[k, 0]
+                ap[1] = a1 - 2.0 * s * normal[k, 1]
+                ap[2] = a2 - 2.0 * s * normal[k, 2]
+                n0 = n_pairs
+                pr, pu, n_pairs, t = _child_ue_walk(p, buf, c, k, ap, abs(s), apex[i], hull, hull_count, normal,
+                                                    offset, tol, ue, zero, n_ctr, n_rad, lo, hi, members, depth, pl,
+                                                    po, hn, pr, pu, n_pairs, stack)
+                tests += t
+                if n_pairs == n0:
+                    continue
             keep[p] = True
             s_out[p] = s
             continue
@@ -592,7 +627,7 @@ def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np
             continue
         keep[p] = True
         s_out[p] = s
-    return keep, s_out
+    return keep, s_out, pr[:n_pairs], pu[:n_pairs], joined, tests
 
 
 # ---------------------------------------------------------------- lit polygons (compiled only; module docstring, step 8)
@@ -791,6 +826,32 @@ def _crossing_in_facet(fc: Facets, src: np.ndarray, src_u: np.ndarray, src_v: np
     return inside, src[inside] + t[inside, None] * (dst[inside] - src[inside])
 
 
+_GEOMETRY: dict[bytes, tuple[Facets, RayCaster]] = {}  # the last traced mesh's facets and ray caster
+
+
+def _scene_geometry(scene, nthreads: int) -> tuple[Facets, RayCaster]:
+    """Facets (:func:`radiomap.geometry.facets.scene_facets`) and Open3D ray caster of a scene's meshes, kept for the
+    next trace of the same meshes: the key is a BLAKE2 digest of every object's vertices and triangles (in object
+    order) and ``nthreads``, so an edited mesh (even in place) is grouped again. One scene is kept. The facets are
+    shared by those traces (:attr:`Tracer.facets`): read them, do not write into them."""
+    h = hashlib.blake2b(digest_size=20)
+    h.update(np.int64(nthreads).tobytes())
+    for o in scene.objects:
+        v = np.ascontiguousarray(o.mesh.vertices, dtype=np.float64)
+        f = np.ascontiguousarray(o.mesh.triangles, dtype=np.int64)
+        h.update(np.array([len(v), len(f)], np.int64).tobytes())
+        h.update(v.tobytes())
+        h.update(f.tobytes())
+    key = h.digest()
+    hit = _GEOMETRY.get(key)
+    if hit is None:
+        fc = scene_facets(scene)
+        hit = (fc, RayCaster(fc.vertices, fc.triangles, nthreads=nthreads))
+        _GEOMETRY.clear()
+        _GEOMETRY[key] = hit
+    return hit
+
+
 class Tracer:
     """Configured exact image-method tracer.
 
@@ -811,7 +872,8 @@ class Tracer:
         Counts and timings of the last call (facets, candidate pairs, shadowed facets, rays, seconds
         per stage).
     facets : Facets
-        Planar facets of the last traced scene (``Paths.facets`` indexes them).
+        Planar facets of the last traced scene (``Paths.facets`` indexes them; shared with later traces of the same
+        meshes, which reuse the facet grouping and the Open3D scene: read only).
 
     Examples
     --------
@@ -844,9 +906,9 @@ class Tracer:
         self.stats = {"n_triangles": scene.n_triangles, "n_facets": 0, "pairs_order2": 0}
         if len(bs) == 0 or len(ue) == 0:
             return Paths(**meta)
-        fc = scene_facets(scene)
+        fc, caster = _scene_geometry(scene, cfg.nthreads)
+        rays0 = caster.n_rays
         self.facets = fc
-        caster = RayCaster(fc.vertices, fc.triangles, nthreads=cfg.nthreads)
         self.stats["n_facets"] = len(fc)
         self.stats["t_setup_s"] = time.perf_counter() - t0
         eta_obj = np.array([scene.material(o.material).complex_permittivity(scene.frequency_hz)
@@ -940,7 +1002,7 @@ class Tracer:
             self.stats["t_diffuse_s"] = time.perf_counter() - td
         if cfg.max_paths_per_link:
             out = out.strongest(cfg.max_paths_per_link)
-        self.n_rays = caster.n_rays
+        self.n_rays = caster.n_rays - rays0
         self.stats.update({f"t_{k}_s": v for k, v in t_stage.items()})
         self.stats.update(t_finish_s=time.perf_counter() - t, t_total_s=time.perf_counter() - t0, n_rays=self.n_rays,
                           n_paths=len(out))
@@ -1033,16 +1095,13 @@ class Tracer:
         between ``I_n`` and the point on ``k``); and the chain's length lower bound (bounding-sphere
         gaps) stays within the length bound. ``cols`` restricts the facets ``k`` (a superset of
         every facet that can be next; default all). With ``ue`` (UE samples (U, 3); compiled, last order) step 7
-        runs here on each new chain's lit beam (:func:`_child_ue_kernel`) and only chains with a candidate UE
-        are built, with their pairs in ``ue_pairs``.
+        runs here on each new chain's lit beam (:func:`_child_ue_walk` in :func:`_extend_tests_kernel`, on the lit
+        polygon cut there) and only chains with a candidate UE are built, with their pairs in ``ue_pairs``.
         """
-        cfg = self.cfg
-        tol = cfg.side_tol_m
         n_f = len(fc)
         if len(ch) == 0 or n_f < 2:
             return
         m = fc.hull.shape[1]
-        hull = fc.hull
         last = np.ascontiguousarray(ch.fac[:, -1])
         apex = np.ascontiguousarray(ch.img[:, -1])
         sg_last = np.ascontiguousarray(ch.sg[:, -1])
@@ -1088,32 +1147,16 @@ class Tracer:
             self._count("extend_cone_kept", len(rr))
             kk = cols[kk]
             q = rr + r0
-            q, kk, s_k = self._extend_tests(fc, q, rr, kk, last, apex, sg_last, cone, me,
-                                            (cnt, ch.a[:, -1]) if lit else None)
+            ue_tree = None
+            if ue is not None and lit:
+                if self._ue_groups is None:
+                    self._ue_groups = self._join_index(ue, np.zeros(len(ue)))
+                ue_tree = (ue, self._ue_groups[1])
+            q, kk, s_k, pairs = self._extend_tests(fc, q, rr, kk, last, apex, sg_last, cone, me,
+                                                   (cnt, ch.a[:, -1]) if lit else None, ue_tree, ch.fac.shape[1] + 1)
             if len(q) == 0:
                 continue
             new_img = apex[q] - 2.0 * s_k[:, None] * fc.normal[kk]
-            pairs = None
-            if ue is not None and lit:
-                self._count(f"chains_order{ch.fac.shape[1] + 1}_joined", len(q))
-                if self._ue_groups is None:
-                    self._ue_groups = self._join_index(ue, np.zeros(len(ue)))
-                n_ctr, n_rad, lo, hi, members, depth = self._ue_groups[1]
-                c = np.ascontiguousarray
-                pq, pu, tests = _child_ue_kernel(c(q - r0, dtype=np.int64), c(kk, dtype=np.int64), c(new_img),
-                                                 c(np.abs(s_k)), c(cone), c(cnt, dtype=np.int64), c(ap, dtype=float),
-                                                 c(ch.a[rs, -1], dtype=float), c(li, dtype=np.int64),
-                                                 c(sg_last[rs], dtype=float), c(fc.hull),
-                                                 c(fc.hull_count, dtype=np.int64), c(fc.normal), c(fc.offset),
-                                                 float(cfg.side_tol_m), c(ue, dtype=float), n_ctr, n_rad, lo, hi,
-                                                 members, int(depth))
-                self._count("cone_member_tests", tests)
-                has = np.zeros(len(q), dtype=bool)
-                has[pq] = True
-                pairs = ((np.cumsum(has) - 1)[pq], pu)
-                q, kk, s_k, new_img = q[has], kk[has], s_k[has], new_img[has]
-                if len(q) == 0:
-                    continue
             gap = np.linalg.norm(fc.center[last[q]] - fc.center[kk], axis=1) - fc.radius[last[q]] - fc.radius[kk]
             yield _Chains(np.column_stack([ch.fac[q], kk]), np.concatenate([ch.img[q], new_img[:, None]], axis=1),
                           np.column_stack([ch.sg[q], np.sign(s_k)]), np.column_stack([ch.a[q], np.abs(s_k)]),
@@ -1166,23 +1209,33 @@ class Tracer:
         self._count(f"lit_empty_order{ch.fac.shape[1]}", int((~live).sum()))
         return poly, cnt, planes, mean, live
 
-    def _extend_tests(self, fc: Facets, q, rr, kk, last, apex, sg_last, cone, me: int, lit=None):
+    def _extend_tests(self, fc: Facets, q, rr, kk, last, apex, sg_last, cone, me: int, lit=None, ue_tree=None,
+                      order: int = 0):
         """Steps 2-6 of :meth:`_extend` on (parent ``q``, beam row ``rr``, facet ``kk``) pairs; returns the kept
-        parents, facets and the apex's signed distance ``s_k`` to plane k (numpy, or the compiled
-        :func:`_extend_tests_kernel`: the same tests; with ``lit`` = (edges per beam row (R,), the apexes' distances
-        to their last facet's plane (Q,)) the kernel runs step 8 on the lit-polygon beams ``cone`` instead of 6)."""
+        parents, facets, the apex's signed distance ``s_k`` to plane k and the (kept pair, UE) candidates or None
+        (numpy, or the compiled :func:`_extend_tests_kernel`: the same tests; with ``lit`` = (edges per beam row (R,),
+        the apexes' distances to their last facet's plane (Q,)) the kernel runs step 8 on the lit-polygon beams
+        ``cone`` instead of 6, and with ``ue_tree`` = (UE samples (U, 3), their :func:`_ball_tree`) step 7 on each new
+        chain: only pairs with a candidate UE are kept; ``order``: the new chains' order, for the counters)."""
         tol = self.cfg.side_tol_m
         hull, m = fc.hull, fc.hull.shape[1]
         if jit_enabled() and len(q):
             c = np.ascontiguousarray
             ecnt, dist_a = lit if lit is not None else (np.zeros(1, np.int64), np.zeros(1))
-            keep, s_all = _extend_tests_kernel(c(q, dtype=np.int64), c(rr, dtype=np.int64), c(kk, dtype=np.int64),
-                                               c(last, dtype=np.int64), c(apex, dtype=float), c(sg_last, dtype=float),
-                                               c(cone, dtype=float), c(fc.normal), c(fc.offset), c(fc.two_sided),
-                                               c(fc.center), c(fc.radius), c(hull), c(fc.hull_count, dtype=np.int64),
-                                               float(tol), c(ecnt, dtype=np.int64), c(dist_a, dtype=float),
-                                               lit is not None)
-            return q[keep], kk[keep], s_all[keep]
+            ue, tree = ue_tree if ue_tree is not None else (np.zeros((0, 3)), _ball_tree(np.zeros((0, 3)), np.zeros(0)))
+            n_ctr, n_rad, lo, hi, members, depth = tree
+            keep, s_all, pq, pu, joined, tests = _extend_tests_kernel(
+                c(q, dtype=np.int64), c(rr, dtype=np.int64), c(kk, dtype=np.int64), c(last, dtype=np.int64),
+                c(apex, dtype=float), c(sg_last, dtype=float), c(cone, dtype=float), c(fc.normal), c(fc.offset),
+                c(fc.two_sided), c(fc.center), c(fc.radius), c(hull), c(fc.hull_count, dtype=np.int64), float(tol),
+                c(ecnt, dtype=np.int64), c(dist_a, dtype=float), lit is not None, ue_tree is not None,
+                c(ue, dtype=float), n_ctr, n_rad, lo, hi, members, int(depth))
+            pairs = None
+            if ue_tree is not None:
+                self._count(f"chains_order{order}_joined", joined)
+                self._count("cone_member_tests", tests)
+                pairs = ((np.cumsum(keep) - 1)[pq], pu)
+            return q[keep], kk[keep], s_all[keep], pairs
         keep = kk != last[q]
         q, rr, kk = q[keep], rr[keep], kk[keep]
         # 2. the apex on a reflecting side of plane k
@@ -1198,7 +1251,7 @@ class Tracer:
         lq = last[q]
         # 4. facet k reaches into the half-space in front of the last facet (where the reflected wave travels)
         if len(q) == 0:
-            return q, kk, np.zeros(0)
+            return q, kk, np.zeros(0), None
         mk = int(fc.hull_count[kk].max())  # padded hull vertices repeat the last one: slicing keeps every test
         vk = np.einsum("pmk,pk->pm", hull[kk, :mk], fc.normal[lq]) - fc.offset[lq][:, None]
         keep = np.max(vk * sg_last[q][:, None], axis=1) > -tol
@@ -1207,7 +1260,7 @@ class Tracer:
         keep &= np.max(vl * np.sign(s_k)[:, None], axis=1) > -tol
         q, rr, kk, s_k = q[keep], rr[keep], kk[keep], s_k[keep]
         if len(q) == 0:
-            return q, kk, np.zeros(0)
+            return q, kk, np.zeros(0), None
         # 6. exact beam test: facet k's hull not entirely outside one side plane of the cone
         outside = np.zeros(len(q), dtype=bool)
         ce, cv = fc.hull_count[last[q]], fc.hull_count[kk]
@@ -1221,7 +1274,7 @@ class Tracer:
                 outside[sel] = np.any(np.all(vals < -1e-9 * np.linalg.norm(rel, axis=2)[:, None, :] - tol,
                                              axis=2), axis=1)
         q, kk, s_k = q[~outside], kk[~outside], s_k[~outside]
-        return q, kk, s_k
+        return q, kk, s_k, None
 
     @staticmethod
     def _join_index(ctr: np.ndarray, rad: np.ndarray):
@@ -1330,7 +1383,6 @@ class Tracer:
         cfg = self.cfg
         tol = cfg.side_tol_m
         n = ch.fac.shape[1]
-        width = self._width
         if len(ch) == 0:
             return self._empty_rec()
         last = ch.fac[:, -1]
@@ -1338,7 +1390,7 @@ class Tracer:
         sg_n = ch.sg[:, -1]
         i_u = np.einsum("ij,ij->i", i_n, fc.basis_u[last])
         i_v = np.einsum("ij,ij->i", i_n, fc.basis_v[last])
-        us, ks, ps = [], [], []
+        recs: list[_Rec] = []
 
         def crossing(uu, kk, su):
             if np.isfinite(self._lmax):  # the path length is |I_n - UE|
@@ -1347,9 +1399,10 @@ class Tracer:
             a = ch.a[kk, -1]
             t = a / (a + su)
             inside, q = _crossing_in_facet(fc, i_n[kk], i_u[kk], i_v[kk], ue[uu], t, last[kk], cfg.inside_tol_m)
-            us.append(uu[inside]), ks.append(kk[inside]), ps.append(q)
             self._count(f"o{n}_pairs_side", len(kk))
             self._count(f"o{n}_pairs_in_last", len(q))
+            if len(q):  # traced back and tested at once: the pairs of one join chunk at a time (bounded memory)
+                recs.append(self._trace_back(b, p, ue, fc, caster, ch, uu[inside], kk[inside], q))
 
         if self._use_vis:  # sparse: only UE samples inside the chain's beam (and not hidden from the last facet)
             if self._ue_groups is None:
@@ -1388,8 +1441,6 @@ class Tracer:
                 su = (np.einsum("ij,ij->i", ue[uu], fc.normal[f]) - fc.offset[f]) * sg_n[kk]
                 keep = su > tol
                 crossing(uu[keep], kk[keep], su[keep])
-            if not us:
-                return self._empty_rec()
         else:
             pstep = max(1, min(len(ch), cfg.chunk))
             ustep = max(1, cfg.chunk // pstep)
@@ -1399,8 +1450,21 @@ class Tracer:
                     s = (ue[u0:u0 + ustep] @ fc.normal[last[ksl]].T - fc.offset[last[ksl]]) * sg_n[ksl]
                     uu, kk = np.nonzero(s > tol)
                     crossing(uu + u0, kk + k0, s[uu, kk])
-        uu, kk = np.concatenate(us), np.concatenate(ks)
-        pts = [np.concatenate(ps)]  # points from the last facet back to the first
+        if not recs:
+            return self._empty_rec()
+        if len(recs) == 1:
+            return recs[0]
+        return _Rec(*(np.concatenate([getattr(r, k) for r in recs]) for k in _Rec.__dataclass_fields__))
+
+    def _trace_back(self, b: int, p: np.ndarray, ue: np.ndarray, fc: Facets, caster: RayCaster, ch: _Chains,
+                    uu: np.ndarray, kk: np.ndarray, q: np.ndarray) -> _Rec:
+        """Paths of (UE ``uu``, chain ``kk``) pairs whose crossing ``q`` (P, 3) lies inside the chain's last facet
+        (:meth:`_evaluate`): the points on the earlier facets back to the first, then blockage."""
+        cfg = self.cfg
+        tol = cfg.side_tol_m
+        n = ch.fac.shape[1]
+        width = self._width
+        pts = [q]  # points from the last facet back to the first
         for m in range(n - 2, -1, -1):
             x = pts[-1]
             f = ch.fac[kk, m]
@@ -1416,11 +1480,16 @@ class Tracer:
             uu, kk = uu[inside], kk[inside]
             pts = [q[inside] for q in pts] + [pm[inside]]
         pts = pts[::-1]  # from the BS side
-        cnt = len(uu)
-        self._count(f"o{n}_pairs_traced", cnt)
-        starts = np.concatenate([np.broadcast_to(p, pts[0].shape)] + pts)
-        ends = np.concatenate(pts + [ue[uu]])
-        free = ~caster.blocked(starts, ends, cfg.eps_m).reshape(n + 1, cnt).any(axis=0)
+        self._count(f"o{n}_pairs_traced", len(uu))
+        # every segment unblocked: cast one segment after the other (the UE's first), each only for the paths that
+        # are still free (per ray, the same test as casting them all)
+        ends = [np.broadcast_to(p, (len(uu), 3))] + pts + [ue[uu]]
+        free = np.ones(len(uu), dtype=bool)
+        for s in range(n, -1, -1):
+            j = np.flatnonzero(free)
+            if len(j) == 0:
+                break
+            free[j] = ~caster.blocked(ends[s][j], ends[s + 1][j], cfg.eps_m)
         uu, kk = uu[free], kk[free]
         cnt = len(uu)
         out = np.full((cnt, width, 3), np.nan)
@@ -1429,7 +1498,7 @@ class Tracer:
         fac[:, :n] = ch.fac[kk]
         obj = np.where(fac >= 0, fc.object[np.maximum(fac, 0)], -1)
         return _Rec(np.full(cnt, b), uu, np.full(cnt, n, np.int64), out, fac, obj, np.full(cnt, -1, np.int64),
-                    i_n[kk])
+                    ch.img[kk, -1])
 
     def _ue_visibility(self, ue: np.ndarray, fc: Facets, caster: RayCaster) -> tuple[np.ndarray, np.ndarray]:
         """CSR (indptr (K + 1,), UE ids) of the UE samples each facet may be the last reflector for.
