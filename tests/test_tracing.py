@@ -730,3 +730,30 @@ def test_repeated_trace_reuses_the_facets_until_a_mesh_changes():
     assert tr.facets is not fc_a and np.isclose(tr.facets.center[tr.facets.object == 1, 0], 45.0).all()
     first = lambda p: np.sort(p.delay_s[(p.order == 1) & (p.objects[:, 0] == 1)])  # noqa: E731
     assert len(first(c)) == len(first(a)) > 0 and np.all(first(c) > first(a))
+
+
+def test_compiled_in_facet_test_is_the_numpy_test(monkeypatch):
+    """Facets.contains_uv compiled (geometry.facets._in_hulls_kernel, each facet's own hull edges) gives the numpy
+    test's answer on an irregular city (rectangles, convex and non-convex facets, many hull sizes) for points near
+    every facet's boundary, at tolerance 0 and 1e-3 m."""
+    from radiomap.jit import jit_enabled
+    from radiomap.scene.citygen import irregular_city
+
+    if not jit_enabled():
+        pytest.skip("numba not installed")
+    fc = scene_facets(irregular_city(n_buildings=4, seed=1, n_ue=2, jagged_fraction=0.5))
+    assert fc.rect.any() and (fc.convex & ~fc.rect).any() and (~fc.convex).any()
+    assert len(np.unique(fc.hull_count)) >= 3 and (fc.hull_count < fc.hull.shape[1]).any()
+    rng = np.random.default_rng(5)
+    f = rng.integers(0, len(fc), 20000)
+    j = rng.integers(0, fc.hull.shape[1], len(f)) % fc.hull_count[f]
+    pts = fc.hull[f, j] + rng.normal(scale=0.5, size=(len(f), 3))  # about half inside, some on the edges
+    pts[::7] = fc.hull[f[::7], j[::7]]
+    u, v = np.einsum("ij,ij->i", pts, fc.basis_u[f]), np.einsum("ij,ij->i", pts, fc.basis_v[f])
+    for tol in (0.0, 1e-3):
+        out = {}
+        for flag in ("0", "1"):
+            monkeypatch.setenv("RADIOMAP_JIT", flag)
+            out[flag] = fc.contains_uv(u, v, f, tol)
+        assert np.array_equal(out["0"], out["1"])
+        assert 0.2 < out["0"].mean() < 0.9 and out["0"][~fc.convex[f]].any()

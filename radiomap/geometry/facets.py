@@ -28,6 +28,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from ..jit import jit_enabled, njit
 from .mesh import TriMesh, merge_meshes
 
 __all__ = ["Facets", "build_facets", "object_is_closed", "signed_volume"]
@@ -144,6 +145,18 @@ class Facets:
     def contains_uv(self, u: np.ndarray, v: np.ndarray, facet: np.ndarray, tol_m: float = 1e-9) -> np.ndarray:
         """Like :meth:`contains` for in-plane coordinates ``u, v`` (N,) [m] (see ``basis_u``, ``basis_v``)."""
         facet = np.asarray(facet, dtype=np.int64).reshape(-1)
+        if jit_enabled() and len(facet):  # the same tests compiled, each facet's own edges only
+            c = np.ascontiguousarray
+            inside, tri = _in_hulls_kernel(c(u, dtype=np.float64), c(v, dtype=np.float64), c(facet), self.bbox,
+                                           self.rect, self.convex, self.edge_a, self.edge_b, self.edge_c,
+                                           self.hull_count, float(tol_m))
+            todo = np.flatnonzero(tri)
+            if len(todo):
+                f = facet[todo]
+                p = (self.basis_u[f] * u[todo, None] + self.basis_v[f] * v[todo, None]
+                     + self.normal[f] * self.offset[f, None])
+                inside[todo] = self._in_triangles(p, f, tol_m)
+            return inside
         bb = self.bbox[facet]
         inside = (u >= bb[:, 0] - tol_m) & (u <= bb[:, 1] + tol_m) & (v >= bb[:, 2] - tol_m) & (v <= bb[:, 3] + tol_m)
         todo = np.flatnonzero(inside & ~self.rect[facet])
@@ -180,6 +193,41 @@ class Facets:
         out = np.zeros(len(points), dtype=bool)
         np.logical_or.at(out, owner, ok)
         return out
+
+
+@njit
+def _in_hulls_kernel(u: np.ndarray, v: np.ndarray, facet: np.ndarray, bbox: np.ndarray, rect: np.ndarray,
+                     convex: np.ndarray, ea: np.ndarray, eb: np.ndarray, ec: np.ndarray, hull_count: np.ndarray,
+                     tol: float):
+    """Compiled box and hull-edge tests of :meth:`Facets.contains_uv` (the same formulas): inside (N,) and whether the
+    point still needs the exact triangle test of a non-convex facet (N,). Of the padded edge lines only the real ones
+    are tested: edges ``0 .. hull_count - 2`` and the closing edge, stored last (the padding between joins a repeated
+    vertex to itself and always passes)."""
+    n = u.shape[0]
+    m = ea.shape[1]
+    inside = np.zeros(n, np.bool_)
+    tri = np.zeros(n, np.bool_)
+    for i in range(n):
+        f = facet[i]
+        if not (u[i] >= bbox[f, 0] - tol and u[i] <= bbox[f, 1] + tol and v[i] >= bbox[f, 2] - tol
+                and v[i] <= bbox[f, 3] + tol):
+            continue
+        if rect[f]:
+            inside[i] = True
+            continue
+        ok = True
+        for j in range(hull_count[f]):
+            e = j if j < hull_count[f] - 1 else m - 1
+            if not (ea[f, e] * u[i] + eb[f, e] * v[i] >= ec[f, e] - tol):
+                ok = False
+                break
+        if not ok:
+            continue
+        if convex[f]:
+            inside[i] = True
+        else:
+            tri[i] = True
+    return inside, tri
 
 
 def _weld(vertices: np.ndarray, tol: float) -> np.ndarray:
