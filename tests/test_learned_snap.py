@@ -1,4 +1,4 @@
-"""Excess-length RP target, the joint CIR snap of RP ranges, per-example Chamfer and the SNR cut."""
+"""Excess-length and path-length RP targets, the joint CIR snap of RP ranges, per-example Chamfer and the SNR cut."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,8 +6,10 @@ import pytest
 from scipy.spatial import cKDTree
 
 from radiomap.channel.arrays import array_from_dict
-from radiomap.learning import (RangeEstimates, SnapConfig, SnapResult, choose_snr_cut, direction_grid, excess_labels,
-                               excess_to_range, per_example_chamfer, snap_rp_ranges)
+from radiomap.learning import (LearnModelConfig, RangeEstimates, SnapConfig, SnapResult, choose_snr_cut, direction_grid,
+                               excess_labels, excess_to_range, per_example_chamfer, snap_rp_ranges)
+from radiomap.learning.model import path_labels, path_to_range, rp_labels, to_rp_range
+from radiomap.learning.training import _targets
 from radiomap.tracing.paths import SPEED_OF_LIGHT
 
 M = 36
@@ -44,6 +46,42 @@ def test_excess_labels_and_range_round_trip():
         excess_labels({"rp_points": pts})
     with pytest.raises(ValueError, match="must be"):
         excess_to_range(bs_r, bs_r > 0, ex[:, :5], TH)
+
+
+def test_path_labels_and_range_round_trip():
+    bs, bins, r, pts = _geometry()
+    data = {"rp_points": pts, "ue_positions": np.zeros((1, 3)), "bs_position": bs}
+    L = path_labels(data)
+    p = pts[0, bins, :2]
+    np.testing.assert_allclose(L[0, bins], np.linalg.norm(p, axis=1) + np.linalg.norm(bs[:2] - p, axis=1), rtol=1e-6)
+    assert np.all(L[0, np.setdiff1d(np.arange(M), bins)] == 0)
+    np.testing.assert_allclose(L - excess_labels(data), np.where(L > 0, 60.0, 0.0), atol=1e-4)   # path = excess + |b - u|
+    bs_r = np.zeros((1, M))
+    bs_r[0, 5] = 60.0
+    np.testing.assert_allclose(path_to_range(bs_r, bs_r > 0, L, TH)[0, bins], r, atol=1e-4)
+    # an RP in bin 23, straight away from the BS (bin 5): L = 60 + 2 r
+    assert path_to_range(bs_r, bs_r > 0, np.full((1, M), 70.0), TH)[0, 23] == pytest.approx(5.0)
+    # undetected bins (0) stay 0; the range target passes through
+    out = to_rp_range(bs_r, bs_r > 0, L, TH, "path")
+    assert np.all(out[0, np.setdiff1d(np.arange(M), bins)] == 0)
+    np.testing.assert_allclose(out[0, bins], r, atol=1e-4)
+    np.testing.assert_array_equal(to_rp_range(bs_r, bs_r > 0, L, TH, "range"), L)
+    np.testing.assert_array_equal(rp_labels(data | {"rp_range_m": L}, "path"), L)
+    with pytest.raises(ValueError, match="must be the same"):
+        path_to_range(bs_r, bs_r > 0, L[:, :5], TH)
+
+
+def test_path_target_with_bins_head_and_training_targets():
+    cfg = LearnModelConfig.preset("cpu-path")
+    assert cfg.rp_target == "path" and cfg.head == "bins"
+    assert cfg.n_range_bins == 2 * LearnModelConfig.preset("cpu-mix").n_range_bins   # bins over 2 max_range_m
+    bs, bins, r, pts = _geometry()
+    data = {"rp_points": pts, "ue_positions": np.zeros((1, 3)), "bs_position": bs, "rp_range_m": np.zeros((1, M)),
+            "bs_range_m": np.where(np.arange(M) == 5, 60.0, 0.0)[None], "bs_mask": (np.arange(M) == 5)[None],
+            "rp_mask": np.isin(np.arange(M), bins)[None]}
+    target, mask = _targets(data, cfg)
+    np.testing.assert_allclose(target[0, 1, bins], path_labels(data)[0, bins], rtol=1e-6)
+    assert target[0, 0, 5] == pytest.approx(60.0) and mask[0, 1].sum() == len(bins)
 
 
 def _cir(bins, r, bs, noise=0.0, z=300, seed=0):

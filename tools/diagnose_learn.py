@@ -79,7 +79,7 @@ def diagnose(est, ds) -> dict:
                                        for i in range(both.shape[1])]}}
     if est.cfg.head == "bins":
         from radiomap.learning import RangeEstimates
-        from radiomap.learning.model import decode_bins
+        from radiomap.learning.model import decode_bins, to_rp_range
 
         import torch
 
@@ -98,7 +98,9 @@ def diagnose(est, ds) -> dict:
             cfg1 = dataclasses.replace(est.cfg, bins_decode=mode)
             lg_t = torch.from_numpy(raw.copy())
             lg_t[..., 0] = -1e4                           # every direction "detected": the range of each
-            every = decode_bins(lg_t, cfg1).numpy()
+            every = decode_bins(lg_t, cfg1).numpy().astype(np.float64)
+            bs_v = rng[:, 0] > 0
+            every[:, 1] = to_rp_range(rng[:, 0], bs_v, every[:, 1], r.directions_rad, est.cfg.rp_target)
             for thr in (0.5, 0.3, 0.1):
                 det = p_empty[:, 1] < thr
                 e2 = RangeEstimates(rng[:, 0], np.where(det, every[:, 1], 0.0), rng[:, 0] > 0, det, r.directions_rad,

@@ -26,6 +26,14 @@ examples (38 epochs); that model overfitted (validation loss 0.0109 against 0.00
 split); 24000 examples for 16 epochs did not (0.0044 / 0.0055). A fixed epoch count (no wall-clock
 cap) makes the same seed give the same model on any machine with the same thread count
 (``max_seconds`` and ``anneal_by_time`` remain available as options). ``tiny`` is for tests.
+``cpu-path`` is ``cpu-mix`` with ``rp_target = "path"``: the RP head classifies the bistatic path length
+``|RP - UE| + |BS - RP|`` (the RP path's delay in the CIR times c; 2 m bins up to 320 m) and the range is
+computed on the UE-BS ellipse with the predicted BS (:func:`~radiomap.learning.model.path_to_range`).
+5 epochs on the randomised geometry: final Chamfer 0.81 m (``cpu-mix`` 1.09 m), the error at 60-100 m
+1.6 m (2.6 m for the 10-epoch ``cpu-mix``). The conversion takes the BS direction at its bin centre, as the
+alignment does (exact on the evaluation track, the BS straight behind the UE); on 500 random two_buildings
+poses with the true labels the RP points lie 1.54 m (median) from the truth with the path target against
+2.05 m with the range target, both from the UE placed with the bin-centre BS (README).
 ``rp_target = "excess"`` (regress the RP's bistatic excess path length, the RP delay minus the LoS
 delay, and convert it on the UE-BS ellipse) was tried for ``cpu`` and is not used by any preset:
 after the same 840 s its validation RP range MAE was 6.6 m against 4.2 m for the plain range.
@@ -49,8 +57,8 @@ MAX_PARAMETERS = 100_000_000
 """Largest network (parameters) a model configuration may describe (400 MB of float32; the paper's
 Table I network has 11.7 million)."""
 
-RP_TARGETS = ("range", "excess")
-"""What the RP head may regress (``LearnModelConfig.rp_target``)."""
+RP_TARGETS = ("range", "excess", "path")
+"""What the RP head estimates (``LearnModelConfig.rp_target``)."""
 
 HEADS = ("regress", "bins")
 """Range heads (``LearnModelConfig.head``): ``regress`` (the paper's sigmoid regression) or ``bins``
@@ -96,7 +104,10 @@ class LearnModelConfig:
         What the RP head regresses: ``range`` (the paper's eq. 10: the UE-RP range) or ``excess``
         (the bistatic excess path length ``|RP - UE| + |BS - RP| - |BS - UE|`` [m], read off the CIR as
         the RP delay minus the LoS delay; converted to the range on the UE-BS ellipse with the
-        predicted BS, :func:`excess_to_range`).
+        predicted BS, :func:`excess_to_range`) or ``path`` (the bistatic path length ``|RP - UE| + |BS - RP|``
+        [m] itself, the RP path's delay in the CIR times c; converted the same way,
+        :func:`~radiomap.learning.model.path_to_range`). ``excess`` and ``path`` targets reach twice
+        ``max_range_m`` (:attr:`rp_scale_m`).
     head : str
         One of :data:`HEADS`. ``regress``: one sigmoid range per query (eq. 10). ``bins``: per query
         ``K + 1`` class logits (class 0 = no path in this direction, class ``k`` = range in
@@ -143,8 +154,6 @@ class LearnModelConfig:
             raise ValueError(f"head must be one of {HEADS}; got {self.head!r}")
         if not (math.isfinite(self.range_bin_m) and 0 < self.range_bin_m <= self.max_range_m):
             raise ValueError(f"range_bin_m must be in (0, max_range_m = {self.max_range_m}]; got {self.range_bin_m}")
-        if self.head == "bins" and self.rp_target != "range":
-            raise ValueError(f"head 'bins' needs rp_target 'range'; got {self.rp_target!r}")
         if self.rp_target not in RP_TARGETS:
             raise ValueError(f"rp_target must be one of {RP_TARGETS}; got {self.rp_target!r}")
         if self.input_mode not in INPUT_MODES:
@@ -183,9 +192,16 @@ class LearnModelConfig:
                    + self.n_decoder_layers * dec + 2 * self.n_directions * d + 4 * d + head)
 
     @property
+    def rp_scale_m(self) -> float:
+        """Largest RP target [m]: ``max_range_m`` for ``rp_target = "range"``, twice that for ``excess`` and
+        ``path`` (the excess ``|p - u| + |b - p| - |b - u|`` is at most ``2 |p - u|``, the path length at most
+        ``2 |p - u| + |b - u|``; both heads of a ``bins`` network share this bin grid)."""
+        return float(self.max_range_m) * (1.0 if self.rp_target == "range" else 2.0)
+
+    @property
     def n_range_bins(self) -> int:
-        """Range bins ``K`` of the ``bins`` head (``ceil(max_range_m / range_bin_m)``; 0 for ``regress``)."""
-        return int(math.ceil(self.max_range_m / self.range_bin_m - 1e-9)) if self.head == "bins" else 0
+        """Range bins ``K`` of the ``bins`` head (``ceil(rp_scale_m / range_bin_m)``; 0 for ``regress``)."""
+        return int(math.ceil(self.rp_scale_m / self.range_bin_m - 1e-9)) if self.head == "bins" else 0
 
     @property
     def head_outputs(self) -> int:
@@ -220,6 +236,8 @@ class LearnModelConfig:
             # the cpu shape with the posterior-mean range read-out (trained on the randomised geometry)
             "cpu-mix": {**cpu, "bins_decode": "mean"},
             "cpu-mix-1m": {**cpu, "bins_decode": "mean", "range_bin_m": 1.0},
+            # cpu-mix with the RP head over the bistatic path length (the RP path's delay), converted to the range
+            "cpu-path": {**cpu, "bins_decode": "mean", "rp_target": "path"},
             # the cpu preset before the range-bin head (UE RMSE 0.72 m, final Chamfer 1.72 m; 838 s on 2 idle cores)
             "cpu-regress": dict(patch=8, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4, n_encoder_layers=2,
                                 n_decoder_layers=2, ff_dim=128, dropout=0.0),
@@ -308,6 +326,7 @@ class LearnTrainConfig:
             "cpu": (cpu := dict(epochs=5, batch_size=16, lr=2e-3, warmup_epochs=0.25, threads=2)),
             "cpu-mix": cpu,
             "cpu-mix-1m": cpu,
+            "cpu-path": cpu,
             "cpu-regress": dict(epochs=16, batch_size=16, lr=2e-3, warmup_epochs=1.0, threads=2),
             "tiny": dict(epochs=200, batch_size=8, lr=3e-3, warmup_epochs=0.0, schedule="constant",
                          val_fraction=0.0, grad_clip=0.0, weight_decay=0.0),

@@ -2,7 +2,8 @@
 
 :class:`RangeEstimator` is built from a checkpoint file or a :class:`~radiomap.learning.training.TrainResult`;
 calling it computes the features, runs the network with its own torch thread count and applies the
-detection rule (for ``rp_target = "excess"`` the detected excess lengths become ellipse ranges).
+detection rule (for ``rp_target = "excess"`` or ``"path"`` the detected excess or path lengths become
+ellipse ranges).
 torch is imported only when a network is built or run.
 """
 from __future__ import annotations
@@ -17,7 +18,7 @@ from .checkpoint import load_checkpoint
 from .config import LearnModelConfig
 from .estimates import RangeEstimates
 from .features import cir_features
-from .model import RangeNet, excess_to_range, predict, torch_threads
+from .model import RangeNet, predict, to_rp_range, torch_threads
 
 if TYPE_CHECKING:
     from .training import TrainResult
@@ -77,7 +78,7 @@ class RangeEstimator:
         """Range estimates of CIRs (N, Z, A) complex (see the module docstring)."""
         raw = self.predict_raw(cirs)
         est = RangeEstimates.from_ranges(raw[:, 0], raw[:, 1], self.threshold_m)
-        if self.cfg.rp_target == "excess":  # detection on the excess length, then the ellipse range
-            est.rp_range_m = excess_to_range(est.bs_range_m, est.bs_valid, raw[:, 1], est.directions_rad)
+        if self.cfg.rp_target != "range":  # detection on the excess / path length, then the ellipse range
+            est.rp_range_m = to_rp_range(est.bs_range_m, est.bs_valid, raw[:, 1], est.directions_rad, self.cfg.rp_target)
         return est
 

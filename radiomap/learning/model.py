@@ -28,7 +28,7 @@ import numpy as np
 
 from .config import LearnModelConfig
 
-__all__ = ["RangeNet", "output_scales", "range_loss", "bins_loss", "head_loss", "decode_bins", "decode", "predict", "torch_threads", "excess_labels", "excess_to_range"]
+__all__ = ["RangeNet", "output_scales", "range_loss", "bins_loss", "head_loss", "decode_bins", "decode", "predict", "torch_threads", "excess_labels", "excess_to_range", "path_labels", "path_to_range", "rp_labels", "to_rp_range"]
 
 
 def _build_module_classes():
@@ -88,10 +88,9 @@ _CLASSES: dict[str, type] = {}
 
 
 def output_scales(cfg: LearnModelConfig) -> tuple[float, float]:
-    """Sigmoid output scales [m] of the (BS, RP) heads: ``max_range_m``, and for the RP head with
-    ``rp_target = "excess"`` twice that (the excess ``|p - u| + |b - p| - |b - u|`` is at most ``2 |p - u|``)."""
-    m = float(cfg.max_range_m)
-    return (m, 2.0 * m if cfg.rp_target == "excess" else m)
+    """Output scales [m] of the (BS, RP) heads: ``max_range_m``, and for the RP head ``cfg.rp_scale_m`` (twice
+    that with ``rp_target = "excess"`` or ``"path"``)."""
+    return (float(cfg.max_range_m), cfg.rp_scale_m)
 
 
 def RangeNet(cfg: LearnModelConfig):  # noqa: N802 (factory keeps torch import lazy)
@@ -298,23 +297,67 @@ def torch_threads(threads: int) -> Iterator[None]:
         torch.set_num_threads(old)
 
 
+def _bistatic_lengths(data: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(N, M) path lengths ``|p - u| + |b - p|`` (NaN where no RP) and (N, 1) ``|b - u|`` [m] of ``data``'s RPs."""
+    missing = [k for k in ("rp_points", "ue_positions", "bs_position") if k not in data]
+    if missing:
+        raise ValueError(f"rp_target 'excess' / 'path' needs the dataset geometry {missing}; got arrays {sorted(data)}")
+    p = np.asarray(data["rp_points"], dtype=np.float64)
+    u = np.asarray(data["ue_positions"], dtype=np.float64)
+    b = np.asarray(data["bs_position"], dtype=np.float64).reshape(3)
+    if p.ndim != 3 or p.shape[2] != 3 or u.shape != (len(p), 3):
+        raise ValueError(f"rp_points must be (N, M, 3) and ue_positions (N, 3); got {p.shape} and {u.shape}")
+    return (np.linalg.norm(p - u[:, None], axis=2) + np.linalg.norm(b - p, axis=2),
+            np.linalg.norm(b - u, axis=1)[:, None])
+
+
 def excess_labels(data: dict[str, np.ndarray]) -> np.ndarray:
     """(N, M) float32 bistatic excess path lengths ``|p - u| + |b - p| - |b - u|`` [m] of the labelled RPs.
 
     ``data`` needs ``rp_points`` (N, M, 3) (NaN where no RP), ``ue_positions`` (N, 3) and ``bs_position``
     (3,), world frame [m]; 0 where there is no RP.
     """
-    missing = [k for k in ("rp_points", "ue_positions", "bs_position") if k not in data]
-    if missing:
-        raise ValueError(f"rp_target 'excess' needs the dataset geometry {missing}; got arrays {sorted(data)}")
-    p = np.asarray(data["rp_points"], dtype=np.float64)
-    u = np.asarray(data["ue_positions"], dtype=np.float64)
-    b = np.asarray(data["bs_position"], dtype=np.float64).reshape(3)
-    if p.ndim != 3 or p.shape[2] != 3 or u.shape != (len(p), 3):
-        raise ValueError(f"rp_points must be (N, M, 3) and ue_positions (N, 3); got {p.shape} and {u.shape}")
-    ex = (np.linalg.norm(p - u[:, None], axis=2) + np.linalg.norm(b - p, axis=2)
-          - np.linalg.norm(b - u, axis=1)[:, None])
+    length, d = _bistatic_lengths(data)
+    ex = length - d
     return np.where(np.isfinite(ex), np.maximum(ex, 0.0), 0.0).astype(np.float32)
+
+
+def path_labels(data: dict[str, np.ndarray]) -> np.ndarray:
+    """(N, M) float32 bistatic path lengths ``|p - u| + |b - p|`` [m] of the labelled RPs (``rp_target = "path"``;
+    ``data`` as for :func:`excess_labels`); 0 where there is no RP."""
+    length, _ = _bistatic_lengths(data)
+    return np.where(np.isfinite(length), length, 0.0).astype(np.float32)
+
+
+def rp_labels(data: dict[str, np.ndarray], rp_target: str) -> np.ndarray:
+    """(N, M) float32 RP targets [m] for ``rp_target`` (``range``: ``data["rp_range_m"]``; ``excess``, ``path``)."""
+    if rp_target == "excess":
+        return excess_labels(data)
+    if rp_target == "path":
+        return path_labels(data)
+    return np.asarray(data["rp_range_m"], dtype=np.float32)
+
+
+def path_to_range(bs_range_m: np.ndarray, bs_valid: np.ndarray, path_m: np.ndarray,
+                  directions_rad: np.ndarray) -> np.ndarray:
+    """RP ranges [m] from bistatic path lengths ``L`` (N, M): :func:`excess_to_range` of ``L - r_BS`` with the
+    range ``r_BS`` of the valid BS bin of each row (arguments as there)."""
+    bs = np.asarray(bs_range_m, dtype=np.float64)
+    if bs.ndim != 2 or np.shape(path_m) != bs.shape or np.shape(bs_valid) != bs.shape:
+        raise ValueError(f"bs_range_m, bs_valid, path_m must be the same (N, M); got {bs.shape}, "
+                         f"{np.shape(bs_valid)}, {np.shape(path_m)}")
+    d = np.sum(np.where(bs_valid, bs, 0.0), axis=1, keepdims=True)
+    return excess_to_range(bs, bs_valid, np.asarray(path_m, dtype=np.float64) - d, directions_rad)
+
+
+def to_rp_range(bs_range_m: np.ndarray, bs_valid: np.ndarray, rp_m: np.ndarray, directions_rad: np.ndarray,
+                rp_target: str) -> np.ndarray:
+    """RP ranges [m] from the RP head's (N, M) estimates of ``rp_target`` (unchanged for ``range``); 0 stays 0."""
+    if rp_target == "range":
+        return np.asarray(rp_m, dtype=np.float64)
+    conv = excess_to_range if rp_target == "excess" else path_to_range
+    r = conv(bs_range_m, bs_valid, rp_m, directions_rad)
+    return np.where(np.asarray(rp_m) > 0, r, 0.0)
 
 
 def excess_to_range(bs_range_m: np.ndarray, bs_valid: np.ndarray, excess_m: np.ndarray,

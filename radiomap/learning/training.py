@@ -30,7 +30,7 @@ from .config import LearnModelConfig, LearnTrainConfig
 from .data import LearnDataset
 from .features import cir_features
 from .device import DevicePlan
-from .model import RangeNet, decode, excess_labels, head_loss, output_scales, torch_threads
+from .model import RangeNet, decode, head_loss, output_scales, rp_labels, torch_threads
 
 __all__ = ["TrainResult", "train", "train_step", "validation_split"]
 
@@ -88,7 +88,7 @@ def _dataset_arrays(data: Any) -> dict[str, np.ndarray]:
 
 
 def _targets(data: dict[str, np.ndarray], cfg: LearnModelConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 2, M) float32 targets [m] (BS, RP; 0 where masked, the RP excess for ``rp_target = "excess"``)
+    """(N, 2, M) float32 targets [m] (BS, RP; 0 where masked; the RP channel per ``rp_target``: range, excess, path)
     and (N, 2, M) bool masks, checked against the output scales."""
     m = cfg.n_directions
     for k in ("bs_range_m", "rp_range_m", "bs_mask", "rp_mask"):
@@ -97,8 +97,8 @@ def _targets(data: dict[str, np.ndarray], cfg: LearnModelConfig) -> tuple[np.nda
     target = np.stack([data["bs_range_m"], data["rp_range_m"]], axis=1).astype(np.float32)
     mask = np.stack([data["bs_mask"], data["rp_mask"]], axis=1).astype(bool)
     target = np.where(mask, np.nan_to_num(target, nan=0.0), 0.0).astype(np.float32)
-    if cfg.rp_target == "excess":
-        target[:, 1] = np.where(mask[:, 1], excess_labels(data), 0.0)
+    if cfg.rp_target != "range":
+        target[:, 1] = np.where(mask[:, 1], rp_labels(data, cfg.rp_target), 0.0)
     for ch, sc in enumerate(output_scales(cfg)):
         if np.any(target[:, ch][mask[:, ch]] >= sc):
             raise ValueError(f"dataset ranges reach {float(target[:, ch][mask[:, ch]].max()):.1f} m, not below the "
