@@ -305,3 +305,261 @@ def test_link_residual_in_the_map():
         MapConfig(residual_sigma=0.0)
     with pytest.raises(ValueError, match="residual_min_link_ips"):
         MapConfig(residual_min_link_ips=0)
+
+
+def _ground(x0, x1, y0, y1, n, rng, z=0.0, noise=0.02):
+    return np.column_stack([rng.uniform(x0, x1, n), rng.uniform(y0, y1, n), z + rng.normal(0, noise, n)])
+
+
+def test_front_layer_ips_on_the_surface_plane_join_it():
+    """A layer of 40 IPs 0.3-1.0 m above a 600-IP ground (estimates placed off it) is a front layer: its IPs within
+    the 0.5 m RANSAC tolerance of the ground plane are ground points and join the ground element (kept, kind
+    ground); those above it are discarded (front_layer). In the estimated diffuse reproduction of t_junction the
+    front-layer rule discarded 5-23 true ground IPs per run this way."""
+    from radiomap.mapping.planes import KIND_CODES
+
+    rng = np.random.default_rng(40)
+    ground = _ground(-20, 20, -4, 4, 600, rng)
+    lz = np.r_[np.linspace(0.3, 0.45, 12), np.linspace(0.65, 1.0, 28)]
+    layer = np.column_stack([rng.uniform(-4, 4, 40), rng.uniform(-3, 3, 40), lz])
+    wall = _wall_x(-10.0, -25, 25, 1.0, 12.0, 300, rng)
+    pts = np.concatenate([ground, layer, wall])
+    bs, ue = _street_devices(len(pts), rng, x_ue=(0.0,))
+    cloud = RadioCloud(pts, bs_position=bs, ue_position=ue, bs=np.zeros(len(pts), dtype=np.int64),
+                       ue=np.arange(len(pts)) % 60)
+    res = Mapper()(cloud)
+    low, high = slice(600, 612), slice(612, 640)
+    assert res.kept[:600].mean() > 0.97
+    assert res.kept[low].all() and (res.element_kinds[low] == KIND_CODES["ground"]).all()
+    assert len(set(res.element_labels[low].tolist()) | set(res.element_labels[:600][res.kept[:600]].tolist())) == 1
+    assert not res.kept[high].any()  # front_layer, or behind the ground's front envelope (refitted with the layer)
+    assert (res.discard_reason[high] == DISCARD_REASONS.index("front_layer")).mean() > 0.8
+
+
+def test_front_layer_of_against_the_loop_it_replaced():
+    """front_layer_of (grouped medians, IPs sorted by element once) agrees with the per-element loop reference
+    on random parallel layers, and returns the largest qualifying surface."""
+    from radiomap.mapping.ghosts import front_layer_of, front_layers
+    from radiomap.mapping.planes import make_element
+
+    def reference(pts, els, el, dev, est, depth=1.5, margin=1.5):
+        ne = len(els)
+        out = np.full(ne, -1)
+        size = np.bincount(el[el >= 0], minlength=ne)
+        for a in range(ne):
+            best = -1
+            for b in range(ne):
+                ea, eb = els[a], els[b]
+                if a == b or ea.kind != eb.kind or not est[b] or size[b] < 4 * size[a] or size[a] == 0:
+                    continue
+                if abs(ea.normal @ eb.normal) < np.cos(np.deg2rad(10)):
+                    continue
+                mb = el == b
+                side = 1.0 if np.median(np.r_[dev[0][mb] @ eb.normal, dev[1][mb] @ eb.normal] - eb.offset) >= 0 else -1.0
+                q = pts[el == a]
+                t = side * (q @ eb.normal - eb.offset)
+                if not 0 < np.median(t) <= depth:
+                    continue
+                uv = (q - eb.center) @ eb.axes.T
+                u0, u1, v0, v1 = eb.extent
+                ins = (uv[:, 0] >= u0 - margin) & (uv[:, 0] <= u1 + margin) & (uv[:, 1] >= v0 - margin) & \
+                      (uv[:, 1] <= v1 + margin)
+                if ins.mean() >= 0.5 and (best < 0 or size[b] > size[best]):
+                    best = b
+            out[a] = best
+        return out
+
+    x = np.array([1.0, 0, 0])
+    for seed in range(6):
+        rng = np.random.default_rng(100 + seed)
+        xs = np.r_[-10.0, -10.0 + rng.uniform(0.2, 2.0, 3), -11.0]
+        ns = np.r_[300, rng.integers(5, 40, 3), 120]
+        parts = [_wall_x(xx, -10, 10, 2, 9, nn, rng) for xx, nn in zip(xs, ns)]
+        pts = np.concatenate(parts)
+        el = np.repeat(np.arange(len(parts)), ns)
+        els = [make_element(pts, np.flatnonzero(el == k), x, xs[k], "facade") for k in range(len(parts))]
+        dev = _street_devices(len(pts), rng, x_ue=(0.0,))
+        est = rng.random(len(parts)) < 0.8
+        est[0] = True
+        got = front_layer_of(pts, els, el, np.ones(len(pts), bool), dev, est)
+        np.testing.assert_array_equal(got, reference(pts, els, el, dev, est))
+        np.testing.assert_array_equal(front_layers(pts, els, el, np.ones(len(pts), bool), dev, est), got >= 0)
+
+
+def test_sparse_ground_bounces_in_a_cluster_form_one_ground_element():
+    """One DBSCAN cluster: a wall and ground bounces in groups of 3, 4.5 m apart (specular ground bounces are metres
+    apart). At the 3 m connectivity radius every ground piece is smaller than min_points and no element takes them;
+    a ground plane below every device of its IPs is linked at ``ground_eps_m`` (6 m) into one ground element. A
+    horizontal plane *above* the devices is not (it is no ground)."""
+    from radiomap.mapping.planes import segment_elements
+
+    rng = np.random.default_rng(41)
+    wall = _wall_x(-10.0, -25, 25, 0.5, 12.0, 300, rng)
+    cx = np.arange(-8.0, 30.0, 4.5)
+    grp = np.concatenate([np.column_stack([np.full(3, c) + rng.uniform(-0.4, 0.4, 3), rng.uniform(-1, 1, 3),
+                                           rng.normal(0, 0.05, 3)]) for c in cx])
+    for z, devz, linked in ((0.0, 1.5, True), (20.0, 1.5, False)):
+        g = grp + [0.0, 0.0, z]
+        pts = np.concatenate([wall, g])
+        bs, ue = _street_devices(len(pts), rng, x_ue=(0.0,))
+        ue[:, 2] = devz
+        lab = np.zeros(len(pts), dtype=np.int64)
+        els, el = segment_elements(pts, lab, bs_position=bs, ue_position=ue)
+        assert (el[300:] < 0).all()
+        els, el = segment_elements(pts, lab, bs_position=bs, ue_position=ue, ground_eps_m=6.0)
+        if linked:
+            assert (el[300:] >= 0).all() and len(set(el[300:].tolist())) == 1 and els[el[300]].kind == "ground"
+        else:
+            assert (el[300:] < 0).all()
+        assert (el[:300] >= 0).mean() > 0.95
+
+
+def test_ground_only_ransac_finds_a_line_of_ground_bounces():
+    """DBSCAN noise: a line of 20 ground bounces along a street (collinear, 4 m apart) among 60 points on a tilted
+    plane of ghosts. The free plane search takes the tilted plane first; the ground-only search (horizontal
+    triplet planes and horizontal planes through random points: a line's triplets span no plane) finds the
+    ground (level, at the line's mean height), and in the map the line becomes a ground element (kept)."""
+    from radiomap.mapping.planes import KIND_CODES, ransac_plane
+
+    rng = np.random.default_rng(42)
+    line = np.column_stack([np.linspace(-40, 36, 20), np.full(20, -2.0), rng.normal(0, 0.05, 20)])
+    uv = rng.uniform(-15, 15, (60, 2))
+    tilt = np.column_stack([uv[:, 0] * np.cos(0.6), 30.0 + uv[:, 1], 12.0 + uv[:, 0] * np.sin(0.6)])
+    pts = np.concatenate([line, tilt])
+    n, d, inl = ransac_plane(pts, 0.5, np.random.default_rng(0), 256)
+    assert abs(n[2]) < np.cos(np.deg2rad(15)) and not inl[:20].all()
+    n, d, inl = ransac_plane(pts, 0.5, np.random.default_rng(0), 256, horizontal=True)
+    assert n.tolist() == [0.0, 0.0, 1.0] and abs(d - np.median(line[:, 2])) < 0.05 and inl[:20].all()
+    bs, ue = _street_devices(len(pts), rng, x_ue=(0.0,))
+    res = Mapper()(RadioCloud(pts, bs_position=bs, ue_position=ue, bs=np.zeros(len(pts), dtype=np.int64),
+                              ue=np.arange(len(pts)) % 20))
+    assert res.kept[:20].all() and (res.element_kinds[:20] == KIND_CODES["ground"]).all()
+
+
+def _naive_undetermined(pts, els, el, members, tol):
+    out = np.zeros(len(els), dtype=bool)
+    for k, e in enumerate(els):
+        m = members & (el == k)
+        if e is None or e.kind != "other" or not m.any():
+            continue
+        uv = (pts[m] - e.center) @ e.axes.T
+        c = np.cov(uv.T, bias=True) if m.sum() > 1 else np.zeros((2, 2))
+        out[k] = np.sqrt(max(np.linalg.eigvalsh(c)[0], 0.0)) < tol
+    return out
+
+
+def test_undetermined_tilt_hand_cases_and_reference():
+    """A compact column of IPs (0.3 m across) and a line of IPs, each fitted by a 45-degree plane, are of undetermined
+    tilt; a 6 m x 6 m patch of a 30-degree roof is not; a facade line is never flagged (its kind fixes the plane).
+    Random elements agree with an eigen-decomposition per element."""
+    from radiomap.mapping.planes import make_element, undetermined_tilt
+
+    rng = np.random.default_rng(43)
+    n45 = np.array([np.sqrt(0.5), 0.0, np.sqrt(0.5)])
+    col = np.column_stack([rng.normal(0, 0.15, 8), rng.normal(0, 0.15, 8), 17.0 + np.linspace(0, 2, 8) * 0.2])
+    line = np.column_stack([np.linspace(-9, 9, 10), np.zeros(10), np.zeros(10)])
+    a, b = rng.uniform(-3, 3, (2, 40))
+    roof = np.column_stack([a * np.cos(np.pi / 6), b, 10 + a * np.sin(np.pi / 6)])
+    nroof = np.array([-np.sin(np.pi / 6), 0.0, np.cos(np.pi / 6)])
+    fline = np.column_stack([np.full(10, -10.0), np.linspace(-9, 9, 10), np.full(10, 3.0)])
+    parts = [col, line, roof, fline]
+    pts = np.concatenate(parts)
+    el = np.repeat(np.arange(4), [len(p) for p in parts])
+    els = [make_element(pts, np.flatnonzero(el == 0), n45, float(n45 @ col.mean(0)), "other"),
+           make_element(pts, np.flatnonzero(el == 1), n45, 0.0, "other"),
+           make_element(pts, np.flatnonzero(el == 2), nroof, float(nroof @ roof.mean(0)), "other"),
+           make_element(pts, np.flatnonzero(el == 3), np.array([1.0, 0, 0]), -10.0, "facade")]
+    got = undetermined_tilt(pts, els, el, np.ones(len(pts), bool), 0.5)
+    assert got.tolist() == [True, True, False, False]
+    np.testing.assert_array_equal(got, _naive_undetermined(pts, els, el, np.ones(len(pts), bool), 0.5))
+    for seed in range(5):
+        g = np.random.default_rng(seed)
+        p = g.normal(0, g.uniform(0.1, 2.0), (200, 3))
+        e = g.integers(-1, 5, 200)
+        mem = g.random(200) < 0.8
+        nv = g.normal(size=(5, 3))
+        nv /= np.linalg.norm(nv, axis=1, keepdims=True)
+        es = [make_element(p, np.flatnonzero(e == k), nv[k], 0.0, "other" if k % 4 else "ground") if (e == k).any()
+              else None for k in range(5)]
+        for tol in (0.3, 1.0):
+            np.testing.assert_array_equal(undetermined_tilt(p, es, e, mem, tol), _naive_undetermined(p, es, e, mem, tol))
+    assert not undetermined_tilt(np.zeros((0, 3)), [], np.zeros(0, dtype=np.int64), np.zeros(0, bool), 0.5).any()
+
+
+def test_column_above_a_bs_is_no_map_element():
+    """Regression (estimated diffuse reproduction of t_junction, 1.5 elements per run spanning the street): 4-9
+    unmatched estimates of several links with a departure at the zenith put IPs in a column 2-4 m straight above the
+    BS; RANSAC fits them a 30-60 degree plane (kind other), which no surface supports. Its tilt is undetermined:
+    the column leaves the map (reason undetermined_tilt) and the wall stays whole."""
+    from radiomap.mapping.planes import KIND_CODES
+
+    rng = np.random.default_rng(44)
+    wall = _wall_x(-10.0, -25, 25, 0.5, 12.0, 500, rng)
+    col = np.column_stack([rng.normal(0, 0.25, 9), rng.normal(0, 0.25, 9), 15.0 + rng.uniform(1.8, 3.8, 9)])
+    pts = np.concatenate([wall, col])
+    bs, ue = _street_devices(len(pts), rng, x_ue=(6.0,))
+    cloud = RadioCloud(pts, bs_position=bs, ue_position=ue, bs=np.zeros(len(pts), dtype=np.int64),
+                       ue=np.arange(len(pts)) % 6)
+    res = Mapper(MapConfig(min_points=4))(cloud)
+    assert not res.kept[500:].any()
+    assert res.kept[:500].mean() > 0.97
+    assert (res.element_kinds[res.kept] != KIND_CODES["other"]).all()
+
+
+def test_wall_foot_ips_nearer_the_ground_go_to_it():
+    """At a wall's foot the facade's 0.5 m RANSAC band reaches into the street: IPs 0.1 m above the ground and 0.4 m
+    in front of the wall go to the ground element (nearer plane), IPs 0.1 m in front of the wall at 0.4 m height
+    stay on the wall."""
+    from radiomap.mapping.planes import KIND_CODES
+
+    rng = np.random.default_rng(45)
+    wall = _wall_x(-10.0, -25, 25, 0.0, 12.0, 600, rng)
+    ground = _ground(-9.5, 20, -25, 25, 500, rng)
+    foot_g = np.column_stack([np.full(10, -9.6), np.linspace(-20, 20, 10), np.full(10, 0.1)])
+    foot_w = np.column_stack([np.full(10, -9.9), np.linspace(-19, 21, 10), np.full(10, 0.4)])
+    pts = np.concatenate([wall, ground, foot_g, foot_w])
+    bs, ue = _street_devices(len(pts), rng, x_ue=(0.0,))
+    res = Mapper()(RadioCloud(pts, bs_position=bs, ue_position=ue, bs=np.zeros(len(pts), dtype=np.int64),
+                              ue=np.arange(len(pts)) % 50))
+    k = res.element_kinds
+    assert res.kept[1100:].all()
+    assert (k[1100:1110] == KIND_CODES["ground"]).all() and (k[1110:1120] == KIND_CODES["facade"]).all()
+
+
+def test_row_keys_match_unique_rows():
+    from radiomap.mapping.ghosts import row_keys
+
+    rng = np.random.default_rng(46)
+    r = rng.integers(0, [3, 50, 7], (500, 3))
+    _, a = np.unique(r, axis=0, return_inverse=True)
+    _, b = np.unique(row_keys(r), return_inverse=True)
+    np.testing.assert_array_equal(a.reshape(-1), b.reshape(-1))
+    assert row_keys(np.zeros((0, 2), dtype=np.int64)).shape == (0,)
+    with pytest.raises(ValueError, match=">= 0"):
+        row_keys(np.array([[-1, 2]]))
+    with pytest.raises(ValueError, match="int64"):
+        row_keys(np.array([[2 ** 40, 2 ** 40]]))
+
+
+def test_below_ground_judges_against_the_local_ground():
+    """A ground element fitted 0.8 degrees off level over x in [0, 30] (its plane 1 m above the street at x = -60):
+    true ground IPs of another ground element at x = -60, z = -0.3 lie 1.3 m below the plane yet on the local ground
+    (the nearest ground IPs' median height), and are not flagged; mirror-image ghosts 3 m below the street there
+    are. Against the plane alone (``k_local=0``) both are flagged."""
+    from radiomap.mapping.ghosts import below_ground
+    from radiomap.mapping.planes import make_element
+
+    rng = np.random.default_rng(47)
+    t = np.deg2rad(0.8)
+    nrm = np.array([np.sin(t), 0.0, np.cos(t)])
+    main = _ground(0, 30, -5, 5, 300, rng)
+    far = _ground(-65, -55, -5, 5, 40, rng, z=-0.3, noise=0.05)
+    ghost = _ground(-65, -55, -5, 5, 10, rng, z=-3.0, noise=0.05)
+    pts = np.concatenate([main, far, ghost])
+    g = make_element(pts, np.arange(300), nrm, float(nrm @ [15.0, 0.0, 0.0]), "ground")
+    dev = _street_devices(len(pts), rng, x_ue=(0.0,))
+    local = np.arange(340)
+    got = below_ground(pts, dev, g, 0.3, local_indices=local)
+    assert not got[:340].any() and got[340:].all()
+    plane = below_ground(pts, dev, g, 0.3, k_local=0)
+    assert plane[300:].all()

@@ -11,8 +11,10 @@ element):
   the facade, inside the front-envelope test's noise band);
 * :func:`reassign_behind`: IPs flagged behind their element that lie on another element (where two
   walls meet) move to it instead of being discarded;
-* :func:`front_layers`: a small element just *in front of* a larger, established one and parallel to it is
-  a duplicate of that surface (estimates of its paths placed off it), not a surface of its own;
+* :func:`front_layers` / :func:`front_layer_of`: a small element just *in front of* a larger, established one and
+  parallel to it is a duplicate of that surface (estimates of its paths placed off it), not a surface of its own;
+  :func:`adopt_onto` picks those of its IPs that the surface's plane explains (they join it);
+* :func:`nearer_ground`: facade IPs at a wall's foot nearer the ground plane than the wall's go to the ground;
 * :func:`link_residual_outliers`: among several IPs of one link on one element, those off its plane by more
   than the element's own robust spread are outliers of their estimates.
 """
@@ -23,16 +25,35 @@ import numpy as np
 __all__ = ["below_ground", "ground_bounce_ghosts", "reassign_behind", "front_layers"]
 
 
-def below_ground(pts: np.ndarray, dev, ground, depth_m: float) -> np.ndarray:
+def below_ground(pts: np.ndarray, dev, ground, depth_m: float, k_local: int = 16,
+                 local_indices: np.ndarray | None = None) -> np.ndarray:
     """(N,) bool: IPs deeper than ``max(depth_m, 4 rms)`` below the main ground element's plane while their
-    BS and UE are above it. The ground is opaque: an IP below it lies beyond the first bounce of its path
-    (a ground-then-facade path's IP is the mirror image of the facade point), so it is a ghost."""
+    BS and UE are above it, and as deep below the local ground: the median height (over the plane) of the
+    ``k_local`` ground IPs nearest in the plane (``local_indices``: the IPs of every ground element, by default
+    the main one's). The ground is opaque: an IP below it lies beyond the first bounce of its path (a
+    ground-then-facade path's IP is the mirror image of the facade point, metres below), so it is a ghost. The
+    local test keeps a plane fitted a degree off level (a street's grade, or ghost layers on one side of it)
+    from flagging true ground IPs tens of metres away: in the estimated diffuse reproduction of t_junction a
+    ground element tilted 0.8 degrees put its plane 0.6-1 m above the street 60 m away and flagged 20 true
+    ground IPs there, all in a ground element of their own. ``k_local = 0``: the plane alone."""
     n, d = ground.normal, ground.offset
     if n[2] < 0:
         n, d = -n, -d
     tol = max(float(depth_m), 4.0 * float(ground.rms_m))
     above = (dev[0] @ n - d > 0) & (dev[1] @ n - d > 0)
-    return (pts @ n - d < -tol) & above
+    h = pts @ n - d
+    out = (h < -tol) & above
+    gi = np.asarray(ground.indices if local_indices is None else local_indices, dtype=np.int64)
+    if k_local and out.any() and len(gi):
+        from scipy.spatial import cKDTree
+
+        ax = ground.axes
+        k = min(int(k_local), len(gi))
+        q = np.flatnonzero(out)
+        _, j = cKDTree(pts[gi] @ ax.T).query(pts[q] @ ax.T, k=k)
+        local = np.median(h[gi][np.asarray(j).reshape(len(q), k)], axis=1)
+        out[q] = h[q] - local < -tol
+    return out
 
 
 def ground_bounce_ghosts(points: np.ndarray, element, bs_position: np.ndarray, ue_position: np.ndarray,
@@ -155,7 +176,16 @@ def reassign_behind(pts: np.ndarray, el: np.ndarray, elements: list, behind: np.
 def front_layers(pts: np.ndarray, elements: list, el: np.ndarray, members: np.ndarray, dev, established: np.ndarray,
                  max_depth_m: float = 1.5, margin_m: float = 1.5, max_angle_rad: float = float(np.deg2rad(10.0)),
                  min_overlap: float = 0.5, min_ratio: float = 4.0) -> np.ndarray:
-    """(E,) bool: elements that are front layers of a larger established element of their kind.
+    """(E,) bool: elements that are front layers of a larger established element of their kind
+    (:func:`front_layer_of` ``>= 0``)."""
+    return front_layer_of(pts, elements, el, members, dev, established, max_depth_m, margin_m, max_angle_rad,
+                          min_overlap, min_ratio) >= 0
+
+
+def front_layer_of(pts: np.ndarray, elements: list, el: np.ndarray, members: np.ndarray, dev, established: np.ndarray,
+                   max_depth_m: float = 1.5, margin_m: float = 1.5, max_angle_rad: float = float(np.deg2rad(10.0)),
+                   min_overlap: float = 0.5, min_ratio: float = 4.0) -> np.ndarray:
+    """(E,) int: for each element, the larger established element of its kind it is a front layer of (-1: none).
 
     Ghosts lie *behind* a surface (:func:`~.planes.front_refit`); in front of it, within a metre or so, lie
     the surface's own IPs from estimates placed off it (a delay or departure-angle bias shared by a few paths
@@ -170,7 +200,7 @@ def front_layers(pts: np.ndarray, elements: list, el: np.ndarray, members: np.nd
     of the wall 1.1 m in front of a 41-IP ghost element; the duplicates of the estimated runs are 1/8 to
     1/60 of their surface). The median depth of ``S``'s IPs in front of ``L``'s plane (on the side of ``L``'s devices)
     is in (0, ``max_depth_m``], and at least ``min_overlap`` of them project into ``L``'s in-plane extent
-    grown by ``margin_m``.
+    grown by ``margin_m``. Of several such ``L``, the largest.
 
     Parameters
     ----------
@@ -188,33 +218,36 @@ def front_layers(pts: np.ndarray, elements: list, el: np.ndarray, members: np.nd
 
     Returns
     -------
-    (E,) bool
+    (E,) int64
     """
     ne = len(elements)
-    out = np.zeros(ne, dtype=bool)
+    out = np.full(ne, -1, dtype=np.int64)
     if ne < 2:
         return out
-    m = np.asarray(members, dtype=bool) & (el >= 0)
-    size = np.bincount(el[m], minlength=ne)
+    el = np.asarray(el, dtype=np.int64)
+    idx = np.flatnonzero(np.asarray(members, dtype=bool) & (el >= 0))
+    idx = idx[np.argsort(el[idx], kind="stable")]  # member IPs grouped by element
+    e_of = el[idx]
+    size = np.bincount(e_of, minlength=ne)
+    start = np.searchsorted(e_of, np.arange(ne + 1))
     nrm = np.stack([e.normal for e in elements])
     off = np.array([e.offset for e in elements])
     kind = np.array([e.kind for e in elements])
-    # the front side of each element: where most of its IPs' devices are
-    idx = np.flatnonzero(m)
-    depth_dev = np.concatenate([np.einsum("ij,ij->i", dev[0][idx], nrm[el[idx]]) - off[el[idx]],
-                                np.einsum("ij,ij->i", dev[1][idx], nrm[el[idx]]) - off[el[idx]]])
-    owner = np.concatenate([el[idx], el[idx]])
-    side = np.ones(ne)
-    for k in np.unique(owner):
-        side[k] = 1.0 if np.median(depth_dev[owner == k]) >= 0 else -1.0
+    # the front side of each element: where most of its IPs' devices are (one grouped median)
+    depth_dev = np.concatenate([np.einsum("ij,ij->i", dev[0][idx], nrm[e_of]) - off[e_of],
+                                np.einsum("ij,ij->i", dev[1][idx], nrm[e_of]) - off[e_of]])
+    med = _group_median(depth_dev, np.concatenate([e_of, e_of]), ne) if len(idx) else np.zeros(ne)
+    side = np.where(np.nan_to_num(med, nan=1.0) >= 0, 1.0, -1.0)
     parallel = np.abs(nrm @ nrm.T) >= np.cos(max_angle_rad)
     cand = (parallel & (kind[:, None] == kind[None, :]) & (size[None, :] >= min_ratio * size[:, None]) & (size[:, None] > 0)
             & np.asarray(established, dtype=bool)[None, :])
     np.fill_diagonal(cand, False)
-    for a, b in zip(*np.nonzero(cand)):  # a: the small element, b: the larger one (candidate pairs are few)
-        if out[a]:
+    pa, pb = np.nonzero(cand)
+    o = np.lexsort((-size[pb], pa))  # per small element, its larger candidates largest first
+    for a, b in zip(pa[o], pb[o]):  # a: the small element, b: the larger one (candidate pairs are few)
+        if out[a] >= 0:
             continue
-        q = pts[m & (el == a)]
+        q = pts[idx[start[a]:start[a + 1]]]
         t = side[b] * (q @ nrm[b] - off[b])
         dmed = float(np.median(t))
         if not 0.0 < dmed <= max_depth_m:
@@ -224,7 +257,56 @@ def front_layers(pts: np.ndarray, elements: list, el: np.ndarray, members: np.nd
         u0, u1, v0, v1 = e.extent
         inside = ((uv[:, 0] >= u0 - margin_m) & (uv[:, 0] <= u1 + margin_m) & (uv[:, 1] >= v0 - margin_m)
                   & (uv[:, 1] <= v1 + margin_m))
-        out[a] = inside.mean() >= min_overlap
+        if inside.mean() >= min_overlap:
+            out[a] = b
+    return out
+
+
+def adopt_onto(pts: np.ndarray, el: np.ndarray, idx: np.ndarray, target: np.ndarray, elements: list, dev,
+               tol_m: float) -> np.ndarray:
+    """(M,) int: the IPs among ``idx`` that element ``target[el[i]]``'s plane explains as the RANSAC search counts
+    inliers (:func:`~.planes.plane_inliers`: within ``tol_m`` of it, its BS and UE on one side and clear of it by
+    ``tol_m``), so that they may move to it. ``el`` is not changed."""
+    from .planes import sides_serve
+
+    idx = np.asarray(idx, dtype=np.int64)
+    if not len(idx):
+        return idx
+    b = np.asarray(target, dtype=np.int64)[np.asarray(el)[idx]]
+    nrm = np.stack([e.normal for e in elements])[b]
+    off = np.array([e.offset for e in elements])[b]
+    near = np.abs(np.einsum("ij,ij->i", pts[idx], nrm) - off) <= tol_m
+    ok = near & sides_serve(np.einsum("ij,ij->i", dev[0][idx], nrm) - off, np.einsum("ij,ij->i", dev[1][idx], nrm) - off,
+                            tol_m)
+    return idx[ok]
+
+
+def nearer_ground(pts: np.ndarray, elements: list, ground: int, dev, tol_m: float) -> list[np.ndarray]:
+    """Per element, the IPs of a facade element that lie nearer the ground element ``ground``'s plane than their own
+    facade's plane, within ``tol_m`` of the ground plane with their BS and UE above it by ``tol_m`` (index arrays into
+    ``pts``; empty for the other elements).
+
+    The plane search gives a point within the tolerance of two planes to the larger plane (:func:`~.planes.
+    segment_elements`); at the foot of a wall that is the facade, whose RANSAC band of ``tol_m`` reaches into the
+    street while the bounce there is a ground bounce (in the estimated diffuse reproduction of t_junction, 9-18
+    true ground IPs per run). Nearest plane wins instead, as for two walls meeting at a corner
+    (:func:`reassign_behind`)."""
+    from .planes import plane_serves
+
+    g = elements[ground]
+    out = []
+    for e in elements:
+        if e is None or e.kind != "facade" or not len(e.indices):
+            out.append(np.zeros(0, dtype=np.int64))
+            continue
+        idx = e.indices
+        q = pts[idx]
+        dg = np.abs(q @ g.normal - g.offset)
+        df = np.abs(q @ e.normal - e.offset)
+        ok = (dg <= tol_m) & (dg < df)
+        if ok.any():
+            ok[ok] = plane_serves(g.normal, g.offset, dev[0][idx[ok]], dev[1][idx[ok]], tol_m)
+        out.append(idx[ok])
     return out
 
 
@@ -279,10 +361,31 @@ def link_residual_outliers(pts: np.ndarray, el: np.ndarray, members: np.ndarray,
     dev = np.abs(r - med[e])
     s = 1.4826 * _group_median(dev, e, ne)
     lk = np.asarray(link, dtype=np.int64)[idx]
-    _, inv, cnt = np.unique(np.column_stack([e, lk]), axis=0, return_inverse=True, return_counts=True)
+    lk = lk - lk.min(axis=0)  # ids may be negative; keys need them >= 0
+    _, inv, cnt = np.unique(row_keys(np.column_stack([e, lk])), return_inverse=True, return_counts=True)
     grouped = cnt[inv.reshape(-1)] >= int(min_link_ips)
     out[idx] = grouped & (dev > np.maximum(float(k_sigma) * s[e], float(floor_m)))
     return out
+
+
+def row_keys(rows: np.ndarray) -> np.ndarray:
+    """(N,) int64: one key per row of a (N, K) array of non-negative integers, equal exactly for equal rows (mixed
+    radix on the columns' ranges; a 1-D ``np.unique`` on them is several times cheaper than ``np.unique(axis=0)``).
+    Raises ValueError when the ranges' product does not fit in int64 or a value is negative."""
+    r = np.asarray(rows, dtype=np.int64)
+    if r.ndim != 2:
+        raise ValueError(f"rows must be (N, K); got {r.shape}")
+    if not len(r):
+        return np.zeros(0, dtype=np.int64)
+    if r.min() < 0:
+        raise ValueError(f"rows must be >= 0; got a minimum of {int(r.min())}")
+    span = r.max(axis=0) + 1
+    if float(np.prod(span.astype(np.float64))) >= 2.0 ** 62:
+        raise ValueError(f"rows' ranges {span.tolist()} do not fit one int64 key")
+    key = np.zeros(len(r), dtype=np.int64)
+    for j in range(r.shape[1]):
+        key = key * span[j] + r[:, j]
+    return key
 
 
 def _group_median(values: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
@@ -299,4 +402,4 @@ def _group_median(values: np.ndarray, group: np.ndarray, n_groups: int) -> np.nd
     return out
 
 
-__all__ += ["link_residual_outliers"]
+__all__ += ["link_residual_outliers", "front_layer_of", "adopt_onto", "nearer_ground", "row_keys"]

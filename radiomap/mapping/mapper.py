@@ -43,9 +43,10 @@ from .cloud import RadioCloud
 from .clustering import dbscan
 from .hulls import cluster_hulls
 from .hulls import Hull
-from .ghosts import below_ground, front_layers, ground_bounce_ghosts, link_residual_outliers, reassign_behind
+from .ghosts import (adopt_onto, below_ground, front_layer_of, ground_bounce_ghosts, link_residual_outliers,
+                     nearer_ground, reassign_behind, row_keys)
 from .occlusion import facade_occluder, occlusion_mask, trusted_visibility
-from .planes import KIND_CODES, MapElement, front_refit, make_element, segment_elements
+from .planes import KIND_CODES, MapElement, front_refit, make_element, segment_elements, undetermined_tilt
 
 __all__ = ["MapConfig", "MapResult", "Mapper", "DISCARD_REASONS"]
 
@@ -54,7 +55,7 @@ log = logging.getLogger(__name__)
 
 DISCARD_REASONS: tuple[str, ...] = ("kept", "noise", "off_plane", "behind_surface", "below_ground",
                                      "ground_bounce_ghost", "ghost_element", "occluded", "other_kind", "front_layer",
-                                     "one_link", "link_residual")
+                                     "one_link", "link_residual", "undetermined_tilt")
 """Why an IP is not in the map, by code (``MapResult.discard_reason``, the ``discard_reason`` attribute of a
 saved cloud): 0 kept; 1 DBSCAN noise (or non-finite) and in no noise-plane element; 2 clustered but on no
 plane piece of ``min_points`` IPs (or in an element that the ghost tests 3-5 emptied: at least half of its IPs
@@ -65,8 +66,12 @@ element that is not trusted (most of its IPs hidden behind trusted ones, :func:`
 7 a segment to its BS or UE crosses a (trusted) element; 8 in an element of kind ``other`` with
 ``keep_other=False``; 9 in a front layer of a larger established element (:func:`~.ghosts.front_layers`); 10 in
 an element of fewer than ``min_links`` links; 11 off its element's plane by more than the element's robust spread,
-among several IPs of its link on that element (:func:`~.ghosts.link_residual_outliers`). The first test that
-discards an IP names it, in this order: 1-2, 3-5, 10, 8, 6, 7, 9, 11."""
+among several IPs of its link on that element (:func:`~.ghosts.link_residual_outliers`); 12 in an element of kind
+``other`` whose IPs do not determine its tilt (a line or a blob narrower than ``plane_inlier_m`` across,
+:func:`~.planes.undetermined_tilt`). The first test that discards an IP names it, in this order: 1-2, 3-5, 10, 12, 8,
+6, 7, 9, 11. A front layer's IPs within ``plane_inlier_m`` of its surface's plane join that surface (kept), and
+facade IPs nearer the main ground plane than their wall's (at a wall's foot) join the ground element
+(:func:`~.ghosts.nearer_ground`)."""
 
 
 @register_config("map")
@@ -114,10 +119,13 @@ class MapConfig:
         its IPs deeper than ``max(surface_depth_m, 3 sigma)`` behind it are discarded as multi-bounce
         ghosts (:func:`~.planes.front_refit`); None skips the step.
     noise_planes : bool
-        ``planar``: DBSCAN's noise points get a second, sparser plane search (connectivity radius
-        ``noise_plane_eps_factor * eps_m``) that keeps horizontal (ground) planes below every BS and UE of
-        their IPs only: specular ground bounces are one IP per link, metres apart, too sparse for
-        DBSCAN, yet coplanar with both devices above them.
+        ``planar``: the points in no element after the plane search (DBSCAN's noise, and clustered points on no
+        plane piece of ``min_points``) get a second, sparser search of horizontal planes only (connectivity radius
+        ``noise_plane_eps_factor * eps_m``, :func:`~.planes.ransac_plane` ``horizontal``) that keeps the planes below
+        every BS and UE of their IPs: specular ground bounces are one IP per link, metres apart, too sparse for
+        DBSCAN, yet coplanar with both devices above them. Inside DBSCAN clusters, a ground plane below every
+        device of its IPs is split into connected pieces at that radius too (:func:`~.planes.segment_elements`
+        ``ground_eps_m``).
     noise_plane_eps_factor : float
         See ``noise_planes``.
     extend_facades : bool
@@ -147,8 +155,9 @@ class MapConfig:
         trusted element hides every IP behind it.
     front_layer_depth_m : float or None
         ``planar`` with ``trust_fraction``: a smaller element parallel to an established one of its kind, at most this
-        far in front of it and overlapping it, is a duplicate of that surface (estimates placed off it) and loses its
-        IPs (:func:`~.ghosts.front_layers`); None: off.
+        far in front of it and overlapping it, is a duplicate of that surface (estimates placed off it): its IPs within
+        ``plane_inlier_m`` of the surface's plane (which it serves) join the surface, the others leave the map
+        (:func:`~.ghosts.front_layer_of`); None: off.
     min_links : int
         ``planar`` with ``bs`` and ``ue`` attributes: an element must hold IPs of at least this many
         distinct (BS, UE sample) links, else it is no element and no occluder. The IPs of one link share its UE fix
@@ -517,11 +526,14 @@ class Mapper:
         if min_links <= 1 or not {"bs", "ue"} <= names or not n_elements:
             return np.zeros(n_elements, dtype=bool)
         pair = np.column_stack([cloud.attr("bs")[:, 0].astype(np.int64), cloud.attr("ue")[:, 0].astype(np.int64)])
-        if len(np.unique(pair, axis=0)) < int(min_links):  # the whole cloud is one link (or fewer than asked)
+        pair -= pair.min(axis=0, initial=0)  # ids may be negative; keys need them >= 0
+        key = row_keys(pair)
+        if len(np.unique(key)) < int(min_links):  # the whole cloud is one link (or fewer than asked)
             return np.zeros(n_elements, dtype=bool)
         idx = np.flatnonzero(members)
-        link = np.unique(np.column_stack([el[idx], pair[idx]]), axis=0)
-        return np.bincount(link[:, 0], minlength=n_elements) < int(min_links)
+        span = int(key.max()) + 1 if len(key) else 1
+        u = np.unique(el[idx] * span + key[idx])  # distinct (element, link) pairs
+        return np.bincount(u // span, minlength=n_elements) < int(min_links)
 
     @staticmethod
     def _ground(elements: list, dev=None) -> int | None:
@@ -557,7 +569,8 @@ class Mapper:
                                         polygon_margin_m=cfg.polygon_margin_m, seed=cfg.seed,
                                         snap_vertical_rad=cfg.snap_vertical_rad,
                                         bs_position=None if dev is None else dev[0],
-                                        ue_position=None if dev is None else dev[1])
+                                        ue_position=None if dev is None else dev[1],
+                                        ground_eps_m=cfg.noise_plane_eps_factor * cfg.eps_m if cfg.noise_planes else None)
         times["elements"] = time.perf_counter() - t0
         done = dev is not None
         behind = np.zeros(len(pts), dtype=bool)
@@ -571,7 +584,7 @@ class Mapper:
                                      cfg.polygon_radius_m, dev=dev, clearance_m=cfg.plane_inlier_m)
             times["front_refit"] = time.perf_counter() - t0
         if cfg.noise_planes:
-            noise = (labels < 0) & np.all(np.isfinite(pts), axis=1)
+            noise = (el < 0) & np.all(np.isfinite(pts), axis=1)
             if noise.sum() >= cfg.min_points:
                 more, el2 = segment_elements(pts[noise], np.zeros(int(noise.sum()), dtype=np.int64),
                                              cfg.noise_plane_eps_factor * cfg.eps_m, cfg.min_points,
@@ -581,7 +594,7 @@ class Mapper:
                                              polygon_margin_m=cfg.polygon_margin_m, seed=cfg.seed + 1,
                                              snap_vertical_rad=cfg.snap_vertical_rad,
                                              bs_position=None if dev is None else dev[0][noise],
-                                             ue_position=None if dev is None else dev[1][noise])
+                                             ue_position=None if dev is None else dev[1][noise], ground_only=True)
                 idx = np.flatnonzero(noise)
                 # a ground element lies below every BS and UE of its IPs (ghost lines inside buildings do not)
                 low = [np.inf if dev is None else min(dev[0][idx[e.indices], 2].min(), dev[1][idx[e.indices], 2].min())
@@ -597,8 +610,26 @@ class Mapper:
         reason = np.zeros(len(pts), dtype=np.int8)
         reason[behind] = 3
         ground = self._ground(elements, dev)
+        if done and ground is not None:
+            # IPs at a wall's foot nearer the ground plane than the wall's go to the ground
+            moves = nearer_ground(pts, elements, ground, dev, cfg.plane_inlier_m)
+            gone = np.concatenate(moves)
+            if len(gone):
+                for k, mv in enumerate(moves):
+                    if len(mv):
+                        e = elements[k]
+                        rest = np.setdiff1d(e.indices, mv)
+                        elements[k] = make_element(pts, rest if len(rest) else e.indices, e.normal, e.offset, e.kind,
+                                                   e.cluster, **{**poly, "radius_m": e.polygon_radius_m})
+                g = elements[ground]
+                el[gone] = ground
+                elements[ground] = make_element(pts, np.union1d(g.indices, gone), g.normal, g.offset, g.kind, g.cluster,
+                                                **{**poly, "radius_m": g.polygon_radius_m})
         if done and ground is not None and cfg.surface_depth_m is not None:
-            under = below_ground(pts, dev, elements[ground], cfg.surface_depth_m) & (el >= 0)
+            gidx = [e.indices for e in elements if e is not None and e.kind == "ground" and len(e.indices)
+                    and e.center[2] < min(dev[0][e.indices, 2].min(), dev[1][e.indices, 2].min())]
+            under = below_ground(pts, dev, elements[ground], cfg.surface_depth_m,
+                                 local_indices=np.concatenate(gidx)) & (el >= 0)
             reason[under & ~behind] = 4
             if cfg.ground_ghost_separation is not None:
                 gn, gd = elements[ground].normal, elements[ground].offset
@@ -626,10 +657,13 @@ class Mapper:
         total = np.bincount(el[el >= 0], minlength=len(elements))
         small = np.append((left < cfg.min_points) & (2 * left <= total), False)
         few = np.append(self._few_links(cloud, el, (el >= 0) & ~behind, len(elements), cfg.min_links), False) & ~small
-        occluders = [None if small[k] or few[k] else o for k, o in enumerate(occluders)]
-        in_map = (el >= 0) & ~small[el] & ~few[el]
+        loose = np.append(undetermined_tilt(pts, elements, el, (el >= 0) & ~behind, cfg.plane_inlier_m), False) \
+            & ~small & ~few
+        occluders = [None if small[k] or few[k] or loose[k] else o for k, o in enumerate(occluders)]
+        in_map = (el >= 0) & ~small[el] & ~few[el] & ~loose[el]
         reason[small[el] & ~behind] = 2
         reason[few[el] & ~behind] = 10
+        reason[loose[el] & ~behind] = 12
         if not cfg.keep_other and elements:
             other = np.array([e.kind == "other" for e in elements] + [False])
             in_map &= ~other[el]
@@ -644,10 +678,17 @@ class Mapper:
                     cfg.established_fraction)
                 reason[in_map & ~behind & ~np.append(trusted, True)[el]] = 6
                 if cfg.front_layer_depth_m is not None:
-                    layer = np.append(front_layers(pts, elements, el, in_map & ~behind, dev, established,
-                                                   cfg.front_layer_depth_m, cfg.polygon_radius_m), False)
+                    of = front_layer_of(pts, elements, el, in_map & ~behind, dev, established, cfg.front_layer_depth_m,
+                                        cfg.polygon_radius_m)
+                    # a front layer's IPs that its surface's plane explains (within the RANSAC tolerance, devices
+                    # clear of it) are that surface's points: they join it; the others are discarded
+                    moved = adopt_onto(pts, el, np.flatnonzero(in_map & ~behind & visible & (np.append(of, -1)[el] >= 0)),
+                                       of, elements, dev, cfg.plane_inlier_m)
+                    layer = np.append(of >= 0, False)
                     reason[in_map & ~behind & visible & layer[el]] = 9
                     visible &= ~layer[el]
+                    el[moved] = of[el[moved]]
+                    visible[moved] = True
                 notes_n = int((~trusted & (np.bincount(el[in_map], minlength=len(elements)) > 0)).sum())
                 if notes_n:
                     log.info("%d of %d elements are ghost elements (mostly hidden behind trusted ones)", notes_n,

@@ -254,7 +254,7 @@ def plane_scores(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray, t
 def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, iterations: int = 256,
                  snap_vertical_rad: float = 0.0, bs_position: np.ndarray | None = None,
                  ue_position: np.ndarray | None = None, score_points: int = 4096,
-                 device_rows: np.ndarray | None = None) -> tuple[np.ndarray, float, np.ndarray]:
+                 device_rows: np.ndarray | None = None, horizontal: bool = False) -> tuple[np.ndarray, float, np.ndarray]:
     """The best of ``iterations`` random-triplet planes (:func:`plane_scores`), refined by PCA.
 
     Parameters
@@ -278,6 +278,12 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
     device_rows : (N,) int, optional
         Row of each point in ``bs_position`` and ``ue_position`` (the whole cloud's device arrays: only the
         scored subsets and the plane's inliers are gathered, not all the points' devices for every plane).
+    horizontal : bool
+        Horizontal planes only: the candidates are the horizontal planes through ``iterations`` random points
+        (a sparse set of ground bounces, often along a line, does not determine a tilt, and few random triplets
+        of a sparse 3D set span a near-horizontal plane); the best one's height then moves to the densest layer
+        of its band (5 median shifts over half the tolerance: estimates placed above the ground, sparser than
+        the ground's own IPs, would otherwise pull a band that holds both upwards).
 
     Returns
     -------
@@ -305,6 +311,9 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
         h[:, 2] = 0.0
         nrm[snap] = h / np.linalg.norm(h, axis=1, keepdims=True)
     off = np.einsum("ij,ij->i", nrm, a[ok])
+    if horizontal:  # the horizontal planes through as many random points
+        off = p[rng.integers(0, n, size=int(iterations)), 2]
+        nrm = np.tile([0.0, 0.0, 1.0], (len(off), 1))
     dv = dict(bs_position=bs_position, ue_position=ue_position)
 
     def rows(sel):
@@ -321,6 +330,13 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
     pr = p[ref]
     dvr = {k: (None if v is None else np.asarray(v)[rows(ref)]) for k, v in dv.items()}
     sc = float(plane_scores(pr, nv[None], np.array([d]), tol_m, **dvr)[0])
+    if horizontal:  # the densest layer of the band: a median shift in half the tolerance
+        for _ in range(5):
+            near = np.abs(pr[:, 2] - d) <= 0.5 * tol_m
+            if near.sum() < 3:
+                break
+            d = float(np.median(pr[near, 2]))
+        return nv, d, plane_inliers(p, nv, d, tol_m, bs_position, ue_position, device_rows)
     for _ in range(2):
         inl = np.abs(pr @ nv - d) <= tol_m
         if inl.sum() < 3:
@@ -437,7 +453,8 @@ def segment_elements(points: np.ndarray, labels: np.ndarray, eps_m: float = 3.0,
                      ransac_iterations: int = 256, max_planes: int = 64, polygon: str = "buffer",
                      polygon_radius_m: float | None = None, polygon_margin_m: float = 0.25, seed: int = 0,
                      snap_vertical_rad: float = float(np.deg2rad(40.0)), bs_position: np.ndarray | None = None,
-                     ue_position: np.ndarray | None = None) -> tuple[list[MapElement], np.ndarray]:
+                     ue_position: np.ndarray | None = None, ground_eps_m: float | None = None,
+                     ground_only: bool = False) -> tuple[list[MapElement], np.ndarray]:
     """Split every DBSCAN cluster into planar, connected map elements (see the module docstring).
 
     Parameters
@@ -463,6 +480,15 @@ def segment_elements(points: np.ndarray, labels: np.ndarray, eps_m: float = 3.0,
     bs_position, ue_position : (N, 3) float, optional
         Per-point device positions: RANSAC then counts only inliers with both devices on one side
         (:func:`plane_scores`).
+    ground_eps_m : float, optional
+        With device positions: a ground plane below every BS and UE of its inliers is split into connected
+        pieces with this radius [m] instead of ``eps_m``. Ground bounces are sparse (one specular bounce per
+        link, metres apart), so at ``eps_m`` the ground plane of a cluster falls into one patch and many
+        pieces of fewer than ``min_points`` IPs that no element takes; the ground is one surface under the
+        devices, and an IP on its plane a few metres from the patch is on it.
+    ground_only : bool
+        Search horizontal planes only (:func:`ransac_plane` ``horizontal``): for a sparse set in which only the
+        ground is wanted (DBSCAN's noise), so that tilted planes through ghosts do not take ground points first.
 
     Returns
     -------
@@ -494,13 +520,21 @@ def segment_elements(points: np.ndarray, labels: np.ndarray, eps_m: float = 3.0,
             if len(rest) < max(int(min_points), 3):
                 break
             nv, d, inl = ransac_plane(p[rest], plane_tol_m, rng, ransac_iterations, snap_vertical_rad, **dv,
-                                      device_rows=rest if dv else None)  # devices gathered only where needed
+                                      device_rows=rest if dv else None,  # devices gathered only where needed
+                                      horizontal=ground_only)
             if inl.sum() < int(min_points):
                 break
             idx = rest[inl]
             rest = rest[~inl]
             kind = _kind(nv, max_tilt_rad)
-            comp = _components(p[idx], float(eps_m))
+            link_m = float(eps_m)
+            if ground_eps_m is not None and dv and kind == "ground":
+                up = 1.0 if nv[2] >= 0 else -1.0  # heights above the plane
+                hb = up * (dv["bs_position"][idx] @ nv - d)
+                hu = up * (dv["ue_position"][idx] @ nv - d)
+                if np.all(hb > 0) and np.all(hu > 0):  # below every device of its IPs: the ground
+                    link_m = max(link_m, float(ground_eps_m))
+            comp = _components(p[idx], link_m)
             sizes = np.bincount(comp)
             for c in np.argsort(-sizes, kind="stable"):
                 if sizes[c] < int(min_points):
@@ -588,4 +622,61 @@ def front_refit(points: np.ndarray, element: MapElement, bs_position: np.ndarray
 
 
 __all__ += ["front_refit"]
+
+
+def undetermined_tilt(points: np.ndarray, elements: list, el: np.ndarray, members: np.ndarray, tol_m: float) -> np.ndarray:
+    """(E,) bool: elements of kind ``other`` whose tilt their IPs do not determine.
+
+    A plane through points that lie along a line, or in a blob narrower than the inlier tolerance, can be
+    rotated about their long axis by tens of degrees and still hold them all within ``tol_m``: for a minor
+    in-plane spread ``s`` (the standard deviation across the long axis) the points stay inliers of planes
+    tilted up to about ``atan(tol_m / s)`` from the fitted one, 45 degrees at ``s = tol_m``. A facade or the
+    ground carries its orientation in its kind (vertical, horizontal: a line of bounces along a wall's foot
+    or along a street fixes a vertical or horizontal plane); an element of kind ``other`` has no such prior,
+    so with ``s < tol_m`` its tilt, hence its kind, is not observed and it is no map element. In the
+    estimated diffuse reproduction of t_junction such elements are columns of 4-9 IPs 2-4 m straight above a
+    BS (departure estimates at the zenith), fitted by planes tilted 30-60 degrees, and lines of ground bounces
+    along a wall's foot fitted by a 45-degree plane.
+
+    Parameters
+    ----------
+    points : (N, 3) float
+        The cloud [m].
+    elements : list of MapElement (None entries are never flagged)
+    el : (N,) int
+        Element of each IP (-1 none).
+    members : (N,) bool
+        The IPs that count (e.g. those in the map so far).
+    tol_m : float
+        The plane inlier tolerance [m].
+
+    Returns
+    -------
+    (E,) bool
+    """
+    ne = len(elements)
+    out = np.zeros(ne, dtype=bool)
+    other = np.array([e is not None and e.kind == "other" for e in elements], dtype=bool)
+    el = np.asarray(el, dtype=np.int64)
+    idx = np.flatnonzero(np.asarray(members, dtype=bool) & (el >= 0))
+    idx = idx[other[el[idx]]]
+    if not len(idx):
+        return out
+    e = el[idx]
+    cen = np.stack([x.center if x is not None else np.zeros(3) for x in elements])
+    axes = np.stack([x.axes if x is not None else np.eye(3)[:2] for x in elements])
+    uv = np.einsum("ij,ikj->ik", np.asarray(points, dtype=np.float64)[idx] - cen[e], axes[e])
+    cnt = np.bincount(e, minlength=ne).astype(np.float64)
+    m = np.maximum(cnt, 1.0)
+    su, sv = np.bincount(e, uv[:, 0], ne) / m, np.bincount(e, uv[:, 1], ne) / m
+    cuu = np.bincount(e, uv[:, 0] ** 2, ne) / m - su ** 2
+    cvv = np.bincount(e, uv[:, 1] ** 2, ne) / m - sv ** 2
+    cuv = np.bincount(e, uv[:, 0] * uv[:, 1], ne) / m - su * sv
+    # smallest eigenvalue of the 2 x 2 in-plane covariance
+    lam = 0.5 * (cuu + cvv) - np.sqrt(np.maximum(0.25 * (cuu - cvv) ** 2 + cuv ** 2, 0.0))
+    out[:] = other & (cnt > 0) & (np.sqrt(np.maximum(lam, 0.0)) < float(tol_m))
+    return out
+
+
+__all__ += ["undetermined_tilt"]
 
