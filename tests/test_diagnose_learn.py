@@ -36,5 +36,12 @@ def test_diagnosis_decomposes_the_shipped_models_chamfer(capsys):
     assert own[0] == pytest.approx(d["chamfer_final_m"], abs=1e-9)
     assert own[1] == d["n_points"] and own[2] == d["rp_false_alarms"]
     assert np.isfinite(d["worst_step_mean_m"]) and 0 <= d["worst_step"] < 40
+    # what-if: the labels sit on their bins' rays; the true ranges on every detected bin without the false
+    # alarms leave only the missed bins (a few cm); the true BS range barely moves a map aligned to a good BS
+    wi = d["what_if"]
+    assert wi["label check: largest |RP - (UE + range u)| [m]"] < 1e-3
+    assert wi["true ranges, no false alarms"] < min(0.1, wi["true ranges on detected bins"] + 1e-9)
+    assert wi["true ranges on detected bins"] < wi["range errors x 0.25"] < wi["range errors x 0.5"] < d["chamfer_final_m"]
+    assert wi["true BS range"] == pytest.approx(d["chamfer_final_m"], abs=0.05)
     mod._print("two_buildings", d)
     assert "Chamfer halves" in capsys.readouterr().out

@@ -10,6 +10,11 @@ noise seed of ``radiomap reproduce radio-point-cloud``), network alone, heading 
   share of gross errors (> 5 m), the error by true range band, and per direction bin;
 * the two halves of the Chamfer distance (mean NN distance estimate -> truth and truth -> estimate), the
   share of map points more than 5 m from any true RP, and the step whose points lie farthest from the truth;
+* what the final Chamfer would be with one cause removed (``what_if``): without the false alarms; with the
+  true ranges on every detected bin (false alarms kept / dropped) or on one true-range band only; with the
+  range errors scaled by 0.5 and 0.25; with the true BS range (the UE placement); with the true ranges
+  rounded to the bins' centres (the bin layout without offsets); and a label check: every labelled RP
+  lies at ``UE + range x (its bin's direction, rotated by the heading)`` (largest distance, m);
 * with a ``bins`` head: the final Chamfer for each range read-out (``argmax``, ``mean``) and RP detection
   threshold on the empty-class probability (0.5 is the model's rule; the others are diagnostics on the
   evaluation trajectory itself, not a way to choose a threshold).
@@ -77,6 +82,7 @@ def diagnose(est, ds) -> dict:
                              "false_alarms": (r.rp_valid & ~ds.rp_mask).sum(0).tolist(),
                              "mae_m": [float(np.abs(err[both[:, i], i]).mean()) if both[:, i].any() else float("nan")
                                        for i in range(both.shape[1])]}}
+    out["what_if"] = what_if(r, ds, est.cfg)
     if est.cfg.head == "bins":
         from radiomap.learning import RangeEstimates
         from radiomap.learning.model import decode_bins, to_rp_range
@@ -111,6 +117,37 @@ def diagnose(est, ds) -> dict:
     return out
 
 
+def what_if(r, ds, cfg) -> dict:
+    """Final Chamfer distances [m] with one cause of error removed, and the label check (module docstring)."""
+    from radiomap.learning import RangeEstimates, evaluate_sequence
+
+    both = r.rp_valid & ds.rp_mask
+    tr, e = ds.rp_range_m.astype(np.float64), r.rp_range_m - ds.rp_range_m
+    true_bs = np.where(r.bs_valid, (ds.bs_range_m * ds.bs_mask).sum(1, keepdims=True), 0.0)
+
+    def final(rp, valid, bs=None) -> float:
+        x = RangeEstimates(r.bs_range_m if bs is None else bs, rp, r.bs_valid, valid, r.directions_rad, 0.0)
+        return float(evaluate_sequence(x, ds, with_icp=False)["chamfer_final_m"])
+
+    w = float(cfg.range_bin_m) if cfg.head == "bins" else float("nan")
+    out = {"no false alarms": final(r.rp_range_m, both),
+           "true ranges on detected bins": final(np.where(both, tr, r.rp_range_m), r.rp_valid),
+           "true ranges, no false alarms": final(np.where(both, tr, r.rp_range_m), both),
+           "true ranges at < 60 m only": final(np.where(both & (tr < 60), tr, r.rp_range_m), r.rp_valid),
+           "true ranges at >= 60 m only": final(np.where(both & (tr >= 60), tr, r.rp_range_m), r.rp_valid),
+           "range errors x 0.5": final(np.where(both, tr + 0.5 * e, r.rp_range_m), r.rp_valid),
+           "range errors x 0.25": final(np.where(both, tr + 0.25 * e, r.rp_range_m), r.rp_valid),
+           "true BS range": final(r.rp_range_m, r.rp_valid, true_bs)}
+    if np.isfinite(w):
+        out["true ranges at bin centres"] = final(np.where(ds.rp_mask, (np.floor(tr / w) + 0.5) * w, 0.0), ds.rp_mask,
+                                                  true_bs)
+    a = ds.headings_rad[:, None] + r.directions_rad[None, :]
+    pred = ds.ue_positions[:, None, :2] + tr[..., None] * np.stack([np.cos(a), np.sin(a)], -1)
+    gap = np.linalg.norm(pred - ds.rp_points[..., :2], axis=-1)[ds.rp_mask]
+    out["label check: largest |RP - (UE + range u)| [m]"] = float(gap.max()) if gap.size else 0.0
+    return out
+
+
 def _print(name: str, d: dict) -> None:
     print(f"\n## {name}: UE RMSE {d['ue_rmse_m']:.3f} m, Chamfer step 1 {d['chamfer_first_m']:.2f} m, "
           f"step 40 {d['chamfer_final_m']:.2f} m ({d['n_points']} map points, {d['reference_points']} true RPs)")
@@ -131,6 +168,7 @@ def _print(name: str, d: dict) -> None:
     print("direction [deg] | " + " | ".join(str(10 * i) for i in used))
     for key, fmt in (("true", "{}"), ("detected", "{}"), ("false_alarms", "{}"), ("mae_m", "{:.1f}")):
         print(f"{key:15s} | " + " | ".join(fmt.format(pd[key][i]) for i in used))
+    print("what if: " + "; ".join(f"{k} {v:.3g}" for k, v in d["what_if"].items()))
     for k, (c, n, fa) in d.get("readout_grid", {}).items():
         print(f"  read-out {k:20s}: final Chamfer {c:.2f} m ({n} RP detections, {fa} false alarms)")
 
