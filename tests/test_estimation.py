@@ -209,11 +209,15 @@ def test_bad_input():
 @pytest.mark.parametrize("shape, mz, mx", [((8, 5, 40), 0, 0), ((8, 5, 40), 1, 2), ((8, 5, 40), 3, 0),
                                            ((8, 5, 40), 6, 6), ((3, 2, 12), 3, 5), ((2, 2, 5), 1, 1),
                                            ((1, 4, 9), 0, 3), ((4, 1, 7), 2, 0), ((2, 3, 4), 0, 0)])
-def test_structured_covariance_and_projection_equal_the_augmented_tensor(shape, mz, mx):
+@pytest.mark.parametrize("jit", ["1", "0"])
+def test_structured_covariance_and_projection_equal_the_augmented_tensor(shape, mz, mx, jit, monkeypatch):
     """The estimator never forms the augmented tensor: its mode covariances and Tucker projection, computed
     from Y shift by shift, equal the naive products on augment(Y); the short tensors make the edge
-    subcarriers of the covariance's trapezoid weights overlap or cover every subcarrier."""
+    subcarriers of the covariance's trapezoid weights overlap or cover every subcarrier (the edge
+    correction compiled and in numpy)."""
     from radiomap.estimation.esprit import mode_covariance, project_augmented
+
+    monkeypatch.setenv("RADIOMAP_JIT", jit)
 
     rng = np.random.default_rng(mz * 10 + mx + sum(shape))
     Y = rng.standard_normal(shape) + 1j * rng.standard_normal(shape)

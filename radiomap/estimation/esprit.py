@@ -50,6 +50,7 @@ import numpy as np
 
 from ..blas import blas_threads
 from ..config import register_config
+from ..jit import jit_enabled, njit
 from .cpd import cp_als
 from .common import (PathEstimates, angles_to_nu, detection_threshold, gains_ls, max_identifiable_paths, nu_to_angles,
                      nu_to_delay, prepare_link, refine_ml, smoothing_for, synthesize, tone_estimate)
@@ -216,15 +217,45 @@ def mode_covariance(Y: np.ndarray, mz: int, mx: int, mode: int) -> tuple[np.ndar
     nf = flat.shape[1]
     top = float(m_other + 1)
     R = np.zeros((n_own, m_own + 1, n_own, m_own + 1), dtype=Ym.dtype)
+    fast = jit_enabled()
     for d, (E, ks, deficit) in enumerate(_edge_weights(S, m_own, m_other)):
         full = flat[:, :nf - d] @ flat_c[:, d:].T  # sum over every s < span of P_d
-        P = np.einsum("ins,jns->sij", Ym[:, :, E], Yc[:, :, E + d])  # (|E|, own, own)
-        B = top * full[None] - (deficit @ P.reshape(len(E), n_own * n_own)).reshape(len(ks), n_own, n_own)
+        if fast:  # the edge subcarriers' weighted P_d, compiled (numpy's einsum and gathers are its twin)
+            edge = _edge_deficit_kernel(Ym, E, d, deficit)
+        else:
+            P = np.einsum("ins,jns->sij", Ym[:, :, E], Yc[:, :, E + d])  # (|E|, own, own)
+            edge = (deficit @ P.reshape(len(E), n_own * n_own)).reshape(len(ks), n_own, n_own)
+        B = top * full[None] - edge
         R[:, ks, :, ks + d] = B  # block (k, k + d) for each k
         if d:
             R[:, ks + d, :, ks] = B.conj().transpose(0, 2, 1)
     n = (nx if mode == 0 else nz) * (m_other + 1) * V
     return R.reshape(n_own * (m_own + 1), n_own * (m_own + 1)) / n, n
+
+
+@njit
+def _edge_deficit_kernel(Ym, E, d, deficit):
+    """``sum_e deficit[k, e] P_d[:, :, E[e]]`` (k, own, own) with ``P_d[i, j, s] = sum_n Ym[i, n, s] conj(Ym[j, n,
+    s + d])``: :func:`mode_covariance`'s edge correction for lag d, compiled."""
+    own, oth, _ = Ym.shape
+    K, nE = deficit.shape
+    P = np.empty((own, own), np.complex128)
+    out = np.zeros((K, own, own), np.complex128)
+    for e in range(nE):
+        s = E[e]
+        for i in range(own):
+            for j in range(own):
+                acc = 0j
+                for n in range(oth):
+                    acc += Ym[i, n, s] * np.conj(Ym[j, n, s + d])
+                P[i, j] = acc
+        for k in range(K):
+            w = deficit[k, e]
+            if w != 0.0:
+                for i in range(own):
+                    for j in range(own):
+                        out[k, i, j] += w * P[i, j]
+    return out
 
 
 def project_augmented(Y: np.ndarray, mz: int, mx: int, U1: np.ndarray, U2: np.ndarray) -> np.ndarray:
