@@ -208,7 +208,6 @@ def mode_covariance(Y: np.ndarray, mz: int, mx: int, mode: int) -> tuple[np.ndar
     n_own = nz if mode == 0 else nx
     n_oth = nx if mode == 0 else nz
     Ym = np.ascontiguousarray(Y if mode == 0 else Y.transpose(1, 0, 2), dtype=np.result_type(Y, np.complex128))
-    Yc = Ym.conj()
     # rows (n, s) flattened with m_own zeros after each: one flat lag d pairs s with s + d of the same n (or a zero)
     pad = np.zeros((n_own, n_oth, S + m_own), dtype=Ym.dtype)
     pad[:, :, :S] = Ym
@@ -218,6 +217,7 @@ def mode_covariance(Y: np.ndarray, mz: int, mx: int, mode: int) -> tuple[np.ndar
     top = float(m_other + 1)
     R = np.zeros((n_own, m_own + 1, n_own, m_own + 1), dtype=Ym.dtype)
     fast = jit_enabled()
+    Yc = None if fast else Ym.conj()
     for d, (E, ks, deficit) in enumerate(_edge_weights(S, m_own, m_other)):
         full = flat[:, :nf - d] @ flat_c[:, d:].T  # sum over every s < span of P_d
         if fast:  # the edge subcarriers' weighted P_d, compiled (numpy's einsum and gathers are its twin)
