@@ -80,7 +80,10 @@ class _BeamGrid:
 
     The delay transform is an FFT; the two spatial ones, from N_z (N_x) samples to Lz (Lx) bins, are
     products with the (Lz, N_z) and (Lx, N_x) DFT matrices: the zero padding is never stored and the
-    products run at BLAS speed (twice as fast as padded FFTs on the 8 x 8 URA at 4x oversampling).
+    products run at BLAS speed (twice as fast as padded FFTs on the 8 x 8 URA at 4x oversampling). Where
+    numba is available and N_x is a power of two dividing Lx, :meth:`peak` does the x transform as compiled
+    radix-2 FFTs with the power and the maximum fused (:func:`_peak_x_fft_kernel`, about 2x faster than the
+    x product, abs and argmax it replaces, which stay as its numpy twin).
     Grids of at most ``_WHOLE_GRID_CELLS`` cells (ESPRIT's residual search: 16 x 16 x 840) are instead
     transformed once per search (:meth:`transform`) and the residual's grid after each detection is that
     minus one product of the detected paths' separable grids (:meth:`residual_peak`).
