@@ -28,6 +28,10 @@ spans the street or fills a building. :func:`segment_elements` therefore splits 
 No element ever spans two planes (by construction: every element is one RANSAC plane's connected
 piece). The greedy order matters only for points within ``plane_tol_m`` of two planes (the line
 where a facade meets the ground): they go to the larger plane.
+
+Long module: the element type, the RANSAC search and its scoring, the segmentation, the front-envelope refit and
+the test of an element's undetermined tilt share the plane conventions (normal signs, in-plane axes, kinds) and
+read best together.
 """
 from __future__ import annotations
 
