@@ -151,22 +151,19 @@ class Facets:
                                            self.rect, self.convex, self.edge_a, self.edge_b, self.edge_c,
                                            self.hull_count, float(tol_m))
             todo = np.flatnonzero(tri)
-            if len(todo):
-                f = facet[todo]
-                p = (self.basis_u[f] * u[todo, None] + self.basis_v[f] * v[todo, None]
-                     + self.normal[f] * self.offset[f, None])
-                inside[todo] = self._in_triangles(p, f, tol_m)
-            return inside
-        bb = self.bbox[facet]
-        inside = (u >= bb[:, 0] - tol_m) & (u <= bb[:, 1] + tol_m) & (v >= bb[:, 2] - tol_m) & (v <= bb[:, 3] + tol_m)
-        todo = np.flatnonzero(inside & ~self.rect[facet])
-        if len(todo) == 0:
-            return inside
-        f = facet[todo]
-        ok = np.all(self.edge_a[f] * u[todo, None] + self.edge_b[f] * v[todo, None] >= self.edge_c[f] - tol_m, axis=1)
-        inside[todo] = ok
-        todo = todo[ok & ~self.convex[f]]
-        if len(todo):
+        else:
+            bb = self.bbox[facet]
+            inside = ((u >= bb[:, 0] - tol_m) & (u <= bb[:, 1] + tol_m) & (v >= bb[:, 2] - tol_m)
+                      & (v <= bb[:, 3] + tol_m))
+            todo = np.flatnonzero(inside & ~self.rect[facet])
+            if len(todo) == 0:
+                return inside
+            f = facet[todo]
+            ok = np.all(self.edge_a[f] * u[todo, None] + self.edge_b[f] * v[todo, None] >= self.edge_c[f] - tol_m,
+                        axis=1)
+            inside[todo] = ok
+            todo = todo[ok & ~self.convex[f]]
+        if len(todo):  # non-convex facets: the exact test on their triangles
             f = facet[todo]
             p = (self.basis_u[f] * u[todo, None] + self.basis_v[f] * v[todo, None]
                  + self.normal[f] * self.offset[f, None])
