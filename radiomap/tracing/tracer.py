@@ -1412,12 +1412,13 @@ class Tracer:
                 seen = np.repeat(np.arange(len(fc), dtype=np.int64), np.diff(indptr)) * len(ue) + ue_list  # sorted
             lit = self._lit_on() and n >= 2  # 8. UE samples inside the beam through the chain's lit polygon
             rows = self._join_rows(self._ue_groups, 1 << 14)
-            for k0 in range(0, len(ch), rows):
+            if ch.ue_pairs is not None:
+                bounds = np.searchsorted(ch.ue_pairs[0], np.arange(0, len(ch) + rows, rows))
+            for j, k0 in enumerate(range(0, len(ch), rows)):
                 sl = slice(k0, k0 + rows)
-                if ch.ue_pairs is not None:  # joined while the chains were built (_extend with ue)
-                    if k0 > 0:
-                        break
-                    rr, uu = ch.ue_pairs
+                if ch.ue_pairs is not None:  # joined while the chains were built (_extend with ue), sorted by chain
+                    pr = slice(bounds[j], bounds[j + 1])
+                    rr, uu = ch.ue_pairs[0][pr] - k0, ch.ue_pairs[1][pr]
                 elif lit:
                     poly, cnt, planes, mean, live = self._lit_polygons(fc, ch, sl)
                     axis, half, wide = _poly_cone(poly, cnt, mean, i_n[sl], ch.a[sl, -1])
