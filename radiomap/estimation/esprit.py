@@ -271,7 +271,7 @@ def project_augmented(Y: np.ndarray, mz: int, mx: int, U1: np.ndarray, U2: np.nd
         P += np.tensordot(u1[:, kz, :], Y[:, :, kz:kz + V + mx], axes=(0, 0))
     W = np.zeros((r1, r2, V), dtype=P.dtype)
     for kx in range(mx + 1):  # W[a, b, v] = sum_{n_x, k_x} U2*[(n_x, k_x), b] P[a, n_x, v + k_x]
-        W += np.einsum("xb,axv->abv", u2[:, kx, :], P[:, :, kx:kx + V], optimize=True)
+        W += np.matmul(u2[:, kx, :].T, P[:, :, kx:kx + V])  # batched over a (einsum's path search cost more)
     return W
 
 
