@@ -28,7 +28,11 @@ def test_reduced_run_metrics_sane(small):
     assert 0 < r["discard_rate"] < 1
     false_frac = 1 - r["ips_single_bounce"] / r["ips_total"]
     assert r["outlier_precision"] > false_frac and r["outlier_recall"] > 0.5  # better than removing at random
-    assert r["ips_within_2m_after"] / max(r["ips_kept"], 1) > r["ips_within_2m_before"] / r["ips_total"]
+    # the map keeps true surface points better than keeping at random (with the ground kept, its bounces are true
+    # points far from any facade, so the share of kept IPs near facades is no measure), and its facade elements
+    # stand on the facades
+    assert r["kept_precision"] > r["ips_single_bounce"] / r["ips_total"]
+    assert r["facade_element_ips_within_2m"] > 0.95
     assert 0 <= r["facade_coverage"] <= 1
     # the geometric definition (true paths + noise: nearly the matched one); its true points are kept or
     # discarded by one named step
