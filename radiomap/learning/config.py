@@ -16,7 +16,7 @@ its 5 epochs of 43200 take about 4.6 min at ``cpu-regress``'s pace on 2 idle cor
 ``cpu-mix`` is the ``cpu`` shape with ``bins_decode = "mean"`` (the posterior-mean range instead of the
 most likely bin's), meant for the reproduction's ``--train-geometry randomised`` (half the examples on
 random wall / cylinder variants of the scene): 775 s on the shared machine, UE RMSE 0.07 m, final Chamfer
-1.09 m, curved building 2.22 m; with ``--epochs 10`` (1561 s) 0.08 m / 0.80 m / 1.91 m, the shipped model;
+1.09 m, curved building 2.22 m; with ``--epochs 10`` (1561 s) 0.08 m / 0.80 m / 1.91 m (shipped before ``cpu-path``);
 ``cpu-mix-1m`` the same with 1 m bins (its BS direction
 did not train in 5 epochs). The figures of every variant are in the README's table.
 ``cpu-regress`` is the previous ``cpu`` preset (sigmoid
@@ -30,7 +30,8 @@ cap) makes the same seed give the same model on any machine with the same thread
 ``|RP - UE| + |BS - RP|`` (the RP path's delay in the CIR times c; 2 m bins up to 320 m) and the range is
 computed on the UE-BS ellipse with the predicted BS (:func:`~radiomap.learning.model.path_to_range`).
 5 epochs on the randomised geometry: final Chamfer 0.81 m (``cpu-mix`` 1.09 m), the error at 60-100 m
-1.6 m (2.6 m for the 10-epoch ``cpu-mix``). The conversion takes the BS direction at its bin centre, as the
+1.6 m (2.6 m for the 10-epoch ``cpu-mix``); with ``--epochs 10`` (1712 s on the shared machine) UE RMSE 0.07 m,
+final Chamfer 0.59 m, curved building 1.27 m: the shipped model. The conversion takes the BS direction at its bin centre, as the
 alignment does (exact on the evaluation track, the BS straight behind the UE); on 500 random two_buildings
 poses with the true labels the RP points lie 1.54 m (median) from the truth with the path target against
 2.05 m with the range target, both from the UE placed with the bin-centre BS (README).
