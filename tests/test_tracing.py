@@ -757,3 +757,30 @@ def test_compiled_in_facet_test_is_the_numpy_test(monkeypatch):
             out[flag] = fc.contains_uv(u, v, f, tol)
         assert np.array_equal(out["0"], out["1"])
         assert 0.2 < out["0"].mean() < 0.9 and out["0"][~fc.convex[f]].any()
+
+
+def test_compiled_joins_in_thread_parts_give_the_serial_paths(monkeypatch):
+    """The compiled cone joins and extension tests split into contiguous parts run on threads (tracer._in_parts; here
+    forced to 3 parts of any size) give the serial trace's paths, element for element (order 3, visibility on)."""
+    from radiomap.jit import jit_enabled
+    from radiomap.scene.citygen import irregular_city
+    from radiomap.tracing import tracer as tracer_mod
+
+    if not jit_enabled():
+        pytest.skip("numba not installed")
+    sc = irregular_city(n_buildings=3, seed=4, n_ue=8, ue_spacing_m=6.0, ground_cell_m=30.0, block_m=25.0,
+                        street_m=12.0, bs_height_m=6.0, jagged_fraction=0.5)
+    cfg = dict(max_order=3, visibility="on", visibility_resolution=64)
+    serial = trace(sc, nthreads=1, **cfg)
+    orig, parts = tracer_mod._in_parts, []
+
+    def forced(fn, n, threads, min_part, call):
+        out = orig(fn, n, 3, 1, call)
+        parts.append(len(out))
+        return out
+
+    monkeypatch.setattr(tracer_mod, "_in_parts", forced)
+    split = trace(sc, **cfg)
+    assert max(parts) == 3 and len(serial) >= 15 and set(serial.order.tolist()) >= {0, 1, 2, 3}
+    for k in ("ue", "order", "facets", "delay_s", "points"):
+        np.testing.assert_array_equal(getattr(serial, k), getattr(split, k))

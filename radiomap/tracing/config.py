@@ -74,7 +74,7 @@ class TraceConfig:
     chunk : int
         Number of (UE, candidate) pairs evaluated at once (memory bound).
     nthreads : int
-        Open3D ray-casting threads (0 = all cores).
+        Threads of Open3D's ray casting and of the compiled candidate joins and tests (0 = all cores).
     diffuse : bool
         Trace diffuse scattering off the objects whose material has ``scattering_coefficient`` S > 0
         (:mod:`radiomap.tracing.diffuse`; every ITU material has S = 0, so nothing changes unless a

@@ -73,7 +73,9 @@ Exact pruning: each step below removes only candidates that provably give no pat
 The circular-cone joins (steps 3 and 7, :meth:`Tracer._cone_pairs`, with the beam's side planes
 against the bounding spheres), the extension's per-pair tests (the sides, reach and exact beam tests
 of :meth:`Tracer._extend`, :func:`_extend_tests_kernel`) and step 8 run as compiled loops
-(:mod:`radiomap.jit`, numba) where numba is installed. The compiled join walks a balanced tree of
+(:mod:`radiomap.jit`, numba) where numba is installed, the joins and tests on contiguous parts of their rows
+at once on ``nthreads`` threads (:func:`_in_parts`; the kernels release the GIL; the parts' results joined in
+order, so the same as one call). The compiled join walks a balanced tree of
 balls (:func:`_ball_tree`; a node is opened when its ball passes the member tests, each 1-Lipschitz in
 the ball's centre, with the node's radius and distance in the slacks, so no passing member is missed)
 and gives the numpy two-level join's pairs (tests compare both); the numpy code (``RADIOMAP_JIT=0`` or
@@ -117,6 +119,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
@@ -826,6 +829,26 @@ def _crossing_in_facet(fc: Facets, src: np.ndarray, src_u: np.ndarray, src_v: np
     return inside, src[inside] + t[inside, None] * (dst[inside] - src[inside])
 
 
+_POOL: list = []  # one thread pool, made on first use
+
+
+def _in_parts(fn, n: int, threads: int, min_part: int, call):
+    """``call(slice)`` on ``threads`` contiguous parts of ``range(n)`` at once (each at least ``min_part`` long; the
+    compiled kernels release the GIL), results in part order; one part runs in the calling thread."""
+    k = max(1, min(threads, n // max(min_part, 1)))
+    bounds = np.linspace(0, n, k + 1).astype(np.int64)
+    parts = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+    if k == 1:
+        return [call(parts[0])]
+    if not _POOL:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _POOL.append(ThreadPoolExecutor(max_workers=max(1, (os.cpu_count() or 1)), thread_name_prefix="radiomap-trace"))
+    fn.compiled()  # compile (or load) once, before the threads call it
+    futures = [_POOL[0].submit(call, sl) for sl in parts[1:]]
+    return [call(parts[0])] + [f.result() for f in futures]
+
+
 _GEOMETRY: dict[bytes, tuple[Facets, RayCaster]] = {}  # the last traced mesh's facets and ray caster
 
 
@@ -1182,6 +1205,10 @@ class Tracer:
             cone = np.concatenate([cone, np.zeros((len(li), m - me, 3))], axis=1)
         return cone, cnt
 
+    def _threads(self) -> int:
+        """Threads for the compiled joins and tests (``nthreads``, 0: every CPU)."""
+        return int(self.cfg.nthreads) or (os.cpu_count() or 1)
+
     def _lit_on(self) -> bool:
         """Whether step 8 (lit polygons) runs: compiled kernels, and its margins hold (``inside_tol_m <= 1e-9``)."""
         return jit_enabled() and self.cfg.inside_tol_m <= 1e-9
@@ -1224,12 +1251,18 @@ class Tracer:
             ecnt, dist_a = lit if lit is not None else (np.zeros(1, np.int64), np.zeros(1))
             ue, tree = ue_tree if ue_tree is not None else (np.zeros((0, 3)), _ball_tree(np.zeros((0, 3)), np.zeros(0)))
             n_ctr, n_rad, lo, hi, members, depth = tree
-            keep, s_all, pq, pu, joined, tests = _extend_tests_kernel(
-                c(q, dtype=np.int64), c(rr, dtype=np.int64), c(kk, dtype=np.int64), c(last, dtype=np.int64),
-                c(apex, dtype=float), c(sg_last, dtype=float), c(cone, dtype=float), c(fc.normal), c(fc.offset),
-                c(fc.two_sided), c(fc.center), c(fc.radius), c(hull), c(fc.hull_count, dtype=np.int64), float(tol),
-                c(ecnt, dtype=np.int64), c(dist_a, dtype=float), lit is not None, ue_tree is not None,
-                c(ue, dtype=float), n_ctr, n_rad, lo, hi, members, int(depth))
+            q_, rr_, kk_ = c(q, dtype=np.int64), c(rr, dtype=np.int64), c(kk, dtype=np.int64)
+            rest = (c(last, dtype=np.int64), c(apex, dtype=float), c(sg_last, dtype=float), c(cone, dtype=float),
+                    c(fc.normal), c(fc.offset), c(fc.two_sided), c(fc.center), c(fc.radius), c(hull),
+                    c(fc.hull_count, dtype=np.int64), float(tol), c(ecnt, dtype=np.int64), c(dist_a, dtype=float),
+                    lit is not None, ue_tree is not None, c(ue, dtype=float), n_ctr, n_rad, lo, hi, members, int(depth))
+            out = _in_parts(_extend_tests_kernel, len(q), self._threads(), 4096,
+                            lambda sl: _extend_tests_kernel(q_[sl], rr_[sl], kk_[sl], *rest))
+            starts = np.linspace(0, len(q), len(out) + 1).astype(np.int64)
+            keep, s_all = np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
+            pq = np.concatenate([o[2] + s0 for o, s0 in zip(out, starts)])
+            pu = np.concatenate([o[3] for o in out])
+            joined, tests = sum(o[4] for o in out), sum(o[5] for o in out)
             pairs = None
             if ue_tree is not None:
                 self._count(f"chains_order{order}_joined", joined)
@@ -1316,14 +1349,21 @@ class Tracer:
                 return np.zeros(0, np.int64), np.zeros(0, np.int64)
             c = np.ascontiguousarray
             n_ctr, n_rad, lo, hi, members, depth = index
-            rr, kk, tests = _tree_pairs_kernel(c(ap, dtype=float), c(axis, dtype=float), c(ch), c(sh),
-                                               c(wide, dtype=bool), c(ctr, dtype=float), c(rad, dtype=float), n_ctr,
-                                               n_rad, lo, hi, members, int(depth), float(tol),
-                                               c(planes[0], dtype=float), c(planes[1], dtype=float),
-                                               c(planes[2], dtype=np.int64),
-                                               c(np.zeros(len(ap)) if pa is None else pa, dtype=float))
-            st["cone_member_tests"] = st.get("cone_member_tests", 0) + int(tests)
-            return rr, kk
+            args = [c(ap, dtype=float), c(axis, dtype=float), c(ch), c(sh), c(wide, dtype=bool), c(planes[0], dtype=float),
+                    c(planes[1], dtype=float), c(planes[2], dtype=np.int64),
+                    c(np.zeros(len(ap)) if pa is None else pa, dtype=float)]
+
+            def rows(sl):  # rows sl: their pairs, rows counted from 0 in the slice
+                a = [x[sl] for x in args]
+                return _tree_pairs_kernel(a[0], a[1], a[2], a[3], a[4], c(ctr, dtype=float), c(rad, dtype=float),
+                                          n_ctr, n_rad, lo, hi, members, int(depth), float(tol), a[5], a[6], a[7],
+                                          a[8])
+
+            out = _in_parts(_tree_pairs_kernel, len(ap), self._threads(), 64, rows)
+            starts = np.linspace(0, len(ap), len(out) + 1).astype(np.int64)
+            st["cone_member_tests"] = st.get("cone_member_tests", 0) + int(sum(o[2] for o in out))
+            return (np.concatenate([o[0] + s0 for o, s0 in zip(out, starts)]),
+                    np.concatenate([o[1] for o in out]))
         g_ctr, g_rad, indptr, members = index
         st["cone_group_tests"] = st.get("cone_group_tests", 0) + len(ap) * len(g_ctr)
 
