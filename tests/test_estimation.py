@@ -6,7 +6,8 @@ from radiomap.channel.arrays import ue_2x2, ula, ura
 from radiomap.bounds import ofdm_crlb
 from radiomap.channel import OFDMConfig, paths_from_parameters, synthesise_ofdm
 from radiomap.estimation import EspritConfig, PathEstimates, estimate_paths
-from radiomap.estimation.common import gains_ls, noise_floor, refine_ml, synthesize, tone_estimate
+from radiomap.estimation.common import gains_ls, noise_floor, synthesize, tone_estimate
+from radiomap.estimation.ml_refine import refine_ml
 from radiomap.estimation.cpd import _residual
 from radiomap.estimation.esprit import augment, cp_als, max_identifiable_paths
 

@@ -6,8 +6,8 @@ import pytest
 from scipy import fft as sfft
 
 from radiomap.estimation.beamspace import _BeamGrid, _x_fft_tables
-from radiomap.estimation.common import (_phasors_kernel, gains_ls, phasors, refine_ml, response_matrix, synthesize,
-                                        tone_refine)
+from radiomap.estimation.common import gains_ls, phasors, phasors_kernel, response_matrix, synthesize, tone_refine
+from radiomap.estimation.ml_refine import refine_ml
 from radiomap.estimation.cpd import _residual, cp_als
 from radiomap.jit import jit_enabled
 
@@ -245,7 +245,7 @@ def test_phasors_kernel_equals_phasors(n):
     if not jit_enabled():
         pytest.skip("numba not installed: only the numpy path runs")
     nu = np.random.default_rng(n).uniform(-0.5, 0.5, 7)
-    np.testing.assert_allclose(_phasors_kernel(n, nu), phasors(n, nu), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(phasors_kernel(n, nu), phasors(n, nu), rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("n", [1, 8, 32, 33, 417, 3333])

@@ -53,7 +53,8 @@ from ..config import register_config
 from ..jit import jit_enabled, njit
 from .cpd import cp_als
 from .common import (PathEstimates, angles_to_nu, detection_threshold, gains_ls, max_identifiable_paths, nu_to_angles,
-                     nu_to_delay, prepare_link, refine_ml, smoothing_for, synthesize, tone_estimate)
+                     nu_to_delay, prepare_link, smoothing_for, synthesize, tone_estimate)
+from .ml_refine import refine_ml
 
 __all__ = ["EspritConfig", "EspritEstimator", "augment", "cp_als", "max_identifiable_paths", "smoothing_for",
            "mode_covariance", "project_augmented"]
