@@ -563,3 +563,75 @@ def test_below_ground_judges_against_the_local_ground():
     assert not got[:340].any() and got[340:].all()
     plane = below_ground(pts, dev, g, 0.3, k_local=0)
     assert plane[300:].all()
+
+
+def _e8_cloud(noise_m, seed=0):
+    """Two walls at x = -45 and 40 seen by one BS (0, 100, 1.5) from a straight UE track x = 0, y 50 -> 10, all at
+    1.5 m: the specular points form two lines at the devices' height."""
+    yu = np.linspace(50, 10, 40)
+    pts = np.array([[x, (y + 100) / 2, 1.5] for x in (-45.0, 40.0) for y in yu])
+    pts = pts + np.random.default_rng(seed).normal(0, noise_m, pts.shape)
+    n = len(pts)
+    return RadioCloud(pts, bs_position=np.tile([0.0, 100.0, 1.5], (n, 1)),
+                      ue_position=np.column_stack([np.zeros(n), np.tile(yu, 2), np.full(n, 1.5)]),
+                      bs=np.zeros(n, dtype=np.int64), ue=np.tile(np.arange(40), 2))
+
+
+def test_line_of_wall_ips_at_the_devices_height_keeps_its_wall():
+    """Regression (review): a single BS and a straight trajectory at one height put each wall's specular points on a
+    line; with 1 cm of noise RANSAC fits them a tilted plane (kind other), whose tilt they do not determine. The
+    vertical plane through the line serves every link (the horizontal one passes the devices), so each wall stays a
+    facade: 80 of 80 kept (0 before, all undetermined_tilt)."""
+    from radiomap.mapping.planes import KIND_CODES
+
+    res = Mapper()(_e8_cloud(0.01))
+    assert res.kept.all()
+    assert (res.element_kinds == KIND_CODES["facade"]).all()
+    for x in (-45.0, 40.0):
+        e = [f for f in res.elements if f is not None and abs(f.center[0] - x) < 1.0]
+        assert len(e) == 1 and abs(abs(e[0].normal[0]) - 1.0) < 1e-3 and e[0].normal[2] == 0 and abs(abs(e[0].offset) - abs(x)) < 0.05
+
+
+def test_noisy_2d_two_walls_are_kept():
+    """A 2D cloud (every IP and device at z = 1.5 m up to 1 cm): two walls at x = -10 and 10 with 5 cm of noise
+    across, one BS, UEs along the street. Every wall IP is kept on a vertical facade element."""
+    from radiomap.mapping.planes import KIND_CODES
+
+    rng = np.random.default_rng(48)
+    n = 200
+    side = np.where(np.arange(n) < n // 2, -10.0, 10.0)
+    pts = np.column_stack([side + rng.normal(0, 0.05, n), rng.uniform(-30, 30, n), 1.5 + rng.normal(0, 0.01, n)])
+    bs = np.tile([0.0, 0.0, 1.5], (n, 1))
+    ue = np.column_stack([rng.uniform(-2, 2, n), rng.uniform(-30, 30, n), np.full(n, 1.5)])
+    res = Mapper()(RadioCloud(pts, bs_position=bs, ue_position=ue, bs=np.zeros(n, dtype=np.int64),
+                              ue=np.arange(n) % 25))
+    assert res.kept.mean() > 0.97
+    assert (res.element_kinds[res.kept] == KIND_CODES["facade"]).all()
+
+
+def test_resolve_tilt_hand_cases():
+    """A line at the devices' height becomes its vertical plane; a line of ground bounces below the devices along
+    a street (vertical plane through the devices) becomes the horizontal one; a column above a BS is dropped; without
+    devices the inlier test alone decides."""
+    from radiomap.mapping.planes import make_element, resolve_tilt
+
+    n45 = np.array([np.sqrt(0.5), 0.0, np.sqrt(0.5)])
+    wall = np.column_stack([np.full(10, -10.0), np.linspace(-9, 9, 10), np.full(10, 1.5)])
+    gline = np.column_stack([np.zeros(10), np.linspace(-9, 9, 10), np.zeros(10)])
+    col = np.column_stack([np.full(8, 0.1), np.zeros(8), 17.0 + np.linspace(0, 2, 8)])
+    pts = np.concatenate([wall, gline, col])
+    el = np.repeat(np.arange(3), [10, 10, 8])
+    els = [make_element(pts, np.flatnonzero(el == k), n45, float(n45 @ pts[el == k].mean(0)), "other") for k in range(3)]
+    bs = np.tile([0.0, 20.0, 15.0], (len(pts), 1))
+    bs[:10, 2] = 1.5
+    ue = np.column_stack([np.zeros(len(pts)), np.linspace(-20, 20, len(pts)), np.full(len(pts), 1.5)])
+    drop, refit = resolve_tilt(pts, els, el, np.ones(len(pts), bool), 0.5, bs, ue)
+    assert drop.tolist() == [False, False, True]
+    assert refit[0][2] == "facade" and np.allclose(np.abs(refit[0][0]), [1, 0, 0]) and np.isclose(abs(refit[0][1]), 10)
+    assert refit[1][2] == "ground" and np.allclose(refit[1][0], [0, 0, 1]) and abs(refit[1][1]) < 1e-12
+    assert set(refit) == {0, 1}
+    drop, refit = resolve_tilt(pts, els, el, np.ones(len(pts), bool), 0.5)
+    assert drop.tolist() == [False, False, True] and set(refit) == {0, 1}
+    d0, r0 = resolve_tilt(np.zeros((0, 3)), [], np.zeros(0, dtype=np.int64), np.zeros(0, bool), 0.5)
+    assert d0.shape == (0,) and r0 == {}
+

@@ -46,7 +46,7 @@ from .hulls import Hull
 from .ghosts import (adopt_onto, below_ground, front_layer_of, ground_bounce_ghosts, link_residual_outliers,
                      nearer_ground, reassign_behind, row_keys)
 from .occlusion import facade_occluder, occlusion_mask, trusted_visibility
-from .planes import KIND_CODES, MapElement, front_refit, make_element, segment_elements, undetermined_tilt
+from .planes import KIND_CODES, MapElement, front_refit, make_element, resolve_tilt, segment_elements
 
 __all__ = ["MapConfig", "MapResult", "Mapper", "DISCARD_REASONS"]
 
@@ -68,7 +68,9 @@ element that is not trusted (most of its IPs hidden behind trusted ones, :func:`
 an element of fewer than ``min_links`` links; 11 off its element's plane by more than the element's robust spread,
 among several IPs of its link on that element (:func:`~.ghosts.link_residual_outliers`); 12 in an element of kind
 ``other`` whose IPs do not determine its tilt (a line or a blob narrower than ``plane_inlier_m`` across,
-:func:`~.planes.undetermined_tilt`). The first test that discards an IP names it, in this order: 1-2, 3-5, 10, 12, 8,
+:func:`~.planes.undetermined_tilt`) and that neither the vertical nor the horizontal plane through them holds
+(:func:`~.planes.resolve_tilt`; an element of any kind along a near-horizontal line takes the one that serves its
+devices: a wall's line of specular points at the devices' height stays a facade). The first test that discards an IP names it, in this order: 1-2, 3-5, 10, 12, 8,
 6, 7, 9, 11. A front layer's IPs within ``plane_inlier_m`` of its surface's plane join that surface (kept), and
 facade IPs nearer the main ground plane than their wall's (at a wall's foot) join the ground element
 (:func:`~.ghosts.nearer_ground`)."""
@@ -557,6 +559,19 @@ class Mapper:
         z = z[np.isfinite(z)]
         return float(np.percentile(z, 1)) if len(z) else 0.0
 
+    def _resolve_tilt(self, pts: np.ndarray, elements: list, el: np.ndarray, members: np.ndarray, dev, poly: dict,
+                      kinds: tuple = ("other",)) -> np.ndarray:
+        """:func:`~.planes.resolve_tilt`: elements of undetermined tilt refitted in place; returns the (E,) bool
+        elements to drop."""
+        tol = self.config.plane_inlier_m
+        drop, refits = resolve_tilt(pts, elements, el, members, tol, *(dev if dev is not None else (None, None)),
+                                    clearance_m=tol, kinds=kinds, vertical_clearance_m=max(tol, self.config.eps_m),
+                                    max_axis_tilt_rad=self.config.max_tilt_rad)
+        for k, (nv, dv, kind) in refits.items():
+            e = elements[k]
+            elements[k] = make_element(pts, e.indices, nv, dv, kind, e.cluster, **{**poly, "radius_m": e.polygon_radius_m})
+        return drop
+
     def _planar(self, cloud: RadioCloud, labels: np.ndarray, backend: str, dev, notes: list, times: dict) -> MapResult:
         """Planar elements, the obstruction test against the other elements, final element polygons."""
         cfg = self.config
@@ -573,6 +588,9 @@ class Mapper:
                                         ground_eps_m=cfg.noise_plane_eps_factor * cfg.eps_m if cfg.noise_planes else None)
         times["elements"] = time.perf_counter() - t0
         done = dev is not None
+        # a plane RANSAC fitted to IPs along a line may be tilted about it (a wall's line at the devices' height fitted
+        # a few degrees off horizontal): the line's vertical or horizontal plane that serves its devices replaces it
+        self._resolve_tilt(pts, elements, el, el >= 0, dev, poly, ("other", "facade", "ground"))
         behind = np.zeros(len(pts), dtype=bool)
         if done and cfg.surface_depth_m is not None:
             t0 = time.perf_counter()
@@ -647,6 +665,9 @@ class Mapper:
                 if len(rest):
                     elements[k] = make_element(pts, rest, e.normal, e.offset, e.kind, e.cluster,
                                                **{**poly, "radius_m": e.polygon_radius_m})
+        # elements whose IPs lie along a line: the vertical or horizontal plane through it that holds them and serves
+        # their devices, else none (a column above a BS)
+        loose = self._resolve_tilt(pts, elements, el, (el >= 0) & ~behind, dev, poly)
         hulls = [element_hull(e) for e in elements]
         ground_z = self._ground_z(pts, labels, elements, ground)
         occluders = [facade_occluder(e, ground_z) if cfg.extend_facades and
@@ -657,8 +678,7 @@ class Mapper:
         total = np.bincount(el[el >= 0], minlength=len(elements))
         small = np.append((left < cfg.min_points) & (2 * left <= total), False)
         few = np.append(self._few_links(cloud, el, (el >= 0) & ~behind, len(elements), cfg.min_links), False) & ~small
-        loose = np.append(undetermined_tilt(pts, elements, el, (el >= 0) & ~behind, cfg.plane_inlier_m), False) \
-            & ~small & ~few
+        loose = np.append(loose, False) & ~small & ~few
         occluders = [None if small[k] or few[k] or loose[k] else o for k, o in enumerate(occluders)]
         in_map = (el >= 0) & ~small[el] & ~few[el] & ~loose[el]
         reason[small[el] & ~behind] = 2

@@ -628,8 +628,9 @@ def front_refit(points: np.ndarray, element: MapElement, bs_position: np.ndarray
 __all__ += ["front_refit"]
 
 
-def undetermined_tilt(points: np.ndarray, elements: list, el: np.ndarray, members: np.ndarray, tol_m: float) -> np.ndarray:
-    """(E,) bool: elements of kind ``other`` whose tilt their IPs do not determine.
+def undetermined_tilt(points: np.ndarray, elements: list, el: np.ndarray, members: np.ndarray, tol_m: float,
+                      kinds: tuple = ("other",)) -> np.ndarray:
+    """(E,) bool: elements of kind ``other`` (or of ``kinds``) whose tilt their IPs do not determine.
 
     A plane through points that lie along a line, or in a blob narrower than the inlier tolerance, can be
     rotated about their long axis by tens of degrees and still hold them all within ``tol_m``: for a minor
@@ -653,6 +654,9 @@ def undetermined_tilt(points: np.ndarray, elements: list, el: np.ndarray, member
         The IPs that count (e.g. those in the map so far).
     tol_m : float
         The plane inlier tolerance [m].
+    kinds : tuple of str
+        The kinds tested (:func:`resolve_tilt` tests all three on the fitted elements: RANSAC fits a line of wall IPs
+        at the devices' height a plane a few degrees off horizontal, kind ground).
 
     Returns
     -------
@@ -660,7 +664,7 @@ def undetermined_tilt(points: np.ndarray, elements: list, el: np.ndarray, member
     """
     ne = len(elements)
     out = np.zeros(ne, dtype=bool)
-    other = np.array([e is not None and e.kind == "other" for e in elements], dtype=bool)
+    other = np.array([e is not None and e.kind in kinds for e in elements], dtype=bool)
     el = np.asarray(el, dtype=np.int64)
     idx = np.flatnonzero(np.asarray(members, dtype=bool) & (el >= 0))
     idx = idx[other[el[idx]]]
@@ -684,3 +688,99 @@ def undetermined_tilt(points: np.ndarray, elements: list, el: np.ndarray, member
 
 __all__ += ["undetermined_tilt"]
 
+
+
+def resolve_tilt(points: np.ndarray, elements: list, el: np.ndarray, members: np.ndarray, tol_m: float,
+                 bs_position: np.ndarray | None = None, ue_position: np.ndarray | None = None,
+                 clearance_m: float | None = None, kinds: tuple = ("other",),
+                 vertical_clearance_m: float | None = None, max_axis_tilt_rad: float = float(np.deg2rad(15.0))
+                 ) -> tuple[np.ndarray, dict]:
+    """Elements of undetermined tilt (:func:`undetermined_tilt`): refit to a determined orientation, or drop.
+
+    The IPs of such an element lie along a line (or in a narrow blob), so their plane may turn about the line.
+    The two orientations a line fixes are tried: the vertical plane through it (when the line is within
+    ``max_axis_tilt_rad`` of horizontal, as the specular points of a track along a wall are, and the IPs' extent
+    in x-y, the largest standard deviation there, is at least ``tol_m``: a column has none; sloped lines, such as
+    the lines of ghosts across a junction's corners in t_junction, are no wall guessed) and the
+    horizontal plane at their median height. One holds the element when every IP is within ``tol_m`` of it and,
+    with device positions, it serves every IP's BS and UE (:func:`plane_serves` with ``clearance_m``; the
+    horizontal one from below them only: a cap of IPs above a BS, from departure estimates at the zenith, is no
+    ceiling). A line of
+    facade IPs at the devices' height (every 2D cloud, a single BS and a straight trajectory) keeps its wall: the
+    horizontal plane through it passes the devices, the vertical one stands clear. When both hold, the one nearer
+    the fitted normal is taken; when neither does (a column above a BS: no vertical plane is fixed by it, the
+    horizontal one does not hold it) the element is dropped.
+
+    Parameters
+    ----------
+    points : (N, 3) float
+        The cloud [m].
+    elements : list of MapElement (None entries are never flagged)
+    el : (N,) int
+        Element of each IP (-1 none).
+    members : (N,) bool
+        The IPs that count.
+    tol_m : float
+        The plane inlier tolerance [m].
+    bs_position, ue_position : (N, 3) float, optional
+        Per-point device positions [m]; without them only the inlier test decides.
+    clearance_m : float, optional
+        Device clearance of :func:`plane_serves` (default ``tol_m``).
+    vertical_clearance_m : float, optional
+        Device clearance of the vertical candidate (default ``clearance_m``). The mapper passes its DBSCAN radius:
+        departure-direction errors put lines of estimates within a few metres of a BS (in the estimated diffuse
+        reproduction of t_junction a line of 7 IPs 2-5 m from a BS, 1 m below it, became a wall across the street
+        at 0.5 m), and a wall guessed from a line is taken only farther out.
+    kinds : tuple of str
+        The kinds tested (:func:`undetermined_tilt`); only elements of kind ``other`` are dropped (a facade or
+        ground line that neither orientation holds keeps its plane).
+
+    Returns
+    -------
+    drop : (E,) bool
+        Elements of kind other that no determined orientation holds.
+    refit : dict
+        ``{k: (normal (3,), offset, kind)}`` for the elements given a determined plane.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    el = np.asarray(el, dtype=np.int64)
+    mem = np.asarray(members, dtype=bool)
+    flagged = undetermined_tilt(p, elements, el, mem, tol_m, kinds)
+    drop = np.zeros(len(elements), dtype=bool)
+    refit: dict = {}
+    tol = float(tol_m)
+    clear = tol if clearance_m is None else float(clearance_m)
+    vclear = clear if vertical_clearance_m is None else float(vertical_clearance_m)
+    dev = bs_position is not None and ue_position is not None
+    sel = mem & (el >= 0)
+    for k in np.flatnonzero(flagged):  # few elements (lines, narrow blobs)
+        i = np.flatnonzero(sel & (el == k))
+        q = p[i]
+        cands = []
+        x = q - q.mean(axis=0)
+        w, v = np.linalg.eigh(x.T @ x / len(q))
+        xy = x[:, :2]
+        if abs(v[2, 2]) <= np.sin(max_axis_tilt_rad) and \
+                np.sqrt(max(float(np.linalg.eigvalsh(xy.T @ xy / len(q))[-1]), 0.0)) >= tol:
+            nv, dv, _, _ = fit_plane(q, vertical=True)
+            cands.append((nv, dv, "facade"))
+        cands.append((np.array([0.0, 0.0, 1.0]), float(np.median(q[:, 2])), "ground"))
+        ok = []
+        for nv, dv, kind in cands:
+            good = bool(np.all(np.abs(q @ nv - dv) <= tol))
+            if good and dev:
+                b, u = np.asarray(bs_position, dtype=np.float64)[i], np.asarray(ue_position, dtype=np.float64)[i]
+                good = bool(plane_serves(nv, dv, b, u, clear if kind == "ground" else vclear).all())
+                if kind == "ground":  # below the devices: no ceiling (a cap of IPs above a BS is none)
+                    good &= bool((b[:, 2] > dv).all() and (u[:, 2] > dv).all())
+            if good:
+                ok.append((abs(float(nv @ elements[k].normal)), nv, dv, kind))
+        if not ok:
+            drop[k] = elements[k].kind == "other"
+            continue
+        _, nv, dv, kind = max(ok, key=lambda c: c[0])
+        refit[int(k)] = (nv, float(dv), kind)
+    return drop, refit
+
+
+__all__ += ["resolve_tilt"]
