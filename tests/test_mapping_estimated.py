@@ -436,6 +436,19 @@ def test_ground_only_ransac_finds_a_line_of_ground_bounces():
     assert res.kept[:20].all() and (res.element_kinds[:20] == KIND_CODES["ground"]).all()
 
 
+def test_ground_only_ransac_on_an_exact_line_is_horizontal():
+    """Regression (review): exactly collinear ground bounces (every triplet degenerate) gave the PCA plane of the
+    line, normal (0, 1, 0) for a line along x, before the horizontal search ran."""
+    from radiomap.mapping.planes import ransac_plane
+
+    x = np.linspace(-40, 36, 20)
+    for line in (np.column_stack([x, np.full(20, -2.0), np.zeros(20)]), np.column_stack([x, 0.5 * x, np.full(20, 0.3)])):
+        n, d, inl = ransac_plane(line, 0.5, np.random.default_rng(0), 256, horizontal=True)
+        assert n.tolist() == [0.0, 0.0, 1.0] and abs(d - line[0, 2]) < 1e-12 and inl.all()
+        n, d, inl = ransac_plane(line, 0.5, np.random.default_rng(0), 256)  # the free search: the PCA plane of it
+        assert inl.all() and abs(n[2]) < 1e-9
+
+
 def _naive_undetermined(pts, els, el, members, tol):
     out = np.zeros(len(els), dtype=bool)
     for k, e in enumerate(els):

@@ -305,19 +305,20 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
     nrm = np.cross(b - a, c - a)
     ln = np.linalg.norm(nrm, axis=1)
     ok = ln > 1e-9
-    if not ok.any():  # all triplets collinear: a line or a point; take the PCA plane
-        nv, d, _, _ = fit_plane(p)
-        return nv, d, np.abs(p @ nv - d) <= tol_m
-    nrm = nrm[ok] / ln[ok, None]
-    snap = np.abs(nrm[:, 2]) <= np.sin(snap_vertical_rad)
-    if snap.any():  # near-vertical candidates become vertical
-        h = nrm[snap].copy()
-        h[:, 2] = 0.0
-        nrm[snap] = h / np.linalg.norm(h, axis=1, keepdims=True)
-    off = np.einsum("ij,ij->i", nrm, a[ok])
-    if horizontal:  # the horizontal planes through as many random points
+    if horizontal:  # the horizontal planes through as many random points (collinear triplets or not)
         off = p[rng.integers(0, n, size=int(iterations)), 2]
         nrm = np.tile([0.0, 0.0, 1.0], (len(off), 1))
+    elif not ok.any():  # all triplets collinear: a line or a point; take the PCA plane
+        nv, d, _, _ = fit_plane(p)
+        return nv, d, np.abs(p @ nv - d) <= tol_m
+    else:
+        nrm = nrm[ok] / ln[ok, None]
+        snap = np.abs(nrm[:, 2]) <= np.sin(snap_vertical_rad)
+        if snap.any():  # near-vertical candidates become vertical
+            h = nrm[snap].copy()
+            h[:, 2] = 0.0
+            nrm[snap] = h / np.linalg.norm(h, axis=1, keepdims=True)
+        off = np.einsum("ij,ij->i", nrm, a[ok])
     dv = dict(bs_position=bs_position, ue_position=ue_position)
 
     def rows(sel):
