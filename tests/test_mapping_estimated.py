@@ -648,3 +648,40 @@ def test_resolve_tilt_hand_cases():
     d0, r0 = resolve_tilt(np.zeros((0, 3)), [], np.zeros(0, dtype=np.int64), np.zeros(0, bool), 0.5)
     assert d0.shape == (0,) and r0 == {}
 
+
+def test_ghost_layer_under_the_ground_is_below_ground_in_the_map():
+    """Regression (review): a dense mirror-image layer of 30 IPs 3 m under a 600-IP ground made its own ground element,
+    and the local below-ground reference (the median of the 16 nearest ground IPs) was that layer itself, so none of
+    it was flagged (ghost_element, or kept without the trust rule). The ground is opaque: a layer with ground IPs
+    right above it is left out of the reference, and all 30 are below_ground; the ground stays."""
+    rng = np.random.default_rng(3)
+    ground = _ground(-9, 20, -25, 25, 600, rng)
+    ghost = _ground(-2, 2, -1, 1, 30, rng, z=-3.0, noise=0.05)
+    wall = _wall_x(-10.0, -25, 25, 0.5, 12.0, 300, rng)
+    pts = np.concatenate([ground, ghost, wall])
+    bs, ue = _street_devices(len(pts), rng, x_ue=(0.0,))
+    cloud = RadioCloud(pts, bs_position=bs, ue_position=ue, bs=np.zeros(len(pts), dtype=np.int64),
+                       ue=np.arange(len(pts)) % 60)
+    for cfg in (MapConfig(), MapConfig(trust_fraction=None)):
+        res = Mapper(cfg)(cloud)
+        assert (res.discard_reason[600:630] == DISCARD_REASONS.index("below_ground")).all()
+        assert res.kept[:600].mean() > 0.97
+
+
+def test_uncovered_ground_leaves_out_layers_under_the_ground():
+    """A layer 3 m under the main ground is covered (left out); a true piece 1.3 m under a plane fitted off level,
+    with no ground above it, and a piece at the plane's height stay; no groups give none."""
+    from radiomap.mapping.ghosts import uncovered_ground
+    from radiomap.mapping.planes import make_element
+
+    rng = np.random.default_rng(49)
+    main = _ground(0, 30, -5, 5, 300, rng)
+    under = _ground(10, 14, -2, 2, 40, rng, z=-3.0)
+    far = _ground(-65, -55, -5, 5, 40, rng, z=-1.3)
+    side = _ground(31, 40, -5, 5, 40, rng)
+    pts = np.concatenate([main, under, far, side])
+    groups = [np.arange(300), np.arange(300, 340), np.arange(340, 380), np.arange(380, 420)]
+    g = make_element(pts, groups[0], np.array([0.0, 0, 1]), 0.0, "ground")
+    got = uncovered_ground(pts, groups, 0, g, 0.3, 6.0)
+    np.testing.assert_array_equal(got, np.r_[groups[0], groups[2], groups[3]])
+    assert uncovered_ground(pts, [], 0, g, 0.3, 6.0).shape == (0,)

@@ -5,7 +5,8 @@ beyond its first bounce point on the BS ray. The tests here use that (and, last,
 element):
 
 * :func:`below_ground`: the ground is opaque, so an IP below the main ground plane (devices above it)
-  is a ghost (a ground-then-facade path's IP is the facade point's mirror image);
+  is a ghost (a ground-then-facade path's IP is the facade point's mirror image); :func:`uncovered_ground` leaves
+  ghost layers under the ground out of its local reference;
 * :func:`ground_bounce_ghosts`: a facade IP whose excess length matches the facade-then-ground double
   bounce predicted by the image method better than the single bounce (ghosts a few tenths behind
   the facade, inside the front-envelope test's noise band);
@@ -22,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["below_ground", "ground_bounce_ghosts", "reassign_behind", "front_layers"]
+__all__ = ["below_ground", "uncovered_ground", "ground_bounce_ghosts", "reassign_behind", "front_layers"]
 
 
 def below_ground(pts: np.ndarray, dev, ground, depth_m: float, k_local: int = 16,
@@ -54,6 +55,67 @@ def below_ground(pts: np.ndarray, dev, ground, depth_m: float, k_local: int = 16
         local = np.median(h[gi][np.asarray(j).reshape(len(q), k)], axis=1)
         out[q] = h[q] - local < -tol
     return out
+
+
+def uncovered_ground(pts: np.ndarray, groups: list, main: int, ground, depth_m: float, radius_m: float,
+                     k_nearest: int = 8, min_above: int = 3) -> np.ndarray:
+    """Concatenated IPs of the ground elements that may stand for the local ground in :func:`below_ground`.
+
+    The ground is opaque: a layer of IPs with ground IPs of another element right above it (within ``radius_m`` in
+    the plane, more than ``tol = max(depth_m, 4 rms)`` higher) lies under the ground, a mirror-image ghost layer,
+    however dense; as the local reference it would hide itself (the median of its own nearest IPs). A group whose
+    median height is more than ``tol`` below the main ground plane is left out when most of its IPs have at least
+    ``min_above`` of their ``k_nearest`` nearest IPs of the other groups (in the plane, within ``radius_m``) more
+    than ``tol`` above them. The main group and groups at the plane's height always count, so a true ground piece
+    below a plane fitted off level, with no ground above it, still does.
+
+    Parameters
+    ----------
+    pts : (N, 3) float
+        The cloud [m].
+    groups : list of (M_i,) int
+        IP indices of each ground element.
+    main : int
+        Position of the main ground element in ``groups``.
+    ground : MapElement
+        The main ground element (plane, axes, rms).
+    depth_m : float
+        Smallest tolerance [m] (as in :func:`below_ground`).
+    radius_m : float
+        In-plane search radius [m].
+    k_nearest, min_above : int
+        Neighbours queried, and how many of them above make an IP covered.
+
+    Returns
+    -------
+    (M,) int64
+        The indices of the groups kept, concatenated (empty for no groups).
+    """
+    if not groups:
+        return np.zeros(0, dtype=np.int64)
+    n, d = ground.normal, ground.offset
+    if n[2] < 0:
+        n, d = -n, -d
+    tol = max(float(depth_m), 4.0 * float(ground.rms_m))
+    ax = ground.axes
+    keep = np.ones(len(groups), dtype=bool)
+    for g, gi in enumerate(groups):  # few groups; only those below the plane are tested
+        h = pts[gi] @ n - d
+        if g == main or not len(gi) or np.median(h) >= -tol:
+            continue
+        other = np.concatenate([x for j, x in enumerate(groups) if j != g and keep[j]] or [np.zeros(0, np.int64)])
+        if not len(other):
+            continue
+        from scipy.spatial import cKDTree
+
+        k = min(int(k_nearest), len(other))
+        dist, j = cKDTree(pts[other] @ ax.T).query(pts[gi] @ ax.T, k=k, distance_upper_bound=float(radius_m))
+        dist, j = np.asarray(dist).reshape(len(gi), k), np.asarray(j).reshape(len(gi), k)
+        found = np.isfinite(dist)
+        ho = np.where(found, (pts[other[np.where(found, j, 0)]] @ n - d), -np.inf)
+        covered = ((ho > h[:, None] + tol) & found).sum(axis=1) >= int(min_above)
+        keep[g] = covered.mean() <= 0.5
+    return np.concatenate([x for x, kp in zip(groups, keep) if kp] or [np.zeros(0, np.int64)]).astype(np.int64)
 
 
 def ground_bounce_ghosts(points: np.ndarray, element, bs_position: np.ndarray, ue_position: np.ndarray,

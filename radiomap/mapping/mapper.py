@@ -44,7 +44,7 @@ from .clustering import dbscan
 from .hulls import cluster_hulls
 from .hulls import Hull
 from .ghosts import (adopt_onto, below_ground, front_layer_of, ground_bounce_ghosts, link_residual_outliers,
-                     nearer_ground, reassign_behind, row_keys)
+                     nearer_ground, reassign_behind, row_keys, uncovered_ground)
 from .occlusion import facade_occluder, occlusion_mask, trusted_visibility
 from .planes import KIND_CODES, MapElement, front_refit, make_element, resolve_tilt, segment_elements
 
@@ -644,10 +644,13 @@ class Mapper:
                 elements[ground] = make_element(pts, np.union1d(g.indices, gone), g.normal, g.offset, g.kind, g.cluster,
                                                 **{**poly, "radius_m": g.polygon_radius_m})
         if done and ground is not None and cfg.surface_depth_m is not None:
-            gidx = [e.indices for e in elements if e is not None and e.kind == "ground" and len(e.indices)
-                    and e.center[2] < min(dev[0][e.indices, 2].min(), dev[1][e.indices, 2].min())]
+            gk = [k for k, e in enumerate(elements) if e is not None and e.kind == "ground" and len(e.indices)
+                  and e.center[2] < min(dev[0][e.indices, 2].min(), dev[1][e.indices, 2].min())]
+            # the local reference: the ground elements under the devices, less ghost layers under the ground
+            local = uncovered_ground(pts, [elements[k].indices for k in gk], gk.index(ground) if ground in gk else -1,
+                                     elements[ground], cfg.surface_depth_m, cfg.noise_plane_eps_factor * cfg.eps_m)
             under = below_ground(pts, dev, elements[ground], cfg.surface_depth_m,
-                                 local_indices=np.concatenate(gidx)) & (el >= 0)
+                                 local_indices=local if len(local) else None) & (el >= 0)
             reason[under & ~behind] = 4
             if cfg.ground_ghost_separation is not None:
                 gn, gd = elements[ground].normal, elements[ground].offset
