@@ -312,10 +312,11 @@ def _ground(x0, x1, y0, y1, n, rng, z=0.0, noise=0.02):
 
 
 def test_front_layer_ips_on_the_surface_plane_join_it():
-    """A layer of 40 IPs 0.3-1.0 m above a 600-IP ground (estimates placed off it) is a front layer: its IPs within
-    the 0.5 m RANSAC tolerance of the ground plane are ground points and join the ground element (kept, kind
-    ground); those above it are discarded (front_layer). In the estimated diffuse reproduction of t_junction the
-    front-layer rule discarded 5-23 true ground IPs per run this way."""
+    """A layer of 40 IPs 0.3-1.0 m above a 600-IP ground (estimates placed off it): its IPs within the 0.5 m RANSAC
+    tolerance of the ground plane are ground points, in the ground element (kept, kind ground; here the plane search
+    already gives them to it, :func:`adopt_onto` is tested on its own below); those above it are discarded
+    (front_layer). In the estimated diffuse reproduction of t_junction the front-layer rule discarded 5-23 true
+    ground IPs per run before."""
     from radiomap.mapping.planes import KIND_CODES
 
     rng = np.random.default_rng(40)
@@ -685,3 +686,26 @@ def test_uncovered_ground_leaves_out_layers_under_the_ground():
     got = uncovered_ground(pts, groups, 0, g, 0.3, 6.0)
     np.testing.assert_array_equal(got, np.r_[groups[0], groups[2], groups[3]])
     assert uncovered_ground(pts, [], 0, g, 0.3, 6.0).shape == (0,)
+
+
+def test_adopt_onto_hand_cases():
+    """adopt_onto picks the front layer's IPs that the surface's plane holds and serves: within the tolerance of the
+    plane, with BS and UE on one side and clear of it; IPs farther off, or whose UE is across the plane or on it,
+    stay. IPs of an element without a surface map through ``target`` to their own layer's surface only."""
+    from radiomap.mapping.ghosts import adopt_onto
+    from radiomap.mapping.planes import make_element
+
+    z = np.array([0.2, 0.45, 0.7, 0.3, 0.3, -0.4, 0.1])
+    pts = np.concatenate([_ground(-10, 10, -10, 10, 50, np.random.default_rng(50)),
+                          np.column_stack([np.arange(7.0), np.zeros(7), z])])
+    el = np.r_[np.zeros(50, dtype=np.int64), np.ones(7, dtype=np.int64)]
+    els = [make_element(pts, np.arange(50), np.array([0.0, 0, 1]), 0.0, "ground"),
+           make_element(pts, np.arange(50, 57), np.array([0.0, 0, 1]), 0.35, "ground")]
+    bs = np.tile([0.0, 0.0, 15.0], (57, 1))
+    ue = np.tile([0.0, 5.0, 1.5], (57, 1))
+    ue[53, 2] = -1.0  # across the plane
+    ue[54, 2] = 0.3  # on it (within the clearance)
+    idx = np.arange(50, 57)
+    got = adopt_onto(pts, el, idx, np.array([-1, 0]), els, (bs, ue), 0.5)
+    np.testing.assert_array_equal(got, [50, 51, 55, 56])
+    assert adopt_onto(pts, el, idx[:0], np.array([-1, 0]), els, (bs, ue), 0.5).shape == (0,)
