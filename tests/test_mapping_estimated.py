@@ -709,3 +709,22 @@ def test_adopt_onto_hand_cases():
     got = adopt_onto(pts, el, idx, np.array([-1, 0]), els, (bs, ue), 0.5)
     np.testing.assert_array_equal(got, [50, 51, 55, 56])
     assert adopt_onto(pts, el, idx[:0], np.array([-1, 0]), els, (bs, ue), 0.5).shape == (0,)
+
+
+def test_few_links_large_ids_and_config_checks():
+    """Regression (review): the (element, link) keys of the min_links rule were ``element * span + link`` in int64,
+    which wraps for link ids near 2^62; links are now numbered densely first. Against a naive set count. And
+    noise_plane_eps_factor must be finite and > 0."""
+    rng = np.random.default_rng(51)
+    n = 300
+    el = rng.integers(-1, 6, n)
+    bs = rng.integers(0, 2, n) * (2 ** 30)
+    ue = rng.integers(0, 4, n) * (2 ** 31) + 2 ** 31
+    cloud = RadioCloud(rng.normal(size=(n, 3)), bs=bs, ue=ue)
+    members = rng.random(n) < 0.9
+    got = Mapper._few_links(cloud, el, members & (el >= 0), 6, 3)
+    want = [len({(bs[i], ue[i]) for i in np.flatnonzero(members & (el == k))}) < 3 for k in range(6)]
+    assert got.tolist() == want
+    for bad in (0.0, -1.0, np.inf, np.nan):
+        with pytest.raises(ValueError, match="noise_plane_eps_factor"):
+            MapConfig(noise_plane_eps_factor=bad)

@@ -31,7 +31,7 @@ from __future__ import annotations
 import logging
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -238,6 +238,8 @@ class MapConfig:
         if (isinstance(self.residual_min_link_ips, bool) or int(self.residual_min_link_ips) != self.residual_min_link_ips
                 or self.residual_min_link_ips < 1):
             raise ValueError(f"residual_min_link_ips must be an integer >= 1; got {self.residual_min_link_ips!r}")
+        if not (np.isfinite(self.noise_plane_eps_factor) and self.noise_plane_eps_factor > 0):
+            raise ValueError(f"noise_plane_eps_factor must be > 0; got {self.noise_plane_eps_factor}")
         if not (np.isfinite(self.eps_m) and self.eps_m > 0):
             raise ValueError(f"eps_m must be > 0; got {self.eps_m}")
         if int(self.min_points) < 1:
@@ -527,15 +529,15 @@ class Mapper:
         names = set(cloud.attributes)
         if min_links <= 1 or not {"bs", "ue"} <= names or not n_elements:
             return np.zeros(n_elements, dtype=bool)
-        pair = np.column_stack([cloud.attr("bs")[:, 0].astype(np.int64), cloud.attr("ue")[:, 0].astype(np.int64)])
-        pair -= pair.min(axis=0, initial=0)  # ids may be negative; keys need them >= 0
-        key = row_keys(pair)
-        if len(np.unique(key)) < int(min_links):  # the whole cloud is one link (or fewer than asked)
+        # dense ids per column, then per link (ids may be negative or near 2^63; every key stays below N^2)
+        pair = np.column_stack([np.unique(cloud.attr(a)[:, 0].astype(np.int64), return_inverse=True)[1].reshape(-1)
+                                for a in ("bs", "ue")])
+        ulinks, key = np.unique(row_keys(pair), return_inverse=True)
+        if len(ulinks) < int(min_links):  # the whole cloud is one link (or fewer than asked)
             return np.zeros(n_elements, dtype=bool)
         idx = np.flatnonzero(members)
-        span = int(key.max()) + 1 if len(key) else 1
-        u = np.unique(el[idx] * span + key[idx])  # distinct (element, link) pairs
-        return np.bincount(u // span, minlength=n_elements) < int(min_links)
+        _, first = np.unique(row_keys(np.column_stack([el[idx], key.reshape(-1)[idx]])), return_index=True)  # pairs
+        return np.bincount(el[idx][first], minlength=n_elements) < int(min_links)
 
     @staticmethod
     def _ground(elements: list, dev=None) -> int | None:
@@ -628,6 +630,8 @@ class Mapper:
         reason = np.zeros(len(pts), dtype=np.int8)
         reason[behind] = 3
         ground = self._ground(elements, dev)
+        # each element's IPs before the moves below (an element the ghost tests mostly emptied is itself a ghost)
+        total = np.bincount(el[el >= 0], minlength=len(elements))
         if done and ground is not None:
             # IPs at a wall's foot nearer the ground plane than the wall's go to the ground
             moves = nearer_ground(pts, elements, ground, dev, cfg.plane_inlier_m)
@@ -637,8 +641,9 @@ class Mapper:
                     if len(mv):
                         e = elements[k]
                         rest = np.setdiff1d(e.indices, mv)
-                        elements[k] = make_element(pts, rest if len(rest) else e.indices, e.normal, e.offset, e.kind,
-                                                   e.cluster, **{**poly, "radius_m": e.polygon_radius_m})
+                        elements[k] = make_element(pts, rest, e.normal, e.offset, e.kind, e.cluster,
+                                                   **{**poly, "radius_m": e.polygon_radius_m}) if len(rest) \
+                            else replace(e, indices=rest)  # emptied: no IPs, no occluder
                 g = elements[ground]
                 el[gone] = ground
                 elements[ground] = make_element(pts, np.union1d(g.indices, gone), g.normal, g.offset, g.kind, g.cluster,
@@ -678,7 +683,6 @@ class Mapper:
         # an element that the ghost tests mostly emptied, leaving fewer than min_points IPs, is itself a ghost (as an
         # occluder its one or two remaining IPs would stand a wall on the ground)
         left = np.bincount(el[(el >= 0) & ~behind], minlength=len(elements))
-        total = np.bincount(el[el >= 0], minlength=len(elements))
         small = np.append((left < cfg.min_points) & (2 * left <= total), False)
         few = np.append(self._few_links(cloud, el, (el >= 0) & ~behind, len(elements), cfg.min_links), False) & ~small
         loose = np.append(loose, False) & ~small & ~few
