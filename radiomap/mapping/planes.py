@@ -30,7 +30,7 @@ piece). The greedy order matters only for points within ``plane_tol_m`` of two p
 where a facade meets the ground): they go to the larger plane.
 
 Long module: the element type, the RANSAC search and its scoring, the segmentation, the front-envelope refit and
-the test of an element's undetermined tilt share the plane conventions (normal signs, in-plane axes, kinds) and
+the test and resolution of an element's undetermined tilt share the plane conventions (normal signs, in-plane axes, kinds) and
 read best together.
 """
 from __future__ import annotations
@@ -639,7 +639,8 @@ def undetermined_tilt(points: np.ndarray, elements: list, el: np.ndarray, member
     tilted up to about ``atan(tol_m / s)`` from the fitted one, 45 degrees at ``s = tol_m``. A facade or the
     ground carries its orientation in its kind (vertical, horizontal: a line of bounces along a wall's foot
     or along a street fixes a vertical or horizontal plane); an element of kind ``other`` has no such prior,
-    so with ``s < tol_m`` its tilt, hence its kind, is not observed and it is no map element. In the
+    so with ``s < tol_m`` its tilt, hence its kind, is not observed (:func:`resolve_tilt` then tries the vertical
+    and the horizontal plane through the line, or drops the element). In the
     estimated diffuse reproduction of t_junction such elements are columns of 4-9 IPs 2-4 m straight above a
     BS (departure estimates at the zenith), fitted by planes tilted 30-60 degrees, and lines of ground bounces
     along a wall's foot fitted by a 45-degree plane.
@@ -706,23 +707,16 @@ def resolve_tilt(points: np.ndarray, elements: list, el: np.ndarray, members: np
     horizontal plane at their median height. One holds the element when every IP is within ``tol_m`` of it and,
     with device positions, it serves every IP's BS and UE (:func:`plane_serves` with ``clearance_m``; the
     horizontal one from below them only: a cap of IPs above a BS, from departure estimates at the zenith, is no
-    ceiling). A line of
-    facade IPs at the devices' height (every 2D cloud, a single BS and a straight trajectory) keeps its wall: the
-    horizontal plane through it passes the devices, the vertical one stands clear. When both hold, the one nearer
-    the fitted normal is taken; when neither does (a column above a BS: no vertical plane is fixed by it, the
-    horizontal one does not hold it) the element is dropped.
+    ceiling). A line of facade IPs at the devices' height (every 2D cloud, a single BS and a straight trajectory)
+    keeps its wall: the horizontal plane through it passes the devices, the vertical one stands clear. When both
+    hold, the one nearer the fitted normal is taken; when neither does (a column above a BS: no vertical plane is
+    fixed by it, the horizontal one does not hold it) the element is dropped.
 
     Parameters
     ----------
-    points : (N, 3) float
-        The cloud [m].
-    elements : list of MapElement (None entries are never flagged)
-    el : (N,) int
-        Element of each IP (-1 none).
-    members : (N,) bool
-        The IPs that count.
-    tol_m : float
-        The plane inlier tolerance [m].
+    points, elements, el, members, tol_m
+        As in :func:`undetermined_tilt` ((N, 3) cloud [m], elements, (N,) element of each IP, (N,) bool IPs that
+        count, the plane inlier tolerance [m]).
     bs_position, ue_position : (N, 3) float, optional
         Per-point device positions [m]; without them only the inlier test decides.
     clearance_m : float, optional
