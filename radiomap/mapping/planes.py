@@ -30,8 +30,8 @@ piece). The greedy order matters only for points within ``plane_tol_m`` of two p
 where a facade meets the ground): they go to the larger plane.
 
 Long module: the element type, the RANSAC search and its scoring, the segmentation, the front-envelope refit and
-the test and resolution of an element's undetermined tilt share the plane conventions (normal signs, in-plane axes, kinds) and
-read best together.
+the test and resolution of an element's undetermined tilt share the plane conventions (normal signs, in-plane
+axes, kinds) and read best together.
 """
 from __future__ import annotations
 
