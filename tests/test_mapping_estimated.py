@@ -728,3 +728,24 @@ def test_few_links_large_ids_and_config_checks():
     for bad in (0.0, -1.0, np.inf, np.nan):
         with pytest.raises(ValueError, match="noise_plane_eps_factor"):
             MapConfig(noise_plane_eps_factor=bad)
+
+
+def test_resolve_tilt_no_wall_guessed_from_a_sloped_line_or_near_a_device():
+    """The vertical plane is guessed only through a near-horizontal line whose devices stand clear of it by
+    ``vertical_clearance_m``: a line sloped 25 degrees (ghosts across a junction's corner in t_junction) and a level
+    line 2 m from its BS with a 3 m clearance (estimates around a BS) are dropped; the same level line 10 m away is
+    a facade."""
+    from radiomap.mapping.planes import make_element, resolve_tilt
+
+    t = np.linspace(-4, 4, 9)
+    slope = np.column_stack([20 + t, np.zeros(9), 5 + t * np.tan(np.deg2rad(25))])
+    near = np.column_stack([t, np.full(9, 2.0), np.full(9, 14.0)])
+    far = np.column_stack([t, np.full(9, 10.0), np.full(9, 14.0)])
+    n45 = np.array([0.0, np.sqrt(0.5), np.sqrt(0.5)])
+    for q, want in ((slope, None), (near, None), (far, "facade")):
+        els = [make_element(q, np.arange(9), n45, float(n45 @ q.mean(0)), "other")]
+        bs = np.tile([0.0, 0.0, 15.0], (9, 1))
+        ue = np.tile([30.0, -20.0, 1.5], (9, 1))
+        drop, refit = resolve_tilt(q, els, np.zeros(9, dtype=np.int64), np.ones(9, bool), 0.5, bs, ue,
+                                   vertical_clearance_m=3.0)
+        assert drop[0] == (want is None) and (refit[0][2] if refit else None) == want
