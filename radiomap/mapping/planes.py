@@ -747,9 +747,11 @@ def resolve_tilt(points: np.ndarray, elements: list, el: np.ndarray, members: np
     clear = tol if clearance_m is None else float(clearance_m)
     vclear = clear if vertical_clearance_m is None else float(vertical_clearance_m)
     dev = bs_position is not None and ue_position is not None
-    sel = mem & (el >= 0)
-    for k in np.flatnonzero(flagged):  # few elements (lines, narrow blobs)
-        i = np.flatnonzero(sel & (el == k))
+    sel = np.flatnonzero(mem & (el >= 0))
+    sel = sel[flagged[el[sel]]]
+    sel = sel[np.argsort(el[sel], kind="stable")]  # the flagged elements' IPs, grouped once (not one pass each)
+    ks, starts = np.unique(el[sel], return_index=True)
+    for k, i in zip(ks, np.split(sel, starts[1:])):  # few elements (lines, narrow blobs)
         q = p[i]
         cands = []
         x = q - q.mean(axis=0)
