@@ -67,9 +67,41 @@ class _Kernel:
             deps = {n: glob[n].compiled() for n in fn.__code__.co_names if isinstance(glob.get(n), _Kernel)}
             if deps:
                 fn = types.FunctionType(fn.__code__, {**glob, **deps}, fn.__name__, fn.__defaults__, fn.__closure__)
-                fn.__qualname__ = self.py.__qualname__
+                # numba's disk cache checks only this kernel's own source file: a kernel it calls from another
+                # file is compiled into it, so that file's content goes into the cache name (an edit there
+                # compiles afresh instead of loading the old code)
+                foreign = sorted(self._source_files() - {self.py.__code__.co_filename})
+                fn.__qualname__ = self.py.__qualname__ + (f"__{_files_digest(tuple(foreign))}" if foreign else "")
             self._compiled = numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
         return self._compiled
+
+    def _source_files(self) -> set[str]:
+        """The source files of this kernel and of every kernel it calls (transitively)."""
+        files, todo, seen = set(), [self], set()
+        while todo:
+            k = todo.pop()
+            if id(k) in seen:
+                continue
+            seen.add(id(k))
+            files.add(k.py.__code__.co_filename)
+            glob = k.py.__globals__
+            todo += [glob[n] for n in k.py.__code__.co_names if isinstance(glob.get(n), _Kernel)]
+        return files
+
+
+def _files_digest(paths: tuple[str, ...]) -> str:
+    """A short digest of the files' contents (12 hex digits; unreadable files count by name only)."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=6)
+    for path in paths:
+        h.update(path.encode())
+        try:
+            with open(path, "rb") as f:
+                h.update(f.read())
+        except OSError:
+            pass
+    return h.hexdigest()
 
 
 def njit(fn: Callable[..., Any]) -> _Kernel:

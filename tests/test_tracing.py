@@ -725,6 +725,8 @@ def test_repeated_trace_reuses_the_facets_until_a_mesh_changes():
     other = Tracer(TraceConfig(max_order=2))
     other(sc)
     assert other.facets is fc_a  # shared across tracers too
+    with pytest.raises(ValueError, match="read-only"):  # so a caller's write cannot change the next trace's paths
+        fc_a.offset[0] += 1.0
     sc.objects[1].mesh.vertices[:, 0] += 5.0  # building2 from x = 40 to x = 45, in place
     c = tr(sc)
     assert tr.facets is not fc_a and np.isclose(tr.facets.center[tr.facets.object == 1, 0], 45.0).all()
@@ -784,3 +786,28 @@ def test_compiled_joins_in_thread_parts_give_the_serial_paths(monkeypatch):
     assert max(parts) == 3 and len(serial) >= 15 and set(serial.order.tolist()) >= {0, 1, 2, 3}
     for k in ("ue", "order", "facets", "delay_s", "points"):
         np.testing.assert_array_equal(getattr(serial, k), getattr(split, k))
+
+
+def test_split_trace_in_a_forked_child_does_not_wait_on_the_parents_pool():
+    """Regression: the thread pool of the split kernels (tracer._POOL) was kept across os.fork, where the child's
+    copy has no worker threads, so the child's first split call waited forever; the child now makes its own."""
+    import os
+    import signal
+
+    from radiomap.tracing import tracer as tracer_mod
+
+    if not hasattr(os, "fork"):
+        pytest.skip("no fork")
+    kernel = tracer_mod._extend_tests_kernel
+    twice = lambda sl: np.arange(sl.start, sl.stop) * 2  # noqa: E731
+    assert np.array_equal(np.concatenate(tracer_mod._in_parts(kernel, 40, 4, 1, twice)), np.arange(40) * 2)
+    assert tracer_mod._POOL  # the parent's pool exists
+    pid = os.fork()
+    if pid == 0:  # the child: exit 0 if the split call returns the right answer
+        signal.alarm(30)
+        try:
+            ok = np.array_equal(np.concatenate(tracer_mod._in_parts(kernel, 40, 4, 1, twice)), np.arange(40) * 2)
+        finally:
+            os._exit(0 if ok else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0, status

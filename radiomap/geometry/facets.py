@@ -145,6 +145,11 @@ class Facets:
     def contains_uv(self, u: np.ndarray, v: np.ndarray, facet: np.ndarray, tol_m: float = 1e-9) -> np.ndarray:
         """Like :meth:`contains` for in-plane coordinates ``u, v`` (N,) [m] (see ``basis_u``, ``basis_v``)."""
         facet = np.asarray(facet, dtype=np.int64).reshape(-1)
+        u, v = np.asarray(u, dtype=np.float64).reshape(-1), np.asarray(v, dtype=np.float64).reshape(-1)
+        if not len(u) == len(v) == len(facet):
+            raise ValueError(f"u, v and facet must have one length; got {len(u)}, {len(v)}, {len(facet)}")
+        if len(facet) and (facet.min() < 0 or facet.max() >= len(self)):
+            raise ValueError(f"facet ids must be in [0, {len(self)}); got {facet.min()} .. {facet.max()}")
         if jit_enabled() and len(facet):  # the same tests compiled, each facet's own edges only
             c = np.ascontiguousarray
             inside, tri = _in_hulls_kernel(c(u, dtype=np.float64), c(v, dtype=np.float64), c(facet), self.bbox,

@@ -137,7 +137,7 @@ from .gains import specular_polarisation_factor, unit_vectors
 from .paths import ORDER_SCATTER, Paths
 from .visibility import DepthCubeMap, hidden_facets
 
-__all__ = ["Tracer", "trace"]
+__all__ = ["Tracer", "trace", "clear_geometry_cache"]
 
 log = logging.getLogger(__name__)
 
@@ -829,7 +829,7 @@ def _crossing_in_facet(fc: Facets, src: np.ndarray, src_u: np.ndarray, src_v: np
     return inside, src[inside] + t[inside, None] * (dst[inside] - src[inside])
 
 
-_POOL: list = []  # one thread pool, made on first use
+_POOL: list = []  # one thread pool, made on first use (dropped in a forked child, whose copy has no threads)
 
 
 def _in_parts(fn, n: int, threads: int, min_part: int, call):
@@ -852,11 +852,27 @@ def _in_parts(fn, n: int, threads: int, min_part: int, call):
 _GEOMETRY: dict[bytes, tuple[Facets, RayCaster]] = {}  # the last traced mesh's facets and ray caster
 
 
+def _forget_in_child() -> None:
+    """After ``os.fork``: the child's copy of the pool has no worker threads (a split trace would wait forever on
+    it) and its Open3D scene was built by the parent's threads; both are made again on first use."""
+    _POOL.clear()
+    _GEOMETRY.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_in_child)
+
+
+def clear_geometry_cache() -> None:
+    """Drop the kept facets and ray caster of the last traced scene (memory; the next trace groups again)."""
+    _GEOMETRY.clear()
+
+
 def _scene_geometry(scene, nthreads: int) -> tuple[Facets, RayCaster]:
     """Facets (:func:`radiomap.geometry.facets.scene_facets`) and Open3D ray caster of a scene's meshes, kept for the
     next trace of the same meshes: the key is a BLAKE2 digest of every object's vertices and triangles (in object
     order) and ``nthreads``, so an edited mesh (even in place) is grouped again. One scene is kept. The facets are
-    shared by those traces (:attr:`Tracer.facets`): read them, do not write into them."""
+    shared by those traces (:attr:`Tracer.facets`), so their arrays are read-only."""
     h = hashlib.blake2b(digest_size=20)
     h.update(np.int64(nthreads).tobytes())
     for o in scene.objects:
@@ -869,6 +885,9 @@ def _scene_geometry(scene, nthreads: int) -> tuple[Facets, RayCaster]:
     hit = _GEOMETRY.get(key)
     if hit is None:
         fc = scene_facets(scene)
+        for value in vars(fc).values():  # shared by later traces: a caller's write would change their paths
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
         hit = (fc, RayCaster(fc.vertices, fc.triangles, nthreads=nthreads))
         _GEOMETRY.clear()
         _GEOMETRY[key] = hit
