@@ -829,6 +829,14 @@ def _crossing_in_facet(fc: Facets, src: np.ndarray, src_u: np.ndarray, src_v: np
     return inside, src[inside] + t[inside, None] * (dst[inside] - src[inside])
 
 
+def _usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask, e.g. a container's or ``taskset``'s limit), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
 _POOL: list = []  # one thread pool, made on first use (dropped in a forked child, whose copy has no threads)
 
 
@@ -843,7 +851,7 @@ def _in_parts(fn, n: int, threads: int, min_part: int, call):
     if not _POOL:
         from concurrent.futures import ThreadPoolExecutor
 
-        _POOL.append(ThreadPoolExecutor(max_workers=max(1, (os.cpu_count() or 1)), thread_name_prefix="radiomap-trace"))
+        _POOL.append(ThreadPoolExecutor(max_workers=_usable_cpus(), thread_name_prefix="radiomap-trace"))
     fn.compiled()  # compile (or load) once, before the threads call it
     futures = [_POOL[0].submit(call, sl) for sl in parts[1:]]
     return [call(parts[0])] + [f.result() for f in futures]
@@ -1226,7 +1234,7 @@ class Tracer:
 
     def _threads(self) -> int:
         """Threads for the compiled joins and tests (``nthreads``, 0: every CPU)."""
-        return int(self.cfg.nthreads) or (os.cpu_count() or 1)
+        return int(self.cfg.nthreads) or _usable_cpus()
 
     def _lit_on(self) -> bool:
         """Whether step 8 (lit polygons) runs: compiled kernels, and its margins hold (``inside_tol_m <= 1e-9``)."""
