@@ -446,8 +446,8 @@ def test_ground_only_ransac_on_an_exact_line_is_horizontal():
     for line in (np.column_stack([x, np.full(20, -2.0), np.zeros(20)]), np.column_stack([x, 0.5 * x, np.full(20, 0.3)])):
         n, d, inl = ransac_plane(line, 0.5, np.random.default_rng(0), 256, horizontal=True)
         assert n.tolist() == [0.0, 0.0, 1.0] and abs(d - line[0, 2]) < 1e-12 and inl.all()
-        n, d, inl = ransac_plane(line, 0.5, np.random.default_rng(0), 256)  # the free search: the PCA plane of it
-        assert inl.all() and abs(n[2]) < 1e-9
+        n, d, inl = ransac_plane(line, 0.5, np.random.default_rng(0), 256)  # the free search: a plane through it
+        assert inl.all() and np.isclose(np.linalg.norm(n), 1.0)  # (which one is LAPACK's choice in a 2D null space)
 
 
 def _naive_undetermined(pts, els, el, members, tol):
@@ -709,6 +709,9 @@ def test_adopt_onto_hand_cases():
     got = adopt_onto(pts, el, idx, np.array([-1, 0]), els, (bs, ue), 0.5)
     np.testing.assert_array_equal(got, [50, 51, 55, 56])
     assert adopt_onto(pts, el, idx[:0], np.array([-1, 0]), els, (bs, ue), 0.5).shape == (0,)
+    # regression (review): a target of -1 (no surface) indexed the last element; element 0's IPs have none
+    np.testing.assert_array_equal(adopt_onto(pts, el, np.arange(45, 57), np.array([-1, 0]), els, (bs, ue), 0.5),
+                                  [50, 51, 55, 56])
 
 
 def test_few_links_large_ids_and_config_checks():
@@ -749,3 +752,44 @@ def test_resolve_tilt_no_wall_guessed_from_a_sloped_line_or_near_a_device():
         drop, refit = resolve_tilt(q, els, np.zeros(9, dtype=np.int64), np.ones(9, bool), 0.5, bs, ue,
                                    vertical_clearance_m=3.0)
         assert drop[0] == (want is None) and (refit[0][2] if refit else None) == want
+
+
+@pytest.mark.parametrize("noise_m", [0.05, 0.2])
+def test_2d_walls_kept_with_a_ue_near_a_wall_and_noise(noise_m):
+    """Regression (review): resolve_tilt asked *every* IP of a line-like element to be within the tolerance and
+    its devices clear of the plane, so in a 2D cloud one UE of 60 within 3 m of a wall, or one IP off by 20 cm
+    noise, unmapped the whole wall (0/120 kept). Now 90 % must hold: both walls stay facades."""
+    from radiomap.mapping.planes import KIND_CODES
+
+    rng = np.random.default_rng(60)
+    n = 240
+    side = np.where(np.arange(n) < n // 2, -10.0, 10.0)
+    pts = np.column_stack([side + rng.normal(0, noise_m, n), rng.uniform(-40, 40, n), 1.5 + rng.normal(0, 0.01, n)])
+    bs = np.where((np.arange(n) % 2 == 0)[:, None], [0.0, 0.0, 1.5], [3.0, 20.0, 1.5])
+    ue_id = np.arange(n) % 60
+    ue_xy = np.column_stack([rng.uniform(-6.5, 6.5, 60), rng.uniform(-40, 40, 60)])
+    ue_xy[:4, 0] = [-8.0, 7.5, 8.0, -7.8]  # four UEs within 3 m of a wall
+    ue = np.column_stack([ue_xy[ue_id], np.full(n, 1.5)])
+    res = Mapper()(RadioCloud(pts, bs_position=bs, ue_position=ue, bs=(np.arange(n) % 2).astype(np.int64), ue=ue_id))
+    for w in (-10.0, 10.0):
+        on = side == w
+        assert res.kept[on].mean() > 0.9, (w, res.kept[on].mean())
+        assert (res.element_kinds[res.kept & on] == KIND_CODES["facade"]).all()
+
+
+def test_mapper_accepts_far_apart_device_ids():
+    """Regression (review): link_residual_outliers keyed links by raw ids shifted by their minimum, so ids 2^30 and
+    2^31 apart overflowed row_keys and the whole Mapper raised; ids are numbered densely now and the map is the
+    one of small ids."""
+    rng = np.random.default_rng(61)
+    n = 240
+    side = np.where(np.arange(n) < n // 2, -10.0, 10.0)
+    pts = np.column_stack([side + rng.normal(0, 0.05, n), rng.uniform(-40, 40, n), rng.uniform(1, 12, n)])
+    b, u = (np.arange(n) % 2).astype(np.int64), (np.arange(n) % 40).astype(np.int64)
+    bs = np.where((b == 0)[:, None], [0.0, 0.0, 10.0], [3.0, 20.0, 10.0])
+    ue = np.column_stack([rng.uniform(-6, 6, 40)[u], rng.uniform(-40, 40, 40)[u], np.full(n, 1.5)])
+    small = Mapper()(RadioCloud(pts, bs_position=bs, ue_position=ue, bs=b, ue=u))
+    big = Mapper()(RadioCloud(pts, bs_position=bs, ue_position=ue, bs=b * 2 ** 30, ue=u * 2 ** 31 + 2 ** 31))
+    assert small.kept.sum() > 100
+    np.testing.assert_array_equal(small.kept, big.kept)
+    np.testing.assert_array_equal(small.element_labels, big.element_labels)

@@ -335,6 +335,10 @@ def adopt_onto(pts: np.ndarray, el: np.ndarray, idx: np.ndarray, target: np.ndar
     if not len(idx):
         return idx
     b = np.asarray(target, dtype=np.int64)[np.asarray(el)[idx]]
+    has = b >= 0  # -1: the IP's layer has no surface to move to
+    idx, b = idx[has], b[has]
+    if not len(idx):
+        return idx
     nrm = np.stack([e.normal for e in elements])[b]
     off = np.array([e.offset for e in elements])[b]
     near = np.abs(np.einsum("ij,ij->i", pts[idx], nrm) - off) <= tol_m
@@ -423,7 +427,8 @@ def link_residual_outliers(pts: np.ndarray, el: np.ndarray, members: np.ndarray,
     dev = np.abs(r - med[e])
     s = 1.4826 * _group_median(dev, e, ne)
     lk = np.asarray(link, dtype=np.int64)[idx]
-    lk = lk - lk.min(axis=0)  # ids may be negative; keys need them >= 0
+    # dense ids per column (ids may be negative or far apart, e.g. 2^31 steps; the keys must fit one int64)
+    lk = np.column_stack([np.unique(c, return_inverse=True)[1].reshape(-1) for c in lk.reshape(len(lk), -1).T])
     _, inv, cnt = np.unique(row_keys(np.column_stack([e, lk])), return_inverse=True, return_counts=True)
     grouped = cnt[inv.reshape(-1)] >= int(min_link_ips)
     out[idx] = grouped & (dev > np.maximum(float(k_sigma) * s[e], float(floor_m)))

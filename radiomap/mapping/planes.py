@@ -695,8 +695,8 @@ __all__ += ["undetermined_tilt"]
 def resolve_tilt(points: np.ndarray, elements: list, el: np.ndarray, members: np.ndarray, tol_m: float,
                  bs_position: np.ndarray | None = None, ue_position: np.ndarray | None = None,
                  clearance_m: float | None = None, kinds: tuple = ("other",),
-                 vertical_clearance_m: float | None = None, max_axis_tilt_rad: float = float(np.deg2rad(15.0))
-                 ) -> tuple[np.ndarray, dict]:
+                 vertical_clearance_m: float | None = None, max_axis_tilt_rad: float = float(np.deg2rad(15.0)),
+                 hold_fraction: float = 0.9) -> tuple[np.ndarray, dict]:
     """Elements of undetermined tilt (:func:`undetermined_tilt`): refit to a determined orientation, or drop.
 
     The IPs of such an element lie along a line (or in a narrow blob), so their plane may turn about the line.
@@ -704,10 +704,11 @@ def resolve_tilt(points: np.ndarray, elements: list, el: np.ndarray, members: np
     ``max_axis_tilt_rad`` of horizontal, as the specular points of a track along a wall are, and the IPs' extent
     in x-y, the largest standard deviation there, is at least ``tol_m``: a column has none; sloped lines, such as
     the lines of ghosts across a junction's corners in t_junction, are no wall guessed) and the
-    horizontal plane at their median height. One holds the element when every IP is within ``tol_m`` of it and,
-    with device positions, it serves every IP's BS and UE (:func:`plane_serves` with ``clearance_m``; the
-    horizontal one from below them only: a cap of IPs above a BS, from departure estimates at the zenith, is no
-    ceiling). A line of facade IPs at the devices' height (every 2D cloud, a single BS and a straight trajectory)
+    horizontal plane at their median height. One holds the element when at least ``hold_fraction`` of its IPs
+    are within ``tol_m`` of it and, with device positions, it serves that share of the IPs' BS and UE
+    (:func:`plane_serves` with ``clearance_m``: one noisy IP, or one UE of hundreds passing close to a wall, does
+    not unmap the wall; the horizontal one from below every device only: a cap of IPs above a BS, from departure
+    estimates at the zenith, is no ceiling). A line of facade IPs at the devices' height (a 2D cloud, a single BS and a straight trajectory)
     keeps its wall: the horizontal plane through it passes the devices, the vertical one stands clear. When both
     hold, the one nearer the fitted normal is taken; when neither does (a column above a BS: no vertical plane is
     fixed by it, the horizontal one does not hold it) the element is dropped.
@@ -729,6 +730,8 @@ def resolve_tilt(points: np.ndarray, elements: list, el: np.ndarray, members: np
     kinds : tuple of str
         The kinds tested (:func:`undetermined_tilt`); only elements of kind ``other`` are dropped (a facade or
         ground line that neither orientation holds keeps its plane).
+    hold_fraction : float
+        Share of the IPs, in (0, 1], that a candidate plane must hold and serve (default 0.9).
 
     Returns
     -------
@@ -746,6 +749,9 @@ def resolve_tilt(points: np.ndarray, elements: list, el: np.ndarray, members: np
     tol = float(tol_m)
     clear = tol if clearance_m is None else float(clearance_m)
     vclear = clear if vertical_clearance_m is None else float(vertical_clearance_m)
+    frac = float(hold_fraction)
+    if not 0.0 < frac <= 1.0:
+        raise ValueError(f"hold_fraction must be in (0, 1]; got {hold_fraction}")
     dev = bs_position is not None and ue_position is not None
     sel = np.flatnonzero(mem & (el >= 0))
     sel = sel[flagged[el[sel]]]
@@ -764,10 +770,10 @@ def resolve_tilt(points: np.ndarray, elements: list, el: np.ndarray, members: np
         cands.append((np.array([0.0, 0.0, 1.0]), float(np.median(q[:, 2])), "ground"))
         ok = []
         for nv, dv, kind in cands:
-            good = bool(np.all(np.abs(q @ nv - dv) <= tol))
+            good = bool(np.mean(np.abs(q @ nv - dv) <= tol) >= frac)
             if good and dev:
                 b, u = np.asarray(bs_position, dtype=np.float64)[i], np.asarray(ue_position, dtype=np.float64)[i]
-                good = bool(plane_serves(nv, dv, b, u, clear if kind == "ground" else vclear).all())
+                good = bool(plane_serves(nv, dv, b, u, clear if kind == "ground" else vclear).mean() >= frac)
                 if kind == "ground":  # below the devices: no ceiling (a cap of IPs above a BS is none)
                     good &= bool((b[:, 2] > dv).all() and (u[:, 2] > dv).all())
             if good:
