@@ -793,3 +793,29 @@ def test_mapper_accepts_far_apart_device_ids():
     assert small.kept.sum() > 100
     np.testing.assert_array_equal(small.kept, big.kept)
     np.testing.assert_array_equal(small.element_labels, big.element_labels)
+
+
+def test_exactly_flat_2d_cloud_is_mapped_and_flat_ground_stays_ground():
+    """Regression (review): in an exactly flat 2D cloud (every IP and device at z = 1.5 m) every random triplet spans
+    the horizontal plane through the devices, which serves none, so no element was found (0/240 kept). The vertical
+    planes through random pairs are candidates there: both walls are facades. Exact ground bounces (z = 0, devices
+    above) stay one ground element."""
+    from radiomap.mapping.planes import KIND_CODES
+
+    rng = np.random.default_rng(62)
+    n = 240
+    side = np.where(np.arange(n) < n // 2, -10.0, 10.0)
+    pts = np.column_stack([side + rng.normal(0, 0.02, n), rng.uniform(-40, 40, n), np.full(n, 1.5)])
+    ue_id = np.arange(n) % 60
+    ue = np.column_stack([rng.uniform(-6, 6, 60)[ue_id], rng.uniform(-40, 40, 60)[ue_id], np.full(n, 1.5)])
+    bs = np.tile([0.0, 0.0, 1.5], (n, 1))
+    res = Mapper()(RadioCloud(pts, bs_position=bs, ue_position=ue, bs=np.zeros(n, dtype=np.int64), ue=ue_id))
+    for w in (-10.0, 10.0):
+        on = side == w
+        assert res.kept[on].mean() > 0.9, (w, res.kept[on].mean())
+        assert (res.element_kinds[res.kept & on] == KIND_CODES["facade"]).all()
+    g = np.column_stack([rng.uniform(-8, 8, 200), rng.uniform(-40, 40, 200), np.zeros(200)])
+    gu = np.column_stack([rng.uniform(-6, 6, 200), rng.uniform(-40, 40, 200), np.full(200, 1.5)])
+    res = Mapper()(RadioCloud(g, bs_position=np.tile([0.0, 0.0, 15.0], (200, 1)), ue_position=gu,
+                              bs=np.zeros(200, dtype=np.int64), ue=np.arange(200) % 50))
+    assert res.kept.mean() > 0.9 and (res.element_kinds[res.kept] == KIND_CODES["ground"]).all()

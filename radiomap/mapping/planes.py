@@ -282,6 +282,8 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
     device_rows : (N,) int, optional
         Row of each point in ``bs_position`` and ``ue_position`` (the whole cloud's device arrays: only the
         scored subsets and the plane's inliers are gathered, not all the points' devices for every plane).
+        An exactly flat set (a 2D cloud at z = const) also gets the vertical planes through random pairs of its
+        points as candidates: its triplets span only the horizontal plane through its devices.
     horizontal : bool
         Horizontal planes only: the candidates are the horizontal planes through ``iterations`` random points
         (a sparse set of ground bounces, often along a line, does not determine a tilt, and few random triplets
@@ -319,6 +321,18 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, ite
             h[:, 2] = 0.0
             nrm[snap] = h / np.linalg.norm(h, axis=1, keepdims=True)
         off = np.einsum("ij,ij->i", nrm, a[ok])
+        if np.ptp(p[:, 2]) <= 1e-9 * max(1.0, float(np.abs(p).max())):
+            # an exactly flat set (a 2D cloud, z = const): every triplet spans its horizontal plane, which passes
+            # through devices at that height; the vertical planes through random pairs are candidates too (after
+            # the triplets' ones, so a tie keeps the horizontal plane)
+            pr2 = rng.integers(0, n, size=(int(iterations), 2))
+            t = p[pr2[:, 1], :2] - p[pr2[:, 0], :2]
+            lt = np.linalg.norm(t, axis=1)
+            good = lt > 1e-9
+            if good.any():
+                vn = np.column_stack([-t[good, 1] / lt[good], t[good, 0] / lt[good], np.zeros(int(good.sum()))])
+                nrm = np.concatenate([nrm, vn])
+                off = np.concatenate([off, np.einsum("ij,ij->i", vn, p[pr2[good, 0]])])
     dv = dict(bs_position=bs_position, ue_position=ue_position)
 
     def rows(sel):
