@@ -778,7 +778,7 @@ def test_compiled_joins_in_thread_parts_give_the_serial_paths(monkeypatch):
 
     def forced(fn, n, threads, min_part, call):
         out = orig(fn, n, 3, 1, call)
-        parts.append(len(out))
+        parts.append(len(out[0]))
         return out
 
     monkeypatch.setattr(tracer_mod, "_in_parts", forced)
@@ -800,13 +800,13 @@ def test_split_trace_in_a_forked_child_does_not_wait_on_the_parents_pool():
         pytest.skip("no fork")
     kernel = tracer_mod._extend_tests_kernel
     twice = lambda sl: np.arange(sl.start, sl.stop) * 2  # noqa: E731
-    assert np.array_equal(np.concatenate(tracer_mod._in_parts(kernel, 40, 4, 1, twice)), np.arange(40) * 2)
+    assert np.array_equal(np.concatenate(tracer_mod._in_parts(kernel, 40, 4, 1, twice)[0]), np.arange(40) * 2)
     assert tracer_mod._POOL  # the parent's pool exists
     pid = os.fork()
     if pid == 0:  # the child: exit 0 if the split call returns the right answer
         signal.alarm(30)
         try:
-            ok = np.array_equal(np.concatenate(tracer_mod._in_parts(kernel, 40, 4, 1, twice)), np.arange(40) * 2)
+            ok = np.array_equal(np.concatenate(tracer_mod._in_parts(kernel, 40, 4, 1, twice)[0]), np.arange(40) * 2)
         finally:
             os._exit(0 if ok else 1)
     _, status = os.waitpid(pid, 0)

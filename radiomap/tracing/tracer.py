@@ -842,19 +842,22 @@ _POOL: list = []  # one thread pool, made on first use (dropped in a forked chil
 
 def _in_parts(fn, n: int, threads: int, min_part: int, call):
     """``call(slice)`` on ``threads`` contiguous parts of ``range(n)`` at once (each at least ``min_part`` long; the
-    compiled kernels release the GIL), results in part order; one part runs in the calling thread."""
+    compiled kernels release the GIL), results in part order, and each part's first index (its offset for
+    row-relative results); one part runs in the calling thread."""
     k = max(1, min(threads, n // max(min_part, 1)))
     bounds = np.linspace(0, n, k + 1).astype(np.int64)
     parts = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+    starts = bounds[:-1]
     if k == 1:
-        return [call(parts[0])]
+        return [call(parts[0])], starts
     if not _POOL:
         from concurrent.futures import ThreadPoolExecutor
 
         _POOL.append(ThreadPoolExecutor(max_workers=_usable_cpus(), thread_name_prefix="radiomap-trace"))
     fn.compiled()  # compile (or load) once, before the threads call it
     futures = [_POOL[0].submit(call, sl) for sl in parts[1:]]
-    return [call(parts[0])] + [f.result() for f in futures]
+    first = call(parts[0])
+    return [first] + [f.result() for f in futures], starts
 
 
 _GEOMETRY: dict[bytes, tuple[Facets, RayCaster]] = {}  # the last traced mesh's facets and ray caster
@@ -1283,9 +1286,8 @@ class Tracer:
                     c(fc.normal), c(fc.offset), c(fc.two_sided), c(fc.center), c(fc.radius), c(hull),
                     c(fc.hull_count, dtype=np.int64), float(tol), c(ecnt, dtype=np.int64), c(dist_a, dtype=float),
                     lit is not None, ue_tree is not None, c(ue, dtype=float), n_ctr, n_rad, lo, hi, members, int(depth))
-            out = _in_parts(_extend_tests_kernel, len(q), self._threads(), 4096,
-                            lambda sl: _extend_tests_kernel(q_[sl], rr_[sl], kk_[sl], *rest))
-            starts = np.linspace(0, len(q), len(out) + 1).astype(np.int64)
+            out, starts = _in_parts(_extend_tests_kernel, len(q), self._threads(), 4096,
+                                    lambda sl: _extend_tests_kernel(q_[sl], rr_[sl], kk_[sl], *rest))
             keep, s_all = np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
             pq = np.concatenate([o[2] + s0 for o, s0 in zip(out, starts)])
             pu = np.concatenate([o[3] for o in out])
@@ -1386,8 +1388,7 @@ class Tracer:
                                           n_ctr, n_rad, lo, hi, members, int(depth), float(tol), a[5], a[6], a[7],
                                           a[8])
 
-            out = _in_parts(_tree_pairs_kernel, len(ap), self._threads(), 64, rows)
-            starts = np.linspace(0, len(ap), len(out) + 1).astype(np.int64)
+            out, starts = _in_parts(_tree_pairs_kernel, len(ap), self._threads(), 64, rows)
             st["cone_member_tests"] = st.get("cone_member_tests", 0) + int(sum(o[2] for o in out))
             return (np.concatenate([o[0] + s0 for o, s0 in zip(out, starts)]),
                     np.concatenate([o[1] for o in out]))
