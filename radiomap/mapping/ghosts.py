@@ -426,9 +426,7 @@ def link_residual_outliers(pts: np.ndarray, el: np.ndarray, members: np.ndarray,
     med = _group_median(r, e, ne)
     dev = np.abs(r - med[e])
     s = 1.4826 * _group_median(dev, e, ne)
-    lk = np.asarray(link, dtype=np.int64)[idx]
-    # dense ids per column (ids may be negative or far apart, e.g. 2^31 steps; the keys must fit one int64)
-    lk = np.column_stack([np.unique(c, return_inverse=True)[1].reshape(-1) for c in lk.reshape(len(lk), -1).T])
+    lk = dense_columns(np.asarray(link, dtype=np.int64)[idx].reshape(len(idx), -1))
     _, inv, cnt = np.unique(row_keys(np.column_stack([e, lk])), return_inverse=True, return_counts=True)
     grouped = cnt[inv.reshape(-1)] >= int(min_link_ips)
     out[idx] = grouped & (dev > np.maximum(float(k_sigma) * s[e], float(floor_m)))
@@ -455,6 +453,15 @@ def row_keys(rows: np.ndarray) -> np.ndarray:
     return key
 
 
+def dense_columns(rows: np.ndarray) -> np.ndarray:
+    """(N, K) int64: each column's values numbered 0, 1, ... in sorted order (ids that may be negative or far apart,
+    e.g. 2^31 steps, made fit for :func:`row_keys`; equal rows stay equal, different rows different)."""
+    r = np.asarray(rows, dtype=np.int64)
+    if r.ndim != 2:
+        raise ValueError(f"rows must be (N, K); got {r.shape}")
+    return np.column_stack([np.unique(c, return_inverse=True)[1].reshape(-1) for c in r.T]) if len(r) else r
+
+
 def _group_median(values: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
     """(n_groups,) float: the median of ``values`` per ``group`` label (NaN for an empty group), by one sort."""
     o = np.lexsort((values, group))
@@ -469,4 +476,4 @@ def _group_median(values: np.ndarray, group: np.ndarray, n_groups: int) -> np.nd
     return out
 
 
-__all__ += ["link_residual_outliers", "front_layer_of", "adopt_onto", "nearer_ground", "row_keys"]
+__all__ += ["link_residual_outliers", "front_layer_of", "adopt_onto", "nearer_ground", "row_keys", "dense_columns"]

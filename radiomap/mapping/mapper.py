@@ -43,8 +43,8 @@ from .cloud import RadioCloud
 from .clustering import dbscan
 from .hulls import cluster_hulls
 from .hulls import Hull
-from .ghosts import (adopt_onto, below_ground, front_layer_of, ground_bounce_ghosts, link_residual_outliers,
-                     nearer_ground, reassign_behind, row_keys, uncovered_ground)
+from .ghosts import (adopt_onto, below_ground, dense_columns, front_layer_of, ground_bounce_ghosts,
+                     link_residual_outliers, nearer_ground, reassign_behind, row_keys, uncovered_ground)
 from .occlusion import facade_occluder, occlusion_mask, trusted_visibility
 from .planes import KIND_CODES, MapElement, front_refit, make_element, resolve_tilt, segment_elements
 
@@ -530,8 +530,7 @@ class Mapper:
         if min_links <= 1 or not {"bs", "ue"} <= names or not n_elements:
             return np.zeros(n_elements, dtype=bool)
         # dense ids per column, then per link (ids may be negative or near 2^63; every key stays below N^2)
-        pair = np.column_stack([np.unique(cloud.attr(a)[:, 0].astype(np.int64), return_inverse=True)[1].reshape(-1)
-                                for a in ("bs", "ue")])
+        pair = dense_columns(np.column_stack([cloud.attr(a)[:, 0].astype(np.int64) for a in ("bs", "ue")]))
         ulinks, key = np.unique(row_keys(pair), return_inverse=True)
         if len(ulinks) < int(min_links):  # the whole cloud is one link (or fewer than asked)
             return np.zeros(n_elements, dtype=bool)
