@@ -53,6 +53,10 @@ class TraceConfig:
     shadow_prune : bool
         Skip first reflectors that lie entirely in the shadow of one convex building seen from the BS
         (exact: such a facet cannot be reached; see :meth:`Tracer._shadowed`).
+    ue_side_regions : bool
+        At the last order, join as last facet ``k`` of a chain only facets whose UE-side region (the cones from the
+        UE samples' mirror images through ``k``) holds the chain's image (exact; module docstring of
+        :mod:`radiomap.tracing.tracer`, step 9; compiled kernels only). Off: the same paths, more candidates.
     visibility : str
         ``"auto"`` (on for scenes of at least ``visibility_min_facets`` facets), ``"on"`` or ``"off"``:
         drop first reflectors that are provably hidden from the BS and last reflectors provably hidden
@@ -108,6 +112,7 @@ class TraceConfig:
     side_tol_m: float = 1e-9
     inside_tol_m: float = 1e-9
     shadow_prune: bool = True
+    ue_side_regions: bool = True
     visibility: str = "auto"
     visibility_resolution: int = 256
     visibility_ue_resolution: int = 0

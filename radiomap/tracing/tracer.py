@@ -69,6 +69,22 @@ Exact pruning: each step below removes only candidates that provably give no pat
    edge shorter than 1e-6 of its distance, the apex nearly in the polygon's plane, a vertex on its
    negative side) is left out, and a sliver ``A_m`` (fewer than 3 vertices after the cut) or one
    too large for the buffers is replaced by ``f_m``'s hull: each of these only enlarges the region.
+9. *UE-side regions* (compiled, at the last order, ``ue_side_regions``; :func:`_ue_side_regions`): a path whose
+   last reflection is at ``p`` on facet ``k`` reaches a UE sample ``u`` strictly on the reflecting side of plane
+   ``k`` that faces the chain's image ``I_n``; mirrored in plane ``k`` (``u'``), the segment ``u' -> I_n`` crosses
+   the plane at ``p``, so ``I_n = p + s d`` with ``s >= 0`` and ``d`` the unit direction from ``u'`` to ``p``. Per
+   facet and side one circular cone of directions (axis ``A``, half-angle below 90 deg, else every direction)
+   holds every direction from the mirrored UE samples on that side to ``k``'s hull, so ``I_n`` lies within
+   ``k``'s bounding radius of the cone from ``k``'s centre; the join of step 3 keeps a (chain, facet) pair only
+   then (the apex on a reflecting side of plane ``k``, step 1, tested there too), with the exact distance to
+   the cone (:func:`_in_region`), and opens a tree node only when its ball and one cone per side holding its
+   members' cones hold ``I_n`` (:func:`_node_regions`; each member's region lies in them). A facet with no UE
+   sample on a side has no region there. Margins: a UE sample counts on a side from ``tol - 1e-12 (1 + |u|_1
+   + |offset|)`` (rounding of the side test of :meth:`Tracer._evaluate`), the half-angle is widened by ``1e-7 +
+   1e-8 max(1, 1 / d)`` rad (``d``: the nearest such UE sample's distance to the plane; a point ``1e-9`` m
+   outside the hull turns the direction by at most ``1e-9 / d``), the distance test by ``tol + 1e-9 (1 +
+   |I_n - centre|)``. On Munich x 100 UEs (order <= 2) it keeps 0.84 M of the 3.89 M (chain, facet) pairs
+   of the last extension (the same 76,910 chains with a candidate UE come out).
 
 The circular-cone joins (steps 3 and 7, :meth:`Tracer._cone_pairs`, with the beam's side planes
 against the bounding spheres), the extension's per-pair tests (the sides, reach and exact beam tests
@@ -88,7 +104,9 @@ whatever the chunking; the (chain, UE) candidates of a chunk are traced back and
 join chunk at a time (:meth:`Tracer._trace_back`), the segments one after the other (the UE's first), each
 cast only for the candidates still unblocked: the same per-ray test, fewer rays. A scene's facets and
 Open3D scene are kept for the next trace of the same meshes (:func:`_scene_geometry`, keyed by a digest
-of the meshes).
+of the meshes), and with them what depends on them and on the BS only (:func:`_kept`): each BS's hidden
+facets (step 6; a later trace from the same BS position, e.g. a new set of UE samples, reuses them) and the
+facets' join trees.
 
 Nothing is sampled: every geometrically valid, unblocked path of order <= ``max_order`` (at most 3)
 is found (up to the tolerances of :class:`TraceConfig`). Facets of open objects (thin walls, ground)
@@ -297,7 +315,7 @@ def _cone_meets(dx: float, dy: float, dz: float, ax: float, ay: float, az: float
     return (y * c - x * s <= r + tol + slack) or (d2 <= (r + tol + slack) ** 2)
 
 
-def _ball_tree(ctr: np.ndarray, rad: np.ndarray, leaf: int = 4):
+def _ball_tree(ctr: np.ndarray, rad: np.ndarray, leaf: int = 4, key: np.ndarray | None = None):
     """Balanced binary tree of balls (centres (K, 3), radii (K,)) for the compiled cone join.
 
     Heap layout: node ``j`` has children ``2 j + 1``, ``2 j + 2``; the root covers every ball, each node's range
@@ -326,14 +344,14 @@ def _ball_tree(ctr: np.ndarray, rad: np.ndarray, leaf: int = 4):
             continue
         # sort each node's members along its longest extent (stable: deterministic)
         owner = np.repeat(nodes, hi[nodes] - lo[nodes])
-        pts = ctr[order]
-        big = np.full((len(nodes), 3), -np.inf)
-        small = np.full((len(nodes), 3), np.inf)
+        pts = (ctr if key is None else key)[order]
+        big = np.full((len(nodes), pts.shape[1]), -np.inf)
+        small = np.full((len(nodes), pts.shape[1]), np.inf)
         np.maximum.at(big, owner - first, pts)
         np.minimum.at(small, owner - first, pts)
         ax = np.argmax(big - small, axis=1)
-        key = pts[np.arange(k), ax[owner - first]]
-        order = order[np.lexsort((key, owner))]
+        along = pts[np.arange(k), ax[owner - first]]
+        order = order[np.lexsort((along, owner))]
     n_ctr = np.zeros((n_nodes, 3))
     n_rad = np.full(n_nodes, -1.0)
     cnt = hi - lo
@@ -354,16 +372,174 @@ def _ball_tree(ctr: np.ndarray, rad: np.ndarray, leaf: int = 4):
     return n_ctr, n_rad, lo, hi, order, depth
 
 
+_NO_REG = np.zeros((0, 2, 6))  # no UE-side regions (the joins other than the last extension's)
+_NO_PL = np.zeros((0, 4))
+_NO_TWO = np.zeros(0, np.bool_)
+
+
+@njit
+def _in_region(reg: np.ndarray, k: int, side: int, a0: float, a1: float, a2: float, ctr: np.ndarray, r: float,
+               tol: float) -> bool:
+    """Whether the point ``a`` lies in the UE-side region ``reg[k, side]`` (:func:`_ue_side_regions`) of a ball of
+    centre ``ctr`` and radius ``r``: within ``r`` (plus ``tol`` and a ``1e-9 (1 + |a - ctr|)`` rounding slack) of
+    the cone of directions from ``ctr`` (exact distance to the cone: with ``x`` along the axis and ``y`` across,
+    inside when ``y cos - x sin <= 0``, else ``y cos - x sin`` where the nearest point is on the cone's surface
+    (``x cos + y sin >= 0``), else the distance to the apex); a side without UE samples holds nothing."""
+    if not reg[k, side, 5] > 0.0:
+        return False
+    d0, d1, d2 = a0 - ctr[0], a1 - ctr[1], a2 - ctr[2]
+    dd = d0 * d0 + d1 * d1 + d2 * d2
+    x = d0 * reg[k, side, 0] + d1 * reg[k, side, 1] + d2 * reg[k, side, 2]
+    y = np.sqrt(max(dd - x * x, 0.0))
+    c, s = reg[k, side, 3], reg[k, side, 4]
+    f = y * c - x * s
+    if f <= 0.0:
+        return True
+    lim = r + tol + 1e-9 * (1.0 + np.sqrt(dd))
+    if x * c + y * s >= 0.0:
+        return f <= lim
+    return dd <= lim * lim
+
+
+@njit
+def _cone_record(reg: np.ndarray, k: int, side: int, sx: float, sy: float, sz: float, theta: float) -> None:
+    """Write a direction cone (axis ``s`` (not unit), half-angle ``theta`` [rad], widened by 1e-9 for rounding;
+    ``theta >= pi`` or a vanishing axis: every direction) into ``reg[k, side]`` as axis, cos, sin, 1."""
+    sn = np.sqrt(sx * sx + sy * sy + sz * sz)
+    theta += 1e-9
+    if not sn > 0.0 or theta >= np.pi:
+        sx, sy, sz, sn, theta = 1.0, 0.0, 0.0, 1.0, np.pi
+    reg[k, side, 0], reg[k, side, 1], reg[k, side, 2] = sx / sn, sy / sn, sz / sn
+    reg[k, side, 3], reg[k, side, 4] = np.cos(theta), np.sin(theta)
+    if theta >= np.pi:
+        reg[k, side, 3], reg[k, side, 4] = -1.0, 0.0
+    reg[k, side, 5] = 1.0
+
+
+@njit
+def _angle_to(ax: float, ay: float, az: float, b: np.ndarray) -> float:
+    """Angle [rad] between ``a`` and ``b[:3]`` (atan2 of the cross and dot products)."""
+    c0, c1, c2 = ay * b[2] - az * b[1], az * b[0] - ax * b[2], ax * b[1] - ay * b[0]
+    return np.arctan2(np.sqrt(c0 * c0 + c1 * c1 + c2 * c2), ax * b[0] + ay * b[1] + az * b[2])
+
+
+@njit
+def _ue_side_regions(ue: np.ndarray, cols: np.ndarray, normal: np.ndarray, offset: np.ndarray, hull: np.ndarray,
+                     hull_count: np.ndarray, center: np.ndarray, tol: float) -> np.ndarray:
+    """UE-side regions of the last facets (module docstring, step 9): for each facet ``cols[i]`` and each side
+    (0: the positive side of its plane, 1: the negative one) a circular cone of directions holding every direction
+    from the mirror image ``u'`` (in the facet's plane) of a UE sample on that side to a point of the facet's hull.
+    Axis: the sum of the unit directions from each ``u'`` to the facet's centre; half-angle: the widest angle from it
+    to a hull vertex seen from a ``u'`` (the directions into the hull from one ``u'`` are the convex cone of its
+    vertex directions, which a circular cone under 90 deg holding the vertex directions holds), widened by
+    ``1e-7 + 1e-8 max(1, 1 / d)`` rad (``acos`` rounding, the in-facet tolerance; ``d`` the nearest such UE's
+    distance to the plane); 90 deg or more: every direction. Returns (C, 2, 6): unit axis, cos, sin of the
+    half-angle, and 1 where the side has UE samples (else all 0). UE samples count on a side from
+    ``tol - 1e-12 (1 + |u|_1 + |offset|)``, a little lenient for rounding."""
+    n_c, n_u = cols.shape[0], ue.shape[0]
+    reg = np.zeros((n_c, 2, 6))
+    for i in range(n_c):
+        k = cols[i]
+        for side in range(2):
+            sgn = 1.0 if side == 0 else -1.0
+            sx = sy = sz = 0.0
+            m = 0
+            dmin = np.inf
+            for u in range(n_u):
+                sd = ue[u, 0] * normal[k, 0] + ue[u, 1] * normal[k, 1] + ue[u, 2] * normal[k, 2] - offset[k]
+                lim = tol - 1e-12 * (1.0 + abs(ue[u, 0]) + abs(ue[u, 1]) + abs(ue[u, 2]) + abs(offset[k]))
+                if not sgn * sd > lim:
+                    continue
+                x0 = center[k, 0] - ue[u, 0] + 2.0 * sd * normal[k, 0]
+                x1 = center[k, 1] - ue[u, 1] + 2.0 * sd * normal[k, 1]
+                x2 = center[k, 2] - ue[u, 2] + 2.0 * sd * normal[k, 2]
+                nn = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+                if nn > 0.0:
+                    sx, sy, sz = sx + x0 / nn, sy + x1 / nn, sz + x2 / nn
+                dmin = min(dmin, sgn * sd)
+                m += 1
+            if m == 0:
+                continue
+            sn = np.sqrt(sx * sx + sy * sy + sz * sz)
+            if not (sn > 1e-6 * m and dmin > 0.0):
+                _cone_record(reg, i, side, 1.0, 0.0, 0.0, np.pi)
+                continue
+            a0, a1, a2 = sx / sn, sy / sn, sz / sn
+            cmin = 1.0
+            for u in range(n_u):
+                sd = ue[u, 0] * normal[k, 0] + ue[u, 1] * normal[k, 1] + ue[u, 2] * normal[k, 2] - offset[k]
+                lim = tol - 1e-12 * (1.0 + abs(ue[u, 0]) + abs(ue[u, 1]) + abs(ue[u, 2]) + abs(offset[k]))
+                if not sgn * sd > lim:
+                    continue
+                p0 = ue[u, 0] - 2.0 * sd * normal[k, 0]
+                p1 = ue[u, 1] - 2.0 * sd * normal[k, 1]
+                p2 = ue[u, 2] - 2.0 * sd * normal[k, 2]
+                for j in range(hull_count[k]):
+                    b0, b1, b2 = hull[k, j, 0] - p0, hull[k, j, 1] - p1, hull[k, j, 2] - p2
+                    bn = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+                    cmin = min(cmin, (b0 * a0 + b1 * a1 + b2 * a2) / bn if bn > 0.0 else -1.0)
+            theta = np.arccos(max(-1.0, min(1.0, cmin))) + 1e-7 + 1e-8 * max(1.0, 1.0 / dmin)
+            if not theta < 0.5 * np.pi:
+                theta = np.pi
+            _cone_record(reg, i, side, a0, a1, a2, theta)
+    return reg
+
+
+@njit
+def _node_regions(reg: np.ndarray, lo: np.ndarray, hi: np.ndarray, members: np.ndarray, n_rad: np.ndarray
+                  ) -> np.ndarray:
+    """UE-side regions (N, 2, 6) of the nodes of a :func:`_ball_tree` over the columns of ``reg``: per side, one cone
+    holding the cones of the node's members (as in :func:`_ue_side_regions`); a point in a member's region of one
+    side lies within the node's radius of the node's cone of that side (the node's ball holds the member's)."""
+    n_nodes = lo.shape[0]
+    out = np.zeros((n_nodes, 2, 6))
+    for j in range(n_nodes):
+        if not n_rad[j] >= 0.0:
+            continue
+        for side in range(2):
+            sx = sy = sz = 0.0
+            m = 0
+            wide = False
+            for jj in range(lo[j], hi[j]):
+                k = members[jj]
+                if not reg[k, side, 5] > 0.0:
+                    continue
+                if reg[k, side, 3] <= -1.0:
+                    wide = True
+                    break
+                sx, sy, sz = sx + reg[k, side, 0], sy + reg[k, side, 1], sz + reg[k, side, 2]
+                m += 1
+            if wide:
+                _cone_record(out, j, side, 1.0, 0.0, 0.0, np.pi)
+                continue
+            if m == 0:
+                continue
+            sn = np.sqrt(sx * sx + sy * sy + sz * sz)
+            theta = np.pi
+            if sn > 1e-6 * m:
+                theta = 0.0
+                for jj in range(lo[j], hi[j]):
+                    k = members[jj]
+                    if reg[k, side, 5] > 0.0:
+                        th = np.arctan2(reg[k, side, 4], reg[k, side, 3])
+                        theta = max(theta, _angle_to(sx / sn, sy / sn, sz / sn, reg[k, side]) + th)
+            _cone_record(out, j, side, sx, sy, sz, theta)
+    return out
+
+
 @njit
 def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, x2: float, c: float, s: float,
                w: bool, ctr: np.ndarray, rad: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray,
                hi: np.ndarray, members: np.ndarray, depth: int, tol: float, pl: np.ndarray, po: np.ndarray, pc: int,
                pa: float, out_r: np.ndarray, out_k: np.ndarray, n: int, stack: np.ndarray, hn: np.ndarray,
-               ho: float):
+               ho: float, creg: np.ndarray, nreg: np.ndarray, cpl: np.ndarray, ctwo: np.ndarray):
     """One row of :func:`_tree_pairs_kernel` (apex ``a``, unit axis ``x``, cone cos / sin, ``wide``; side planes
     ``pl[:pc]`` with offsets ``po``; a column must also lie strictly in the half-space ``hn . x - ho > tol``, a ball
-    reach into it; ``hn = 0``, ``ho = -inf``: none): appends (row, column) pairs at ``n`` (growing the arrays); returns
-    them, the new count and the member tests."""
+    reach into it; ``hn = 0``, ``ho = -inf``: none). With UE-side regions (``creg`` (K, 2, 6) per column and
+    ``nreg`` (N, 2, 6) per node, :func:`_ue_side_regions`; empty: none) a column must also have the apex strictly on
+    a reflecting side of its plane ``cpl`` (K, 4) (two-sided ``ctwo``) and in its region of that side, a node in one
+    of its two regions (:func:`_in_region`). Appends (row, column) pairs at ``n`` (growing the arrays); returns them,
+    the new count and the member tests."""
     tests = 0
     start = n
     first_leaf = (1 << depth) - 1
@@ -379,6 +555,9 @@ def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, 
             continue
         if not (w or _cone_meets(n_ctr[j, 0] - a0, n_ctr[j, 1] - a1, n_ctr[j, 2] - a2, x0, x1, x2, r * (1.0 + 1e-9),
                                  c, s, tol)):
+            continue
+        if nreg.shape[0] and not (_in_region(nreg, j, 0, a0, a1, a2, n_ctr[j], r * (1.0 + 1e-9), tol)
+                                  or _in_region(nreg, j, 1, a0, a1, a2, n_ctr[j], r * (1.0 + 1e-9), tol)):
             continue
         ok = True
         if pc > 0:
@@ -406,6 +585,12 @@ def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, 
                 continue
             if not (w or _cone_meets(ctr[k, 0] - a0, ctr[k, 1] - a1, ctr[k, 2] - a2, x0, x1, x2, rad[k], c, s, tol)):
                 continue
+            if creg.shape[0]:  # the apex on a reflecting side of plane k (step 2), in k's UE-side region (step 9)
+                sk = a0 * cpl[k, 0] + a1 * cpl[k, 1] + a2 * cpl[k, 2] - cpl[k, 3]
+                if not (abs(sk) > tol and (ctwo[k] or sk > 0)):
+                    continue
+                if not _in_region(creg, k, 0 if sk > 0 else 1, a0, a1, a2, ctr[k], rad[k], tol):
+                    continue
             inside = True
             ptol = tol
             if pa > 0.0 and pc > 0:
@@ -428,7 +613,16 @@ def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, 
             out_r[n] = row
             out_k[n] = k
             n += 1
-    out_k[start:n] = np.sort(out_k[start:n])
+    if n - start > 32:
+        out_k[start:n] = np.sort(out_k[start:n])
+    else:  # a few: insertion sort in place (np.sort allocates, and most rows of the UE walks have none)
+        for i in range(start + 1, n):
+            v = out_k[i]
+            j = i - 1
+            while j >= start and out_k[j] > v:
+                out_k[j + 1] = out_k[j]
+                j -= 1
+            out_k[j + 1] = v
     return out_r, out_k, n, tests
 
 
@@ -436,14 +630,16 @@ def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, 
 def _tree_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.ndarray, wide: np.ndarray,
                        ctr: np.ndarray, rad: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray,
                        hi: np.ndarray, members: np.ndarray, depth: int, tol: float, pl: np.ndarray, po: np.ndarray,
-                       pc: np.ndarray, pa: np.ndarray):
+                       pc: np.ndarray, pa: np.ndarray, creg: np.ndarray, nreg: np.ndarray, cpl: np.ndarray,
+                       ctwo: np.ndarray):
     """Compiled cone join of :meth:`Tracer._cone_pairs` down a :func:`_ball_tree`: for each row (apex ``ap``, unit
     ``axis``, cos / sin of the half-angle, ``wide``) a node is opened when its ball passes the lenient cone test
     (:func:`_cone_meets`) and lies not entirely outside one of the row's ``pc`` side planes ``pl``, ``po`` (by more
     than ``tol``, or the :func:`_beam_slack` margin where ``pa`` > 0), with the node's radius and distance in the
     slacks: each test is 1-Lipschitz in the centre, so a node whose ball holds a passing member ball passes. The
-    members of the leaves reached get the same tests on their own balls. Returns rows (P,), columns (P,) sorted by
-    row then column (the numpy two-level join's pairs), and the number of member tests."""
+    members of the leaves reached get the same tests on their own balls; UE-side regions ``creg``, ``nreg`` with the
+    columns' planes ``cpl`` and ``ctwo`` as in :func:`_tree_walk` (empty: none). Returns rows (P,), columns (P,)
+    sorted by row then column (without regions: the numpy two-level join's pairs), and the number of member tests."""
     n_r = ap.shape[0]
     out_r = np.empty(max(16, 4 * n_r), np.int64)
     out_k = np.empty(max(16, 4 * n_r), np.int64)
@@ -454,7 +650,8 @@ def _tree_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.
     for i in range(n_r):
         out_r, out_k, n, t = _tree_walk(i, ap[i, 0], ap[i, 1], ap[i, 2], axis[i, 0], axis[i, 1], axis[i, 2], ch[i],
                                         sh[i], wide[i], ctr, rad, n_ctr, n_rad, lo, hi, members, depth, tol, pl[i],
-                                        po[i], pc[i], pa[i], out_r, out_k, n, stack, hn, -np.inf)
+                                        po[i], pc[i], pa[i], out_r, out_k, n, stack, hn, -np.inf, creg, nreg, cpl,
+                                        ctwo)
         tests += t
     return out_r[:n], out_k[:n], tests
 
@@ -485,14 +682,12 @@ def _child_ue_walk(p: int, buf: np.ndarray, c: int, k: int, ap: np.ndarray, a_ne
     nn = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
     if nn > 0:
         x0, x1, x2 = x0 / nn, x1 / nn, x2 / nn
-    half = 0.0
+    cmin = 1.0  # the widest vertex by its cosine, one acos (1e-7 rad more for its rounding at small angles)
     for j in range(c):
         b0, b1, b2 = buf[j, 0] - ap[0], buf[j, 1] - ap[1], buf[j, 2] - ap[2]
-        c0, c1, c2 = b1 * x2 - b2 * x1, b2 * x0 - b0 * x2, b0 * x1 - b1 * x0
-        ang = np.arctan2(np.sqrt(c0 * c0 + c1 * c1 + c2 * c2), b0 * x0 + b1 * x1 + b2 * x2)
-        if ang > half:
-            half = ang
-    half += 1e-8 * max(1.0, 1.0 / max(a_new, 1e-300))
+        bn = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+        cmin = min(cmin, (b0 * x0 + b1 * x1 + b2 * x2) / bn if bn > 0.0 else -1.0)
+    half = np.arccos(max(-1.0, cmin)) + 1e-7 + 1e-8 * max(1.0, 1.0 / max(a_new, 1e-300))
     # the UE strictly on the reflecting side of plane k: the side of the parent's image (I_n, the apex)
     sk = 1.0 if apex[0] * normal[k, 0] + apex[1] * normal[k, 1] + apex[2] * normal[k, 2] > offset[k] else -1.0
     for d in range(3):
@@ -503,7 +698,8 @@ def _child_ue_walk(p: int, buf: np.ndarray, c: int, k: int, ap: np.ndarray, a_ne
     n0 = n
     out_r, out_k, n, t = _tree_walk(p, ap[0], ap[1], ap[2], x0, x1, x2, np.cos(half), np.sin(half),
                                     half >= 0.5 * np.pi, ue, zero, n_ctr, n_rad, lo, hi, members, depth, tol, pl,
-                                    po, 0, a_new, out_r, out_k, n, stack, hn, sk * offset[k])
+                                    po, 0, a_new, out_r, out_k, n, stack, hn, sk * offset[k], _NO_REG, _NO_REG,
+                                    _NO_PL, _NO_TWO)
     if n == n0:
         return out_r, out_k, n, t
     _poly_planes(buf, c, ap, pl)
@@ -861,6 +1057,41 @@ def _in_parts(fn, n: int, threads: int, min_part: int, call):
 
 
 _GEOMETRY: dict[bytes, tuple[Facets, RayCaster]] = {}  # the last traced mesh's facets and ray caster
+_DERIVED: dict[tuple, object] = {}  # results derived from the kept geometry alone (:func:`_kept`), dropped with it
+_DERIVED_MAX = 64
+
+
+def _kept(key: tuple, make):
+    """``make()``, kept for the next trace of the same geometry under ``key`` (a tuple of bytes and numbers that
+    determines the result together with the kept facets and ray caster; at most ``_DERIVED_MAX`` kept, the oldest
+    dropped first)."""
+    if key in _DERIVED:
+        return _DERIVED[key]
+    value = make()
+    _read_only(value if isinstance(value, tuple) else (value,))  # shared by later traces
+    while len(_DERIVED) >= _DERIVED_MAX:
+        _DERIVED.pop(next(iter(_DERIVED)))
+    _DERIVED[key] = value
+    return value
+
+
+def _read_only(items: tuple) -> None:
+    """Mark the arrays in a (nested) tuple read only."""
+    for a in items:
+        if isinstance(a, np.ndarray):
+            a.setflags(write=False)
+        elif isinstance(a, tuple):
+            _read_only(a)
+
+
+def _digest(*arrays: np.ndarray) -> bytes:
+    """BLAKE2 digest of arrays' dtypes, shapes and bytes (a :func:`_kept` key part)."""
+    h = hashlib.blake2b(digest_size=20)
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(str((a.dtype.str, a.shape)).encode())
+        h.update(a.tobytes())
+    return h.digest()
 
 
 def _forget_in_child() -> None:
@@ -868,6 +1099,7 @@ def _forget_in_child() -> None:
     it) and its Open3D scene was built by the parent's threads; both are made again on first use."""
     _POOL.clear()
     _GEOMETRY.clear()
+    _DERIVED.clear()
 
 
 if hasattr(os, "register_at_fork"):
@@ -875,8 +1107,10 @@ if hasattr(os, "register_at_fork"):
 
 
 def clear_geometry_cache() -> None:
-    """Drop the kept facets and ray caster of the last traced scene (memory; the next trace groups again)."""
+    """Drop the kept facets and ray caster of the last traced scene and what was derived from them (the facets'
+    join trees, the BSs' hidden facets; memory; the next trace computes them again)."""
     _GEOMETRY.clear()
+    _DERIVED.clear()
 
 
 def _scene_geometry(scene, nthreads: int) -> tuple[Facets, RayCaster]:
@@ -901,6 +1135,7 @@ def _scene_geometry(scene, nthreads: int) -> tuple[Facets, RayCaster]:
                 value.setflags(write=False)
         hit = (fc, RayCaster(fc.vertices, fc.triangles, nthreads=nthreads))
         _GEOMETRY.clear()
+        _DERIVED.clear()
         _GEOMETRY[key] = hit
     return hit
 
@@ -984,6 +1219,7 @@ class Tracer:
         self._use_vis = cfg.visibility == "on" or (cfg.visibility == "auto" and len(fc) >= cfg.visibility_min_facets)
         self._ue_csr = None
         self._ue_groups = None
+        self._regions = None
         if self._use_vis and cfg.visibility_ue_resolution > 0 and cfg.max_order >= 1 and len(fc):
             t = time.perf_counter()
             self._ue_csr = self._ue_visibility(ue, fc, caster)
@@ -1016,7 +1252,11 @@ class Tracer:
                     self._count("facets_shadowed", hidden.sum())
                 if self._use_vis and ok.any():
                     cand = np.flatnonzero(ok)
-                    hidden, _ = hidden_facets(caster, fc, p, cand, cfg.visibility_resolution, cfg.eps_m)
+                    tv = time.perf_counter()
+                    res, eps = int(cfg.visibility_resolution), float(cfg.eps_m)
+                    hidden = _kept(("hidden", _digest(p, cand, fc.center), res, eps),  # kept: the same BS again
+                                   lambda: hidden_facets(caster, fc, p, cand, res, eps)[0])
+                    self._add_time("t_hidden_bs_s", tv)
                     ok = ok.copy()
                     ok[cand[hidden]] = False
                     self._count("facets_hidden_bs", hidden.sum())
@@ -1115,6 +1355,12 @@ class Tracer:
     def _count(self, key: str, n: int) -> None:
         self.stats[key] = self.stats.get(key, 0) + int(n)
 
+    def _add_time(self, key: str, t0: float) -> float:
+        """Add the seconds since ``t0`` to ``stats[key]``; returns the time now."""
+        t = time.perf_counter()
+        self.stats[key] = self.stats.get(key, 0.0) + t - t0
+        return t
+
     def _los(self, b: int, p: np.ndarray, ue: np.ndarray, caster: RayCaster) -> _Rec:
         cfg = self.cfg
         length = np.linalg.norm(ue - p, axis=1)
@@ -1167,10 +1413,20 @@ class Tracer:
         if len(cols) == 0:
             return
         ctr_c, rad_c = fc.center[cols], fc.radius[cols]
-        groups = self._join_index(ctr_c, rad_c)
+        # leaves of 16 facets: fewer nodes opened along the thin beams (20 % less join time on Munich than 4)
+        groups = _kept(("join", jit_enabled(), _digest(ctr_c, rad_c)), lambda: self._join_index(ctr_c, rad_c, 16))
         rows = self._join_rows(groups, 1 << 10)  # parents per join: their (parent, facet) pairs stay small
         lit = self._lit_on()
+        regions = None
+        if ue is not None and lit and self.cfg.ue_side_regions:  # 9. the last facet's UE-side regions
+            t = time.perf_counter()
+            key = _digest(cols, ue)
+            if self._regions is None or self._regions[0] != key:  # the same for every parent batch of a call
+                self._regions = (key, self._ue_regions(fc, cols, ue, groups[1]))
+            regions = self._regions[1]
+            self._add_time("t_ue_regions_s", t)
         for r0 in range(0, len(ch), rows):
+            t = time.perf_counter()
             rs = slice(r0, r0 + rows)
             li, ap = last[rs], apex[rs]
             if lit:  # 8. the beams through the parents' lit polygons (compiled only)
@@ -1179,7 +1435,7 @@ class Tracer:
                 axis, half, wide = _poly_cone(poly, cnt, mean, ap, ch.a[rs, -1])
                 off = np.einsum("rmk,rk->rm", cone[:, :me], ap)
                 rr, kk = self._cone_pairs(ap, axis, half, wide, ctr_c, rad_c, groups, (cone[:, :me], off, cnt),
-                                          ch.a[rs, -1])
+                                          ch.a[rs, -1], regions)
                 keep = live[rr]
                 rr, kk = rr[keep], kk[keep]
             else:
@@ -1198,6 +1454,7 @@ class Tracer:
                 keep = (ch.dist[rs][rr] + np.maximum(gap, 0.0)) <= lmax
                 rr, kk = rr[keep], kk[keep]
             self._count("extend_cone_kept", len(rr))
+            t = self._add_time("t_extend_join_s", t)
             kk = cols[kk]
             q = rr + r0
             ue_tree = None
@@ -1207,6 +1464,7 @@ class Tracer:
                 ue_tree = (ue, self._ue_groups[1])
             q, kk, s_k, pairs = self._extend_tests(fc, q, rr, kk, last, apex, sg_last, cone, me,
                                                    (cnt, ch.a[:, -1]) if lit else None, ue_tree, ch.fac.shape[1] + 1)
+            self._add_time("t_extend_tests_s", t)
             if len(q) == 0:
                 continue
             new_img = apex[q] - 2.0 * s_k[:, None] * fc.normal[kk]
@@ -1214,6 +1472,22 @@ class Tracer:
             yield _Chains(np.column_stack([ch.fac[q], kk]), np.concatenate([ch.img[q], new_img[:, None]], axis=1),
                           np.column_stack([ch.sg[q], np.sign(s_k)]), np.column_stack([ch.a[q], np.abs(s_k)]),
                           ch.dist[q] + np.maximum(gap, 0.0), pairs)
+
+    def _ue_regions(self, fc: Facets, cols: np.ndarray, ue: np.ndarray, tree) -> tuple:
+        """Step 9's arguments of :meth:`_cone_pairs` for the last facets ``cols`` (C,) and UE samples ``ue`` (U, 3):
+        the columns' UE-side regions (:func:`_ue_side_regions`, on ``nthreads`` threads), the regions of the nodes of
+        their :func:`_ball_tree` ``tree`` (:func:`_node_regions`), their planes (C, 4) and two-sidedness (C,)."""
+        c = np.ascontiguousarray
+        cols_ = c(cols, dtype=np.int64)
+        rest = (c(ue, dtype=float), c(fc.normal), c(fc.offset), c(fc.hull), c(fc.hull_count, dtype=np.int64),
+                c(fc.center), float(self.cfg.side_tol_m))
+        out, _ = _in_parts(_ue_side_regions, len(cols_), self._threads(), 512,
+                           lambda sl: _ue_side_regions(rest[0], cols_[sl], *rest[1:]))
+        creg = np.concatenate(out)
+        _, n_rad, lo, hi, members, _ = tree
+        nreg = _node_regions(creg, lo, hi, members, n_rad)
+        cpl = c(np.column_stack([fc.normal[cols], fc.offset[cols]]))
+        return creg, nreg, cpl, c(fc.two_sided[cols], dtype=np.bool_)
 
     @staticmethod
     def _hull_planes(fc: Facets, li: np.ndarray, ap: np.ndarray, me: int, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -1339,10 +1613,10 @@ class Tracer:
         return q, kk, s_k, None
 
     @staticmethod
-    def _join_index(ctr: np.ndarray, rad: np.ndarray):
-        """Spatial index of balls (centres (K, 3), radii (K,)) for :meth:`_cone_pairs`: ``("tree", _ball_tree)`` where
-        the compiled kernels run, else ``("groups", _sphere_groups)``."""
-        return ("tree", _ball_tree(ctr, rad)) if jit_enabled() else ("groups", _sphere_groups(ctr, rad))
+    def _join_index(ctr: np.ndarray, rad: np.ndarray, leaf: int = 4):
+        """Spatial index of balls (centres (K, 3), radii (K,)) for :meth:`_cone_pairs`: ``("tree", _ball_tree)`` (at
+        most ``leaf`` balls a leaf) where the compiled kernels run, else ``("groups", _sphere_groups)``."""
+        return ("tree", _ball_tree(ctr, rad, leaf)) if jit_enabled() else ("groups", _sphere_groups(ctr, rad))
 
     def _join_rows(self, groups, compiled_rows: int) -> int:
         """Rows per :meth:`_cone_pairs` call: ``compiled_rows`` for a tree, else as many as keep the (R, G) matrix
@@ -1352,14 +1626,16 @@ class Tracer:
         return max(1, self.cfg.chunk // max(len(groups[1][0]), 1))
 
     def _cone_pairs(self, ap, axis, half, wide, ctr, rad, groups, planes=None,
-                    pa=None) -> tuple[np.ndarray, np.ndarray]:
+                    pa=None, regions=None) -> tuple[np.ndarray, np.ndarray]:
         """(row, column) pairs whose ball (``ctr``, ``rad``) may meet row's circular cone, sorted by row then column.
 
         With ``planes`` = (unit normals (R, M, 3), offsets (R, M), counts (R,)) of each row's beam side planes
         (interior positive), a pair is also dropped when the ball lies entirely outside one of the row's first
         ``counts`` planes by more than ``side_tol_m`` (the bounding-sphere beam test of :meth:`_extend`), or by more
         than :func:`_beam_slack` for rows with ``pa`` (R,) > 0 (beams through lit polygons, compiled only: ``pa`` is
-        the apex's distance to the polygon's plane).
+        the apex's distance to the polygon's plane). With ``regions`` = (column regions (K, 2, 6), node regions
+        (N, 2, 6), column planes (K, 4), two-sided (K,)) (compiled only, the last extension) a pair also needs the
+        apex on a reflecting side of the column's plane and in its UE-side region (step 9, :func:`_tree_walk`).
 
         ``groups`` is :meth:`_join_index` of the balls. Tested first on the balls of spatial groups of columns (one
         (R, G) matrix), then on the members of the groups that pass (compiled: down a :func:`_ball_tree`). With
@@ -1382,11 +1658,13 @@ class Tracer:
                     c(planes[1], dtype=float), c(planes[2], dtype=np.int64),
                     c(np.zeros(len(ap)) if pa is None else pa, dtype=float)]
 
+            reg = regions if regions is not None else (_NO_REG, _NO_REG, _NO_PL, _NO_TWO)
+
             def rows(sl):  # rows sl: their pairs, rows counted from 0 in the slice
                 a = [x[sl] for x in args]
                 return _tree_pairs_kernel(a[0], a[1], a[2], a[3], a[4], c(ctr, dtype=float), c(rad, dtype=float),
                                           n_ctr, n_rad, lo, hi, members, int(depth), float(tol), a[5], a[6], a[7],
-                                          a[8])
+                                          a[8], *reg)
 
             out, starts = _in_parts(_tree_pairs_kernel, len(ap), self._threads(), 64, rows)
             st["cone_member_tests"] = st.get("cone_member_tests", 0) + int(sum(o[2] for o in out))
