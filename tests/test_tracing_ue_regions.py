@@ -111,7 +111,8 @@ def test_ue_side_regions_keep_the_paths_and_cut_the_candidates(order):
 
 def test_repeated_trace_keeps_the_bs_hidden_facets_and_the_join_tree():
     """The BS's hidden facets and the facets' join tree are kept with the geometry (tracer._kept): a second trace
-    from the same BS reuses them and gives the same paths; a moved BS computes its own; a new geometry drops them."""
+    from the same BS reuses them and gives the same paths; a moved BS computes its own; clear_geometry_cache drops them
+    (with keep_facets, only them)."""
     _jit_or_skip()
     sc = _city()
     tracer_mod.clear_geometry_cache()
@@ -128,8 +129,11 @@ def test_repeated_trace_keeps_the_bs_hidden_facets_and_the_join_tree():
     sc.base_stations[0].position = sc.base_stations[0].position + np.array([1.0, 0.5, 0.0])
     Tracer(cfg)(sc)
     assert sum(k[0] == "hidden" for k in tracer_mod._DERIVED) == 2
+    geometry = dict(tracer_mod._GEOMETRY)
+    tracer_mod.clear_geometry_cache(keep_facets=True)  # the derived results only
+    assert not tracer_mod._DERIVED and tracer_mod._GEOMETRY == geometry
     tracer_mod.clear_geometry_cache()
-    assert not tracer_mod._DERIVED
+    assert not tracer_mod._DERIVED and not tracer_mod._GEOMETRY
     c = Tracer(cfg)(sc)
     sc.base_stations[0].position = sc.base_stations[0].position - np.array([1.0, 0.5, 0.0])
     d = Tracer(cfg)(sc)

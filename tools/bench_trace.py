@@ -67,6 +67,7 @@ sys.path.insert(0, str(REPO))
 import radiomap as rm  # noqa: E402
 from radiomap.geometry.raycast import RayCaster  # noqa: E402
 from radiomap.tracing import TraceConfig, Tracer  # noqa: E402
+from radiomap.tracing.tracer import clear_geometry_cache  # noqa: E402
 
 
 def local_city(n_buildings: int, seed: int, cell: float | None = None) -> rm.Scene:
@@ -315,13 +316,19 @@ def run_case(spec: str) -> dict:
     el, cpu = time.perf_counter() - t, time.process_time() - c
     setup = tr.stats.get("t_setup_s", 0.0)
     again = []  # later calls on the same scene (its facets and Open3D scene kept): Sionna RT's protocol
+    fresh = []  # the same, each with the BS's hidden facets and the join tree computed again
     for _ in range(int(warm)):
         t, c = time.perf_counter(), time.process_time()
         tr(sc)
         again.append((time.perf_counter() - t, time.process_time() - c))
+        clear_geometry_cache(keep_facets=True)
+        t = time.perf_counter()
+        tr(sc)
+        fresh.append(time.perf_counter() - t)
     out = dict(name=name, tri=sc.n_triangles, facets=tr.stats["n_facets"], ues=len(ue), order=int(order), t=el,
                cpu=cpu, setup=setup, t_warm=statistics.median([a for a, _ in again]) if again else None,
                cpu_warm=statistics.median([b for _, b in again]) if again else None,
+               t_fresh=statistics.median(fresh) if fresh else None,
                orders=np.bincount(p.order[p.order >= 0], minlength=int(order) + 1).tolist(),
                rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, rate=ray_rate(sc, n=200_000),
                t_ue_vis=tr.stats.get("t_ue_visibility_s", 0.0), hidden_bs=tr.stats.get("facets_hidden_bs", 0))
@@ -406,9 +413,10 @@ def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool, only:
     print(f"radiomap tracer on real and irregular meshes: 1 BS, no scattering, one run each in its own process, "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
     hdr = (f"{'scene':<16}{'triangles':>10}{'facets':>8}{'UEs':>6}{'order':>6}{'time s':>9}{'cpu s':>8}{'setup s':>8}"
-           f"{'warm s':>8}{'cpu s':>8}"
+           f"{'warm s':>8}{'cpu s':>8}{'fresh s':>8}"
            f"{'paths LoS/1/2/3':>18}"
-           f"{'peak GB':>9}{'o3d rays/s':>12}{'sionna s':>10}{'cpu s':>8}{'ratio':>7}{'warm':>7}{'sionna paths':>18}"
+           f"{'peak GB':>9}{'o3d rays/s':>12}{'sionna s':>10}{'cpu s':>8}{'ratio':>7}{'warm':>7}{'fresh':>7}"
+           f"{'sionna paths':>18}"
            f"{'found':>10}")
     print(hdr)
     print("-" * len(hdr))
@@ -420,7 +428,7 @@ def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool, only:
                 r = _subprocess_json(["--case", f"{name}:{n_ue}:{order}:{warm}"])
                 if r is None:
                     continue
-                sio = "-", "-", "-", "-", "-", "-"
+                sio = "-", "-", "-", "-", "-", "-", "-"
                 if name == "t_junction" and (n_ue != ues[0] or not sionna_ok):
                     continue
                 if sionna and name in SIONNA_SCENES + ("t_junction",):
@@ -429,14 +437,18 @@ def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool, only:
                         sio = (f"{q['t_sionna']:.2f}", f"{q['t_sionna'] / r['t']:.2f}",
                                "/".join(map(str, q["orders_sionna"])), f"{q['found']}/{q['n_sionna']}",
                                f"{q['cpu_sionna']:.2f}",
-                               f"{q['t_sionna'] / r['t_warm']:.2f}" if r.get("t_warm") else "-")
+                               f"{q['t_sionna'] / r['t_warm']:.2f}" if r.get("t_warm") else "-",
+                               f"{q['t_sionna'] / r['t_fresh']:.2f}" if r.get("t_fresh") else "-")
                 print(f"{name:<16}{r['tri']:>10}{r['facets']:>8}{r['ues']:>6}{order:>6}{r['t']:>9.2f}{r['cpu']:>8.2f}"
                       f"{r['setup']:>8.2f}{_num(r.get('t_warm')):>8}{_num(r.get('cpu_warm')):>8}"
+                      f"{_num(r.get('t_fresh')):>8}"
                       f"{'/'.join(map(str, r['orders'])):>18}{r['rss_gb']:>9.2f}{r['rate']:>12.3g}{sio[0]:>10}"
-                      f"{sio[4]:>8}{sio[1]:>7}{sio[5]:>7}{sio[2]:>18}{sio[3]:>10}", flush=True)
+                      f"{sio[4]:>8}{sio[1]:>7}{sio[5]:>7}{sio[6]:>7}{sio[2]:>18}{sio[3]:>10}", flush=True)
     print("cpu s: CPU time of all the process's threads during the timed call; warm s: the median of later calls on "
-          "the same scene (facet grouping and Open3D scene kept, as Sionna RT's timed calls reuse its loaded scene); "
-          "ratio: Sionna RT time / radiomap time (> 1: radiomap faster), warm: the same with the warm time; found: "
+          "the same scene (facet grouping and Open3D scene kept, as Sionna RT's timed calls reuse its loaded scene, "
+          "and the BS's hidden facets and the facets' join tree kept too: a later trace from the same BS); fresh s: "
+          "the median of later calls with those two computed again (only the facets and Open3D scene kept); "
+          "ratio: Sionna RT time / radiomap time (> 1: radiomap faster), warm, fresh: the same with those times; found: "
           "Sionna RT paths that radiomap also "
           "has (same UE and order, delay within 1e-6, points within 5 cm).")
 

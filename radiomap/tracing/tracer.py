@@ -84,7 +84,8 @@ Exact pruning: each step below removes only candidates that provably give no pat
    1e-8 max(1, 1 / d)`` rad (``d``: the nearest such UE sample's distance to the plane; a point ``1e-9`` m
    outside the hull turns the direction by at most ``1e-9 / d``), the distance test by ``tol + 1e-9 (1 +
    |I_n - centre|)``. On Munich x 100 UEs (order <= 2) it keeps 0.84 M of the 3.89 M (chain, facet) pairs
-   of the last extension (the same 76,910 chains with a candidate UE come out).
+   of the last extension; 76,905 chains with a candidate UE come out instead of 76,910 (the 5 others give no
+   path) and the paths are the same, element for element.
 
 The circular-cone joins (steps 3 and 7, :meth:`Tracer._cone_pairs`, with the beam's side planes
 against the bounding spheres), the extension's per-pair tests (the sides, reach and exact beam tests
@@ -544,33 +545,32 @@ def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, 
     start = n
     first_leaf = (1 << depth) - 1
     top = 0
+    node_tol = tol  # the nodes' side-plane slack: the margin at the farthest point of the root's ball (one sqrt)
     if n_rad.shape[0] and n_rad[0] >= 0.0:
         stack[0] = 0
         top = 1
+        if pa > 0.0 and pc > 0:
+            node_tol = _beam_slack(np.sqrt((n_ctr[0, 0] - a0) ** 2 + (n_ctr[0, 1] - a1) ** 2 + (n_ctr[0, 2] - a2) ** 2)
+                                   + n_rad[0], pa, tol)
     while top > 0:
         top -= 1
         j = stack[top]
         r = n_rad[j]
         if not hn[0] * n_ctr[j, 0] + hn[1] * n_ctr[j, 1] + hn[2] * n_ctr[j, 2] - ho + r * (1.0 + 1e-9) > tol:
             continue
+        ok = True
+        for e in range(pc):  # the ball not entirely outside a side plane (the cheapest test first)
+            v = pl[e, 0] * n_ctr[j, 0] + pl[e, 1] * n_ctr[j, 1] + pl[e, 2] * n_ctr[j, 2] - po[e]
+            if not v >= -r - node_tol:
+                ok = False
+                break
+        if not ok:
+            continue
         if not (w or _cone_meets(n_ctr[j, 0] - a0, n_ctr[j, 1] - a1, n_ctr[j, 2] - a2, x0, x1, x2, r * (1.0 + 1e-9),
                                  c, s, tol)):
             continue
         if nreg.shape[0] and not (_in_region(nreg, j, 0, a0, a1, a2, n_ctr[j], r * (1.0 + 1e-9), tol)
                                   or _in_region(nreg, j, 1, a0, a1, a2, n_ctr[j], r * (1.0 + 1e-9), tol)):
-            continue
-        ok = True
-        if pc > 0:
-            ptol = tol
-            if pa > 0.0:
-                dd = np.sqrt((n_ctr[j, 0] - a0) ** 2 + (n_ctr[j, 1] - a1) ** 2 + (n_ctr[j, 2] - a2) ** 2) + r
-                ptol = _beam_slack(dd, pa, tol)
-            for e in range(pc):
-                v = pl[e, 0] * n_ctr[j, 0] + pl[e, 1] * n_ctr[j, 1] + pl[e, 2] * n_ctr[j, 2] - po[e]
-                if not v >= -r - ptol:
-                    ok = False
-                    break
-        if not ok:
             continue
         if j < first_leaf:
             for ch_j in (2 * j + 2, 2 * j + 1):
@@ -1106,10 +1106,12 @@ if hasattr(os, "register_at_fork"):
     os.register_at_fork(after_in_child=_forget_in_child)
 
 
-def clear_geometry_cache() -> None:
+def clear_geometry_cache(keep_facets: bool = False) -> None:
     """Drop the kept facets and ray caster of the last traced scene and what was derived from them (the facets'
-    join trees, the BSs' hidden facets; memory; the next trace computes them again)."""
-    _GEOMETRY.clear()
+    join trees, the BSs' hidden facets; memory; the next trace computes them again). With ``keep_facets`` only the
+    derived results are dropped (the next trace of the same meshes still reuses the facets and the ray caster)."""
+    if not keep_facets:
+        _GEOMETRY.clear()
     _DERIVED.clear()
 
 
@@ -1460,7 +1462,7 @@ class Tracer:
             ue_tree = None
             if ue is not None and lit:
                 if self._ue_groups is None:
-                    self._ue_groups = self._join_index(ue, np.zeros(len(ue)))
+                    self._ue_groups = self._join_index(ue, np.zeros(len(ue)), 8)
                 ue_tree = (ue, self._ue_groups[1])
             q, kk, s_k, pairs = self._extend_tests(fc, q, rr, kk, last, apex, sg_last, cone, me,
                                                    (cnt, ch.a[:, -1]) if lit else None, ue_tree, ch.fac.shape[1] + 1)
@@ -1752,7 +1754,7 @@ class Tracer:
 
         if self._use_vis:  # sparse: only UE samples inside the chain's beam (and not hidden from the last facet)
             if self._ue_groups is None:
-                self._ue_groups = self._join_index(ue, np.zeros(len(ue)))
+                self._ue_groups = self._join_index(ue, np.zeros(len(ue)), 8)
             if self._ue_csr is not None:
                 indptr, ue_list = self._ue_csr
                 seen = np.repeat(np.arange(len(fc), dtype=np.int64), np.diff(indptr)) * len(ue) + ue_list  # sorted
