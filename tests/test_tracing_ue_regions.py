@@ -138,3 +138,18 @@ def test_repeated_trace_keeps_the_bs_hidden_facets_and_the_join_tree():
     sc.base_stations[0].position = sc.base_stations[0].position - np.array([1.0, 0.5, 0.0])
     d = Tracer(cfg)(sc)
     assert np.array_equal(a.delay_s, d.delay_s) and len(c)
+
+
+def test_last_order_ue_join_loop_is_the_tree_walk(monkeypatch):
+    """The last order's UE join loops over the UE samples when they are few (Tracer._UE_LOOP_MAX) and walks their
+    ball tree otherwise: the same (chain, UE) candidates (counts), the same paths."""
+    _jit_or_skip()
+    sc = _city(n_ue=8)
+    out = {}
+    for cap in (0, 1000):
+        monkeypatch.setattr(Tracer, "_UE_LOOP_MAX", cap)
+        tr = Tracer(TraceConfig(max_order=3, visibility="on", visibility_resolution=64))
+        p = tr(sc)
+        out[cap] = (p.ue.tolist(), p.order.tolist(), p.facets.tolist(), p.delay_s.tolist(), tr.stats["chains_order3"],
+                    tr.stats["o3_pairs_cone"])
+    assert out[0] == out[1000] and out[0][4] > 0 and 3 in out[0][1]

@@ -661,14 +661,15 @@ def _child_ue_walk(p: int, buf: np.ndarray, c: int, k: int, ap: np.ndarray, a_ne
                    hull: np.ndarray, hull_count: np.ndarray, normal: np.ndarray, offset: np.ndarray, tol: float,
                    ue: np.ndarray, zero: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray,
                    hi: np.ndarray, members: np.ndarray, depth: int, pl: np.ndarray, po: np.ndarray, hn: np.ndarray,
-                   out_r: np.ndarray, out_k: np.ndarray, n: int, stack: np.ndarray):
+                   out_r: np.ndarray, out_k: np.ndarray, n: int, stack: np.ndarray, loop: bool):
     """Step 7 with 8 for one new chain p of the last order before it is built: its lit polygon ``buf[:c]`` (facet k's
     hull cut to the parent's beam by :func:`_beam_cut`, ``c != 0``; a sliver or an overflow, ``c < 3``, is replaced by
     k's hull), the circular cone and side planes of the beam from its image ``ap`` (at ``a_new`` from plane k) through
     it, and the UE samples of the :func:`_ball_tree` ``n_*`` inside them (:func:`_tree_walk`) that lie strictly on the
     reflecting side of plane k, the side of the parent's image ``apex`` (the side test of :meth:`Tracer._evaluate`,
-    here also on the tree's balls). Appends (p, UE) pairs at ``n``; returns the arrays, the count and the member
-    tests."""
+    here also on the tree's balls; with ``loop`` the same member tests on every UE sample instead of the walk, which
+    costs more than it saves for a few UE samples). Appends (p, UE) pairs at ``n``; returns the arrays, the count and
+    the member tests."""
     if c < 3:  # a sliver or an overflow: k's hull
         c = hull_count[k]
         for j in range(c):
@@ -696,10 +697,29 @@ def _child_ue_walk(p: int, buf: np.ndarray, c: int, k: int, ap: np.ndarray, a_ne
     # the members it found, with _tree_walk's member test: the same members as one walk with the planes (the node
     # tests only prune), and most new chains have none
     n0 = n
-    out_r, out_k, n, t = _tree_walk(p, ap[0], ap[1], ap[2], x0, x1, x2, np.cos(half), np.sin(half),
-                                    half >= 0.5 * np.pi, ue, zero, n_ctr, n_rad, lo, hi, members, depth, tol, pl,
-                                    po, 0, a_new, out_r, out_k, n, stack, hn, sk * offset[k], _NO_REG, _NO_REG,
-                                    _NO_PL, _NO_TWO)
+    if loop:  # few UE samples: _tree_walk's member tests on each, in index order (the same members, sorted)
+        ch_, sh_, w_, ho = np.cos(half), np.sin(half), half >= 0.5 * np.pi, sk * offset[k]
+        t = ue.shape[0]
+        for u in range(ue.shape[0]):
+            if not hn[0] * ue[u, 0] + hn[1] * ue[u, 1] + hn[2] * ue[u, 2] - ho + zero[u] > tol:
+                continue
+            if not (w_ or _cone_meets(ue[u, 0] - ap[0], ue[u, 1] - ap[1], ue[u, 2] - ap[2], x0, x1, x2, zero[u], ch_,
+                                      sh_, tol)):
+                continue
+            if n == out_r.shape[0]:
+                grown_r = np.empty(2 * n, np.int64)
+                grown_k = np.empty(2 * n, np.int64)
+                grown_r[:n] = out_r[:n]
+                grown_k[:n] = out_k[:n]
+                out_r, out_k = grown_r, grown_k
+            out_r[n] = p
+            out_k[n] = u
+            n += 1
+    else:
+        out_r, out_k, n, t = _tree_walk(p, ap[0], ap[1], ap[2], x0, x1, x2, np.cos(half), np.sin(half),
+                                        half >= 0.5 * np.pi, ue, zero, n_ctr, n_rad, lo, hi, members, depth, tol, pl,
+                                        po, 0, a_new, out_r, out_k, n, stack, hn, sk * offset[k], _NO_REG, _NO_REG,
+                                        _NO_PL, _NO_TWO)
     if n == n0:
         return out_r, out_k, n, t
     _poly_planes(buf, c, ap, pl)
@@ -742,7 +762,7 @@ def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np
                          two_sided: np.ndarray, center: np.ndarray, radius: np.ndarray, hull: np.ndarray,
                          hull_count: np.ndarray, tol: float, ecnt: np.ndarray, dist_a: np.ndarray, cut: bool,
                          ue_join: bool, ue: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray,
-                         hi: np.ndarray, members: np.ndarray, depth: int):
+                         hi: np.ndarray, members: np.ndarray, depth: int, ue_loop: bool):
     """Compiled steps 2-6 of :meth:`Tracer._extend` for each (parent ``q``, beam row ``rr``, facet ``kk``) pair:
     ``k != f_n``, the apex on a reflecting side of plane k, the sphere and hull reach tests and the exact beam test on
     k's hull, in the numpy code's formulas (each a necessary condition with the ``tol`` slack).
@@ -803,7 +823,7 @@ def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np
                 n0 = n_pairs
                 pr, pu, n_pairs, t = _child_ue_walk(p, buf, c, k, ap, abs(s), apex[i], hull, hull_count, normal,
                                                     offset, tol, ue, zero, n_ctr, n_rad, lo, hi, members, depth, pl,
-                                                    po, hn, pr, pu, n_pairs, stack)
+                                                    po, hn, pr, pu, n_pairs, stack, ue_loop)
                 tests += t
                 if n_pairs == n0:
                     continue
@@ -1171,6 +1191,8 @@ class Tracer:
     >>> paths = tracer(scene)
     >>> paths.save("paths.npz")
     """
+
+    _UE_LOOP_MAX = 128  # the last order's UE join loops over at most this many UE samples, else walks their tree
 
     def __init__(self, cfg: TraceConfig | None = None) -> None:
         self.cfg = cfg or TraceConfig()
@@ -1561,7 +1583,8 @@ class Tracer:
             rest = (c(last, dtype=np.int64), c(apex, dtype=float), c(sg_last, dtype=float), c(cone, dtype=float),
                     c(fc.normal), c(fc.offset), c(fc.two_sided), c(fc.center), c(fc.radius), c(hull),
                     c(fc.hull_count, dtype=np.int64), float(tol), c(ecnt, dtype=np.int64), c(dist_a, dtype=float),
-                    lit is not None, ue_tree is not None, c(ue, dtype=float), n_ctr, n_rad, lo, hi, members, int(depth))
+                    lit is not None, ue_tree is not None, c(ue, dtype=float), n_ctr, n_rad, lo, hi, members, int(depth),
+                    len(ue) <= self._UE_LOOP_MAX)
             out, starts = _in_parts(_extend_tests_kernel, len(q), self._threads(), 4096,
                                     lambda sl: _extend_tests_kernel(q_[sl], rr_[sl], kk_[sl], *rest))
             keep, s_all = np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
