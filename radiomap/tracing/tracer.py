@@ -583,6 +583,13 @@ def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, 
             tests += 1
             if not hn[0] * ctr[k, 0] + hn[1] * ctr[k, 1] + hn[2] * ctr[k, 2] - ho + rad[k] > tol:
                 continue
+            out = False  # first the side planes with the row's largest slack (no sqrt; drops only what the exact
+            for e in range(pc):  # slack below drops too)
+                if pl[e, 0] * ctr[k, 0] + pl[e, 1] * ctr[k, 1] + pl[e, 2] * ctr[k, 2] - po[e] < -rad[k] - node_tol:
+                    out = True
+                    break
+            if out:
+                continue
             if not (w or _cone_meets(ctr[k, 0] - a0, ctr[k, 1] - a1, ctr[k, 2] - a2, x0, x1, x2, rad[k], c, s, tol)):
                 continue
             if creg.shape[0]:  # the apex on a reflecting side of plane k (step 2), in k's UE-side region (step 9)
