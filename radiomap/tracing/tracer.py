@@ -439,50 +439,62 @@ def _ue_side_regions(ue: np.ndarray, cols: np.ndarray, normal: np.ndarray, offse
     ``tol - 1e-12 (1 + |u|_1 + |offset|)``, a little lenient for rounding."""
     n_c, n_u = cols.shape[0], ue.shape[0]
     reg = np.zeros((n_c, 2, 6))
+    side = np.zeros(n_u, np.int64)  # per UE sample: bit 0 / 1 set when it counts on side 0 / 1
+    sds = np.zeros(n_u)
     for i in range(n_c):
         k = cols[i]
-        for side in range(2):
-            sgn = 1.0 if side == 0 else -1.0
-            sx = sy = sz = 0.0
-            m = 0
-            dmin = np.inf
-            for u in range(n_u):
-                sd = ue[u, 0] * normal[k, 0] + ue[u, 1] * normal[k, 1] + ue[u, 2] * normal[k, 2] - offset[k]
-                lim = tol - 1e-12 * (1.0 + abs(ue[u, 0]) + abs(ue[u, 1]) + abs(ue[u, 2]) + abs(offset[k]))
-                if not sgn * sd > lim:
-                    continue
-                x0 = center[k, 0] - ue[u, 0] + 2.0 * sd * normal[k, 0]
-                x1 = center[k, 1] - ue[u, 1] + 2.0 * sd * normal[k, 1]
-                x2 = center[k, 2] - ue[u, 2] + 2.0 * sd * normal[k, 2]
-                nn = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-                if nn > 0.0:
-                    sx, sy, sz = sx + x0 / nn, sy + x1 / nn, sz + x2 / nn
-                dmin = min(dmin, sgn * sd)
-                m += 1
-            if m == 0:
+        sx = np.zeros(2)
+        sy = np.zeros(2)
+        sz = np.zeros(2)
+        m = np.zeros(2, np.int64)
+        dmin = np.full(2, np.inf)
+        for u in range(n_u):  # which side, and the sum of the unit directions from u' to the facet's centre
+            sd = ue[u, 0] * normal[k, 0] + ue[u, 1] * normal[k, 1] + ue[u, 2] * normal[k, 2] - offset[k]
+            lim = tol - 1e-12 * (1.0 + abs(ue[u, 0]) + abs(ue[u, 1]) + abs(ue[u, 2]) + abs(offset[k]))
+            sds[u] = sd
+            side[u] = (1 if sd > lim else 0) | (2 if -sd > lim else 0)  # both only for a UE in the plane, tol = 0
+            if side[u] == 0:
                 continue
-            sn = np.sqrt(sx * sx + sy * sy + sz * sz)
-            if not (sn > 1e-6 * m and dmin > 0.0):
-                _cone_record(reg, i, side, 1.0, 0.0, 0.0, np.pi)
+            x0 = center[k, 0] - ue[u, 0] + 2.0 * sd * normal[k, 0]
+            x1 = center[k, 1] - ue[u, 1] + 2.0 * sd * normal[k, 1]
+            x2 = center[k, 2] - ue[u, 2] + 2.0 * sd * normal[k, 2]
+            nn = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+            for g in range(2):
+                if side[u] & (1 << g):
+                    if nn > 0.0:
+                        sx[g], sy[g], sz[g] = sx[g] + x0 / nn, sy[g] + x1 / nn, sz[g] + x2 / nn
+                    dmin[g] = min(dmin[g], sd if g == 0 else -sd)
+                    m[g] += 1
+        cmin = np.ones(2)
+        for g in range(2):
+            sn = np.sqrt(sx[g] * sx[g] + sy[g] * sy[g] + sz[g] * sz[g])
+            if m[g] > 0 and not (sn > 1e-6 * m[g] and dmin[g] > 0.0):
+                cmin[g] = -2.0  # every direction
+            elif m[g] > 0:
+                sx[g], sy[g], sz[g] = sx[g] / sn, sy[g] / sn, sz[g] / sn
+        for u in range(n_u):  # the widest angle from the axis to a hull vertex seen from u'
+            if side[u] == 0:
                 continue
-            a0, a1, a2 = sx / sn, sy / sn, sz / sn
-            cmin = 1.0
-            for u in range(n_u):
-                sd = ue[u, 0] * normal[k, 0] + ue[u, 1] * normal[k, 1] + ue[u, 2] * normal[k, 2] - offset[k]
-                lim = tol - 1e-12 * (1.0 + abs(ue[u, 0]) + abs(ue[u, 1]) + abs(ue[u, 2]) + abs(offset[k]))
-                if not sgn * sd > lim:
+            p0 = ue[u, 0] - 2.0 * sds[u] * normal[k, 0]
+            p1 = ue[u, 1] - 2.0 * sds[u] * normal[k, 1]
+            p2 = ue[u, 2] - 2.0 * sds[u] * normal[k, 2]
+            for g in range(2):
+                if not side[u] & (1 << g) or cmin[g] < -1.0:
                     continue
-                p0 = ue[u, 0] - 2.0 * sd * normal[k, 0]
-                p1 = ue[u, 1] - 2.0 * sd * normal[k, 1]
-                p2 = ue[u, 2] - 2.0 * sd * normal[k, 2]
                 for j in range(hull_count[k]):
                     b0, b1, b2 = hull[k, j, 0] - p0, hull[k, j, 1] - p1, hull[k, j, 2] - p2
                     bn = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
-                    cmin = min(cmin, (b0 * a0 + b1 * a1 + b2 * a2) / bn if bn > 0.0 else -1.0)
-            theta = np.arccos(max(-1.0, min(1.0, cmin))) + 1e-7 + 1e-8 * max(1.0, 1.0 / dmin)
+                    cmin[g] = min(cmin[g], (b0 * sx[g] + b1 * sy[g] + b2 * sz[g]) / bn if bn > 0.0 else -1.0)
+        for g in range(2):
+            if m[g] == 0:
+                continue
+            if cmin[g] < -1.0:
+                _cone_record(reg, i, g, 1.0, 0.0, 0.0, np.pi)
+                continue
+            theta = np.arccos(max(-1.0, min(1.0, cmin[g]))) + 1e-7 + 1e-8 * max(1.0, 1.0 / dmin[g])
             if not theta < 0.5 * np.pi:
                 theta = np.pi
-            _cone_record(reg, i, side, a0, a1, a2, theta)
+            _cone_record(reg, i, g, sx[g], sy[g], sz[g], theta)
     return reg
 
 
