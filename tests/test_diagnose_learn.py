@@ -45,3 +45,26 @@ def test_diagnosis_decomposes_the_shipped_models_chamfer(capsys):
     assert wi["true BS range"] == pytest.approx(d["chamfer_final_m"], abs=0.05)
     mod._print("two_buildings", d)
     assert "Chamfer halves" in capsys.readouterr().out
+
+
+def test_peak_precision_on_isolated_and_overlapping_paths():
+    mod = _load()
+    beta = 100e6 / 245.76e6
+    t = np.arange(96)
+
+    def cir(delays, gains):
+        s = np.sinc(beta * (t[None, :] - np.asarray(delays)[:, None]))
+        ph = np.exp(1j * np.arange(4) * np.arange(1, len(delays) + 1)[:, None])      # (P, A) distinct phases
+        return (s.T[:, :, None] * (np.asarray(gains)[:, None] * ph)[None]).sum(1)
+
+    # example 0: LoS at 10.3 and two RPs far from everything; example 1: two RPs half a sample apart
+    c = np.stack([cir([10.3, 40.6, 70.2], [1.0, 0.6, 0.6]), cir([10.3, 50.0, 50.5], [1.0, 0.6, 0.6])])
+    rp = np.array([[40.6, 70.2], [50.0, 50.5]])
+    d = mod.peak_precision(c, rp, np.ones((2, 2), bool), np.array([10.3, 10.3]), beta)
+    assert d["rp_err"].shape == (4,) and np.all(d["rp_err"][:2] < 0.05) and np.all(d["rp_own"][:2])
+    np.testing.assert_allclose(d["rp_gap"][2:], 0.5)
+    assert d["rp_own"][2:].sum() <= 1                  # two paths, one merged peak: at most one owns it
+    assert np.all(d["los_err"] < 0.05) and d["peaks_per_cir"] > 2
+    # no LoS and no RP: empty outputs, no error
+    e = mod.peak_precision(c[:1], rp[:1], np.zeros((1, 2), bool), np.array([np.nan]), beta)
+    assert e["rp_err"].size == 0 and e["los_err"].size == 0

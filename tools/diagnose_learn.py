@@ -5,7 +5,7 @@ For a checkpoint (default: the shipped model) and each scene (two_buildings, cur
 noise seed of ``radiomap reproduce radio-point-cloud``), network alone, heading known, prints:
 
 * detection: RP bins detected / missed / false alarms, the empty-class probability of the false alarms
-  and of the true detections (``bins`` head);
+  and of the true detections (``bins`` and ``peaks`` heads);
 * range errors on the detected true bins: signed mean and median, quantiles of the absolute error, the
   share of gross errors (> 5 m), the error by true range band, and per direction bin;
 * the two halves of the Chamfer distance (mean NN distance estimate -> truth and truth -> estimate), the
@@ -15,11 +15,19 @@ noise seed of ``radiomap reproduce radio-point-cloud``), network alone, heading 
   range errors scaled by 0.5 and 0.25; with the true BS range (the UE placement); with the true ranges
   rounded to the bins' centres (the bin layout without offsets); and a label check: every labelled RP
   lies at ``UE + range x (its bin's direction, rotated by the heading)`` (largest distance, m);
-* with a ``bins`` head: the final Chamfer for each range read-out (``argmax``, ``mean``) and RP detection
+* with a ``bins`` head: the final Chamfer for each range read-out (``argmax``, ``mean``; a ``peaks`` head: its
+  own) and RP detection
   threshold on the empty-class probability (0.5 is the model's rule; the others are diagnostics on the
   evaluation trajectory itself, not a way to choose a threshold).
 
+``--peaks DATA.npz [--examples N]`` checks instead how precise the CIR's interpolated peaks
+(:func:`radiomap.learning.features.cir_peaks`, the input of the ``peaks`` head) are on a training set, against
+the labels' true path lengths (``peak_precision``): the distance of every labelled RP path (and of the LoS) to
+the nearest interpolated peak, how often that peak is the RP's own (no other path of the example lies nearer
+to it), and the delay gap from each RP path to the nearest other path.
+
     .venv/bin/python tools/diagnose_learn.py [CHECKPOINT] [--scenes two_buildings curved moved] [--threads 1]
+    .venv/bin/python tools/diagnose_learn.py --peaks out/rpc/train_randomised.npz --examples 3000
 """
 from __future__ import annotations
 
@@ -34,7 +42,7 @@ import numpy as np  # noqa: E402
 
 
 def _raw_outputs(est, cirs: np.ndarray) -> np.ndarray:
-    """(N, 2, M, 2 K + 1) raw head outputs of a ``bins`` network."""
+    """(N, 2, M, 2 K + 1) raw head outputs of a ``bins`` network ((N, 2, M, 3 S + 1) of a ``peaks`` one)."""
     import torch
 
     from radiomap.learning import cir_features
@@ -83,14 +91,14 @@ def diagnose(est, ds) -> dict:
                              "mae_m": [float(np.abs(err[both[:, i], i]).mean()) if both[:, i].any() else float("nan")
                                        for i in range(both.shape[1])]}}
     out["what_if"] = what_if(r, ds, est.cfg)
-    if est.cfg.head == "bins":
+    if est.cfg.head in ("bins", "peaks"):
         from radiomap.learning import RangeEstimates
-        from radiomap.learning.model import decode_bins, to_rp_range
+        from radiomap.learning.model import decode, to_rp_range
 
         import torch
 
         raw = _raw_outputs(est, ds.cir)
-        k = est.cfg.n_range_bins
+        k = est.cfg.n_range_bins if est.cfg.head == "bins" else est.cfg.used_samples
         lg = raw[..., :k + 1]
         p = np.exp(lg - lg.max(-1, keepdims=True))
         p_empty = (p / p.sum(-1, keepdims=True))[..., 0]
@@ -98,13 +106,13 @@ def diagnose(est, ds) -> dict:
         out["p_empty_false_alarms"] = float(p_empty[:, 1][fa].mean()) if fa.any() else float("nan")
         out["p_empty_true_detections"] = float(p_empty[:, 1][both].mean()) if both.any() else float("nan")
         grid = {}
-        for mode in ("argmax", "mean"):
-            rng = decode_bins(torch.from_numpy(raw), dataclasses.replace(est.cfg, bins_decode=mode)).numpy()
-            # undo decode_bins' detection to read every direction's range, then apply each threshold
+        for mode in (("argmax", "mean") if est.cfg.head == "bins" else (est.cfg.bins_decode,)):
             cfg1 = dataclasses.replace(est.cfg, bins_decode=mode)
+            rng = decode(torch.from_numpy(raw), cfg1).numpy()
+            # undo the decoder's detection to read every direction's range, then apply each threshold
             lg_t = torch.from_numpy(raw.copy())
             lg_t[..., 0] = -1e4                           # every direction "detected": the range of each
-            every = decode_bins(lg_t, cfg1).numpy().astype(np.float64)
+            every = decode(lg_t, cfg1).numpy().astype(np.float64)
             bs_v = rng[:, 0] > 0
             every[:, 1] = to_rp_range(rng[:, 0], bs_v, every[:, 1], r.directions_rad, est.cfg.rp_target)
             for thr in (0.5, 0.3, 0.1):
@@ -148,6 +156,96 @@ def what_if(r, ds, cfg) -> dict:
     return out
 
 
+def peak_precision(cir: np.ndarray, rp_delay: np.ndarray, rp_mask: np.ndarray, los_delay: np.ndarray,
+                   beta: float) -> dict:
+    """How near the interpolated peaks of CIRs lie to the true path delays.
+
+    Parameters
+    ----------
+    cir : (N, Z, A) complex
+        CIRs (only the samples the network reads).
+    rp_delay : (N, M) float
+        True RP path delays [samples] (path length over ``c T_s``); ignored where ``rp_mask`` is False.
+    rp_mask : (N, M) bool
+    los_delay : (N,) float
+        True LoS delays [samples]; NaN where there is no LoS.
+    beta : float
+        ``B T_s``.
+
+    Returns
+    -------
+    dict
+        ``rp_err`` (K,) |distance| [samples] from each RP path to the nearest peak, ``rp_own`` (K,) bool (that
+        peak's nearest true path, LoS or RP, is this one), ``rp_gap`` (K,) delay gap [samples] to the nearest
+        other path of the example, ``los_err`` (N',) for the examples with a LoS, ``peaks_per_cir``.
+    """
+    from radiomap.learning.features import cir_peaks
+
+    c = np.asarray(cir)
+    n, z = c.shape[:2]
+    scale = np.abs(c).reshape(n, -1).max(axis=1) if n else np.zeros(0)
+    c = c / np.where(scale > 0, scale, 1.0)[:, None, None]
+    pk = cir_peaks(c, beta)
+    isp = pk[..., 1] > 0
+    pos = np.arange(z)[None] + pk[..., 2]
+
+    def nearest(t):   # (n, k) true delays -> index and distance of the nearest peak
+        d = np.where(isp[:, None, :], np.abs(pos[:, None, :] - t[..., None]), np.inf)
+        j = d.argmin(-1)
+        return j, np.take_along_axis(d, j[..., None], -1)[..., 0]
+
+    mask = np.asarray(rp_mask, bool)
+    t_rp = np.where(mask, np.asarray(rp_delay, float), np.nan)
+    los = np.asarray(los_delay, float)
+    j, err = nearest(np.nan_to_num(t_rp))
+    paths = np.concatenate([los[:, None], t_rp], axis=1)                       # (n, 1 + M), NaN = none
+    near = np.take_along_axis(pos, j, 1)
+    dd = np.abs(near[..., None] - paths[:, None, :])
+    own = np.where(np.isnan(dd), np.inf, dd).argmin(-1) == np.arange(1, mask.shape[1] + 1)[None]
+    gap = np.abs(t_rp[..., None] - paths[:, None, :])
+    gap[:, np.arange(mask.shape[1]), np.arange(1, mask.shape[1] + 1)] = np.nan   # not to itself
+    gap = np.where(np.isnan(gap), np.inf, gap).min(-1)
+    has = np.isfinite(los)
+    _, el = nearest(np.nan_to_num(los)[:, None])
+    return {"rp_err": err[mask], "rp_own": own[mask], "rp_gap": gap[mask], "los_err": el[has, 0],
+            "peaks_per_cir": float(isp.sum(1).mean()) if n else 0.0}
+
+
+def _print_peaks(d: dict, sample_m: float) -> None:
+    e, own, gap = d["rp_err"] * sample_m, d["rp_own"], d["rp_gap"]
+
+    def q(v) -> str:
+        return (f"median {np.median(v):.2f} m, 68 % {np.percentile(v, 68):.2f} m, 90 % {np.percentile(v, 90):.2f} m"
+                if len(v) else "none")
+    print(f"{len(e)} RP paths, {d['peaks_per_cir']:.1f} peaks per CIR")
+    print(f"RP path to the nearest interpolated peak: {q(e)}; within 0.25 / 0.5 / 1 m: "
+          f"{100 * np.mean(e <= .25):.0f} / {100 * np.mean(e <= .5):.0f} / {100 * np.mean(e <= 1):.0f} %")
+    print(f"RP paths with a peak of their own: {100 * own.mean():.1f} % ({q(e[own])}); sharing one: {q(e[~own])}")
+    print(f"delay gap to the nearest other path: median {np.median(gap):.2f} samples; under 1 sample "
+          f"{100 * np.mean(gap < 1):.0f} %")
+    print(f"LoS to the nearest interpolated peak: {q(d['los_err'] * sample_m)}")
+
+
+def _peaks_main(path: str, n: int) -> int:
+    from radiomap.constants import SPEED_OF_LIGHT
+    from radiomap.learning import LearnDataset, LearnModelConfig
+    from radiomap.learning.model import path_labels
+
+    ds = LearnDataset.load(path)
+    a = ds.arrays()
+    idx = np.arange(min(n, len(ds)))
+    cfg = LearnModelConfig.preset("cpu-peaks", sampling_rate_hz=ds.config.sampling_rate_hz,
+                                  bandwidth_hz=ds.config.bandwidth_hz)
+    w = SPEED_OF_LIGHT / cfg.sampling_rate_hz
+    geo = {k: a[k][idx] for k in ("rp_points", "ue_positions")} | {"bs_position": ds.bs_position}
+    los = np.where(a["bs_mask"][idx].any(1), np.sum(np.where(a["bs_mask"][idx], a["bs_range_m"][idx], 0), 1), np.nan)
+    d = peak_precision(a["cir"][idx, :cfg.used_samples], path_labels(geo) / w, a["rp_mask"][idx], los / w,
+                       cfg.bandwidth_hz / cfg.sampling_rate_hz)
+    print(f"{path}: {len(idx)} examples, first {cfg.used_samples} samples, {w:.3f} m per sample")
+    _print_peaks(d, w)
+    return 0
+
+
 def _print(name: str, d: dict) -> None:
     print(f"\n## {name}: UE RMSE {d['ue_rmse_m']:.3f} m, Chamfer step 1 {d['chamfer_first_m']:.2f} m, "
           f"step 40 {d['chamfer_final_m']:.2f} m ({d['n_points']} map points, {d['reference_points']} true RPs)")
@@ -182,7 +280,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenes", nargs="+", default=["two_buildings", "curved", "moved"],
                     choices=["two_buildings", "curved", "moved"])
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--peaks", metavar="DATA", help="check the interpolated CIR peaks on this dataset instead")
+    ap.add_argument("--examples", type=int, default=3000, help="examples of --peaks DATA to check")
     a = ap.parse_args(argv)
+    if a.peaks:
+        return _peaks_main(a.peaks, a.examples)
     est = (RangeEstimator.from_checkpoint(a.checkpoint, threads=a.threads, device="cpu") if a.checkpoint
            else RangeEstimator.pretrained(threads=a.threads, device="cpu"))
     base = load_scene("two_buildings")

@@ -162,7 +162,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                             "  radiomap learn train train.npz -o model.pt --resume")
     t.add_argument("data", help="training dataset (.npz)")
     t.add_argument("-o", "--output", required=True, help="checkpoint file (.pt), written after every epoch")
-    t.add_argument("--preset", choices=["cpu", "cpu-mix", "cpu-mix-1m", "cpu-path", "cpu-regress", "paper", "tiny"], help="start from this preset (default: Table I)")
+    t.add_argument("--preset", choices=["cpu", "cpu-mix", "cpu-mix-1m", "cpu-path", "cpu-peaks", "cpu-regress", "paper", "tiny"], help="start from this preset (default: Table I)")
     t.add_argument("--config", help="TOML file with [learn_model] and [learn_train] tables (override the preset)")
     t.add_argument("--epochs", type=int, default=0, help="override the number of epochs")
     t.add_argument("--threads", type=int, default=None, help="torch threads on the CPU (default: the preset's)")

@@ -35,6 +35,12 @@ final Chamfer 0.59 m, curved building 1.27 m: the shipped model. The conversion 
 alignment does (exact on the evaluation track, the BS straight behind the UE); on 500 random two_buildings
 poses with the true labels the RP points lie 1.54 m (median) from the truth with the path target against
 2.05 m with the range target, both from the UE placed with the bin-centre BS (README).
+``cpu-peaks`` is the ``cpu`` shape with ``rp_target = "path"``, the CIR's peak structure appended to every
+sample (``peak_features``: power in dB, local-maximum flag, sinc-interpolated fractional peak delay) and the
+``peaks`` head: per direction query a pointer over the 208 delay samples plus an empty class, the range read
+off the chosen sample's interpolated delay plus a learned correction of at most one sample. 5 epochs on the
+randomised geometry (553 s): UE RMSE 0.03 m, final Chamfer 0.52 m (``cpu-path``'s 5 epochs: 0.81 m), curved
+building 0.95 m (README).
 ``rp_target = "excess"`` (regress the RP's bistatic excess path length, the RP delay minus the LoS
 delay, and convert it on the UE-BS ellipse) was tried for ``cpu`` and is not used by any preset:
 after the same 840 s its validation RP range MAE was 6.6 m against 4.2 m for the plain range.
@@ -61,9 +67,11 @@ Table I network has 11.7 million)."""
 RP_TARGETS = ("range", "excess", "path")
 """What the RP head estimates (``LearnModelConfig.rp_target``)."""
 
-HEADS = ("regress", "bins")
-"""Range heads (``LearnModelConfig.head``): ``regress`` (the paper's sigmoid regression) or ``bins``
-(classification over range bins plus an empty class, and an offset within the bin)."""
+HEADS = ("regress", "bins", "peaks")
+"""Range heads (``LearnModelConfig.head``): ``regress`` (the paper's sigmoid regression), ``bins``
+(classification over range bins plus an empty class, and an offset within the bin) or ``peaks`` (a pointer
+over the delay samples plus an empty class: the range is the chosen sample's interpolated peak delay times
+c plus a learned correction of at most one sample; needs ``peak_features``)."""
 
 BINS_DECODES = ("argmax", "mean")
 """How the ``bins`` head's range is read (``LearnModelConfig.bins_decode``)."""
@@ -121,12 +129,19 @@ class LearnModelConfig:
         How the ``bins`` head's range is read (:data:`BINS_DECODES`): ``argmax`` (the most likely bin and
         its offset) or ``mean`` (the posterior mean of the range over the non-empty bins, each bin at its
         centre plus its offset: the least-squares estimate under the network's own bin probabilities).
+        The ``peaks`` head always reads its most likely sample.
+    peak_features : bool
+        Append the CIR's peak structure to every sample's values (:func:`radiomap.learning.features.cir_peaks`:
+        power in dB, local-maximum flag, fractional peak offset).
+    sampling_rate_hz, bandwidth_hz : float
+        The CIR's sampling rate and pulse bandwidth [Hz] (those of the training data): the peak offsets
+        need ``B T_s`` and the ``peaks`` head turns delay samples into path lengths with ``c T_s``.
     """
 
     __config_bounds__ = {"n_samples": (1, 100_000), "input_samples": (0, 100_000), "n_antennas": (1, 1024), "n_directions": (1, 3600),
                          "patch": (1, 100_000), "d_model": (1, 8192), "n_heads": (1, 256), "n_encoder_layers": (1, 64),
                          "n_decoder_layers": (1, 64), "ff_dim": (1, 65536), "max_range_m": (1e-3, 1e7),
-                         "range_bin_m": (1e-3, 1e7)}
+                         "range_bin_m": (1e-3, 1e7), "sampling_rate_hz": (1.0, 1e12), "bandwidth_hz": (1.0, 1e12)}
 
     n_samples: int = 400
     input_samples: int = 0
@@ -147,8 +162,16 @@ class LearnModelConfig:
     head: str = "regress"
     range_bin_m: float = 2.0
     bins_decode: str = "argmax"
+    peak_features: bool = False
+    sampling_rate_hz: float = 245.76e6
+    bandwidth_hz: float = 100e6
 
     def __post_init__(self) -> None:
+        if self.head == "peaks" and not self.peak_features:
+            raise ValueError("head 'peaks' needs peak_features = true (its ranges are the peaks' interpolated delays)")
+        if self.peak_features and not 0 < self.bandwidth_hz / self.sampling_rate_hz < 2.0 / 3.0:
+            raise ValueError(f"peak_features needs bandwidth_hz / sampling_rate_hz in (0, 2/3); got "
+                             f"{self.bandwidth_hz} / {self.sampling_rate_hz}")
         if self.bins_decode not in BINS_DECODES:
             raise ValueError(f"bins_decode must be one of {BINS_DECODES}; got {self.bins_decode!r}")
         if self.head not in HEADS:
@@ -188,7 +211,11 @@ class LearnModelConfig:
         d, f = int(self.d_model), int(self.ff_dim)
         enc = 4 * d * d + 2 * d * f + 9 * d + f
         dec = 8 * d * d + 2 * d * f + 15 * d + f
-        head = 2 * (d + 1) * self.head_outputs
+        if self.head == "peaks":   # query and key projections, slot-feature embedding, empty logit
+            kd = self.pointer_dim
+            head = 4 * (d + 1) * kd + 2 * (d + 1) * self.patch * kd + 2 * (4 * kd) + 2 * (d + 1)
+        else:
+            head = 2 * (d + 1) * self.head_outputs
         return int(self.patch * self.features_per_sample * d + self.n_tokens * d + self.n_encoder_layers * enc
                    + self.n_decoder_layers * dec + 2 * self.n_directions * d + 4 * d + head)
 
@@ -206,13 +233,22 @@ class LearnModelConfig:
 
     @property
     def head_outputs(self) -> int:
-        """Outputs per query of each head: 1 (``regress``) or ``2 K + 1`` (``bins``: logits, offsets)."""
+        """Outputs per query of each head: 1 (``regress``), ``2 K + 1`` (``bins``: logits, offsets) or ``3 S + 1``
+        (``peaks``: the empty logit and S sample logits, S candidate ranges [m], S interpolated delays [samples];
+        S = ``used_samples``)."""
+        if self.head == "peaks":
+            return 3 * self.used_samples + 1
         return 2 * self.n_range_bins + 1 if self.head == "bins" else 1
+
+    @property
+    def pointer_dim(self) -> int:
+        """Width of the ``peaks`` head's query and key vectors (``d_model / 2``, at least 8)."""
+        return max(8, int(self.d_model) // 2)
 
     @property
     def features_per_sample(self) -> int:
         """Input values per delay sample (:func:`radiomap.learning.features.features_per_sample`)."""
-        return features_per_sample(self.input_mode, self.n_antennas)
+        return features_per_sample(self.input_mode, self.n_antennas, self.peak_features)
 
     @property
     def n_tokens(self) -> int:
@@ -227,7 +263,9 @@ class LearnModelConfig:
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> "LearnModelConfig":
         """``paper`` (Table I), ``cpu`` (small: trains in minutes on 2 cores), ``cpu-mix`` / ``cpu-mix-1m`` (the cpu
-        shape with the posterior-mean read-out, 2 m / 1 m bins), ``cpu-regress`` or ``tiny`` (tests), with overrides."""
+        shape with the posterior-mean read-out, 2 m / 1 m bins), ``cpu-path`` (the RP head over the bistatic path
+        length), ``cpu-peaks`` (``cpu-path`` with the peak features and the pointer head), ``cpu-regress`` or
+        ``tiny`` (tests), with overrides."""
         # 26 tokens of 8 samples, D 64, 2 + 1 layers, range bins: a few hundredths of the paper's compute.
         cpu = dict(patch=8, input_samples=208, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4,
                    n_encoder_layers=2, n_decoder_layers=1, ff_dim=128, dropout=0.0, head="bins", range_bin_m=2.0)
@@ -239,6 +277,8 @@ class LearnModelConfig:
             "cpu-mix-1m": {**cpu, "bins_decode": "mean", "range_bin_m": 1.0},
             # cpu-mix with the RP head over the bistatic path length (the RP path's delay), converted to the range
             "cpu-path": {**cpu, "bins_decode": "mean", "rp_target": "path"},
+            # cpu-path with the CIR's peak structure in every token and the pointer head over the delay samples
+            "cpu-peaks": {**cpu, "rp_target": "path", "peak_features": True, "head": "peaks"},
             # the cpu preset before the range-bin head (UE RMSE 0.72 m, final Chamfer 1.72 m; 838 s on 2 idle cores)
             "cpu-regress": dict(patch=8, input_mode="cov", input_gamma=0.5, d_model=64, n_heads=4, n_encoder_layers=2,
                                 n_decoder_layers=2, ff_dim=128, dropout=0.0),
@@ -328,6 +368,7 @@ class LearnTrainConfig:
             "cpu-mix": cpu,
             "cpu-mix-1m": cpu,
             "cpu-path": cpu,
+            "cpu-peaks": cpu,
             "cpu-regress": dict(epochs=16, batch_size=16, lr=2e-3, warmup_epochs=1.0, threads=2),
             "tiny": dict(epochs=200, batch_size=8, lr=3e-3, warmup_epochs=0.0, schedule="constant",
                          val_fraction=0.0, grad_clip=0.0, weight_decay=0.0),

@@ -15,6 +15,12 @@ reflection points) regresses one range per query:
   enter the loss in units of ``max_range_m`` (the same objective up to a constant factor).
 * ``rp_target = "excess"``: the RP head regresses the bistatic excess path length instead of the
   range (:func:`excess_labels` makes the labels, :func:`excess_to_range` converts predictions back).
+* ``head = "peaks"`` (with ``peak_features``): per query a pointer over the S delay samples (attention
+  logits between the query and per-sample keys made from the sample's token encoding and its peak
+  features) plus an empty class; the range is the chosen sample's interpolated peak delay (the sample
+  index plus :func:`~radiomap.learning.features.cir_peaks`' offset) plus a learned correction bounded
+  to one sample, times ``c T_s`` (:func:`peaks_loss`, :func:`decode_peaks`): the read-out has the
+  sub-sample precision of the peak interpolation instead of that of a learned regression.
 
 torch is imported only when a function here needs it (importing this module does not).
 """
@@ -26,9 +32,12 @@ from typing import Iterator
 
 import numpy as np
 
+from ..constants import SPEED_OF_LIGHT
 from .config import LearnModelConfig
+from .features import PEAK_FEATURES
 
-__all__ = ["RangeNet", "output_scales", "range_loss", "bins_loss", "head_loss", "decode_bins", "decode", "predict", "torch_threads", "excess_labels", "excess_to_range", "path_labels", "path_to_range", "rp_labels", "to_rp_range"]
+__all__ = ["RangeNet", "output_scales", "range_loss", "bins_loss", "peaks_loss", "head_loss", "decode_bins",
+           "decode_peaks", "decode", "predict", "torch_threads", "excess_labels", "excess_to_range", "path_labels", "path_to_range", "rp_labels", "to_rp_range"]
 
 
 def _build_module_classes():
@@ -61,8 +70,17 @@ def _build_module_classes():
                                              norm_first=True)
             self.decoder = nn.TransformerDecoder(dec, cfg.n_decoder_layers, norm=nn.LayerNorm(d))
             self.queries = nn.Parameter(torch.randn(2 * cfg.n_directions, d) * 0.02)
-            self.head_bs = nn.Linear(d, cfg.head_outputs)
-            self.head_rp = nn.Linear(d, cfg.head_outputs)
+            if cfg.head == "peaks":
+                kd = cfg.pointer_dim
+                self.q_bs = nn.Linear(d, 2 * kd)                 # pointer query and correction query
+                self.q_rp = nn.Linear(d, 2 * kd)
+                self.key = nn.Linear(d, cfg.patch * 2 * kd)      # per-sample keys from the token's encoding
+                self.slot = nn.Linear(PEAK_FEATURES, 2 * kd)     # plus the sample's own peak features
+                self.empty_bs = nn.Linear(d, 1)
+                self.empty_rp = nn.Linear(d, 1)
+            else:
+                self.head_bs = nn.Linear(d, cfg.head_outputs)
+                self.head_rp = nn.Linear(d, cfg.head_outputs)
 
         def forward(self, x):
             """Ranges (B, 2, M) [m] (``regress``) or raw head outputs (B, 2, M, 2 K + 1) (``bins``)."""
@@ -73,6 +91,8 @@ def _build_module_classes():
             q = self.queries.unsqueeze(0).expand(x.shape[0], -1, -1)
             h = self.decoder(q, e)  # (B, 2M, D)
             m = self.cfg.n_directions
+            if self.cfg.head == "peaks":
+                return self._pointer(x, e, h)
             if self.cfg.head == "bins":
                 return torch.stack([self.head_bs(h[:, :m]), self.head_rp(h[:, m:])], dim=1)
             r_bs = self.head_bs(h[:, :m]).squeeze(-1)
@@ -80,7 +100,31 @@ def _build_module_classes():
             scale = torch.tensor(output_scales(self.cfg), dtype=r_bs.dtype)[None, :, None]
             return torch.sigmoid(torch.stack([r_bs, r_rp], dim=1)) * scale
 
+        def _pointer(self, x, e, h):
+            """``peaks`` head: (B, 2, M, 3 S + 1) = empty logit, S sample logits, S candidate ranges [m], S
+            peak-interpolated delays [samples] (the candidates without the correction)."""
+            cfg = self.cfg
+            b, t, _ = x.shape
+            m, kd, s = cfg.n_directions, cfg.pointer_dim, cfg.used_samples
+            pf = x.reshape(b, t, cfg.patch, cfg.features_per_sample)[..., -PEAK_FEATURES:].reshape(b, s, PEAK_FEATURES)
+            k = self.key(e).reshape(b, s, 2 * kd) + self.slot(pf)                       # (B, S, 2 kd)
+            q = torch.stack([self.q_bs(h[:, :m]), self.q_rp(h[:, m:])], dim=1)          # (B, 2, M, 2 kd)
+            scale = 1.0 / math.sqrt(kd)
+            logits = torch.einsum("bcmk,bsk->bcms", q[..., :kd], k[..., :kd]) * scale
+            corr = torch.tanh(torch.einsum("bcmk,bsk->bcms", q[..., kd:], k[..., kd:]) * scale)
+            empty = torch.stack([self.empty_bs(h[:, :m]), self.empty_rp(h[:, m:])], dim=1)    # (B, 2, M, 1)
+            with torch.autocast(device_type=x.device.type, enabled=False):   # metres need float32
+                base = (torch.arange(s, device=x.device, dtype=torch.float32) + pf[..., 2].float())[:, None, None]
+                base = base.expand(b, 2, m, s)
+                cand = (base + corr.float()) * sample_length_m(cfg)
+                return torch.cat([empty.float(), logits.float(), cand, base], dim=-1)
+
     return _RangeNet
+
+
+def sample_length_m(cfg: LearnModelConfig) -> float:
+    """Path length of one delay sample [m]: ``c T_s`` (1.22 m at 245.76 MHz)."""
+    return SPEED_OF_LIGHT / float(cfg.sampling_rate_hz)
 
 
 _CLASSES: dict[str, type] = {}
@@ -240,8 +284,123 @@ def decode_bins(out, cfg: LearnModelConfig):
     return torch.where(torch.stack([det_bs, det_rp], dim=1), rng, torch.zeros_like(rng))
 
 
+def _check_peaks_out(out, target, mask, cfg: LearnModelConfig) -> int:
+    s = cfg.used_samples
+    if out.ndim != 4 or out.shape[1] != 2 or out.shape[-1] != 3 * s + 1 or (
+            target is not None and (out.shape[:3] != target.shape or target.shape != mask.shape)):
+        raise ValueError(f"out must be (B, 2, M, {3 * s + 1}) and target, mask (B, 2, M); got {tuple(out.shape)}, "
+                         f"{None if target is None else tuple(target.shape)}, "
+                         f"{None if mask is None else tuple(mask.shape)}")
+    return s
+
+
+def peak_slots(base, target_m, cfg: LearnModelConfig, snap_samples: float = 0.5):
+    """Target sample of the ``peaks`` head: the sample whose interpolated peak delay ``base`` lies nearest the
+    true delay when within ``snap_samples``, else the sample nearest the true delay (the path has no peak of
+    its own there: it overlaps another one), clamped to [0, S - 1].
+
+    Parameters
+    ----------
+    base : (B, 2, M, S) torch.Tensor
+        Interpolated delays [samples] (the head's last S outputs: the sample index plus the peak offset).
+    target_m : (B, 2, M) torch.Tensor
+        True path lengths [m].
+
+    Returns
+    -------
+    (B, 2, M) torch.LongTensor
+    """
+    import torch
+
+    t = target_m.float() / sample_length_m(cfg)
+    is_peak = base != torch.arange(base.shape[-1], device=base.device, dtype=base.dtype)
+    dist = torch.where(is_peak, (base - t[..., None]).abs(), torch.full_like(base, float("inf")))
+    dmin, near = dist.min(dim=-1)
+    fallback = torch.clamp(torch.round(t), 0, base.shape[-1] - 1).long()
+    return torch.where(dmin <= snap_samples, near, fallback)
+
+
+def peaks_loss(out, target, mask, cfg: LearnModelConfig, empty_weight: float = 0.5, offset_weight: float = 1.0):
+    """Loss of the ``peaks`` head: cross entropy over the ``S + 1`` classes (empty, then the S delay samples)
+    plus a smooth-L1 term on the target sample's candidate range.
+
+    Per channel (BS, RP): the mean cross entropy over the directions with a path, whose class is the
+    sample of :func:`peak_slots`, plus ``empty_weight`` times the mean over the empty ones (class 0); plus
+    ``offset_weight`` times the smooth-L1 error (in samples, ``beta`` 0.05) of the target sample's
+    candidate (its peak delay plus the correction) against the true delay, over the directions with a path.
+
+    Parameters
+    ----------
+    out : (B, 2, M, 3 S + 1) torch.Tensor
+        Raw head outputs (``RangeNet`` with ``head = "peaks"``).
+    target, mask : (B, 2, M) torch.Tensor
+        Path lengths [m] (the BS range for channel 0, the RP target for channel 1) and validity.
+    cfg : LearnModelConfig
+    empty_weight, offset_weight : float
+
+    Returns
+    -------
+    total : torch scalar
+    parts : dict of floats ``bs``, ``rp``, ``empty_bs``, ``empty_rp``, ``offset_bs``, ``offset_rp``.
+    """
+    import torch
+    import torch.nn.functional as F
+
+    s = _check_peaks_out(out, target, mask, cfg)
+    mask = mask.bool()
+    logits, cand, base = out[..., :s + 1].float(), out[..., s + 1:2 * s + 1].float(), out[..., 2 * s + 1:].float()
+    r = torch.where(mask, target, torch.zeros_like(target)).float()
+    slot = peak_slots(base, r, cfg)
+    cls = torch.where(mask, slot + 1, torch.zeros_like(slot))
+    ce = F.cross_entropy(logits.reshape(-1, s + 1), cls.reshape(-1), reduction="none").reshape(mask.shape)
+    n_valid = mask.sum(dim=(0, 2)).clamp(min=1)
+    n_empty = (~mask).sum(dim=(0, 2)).clamp(min=1)
+    ce_valid = torch.where(mask, ce, torch.zeros_like(ce)).sum(dim=(0, 2)) / n_valid
+    ce_empty = torch.where(mask, torch.zeros_like(ce), ce).sum(dim=(0, 2)) / n_empty
+    w = sample_length_m(cfg)
+    picked = torch.gather(cand, -1, slot[..., None]).squeeze(-1)
+    sl1 = F.smooth_l1_loss(picked / w, r / w, reduction="none", beta=0.05)
+    off_loss = torch.where(mask, sl1, torch.zeros_like(sl1)).sum(dim=(0, 2)) / n_valid
+    total = ce_valid.sum() + empty_weight * ce_empty.sum() + offset_weight * off_loss.sum()
+    a, e, o = ce_valid.detach(), ce_empty.detach(), off_loss.detach()
+    parts = {"bs": float(a[0]), "rp": float(a[1]), "empty_bs": float(e[0]), "empty_rp": float(e[1]),
+             "offset_bs": float(o[0]), "offset_rp": float(o[1])}
+    return total, parts
+
+
+def decode_peaks(out, cfg: LearnModelConfig):
+    """Ranges [m] from the ``peaks`` head's raw outputs, 0 where no path is detected.
+
+    Detection as :func:`decode_bins` (RP: empty probability below 0.5; BS: the direction where it is least
+    likely); the range is the candidate of the most likely delay sample (at least 1 mm).
+
+    Parameters
+    ----------
+    out : (B, 2, M, 3 S + 1) torch.Tensor
+    cfg : LearnModelConfig
+
+    Returns
+    -------
+    (B, 2, M) torch.Tensor
+    """
+    import torch
+
+    s = _check_peaks_out(out, None, None, cfg)
+    logits, cand = out[..., :s + 1].float(), out[..., s + 1:2 * s + 1].float()
+    p_empty = torch.softmax(logits, dim=-1)[..., 0]
+    kb = torch.argmax(logits[..., 1:], dim=-1, keepdim=True)
+    rng = torch.gather(cand, -1, kb).squeeze(-1).clamp(min=1e-3)
+    det_rp = p_empty[:, 1] < 0.5
+    det_bs = torch.zeros_like(det_rp)
+    det_bs.scatter_(1, torch.argmin(p_empty[:, 0], dim=1, keepdim=True), True)
+    return torch.where(torch.stack([det_bs, det_rp], dim=1), rng, torch.zeros_like(rng))
+
+
 def head_loss(out, target, mask, cfg: LearnModelConfig, empty_weight: float = 0.5, offset_weight: float = 1.0):
-    """The training loss of the configured head: :func:`range_loss` (``regress``) or :func:`bins_loss`."""
+    """The training loss of the configured head: :func:`range_loss` (``regress``), :func:`bins_loss` or
+    :func:`peaks_loss`."""
+    if cfg.head == "peaks":
+        return peaks_loss(out, target, mask, cfg, empty_weight, offset_weight)
     if cfg.head == "bins":
         return bins_loss(out, target, mask, cfg, empty_weight, offset_weight)
     return range_loss(out, target, mask, output_scales(cfg), empty_weight)
@@ -249,6 +408,8 @@ def head_loss(out, target, mask, cfg: LearnModelConfig, empty_weight: float = 0.
 
 def decode(out, cfg: LearnModelConfig):
     """(B, 2, M) ranges [m] from the network's raw output (identity for ``regress``)."""
+    if cfg.head == "peaks":
+        return decode_peaks(out, cfg)
     return decode_bins(out, cfg) if cfg.head == "bins" else out
 
 

@@ -1,6 +1,6 @@
 """Radio point cloud positioning and mapping (Cha et al.): reproduce Figs. 2-3 and the 0.4 m / 0.25 m figures.
 
-Pipeline (``radiomap reproduce radio-point-cloud -o DIR [--preset cpu|cpu-mix|cpu-mix-1m|cpu-path|cpu-regress|paper]
+Pipeline (``radiomap reproduce radio-point-cloud -o DIR [--preset cpu|cpu-mix|cpu-mix-1m|cpu-path|cpu-peaks|cpu-regress|paper]
 [--train-geometry two_buildings|randomised] [--checkpoint F | --pretrained] [--device D]``):
 
 1. training set from ``scenes/two_buildings`` (:mod:`radiomap.learning.data`): UE samples
@@ -487,7 +487,7 @@ def results_markdown(r: dict) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", "--out", dest="out", metavar="DIR", required=True, help="output folder")
-    p.add_argument("--preset", choices=["cpu", "cpu-mix", "cpu-mix-1m", "cpu-path", "cpu-regress", "paper"], default=None,
+    p.add_argument("--preset", choices=["cpu", "cpu-mix", "cpu-mix-1m", "cpu-path", "cpu-peaks", "cpu-regress", "paper"], default=None,
                    help="model and training preset (default cpu; with --checkpoint the checkpoint's own)")
     p.add_argument("--checkpoint", help="load this checkpoint if it exists, else train and save it here")
     p.add_argument("--pretrained", action="store_true",
