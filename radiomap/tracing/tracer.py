@@ -34,7 +34,9 @@ Exact pruning: each step below removes only candidates that provably give no pat
    plane against the sphere, then against ``k``'s hull vertices.
 4. *Reach* (extension): ``k`` must reach into the half-space in front of ``f_n`` where the reflected
    wave travels, and ``f_n`` to the side of plane ``k`` facing ``I_n`` (the point on ``f_n`` lies
-   strictly between ``I_n`` and the point on ``k``); both are tested with a ``-side_tol_m`` slack.
+   strictly between ``I_n`` and the point on ``k``); both are tested with a ``-side_tol_m`` slack. Compiled,
+   the first one's bounding-sphere form also runs in the join of step 3 (:meth:`Tracer._front`), so tree nodes
+   behind the last facet are not opened (on Munich x 100 UEs 22 % fewer pairs leave the join).
 5. *Shadows*: a first reflector whose hull vertices are all behind one convex closed building seen
    from the BS is hidden everywhere (the shadow of a convex body is convex): :meth:`Tracer._shadowed`.
 6. *Visibility* (``visibility``; on by default from ``visibility_min_facets`` facets): the first
@@ -650,15 +652,17 @@ def _tree_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.
                        ctr: np.ndarray, rad: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray,
                        hi: np.ndarray, members: np.ndarray, depth: int, tol: float, pl: np.ndarray, po: np.ndarray,
                        pc: np.ndarray, pa: np.ndarray, creg: np.ndarray, nreg: np.ndarray, cpl: np.ndarray,
-                       ctwo: np.ndarray):
+                       ctwo: np.ndarray, hs: np.ndarray):
     """Compiled cone join of :meth:`Tracer._cone_pairs` down a :func:`_ball_tree`: for each row (apex ``ap``, unit
     ``axis``, cos / sin of the half-angle, ``wide``) a node is opened when its ball passes the lenient cone test
     (:func:`_cone_meets`) and lies not entirely outside one of the row's ``pc`` side planes ``pl``, ``po`` (by more
     than ``tol``, or the :func:`_beam_slack` margin where ``pa`` > 0), with the node's radius and distance in the
     slacks: each test is 1-Lipschitz in the centre, so a node whose ball holds a passing member ball passes. The
     members of the leaves reached get the same tests on their own balls; UE-side regions ``creg``, ``nreg`` with the
-    columns' planes ``cpl`` and ``ctwo`` as in :func:`_tree_walk` (empty: none). Returns rows (P,), columns (P,)
-    sorted by row then column (without regions: the numpy two-level join's pairs), and the number of member tests."""
+    columns' planes ``cpl`` and ``ctwo`` as in :func:`_tree_walk` (empty: none); with ``hs`` (R, 4) (empty: none) a
+    ball must also reach into the row's half-space ``hs[:3] . x - hs[3] > tol``. Returns rows (P,), columns (P,)
+    sorted by row then column (without regions and half-spaces: the numpy two-level join's pairs), and the number of
+    member tests."""
     n_r = ap.shape[0]
     out_r = np.empty(max(16, 4 * n_r), np.int64)
     out_k = np.empty(max(16, 4 * n_r), np.int64)
@@ -667,10 +671,12 @@ def _tree_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.
     tests = 0
     hn = np.zeros(3)
     for i in range(n_r):
+        ho = -np.inf
+        if hs.shape[0]:
+            hn[0], hn[1], hn[2], ho = hs[i, 0], hs[i, 1], hs[i, 2], hs[i, 3]
         out_r, out_k, n, t = _tree_walk(i, ap[i, 0], ap[i, 1], ap[i, 2], axis[i, 0], axis[i, 1], axis[i, 2], ch[i],
                                         sh[i], wide[i], ctr, rad, n_ctr, n_rad, lo, hi, members, depth, tol, pl[i],
-                                        po[i], pc[i], pa[i], out_r, out_k, n, stack, hn, -np.inf, creg, nreg, cpl,
-                                        ctwo)
+                                        po[i], pc[i], pa[i], out_r, out_k, n, stack, hn, ho, creg, nreg, cpl, ctwo)
         tests += t
     return out_r[:n], out_k[:n], tests
 
@@ -1478,7 +1484,7 @@ class Tracer:
                 axis, half, wide = _poly_cone(poly, cnt, mean, ap, ch.a[rs, -1])
                 off = np.einsum("rmk,rk->rm", cone[:, :me], ap)
                 rr, kk = self._cone_pairs(ap, axis, half, wide, ctr_c, rad_c, groups, (cone[:, :me], off, cnt),
-                                          ch.a[rs, -1], regions)
+                                          ch.a[rs, -1], regions, self._front(fc, li, sg_last[rs], ctr_c, rad_c))
                 keep = live[rr]
                 rr, kk = rr[keep], kk[keep]
             else:
@@ -1515,6 +1521,17 @@ class Tracer:
             yield _Chains(np.column_stack([ch.fac[q], kk]), np.concatenate([ch.img[q], new_img[:, None]], axis=1),
                           np.column_stack([ch.sg[q], np.sign(s_k)]), np.column_stack([ch.a[q], np.abs(s_k)]),
                           ch.dist[q] + np.maximum(gap, 0.0), pairs)
+
+    def _front(self, fc: Facets, li: np.ndarray, sg: np.ndarray, ctr: np.ndarray, rad: np.ndarray) -> np.ndarray:
+        """Per parent row the half-space (R, 4) in front of its last facet ``li`` (the side ``sg`` where the reflected
+        wave travels) that a next facet's bounding sphere must reach into (the sphere test of step 4 of
+        :meth:`_extend_tests`, ``sg (n . c - d) + r > -tol``, in the join's form ``n' . c - d' + r > tol``; lenient by
+        ``1e-12 (1 + |d| + the balls' extent)`` for the different rounding)."""
+        tol = self.cfg.side_tol_m
+        scale = float(np.abs(ctr).max(initial=0.0) + rad.max(initial=0.0))
+        n = sg[:, None] * fc.normal[li]
+        d = sg * fc.offset[li] - 2.0 * tol - 1e-12 * (1.0 + np.abs(fc.offset[li]) + scale)
+        return np.column_stack([n, d])
 
     def _ue_regions(self, fc: Facets, cols: np.ndarray, ue: np.ndarray, tree) -> tuple:
         """Step 9's arguments of :meth:`_cone_pairs` for the last facets ``cols`` (C,) and UE samples ``ue`` (U, 3):
@@ -1670,7 +1687,7 @@ class Tracer:
         return max(1, self.cfg.chunk // max(len(groups[1][0]), 1))
 
     def _cone_pairs(self, ap, axis, half, wide, ctr, rad, groups, planes=None,
-                    pa=None, regions=None) -> tuple[np.ndarray, np.ndarray]:
+                    pa=None, regions=None, halfspace=None) -> tuple[np.ndarray, np.ndarray]:
         """(row, column) pairs whose ball (``ctr``, ``rad``) may meet row's circular cone, sorted by row then column.
 
         With ``planes`` = (unit normals (R, M, 3), offsets (R, M), counts (R,)) of each row's beam side planes
@@ -1679,7 +1696,8 @@ class Tracer:
         than :func:`_beam_slack` for rows with ``pa`` (R,) > 0 (beams through lit polygons, compiled only: ``pa`` is
         the apex's distance to the polygon's plane). With ``regions`` = (column regions (K, 2, 6), node regions
         (N, 2, 6), column planes (K, 4), two-sided (K,)) (compiled only, the last extension) a pair also needs the
-        apex on a reflecting side of the column's plane and in its UE-side region (step 9, :func:`_tree_walk`).
+        apex on a reflecting side of the column's plane and in its UE-side region (step 9, :func:`_tree_walk`). With
+        ``halfspace`` (R, 4) (compiled only) a ball must also reach into the row's half-space ``n . x - d > tol``.
 
         ``groups`` is :meth:`_join_index` of the balls. Tested first on the balls of spatial groups of columns (one
         (R, G) matrix), then on the members of the groups that pass (compiled: down a :func:`_ball_tree`). With
@@ -1703,12 +1721,13 @@ class Tracer:
                     c(np.zeros(len(ap)) if pa is None else pa, dtype=float)]
 
             reg = regions if regions is not None else (_NO_REG, _NO_REG, _NO_PL, _NO_TWO)
+            hs = _NO_PL if halfspace is None else c(halfspace, dtype=float)
 
             def rows(sl):  # rows sl: their pairs, rows counted from 0 in the slice
                 a = [x[sl] for x in args]
                 return _tree_pairs_kernel(a[0], a[1], a[2], a[3], a[4], c(ctr, dtype=float), c(rad, dtype=float),
                                           n_ctr, n_rad, lo, hi, members, int(depth), float(tol), a[5], a[6], a[7],
-                                          a[8], *reg)
+                                          a[8], *reg, hs[sl] if len(hs) else hs)
 
             out, starts = _in_parts(_tree_pairs_kernel, len(ap), self._threads(), 64, rows)
             st["cone_member_tests"] = st.get("cone_member_tests", 0) + int(sum(o[2] for o in out))
