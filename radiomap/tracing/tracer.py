@@ -543,6 +543,17 @@ def _node_regions(reg: np.ndarray, lo: np.ndarray, hi: np.ndarray, members: np.n
 
 
 @njit
+def _grown(out_r: np.ndarray, out_k: np.ndarray, n: int, need: int):
+    """Pair arrays with room for at least ``need`` entries (doubled), their first ``n`` copied."""
+    cap = max(2 * out_r.shape[0], need)
+    grown_r = np.empty(cap, np.int64)
+    grown_k = np.empty(cap, np.int64)
+    grown_r[:n] = out_r[:n]
+    grown_k[:n] = out_k[:n]
+    return grown_r, grown_k
+
+
+@njit
 def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, x2: float, c: float, s: float,
                w: bool, ctr: np.ndarray, rad: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray,
                hi: np.ndarray, members: np.ndarray, depth: int, tol: float, pl: np.ndarray, po: np.ndarray, pc: int,
@@ -553,8 +564,8 @@ def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, 
     reach into it; ``hn = 0``, ``ho = -inf``: none). With UE-side regions (``creg`` (K, 2, 6) per column and
     ``nreg`` (N, 2, 6) per node, :func:`_ue_side_regions`; empty: none) a column must also have the apex strictly on
     a reflecting side of its plane ``cpl`` (K, 4) (two-sided ``ctwo``) and in its region of that side, a node in one
-    of its two regions (:func:`_in_region`). Appends (row, column) pairs at ``n`` (growing the arrays); returns them,
-    the new count and the member tests."""
+    of its two regions (:func:`_in_region`). Appends (row, column) pairs at ``n`` (the arrays must hold ``n`` plus
+    every column: no arrays are returned, which costs in numba); returns the new count and the member tests."""
     tests = 0
     start = n
     first_leaf = (1 << depth) - 1
@@ -624,13 +635,6 @@ def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, 
                     break
             if not inside:
                 continue
-            if n == out_r.shape[0]:
-                cap = 2 * n
-                grown_r = np.empty(cap, np.int64)
-                grown_k = np.empty(cap, np.int64)
-                grown_r[:n] = out_r[:n]
-                grown_k[:n] = out_k[:n]
-                out_r, out_k = grown_r, grown_k
             out_r[n] = row
             out_k[n] = k
             n += 1
@@ -644,7 +648,7 @@ def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, 
                 out_k[j + 1] = out_k[j]
                 j -= 1
             out_k[j + 1] = v
-    return out_r, out_k, n, tests
+    return n, tests
 
 
 @njit
@@ -674,7 +678,9 @@ def _tree_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.
         ho = -np.inf
         if hs.shape[0]:
             hn[0], hn[1], hn[2], ho = hs[i, 0], hs[i, 1], hs[i, 2], hs[i, 3]
-        out_r, out_k, n, t = _tree_walk(i, ap[i, 0], ap[i, 1], ap[i, 2], axis[i, 0], axis[i, 1], axis[i, 2], ch[i],
+        if n + ctr.shape[0] > out_r.shape[0]:  # room for every column of this row
+            out_r, out_k = _grown(out_r, out_k, n, n + ctr.shape[0])
+        n, t = _tree_walk(i, ap[i, 0], ap[i, 1], ap[i, 2], axis[i, 0], axis[i, 1], axis[i, 2], ch[i],
                                         sh[i], wide[i], ctr, rad, n_ctr, n_rad, lo, hi, members, depth, tol, pl[i],
                                         po[i], pc[i], pa[i], out_r, out_k, n, stack, hn, ho, creg, nreg, cpl, ctwo)
         tests += t
@@ -693,8 +699,8 @@ def _child_ue_walk(p: int, buf: np.ndarray, c: int, k: int, ap: np.ndarray, a_ne
     it, and the UE samples of the :func:`_ball_tree` ``n_*`` inside them (:func:`_tree_walk`) that lie strictly on the
     reflecting side of plane k, the side of the parent's image ``apex`` (the side test of :meth:`Tracer._evaluate`,
     here also on the tree's balls; with ``loop`` the same member tests on every UE sample instead of the walk, which
-    costs more than it saves for a few UE samples). Appends (p, UE) pairs at ``n``; returns the arrays, the count and
-    the member tests."""
+    costs more than it saves for a few UE samples). Appends (p, UE) pairs at ``n`` (the arrays must hold ``n`` plus
+    every UE sample); returns the new count and the member tests."""
     if c < 3:  # a sliver or an overflow: k's hull
         c = hull_count[k]
         for j in range(c):
@@ -731,22 +737,16 @@ def _child_ue_walk(p: int, buf: np.ndarray, c: int, k: int, ap: np.ndarray, a_ne
             if not (w_ or _cone_meets(ue[u, 0] - ap[0], ue[u, 1] - ap[1], ue[u, 2] - ap[2], x0, x1, x2, zero[u], ch_,
                                       sh_, tol)):
                 continue
-            if n == out_r.shape[0]:
-                grown_r = np.empty(2 * n, np.int64)
-                grown_k = np.empty(2 * n, np.int64)
-                grown_r[:n] = out_r[:n]
-                grown_k[:n] = out_k[:n]
-                out_r, out_k = grown_r, grown_k
             out_r[n] = p
             out_k[n] = u
             n += 1
     else:
-        out_r, out_k, n, t = _tree_walk(p, ap[0], ap[1], ap[2], x0, x1, x2, np.cos(half), np.sin(half),
+        n, t = _tree_walk(p, ap[0], ap[1], ap[2], x0, x1, x2, np.cos(half), np.sin(half),
                                         half >= 0.5 * np.pi, ue, zero, n_ctr, n_rad, lo, hi, members, depth, tol, pl,
                                         po, 0, a_new, out_r, out_k, n, stack, hn, sk * offset[k], _NO_REG, _NO_REG,
                                         _NO_PL, _NO_TWO)
     if n == n0:
-        return out_r, out_k, n, t
+        return n, t
     _poly_planes(buf, c, ap, pl)
     for e in range(c):
         po[e] = pl[e, 0] * ap[0] + pl[e, 1] * ap[1] + pl[e, 2] * ap[2]
@@ -766,8 +766,7 @@ def _child_ue_walk(p: int, buf: np.ndarray, c: int, k: int, ap: np.ndarray, a_ne
         if inside:
             out_k[m] = u
             m += 1
-    n = m
-    return out_r, out_k, n, t
+    return m, t
 
 
 @njit
@@ -846,7 +845,9 @@ def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np
                 ap[1] = a1 - 2.0 * s * normal[k, 1]
                 ap[2] = a2 - 2.0 * s * normal[k, 2]
                 n0 = n_pairs
-                pr, pu, n_pairs, t = _child_ue_walk(p, buf, c, k, ap, abs(s), apex[i], hull, hull_count, normal,
+                if n_pairs + ue.shape[0] > pr.shape[0]:  # room for every UE sample of this pair
+                    pr, pu = _grown(pr, pu, n_pairs, n_pairs + ue.shape[0])
+                n_pairs, t = _child_ue_walk(p, buf, c, k, ap, abs(s), apex[i], hull, hull_count, normal,
                                                     offset, tol, ue, zero, n_ctr, n_rad, lo, hi, members, depth, pl,
                                                     po, hn, pr, pu, n_pairs, stack, ue_loop)
                 tests += t
