@@ -104,8 +104,8 @@ finds the same paths (tests compare both).
 Chains are produced and evaluated in chunks of ``chunk`` rows (memory stays bounded whatever the
 number of chains), sorted by facet sequence, so within a link the paths come out in the same order
 whatever the chunking; the (chain, UE) candidates of a chunk are traced back and tested for blockage one
-join chunk at a time (:meth:`Tracer._trace_back`), the segments one after the other (the UE's first), each
-cast only for the candidates still unblocked: the same per-ray test, fewer rays. A scene's facets and
+join chunk at a time (:meth:`Tracer._trace_back`), the segments one after the other (the UE's first, before
+the back-trace), each cast only for the candidates still unblocked: the same per-ray test, fewer rays. A scene's facets and
 Open3D scene are kept for the next trace of the same meshes (:func:`_scene_geometry`, keyed by a digest
 of the meshes), and with them what depends on them and on the BS only (:func:`_kept`): each BS's hidden
 facets (step 6; a later trace from the same BS position, e.g. a new set of UE samples, reuses them) and the
@@ -731,12 +731,22 @@ def _child_ue_walk(p: int, buf: np.ndarray, c: int, k: int, ap: np.ndarray, a_ne
     if loop:  # few UE samples: _tree_walk's member tests on each, in index order (the same members, sorted)
         ch_, sh_, w_, ho = np.cos(half), np.sin(half), half >= 0.5 * np.pi, sk * offset[k]
         t = ue.shape[0]
+        # the largest margin of _cone_meets over the UE samples (in their tree's root ball): a UE whose
+        # y cos - x sin exceeds it (compared squared, no sqrt) fails _cone_meets
+        rmax = tol + 1e-9 * (1.0 + np.sqrt((n_ctr[0, 0] - ap[0]) ** 2 + (n_ctr[0, 1] - ap[1]) ** 2
+                                           + (n_ctr[0, 2] - ap[2]) ** 2) + max(n_rad[0], 0.0))
         for u in range(ue.shape[0]):
             if not hn[0] * ue[u, 0] + hn[1] * ue[u, 1] + hn[2] * ue[u, 2] - ho + zero[u] > tol:
                 continue
-            if not (w_ or _cone_meets(ue[u, 0] - ap[0], ue[u, 1] - ap[1], ue[u, 2] - ap[2], x0, x1, x2, zero[u], ch_,
-                                      sh_, tol)):
-                continue
+            if not w_:
+                d0, d1, d2 = ue[u, 0] - ap[0], ue[u, 1] - ap[1], ue[u, 2] - ap[2]
+                dd = d0 * d0 + d1 * d1 + d2 * d2
+                xx = d0 * x0 + d1 * x1 + d2 * x2
+                bound = xx * sh_ + rmax
+                if dd > rmax * rmax * 1.0001 and (bound < 0.0 or (dd - xx * xx) * ch_ * ch_ > bound * bound * 1.0001):
+                    continue
+                if not _cone_meets(d0, d1, d2, x0, x1, x2, zero[u], ch_, sh_, tol):
+                    continue
             out_r[n] = p
             out_k[n] = u
             n += 1
@@ -1870,11 +1880,14 @@ class Tracer:
     def _trace_back(self, b: int, p: np.ndarray, ue: np.ndarray, fc: Facets, caster: RayCaster, ch: _Chains,
                     uu: np.ndarray, kk: np.ndarray, q: np.ndarray) -> _Rec:
         """Paths of (UE ``uu``, chain ``kk``) pairs whose crossing ``q`` (P, 3) lies inside the chain's last facet
-        (:meth:`_evaluate`): the points on the earlier facets back to the first, then blockage."""
+        (:meth:`_evaluate`): the UE's segment cast first (it blocks most candidates), then the points on the earlier
+        facets back to the first for the rest, then the other segments' blockage."""
         cfg = self.cfg
         tol = cfg.side_tol_m
         n = ch.fac.shape[1]
         width = self._width
+        free = ~caster.blocked(q, ue[uu], cfg.eps_m)  # the same ray as among the segments below
+        uu, kk, q = uu[free], kk[free], q[free]
         pts = [q]  # points from the last facet back to the first
         for m in range(n - 2, -1, -1):
             x = pts[-1]
@@ -1891,12 +1904,12 @@ class Tracer:
             uu, kk = uu[inside], kk[inside]
             pts = [q[inside] for q in pts] + [pm[inside]]
         pts = pts[::-1]  # from the BS side
-        self._count(f"o{n}_pairs_traced", len(uu))
-        # every segment unblocked: cast one segment after the other (the UE's first), each only for the paths that
-        # are still free (per ray, the same test as casting them all)
+        self._count(f"o{n}_pairs_traced", len(uu))  # of those with the UE's segment free
+        # every segment unblocked: cast one segment after the other (the UE's was first), each only for the paths
+        # that are still free (per ray, the same test as casting them all)
         ends = [np.broadcast_to(p, (len(uu), 3))] + pts + [ue[uu]]
         free = np.ones(len(uu), dtype=bool)
-        for s in range(n, -1, -1):
+        for s in range(n - 1, -1, -1):
             j = np.flatnonzero(free)
             if len(j) == 0:
                 break
