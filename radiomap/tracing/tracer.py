@@ -104,8 +104,9 @@ finds the same paths (tests compare both).
 Chains are produced and evaluated in chunks of ``chunk`` rows (memory stays bounded whatever the
 number of chains), sorted by facet sequence, so within a link the paths come out in the same order
 whatever the chunking; the (chain, UE) candidates of a chunk are traced back and tested for blockage one
-join chunk at a time (:meth:`Tracer._trace_back`), the segments one after the other (the UE's first, before
-the back-trace), each cast only for the candidates still unblocked: the same per-ray test, fewer rays. A scene's facets and
+join chunk at a time (:meth:`Tracer._trace_back`), the segments one after the other (the UE's first,
+before the back-trace), each cast only for the candidates still unblocked: the same per-ray test, fewer
+rays. A scene's facets and
 Open3D scene are kept for the next trace of the same meshes (:func:`_scene_geometry`, keyed by a digest
 of the meshes), and with them what depends on them and on the BS only (:func:`_kept`): each BS's hidden
 facets (step 6; a later trace from the same BS position, e.g. a new set of UE samples, reuses them) and the
@@ -680,9 +681,9 @@ def _tree_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.
             hn[0], hn[1], hn[2], ho = hs[i, 0], hs[i, 1], hs[i, 2], hs[i, 3]
         if n + ctr.shape[0] > out_r.shape[0]:  # room for every column of this row
             out_r, out_k = _grown(out_r, out_k, n, n + ctr.shape[0])
-        n, t = _tree_walk(i, ap[i, 0], ap[i, 1], ap[i, 2], axis[i, 0], axis[i, 1], axis[i, 2], ch[i],
-                                        sh[i], wide[i], ctr, rad, n_ctr, n_rad, lo, hi, members, depth, tol, pl[i],
-                                        po[i], pc[i], pa[i], out_r, out_k, n, stack, hn, ho, creg, nreg, cpl, ctwo)
+        n, t = _tree_walk(i, ap[i, 0], ap[i, 1], ap[i, 2], axis[i, 0], axis[i, 1], axis[i, 2], ch[i], sh[i], wide[i],
+                          ctr, rad, n_ctr, n_rad, lo, hi, members, depth, tol, pl[i], po[i], pc[i], pa[i], out_r, out_k,
+                          n, stack, hn, ho, creg, nreg, cpl, ctwo)
         tests += t
     return out_r[:n], out_k[:n], tests
 
@@ -751,10 +752,9 @@ def _child_ue_walk(p: int, buf: np.ndarray, c: int, k: int, ap: np.ndarray, a_ne
             out_k[n] = u
             n += 1
     else:
-        n, t = _tree_walk(p, ap[0], ap[1], ap[2], x0, x1, x2, np.cos(half), np.sin(half),
-                                        half >= 0.5 * np.pi, ue, zero, n_ctr, n_rad, lo, hi, members, depth, tol, pl,
-                                        po, 0, a_new, out_r, out_k, n, stack, hn, sk * offset[k], _NO_REG, _NO_REG,
-                                        _NO_PL, _NO_TWO)
+        n, t = _tree_walk(p, ap[0], ap[1], ap[2], x0, x1, x2, np.cos(half), np.sin(half), half >= 0.5 * np.pi, ue,
+                          zero, n_ctr, n_rad, lo, hi, members, depth, tol, pl, po, 0, a_new, out_r, out_k, n, stack, hn,
+                          sk * offset[k], _NO_REG, _NO_REG, _NO_PL, _NO_TWO)
     if n == n0:
         return n, t
     _poly_planes(buf, c, ap, pl)
@@ -857,9 +857,9 @@ def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np
                 n0 = n_pairs
                 if n_pairs + ue.shape[0] > pr.shape[0]:  # room for every UE sample of this pair
                     pr, pu = _grown(pr, pu, n_pairs, n_pairs + ue.shape[0])
-                n_pairs, t = _child_ue_walk(p, buf, c, k, ap, abs(s), apex[i], hull, hull_count, normal,
-                                                    offset, tol, ue, zero, n_ctr, n_rad, lo, hi, members, depth, pl,
-                                                    po, hn, pr, pu, n_pairs, stack, ue_loop)
+                n_pairs, t = _child_ue_walk(p, buf, c, k, ap, abs(s), apex[i], hull, hull_count, normal, offset, tol,
+                                            ue, zero, n_ctr, n_rad, lo, hi, members, depth, pl, po, hn, pr, pu,
+                                            n_pairs, stack, ue_loop)
                 tests += t
                 if n_pairs == n0:
                     continue
