@@ -444,13 +444,15 @@ def _ue_side_regions(ue: np.ndarray, cols: np.ndarray, normal: np.ndarray, offse
     reg = np.zeros((n_c, 2, 6))
     side = np.zeros(n_u, np.int64)  # per UE sample: bit 0 / 1 set when it counts on side 0 / 1
     sds = np.zeros(n_u)
+    sx, sy, sz, dmin, cmin = np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2)  # per side
+    m = np.zeros(2, np.int64)
     for i in range(n_c):
         k = cols[i]
-        sx = np.zeros(2)
-        sy = np.zeros(2)
-        sz = np.zeros(2)
-        m = np.zeros(2, np.int64)
-        dmin = np.full(2, np.inf)
+        for g in range(2):
+            sx[g] = sy[g] = sz[g] = 0.0
+            m[g] = 0
+            dmin[g] = np.inf
+            cmin[g] = 1.0  # the smallest cos^2 below, then its cos
         for u in range(n_u):  # which side, and the sum of the unit directions from u' to the facet's centre
             sd = ue[u, 0] * normal[k, 0] + ue[u, 1] * normal[k, 1] + ue[u, 2] * normal[k, 2] - offset[k]
             lim = tol - 1e-12 * (1.0 + abs(ue[u, 0]) + abs(ue[u, 1]) + abs(ue[u, 2]) + abs(offset[k]))
@@ -468,7 +470,6 @@ def _ue_side_regions(ue: np.ndarray, cols: np.ndarray, normal: np.ndarray, offse
                         sx[g], sy[g], sz[g] = sx[g] + x0 / nn, sy[g] + x1 / nn, sz[g] + x2 / nn
                     dmin[g] = min(dmin[g], sd if g == 0 else -sd)
                     m[g] += 1
-        cmin = np.ones(2)
         for g in range(2):
             sn = np.sqrt(sx[g] * sx[g] + sy[g] * sy[g] + sz[g] * sz[g])
             if m[g] > 0 and not (sn > 1e-6 * m[g] and dmin[g] > 0.0):
@@ -482,15 +483,20 @@ def _ue_side_regions(ue: np.ndarray, cols: np.ndarray, normal: np.ndarray, offse
             p1 = ue[u, 1] - 2.0 * sds[u] * normal[k, 1]
             p2 = ue[u, 2] - 2.0 * sds[u] * normal[k, 2]
             for g in range(2):
-                if not side[u] & (1 << g) or cmin[g] < -1.0:
+                if not side[u] & (1 << g) or cmin[g] < 0.0:  # no side, or already every direction
                     continue
-                for j in range(hull_count[k]):
+                for j in range(hull_count[k]):  # the smallest cos^2 (no sqrt); a vertex at 90 deg or more: -1
                     b0, b1, b2 = hull[k, j, 0] - p0, hull[k, j, 1] - p1, hull[k, j, 2] - p2
-                    bn = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
-                    cmin[g] = min(cmin[g], (b0 * sx[g] + b1 * sy[g] + b2 * sz[g]) / bn if bn > 0.0 else -1.0)
+                    dot = b0 * sx[g] + b1 * sy[g] + b2 * sz[g]
+                    if not dot > 0.0:
+                        cmin[g] = -1.0
+                        break
+                    cmin[g] = min(cmin[g], dot * dot / (b0 * b0 + b1 * b1 + b2 * b2))
         for g in range(2):
             if m[g] == 0:
                 continue
+            if cmin[g] >= 0.0:
+                cmin[g] = np.sqrt(cmin[g])
             if cmin[g] < -1.0:
                 _cone_record(reg, i, g, 1.0, 0.0, 0.0, np.pi)
                 continue
