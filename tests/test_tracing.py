@@ -763,7 +763,7 @@ def test_compiled_in_facet_test_is_the_numpy_test(monkeypatch):
 
 def test_compiled_joins_in_thread_parts_give_the_serial_paths(monkeypatch):
     """The compiled cone joins and extension tests split into contiguous parts run on threads (tracer._in_parts; here
-    forced to 3 parts of any size) give the serial trace's paths, element for element (order 3, visibility on)."""
+    forced to 3 threads, parts of any size) give the serial trace's paths, element for element (order 3, visibility on)."""
     from radiomap.jit import jit_enabled
     from radiomap.scene.citygen import irregular_city
     from radiomap.tracing import tracer as tracer_mod
@@ -783,7 +783,8 @@ def test_compiled_joins_in_thread_parts_give_the_serial_paths(monkeypatch):
 
     monkeypatch.setattr(tracer_mod, "_in_parts", forced)
     split = trace(sc, **cfg)
-    assert max(parts) == 3 and len(serial) >= 15 and set(serial.order.tolist()) >= {0, 1, 2, 3}
+    assert max(parts) == 3 * tracer_mod._PARTS_PER_THREAD and len(serial) >= 15
+    assert set(serial.order.tolist()) >= {0, 1, 2, 3}
     for k in ("ue", "order", "facets", "delay_s", "points"):
         np.testing.assert_array_equal(getattr(serial, k), getattr(split, k))
 

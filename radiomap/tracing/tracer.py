@@ -93,8 +93,8 @@ The circular-cone joins (steps 3 and 7, :meth:`Tracer._cone_pairs`, with the bea
 against the bounding spheres), the extension's per-pair tests (the sides, reach and exact beam tests
 of :meth:`Tracer._extend`, :func:`_extend_tests_kernel`) and step 8 run as compiled loops
 (:mod:`radiomap.jit`, numba) where numba is installed, the joins and tests on contiguous parts of their rows
-at once on ``nthreads`` threads (:func:`_in_parts`; the kernels release the GIL; the parts' results joined in
-order, so the same as one call). The compiled join walks a balanced tree of
+(four per thread, taken in turn) on ``nthreads`` threads (:func:`_in_parts`; the kernels release the GIL; the
+parts' results joined in order, so the same as one call). The compiled join walks a balanced tree of
 balls (:func:`_ball_tree`; a node is opened when its ball passes the member tests, each 1-Lipschitz in
 the ball's centre, with the node's radius and distance in the slacks, so no passing member is missed)
 and gives the numpy two-level join's pairs (tests compare both); the numpy code (``RADIOMAP_JIT=0`` or
@@ -1098,11 +1098,15 @@ def _usable_cpus() -> int:
 _POOL: list = []  # one thread pool, made on first use (dropped in a forked child, whose copy has no threads)
 
 
+_PARTS_PER_THREAD = 4  # rows differ in cost: more parts than threads keep the threads busy to the end
+
+
 def _in_parts(fn, n: int, threads: int, min_part: int, call):
-    """``call(slice)`` on ``threads`` contiguous parts of ``range(n)`` at once (each at least ``min_part`` long; the
-    compiled kernels release the GIL), results in part order, and each part's first index (its offset for
-    row-relative results); one part runs in the calling thread."""
-    k = max(1, min(threads, n // max(min_part, 1)))
+    """``call(slice)`` on ``_PARTS_PER_THREAD`` contiguous parts of ``range(n)`` per thread (one part with one
+    thread; each at least ``min_part`` long), ``threads`` at once (the compiled kernels release the GIL), results in
+    part order, and each part's first index (its offset for row-relative results); the calling thread and
+    ``threads - 1`` tasks of a pool (one thread per CPU) take the parts in turn."""
+    k = max(1, min(threads * (_PARTS_PER_THREAD if threads > 1 else 1), n // max(min_part, 1)))
     bounds = np.linspace(0, n, k + 1).astype(np.int64)
     parts = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
     starts = bounds[:-1]
@@ -1113,9 +1117,18 @@ def _in_parts(fn, n: int, threads: int, min_part: int, call):
 
         _POOL.append(ThreadPoolExecutor(max_workers=_usable_cpus(), thread_name_prefix="radiomap-trace"))
     fn.compiled()  # compile (or load) once, before the threads call it
-    futures = [_POOL[0].submit(call, sl) for sl in parts[1:]]
-    first = call(parts[0])
-    return [first] + [f.result() for f in futures], starts
+    results: list = [None] * k
+    todo = iter(range(k))  # shared by the threads (a list iterator's next is atomic under the GIL)
+
+    def work() -> None:
+        for i in todo:
+            results[i] = call(parts[i])
+
+    futures = [_POOL[0].submit(work) for _ in range(min(threads, k) - 1)]  # at most `threads` at once
+    work()
+    for f in futures:
+        f.result()
+    return results, starts
 
 
 _GEOMETRY: dict[bytes, tuple[Facets, RayCaster]] = {}  # the last traced mesh's facets and ray caster
