@@ -31,7 +31,7 @@ cap) makes the same seed give the same model on any machine with the same thread
 computed on the UE-BS ellipse with the predicted BS (:func:`~radiomap.learning.model.path_to_range`).
 5 epochs on the randomised geometry: final Chamfer 0.81 m (``cpu-mix`` 1.09 m), the error at 60-100 m
 1.6 m (2.6 m for the 10-epoch ``cpu-mix``); with ``--epochs 10`` (1712 s on the shared machine) UE RMSE 0.07 m,
-final Chamfer 0.59 m, curved building 1.27 m: the shipped model. The conversion takes the BS direction at its bin centre, as the
+final Chamfer 0.59 m, curved building 1.27 m (shipped before ``cpu-peaks``). The conversion takes the BS direction at its bin centre, as the
 alignment does (exact on the evaluation track, the BS straight behind the UE); on 500 random two_buildings
 poses with the true labels the RP points lie 1.54 m (median) from the truth with the path target against
 2.05 m with the range target, both from the UE placed with the bin-centre BS (README).
@@ -40,7 +40,8 @@ sample (``peak_features``: power in dB, local-maximum flag, sinc-interpolated fr
 ``peaks`` head: per direction query a pointer over the 208 delay samples plus an empty class, the range read
 off the chosen sample's interpolated delay plus a learned correction of at most one sample. 5 epochs on the
 randomised geometry (553 s): UE RMSE 0.03 m, final Chamfer 0.52 m (``cpu-path``'s 5 epochs: 0.81 m), curved
-building 0.95 m (README).
+building 0.95 m; with ``--epochs 20`` (2010 s, one thread, load 2-3) 0.03 m / 0.36 m, curved 0.83 m: the shipped
+model (README).
 ``rp_target = "excess"`` (regress the RP's bistatic excess path length, the RP delay minus the LoS
 delay, and convert it on the UE-BS ellipse) was tried for ``cpu`` and is not used by any preset:
 after the same 840 s its validation RP range MAE was 6.6 m against 4.2 m for the plain range.
