@@ -9,8 +9,8 @@ per query towards the BS and towards a reflection point (RP).
 module                    owns
 ========================  ===================================================================
 :mod:`.config`            :class:`LearnModelConfig`, :class:`LearnTrainConfig` and their presets
-:mod:`.features`          the direction bins (:func:`direction_grid`), CIR -> network input (:func:`cir_features`)
-:mod:`.model`             :func:`RangeNet`, its output scales, :func:`range_loss`, the range-bin head (:func:`bins_loss`)
+:mod:`.features`          the direction bins (:func:`direction_grid`), CIR -> network input (:func:`cir_features`), the CIR's peak structure (``cir_peaks``)
+:mod:`.model`             :func:`RangeNet`, its output scales, :func:`range_loss`, the range-bin head (:func:`bins_loss`), the pointer head (``peaks_loss``)
 :mod:`.device`            :func:`resolve_device` (``auto`` / ``cpu`` / ``cuda``, CPU fallback), :class:`DevicePlan` (mixed precision)
 :mod:`.checkpoint`        the checkpoint file format and its provenance (:func:`load_checkpoint`, :func:`weights_sha256`)
 :mod:`.training`          :func:`train`, :func:`train_step`, :func:`validation_split`, :class:`TrainResult`
