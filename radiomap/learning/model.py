@@ -192,6 +192,40 @@ def range_loss(pred, target, mask, max_range_m: float, empty_weight: float = 0.5
     return total, parts
 
 
+def _class_terms(logits, cls, mask):
+    """Per channel (BS, RP) mean cross entropy of ``logits`` (B, 2, M, C) against classes ``cls`` (B, 2, M) over the
+    directions with a path and over the empty ones, and the (2,) counts of directions with a path."""
+    import torch
+    import torch.nn.functional as F
+
+    ce = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), cls.reshape(-1), reduction="none").reshape(mask.shape)
+    n_valid = mask.sum(dim=(0, 2)).clamp(min=1)
+    n_empty = (~mask).sum(dim=(0, 2)).clamp(min=1)
+    ce_valid = torch.where(mask, ce, torch.zeros_like(ce)).sum(dim=(0, 2)) / n_valid
+    ce_empty = torch.where(mask, torch.zeros_like(ce), ce).sum(dim=(0, 2)) / n_empty
+    return ce_valid, ce_empty, n_valid
+
+
+def _class_loss_total(ce_valid, ce_empty, off_loss, empty_weight: float, offset_weight: float):
+    """The total of a classification head's terms and its ``parts`` dict (:func:`bins_loss`, :func:`peaks_loss`)."""
+    total = ce_valid.sum() + empty_weight * ce_empty.sum() + offset_weight * off_loss.sum()
+    a, e, o = ce_valid.detach(), ce_empty.detach(), off_loss.detach()
+    parts = {"bs": float(a[0]), "rp": float(a[1]), "empty_bs": float(e[0]), "empty_rp": float(e[1]),
+             "offset_bs": float(o[0]), "offset_rp": float(o[1])}
+    return total, parts
+
+
+def _detected(p_empty, rng):
+    """Ranges ``rng`` (B, 2, M) where a path is detected, else 0: RP where the empty probability is below 0.5, BS in
+    the one direction where it is least likely."""
+    import torch
+
+    det_rp = p_empty[:, 1] < 0.5
+    det_bs = torch.zeros_like(det_rp)
+    det_bs.scatter_(1, torch.argmin(p_empty[:, 0], dim=1, keepdim=True), True)
+    return torch.where(torch.stack([det_bs, det_rp], dim=1), rng, torch.zeros_like(rng))
+
+
 def bins_loss(out, target, mask, cfg: LearnModelConfig, empty_weight: float = 0.5, offset_weight: float = 1.0):
     """Loss of the ``bins`` head: cross entropy over the ``K + 1`` classes plus a smooth-L1 offset term.
 
@@ -230,21 +264,13 @@ def bins_loss(out, target, mask, cfg: LearnModelConfig, empty_weight: float = 0.
     r = torch.where(mask, target, torch.zeros_like(target)).float()
     b0 = torch.clamp((r / w).long(), 0, k - 1)                       # 0-based bin of the true range
     cls = torch.where(mask, b0 + 1, torch.zeros_like(b0))
-    ce = F.cross_entropy(logits.reshape(-1, k + 1), cls.reshape(-1), reduction="none").reshape(mask.shape)
-    n_valid = mask.sum(dim=(0, 2)).clamp(min=1)
-    n_empty = (~mask).sum(dim=(0, 2)).clamp(min=1)
-    ce_valid = torch.where(mask, ce, torch.zeros_like(ce)).sum(dim=(0, 2)) / n_valid
-    ce_empty = torch.where(mask, torch.zeros_like(ce), ce).sum(dim=(0, 2)) / n_empty
+    ce_valid, ce_empty, n_valid = _class_terms(logits, cls, mask)
     nb = torch.clamp(b0[..., None] + torch.arange(-1, 2, device=out.device), 0, k - 1)    # (B, 2, M, 3)
     off = torch.gather(offsets, -1, nb)
     t_off = (r[..., None] - (nb.float() + 0.5) * w) / w
     sl1 = F.smooth_l1_loss(off, t_off, reduction="none", beta=0.1).mean(-1)
     off_loss = torch.where(mask, sl1, torch.zeros_like(sl1)).sum(dim=(0, 2)) / n_valid
-    total = ce_valid.sum() + empty_weight * ce_empty.sum() + offset_weight * off_loss.sum()
-    a, e, o = ce_valid.detach(), ce_empty.detach(), off_loss.detach()
-    parts = {"bs": float(a[0]), "rp": float(a[1]), "empty_bs": float(e[0]), "empty_rp": float(e[1]),
-             "offset_bs": float(o[0]), "offset_rp": float(o[1])}
-    return total, parts
+    return _class_loss_total(ce_valid, ce_empty, off_loss, empty_weight, offset_weight)
 
 
 def decode_bins(out, cfg: LearnModelConfig):
@@ -278,10 +304,7 @@ def decode_bins(out, cfg: LearnModelConfig):
     else:
         kb = torch.argmax(logits[..., 1:], dim=-1, keepdim=True)
         rng = ((kb.float() + 0.5 + torch.gather(offsets, -1, kb)) * cfg.range_bin_m).squeeze(-1).clamp(min=1e-3)
-    det_rp = p_empty[:, 1] < 0.5
-    det_bs = torch.zeros_like(det_rp)
-    det_bs.scatter_(1, torch.argmin(p_empty[:, 0], dim=1, keepdim=True), True)
-    return torch.where(torch.stack([det_bs, det_rp], dim=1), rng, torch.zeros_like(rng))
+    return _detected(p_empty, rng)
 
 
 def _check_peaks_out(out, target, mask, cfg: LearnModelConfig) -> int:
@@ -352,20 +375,12 @@ def peaks_loss(out, target, mask, cfg: LearnModelConfig, empty_weight: float = 0
     r = torch.where(mask, target, torch.zeros_like(target)).float()
     slot = peak_slots(base, r, cfg)
     cls = torch.where(mask, slot + 1, torch.zeros_like(slot))
-    ce = F.cross_entropy(logits.reshape(-1, s + 1), cls.reshape(-1), reduction="none").reshape(mask.shape)
-    n_valid = mask.sum(dim=(0, 2)).clamp(min=1)
-    n_empty = (~mask).sum(dim=(0, 2)).clamp(min=1)
-    ce_valid = torch.where(mask, ce, torch.zeros_like(ce)).sum(dim=(0, 2)) / n_valid
-    ce_empty = torch.where(mask, torch.zeros_like(ce), ce).sum(dim=(0, 2)) / n_empty
+    ce_valid, ce_empty, n_valid = _class_terms(logits, cls, mask)
     w = sample_length_m(cfg)
     picked = torch.gather(cand, -1, slot[..., None]).squeeze(-1)
     sl1 = F.smooth_l1_loss(picked / w, r / w, reduction="none", beta=0.05)
     off_loss = torch.where(mask, sl1, torch.zeros_like(sl1)).sum(dim=(0, 2)) / n_valid
-    total = ce_valid.sum() + empty_weight * ce_empty.sum() + offset_weight * off_loss.sum()
-    a, e, o = ce_valid.detach(), ce_empty.detach(), off_loss.detach()
-    parts = {"bs": float(a[0]), "rp": float(a[1]), "empty_bs": float(e[0]), "empty_rp": float(e[1]),
-             "offset_bs": float(o[0]), "offset_rp": float(o[1])}
-    return total, parts
+    return _class_loss_total(ce_valid, ce_empty, off_loss, empty_weight, offset_weight)
 
 
 def decode_peaks(out, cfg: LearnModelConfig):
@@ -390,10 +405,7 @@ def decode_peaks(out, cfg: LearnModelConfig):
     p_empty = torch.softmax(logits, dim=-1)[..., 0]
     kb = torch.argmax(logits[..., 1:], dim=-1, keepdim=True)
     rng = torch.gather(cand, -1, kb).squeeze(-1).clamp(min=1e-3)
-    det_rp = p_empty[:, 1] < 0.5
-    det_bs = torch.zeros_like(det_rp)
-    det_bs.scatter_(1, torch.argmin(p_empty[:, 0], dim=1, keepdim=True), True)
-    return torch.where(torch.stack([det_bs, det_rp], dim=1), rng, torch.zeros_like(rng))
+    return _detected(p_empty, rng)
 
 
 def head_loss(out, target, mask, cfg: LearnModelConfig, empty_weight: float = 0.5, offset_weight: float = 1.0):
