@@ -29,7 +29,9 @@ fresh process, for its peak memory (max RSS), after a small trace that loads the
 their compilation is excluded, as Sionna RT's is). Columns: wall time of the ``trace`` call, its
 CPU time (all threads of the process), of which the facet grouping and Open3D scene build, the median
 time of ``--warm`` later calls on the same scene (the tracer keeps the facets and the Open3D scene of the
-last traced meshes, as Sionna RT's timed calls reuse its loaded scene), paths per
+last traced meshes, as Sionna RT's timed calls reuse its loaded scene, and with them the BS's hidden facets
+and the join tree: a later trace from the same BS), the median of as many ``fresh`` later calls that compute
+those two again (``clear_geometry_cache(keep_facets=True)`` before each), paths per
 order, peak RSS, Open3D's ray rate on the scene, and, with ``--sionna`` (Sionna RT importable, with
 ``DRJIT_LIBLLVM_PATH`` pointing at ``libLLVM-19.so``), Sionna RT 2.2's ``PathSolver`` time for the
 same links in the same run (1e6 samples per source, specular reflection only: ``refraction=False``,
