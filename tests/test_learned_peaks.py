@@ -167,3 +167,11 @@ def test_pointer_head_reads_sub_sample_ranges(tmp_path):
     true_bs, true_rp = data["bs_range_m"].sum(1), data["rp_range_m"].sum(1)
     # a quarter of a sample (0.3 m): far below what a regression or 2 m bins reach on 24 examples
     assert np.median(np.abs(bs - true_bs)) < 0.25 * C_TS and np.median(np.abs(rp - true_rp)) < 0.25 * C_TS
+
+
+def test_peaks_head_refuses_paths_beyond_its_window(tmp_path):
+    cfg = LearnModelConfig.preset("tiny", n_samples=64, n_directions=8, max_range_m=80.0, peak_features=True,
+                                  head="peaks", input_samples=32)
+    data = _peak_toy(n=4)            # RP paths up to sample 50: beyond the 32 samples read
+    with pytest.raises(ValueError, match="raise learn_model.input_samples"):
+        train(data, cfg, LearnTrainConfig.preset("tiny", epochs=1), tmp_path / "p.pt", progress=False)

@@ -30,7 +30,7 @@ from .config import LearnModelConfig, LearnTrainConfig
 from .data import LearnDataset
 from .features import cir_features
 from .device import DevicePlan
-from .model import RangeNet, decode, head_loss, output_scales, rp_labels, torch_threads
+from .model import RangeNet, decode, head_loss, output_scales, rp_labels, sample_length_m, torch_threads
 
 __all__ = ["TrainResult", "train", "train_step", "validation_split"]
 
@@ -99,6 +99,12 @@ def _targets(data: dict[str, np.ndarray], cfg: LearnModelConfig) -> tuple[np.nda
     target = np.where(mask, np.nan_to_num(target, nan=0.0), 0.0).astype(np.float32)
     if cfg.rp_target != "range":
         target[:, 1] = np.where(mask[:, 1], rp_labels(data, cfg.rp_target), 0.0)
+    if cfg.head == "peaks":   # the pointer reads delays inside the samples the network sees
+        reach = cfg.used_samples * sample_length_m(cfg)
+        if np.any(target[mask] >= reach):
+            raise ValueError(f"dataset path lengths reach {float(target[mask].max()):.1f} m, beyond the {reach:.1f} m the "
+                             f"peaks head can read ({cfg.used_samples} samples of {sample_length_m(cfg):.3f} m): raise "
+                             f"learn_model.input_samples")
     for ch, sc in enumerate(output_scales(cfg)):
         if np.any(target[:, ch][mask[:, ch]] >= sc):
             raise ValueError(f"dataset ranges reach {float(target[:, ch][mask[:, ch]].max()):.1f} m, not below the "
