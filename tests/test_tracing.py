@@ -734,6 +734,37 @@ def test_repeated_trace_reuses_the_facets_until_a_mesh_changes():
     assert len(first(c)) == len(first(a)) > 0 and np.all(first(c) > first(a))
 
 
+def test_each_object_reflects_with_its_own_material_when_materials_repeat_out_of_order():
+    """The permittivities are looked up once per distinct material and spread back to the objects: with materials in
+    an order that is not the sorted one, and repeated, every first-order gain follows its own object's material."""
+    sc = rm.Scene(name="m", frequency_hz=28e9)
+    mats = ["metal", "concrete", "metal", "glass"]
+    for i, m in enumerate(mats):  # four walls at x = 10, 20, -10, -20 (normals along x)
+        x = (10.0, 20.0, -10.0, -20.0)[i]
+        sc.add_mesh(f"w{i}", quad((x, -50, 0), (0, 100, 0), (0, 0, 30)), m)
+    sc.add_base_station((0, 0, 5))
+    sc.add_trajectory([[0, 20, 5], [3, -14, 5]])
+    p = trace(sc, max_order=1)
+    lam = SPEED_OF_LIGHT / 28e9
+    ks = np.flatnonzero(p.order == 1)
+    assert set(p.objects[ks, 0]) == {0, 2}  # the walls in front hide the ones behind them
+    sc2 = rm.Scene(name="m2", frequency_hz=28e9)  # the same walls but the front ones of other materials
+    for i, m in enumerate(["brick", "concrete", "wood", "glass"]):
+        x = (10.0, 20.0, -10.0, -20.0)[i]
+        sc2.add_mesh(f"w{i}", quad((x, -50, 0), (0, 100, 0), (0, 0, 30)), m)
+    sc2.add_base_station((0, 0, 5))
+    sc2.add_trajectory([[0, 20, 5], [3, -14, 5]])
+    for scene in (sc, sc2):
+        q = trace(scene, max_order=1)
+        for k in np.flatnonzero(q.order == 1):
+            eta = scene.material(scene.objects[q.objects[k, 0]].material).complex_permittivity(28e9)
+            b, pt = q.bs_positions[0], q.points[k, 0]
+            cos_t = abs(pt[0] - b[0]) / np.linalg.norm(pt - b)
+            te = fresnel_coefficients(np.array([cos_t]), np.array([eta]))[0][0]
+            L = q.length_m[k]
+            np.testing.assert_allclose(q.gain[k], te * lam / (4 * np.pi * L) * np.exp(-2j * np.pi * L / lam), rtol=1e-9)
+
+
 def test_compiled_in_facet_test_is_the_numpy_test(monkeypatch):
     """Facets.contains_uv compiled (geometry.facets._in_hulls_kernel, each facet's own hull edges) gives the numpy
     test's answer on an irregular city (rectangles, convex and non-convex facets, many hull sizes) for points near

@@ -1197,12 +1197,13 @@ def _scene_geometry(scene, nthreads: int) -> tuple[Facets, RayCaster]:
     shared by those traces (:attr:`Tracer.facets`), so their arrays are read-only."""
     h = hashlib.blake2b(digest_size=20)
     h.update(np.int64(nthreads).tobytes())
-    for o in scene.objects:
-        v = np.ascontiguousarray(o.mesh.vertices, dtype=np.float64)
-        f = np.ascontiguousarray(o.mesh.triangles, dtype=np.int64)
-        h.update(np.array([len(v), len(f)], np.int64).tobytes())
-        h.update(v.tobytes())
-        h.update(f.tobytes())
+    objs = scene.objects
+    if objs:  # every object's sizes, then all vertices, then all triangles: one update each
+        verts = [np.asarray(o.mesh.vertices, dtype=np.float64).reshape(-1) for o in objs]
+        tris = [np.asarray(o.mesh.triangles, dtype=np.int64).reshape(-1) for o in objs]
+        h.update(np.array([[len(v) // 3, len(f) // 3] for v, f in zip(verts, tris)], np.int64).tobytes())
+        h.update(np.concatenate(verts).tobytes())
+        h.update(np.concatenate(tris).tobytes())
     key = h.digest()
     hit = _GEOMETRY.get(key)
     if hit is None:
@@ -1278,8 +1279,11 @@ class Tracer:
         self.facets = fc
         self.stats["n_facets"] = len(fc)
         self.stats["t_setup_s"] = time.perf_counter() - t0
-        eta_obj = np.array([scene.material(o.material).complex_permittivity(scene.frequency_hz)
-                            for o in scene.objects], dtype=np.complex128).reshape(-1)
+        # one lookup per distinct material (a city read with merge_shapes=False has thousands of objects)
+        names, obj_mat = np.unique(np.array([o.material for o in scene.objects], dtype=object), return_inverse=True)
+        eta_mat = np.array([scene.material(n).complex_permittivity(scene.frequency_hz) for n in names],
+                           dtype=np.complex128)
+        eta_obj = eta_mat[np.asarray(obj_mat, dtype=np.int64).reshape(-1)] if len(names) else np.zeros(0, np.complex128)
         recs: list[_Rec] = []
         gen_pts = gen_ue = None
         if cfg.generate_scatterers and fc.n_triangles:
