@@ -765,6 +765,39 @@ def test_each_object_reflects_with_its_own_material_when_materials_repeat_out_of
             np.testing.assert_allclose(q.gain[k], te * lam / (4 * np.pi * L) * np.exp(-2j * np.pi * L / lam), rtol=1e-9)
 
 
+def test_concurrent_traces_count_their_own_rays():
+    """The Open3D caster is shared by traces of the same meshes (tracer._scene_geometry); traces running in several
+    threads at once each report the rays they cast themselves (before: the other threads' rays were mixed in)."""
+    import sys
+    import threading
+
+    sc = two_buildings_scene(10)
+    alone = Tracer(TraceConfig(max_order=2))
+    alone(sc)
+    want = alone.n_rays
+    assert want > 0
+    tracers = [Tracer(TraceConfig(max_order=2)) for _ in range(3)]
+    start = threading.Barrier(len(tracers))
+
+    def run(t):
+        start.wait()
+        for _ in range(3):
+            t(sc)
+
+    threads = [threading.Thread(target=run, args=(t,)) for t in tracers]
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # interleave the threads often
+    try:
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+    finally:
+        sys.setswitchinterval(switch)
+    assert [t.n_rays for t in tracers] == [want] * len(tracers)
+    assert [t.stats["n_rays"] for t in tracers] == [want] * len(tracers)
+
+
 def test_compiled_in_facet_test_is_the_numpy_test(monkeypatch):
     """Facets.contains_uv compiled (geometry.facets._in_hulls_kernel, each facet's own hull edges) gives the numpy
     test's answer on an irregular city (rectangles, convex and non-convex facets, many hull sizes) for points near

@@ -5,11 +5,13 @@ of its bounding box is the origin (float32 resolution is then about 1e-5 m at 20
 centre). A segment from ``a`` to ``b`` is *blocked* when a triangle crosses it strictly between
 ``a + eps d`` and ``b - eps d`` (``d`` the unit direction, ``eps`` = ``eps_m``): the offsets step off
 the facets that the segment starts and ends on (reflection points, scattering points), so a path is
-never blocked by its own reflectors. Every ray handed to Open3D is counted in :attr:`RayCaster.n_rays`.
+never blocked by its own reflectors. Every ray handed to Open3D is counted in :attr:`RayCaster.n_rays`, per calling
+thread (a caster shared by traces running in several threads counts each thread's rays apart).
 """
 from __future__ import annotations
 
 import logging
+import threading
 
 import numpy as np
 
@@ -47,7 +49,7 @@ class RayCaster:
         triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
         self.n_triangles = int(len(triangles))
         self.nthreads = int(nthreads)
-        self.n_rays = 0
+        self._counts = threading.local()
         self.center = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0)) if len(vertices) else np.zeros(3)
         self._scene = None
         if self.n_triangles:
@@ -62,10 +64,15 @@ class RayCaster:
         mesh, _ = scene.merged_mesh()
         return cls(mesh.vertices, mesh.triangles, nthreads=nthreads)
 
+    @property
+    def n_rays(self) -> int:
+        """Rays handed to Open3D so far by the calling thread."""
+        return getattr(self._counts, "n", 0)
+
     def _rays(self, origins: np.ndarray, directions: np.ndarray):
         o3d = _o3d()
         r = np.concatenate([origins - self.center, directions], axis=1).astype(np.float32)
-        self.n_rays += len(r)
+        self._counts.n = self.n_rays + len(r)
         return o3d.core.Tensor(r)
 
     def blocked(self, origins: np.ndarray, targets: np.ndarray, eps_m: float = 1e-3) -> np.ndarray:
