@@ -183,9 +183,7 @@ def peak_precision(cir: np.ndarray, rp_delay: np.ndarray, rp_mask: np.ndarray, l
 
     c = np.asarray(cir)
     n, z = c.shape[:2]
-    scale = np.abs(c).reshape(n, -1).max(axis=1) if n else np.zeros(0)
-    c = c / np.where(scale > 0, scale, 1.0)[:, None, None]
-    pk = cir_peaks(c, beta)
+    pk = cir_peaks(c, beta)  # the same at any per-example scale (powers in dB re each CIR's strongest sample)
     isp = pk[..., 1] > 0
     pos = np.arange(z)[None] + pk[..., 2]
 
@@ -227,16 +225,15 @@ def _print_peaks(d: dict, sample_m: float) -> None:
 
 
 def _peaks_main(path: str, n: int) -> int:
-    from radiomap.constants import SPEED_OF_LIGHT
     from radiomap.learning import LearnDataset, LearnModelConfig
-    from radiomap.learning.model import path_labels
+    from radiomap.learning.model import path_labels, sample_length_m
 
     ds = LearnDataset.load(path)
     a = ds.arrays()
     idx = np.arange(min(n, len(ds)))
     cfg = LearnModelConfig.preset("cpu-peaks", sampling_rate_hz=ds.config.sampling_rate_hz,
                                   bandwidth_hz=ds.config.bandwidth_hz)
-    w = SPEED_OF_LIGHT / cfg.sampling_rate_hz
+    w = sample_length_m(cfg)
     geo = {k: a[k][idx] for k in ("rp_points", "ue_positions")} | {"bs_position": ds.bs_position}
     los = np.where(a["bs_mask"][idx].any(1), np.sum(np.where(a["bs_mask"][idx], a["bs_range_m"][idx], 0), 1), np.nan)
     d = peak_precision(a["cir"][idx, :cfg.used_samples], path_labels(geo) / w, a["rp_mask"][idx], los / w,

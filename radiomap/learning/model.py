@@ -254,10 +254,7 @@ def bins_loss(out, target, mask, cfg: LearnModelConfig, empty_weight: float = 0.
     import torch.nn.functional as F
 
     k = cfg.n_range_bins
-    if out.ndim != 4 or out.shape[1] != 2 or out.shape[-1] != 2 * k + 1 or out.shape[:3] != target.shape \
-            or target.shape != mask.shape:
-        raise ValueError(f"out must be (B, 2, M, {2 * k + 1}) and target, mask (B, 2, M); got {tuple(out.shape)}, "
-                         f"{tuple(target.shape)}, {tuple(mask.shape)}")
+    _check_head_out(out, target, mask, cfg)
     mask = mask.bool()
     w = float(cfg.range_bin_m)
     logits, offsets = out[..., :k + 1].float(), out[..., k + 1:].float()
@@ -307,14 +304,15 @@ def decode_bins(out, cfg: LearnModelConfig):
     return _detected(p_empty, rng)
 
 
-def _check_peaks_out(out, target, mask, cfg: LearnModelConfig) -> int:
-    s = cfg.used_samples
-    if out.ndim != 4 or out.shape[1] != 2 or out.shape[-1] != 3 * s + 1 or (
+def _check_head_out(out, target, mask, cfg: LearnModelConfig) -> None:
+    """ValueError unless a head's raw outputs are (B, 2, M, ``cfg.head_outputs``) and ``target``, ``mask`` (when given)
+    (B, 2, M)."""
+    h = cfg.head_outputs
+    if out.ndim != 4 or out.shape[1] != 2 or out.shape[-1] != h or (
             target is not None and (out.shape[:3] != target.shape or target.shape != mask.shape)):
-        raise ValueError(f"out must be (B, 2, M, {3 * s + 1}) and target, mask (B, 2, M); got {tuple(out.shape)}, "
+        raise ValueError(f"out must be (B, 2, M, {h}) and target, mask (B, 2, M); got {tuple(out.shape)}, "
                          f"{None if target is None else tuple(target.shape)}, "
                          f"{None if mask is None else tuple(mask.shape)}")
-    return s
 
 
 def peak_slots(base, target_m, cfg: LearnModelConfig, snap_samples: float = 0.5):
@@ -369,7 +367,8 @@ def peaks_loss(out, target, mask, cfg: LearnModelConfig, empty_weight: float = 0
     import torch
     import torch.nn.functional as F
 
-    s = _check_peaks_out(out, target, mask, cfg)
+    _check_head_out(out, target, mask, cfg)
+    s = cfg.used_samples
     mask = mask.bool()
     logits, cand, base = out[..., :s + 1].float(), out[..., s + 1:2 * s + 1].float(), out[..., 2 * s + 1:].float()
     r = torch.where(mask, target, torch.zeros_like(target)).float()
@@ -400,7 +399,8 @@ def decode_peaks(out, cfg: LearnModelConfig):
     """
     import torch
 
-    s = _check_peaks_out(out, None, None, cfg)
+    _check_head_out(out, None, None, cfg)
+    s = cfg.used_samples
     logits, cand = out[..., :s + 1].float(), out[..., s + 1:2 * s + 1].float()
     p_empty = torch.softmax(logits, dim=-1)[..., 0]
     kb = torch.argmax(logits[..., 1:], dim=-1, keepdim=True)
