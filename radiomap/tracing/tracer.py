@@ -319,7 +319,7 @@ def _cone_meets(dx: float, dy: float, dz: float, ax: float, ay: float, az: float
     return (y * c - x * s <= r + tol + slack) or (d2 <= (r + tol + slack) ** 2)
 
 
-def _ball_tree(ctr: np.ndarray, rad: np.ndarray, leaf: int = 4, key: np.ndarray | None = None):
+def _ball_tree(ctr: np.ndarray, rad: np.ndarray, leaf: int = 4):
     """Balanced binary tree of balls (centres (K, 3), radii (K,)) for the compiled cone join.
 
     Heap layout: node ``j`` has children ``2 j + 1``, ``2 j + 2``; the root covers every ball, each node's range
@@ -348,7 +348,7 @@ def _ball_tree(ctr: np.ndarray, rad: np.ndarray, leaf: int = 4, key: np.ndarray 
             continue
         # sort each node's members along its longest extent (stable: deterministic)
         owner = np.repeat(nodes, hi[nodes] - lo[nodes])
-        pts = (ctr if key is None else key)[order]
+        pts = ctr[order]
         big = np.full((len(nodes), pts.shape[1]), -np.inf)
         small = np.full((len(nodes), pts.shape[1]), np.inf)
         np.maximum.at(big, owner - first, pts)
@@ -1145,7 +1145,7 @@ def _kept(key: tuple, make):
     value = make()
     _read_only(value if isinstance(value, tuple) else (value,))  # shared by later traces
     while len(_DERIVED) >= _DERIVED_MAX:
-        _DERIVED.pop(next(iter(_DERIVED)))
+        _DERIVED.pop(next(iter(_DERIVED), None), None)  # another thread may have dropped it already
     _DERIVED[key] = value
     return value
 
@@ -1190,32 +1190,27 @@ def clear_geometry_cache(keep_facets: bool = False) -> None:
     _DERIVED.clear()
 
 
-def _scene_geometry(scene, nthreads: int) -> tuple[Facets, RayCaster]:
+def _scene_geometry(scene, nthreads: int) -> tuple[Facets, RayCaster, bytes]:
     """Facets (:func:`radiomap.geometry.facets.scene_facets`) and Open3D ray caster of a scene's meshes, kept for the
-    next trace of the same meshes: the key is a BLAKE2 digest of every object's vertices and triangles (in object
+    next trace of the same meshes, and their key: a BLAKE2 digest of every object's vertices and triangles (in object
     order) and ``nthreads``, so an edited mesh (even in place) is grouped again. One scene is kept. The facets are
-    shared by those traces (:attr:`Tracer.facets`), so their arrays are read-only."""
-    h = hashlib.blake2b(digest_size=20)
-    h.update(np.int64(nthreads).tobytes())
+    shared by those traces (:attr:`Tracer.facets`), so their arrays are read-only. The key is also part of the keys
+    of what :func:`_kept` derives from the ray caster (two scenes traced in two threads cannot mix them up)."""
     objs = scene.objects
-    if objs:  # every object's sizes, then all vertices, then all triangles: one update each
-        verts = [np.asarray(o.mesh.vertices, dtype=np.float64).reshape(-1) for o in objs]
-        tris = [np.asarray(o.mesh.triangles, dtype=np.int64).reshape(-1) for o in objs]
-        h.update(np.array([[len(v) // 3, len(f) // 3] for v, f in zip(verts, tris)], np.int64).tobytes())
-        h.update(np.concatenate(verts).tobytes())
-        h.update(np.concatenate(tris).tobytes())
-    key = h.digest()
+    verts = [np.asarray(o.mesh.vertices, dtype=np.float64).reshape(-1) for o in objs]
+    tris = [np.asarray(o.mesh.triangles, dtype=np.int64).reshape(-1) for o in objs]
+    sizes = np.array([[len(v) // 3, len(f) // 3] for v, f in zip(verts, tris)], np.int64).reshape(-1, 2)
+    key = _digest(np.int64(nthreads), sizes, np.concatenate(verts) if objs else np.zeros(0),
+                  np.concatenate(tris) if objs else np.zeros(0, np.int64))
     hit = _GEOMETRY.get(key)
     if hit is None:
         fc = scene_facets(scene)
-        for value in vars(fc).values():  # shared by later traces: a caller's write would change their paths
-            if isinstance(value, np.ndarray):
-                value.setflags(write=False)
+        _read_only(tuple(vars(fc).values()))  # shared by later traces: a caller's write would change their paths
         hit = (fc, RayCaster(fc.vertices, fc.triangles, nthreads=nthreads))
         _GEOMETRY.clear()
         _DERIVED.clear()
         _GEOMETRY[key] = hit
-    return hit
+    return hit + (key,)
 
 
 class Tracer:
@@ -1229,7 +1224,8 @@ class Tracer:
     Attributes (after a call)
     -------------------------
     n_rays : int
-        Rays handed to Open3D in the last call.
+        Rays handed to Open3D in the last call (by this thread; a later trace from the same BS reuses its hidden
+        facets and casts none of their cube-map rays, so it counts fewer).
     generated_scatterers : (S, 3) float64
         Scatterer points generated in the last call (world frame).
     generated_scatterer_ue : (S,) int64
@@ -1274,7 +1270,7 @@ class Tracer:
         self.stats = {"n_triangles": scene.n_triangles, "n_facets": 0, "pairs_order2": 0}
         if len(bs) == 0 or len(ue) == 0:
             return Paths(**meta)
-        fc, caster = _scene_geometry(scene, cfg.nthreads)
+        fc, caster, self._geometry_key = _scene_geometry(scene, cfg.nthreads)
         rays0 = caster.n_rays
         self.facets = fc
         self.stats["n_facets"] = len(fc)
@@ -1337,7 +1333,7 @@ class Tracer:
                     cand = np.flatnonzero(ok)
                     tv = time.perf_counter()
                     res, eps = int(cfg.visibility_resolution), float(cfg.eps_m)
-                    hidden = _kept(("hidden", _digest(p, cand, fc.center), res, eps),  # kept: the same BS again
+                    hidden = _kept(("hidden", self._geometry_key, _digest(p, cand), res, eps),  # kept: the same BS again
                                    lambda: hidden_facets(caster, fc, p, cand, res, eps)[0])
                     self._add_time("t_hidden_bs_s", tv)
                     ok = ok.copy()
