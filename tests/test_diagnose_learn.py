@@ -49,13 +49,14 @@ def test_diagnosis_decomposes_the_shipped_models_chamfer(capsys):
 
 def test_peak_precision_on_isolated_and_overlapping_paths():
     mod = _load()
+    from radiomap.channel.cir import cir_response
+
     beta = 100e6 / 245.76e6
-    t = np.arange(96)
+    fs = 245.76e6
 
     def cir(delays, gains):
-        s = np.sinc(beta * (t[None, :] - np.asarray(delays)[:, None]))
         ph = np.exp(1j * np.arange(4) * np.arange(1, len(delays) + 1)[:, None])      # (P, A) distinct phases
-        return (s.T[:, :, None] * (np.asarray(gains)[:, None] * ph)[None]).sum(1)
+        return cir_response(np.asarray(delays, float) / fs, np.asarray(gains, float), ph, fs, beta * fs, 96).T
 
     # example 0: LoS at 10.3 and two RPs far from everything; example 1: two RPs half a sample apart
     c = np.stack([cir([10.3, 40.6, 70.2], [1.0, 0.6, 0.6]), cir([10.3, 50.0, 50.5], [1.0, 0.6, 0.6])])

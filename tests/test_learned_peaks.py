@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from radiomap.constants import SPEED_OF_LIGHT
+from radiomap.channel.cir import cir_response
 from radiomap.learning import LearnModelConfig
 from radiomap.learning.features import PEAK_FLOOR_DB, cir_features, cir_peaks, sinc_peak_offset
 
@@ -17,10 +18,9 @@ C_TS = SPEED_OF_LIGHT / 245.76e6      # 1.22 m per delay sample
 def _cir(delays, gains, z=64, n_ant=4, seed=0):
     """(Z, A) CIR of band-limited paths at fractional ``delays`` [samples] with random antenna phases."""
     rng = np.random.default_rng(seed)
-    t = np.arange(z)
     ph = np.exp(1j * rng.uniform(0, 2 * np.pi, (len(delays), n_ant)))
-    s = np.sinc(BETA * (t[None, :] - np.asarray(delays, float)[:, None]))        # (P, Z)
-    return (s.T[:, :, None] * (np.asarray(gains)[:, None] * ph)[None]).sum(1)
+    fs = 245.76e6
+    return cir_response(np.asarray(delays, float) / fs, np.asarray(gains, float), ph, fs, BETA * fs, z).T
 
 
 @pytest.mark.parametrize("d", [-0.5, -0.37, -0.1, 0.0, 0.23, 0.49])
