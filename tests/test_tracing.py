@@ -240,6 +240,30 @@ def test_los_blocked_matches_independent_segment_test():
     assert p.ue.tolist() == exp
 
 
+def test_blocked_compiled_rays_equal_numpy_and_an_independent_test(monkeypatch):
+    """RayCaster.blocked builds its rays in one compiled pass where numba runs: the same answers and ray counts as its
+    numpy steps, segments no longer than 2 eps_m free, and the answers of an independent segment-triangle test away
+    from grazing cases."""
+    from radiomap.geometry.raycast import RayCaster
+
+    sc = random_city(7, n_boxes=6, n_ue=2, ground=True, extent=25.0)
+    mesh, _ = sc.merged_mesh()
+    rng = np.random.default_rng(3)
+    a = rng.uniform(-30, 30, (400, 3)) * [1, 1, 0.3] + [0, 0, 4]
+    b = rng.uniform(-30, 30, (400, 3)) * [1, 1, 0.3] + [0, 0, 4]
+    b[:20] = a[:20] + rng.normal(size=(20, 3)) * 1e-4  # shorter than 2 eps_m: free
+    out = {}
+    for flag in ("1", "0"):
+        monkeypatch.setenv("RADIOMAP_JIT", flag)
+        rc = RayCaster(mesh.vertices, mesh.triangles)
+        out[flag] = (rc.blocked(a, b, 1e-3), rc.n_rays)
+    assert np.array_equal(out["1"][0], out["0"][0]) and out["1"][1] == out["0"][1] == 380
+    assert not out["1"][0][:20].any() and 50 < out["1"][0].sum() < 380
+    tri = [mesh.vertices[mesh.triangles[:, k]] for k in range(3)]
+    exp = np.array([seg_blocked(x, y, *tri) for x, y in zip(a, b)])
+    assert (exp != out["1"][0]).sum() <= 2  # float32 casting against the float64 reference: grazing rays only
+
+
 # ---------------------------------------------------------------------- facets
 def test_grid_wall_is_one_facet_and_traces_like_one_quad():
     walls = []

@@ -50,7 +50,7 @@ def test_ue_side_regions_hold_every_image_that_reaches_a_ue():
         for side, sgn in ((0, 1.0), (1, -1.0)):
             on = np.flatnonzero(sgn * sd[:, k] > 1e-9)
             if len(on) == 0:
-                assert creg[k, side, 5] == 0.0 and not inside(creg, k, side, *fc.center[k], fc.center[k], 1.0, 1e-9)
+                assert creg[k, side, 5] == 0.0 and not inside(creg, k, side, *fc.center[k], *fc.center[k], 1.0, 1e-9)
                 continue
             wide = creg[k, side, 3] <= -1.0
             narrow += not wide
@@ -63,13 +63,13 @@ def test_ue_side_regions_hold_every_image_that_reaches_a_ue():
                 d = (p - up) / np.linalg.norm(p - up)
                 s = rng.choice([0.0, rng.uniform(0, 5), rng.uniform(5, 500)])
                 img = p + s * d
-                assert inside(creg, k, side, *img, fc.center[k], fc.radius[k], 1e-9)
+                assert inside(creg, k, side, *img, *fc.center[k], fc.radius[k], 1e-9)
                 for j in owner[int(k)]:
-                    assert inside(nreg, j, side, *img, n_ctr[j], n_rad[j] * (1 + 1e-9), 1e-9)
+                    assert inside(nreg, j, side, *img, *n_ctr[j], n_rad[j] * (1 + 1e-9), 1e-9)
                 checked += 1
                 if not wide:  # far behind the mirrored UE: outside (the test can fail)
                     far = p - 1e4 * d
-                    rejected += not inside(creg, k, side, *far, fc.center[k], fc.radius[k], 1e-9)
+                    rejected += not inside(creg, k, side, *far, *fc.center[k], fc.radius[k], 1e-9)
     assert checked > 300 and narrow > 20 and rejected > 0.9 * 10 * narrow
 
 

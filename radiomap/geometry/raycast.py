@@ -15,6 +15,8 @@ import threading
 
 import numpy as np
 
+from ..jit import jit_enabled, njit
+
 __all__ = ["RayCaster", "points_inside", "points_enclosed"]
 
 log = logging.getLogger(__name__)
@@ -97,15 +99,24 @@ class RayCaster:
         out = np.zeros(len(origins), dtype=bool)
         if self._scene is None or len(origins) == 0:
             return out
-        d = targets - origins
-        length = np.linalg.norm(d, axis=1)
-        todo = np.flatnonzero(length > 2.0 * eps_m)
-        if len(todo) == 0:
-            return out
-        u = d[todo] / length[todo, None]
-        o = origins[todo] + eps_m * u
-        dirs = u * (length[todo] - 2.0 * eps_m)[:, None]
-        hit = self._scene.test_occlusions(self._rays(o, dirs), tnear=0.0, tfar=1.0, nthreads=self.nthreads).numpy()
+        if jit_enabled():  # the same rays in one compiled pass (the numpy steps below cost more than the cast)
+            todo, r = _segment_rays_kernel(np.ascontiguousarray(origins), np.ascontiguousarray(targets),
+                                           float(eps_m), self.center.astype(np.float64))
+            if len(todo) == 0:
+                return out
+            self._counts.n = self.n_rays + len(r)
+            rays = _o3d().core.Tensor(r)
+        else:
+            d = targets - origins
+            length = np.linalg.norm(d, axis=1)
+            todo = np.flatnonzero(length > 2.0 * eps_m)
+            if len(todo) == 0:
+                return out
+            u = d[todo] / length[todo, None]
+            o = origins[todo] + eps_m * u
+            dirs = u * (length[todo] - 2.0 * eps_m)[:, None]
+            rays = self._rays(o, dirs)
+        hit = self._scene.test_occlusions(rays, tnear=0.0, tfar=1.0, nthreads=self.nthreads).numpy()
         out[todo] = hit.astype(bool)
         return out
 
@@ -165,6 +176,32 @@ class RayCaster:
         ok = np.isfinite(t)
         tri = np.where(ok, res["primitive_ids"].numpy().astype(np.int64), -1)
         return np.where(ok, t + tnear_m, np.inf), tri
+
+
+@njit
+def _segment_rays_kernel(origins: np.ndarray, targets: np.ndarray, eps: float, center: np.ndarray):
+    """:meth:`RayCaster.blocked`'s rays in its numpy formulas: the segments longer than ``2 eps`` (indices (M,)) and
+    their rays (M, 6) float32 (origin moved by ``-center`` and stepped ``eps`` in, direction spanning the rest)."""
+    n = origins.shape[0]
+    todo = np.empty(n, np.int64)
+    m = 0
+    for i in range(n):
+        d0, d1, d2 = targets[i, 0] - origins[i, 0], targets[i, 1] - origins[i, 1], targets[i, 2] - origins[i, 2]
+        if np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) > 2.0 * eps:
+            todo[m] = i
+            m += 1
+    r = np.empty((m, 6), np.float32)
+    for j in range(m):
+        i = todo[j]
+        d0, d1, d2 = targets[i, 0] - origins[i, 0], targets[i, 1] - origins[i, 1], targets[i, 2] - origins[i, 2]
+        length = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        u0, u1, u2 = d0 / length, d1 / length, d2 / length
+        rest = length - 2.0 * eps
+        r[j, 0] = (origins[i, 0] + eps * u0) - center[0]
+        r[j, 1] = (origins[i, 1] + eps * u1) - center[1]
+        r[j, 2] = (origins[i, 2] + eps * u2) - center[2]
+        r[j, 3], r[j, 4], r[j, 5] = u0 * rest, u1 * rest, u2 * rest
+    return todo[:m], r
 
 
 def points_inside(scene, points: np.ndarray, nrays: int = 3) -> tuple[np.ndarray, np.ndarray]:

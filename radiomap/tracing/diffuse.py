@@ -234,9 +234,17 @@ def scattering_pattern(k_i: np.ndarray, k_s: np.ndarray, normal: np.ndarray, pat
             / (lam * pattern_normalisation(alpha_r, cos_i) + (1.0 - lam) * pattern_normalisation(alpha_i, cos_i)))
 
 
+def object_materials(scene) -> list:
+    """Each object's :class:`~radiomap.scene.Material` (n_objects,), looked up once per distinct name (a city read
+    with ``merge_shapes=False`` has thousands of objects and a few materials)."""
+    names = [o.material for o in scene.objects]
+    found = {n: scene.material(n) for n in dict.fromkeys(names)}
+    return [found[n] for n in names]
+
+
 def reflection_reduction(scene) -> np.ndarray:
     """(n_objects,) ``R = sqrt(1 - S^2)`` of each object's material (1 where S = 0)."""
-    s = np.array([scene.material(o.material).scattering_coefficient for o in scene.objects], dtype=np.float64)
+    s = np.array([m.scattering_coefficient for m in object_materials(scene)], dtype=np.float64)
     return np.sqrt(1.0 - s * s).reshape(-1)
 
 
@@ -520,7 +528,7 @@ def trace_diffuse(tracer, scene, fc: Facets, caster: RayCaster, eta_obj: np.ndar
     """
     cfg = tracer.cfg
     width = max(2, cfg.max_order)
-    mats = [scene.material(o.material) for o in scene.objects]
+    mats = object_materials(scene)
     s_obj = np.array([m.scattering_coefficient for m in mats], dtype=np.float64).reshape(-1)
     empty = Paths(points=np.zeros((0, width, 3)), facets=np.zeros((0, width), np.int64),
                   objects=np.zeros((0, width), np.int64), kinds=np.zeros((0, width), np.int64), **meta)

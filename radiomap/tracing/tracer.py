@@ -49,9 +49,9 @@ Exact pruning: each step below removes only candidates that provably give no pat
 7. *UE beams* (with ``visibility`` on): the UE lies on the ray from ``I_n`` through the point on
    ``f_n``, so inside the chain's last beam; (chain, UE) candidates come from the same circular-cone
    test on a spatial index of the UE samples (a sparse join instead of the dense chain x UE matrix).
-   Compiled, at the last order, the join runs while the chains are extended
-   (:func:`_child_ue_walk`, on the polygon cut by step 8), and only chains with a candidate UE are built (on Munich x 100 UEs,
-   77k of 1.36 M second-order chains).
+   Compiled, at the last order, the join runs while the chains are extended (:func:`_ue_loop_pairs` or
+   :func:`_child_ue_walk`, on the polygon cut by step 8), and only chains with a candidate UE are built (on Munich x
+   100 UEs, 77k of 1.36 M second-order chains).
 8. *Lit polygons* (compiled kernels, ``inside_tol_m <= 1e-9``; :func:`_lit_rows_kernel`): the point ``p_m`` on ``f_m`` lies
    in a convex polygon ``A_m``: ``A_1`` is ``f_1``'s hull, and ``A_(m+1)`` is ``f_(m+1)``'s hull cut
    (Sutherland-Hodgman) to the beam from ``I_m`` through ``A_m``: the side planes through ``I_m``
@@ -99,7 +99,11 @@ balls (:func:`_ball_tree`; a node is opened when its ball passes the member test
 the ball's centre, with the node's radius and distance in the slacks, so no passing member is missed)
 and gives the numpy two-level join's pairs (tests compare both); the numpy code (``RADIOMAP_JIT=0`` or
 without numba) runs steps 1-7 without step 8, so it keeps a superset of the compiled candidates and
-finds the same paths (tests compare both).
+finds the same paths (tests compare both). The leaves' cheap member tests and the few-UE joins run as branch-free
+loops over coordinates stored by axis, which the compiler vectorises, before the exact tests on the members that
+pass; the kernels called per pair take few arrays (in numba each array argument costs: splitting the per-pair UE join
+out of one 28-argument call took a third off the extension tests on Munich). At the last order the
+(chain, UE) pairs' side, length and in-facet tests are compiled too (:func:`_ue_crossings_kernel`).
 
 Chains are produced and evaluated in chunks of ``chunk`` rows (memory stays bounded whatever the
 number of chains), sorted by facet sequence, so within a link the paths come out in the same order
@@ -154,7 +158,7 @@ from ..geometry.frames import angles_to_directions, directions_to_angles
 from ..geometry.raycast import RayCaster
 from ..jit import jit_enabled, njit
 from .config import TraceConfig
-from .diffuse import reflection_reduction, trace_diffuse
+from .diffuse import object_materials, reflection_reduction, trace_diffuse
 from .gains import specular_polarisation_factor, unit_vectors
 from .paths import ORDER_SCATTER, Paths
 from .visibility import DepthCubeMap, hidden_facets
@@ -382,16 +386,16 @@ _NO_TWO = np.zeros(0, np.bool_)
 
 
 @njit
-def _in_region(reg: np.ndarray, k: int, side: int, a0: float, a1: float, a2: float, ctr: np.ndarray, r: float,
-               tol: float) -> bool:
+def _in_region(reg: np.ndarray, k: int, side: int, a0: float, a1: float, a2: float, c0: float, c1: float, c2: float,
+               r: float, tol: float) -> bool:
     """Whether the point ``a`` lies in the UE-side region ``reg[k, side]`` (:func:`_ue_side_regions`) of a ball of
-    centre ``ctr`` and radius ``r``: within ``r`` (plus ``tol`` and a ``1e-9 (1 + |a - ctr|)`` rounding slack) of
-    the cone of directions from ``ctr`` (exact distance to the cone: with ``x`` along the axis and ``y`` across,
+    centre ``c`` and radius ``r`` (scalars: each array a numba call takes costs): within ``r`` (plus ``tol`` and a
+    ``1e-9 (1 + |a - c|)`` rounding slack) of the cone of directions from ``c`` (exact distance to the cone: with ``x`` along the axis and ``y`` across,
     inside when ``y cos - x sin <= 0``, else ``y cos - x sin`` where the nearest point is on the cone's surface
     (``x cos + y sin >= 0``), else the distance to the apex); a side without UE samples holds nothing."""
     if not reg[k, side, 5] > 0.0:
         return False
-    d0, d1, d2 = a0 - ctr[0], a1 - ctr[1], a2 - ctr[2]
+    d0, d1, d2 = a0 - c0, a1 - c1, a2 - c2
     dd = d0 * d0 + d1 * d1 + d2 * d2
     x = d0 * reg[k, side, 0] + d1 * reg[k, side, 1] + d2 * reg[k, side, 2]
     y = np.sqrt(max(dd - x * x, 0.0))
@@ -508,15 +512,16 @@ def _ue_side_regions(ue: np.ndarray, cols: np.ndarray, normal: np.ndarray, offse
 
 
 @njit
-def _node_regions(reg: np.ndarray, lo: np.ndarray, hi: np.ndarray, members: np.ndarray, n_rad: np.ndarray
-                  ) -> np.ndarray:
-    """UE-side regions (N, 2, 6) of the nodes of a :func:`_ball_tree` over the columns of ``reg``: per side, one cone
-    holding the cones of the node's members (as in :func:`_ue_side_regions`); a point in a member's region of one
-    side lies within the node's radius of the node's cone of that side (the node's ball holds the member's)."""
-    n_nodes = lo.shape[0]
-    out = np.zeros((n_nodes, 2, 6))
-    for j in range(n_nodes):
-        if not n_rad[j] >= 0.0:
+def _node_regions(reg: np.ndarray, lo: np.ndarray, hi: np.ndarray, members: np.ndarray, n_rad: np.ndarray,
+                  mod: int, r0: int, r1: int) -> np.ndarray:
+    """UE-side regions (N, 2, 6) of the nodes ``j`` with ``r0 <= j % mod < r1`` of a :func:`_ball_tree` over the
+    columns of ``reg`` (the others zero; every level has about the same work, so these residues share it evenly):
+    per side, one cone holding the cones of the node's members (as in :func:`_ue_side_regions`); a point in a
+    member's region of one side lies within the node's radius of the node's cone of that side (the node's ball holds
+    the member's)."""
+    out = np.zeros((lo.shape[0], 2, 6))
+    for j in range(lo.shape[0]):
+        if not (r0 <= j % mod < r1 and n_rad[j] >= 0.0):
             continue
         for side in range(2):
             sx = sy = sz = 0.0
@@ -565,14 +570,16 @@ def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, 
                w: bool, ctr: np.ndarray, rad: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray,
                hi: np.ndarray, members: np.ndarray, depth: int, tol: float, pl: np.ndarray, po: np.ndarray, pc: int,
                pa: float, out_r: np.ndarray, out_k: np.ndarray, n: int, stack: np.ndarray, hn: np.ndarray,
-               ho: float, creg: np.ndarray, nreg: np.ndarray, cpl: np.ndarray, ctwo: np.ndarray):
+               ho: float, creg: np.ndarray, nreg: np.ndarray, cpl: np.ndarray, ctwo: np.ndarray, soa: np.ndarray,
+               msk: np.ndarray):
     """One row of :func:`_tree_pairs_kernel` (apex ``a``, unit axis ``x``, cone cos / sin, ``wide``; side planes
     ``pl[:pc]`` with offsets ``po``; a column must also lie strictly in the half-space ``hn . x - ho > tol``, a ball
     reach into it; ``hn = 0``, ``ho = -inf``: none). With UE-side regions (``creg`` (K, 2, 6) per column and
     ``nreg`` (N, 2, 6) per node, :func:`_ue_side_regions`; empty: none) a column must also have the apex strictly on
     a reflecting side of its plane ``cpl`` (K, 4) (two-sided ``ctwo``) and in its region of that side, a node in one
     of its two regions (:func:`_in_region`). Appends (row, column) pairs at ``n`` (the arrays must hold ``n`` plus
-    every column: no arrays are returned, which costs in numba); returns the new count and the member tests."""
+    every column: no arrays are returned, which costs in numba); ``soa`` (4, K): the columns' centres and radii in
+    the order of ``members``; ``msk``: scratch of at least a leaf's size. Returns the new count and the member tests."""
     tests = 0
     start = n
     first_leaf = (1 << depth) - 1
@@ -601,8 +608,10 @@ def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, 
         if not (w or _cone_meets(n_ctr[j, 0] - a0, n_ctr[j, 1] - a1, n_ctr[j, 2] - a2, x0, x1, x2, r * (1.0 + 1e-9),
                                  c, s, tol)):
             continue
-        if nreg.shape[0] and not (_in_region(nreg, j, 0, a0, a1, a2, n_ctr[j], r * (1.0 + 1e-9), tol)
-                                  or _in_region(nreg, j, 1, a0, a1, a2, n_ctr[j], r * (1.0 + 1e-9), tol)):
+        if nreg.shape[0] and not (_in_region(nreg, j, 0, a0, a1, a2, n_ctr[j, 0], n_ctr[j, 1], n_ctr[j, 2],
+                                             r * (1.0 + 1e-9), tol)
+                                  or _in_region(nreg, j, 1, a0, a1, a2, n_ctr[j, 0], n_ctr[j, 1], n_ctr[j, 2],
+                                                r * (1.0 + 1e-9), tol)):
             continue
         if j < first_leaf:
             for ch_j in (2 * j + 2, 2 * j + 1):
@@ -610,25 +619,34 @@ def _tree_walk(row: int, a0: float, a1: float, a2: float, x0: float, x1: float, 
                     stack[top] = ch_j
                     top += 1
             continue
-        for jj in range(lo[j], hi[j]):
+        m0, m1 = lo[j], hi[j]
+        tests += m1 - m0
+        # the cheap member tests branch-free on the leaf's balls in tree order (soa: x, y, z, radius; the compiler
+        # vectorises these loops), in _cone_meets' formulas: the half-space, the cone, then the side planes with the
+        # row's largest slack (no sqrt; drops only what the exact slack below drops too)
+        for jj in range(m0, m1):
+            cx, cy, cz, rk = soa[0, jj], soa[1, jj], soa[2, jj], soa[3, jj]
+            ok = hn[0] * cx + hn[1] * cy + hn[2] * cz - ho + rk > tol
+            dx, dy, dz = cx - a0, cy - a1, cz - a2
+            d2 = dx * dx + dy * dy + dz * dz
+            xx = dx * x0 + dy * x1 + dz * x2
+            yy = np.sqrt(max(d2 - xx * xx, 0.0))
+            lim = rk + tol + 1e-9 * (1.0 + np.sqrt(d2))
+            msk[jj - m0] = ok & (w | (yy * c - xx * s <= lim) | (d2 <= lim * lim))
+        for e in range(pc):
+            p0, p1, p2, pe = pl[e, 0], pl[e, 1], pl[e, 2], po[e]
+            for jj in range(m0, m1):
+                msk[jj - m0] &= not (p0 * soa[0, jj] + p1 * soa[1, jj] + p2 * soa[2, jj] - pe < -soa[3, jj] - node_tol)
+        for jj in range(m0, m1):
+            if not msk[jj - m0]:
+                continue
             k = members[jj]
-            tests += 1
-            if not hn[0] * ctr[k, 0] + hn[1] * ctr[k, 1] + hn[2] * ctr[k, 2] - ho + rad[k] > tol:
-                continue
-            out = False  # first the side planes with the row's largest slack (no sqrt; drops only what the exact
-            for e in range(pc):  # slack below drops too)
-                if pl[e, 0] * ctr[k, 0] + pl[e, 1] * ctr[k, 1] + pl[e, 2] * ctr[k, 2] - po[e] < -rad[k] - node_tol:
-                    out = True
-                    break
-            if out:
-                continue
-            if not (w or _cone_meets(ctr[k, 0] - a0, ctr[k, 1] - a1, ctr[k, 2] - a2, x0, x1, x2, rad[k], c, s, tol)):
-                continue
             if creg.shape[0]:  # the apex on a reflecting side of plane k (step 2), in k's UE-side region (step 9)
                 sk = a0 * cpl[k, 0] + a1 * cpl[k, 1] + a2 * cpl[k, 2] - cpl[k, 3]
                 if not (abs(sk) > tol and (ctwo[k] or sk > 0)):
                     continue
-                if not _in_region(creg, k, 0 if sk > 0 else 1, a0, a1, a2, ctr[k], rad[k], tol):
+                if not _in_region(creg, k, 0 if sk > 0 else 1, a0, a1, a2, ctr[k, 0], ctr[k, 1], ctr[k, 2], rad[k],
+                                  tol):
                     continue
             inside = True
             ptol = tol
@@ -678,6 +696,7 @@ def _tree_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.
     out_r = np.empty(max(16, 4 * n_r), np.int64)
     out_k = np.empty(max(16, 4 * n_r), np.int64)
     stack = np.empty(2 * depth + 4, np.int64)
+    soa, msk = _tree_soa(ctr, rad, members)
     n = 0
     tests = 0
     hn = np.zeros(3)
@@ -689,25 +708,31 @@ def _tree_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.
             out_r, out_k = _grown(out_r, out_k, n, n + ctr.shape[0])
         n, t = _tree_walk(i, ap[i, 0], ap[i, 1], ap[i, 2], axis[i, 0], axis[i, 1], axis[i, 2], ch[i], sh[i], wide[i],
                           ctr, rad, n_ctr, n_rad, lo, hi, members, depth, tol, pl[i], po[i], pc[i], pa[i], out_r, out_k,
-                          n, stack, hn, ho, creg, nreg, cpl, ctwo)
+                          n, stack, hn, ho, creg, nreg, cpl, ctwo, soa, msk)
         tests += t
     return out_r[:n], out_k[:n], tests
 
 
 @njit
-def _child_ue_walk(p: int, buf: np.ndarray, c: int, k: int, ap: np.ndarray, a_new: float, apex: np.ndarray,
-                   hull: np.ndarray, hull_count: np.ndarray, normal: np.ndarray, offset: np.ndarray, tol: float,
-                   ue: np.ndarray, zero: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray,
-                   hi: np.ndarray, members: np.ndarray, depth: int, pl: np.ndarray, po: np.ndarray, hn: np.ndarray,
-                   out_r: np.ndarray, out_k: np.ndarray, n: int, stack: np.ndarray, loop: bool):
-    """Step 7 with 8 for one new chain p of the last order before it is built: its lit polygon ``buf[:c]`` (facet k's
-    hull cut to the parent's beam by :func:`_beam_cut`, ``c != 0``; a sliver or an overflow, ``c < 3``, is replaced by
-    k's hull), the circular cone and side planes of the beam from its image ``ap`` (at ``a_new`` from plane k) through
-    it, and the UE samples of the :func:`_ball_tree` ``n_*`` inside them (:func:`_tree_walk`) that lie strictly on the
-    reflecting side of plane k, the side of the parent's image ``apex`` (the side test of :meth:`Tracer._evaluate`,
-    here also on the tree's balls; with ``loop`` the same member tests on every UE sample instead of the walk, which
-    costs more than it saves for a few UE samples). Appends (p, UE) pairs at ``n`` (the arrays must hold ``n`` plus
-    every UE sample); returns the new count and the member tests."""
+def _tree_soa(ctr: np.ndarray, rad: np.ndarray, members: np.ndarray):
+    """The balls' centres and radii (4, K) in the order of a :func:`_ball_tree`'s ``members``, and a scratch mask
+    (K,) for :func:`_tree_walk`."""
+    k = members.shape[0]
+    soa = np.empty((4, k))
+    for jj in range(k):
+        m = members[jj]
+        soa[0, jj], soa[1, jj], soa[2, jj], soa[3, jj] = ctr[m, 0], ctr[m, 1], ctr[m, 2], rad[m]
+    return soa, np.zeros(max(k, 1), np.bool_)
+
+
+@njit
+def _lit_cone(buf: np.ndarray, c: int, k: int, ap: np.ndarray, a_new: float, hull: np.ndarray,
+              hull_count: np.ndarray):
+    """The circular cone around the beam from a new chain's image ``ap`` (at ``a_new`` from plane k) through its lit
+    polygon ``buf[:c]`` (facet k's hull cut to the parent's beam by :func:`_beam_cut`, ``c != 0``; a sliver or an
+    overflow, ``c < 3``, is replaced in ``buf`` by k's hull): returns the vertex count, the unit axis (to the
+    vertex mean) and the half-angle [rad] (the widest vertex by its cosine, one acos, 1e-7 rad more for its rounding
+    at small angles and ``1e-8 max(1, 1 / a_new)`` for the in-facet tolerance)."""
     if c < 3:  # a sliver or an overflow: k's hull
         c = hull_count[k]
         for j in range(c):
@@ -721,48 +746,20 @@ def _child_ue_walk(p: int, buf: np.ndarray, c: int, k: int, ap: np.ndarray, a_ne
     nn = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
     if nn > 0:
         x0, x1, x2 = x0 / nn, x1 / nn, x2 / nn
-    cmin = 1.0  # the widest vertex by its cosine, one acos (1e-7 rad more for its rounding at small angles)
+    cmin = 1.0
     for j in range(c):
         b0, b1, b2 = buf[j, 0] - ap[0], buf[j, 1] - ap[1], buf[j, 2] - ap[2]
         bn = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
         cmin = min(cmin, (b0 * x0 + b1 * x1 + b2 * x2) / bn if bn > 0.0 else -1.0)
-    half = np.arccos(max(-1.0, cmin)) + 1e-7 + 1e-8 * max(1.0, 1.0 / max(a_new, 1e-300))
-    # the UE strictly on the reflecting side of plane k: the side of the parent's image (I_n, the apex)
-    sk = 1.0 if apex[0] * normal[k, 0] + apex[1] * normal[k, 1] + apex[2] * normal[k, 2] > offset[k] else -1.0
-    for d in range(3):
-        hn[d] = sk * normal[k, d]
-    # the walk with the circular cone and the side only; the side planes (costlier to build) are then tested on
-    # the members it found, with _tree_walk's member test: the same members as one walk with the planes (the node
-    # tests only prune), and most new chains have none
-    n0 = n
-    if loop:  # few UE samples: _tree_walk's member tests on each, in index order (the same members, sorted)
-        ch_, sh_, w_, ho = np.cos(half), np.sin(half), half >= 0.5 * np.pi, sk * offset[k]
-        t = ue.shape[0]
-        # the largest margin of _cone_meets over the UE samples (in their tree's root ball): a UE whose
-        # y cos - x sin exceeds it (compared squared, no sqrt) fails _cone_meets
-        rmax = tol + 1e-9 * (1.0 + np.sqrt((n_ctr[0, 0] - ap[0]) ** 2 + (n_ctr[0, 1] - ap[1]) ** 2
-                                           + (n_ctr[0, 2] - ap[2]) ** 2) + max(n_rad[0], 0.0))
-        for u in range(ue.shape[0]):
-            if not hn[0] * ue[u, 0] + hn[1] * ue[u, 1] + hn[2] * ue[u, 2] - ho + zero[u] > tol:
-                continue
-            if not w_:
-                d0, d1, d2 = ue[u, 0] - ap[0], ue[u, 1] - ap[1], ue[u, 2] - ap[2]
-                dd = d0 * d0 + d1 * d1 + d2 * d2
-                xx = d0 * x0 + d1 * x1 + d2 * x2
-                bound = xx * sh_ + rmax
-                if dd > rmax * rmax * 1.0001 and (bound < 0.0 or (dd - xx * xx) * ch_ * ch_ > bound * bound * 1.0001):
-                    continue
-                if not _cone_meets(d0, d1, d2, x0, x1, x2, zero[u], ch_, sh_, tol):
-                    continue
-            out_r[n] = p
-            out_k[n] = u
-            n += 1
-    else:
-        n, t = _tree_walk(p, ap[0], ap[1], ap[2], x0, x1, x2, np.cos(half), np.sin(half), half >= 0.5 * np.pi, ue,
-                          zero, n_ctr, n_rad, lo, hi, members, depth, tol, pl, po, 0, a_new, out_r, out_k, n, stack, hn,
-                          sk * offset[k], _NO_REG, _NO_REG, _NO_PL, _NO_TWO)
-    if n == n0:
-        return n, t
+    return c, x0, x1, x2, np.arccos(max(-1.0, cmin)) + 1e-7 + 1e-8 * max(1.0, 1.0 / max(a_new, 1e-300))
+
+
+@njit
+def _in_lit_beam(buf: np.ndarray, c: int, ap: np.ndarray, a_new: float, ue: np.ndarray, zero: np.ndarray,
+                 pl: np.ndarray, po: np.ndarray, out_k: np.ndarray, n0: int, n: int, tol: float) -> int:
+    """Of the UE samples ``out_k[n0:n]`` found in a new chain's circular cone, those inside the side planes of the
+    beam from ``ap`` through its lit polygon ``buf[:c]`` (:func:`_poly_planes`, with the :func:`_beam_slack`
+    margins; the planes into ``pl``, ``po``), kept in order at ``n0``; returns the new end."""
     _poly_planes(buf, c, ap, pl)
     for e in range(c):
         po[e] = pl[e, 0] * ap[0] + pl[e, 1] * ap[1] + pl[e, 2] * ap[2]
@@ -782,7 +779,75 @@ def _child_ue_walk(p: int, buf: np.ndarray, c: int, k: int, ap: np.ndarray, a_ne
         if inside:
             out_k[m] = u
             m += 1
-    return m, t
+    return m
+
+
+@njit
+def _ue_loop_pairs(p: int, ap: np.ndarray, x0: float, x1: float, x2: float, half: float, hn: np.ndarray, ho: float,
+                   ue_t: np.ndarray, zero: np.ndarray, root_c: np.ndarray, root_r: float, tol: float, msk: np.ndarray,
+                   out_r: np.ndarray, out_k: np.ndarray, n: int) -> int:
+    """:func:`_tree_walk`'s member tests (the side ``hn . u - ho > tol``, the circular cone from ``ap``, axis ``x``)
+    on every UE sample in index order (the same members, sorted): first the side and a pre-test for all of them in
+    one branch-free pass over ``ue_t`` (3, U), the coordinates by axis, into ``msk`` (U,) (the compiler vectorises
+    it; the pre-test drops only what :func:`_cone_meets` drops, a NaN fails both), then the exact cone test on those
+    that pass. Appends (p, UE) pairs at ``n``; returns the new count."""
+    ch_, sh_, w_ = np.cos(half), np.sin(half), half >= 0.5 * np.pi
+    # the largest margin of _cone_meets over the UE samples (in their tree's root ball): a UE whose
+    # y cos - x sin exceeds it (compared squared, no sqrt) fails _cone_meets
+    rmax = tol + 1e-9 * (1.0 + np.sqrt((root_c[0] - ap[0]) ** 2 + (root_c[1] - ap[1]) ** 2
+                                       + (root_c[2] - ap[2]) ** 2) + max(root_r, 0.0))
+    h0, h1, h2, a0, a1, a2 = hn[0], hn[1], hn[2], ap[0], ap[1], ap[2]
+    r2, c2 = rmax * rmax * 1.0001, ch_ * ch_
+    ux, uy, uz = ue_t[0], ue_t[1], ue_t[2]
+    hits = 0
+    for u in range(ux.shape[0]):
+        side = h0 * ux[u] + h1 * uy[u] + h2 * uz[u] - ho > tol  # zero[u] is 0: adding it changes no comparison
+        d0, d1, d2 = ux[u] - a0, uy[u] - a1, uz[u] - a2
+        dd = d0 * d0 + d1 * d1 + d2 * d2
+        xx = d0 * x0 + d1 * x1 + d2 * x2
+        bound = xx * sh_ + rmax
+        near = (dd <= r2) | ((bound >= 0.0) & ((dd - xx * xx) * c2 <= bound * bound * 1.0001))
+        ok = side & (w_ | near)
+        msk[u] = ok
+        hits += ok
+    if hits:
+        for u in range(ux.shape[0]):
+            if not msk[u]:
+                continue
+            if not (w_ or _cone_meets(ux[u] - a0, uy[u] - a1, uz[u] - a2, x0, x1, x2, zero[u], ch_, sh_, tol)):
+                continue
+            out_r[n] = p
+            out_k[n] = u
+            n += 1
+    return n
+
+
+@njit
+def _child_ue_walk(p: int, buf: np.ndarray, c: int, k: int, ap: np.ndarray, a_new: float, sk: float,
+                   hull: np.ndarray, hull_count: np.ndarray, normal: np.ndarray, offset: np.ndarray, tol: float,
+                   ue: np.ndarray, zero: np.ndarray, n_ctr: np.ndarray, n_rad: np.ndarray, lo: np.ndarray,
+                   hi: np.ndarray, members: np.ndarray, depth: int, pl: np.ndarray, po: np.ndarray, hn: np.ndarray,
+                   out_r: np.ndarray, out_k: np.ndarray, n: int, stack: np.ndarray, ue_soa: np.ndarray,
+                   ue_msk: np.ndarray):
+    """Step 7 with 8 for one new chain p of the last order before it is built, for many UE samples (else the caller
+    runs :func:`_ue_loop_pairs`): the circular cone (:func:`_lit_cone`) and side planes (:func:`_in_lit_beam`) of
+    the beam from its image ``ap`` through its lit polygon ``buf[:c]``, and the UE samples of the :func:`_ball_tree`
+    ``n_*`` inside them (:func:`_tree_walk`) that lie strictly on the reflecting side ``sk`` of plane k, the side of
+    the parent's image (the side test of :meth:`Tracer._evaluate`, here also on the tree's balls). The walk runs with
+    the circular cone and the side only; the side planes (costlier to build) are then tested on the members it found
+    (the same members as one walk with the planes: the node tests only prune; most new chains have none). Appends
+    (p, UE) pairs at ``n`` (the arrays must hold ``n`` plus every UE sample); returns the new count and the member
+    tests."""
+    c, x0, x1, x2, half = _lit_cone(buf, c, k, ap, a_new, hull, hull_count)
+    for d in range(3):
+        hn[d] = sk * normal[k, d]
+    n0 = n
+    n, t = _tree_walk(p, ap[0], ap[1], ap[2], x0, x1, x2, np.cos(half), np.sin(half), half >= 0.5 * np.pi, ue,
+                      zero, n_ctr, n_rad, lo, hi, members, depth, tol, pl, po, 0, a_new, out_r, out_k, n, stack, hn,
+                      sk * offset[k], _NO_REG, _NO_REG, _NO_PL, _NO_TWO, ue_soa, ue_msk)
+    if n == n0:
+        return n, t
+    return _in_lit_beam(buf, c, ap, a_new, ue, zero, pl, po, out_k, n0, n, tol), t
 
 
 @njit
@@ -809,8 +874,9 @@ def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np
     With ``cut`` (``cone`` then holds the side planes of the beams through the parents' lit polygons, ``ecnt`` (R,) of
     them per row, ``dist_a`` (Q,) the apexes' distances to the last facet's plane), step 6 becomes the lit-polygon cut
     of step 8 of the module docstring: k's hull cut to the whole beam must keep a vertex; with ``ue_join`` too (the
-    last order) the cut polygon goes on to step 7 (:func:`_child_ue_walk` on the UE tree ``n_*``) and a pair is kept
-    only with a candidate UE. Returns the kept mask (P,), the apex's signed distance to plane k (P,), the (pair, UE)
+    last order) the cut polygon goes on to step 7 (:func:`_lit_cone`, then :func:`_ue_loop_pairs` on each UE sample
+    with ``ue_loop``, else :func:`_child_ue_walk` on the UE tree ``n_*``; then :func:`_in_lit_beam`) and a pair is
+    kept only with a candidate UE. Returns the kept mask (P,), the apex's signed distance to plane k (P,), the (pair, UE)
     candidates (sorted), the pairs through the cut and the UE member tests."""
     n = q.shape[0]
     keep = np.zeros(n, np.bool_)
@@ -821,6 +887,11 @@ def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np
     pl = np.zeros((cap_b, 3))
     po = np.zeros(cap_b)
     zero = np.zeros(ue.shape[0])
+    ue_t = np.ascontiguousarray(ue.T)  # by axis, for the vectorised pass of _ue_loop_pairs
+    msk = np.zeros(ue.shape[0], np.bool_)
+    ue_soa, ue_msk = _tree_soa(ue, zero, members)  # for the tree walk of many UE samples
+    root_c = n_ctr[0] if n_ctr.shape[0] else np.zeros(3)
+    root_r = n_rad[0] if n_rad.shape[0] else -1.0
     ap = np.zeros(3)
     hn = np.zeros(3)
     pr = np.empty(16, np.int64)
@@ -863,10 +934,22 @@ def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np
                 n0 = n_pairs
                 if n_pairs + ue.shape[0] > pr.shape[0]:  # room for every UE sample of this pair
                     pr, pu = _grown(pr, pu, n_pairs, n_pairs + ue.shape[0])
-                n_pairs, t = _child_ue_walk(p, buf, c, k, ap, abs(s), apex[i], hull, hull_count, normal, offset, tol,
-                                            ue, zero, n_ctr, n_rad, lo, hi, members, depth, pl, po, hn, pr, pu,
-                                            n_pairs, stack, ue_loop)
-                tests += t
+                # the UE strictly on the reflecting side of plane k: the side of the parent's image (I_n, the apex)
+                sk_ = 1.0 if a0 * normal[k, 0] + a1 * normal[k, 1] + a2 * normal[k, 2] > offset[k] else -1.0
+                if ue_loop:  # few UE samples: each tested (the calls kept short: each array passed costs here)
+                    c, x0, x1, x2, half = _lit_cone(buf, c, k, ap, abs(s), hull, hull_count)
+                    for d in range(3):
+                        hn[d] = sk_ * normal[k, d]
+                    n_pairs = _ue_loop_pairs(p, ap, x0, x1, x2, half, hn, sk_ * offset[k], ue_t, zero, root_c, root_r,
+                                             tol, msk, pr, pu, n_pairs)
+                    tests += ue.shape[0]
+                    if n_pairs > n0:
+                        n_pairs = _in_lit_beam(buf, c, ap, abs(s), ue, zero, pl, po, pu, n0, n_pairs, tol)
+                else:
+                    n_pairs, t = _child_ue_walk(p, buf, c, k, ap, abs(s), sk_, hull, hull_count, normal, offset, tol,
+                                                ue, zero, n_ctr, n_rad, lo, hi, members, depth, pl, po, hn, pr, pu,
+                                                n_pairs, stack, ue_soa, ue_msk)
+                    tests += t
                 if n_pairs == n0:
                     continue
             keep[p] = True
@@ -1057,6 +1140,41 @@ def _lit_rows_kernel(fac: np.ndarray, img: np.ndarray, sg: np.ndarray, dist_a: n
         for j in range(c):
             planes[i, j, 0], planes[i, j, 1], planes[i, j, 2] = pl[j, 0], pl[j, 1], pl[j, 2]
     return poly, cnt, planes, mean
+
+
+@njit
+def _ue_crossings_kernel(kk: np.ndarray, uu: np.ndarray, last: np.ndarray, i_n: np.ndarray, i_u: np.ndarray,
+                         i_v: np.ndarray, a_last: np.ndarray, sg_n: np.ndarray, ue: np.ndarray, normal: np.ndarray,
+                         offset: np.ndarray, basis_u: np.ndarray, basis_v: np.ndarray, tol: float, lmax2: float):
+    """The first tests of :meth:`Tracer._evaluate` on (chain ``kk``, UE ``uu``) pairs, compiled, in its formulas: the
+    UE strictly on the reflecting side of the last facet's plane (``su > tol``), within the length bound
+    (``|I_n - u|^2 <= lmax2``; inf: none), and where ``I_n -> u`` crosses that plane (fraction ``t = a / (a + su)``,
+    in-plane coordinates). Returns the pairs that pass (chains, UEs), their ``t`` and crossing ``u``, ``v``."""
+    n = kk.shape[0]
+    k_out = np.empty(n, np.int64)
+    u_out = np.empty(n, np.int64)
+    t_out = np.empty(n)
+    cu = np.empty(n)
+    cv = np.empty(n)
+    m = 0
+    for p in range(n):
+        k, u = kk[p], uu[p]
+        f = last[k]
+        su = (ue[u, 0] * normal[f, 0] + ue[u, 1] * normal[f, 1] + ue[u, 2] * normal[f, 2] - offset[f]) * sg_n[k]
+        if not su > tol:
+            continue
+        d0, d1, d2 = i_n[k, 0] - ue[u, 0], i_n[k, 1] - ue[u, 1], i_n[k, 2] - ue[u, 2]
+        if not d0 * d0 + d1 * d1 + d2 * d2 <= lmax2:
+            continue
+        a = a_last[k]
+        t = a / (a + su)
+        du = ue[u, 0] * basis_u[f, 0] + ue[u, 1] * basis_u[f, 1] + ue[u, 2] * basis_u[f, 2]
+        dv = ue[u, 0] * basis_v[f, 0] + ue[u, 1] * basis_v[f, 1] + ue[u, 2] * basis_v[f, 2]
+        k_out[m], u_out[m], t_out[m] = k, u, t
+        cu[m] = i_u[k] + t * (du - i_u[k])
+        cv[m] = i_v[k] + t * (dv - i_v[k])
+        m += 1
+    return k_out[:m], u_out[:m], t_out[:m], cu[:m], cv[:m]
 
 
 def _crossing_in_facet(fc: Facets, src: np.ndarray, src_u: np.ndarray, src_v: np.ndarray, dst: np.ndarray,
@@ -1276,10 +1394,9 @@ class Tracer:
         self.stats["n_facets"] = len(fc)
         self.stats["t_setup_s"] = time.perf_counter() - t0
         # one lookup per distinct material (a city read with merge_shapes=False has thousands of objects)
-        names, obj_mat = np.unique(np.array([o.material for o in scene.objects], dtype=object), return_inverse=True)
-        eta_mat = np.array([scene.material(n).complex_permittivity(scene.frequency_hz) for n in names],
-                           dtype=np.complex128)
-        eta_obj = eta_mat[np.asarray(obj_mat, dtype=np.int64).reshape(-1)] if len(names) else np.zeros(0, np.complex128)
+        mats = object_materials(scene)
+        eta_mat = {k: m.complex_permittivity(scene.frequency_hz) for k, m in {id(m): m for m in mats}.items()}
+        eta_obj = np.array([eta_mat[id(m)] for m in mats], dtype=np.complex128).reshape(-1)
         recs: list[_Rec] = []
         gen_pts = gen_ue = None
         if cfg.generate_scatterers and fc.n_triangles:
@@ -1473,8 +1590,7 @@ class Tracer:
         between ``I_n`` and the point on ``k``); and the chain's length lower bound (bounding-sphere
         gaps) stays within the length bound. ``cols`` restricts the facets ``k`` (a superset of
         every facet that can be next; default all). With ``ue`` (UE samples (U, 3); compiled, last order) step 7
-        runs here on each new chain's lit beam (:func:`_child_ue_walk` in :func:`_extend_tests_kernel`, on the lit
-        polygon cut there) and only chains with a candidate UE are built, with their pairs in ``ue_pairs``.
+        runs here on each new chain's lit beam (in :func:`_extend_tests_kernel`, on the lit polygon cut there) and only chains with a candidate UE are built, with their pairs in ``ue_pairs``.
         """
         n_f = len(fc)
         if len(ch) == 0 or n_f < 2:
@@ -1575,7 +1691,14 @@ class Tracer:
                            lambda sl: _ue_side_regions(rest[0], cols_[sl], *rest[1:]))
         creg = np.concatenate(out)
         _, n_rad, lo, hi, members, _ = tree
-        nreg = _node_regions(creg, lo, hi, members, n_rad)
+        mod = 64  # node residues, shared by the threads
+        out, starts = _in_parts(_node_regions, mod, self._threads(), 1,
+                                lambda sl: _node_regions(creg, lo, hi, members, n_rad, mod, sl.start, sl.stop))
+        nreg = np.zeros((len(lo), 2, 6))
+        res = np.arange(len(lo)) % mod
+        for o, a, b in zip(out, starts, list(starts[1:]) + [mod]):
+            sel = (res >= a) & (res < b)
+            nreg[sel] = o[sel]
         cpl = c(np.column_stack([fc.normal[cols], fc.offset[cols]]))
         return creg, nreg, cpl, c(fc.two_sided[cols], dtype=np.bool_)
 
@@ -1858,6 +1981,9 @@ class Tracer:
                 if ch.ue_pairs is not None:  # joined while the chains were built (_extend with ue), sorted by chain
                     pr = slice(bounds[j], bounds[j + 1])
                     rr, uu = ch.ue_pairs[0][pr] - k0, ch.ue_pairs[1][pr]
+                    if self._ue_csr is None:  # compiled (the join that gives them was)
+                        self._ue_crossings(b, p, ue, fc, caster, ch, rr + k0, uu, i_u, i_v, recs)
+                        continue
                 elif lit:
                     poly, cnt, planes, mean, live = self._lit_polygons(fc, ch, sl)
                     axis, half, wide = _poly_cone(poly, cnt, mean, i_n[sl], ch.a[sl, -1])
@@ -1895,6 +2021,30 @@ class Tracer:
         if len(recs) == 1:
             return recs[0]
         return _Rec(*(np.concatenate([getattr(r, k) for r in recs]) for k in _Rec.__dataclass_fields__))
+
+    def _ue_crossings(self, b: int, p: np.ndarray, ue: np.ndarray, fc: Facets, caster: RayCaster, ch: _Chains,
+                      kk: np.ndarray, uu: np.ndarray, i_u: np.ndarray, i_v: np.ndarray, recs: list) -> None:
+        """:meth:`_evaluate`'s side, length and in-facet tests on the (chain ``kk``, UE ``uu``) pairs of a join made
+        while the chains were built (compiled, :func:`_ue_crossings_kernel` on ``nthreads`` threads), then
+        :meth:`_trace_back` of those inside the last facet; appends its record to ``recs``."""
+        n = ch.fac.shape[1]
+        c = np.ascontiguousarray
+        lmax2 = self._lmax ** 2 if np.isfinite(self._lmax) else np.inf
+        self._count(f"o{n}_pairs_cone", len(kk))
+        args = (c(ch.fac[:, -1], dtype=np.int64), c(ch.img[:, -1]), c(i_u), c(i_v), c(ch.a[:, -1]), c(ch.sg[:, -1]),
+                c(ue, dtype=float), c(fc.normal), c(fc.offset), c(fc.basis_u), c(fc.basis_v),
+                float(self.cfg.side_tol_m), float(lmax2))
+        kk_, uu_ = c(kk, dtype=np.int64), c(uu, dtype=np.int64)
+        out, _ = _in_parts(_ue_crossings_kernel, len(kk_), self._threads(), 8192,
+                           lambda sl: _ue_crossings_kernel(kk_[sl], uu_[sl], *args))
+        kk, uu, t, cu, cv = (np.concatenate([o[i] for o in out]) for i in range(5))
+        self._count(f"o{n}_pairs_side", len(kk))
+        inside = fc.contains_uv(cu, cv, ch.fac[kk, -1], self.cfg.inside_tol_m)
+        src, dst = ch.img[kk[inside], -1], ue[uu[inside]]
+        q = src + t[inside, None] * (dst - src)
+        self._count(f"o{n}_pairs_in_last", len(q))
+        if len(q):
+            recs.append(self._trace_back(b, p, ue, fc, caster, ch, uu[inside], kk[inside], q))
 
     def _trace_back(self, b: int, p: np.ndarray, ue: np.ndarray, fc: Facets, caster: RayCaster, ch: _Chains,
                     uu: np.ndarray, kk: np.ndarray, q: np.ndarray) -> _Rec:
