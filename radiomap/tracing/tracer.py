@@ -101,8 +101,8 @@ and gives the numpy two-level join's pairs (tests compare both); the numpy code 
 without numba) runs steps 1-7 without step 8, so it keeps a superset of the compiled candidates and
 finds the same paths (tests compare both). The leaves' cheap member tests and the few-UE joins run as branch-free
 loops over coordinates stored by axis, which the compiler vectorises, before the exact tests on the members that
-pass; the kernels called per pair take few arrays (in numba each array argument costs: splitting the per-pair UE join
-out of one 28-argument call took a third off the extension tests on Munich). At the last order the
+pass. The per-pair UE join of the last order runs as three short calls (cone, UE pass, side planes) where it was one
+28-argument call: that took a third off the extension tests on Munich (measured, not explained). At the last order the
 (chain, UE) pairs' side, length and in-facet tests are compiled too (:func:`_ue_crossings_kernel`).
 
 Chains are produced and evaluated in chunks of ``chunk`` rows (memory stays bounded whatever the
@@ -389,7 +389,7 @@ _NO_TWO = np.zeros(0, np.bool_)
 def _in_region(reg: np.ndarray, k: int, side: int, a0: float, a1: float, a2: float, c0: float, c1: float, c2: float,
                r: float, tol: float) -> bool:
     """Whether the point ``a`` lies in the UE-side region ``reg[k, side]`` (:func:`_ue_side_regions`) of a ball of
-    centre ``c`` and radius ``r`` (scalars: each array a numba call takes costs): within ``r`` (plus ``tol`` and a
+    centre ``c`` and radius ``r``: within ``r`` (plus ``tol`` and a
     ``1e-9 (1 + |a - c|)`` rounding slack) of the cone of directions from ``c`` (exact distance to the cone: with ``x`` along the axis and ``y`` across,
     inside when ``y cos - x sin <= 0``, else ``y cos - x sin`` where the nearest point is on the cone's surface
     (``x cos + y sin >= 0``), else the distance to the apex); a side without UE samples holds nothing."""
@@ -783,25 +783,21 @@ def _in_lit_beam(buf: np.ndarray, c: int, ap: np.ndarray, a_new: float, ue: np.n
 
 
 @njit
-def _ue_loop_pairs(p: int, ap: np.ndarray, x0: float, x1: float, x2: float, half: float, hn: np.ndarray, ho: float,
-                   ue_t: np.ndarray, zero: np.ndarray, root_c: np.ndarray, root_r: float, tol: float, msk: np.ndarray,
+def _ue_loop_pairs(p: int, a0: float, a1: float, a2: float, x0: float, x1: float, x2: float, half: float, h0: float,
+                   h1: float, h2: float, ho: float, ue_t: np.ndarray, rmax: float, tol: float, msk: np.ndarray,
                    out_r: np.ndarray, out_k: np.ndarray, n: int) -> int:
     """:func:`_tree_walk`'s member tests (the side ``hn . u - ho > tol``, the circular cone from ``ap``, axis ``x``)
     on every UE sample in index order (the same members, sorted): first the side and a pre-test for all of them in
     one branch-free pass over ``ue_t`` (3, U), the coordinates by axis, into ``msk`` (U,) (the compiler vectorises
     it; the pre-test drops only what :func:`_cone_meets` drops, a NaN fails both), then the exact cone test on those
-    that pass. Appends (p, UE) pairs at ``n``; returns the new count."""
+    that pass; ``rmax``: the largest margin of :func:`_cone_meets` over the UE samples, a UE whose ``y cos - x sin``
+    exceeds it fails it). Appends (p, UE) pairs at ``n``; returns the new count."""
     ch_, sh_, w_ = np.cos(half), np.sin(half), half >= 0.5 * np.pi
-    # the largest margin of _cone_meets over the UE samples (in their tree's root ball): a UE whose
-    # y cos - x sin exceeds it (compared squared, no sqrt) fails _cone_meets
-    rmax = tol + 1e-9 * (1.0 + np.sqrt((root_c[0] - ap[0]) ** 2 + (root_c[1] - ap[1]) ** 2
-                                       + (root_c[2] - ap[2]) ** 2) + max(root_r, 0.0))
-    h0, h1, h2, a0, a1, a2 = hn[0], hn[1], hn[2], ap[0], ap[1], ap[2]
     r2, c2 = rmax * rmax * 1.0001, ch_ * ch_
     ux, uy, uz = ue_t[0], ue_t[1], ue_t[2]
     hits = 0
     for u in range(ux.shape[0]):
-        side = h0 * ux[u] + h1 * uy[u] + h2 * uz[u] - ho > tol  # zero[u] is 0: adding it changes no comparison
+        side = h0 * ux[u] + h1 * uy[u] + h2 * uz[u] - ho > tol  # (a UE sample is a ball of radius 0)
         d0, d1, d2 = ux[u] - a0, uy[u] - a1, uz[u] - a2
         dd = d0 * d0 + d1 * d1 + d2 * d2
         xx = d0 * x0 + d1 * x1 + d2 * x2
@@ -814,7 +810,7 @@ def _ue_loop_pairs(p: int, ap: np.ndarray, x0: float, x1: float, x2: float, half
         for u in range(ux.shape[0]):
             if not msk[u]:
                 continue
-            if not (w_ or _cone_meets(ux[u] - a0, uy[u] - a1, uz[u] - a2, x0, x1, x2, zero[u], ch_, sh_, tol)):
+            if not (w_ or _cone_meets(ux[u] - a0, uy[u] - a1, uz[u] - a2, x0, x1, x2, 0.0, ch_, sh_, tol)):
                 continue
             out_r[n] = p
             out_k[n] = u
@@ -936,12 +932,14 @@ def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np
                     pr, pu = _grown(pr, pu, n_pairs, n_pairs + ue.shape[0])
                 # the UE strictly on the reflecting side of plane k: the side of the parent's image (I_n, the apex)
                 sk_ = 1.0 if a0 * normal[k, 0] + a1 * normal[k, 1] + a2 * normal[k, 2] > offset[k] else -1.0
-                if ue_loop:  # few UE samples: each tested (the calls kept short: each array passed costs here)
+                if ue_loop:  # few UE samples: each one tested (short calls here: one 28-argument call cost more)
                     c, x0, x1, x2, half = _lit_cone(buf, c, k, ap, abs(s), hull, hull_count)
-                    for d in range(3):
-                        hn[d] = sk_ * normal[k, d]
-                    n_pairs = _ue_loop_pairs(p, ap, x0, x1, x2, half, hn, sk_ * offset[k], ue_t, zero, root_c, root_r,
-                                             tol, msk, pr, pu, n_pairs)
+                    # the largest margin of _cone_meets over the UE samples (in their tree's root ball)
+                    rmax = tol + 1e-9 * (1.0 + np.sqrt((root_c[0] - ap[0]) ** 2 + (root_c[1] - ap[1]) ** 2
+                                                       + (root_c[2] - ap[2]) ** 2) + max(root_r, 0.0))
+                    n_pairs = _ue_loop_pairs(p, ap[0], ap[1], ap[2], x0, x1, x2, half, sk_ * normal[k, 0],
+                                             sk_ * normal[k, 1], sk_ * normal[k, 2], sk_ * offset[k], ue_t, rmax, tol,
+                                             msk, pr, pu, n_pairs)
                     tests += ue.shape[0]
                     if n_pairs > n0:
                         n_pairs = _in_lit_beam(buf, c, ap, abs(s), ue, zero, pl, po, pu, n0, n_pairs, tol)
