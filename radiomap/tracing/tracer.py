@@ -380,6 +380,7 @@ def _ball_tree(ctr: np.ndarray, rad: np.ndarray, leaf: int = 4):
     return n_ctr, n_rad, lo, hi, order, depth
 
 
+_NO_TREE = _ball_tree(np.zeros((0, 3)), np.zeros(0))  # no UE samples (the extensions before the last)
 _NO_REG = np.zeros((0, 2, 6))  # no UE-side regions (the joins other than the last extension's)
 _NO_PL = np.zeros((0, 4))
 _NO_TWO = np.zeros(0, np.bool_)
@@ -1764,7 +1765,7 @@ class Tracer:
         if jit_enabled() and len(q):
             c = np.ascontiguousarray
             ecnt, dist_a = lit if lit is not None else (np.zeros(1, np.int64), np.zeros(1))
-            ue, tree = ue_tree if ue_tree is not None else (np.zeros((0, 3)), _ball_tree(np.zeros((0, 3)), np.zeros(0)))
+            ue, tree = ue_tree if ue_tree is not None else (np.zeros((0, 3)), _NO_TREE)
             n_ctr, n_rad, lo, hi, members, depth = tree
             q_, rr_, kk_ = c(q, dtype=np.int64), c(rr, dtype=np.int64), c(kk, dtype=np.int64)
             rest = (c(last, dtype=np.int64), c(apex, dtype=float), c(sg_last, dtype=float), c(cone, dtype=float),
