@@ -245,7 +245,10 @@ def test_blocked_compiled_rays_equal_numpy_and_an_independent_test(monkeypatch):
     numpy steps, segments no longer than 2 eps_m free, and the answers of an independent segment-triangle test away
     from grazing cases."""
     from radiomap.geometry.raycast import RayCaster
+    from radiomap.jit import jit_enabled
 
+    if not jit_enabled():
+        pytest.skip("numba not installed: only the numpy rays run")
     sc = random_city(7, n_boxes=6, n_ue=2, ground=True, extent=25.0)
     mesh, _ = sc.merged_mesh()
     rng = np.random.default_rng(3)
@@ -262,6 +265,74 @@ def test_blocked_compiled_rays_equal_numpy_and_an_independent_test(monkeypatch):
     tri = [mesh.vertices[mesh.triangles[:, k]] for k in range(3)]
     exp = np.array([seg_blocked(x, y, *tri) for x, y in zip(a, b)])
     assert (exp != out["1"][0]).sum() <= 2  # float32 casting against the float64 reference: grazing rays only
+
+
+def test_compiled_ue_crossings_equal_the_numpy_crossing_on_oblique_facets():
+    """tracer._ue_crossings_kernel (the last order's side, length and in-facet-coordinate tests, compiled) gives the
+    bits of _evaluate's numpy code on facets with oblique normals and bases (every component nonzero: the summation
+    order matters there; _dot3 sums as numpy's einsum), with and without a length bound."""
+    from radiomap.jit import jit_enabled
+
+    if not jit_enabled():
+        pytest.skip("numba not installed")
+    from radiomap.tracing import tracer as tracer_mod
+
+    rng = np.random.default_rng(5)
+    n_f, n_c, n_u, n_p = 40, 300, 30, 20000
+    normal = rng.normal(size=(n_f, 3))
+    normal /= np.linalg.norm(normal, axis=1)[:, None]
+    bu = np.cross(normal, rng.normal(size=(n_f, 3)))
+    bu /= np.linalg.norm(bu, axis=1)[:, None]
+    bv = np.cross(normal, bu)
+    offset = rng.normal(size=n_f) * 7.3
+    last = rng.integers(0, n_f, n_c)
+    i_n = rng.normal(size=(n_c, 3)) * 40.0
+    a = np.abs(rng.normal(size=n_c)) * 9.0 + 0.1
+    sg = rng.choice([-1.0, 1.0], n_c)
+    i_u, i_v = np.einsum("ij,ij->i", i_n, bu[last]), np.einsum("ij,ij->i", i_n, bv[last])
+    ue = rng.normal(size=(n_u, 3)) * 30.0
+    kk, uu = rng.integers(0, n_c, n_p), rng.integers(0, n_u, n_p)
+    x = rng.normal(size=(1000, 3)) * 11.1
+    y = rng.normal(size=(1000, 3)) * 3.7
+    assert np.array_equal([tracer_mod._dot3(*p, *q) for p, q in zip(x, y)], np.einsum("ij,ij->i", x, y))
+    for lmax in (np.inf, 60.0):
+        got = tracer_mod._ue_crossings_kernel(kk, uu, last, i_n, i_u, i_v, a, sg, ue, normal, offset, bu, bv, 1e-9,
+                                              lmax ** 2)
+        f = last[kk]
+        su = (np.einsum("ij,ij->i", ue[uu], normal[f]) - offset[f]) * sg[kk]
+        k2, u2, su = kk[su > 1e-9], uu[su > 1e-9], su[su > 1e-9]
+        if np.isfinite(lmax):
+            near = np.einsum("ij,ij->i", i_n[k2] - ue[u2], i_n[k2] - ue[u2]) <= lmax ** 2
+            k2, u2, su = k2[near], u2[near], su[near]
+        t = a[k2] / (a[k2] + su)
+        du, dv = np.einsum("ij,ij->i", ue[u2], bu[last[k2]]), np.einsum("ij,ij->i", ue[u2], bv[last[k2]])
+        exp = (k2, u2, t, i_u[k2] + t * (du - i_u[k2]), i_v[k2] + t * (dv - i_v[k2]))
+        assert 1000 < len(k2) < n_p
+        for g, e in zip(got, exp):
+            assert np.array_equal(g, e)
+
+
+def test_node_regions_in_parts_equal_one_call():
+    """Step 9's node regions computed by node residue in several parts (as on several threads) equal one call over
+    every residue, bit for bit."""
+    from radiomap.jit import jit_enabled
+
+    if not jit_enabled():
+        pytest.skip("numba not installed")
+    from radiomap.tracing import tracer as tracer_mod
+
+    sc = random_city(3, n_boxes=8, n_ue=6, ground=True, extent=30.0)
+    fc = scene_facets(sc)
+    tree = tracer_mod._ball_tree(fc.center, fc.radius, 4)
+    creg = tracer_mod._ue_side_regions(sc.ue_positions, np.arange(len(fc)), fc.normal, fc.offset, fc.hull,
+                                       fc.hull_count, fc.center, 1e-9)
+    _, n_rad, lo, hi, members, _ = tree
+    one = np.zeros((len(lo), 2, 6))
+    tracer_mod._node_regions(creg, lo, hi, members, n_rad, 64, 0, 64, one)
+    parts = np.zeros_like(one)
+    for r0, r1 in ((0, 5), (5, 6), (6, 40), (40, 64)):
+        tracer_mod._node_regions(creg, lo, hi, members, n_rad, 64, r0, r1, parts)
+    assert np.array_equal(one, parts) and (one[:, :, 5] > 0).sum() > 10
 
 
 # ---------------------------------------------------------------------- facets

@@ -72,10 +72,12 @@ class RayCaster:
         return getattr(self._counts, "n", 0)
 
     def _rays(self, origins: np.ndarray, directions: np.ndarray):
-        o3d = _o3d()
-        r = np.concatenate([origins - self.center, directions], axis=1).astype(np.float32)
-        self._counts.n = self.n_rays + len(r)
-        return o3d.core.Tensor(r)
+        return self._counted(np.concatenate([origins - self.center, directions], axis=1).astype(np.float32))
+
+    def _counted(self, rays: np.ndarray):
+        """Open3D tensor of the rays (R, 6) float32 (origin in the recentred frame, direction), counted."""
+        self._counts.n = self.n_rays + len(rays)
+        return _o3d().core.Tensor(rays)
 
     def blocked(self, origins: np.ndarray, targets: np.ndarray, eps_m: float = 1e-3) -> np.ndarray:
         """Whether each segment ``origins[i] -> targets[i]`` is blocked by a triangle.
@@ -104,8 +106,7 @@ class RayCaster:
                                            float(eps_m), self.center.astype(np.float64))
             if len(todo) == 0:
                 return out
-            self._counts.n = self.n_rays + len(r)
-            rays = _o3d().core.Tensor(r)
+            rays = self._counted(r)
         else:
             d = targets - origins
             length = np.linalg.norm(d, axis=1)

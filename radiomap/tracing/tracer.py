@@ -100,10 +100,9 @@ the ball's centre, with the node's radius and distance in the slacks, so no pass
 and gives the numpy two-level join's pairs (tests compare both); the numpy code (``RADIOMAP_JIT=0`` or
 without numba) runs steps 1-7 without step 8, so it keeps a superset of the compiled candidates and
 finds the same paths (tests compare both). The leaves' cheap member tests and the few-UE joins run as branch-free
-loops over coordinates stored by axis, which the compiler vectorises, before the exact tests on the members that
-pass. The per-pair UE join of the last order runs as three short calls (cone, UE pass, side planes) where it was one
-28-argument call: that took a third off the extension tests on Munich (measured, not explained). At the last order the
-(chain, UE) pairs' side, length and in-facet tests are compiled too (:func:`_ue_crossings_kernel`).
+loops over coordinates stored by axis (the UE pass compiles to SIMD instructions), then the exact tests on the members
+that pass. At the last order the (chain, UE) pairs' side, length and in-facet tests are compiled too
+(:func:`_ue_crossings_kernel`, summing as numpy's ``einsum`` does: :func:`_dot3`).
 
 Chains are produced and evaluated in chunks of ``chunk`` rows (memory stays bounded whatever the
 number of chains), sorted by facet sequence, so within a link the paths come out in the same order
@@ -514,13 +513,12 @@ def _ue_side_regions(ue: np.ndarray, cols: np.ndarray, normal: np.ndarray, offse
 
 @njit
 def _node_regions(reg: np.ndarray, lo: np.ndarray, hi: np.ndarray, members: np.ndarray, n_rad: np.ndarray,
-                  mod: int, r0: int, r1: int) -> np.ndarray:
-    """UE-side regions (N, 2, 6) of the nodes ``j`` with ``r0 <= j % mod < r1`` of a :func:`_ball_tree` over the
-    columns of ``reg`` (the others zero; every level has about the same work, so these residues share it evenly):
-    per side, one cone holding the cones of the node's members (as in :func:`_ue_side_regions`); a point in a
-    member's region of one side lies within the node's radius of the node's cone of that side (the node's ball holds
-    the member's)."""
-    out = np.zeros((lo.shape[0], 2, 6))
+                  mod: int, r0: int, r1: int, out: np.ndarray) -> None:
+    """UE-side regions of the nodes ``j`` with ``r0 <= j % mod < r1`` of a :func:`_ball_tree` over the columns of
+    ``reg``, written to ``out[j]`` ((N, 2, 6), zero; calls with disjoint residues may run at once; each level has
+    about the same work, and below the sixth a level's nodes spread over every residue): per side, one cone
+    holding the cones of the node's members (as in :func:`_ue_side_regions`); a point in a member's region of one
+    side lies within the node's radius of the node's cone of that side (the node's ball holds the member's)."""
     for j in range(lo.shape[0]):
         if not (r0 <= j % mod < r1 and n_rad[j] >= 0.0):
             continue
@@ -552,7 +550,6 @@ def _node_regions(reg: np.ndarray, lo: np.ndarray, hi: np.ndarray, members: np.n
                         th = np.arctan2(reg[k, side, 4], reg[k, side, 3])
                         theta = max(theta, _angle_to(sx / sn, sy / sn, sz / sn, reg[k, side]) + th)
             _cone_record(out, j, side, sx, sy, sz, theta)
-    return out
 
 
 @njit
@@ -931,21 +928,20 @@ def _extend_tests_kernel(q: np.ndarray, rr: np.ndarray, kk: np.ndarray, last: np
                 n0 = n_pairs
                 if n_pairs + ue.shape[0] > pr.shape[0]:  # room for every UE sample of this pair
                     pr, pu = _grown(pr, pu, n_pairs, n_pairs + ue.shape[0])
-                # the UE strictly on the reflecting side of plane k: the side of the parent's image (I_n, the apex)
-                sk_ = 1.0 if a0 * normal[k, 0] + a1 * normal[k, 1] + a2 * normal[k, 2] > offset[k] else -1.0
-                if ue_loop:  # few UE samples: each one tested (short calls here: one 28-argument call cost more)
+                # the UE strictly on the reflecting side of plane k, the side of the parent's image (I_n, the apex): sk
+                if ue_loop:  # few UE samples: each one tested
                     c, x0, x1, x2, half = _lit_cone(buf, c, k, ap, abs(s), hull, hull_count)
                     # the largest margin of _cone_meets over the UE samples (in their tree's root ball)
                     rmax = tol + 1e-9 * (1.0 + np.sqrt((root_c[0] - ap[0]) ** 2 + (root_c[1] - ap[1]) ** 2
                                                        + (root_c[2] - ap[2]) ** 2) + max(root_r, 0.0))
-                    n_pairs = _ue_loop_pairs(p, ap[0], ap[1], ap[2], x0, x1, x2, half, sk_ * normal[k, 0],
-                                             sk_ * normal[k, 1], sk_ * normal[k, 2], sk_ * offset[k], ue_t, rmax, tol,
+                    n_pairs = _ue_loop_pairs(p, ap[0], ap[1], ap[2], x0, x1, x2, half, sk * normal[k, 0],
+                                             sk * normal[k, 1], sk * normal[k, 2], sk * offset[k], ue_t, rmax, tol,
                                              msk, pr, pu, n_pairs)
                     tests += ue.shape[0]
                     if n_pairs > n0:
                         n_pairs = _in_lit_beam(buf, c, ap, abs(s), ue, zero, pl, po, pu, n0, n_pairs, tol)
                 else:
-                    n_pairs, t = _child_ue_walk(p, buf, c, k, ap, abs(s), sk_, hull, hull_count, normal, offset, tol,
+                    n_pairs, t = _child_ue_walk(p, buf, c, k, ap, abs(s), sk, hull, hull_count, normal, offset, tol,
                                                 ue, zero, n_ctr, n_rad, lo, hi, members, depth, pl, po, hn, pr, pu,
                                                 n_pairs, stack, ue_soa, ue_msk)
                     tests += t
@@ -1142,33 +1138,44 @@ def _lit_rows_kernel(fac: np.ndarray, img: np.ndarray, sg: np.ndarray, dist_a: n
 
 
 @njit
+def _dot3(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float) -> float:
+    """``a . b`` summed as numpy's ``einsum("ij,ij->i")`` sums three terms, ``(a0 b0 + a2 b2) + a1 b1`` (its paired
+    loop; a test checks it), so that a compiled twin of numpy code gives the same bits."""
+    return (a0 * b0 + a2 * b2) + a1 * b1
+
+
+@njit
 def _ue_crossings_kernel(kk: np.ndarray, uu: np.ndarray, last: np.ndarray, i_n: np.ndarray, i_u: np.ndarray,
                          i_v: np.ndarray, a_last: np.ndarray, sg_n: np.ndarray, ue: np.ndarray, normal: np.ndarray,
                          offset: np.ndarray, basis_u: np.ndarray, basis_v: np.ndarray, tol: float, lmax2: float):
-    """The first tests of :meth:`Tracer._evaluate` on (chain ``kk``, UE ``uu``) pairs, compiled, in its formulas: the
-    UE strictly on the reflecting side of the last facet's plane (``su > tol``), within the length bound
-    (``|I_n - u|^2 <= lmax2``; inf: none), and where ``I_n -> u`` crosses that plane (fraction ``t = a / (a + su)``,
-    in-plane coordinates). Returns the pairs that pass (chains, UEs), their ``t`` and crossing ``u``, ``v``."""
+    """The first tests of :meth:`Tracer._evaluate` on (chain ``kk``, UE ``uu``) pairs, compiled, in its numpy code's
+    formulas and summation order (:func:`_dot3`): the UE strictly on the reflecting side of the last facet's plane
+    (``su > tol``), within the length bound (``|I_n - u|^2 <= lmax2``; inf: no test), and where ``I_n -> u`` crosses
+    that plane (fraction ``t = a / (a + su)``, in-plane coordinates). Returns the pairs that pass (chains, UEs),
+    their ``t`` and crossing ``u``, ``v``."""
     n = kk.shape[0]
     k_out = np.empty(n, np.int64)
     u_out = np.empty(n, np.int64)
     t_out = np.empty(n)
     cu = np.empty(n)
     cv = np.empty(n)
+    bounded = lmax2 < np.inf
     m = 0
     for p in range(n):
         k, u = kk[p], uu[p]
         f = last[k]
-        su = (ue[u, 0] * normal[f, 0] + ue[u, 1] * normal[f, 1] + ue[u, 2] * normal[f, 2] - offset[f]) * sg_n[k]
+        u0, u1, u2 = ue[u, 0], ue[u, 1], ue[u, 2]
+        su = (_dot3(u0, u1, u2, normal[f, 0], normal[f, 1], normal[f, 2]) - offset[f]) * sg_n[k]
         if not su > tol:
             continue
-        d0, d1, d2 = i_n[k, 0] - ue[u, 0], i_n[k, 1] - ue[u, 1], i_n[k, 2] - ue[u, 2]
-        if not d0 * d0 + d1 * d1 + d2 * d2 <= lmax2:
-            continue
+        if bounded:
+            d0, d1, d2 = i_n[k, 0] - u0, i_n[k, 1] - u1, i_n[k, 2] - u2
+            if not _dot3(d0, d1, d2, d0, d1, d2) <= lmax2:
+                continue
         a = a_last[k]
         t = a / (a + su)
-        du = ue[u, 0] * basis_u[f, 0] + ue[u, 1] * basis_u[f, 1] + ue[u, 2] * basis_u[f, 2]
-        dv = ue[u, 0] * basis_v[f, 0] + ue[u, 1] * basis_v[f, 1] + ue[u, 2] * basis_v[f, 2]
+        du = _dot3(u0, u1, u2, basis_u[f, 0], basis_u[f, 1], basis_u[f, 2])
+        dv = _dot3(u0, u1, u2, basis_v[f, 0], basis_v[f, 1], basis_v[f, 2])
         k_out[m], u_out[m], t_out[m] = k, u, t
         cu[m] = i_u[k] + t * (du - i_u[k])
         cv[m] = i_v[k] + t * (dv - i_v[k])
@@ -1690,14 +1697,10 @@ class Tracer:
                            lambda sl: _ue_side_regions(rest[0], cols_[sl], *rest[1:]))
         creg = np.concatenate(out)
         _, n_rad, lo, hi, members, _ = tree
-        mod = 64  # node residues, shared by the threads
-        out, starts = _in_parts(_node_regions, mod, self._threads(), 1,
-                                lambda sl: _node_regions(creg, lo, hi, members, n_rad, mod, sl.start, sl.stop))
         nreg = np.zeros((len(lo), 2, 6))
-        res = np.arange(len(lo)) % mod
-        for o, a, b in zip(out, starts, list(starts[1:]) + [mod]):
-            sel = (res >= a) & (res < b)
-            nreg[sel] = o[sel]
+        mod = 64  # node residues, shared by the threads (each writes its own rows)
+        _in_parts(_node_regions, mod, self._threads(), 1,
+                  lambda sl: _node_regions(creg, lo, hi, members, n_rad, mod, sl.start, sl.stop, nreg))
         cpl = c(np.column_stack([fc.normal[cols], fc.offset[cols]]))
         return creg, nreg, cpl, c(fc.two_sided[cols], dtype=np.bool_)
 
@@ -1973,6 +1976,7 @@ class Tracer:
                 seen = np.repeat(np.arange(len(fc), dtype=np.int64), np.diff(indptr)) * len(ue) + ue_list  # sorted
             lit = self._lit_on() and n >= 2  # 8. UE samples inside the beam through the chain's lit polygon
             rows = self._join_rows(self._ue_groups, 1 << 14)
+            cross_args = None
             if ch.ue_pairs is not None:
                 bounds = np.searchsorted(ch.ue_pairs[0], np.arange(0, len(ch) + rows, rows))
             for j, k0 in enumerate(range(0, len(ch), rows)):
@@ -1980,9 +1984,6 @@ class Tracer:
                 if ch.ue_pairs is not None:  # joined while the chains were built (_extend with ue), sorted by chain
                     pr = slice(bounds[j], bounds[j + 1])
                     rr, uu = ch.ue_pairs[0][pr] - k0, ch.ue_pairs[1][pr]
-                    if self._ue_csr is None:  # compiled (the join that gives them was)
-                        self._ue_crossings(b, p, ue, fc, caster, ch, rr + k0, uu, i_u, i_v, recs)
-                        continue
                 elif lit:
                     poly, cnt, planes, mean, live = self._lit_polygons(fc, ch, sl)
                     axis, half, wide = _poly_cone(poly, cnt, mean, i_n[sl], ch.a[sl, -1])
@@ -2002,6 +2003,15 @@ class Tracer:
                     pos = np.minimum(np.searchsorted(seen, key), max(len(seen) - 1, 0))
                     keep = (seen[pos] == key) if len(seen) else np.zeros(len(key), dtype=bool)
                     kk, uu = kk[keep], uu[keep]
+                if ch.ue_pairs is not None:  # compiled (the join that gives these pairs is)
+                    if cross_args is None:  # the chains' arrays, once per call
+                        c = np.ascontiguousarray
+                        lmax2 = self._lmax ** 2 if np.isfinite(self._lmax) else np.inf
+                        cross_args = (c(last, dtype=np.int64), c(i_n), c(i_u), c(i_v), c(ch.a[:, -1]), c(sg_n),
+                                      c(ue, dtype=float), c(fc.normal), c(fc.offset), c(fc.basis_u), c(fc.basis_v),
+                                      float(tol), float(lmax2))
+                    self._ue_crossings(b, p, ue, fc, caster, ch, kk, uu, cross_args, recs)
+                    continue
                 f = last[kk]
                 su = (np.einsum("ij,ij->i", ue[uu], fc.normal[f]) - fc.offset[f]) * sg_n[kk]
                 keep = su > tol
@@ -2022,17 +2032,12 @@ class Tracer:
         return _Rec(*(np.concatenate([getattr(r, k) for r in recs]) for k in _Rec.__dataclass_fields__))
 
     def _ue_crossings(self, b: int, p: np.ndarray, ue: np.ndarray, fc: Facets, caster: RayCaster, ch: _Chains,
-                      kk: np.ndarray, uu: np.ndarray, i_u: np.ndarray, i_v: np.ndarray, recs: list) -> None:
-        """:meth:`_evaluate`'s side, length and in-facet tests on the (chain ``kk``, UE ``uu``) pairs of a join made
-        while the chains were built (compiled, :func:`_ue_crossings_kernel` on ``nthreads`` threads), then
+                      kk: np.ndarray, uu: np.ndarray, args: tuple, recs: list) -> None:
+        """:meth:`_evaluate`'s side, length and in-facet tests on (chain ``kk``, UE ``uu``) pairs (compiled,
+        :func:`_ue_crossings_kernel` on ``nthreads`` threads, with its per-chain and scene arguments ``args``), then
         :meth:`_trace_back` of those inside the last facet; appends its record to ``recs``."""
         n = ch.fac.shape[1]
         c = np.ascontiguousarray
-        lmax2 = self._lmax ** 2 if np.isfinite(self._lmax) else np.inf
-        self._count(f"o{n}_pairs_cone", len(kk))
-        args = (c(ch.fac[:, -1], dtype=np.int64), c(ch.img[:, -1]), c(i_u), c(i_v), c(ch.a[:, -1]), c(ch.sg[:, -1]),
-                c(ue, dtype=float), c(fc.normal), c(fc.offset), c(fc.basis_u), c(fc.basis_v),
-                float(self.cfg.side_tol_m), float(lmax2))
         kk_, uu_ = c(kk, dtype=np.int64), c(uu, dtype=np.int64)
         out, _ = _in_parts(_ue_crossings_kernel, len(kk_), self._threads(), 8192,
                            lambda sl: _ue_crossings_kernel(kk_[sl], uu_[sl], *args))
