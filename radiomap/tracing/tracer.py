@@ -1660,9 +1660,7 @@ class Tracer:
             q = rr + r0
             ue_tree = None
             if ue is not None and lit:
-                if self._ue_groups is None:
-                    self._ue_groups = self._join_index(ue, np.zeros(len(ue)), 8)
-                ue_tree = (ue, self._ue_groups[1])
+                ue_tree = (ue, self._ue_index(ue)[1])
             q, kk, s_k, pairs = self._extend_tests(fc, q, rr, kk, last, apex, sg_last, cone, me,
                                                    (cnt, ch.a[:, -1]) if lit else None, ue_tree, ch.fac.shape[1] + 1)
             self._add_time("t_extend_tests_s", t)
@@ -1828,6 +1826,12 @@ class Tracer:
         q, kk, s_k = q[~outside], kk[~outside], s_k[~outside]
         return q, kk, s_k, None
 
+    def _ue_index(self, ue: np.ndarray):
+        """:meth:`_join_index` of the UE samples (U, 3) as balls of radius 0, leaves of 8: made once per call."""
+        if self._ue_groups is None:
+            self._ue_groups = self._join_index(ue, np.zeros(len(ue)), 8)
+        return self._ue_groups
+
     @staticmethod
     def _join_index(ctr: np.ndarray, rad: np.ndarray, leaf: int = 4):
         """Spatial index of balls (centres (K, 3), radii (K,)) for :meth:`_cone_pairs`: ``("tree", _ball_tree)`` (at
@@ -1969,8 +1973,7 @@ class Tracer:
                 recs.append(self._trace_back(b, p, ue, fc, caster, ch, uu[inside], kk[inside], q))
 
         if self._use_vis:  # sparse: only UE samples inside the chain's beam (and not hidden from the last facet)
-            if self._ue_groups is None:
-                self._ue_groups = self._join_index(ue, np.zeros(len(ue)), 8)
+            self._ue_index(ue)
             if self._ue_csr is not None:
                 indptr, ue_list = self._ue_csr
                 seen = np.repeat(np.arange(len(fc), dtype=np.int64), np.diff(indptr)) * len(ue) + ue_list  # sorted
