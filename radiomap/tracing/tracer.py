@@ -2006,7 +2006,7 @@ class Tracer:
                     pos = np.minimum(np.searchsorted(seen, key), max(len(seen) - 1, 0))
                     keep = (seen[pos] == key) if len(seen) else np.zeros(len(key), dtype=bool)
                     kk, uu = kk[keep], uu[keep]
-                if ch.ue_pairs is not None:  # compiled (the join that gives these pairs is)
+                if jit_enabled():  # compiled, the numpy code's formulas (below) and bits
                     if cross_args is None:  # the chains' arrays, once per call
                         c = np.ascontiguousarray
                         lmax2 = self._lmax ** 2 if np.isfinite(self._lmax) else np.inf
