@@ -153,3 +153,90 @@ def test_last_order_ue_join_loop_is_the_tree_walk(monkeypatch):
         out[cap] = (p.ue.tolist(), p.order.tolist(), p.facets.tolist(), p.delay_s.tolist(), tr.stats["chains_order3"],
                     tr.stats["o3_pairs_cone"])
     assert out[0] == out[1000] and out[0][4] > 0 and 3 in out[0][1]
+
+
+def test_last_join_kept_per_bs_gives_the_pairs_of_the_join_with_regions(monkeypatch):
+    """The last extension's join made without step 9 and kept (tracer._PAIRS), then step 9 on its pairs
+    (_region_pairs_kernel), gives the pairs of the join with step 9 in the tree walk: the same counts and paths on the
+    trace that makes it, on a later trace that reuses it, and on a later trace from the same BS with other UE samples;
+    a moved BS makes its own, and clear_geometry_cache drops them."""
+    _jit_or_skip()
+    sc = _city(n_ue=6)
+    cfg = TraceConfig(max_order=2, visibility="on", visibility_resolution=64)
+    names = ("extend_cone_kept", "chains_order2_joined", "chains_order2", "o2_pairs_cone")
+
+    def run(scene):
+        tr = Tracer(cfg)
+        p = tr(scene)
+        return (p.ue.tolist(), p.order.tolist(), p.facets.tolist(), p.delay_s.tolist()), tr.stats
+
+    tracer_mod.clear_geometry_cache()
+    monkeypatch.setattr(tracer_mod, "_PAIRS_MAX_ROWS", 0)  # every join with step 9 in the tree walk, nothing kept
+    ref, st_ref = run(sc)
+    assert not tracer_mod._PAIRS and "join_pairs_made" not in st_ref
+    monkeypatch.setattr(tracer_mod, "_PAIRS_MAX_ROWS", 1 << 16)
+    made, st_made = run(sc)
+    assert st_made["join_pairs_made"] == 1 and len(tracer_mod._PAIRS) == 1
+    again, st_again = run(sc)
+    assert st_again["join_pairs_kept"] == 1 and "join_pairs_made" not in st_again
+    assert ref == made == again and 2 in ref[1]
+    assert [st_ref[k] for k in names] == [st_made[k] for k in names] == [st_again[k] for k in names]
+    assert st_ref["extend_cone_kept"] > 0
+    batch = next(iter(tracer_mod._PAIRS.values()))[0]
+    with pytest.raises(ValueError, match="read-only"):
+        batch[0][:1] = 0
+
+    ue = sc.ue_positions
+    other = ue[::2] + np.array([0.3, -0.2, 0.0])  # other UE samples, the same BS
+    sc.trajectories = []
+    sc.add_trajectory(other)
+    tracer_mod.clear_geometry_cache(keep_facets=True)
+    monkeypatch.setattr(tracer_mod, "_PAIRS_MAX_ROWS", 0)
+    ref2, st_ref2 = run(sc)
+    tracer_mod.clear_geometry_cache(keep_facets=True)
+    monkeypatch.setattr(tracer_mod, "_PAIRS_MAX_ROWS", 1 << 16)
+    sc.trajectories = []
+    sc.add_trajectory(ue)
+    assert run(sc)[1]["join_pairs_made"] == 1
+    sc.trajectories = []
+    sc.add_trajectory(other)
+    new, st_new = run(sc)
+    assert st_new["join_pairs_kept"] == 1  # made by the trace with the first UE samples
+    assert new == ref2 and [st_new[k] for k in names] == [st_ref2[k] for k in names] and new != ref
+
+    sc.base_stations[0].position = sc.base_stations[0].position + np.array([1.0, 0.5, 0.0])
+    assert run(sc)[1]["join_pairs_made"] == 1 and len(tracer_mod._PAIRS) == 2
+    tracer_mod.clear_geometry_cache(keep_facets=True)
+    assert not tracer_mod._PAIRS
+
+
+def test_kept_joins_stay_within_their_byte_budget(monkeypatch):
+    """tracer._keep_pairs drops the least recently kept joins first and never keeps one larger than the budget."""
+    tracer_mod.clear_geometry_cache()
+    monkeypatch.setattr(tracer_mod, "_PAIRS_MAX_BYTES", 1000)
+    batch = [(np.zeros(50, np.int32), np.zeros(50, np.int32), np.zeros((2, 1, 3)), np.zeros(2, np.int64), 1)]
+    size = tracer_mod._nbytes(batch[0])
+    assert size == 400 + 48 + 16
+    tracer_mod._keep_pairs(("a",), batch)
+    tracer_mod._keep_pairs(("b",), batch)
+    assert list(tracer_mod._PAIRS) == [("a",), ("b",)]
+    tracer_mod._keep_pairs(("c",), batch)  # three would hold 1392 bytes: the oldest goes
+    assert list(tracer_mod._PAIRS) == [("b",), ("c",)]
+    big = [(np.zeros(600, np.int32),)]
+    tracer_mod._keep_pairs(("d",), big)  # larger than the budget: not kept, the others stay
+    assert list(tracer_mod._PAIRS) == [("b",), ("c",)]
+    tracer_mod.clear_geometry_cache()
+    assert not tracer_mod._PAIRS
+
+
+def test_kept_joins_are_dropped_least_recently_used_first(monkeypatch):
+    """A kept join that is used again (tracer._kept_pairs) outlives one kept later but not used since."""
+    tracer_mod.clear_geometry_cache()
+    monkeypatch.setattr(tracer_mod, "_PAIRS_MAX_BYTES", 1000)
+    batch = [(np.zeros(100, np.int32),)]
+    tracer_mod._keep_pairs(("a",), batch)
+    tracer_mod._keep_pairs(("b",), batch)
+    assert tracer_mod._kept_pairs(("a",)) is batch and tracer_mod._kept_pairs(("x",)) is None
+    tracer_mod._keep_pairs(("c",), batch)
+    assert list(tracer_mod._PAIRS) == [("a",), ("c",)]
+    tracer_mod.clear_geometry_cache()

@@ -30,8 +30,10 @@ their compilation is excluded, as Sionna RT's is). Columns: wall time of the ``t
 CPU time (all threads of the process), of which the facet grouping and Open3D scene build, the median
 time of ``--warm`` later calls on the same scene (the tracer keeps the facets and the Open3D scene of the
 last traced meshes, as Sionna RT's timed calls reuse its loaded scene, and with them the BS's hidden facets
-and the join tree: a later trace from the same BS), the median of as many ``fresh`` later calls that compute
-those two again (``clear_geometry_cache(keep_facets=True)`` before each), paths per
+the join tree and the last extension's join without UE-side regions: a later trace from the same BS), the median
+of as many ``fresh`` later calls that compute those again (``clear_geometry_cache(keep_facets=True)`` before each),
+on Sionna RT's scenes the median of as many ``moved`` later calls from the same BS that each trace new street UE
+samples (seeds 101, 102, ...; what derives from the BS kept, what derives from the UEs made anew), paths per
 order, peak RSS, Open3D's ray rate on the scene, and, with ``--sionna`` (Sionna RT importable, with
 ``DRJIT_LIBLLVM_PATH`` pointing at ``libLLVM-19.so``), Sionna RT 2.2's ``PathSolver`` time for the
 same links in the same run (1e6 samples per source, specular reflection only: ``refraction=False``,
@@ -327,10 +329,22 @@ def run_case(spec: str) -> dict:
         t = time.perf_counter()
         tr(sc)
         fresh.append(time.perf_counter() - t)
+    moved = []  # later calls from the same BS, each with new UE samples (everything derived from the BS kept)
+    if name in SIONNA_SCENES:
+        for i in range(int(warm)):
+            other = street_points(sc, len(ue), sc.bs_positions[0], 150.0, seed=101 + i)
+            sc.trajectories = []
+            sc.add_trajectory(other)
+            t = time.perf_counter()
+            tr(sc)
+            moved.append(time.perf_counter() - t)
+        sc.trajectories = []
+        sc.add_trajectory(ue)
     out = dict(name=name, tri=sc.n_triangles, facets=tr.stats["n_facets"], ues=len(ue), order=int(order), t=el,
                cpu=cpu, setup=setup, t_warm=statistics.median([a for a, _ in again]) if again else None,
                cpu_warm=statistics.median([b for _, b in again]) if again else None,
                t_fresh=statistics.median(fresh) if fresh else None,
+               t_moved=statistics.median(moved) if moved else None,
                orders=np.bincount(p.order[p.order >= 0], minlength=int(order) + 1).tolist(),
                rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, rate=ray_rate(sc, n=200_000),
                t_ue_vis=tr.stats.get("t_ue_visibility_s", 0.0), hidden_bs=tr.stats.get("facets_hidden_bs", 0))
@@ -415,9 +429,9 @@ def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool, only:
     print(f"radiomap tracer on real and irregular meshes: 1 BS, no scattering, one run each in its own process, "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
     hdr = (f"{'scene':<16}{'triangles':>10}{'facets':>8}{'UEs':>6}{'order':>6}{'time s':>9}{'cpu s':>8}{'setup s':>8}"
-           f"{'warm s':>8}{'cpu s':>8}{'fresh s':>8}"
+           f"{'warm s':>8}{'cpu s':>8}{'fresh s':>8}{'moved s':>8}"
            f"{'paths LoS/1/2/3':>18}"
-           f"{'peak GB':>9}{'o3d rays/s':>12}{'sionna s':>10}{'cpu s':>8}{'ratio':>7}{'warm':>7}{'fresh':>7}"
+           f"{'peak GB':>9}{'o3d rays/s':>12}{'sionna s':>10}{'cpu s':>8}{'ratio':>7}{'warm':>7}{'fresh':>7}{'moved':>7}"
            f"{'sionna paths':>18}"
            f"{'found':>10}")
     print(hdr)
@@ -430,7 +444,7 @@ def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool, only:
                 r = _subprocess_json(["--case", f"{name}:{n_ue}:{order}:{warm}"])
                 if r is None:
                     continue
-                sio = "-", "-", "-", "-", "-", "-", "-"
+                sio = "-", "-", "-", "-", "-", "-", "-", "-"
                 if name == "t_junction" and (n_ue != ues[0] or not sionna_ok):
                     continue
                 if sionna and name in SIONNA_SCENES + ("t_junction",):
@@ -440,17 +454,22 @@ def real_table(ues: list[int], sionna: bool, orders: list[int], big: bool, only:
                                "/".join(map(str, q["orders_sionna"])), f"{q['found']}/{q['n_sionna']}",
                                f"{q['cpu_sionna']:.2f}",
                                f"{q['t_sionna'] / r['t_warm']:.2f}" if r.get("t_warm") else "-",
-                               f"{q['t_sionna'] / r['t_fresh']:.2f}" if r.get("t_fresh") else "-")
+                               f"{q['t_sionna'] / r['t_fresh']:.2f}" if r.get("t_fresh") else "-",
+                               f"{q['t_sionna'] / r['t_moved']:.2f}" if r.get("t_moved") else "-")
                 print(f"{name:<16}{r['tri']:>10}{r['facets']:>8}{r['ues']:>6}{order:>6}{r['t']:>9.2f}{r['cpu']:>8.2f}"
                       f"{r['setup']:>8.2f}{_num(r.get('t_warm')):>8}{_num(r.get('cpu_warm')):>8}"
-                      f"{_num(r.get('t_fresh')):>8}"
+                      f"{_num(r.get('t_fresh')):>8}{_num(r.get('t_moved')):>8}"
                       f"{'/'.join(map(str, r['orders'])):>18}{r['rss_gb']:>9.2f}{r['rate']:>12.3g}{sio[0]:>10}"
-                      f"{sio[4]:>8}{sio[1]:>7}{sio[5]:>7}{sio[6]:>7}{sio[2]:>18}{sio[3]:>10}", flush=True)
+                      f"{sio[4]:>8}{sio[1]:>7}{sio[5]:>7}{sio[6]:>7}{sio[7]:>7}{sio[2]:>18}{sio[3]:>10}", flush=True)
     print("cpu s: CPU time of all the process's threads during the timed call; warm s: the median of later calls on "
           "the same scene (facet grouping and Open3D scene kept, as Sionna RT's timed calls reuse its loaded scene, "
-          "and the BS's hidden facets and the facets' join tree kept too: a later trace from the same BS); fresh s: "
-          "the median of later calls with those two computed again (only the facets and Open3D scene kept); "
-          "ratio: Sionna RT time / radiomap time (> 1: radiomap faster), warm, fresh: the same with those times; found: "
+          "and what derives from the BS alone kept too: its hidden facets, the facets' join tree, the last "
+          "extension's join without UE-side regions: a later trace from the same BS); fresh s: "
+          "the median of later calls with those computed again (only the facets and Open3D scene kept); moved s "
+          "(Sionna RT's scenes): the median of later calls from the same BS, each with new street UE samples (seeds "
+          "101, 102, ...: what derives from the UE samples made anew); "
+          "ratio: Sionna RT time / radiomap time (> 1: radiomap faster), warm, fresh, moved: the same with those "
+          "times (Sionna RT's for the first UE samples); found: "
           "Sionna RT paths that radiomap also "
           "has (same UE and order, delay within 1e-6, points within 5 cm).")
 

@@ -88,6 +88,14 @@ Exact pruning: each step below removes only candidates that provably give no pat
    |I_n - centre|)``. On Munich x 100 UEs (order <= 2) it keeps 0.84 M of the 3.89 M (chain, facet) pairs
    of the last extension; 76,905 chains with a candidate UE come out instead of 76,910 (the 5 others give no
    path) and the paths are the same, element for element.
+   The last extension's join without step 9 depends on the parent chains, the facets and the configuration
+   only (not on the UE samples); for at most ``_PAIRS_MAX_ROWS`` parents it is made once, kept
+   (:func:`_keep_pairs`, keyed by a digest of the parents, the column set, the geometry and the configuration,
+   within ``_PAIRS_MAX_BYTES``), and step 9 then runs on its pairs alone (:func:`_region_pairs_kernel`, the tree
+   walk's member test in the same formulas; a node's regions hold its members', so the walk with step 9 drops
+   only pairs that fail it): the same pairs as the join with step 9, on this trace and on a later one from the
+   same BS with any UE samples (Munich x 100, order 2: a later trace's join 0.34 -> 0.08 s on one thread; the
+   first trace's 0.34 -> 0.49 s).
 
 The circular-cone joins (steps 3 and 7, :meth:`Tracer._cone_pairs`, with the beam's side planes
 against the bounding spheres), the extension's per-pair tests (the sides, reach and exact beam tests
@@ -112,8 +120,8 @@ before the back-trace), each cast only for the candidates still unblocked: the s
 rays. A scene's facets and
 Open3D scene are kept for the next trace of the same meshes (:func:`_scene_geometry`, keyed by a digest
 of the meshes), and with them what depends on them and on the BS only (:func:`_kept`): each BS's hidden
-facets (step 6; a later trace from the same BS position, e.g. a new set of UE samples, reuses them) and the
-facets' join trees.
+facets (step 6; a later trace from the same BS position, e.g. a new set of UE samples, reuses them), the
+facets' join trees and the last extension's join without step 9 (step 9 above).
 
 Nothing is sampled: every geometrically valid, unblocked path of order <= ``max_order`` (at most 3)
 is found (up to the tolerances of :class:`TraceConfig`). Facets of open objects (thin walls, ground)
@@ -712,6 +720,29 @@ def _tree_pairs_kernel(ap: np.ndarray, axis: np.ndarray, ch: np.ndarray, sh: np.
 
 
 @njit
+def _region_pairs_kernel(rr: np.ndarray, kk: np.ndarray, ap: np.ndarray, creg: np.ndarray, cpl: np.ndarray,
+                         ctwo: np.ndarray, ctr: np.ndarray, rad: np.ndarray, tol: float, out_r: np.ndarray,
+                         out_k: np.ndarray) -> int:
+    """Step 9 on (row, column) pairs ``rr``, ``kk`` of a join made without UE-side regions (:meth:`Tracer._extend`'s
+    kept pairs): a pair passes when row ``rr[p]``'s apex ``ap`` lies strictly on a reflecting side of column
+    ``kk[p]``'s plane ``cpl`` (two-sided ``ctwo``) and in its UE-side region of that side (``creg``, balls ``ctr``,
+    ``rad``), the member test of :func:`_tree_walk` in the same formulas, so the pairs that pass are those of the
+    join with regions. Writes them in order into ``out_r``, ``out_k`` (at least as long) and returns their count."""
+    n = 0
+    for p in range(rr.shape[0]):
+        r, k = rr[p], kk[p]
+        a0, a1, a2 = ap[r, 0], ap[r, 1], ap[r, 2]
+        sk = a0 * cpl[k, 0] + a1 * cpl[k, 1] + a2 * cpl[k, 2] - cpl[k, 3]
+        if not (abs(sk) > tol and (ctwo[k] or sk > 0)):
+            continue
+        if _in_region(creg, k, 0 if sk > 0 else 1, a0, a1, a2, ctr[k, 0], ctr[k, 1], ctr[k, 2], rad[k], tol):
+            out_r[n] = r
+            out_k[n] = k
+            n += 1
+    return n
+
+
+@njit
 def _tree_soa(ctr: np.ndarray, rad: np.ndarray, members: np.ndarray):
     """The balls' centres and radii (4, K) in the order of a :func:`_ball_tree`'s ``members``, and a scratch mask
     (K,) for :func:`_tree_walk`."""
@@ -1274,6 +1305,41 @@ def _kept(key: tuple, make):
     return value
 
 
+_PAIRS: dict[tuple, list] = {}  # the last extensions' joins without step 9 (:meth:`Tracer._extend`), oldest first
+_PAIRS_MAX_BYTES = 512 << 20  # their total size
+_PAIRS_MAX_ROWS = 1 << 16  # parents of a join that may be kept (Munich order 2: 18,690; order 3: 1.4 M, not kept)
+
+
+def _nbytes(items: tuple) -> int:
+    """Bytes of the arrays in a tuple."""
+    return sum(a.nbytes for a in items if isinstance(a, np.ndarray))
+
+
+def _keep_pairs(key: tuple, batches: list) -> None:
+    """Keep a join's pairs per parent batch under ``key`` (the least recently used dropped first while all of them
+    would hold more than ``_PAIRS_MAX_BYTES``; dropped with :func:`clear_geometry_cache`)."""
+    size = sum(_nbytes(b) for b in batches)
+    if size > _PAIRS_MAX_BYTES:
+        return
+    while _PAIRS and sum(_nbytes(b) for v in list(_PAIRS.values()) for b in v) + size > _PAIRS_MAX_BYTES:
+        _PAIRS.pop(next(iter(_PAIRS), None), None)  # another thread may have dropped it already
+    _PAIRS[key] = batches
+
+
+def _kept_pairs(key: tuple) -> list | None:
+    """The join's pairs kept under ``key`` by :func:`_keep_pairs` (now the most recently used), or None."""
+    hit = _PAIRS.pop(key, None)
+    if hit is not None:
+        _PAIRS[key] = hit
+    return hit
+
+
+def _read_only_all(items: tuple) -> tuple:
+    """The tuple, its arrays marked read only (shared by later traces)."""
+    _read_only(items)
+    return items
+
+
 def _read_only(items: tuple) -> None:
     """Mark the arrays in a (nested) tuple read only."""
     for a in items:
@@ -1299,6 +1365,7 @@ def _forget_in_child() -> None:
     _POOL.clear()
     _GEOMETRY.clear()
     _DERIVED.clear()
+    _PAIRS.clear()
 
 
 if hasattr(os, "register_at_fork"):
@@ -1312,6 +1379,7 @@ def clear_geometry_cache(keep_facets: bool = False) -> None:
     if not keep_facets:
         _GEOMETRY.clear()
     _DERIVED.clear()
+    _PAIRS.clear()
 
 
 def _scene_geometry(scene, nthreads: int) -> tuple[Facets, RayCaster, bytes]:
@@ -1626,17 +1694,29 @@ class Tracer:
                 self._regions = (key, self._ue_regions(fc, cols, ue, groups[1]))
             regions = self._regions[1]
             self._add_time("t_ue_regions_s", t)
-        for r0 in range(0, len(ch), rows):
+        # the last extension's join without step 9 depends on the parents and the BS only: kept for a later trace
+        # of the same chains (e.g. new UE samples from the same BS), which then runs step 9 on its pairs alone
+        cached = store = pkey = None
+        if regions is not None and len(ch) <= _PAIRS_MAX_ROWS:
+            pkey = ("pairs", self._geometry_key, repr(self.cfg), _digest(ch.fac, ch.img, ch.sg, ch.a, ch.dist, cols))
+            cached = _kept_pairs(pkey)
+            store = [] if cached is None else None
+            self._count("join_pairs_kept" if cached is not None else "join_pairs_made", 1)
+        for bi, r0 in enumerate(range(0, len(ch), rows)):
             t = time.perf_counter()
             rs = slice(r0, r0 + rows)
             li, ap = last[rs], apex[rs]
-            if lit:  # 8. the beams through the parents' lit polygons (compiled only)
+            in_regions = cached is not None or store is not None  # step 9 on the pairs below
+            if cached is not None:
+                rr, kk, cone, cnt, me = cached[bi]
+            elif lit:  # 8. the beams through the parents' lit polygons (compiled only)
                 poly, cnt, cone, mean, live = self._lit_polygons(fc, ch, rs)
                 me = int(cnt.max())
                 axis, half, wide = _poly_cone(poly, cnt, mean, ap, ch.a[rs, -1])
                 off = np.einsum("rmk,rk->rm", cone[:, :me], ap)
                 rr, kk = self._cone_pairs(ap, axis, half, wide, ctr_c, rad_c, groups, (cone[:, :me], off, cnt),
-                                          ch.a[rs, -1], regions, self._front(fc, li, sg_last[rs], ctr_c, rad_c))
+                                          ch.a[rs, -1], None if in_regions else regions,
+                                          self._front(fc, li, sg_last[rs], ctr_c, rad_c))
                 keep = live[rr]
                 rr, kk = rr[keep], kk[keep]
             else:
@@ -1650,10 +1730,16 @@ class Tracer:
                 axis, half, wide = _beam_cone(fc, li, ap)
                 off = np.einsum("rmk,rk->rm", cone[:, :me], ap)
                 rr, kk = self._cone_pairs(ap, axis, half, wide, ctr_c, rad_c, groups, (cone[:, :me], off, cnt))
-            if bounded:
+            if bounded and cached is None:
                 gap = np.linalg.norm(fc.center[li[rr]] - ctr_c[kk], axis=1) - fc.radius[li[rr]] - rad_c[kk]
                 keep = (ch.dist[rs][rr] + np.maximum(gap, 0.0)) <= lmax
                 rr, kk = rr[keep], kk[keep]
+            if store is not None:
+                store.append(_read_only_all((rr.astype(np.int32), kk.astype(np.int32), cone, cnt, me)))
+                if sum(_nbytes(b) for b in store) > _PAIRS_MAX_BYTES // 4:  # too many to keep: the rest as before
+                    store = None
+            if in_regions:
+                rr, kk = self._in_regions(ap, rr, kk, regions, ctr_c, rad_c)
             self._count("extend_cone_kept", len(rr))
             t = self._add_time("t_extend_join_s", t)
             kk = cols[kk]
@@ -1671,6 +1757,26 @@ class Tracer:
             yield _Chains(np.column_stack([ch.fac[q], kk]), np.concatenate([ch.img[q], new_img[:, None]], axis=1),
                           np.column_stack([ch.sg[q], np.sign(s_k)]), np.column_stack([ch.a[q], np.abs(s_k)]),
                           ch.dist[q] + np.maximum(gap, 0.0), pairs)
+        if store is not None:
+            _keep_pairs(pkey, store)
+
+    def _in_regions(self, ap: np.ndarray, rr: np.ndarray, kk: np.ndarray, regions: tuple, ctr: np.ndarray,
+                    rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The (row, column) pairs ``rr``, ``kk`` of a join without step 9 that pass it (:func:`_region_pairs_kernel`
+        on ``nthreads`` threads; ``regions``: :meth:`_ue_regions`; ``ap`` (R, 3) the rows' apexes, ``ctr``, ``rad``
+        the columns' balls), in their order: the pairs of the join with step 9."""
+        creg, _, cpl, two = regions
+        c = np.ascontiguousarray
+        rr_, kk_, ap_, ctr_, rad_ = c(rr), c(kk), c(ap, dtype=float), c(ctr, dtype=float), c(rad, dtype=float)
+        out_r, out_k = np.empty(len(rr), np.int64), np.empty(len(rr), np.int64)
+        tol = float(self.cfg.side_tol_m)
+        counts, starts = _in_parts(_region_pairs_kernel, len(rr), self._threads(), 1 << 15,
+                                   lambda sl: _region_pairs_kernel(rr_[sl], kk_[sl], ap_, creg, cpl, two, ctr_, rad_,
+                                                                   tol, out_r[sl], out_k[sl]))
+        if len(counts) == 1:
+            return out_r[:counts[0]], out_k[:counts[0]]
+        return (np.concatenate([out_r[s0:s0 + n] for n, s0 in zip(counts, starts)]),
+                np.concatenate([out_k[s0:s0 + n] for n, s0 in zip(counts, starts)]))
 
     def _front(self, fc: Facets, li: np.ndarray, sg: np.ndarray, ctr: np.ndarray, rad: np.ndarray) -> np.ndarray:
         """Per parent row the half-space (R, 4) in front of its last facet ``li`` (the side ``sg`` where the reflected
