@@ -223,3 +223,27 @@ def test_learn_eval_defaults_to_the_shipped_model_and_device_falls_back(no_cuda,
     assert abs(out["ue_rmse_m"] - rec["evaluation"]["two_buildings"]["ue_rmse_m"]) < 0.02
     with pytest.raises(SystemExit):
         main(["learn", "eval"])
+
+
+def test_reproduction_training_overrides():
+    """`radiomap reproduce radio-point-cloud --batch-size --lr --epochs --max-train-seconds --threads` reach the
+    training configuration; 0 keeps the preset's value; an invalid one is refused with the value named."""
+    import pytest
+
+    from radiomap.cli import build_parser
+    from radiomap.learning import LearnTrainConfig
+    from radiomap.pipelines.radio_point_cloud import train_config
+
+    def cfg(*extra):
+        return train_config(build_parser().parse_args(["reproduce", "radio-point-cloud", "-o", "x", *extra]))
+
+    base = LearnTrainConfig.preset("cpu-peaks", threads=2)
+    assert cfg("--preset", "cpu-peaks") == base
+    got = cfg("--preset", "cpu-peaks", "--batch-size", "32", "--lr", "2.5e-3", "--epochs", "7", "--threads", "1",
+              "--max-train-seconds", "60")
+    assert (got.batch_size, got.lr, got.epochs, got.threads, got.max_seconds) == (32, 2.5e-3, 7, 1, 60.0)
+    assert got.warmup_epochs == base.warmup_epochs and base.batch_size == 16
+    with pytest.raises(ValueError, match="batch_size must be >= 1; got 7 and -4"):
+        cfg("--preset", "cpu-peaks", "--batch-size", "-4", "--epochs", "7")
+    with pytest.raises(ValueError, match="lr must be > 0; got -0.1"):
+        cfg("--lr", "-0.1")

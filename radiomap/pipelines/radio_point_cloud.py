@@ -270,12 +270,7 @@ def _train_or_load(args, scene, out: Path):
                 info, val)
     preset = args.preset or "cpu"
     mcfg = LearnModelConfig.preset(preset)
-    over = {"threads": args.threads}
-    if args.epochs:
-        over["epochs"] = args.epochs
-    if args.max_train_seconds is not None:
-        over["max_seconds"] = args.max_train_seconds
-    tcfg = LearnTrainConfig.preset(preset, **over)
+    tcfg = train_config(args)
     geometry = getattr(args, "train_geometry", "two_buildings")
     data_file = out / ("train.npz" if geometry == "two_buildings" else f"train_{geometry}.npz")
     ds = None
@@ -290,6 +285,24 @@ def _train_or_load(args, scene, out: Path):
     res = train(ds, mcfg, tcfg, ck, resume=args.resume, progress=args.progress, data_info=info, device=device)
     return (RangeEstimator.from_result(res, threads=args.threads, device=device), res.train_seconds,
             info, (ds, _val_indices(len(ds), tcfg)))
+
+
+def train_config(args):
+    """The :class:`~radiomap.learning.LearnTrainConfig` of the command's preset (default ``cpu``) with its
+    overrides: ``threads``, and where given ``epochs``, ``max_train_seconds``, ``batch_size`` and ``lr`` (0 or
+    absent: the preset's; out-of-range values raise the configuration's ``ValueError``)."""
+    from ..learning import LearnTrainConfig
+
+    over = {"threads": args.threads}
+    if getattr(args, "epochs", 0):
+        over["epochs"] = args.epochs
+    if getattr(args, "max_train_seconds", None) is not None:
+        over["max_seconds"] = args.max_train_seconds
+    if getattr(args, "batch_size", 0):
+        over["batch_size"] = args.batch_size
+    if getattr(args, "lr", 0.0):
+        over["lr"] = args.lr
+    return LearnTrainConfig.preset(args.preset or "cpu", **over)
 
 
 def trajectory_config(data_info: dict, seed: int = 0, snr_db: float = 30.0):
@@ -500,6 +513,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "and cylinders at random positions; see randomised_scene)")
     p.add_argument("--epochs", type=int, default=0, help="override the preset's epochs (0 = preset)")
     p.add_argument("--max-train-seconds", type=float, default=None, help="override the preset's time limit")
+    p.add_argument("--batch-size", type=int, default=0, help="override the preset's batch size (0 = preset)")
+    p.add_argument("--lr", type=float, default=0.0, help="override the preset's peak learning rate (0 = preset)")
     p.add_argument("--snr-db", type=float, default=30.0, help="CIR SNR [dB]")
     p.add_argument("--seed", type=int, default=0, help="data seed (evaluation noise uses seed + 1000)")
     p.add_argument("--threads", type=int, default=2, help="torch threads on the CPU (the cpu preset was timed with 2)")
