@@ -23,3 +23,11 @@ def test_bench_learn_cpu_row(capsys):
     assert len(line) == 1 and line[0].rstrip().endswith("1.0x")
     with pytest.raises(SystemExit):
         mod.main(["--steps", "0"])
+
+
+def test_bench_learn_batch_size_override():
+    mod = _load()
+    row = mod._time_preset("cpu", steps=1, threads=1, batch=4)
+    assert row["batch"] == 4 and row["examples_per_s"] == pytest.approx(4 / row["s_per_step"])
+    with pytest.raises(SystemExit):
+        mod.main(["--batch-size", "-1"])

@@ -8,7 +8,7 @@ preset's batch size and torch threads. Prints, per preset: parameters, median se
 of ``--examples`` training examples and of the preset's whole schedule, and the ratio to ``cpu``
 measured in the same run. This is the measurement behind "the paper preset cannot be trained here".
 
-    .venv/bin/python tools/bench_learn.py [--steps 3] [--examples 21600] [--threads N]
+    .venv/bin/python tools/bench_learn.py [--steps 3] [--examples 21600] [--threads N] [--batch-size B]
 """
 from __future__ import annotations
 
@@ -22,12 +22,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 
-def _time_preset(name: str, steps: int, threads: int | None) -> dict:
+def _time_preset(name: str, steps: int, threads: int | None, batch: int = 0) -> dict:
     import torch
 
     from radiomap.learning import LearnModelConfig, LearnTrainConfig, RangeNet, train_step
 
-    mcfg, tcfg = LearnModelConfig.preset(name), LearnTrainConfig.preset(name)
+    mcfg = LearnModelConfig.preset(name)
+    tcfg = LearnTrainConfig.preset(name, **({"batch_size": batch} if batch else {}))
     nthreads = threads if threads is not None else (tcfg.threads or torch.get_num_threads())
     torch.set_num_threads(max(1, nthreads))
     torch.manual_seed(0)
@@ -57,10 +58,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="training examples per epoch (default: the cpu reproduction's 24000 minus 10 %% validation)")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: each preset's)")
     ap.add_argument("--presets", nargs="+", default=["cpu", "cpu-regress", "paper"])
+    ap.add_argument("--batch-size", type=int, default=0, help="batch size for every preset (0: each preset's)")
     a = ap.parse_args(argv)
-    if a.steps < 1 or a.examples < 1:
-        ap.error(f"--steps and --examples must be >= 1; got {a.steps} and {a.examples}")
-    rows = [_time_preset(p, a.steps, a.threads) for p in a.presets]
+    if a.steps < 1 or a.examples < 1 or a.batch_size < 0:
+        ap.error(f"--steps and --examples must be >= 1 and --batch-size >= 0; got {a.steps}, {a.examples} and "
+                 f"{a.batch_size}")
+    rows = [_time_preset(p, a.steps, a.threads, a.batch_size) for p in a.presets]
     ref = rows[0]["examples_per_s"]
     print(f"training throughput, {a.examples} examples per epoch, median of {a.steps} steps")
     print(f"{'preset':12} {'params':>10} {'batch':>5} {'thr':>3} {'s/step':>8} {'ex/s':>8} {'epoch':>10} "

@@ -40,7 +40,8 @@ sample (``peak_features``: power in dB, local-maximum flag, sinc-interpolated fr
 ``peaks`` head: per direction query a pointer over the 208 delay samples plus an empty class, the range read
 off the chosen sample's interpolated delay plus a learned correction of at most one sample. 5 epochs on the
 randomised geometry (553 s): UE RMSE 0.03 m, final Chamfer 0.52 m (``cpu-path``'s 5 epochs: 0.81 m), curved
-building 0.95 m; with ``--epochs 20`` (2010 s, one thread, load 2-3) 0.03 m / 0.36 m, curved 0.83 m: the shipped
+building 0.95 m; with ``--epochs 20`` (2010 s, one thread, load 2-3) 0.03 m / 0.36 m, curved 0.83 m; with
+``--epochs 46 --batch-size 32 --lr 2.5e-3 --threads 2`` (2917 s) 0.03 m / 0.33 m, curved 0.65 m: the shipped
 model (README).
 ``rp_target = "excess"`` (regress the RP's bistatic excess path length, the RP delay minus the LoS
 delay, and convert it on the UE-BS ellipse) was tried for ``cpu`` and is not used by any preset:
