@@ -163,7 +163,7 @@ def test_last_join_kept_per_bs_gives_the_pairs_of_the_join_with_regions(monkeypa
     _jit_or_skip()
     sc = _city(n_ue=6)
     cfg = TraceConfig(max_order=2, visibility="on", visibility_resolution=64)
-    names = ("extend_cone_kept", "chains_order2_joined", "chains_order2", "o2_pairs_cone")
+    names = ("extend_cone_kept", "chains_order2_joined", "chains_order2", "o2_pairs_cone", "lit_empty_order1")
 
     def run(scene):
         tr = Tracer(cfg)
@@ -240,3 +240,37 @@ def test_kept_joins_are_dropped_least_recently_used_first(monkeypatch):
     tracer_mod._keep_pairs(("c",), batch)
     assert list(tracer_mod._PAIRS) == [("a",), ("c",)]
     tracer_mod.clear_geometry_cache()
+
+
+def test_kept_join_is_not_reused_under_another_length_bound():
+    """The length bound (from min_gain_db and the scene's frequency) is part of the kept join's key: at 200 m and at
+    90 m the city's first-order chains are the same (every facet is within 78.5 m of the BS), so without the bound
+    in the key the second trace would reuse the first one's join; it makes its own (regression) and gives the paths
+    of a trace without any kept join."""
+    _jit_or_skip()
+    from radiomap.constants import SPEED_OF_LIGHT
+
+    sc = _city(n_ue=6)
+    f0 = sc.frequency_hz
+    gain_db = 20.0 * np.log10(SPEED_OF_LIGHT / f0 / (4.0 * np.pi * 200.0))  # a 200 m bound at f0
+    cfg = TraceConfig(max_order=2, visibility="on", visibility_resolution=64, min_gain_db=gain_db)
+
+    def run():
+        tr = Tracer(cfg)
+        p = tr(sc)
+        return (p.ue.tolist(), p.order.tolist(), p.facets.tolist(), p.delay_s.tolist()), tr.stats, tr
+
+    tracer_mod.clear_geometry_cache()
+    first, st_first, tr = run()
+    assert tr.specular_length_bound(f0) == pytest.approx(200.0)
+    sc.frequency_hz = f0 * 200.0 / 90.0  # a 90 m bound
+    tracer_mod.clear_geometry_cache(keep_facets=True)
+    cold, st_cold, tr = run()
+    assert tr.specular_length_bound(sc.frequency_hz) == pytest.approx(90.0)
+    assert st_cold["o1_pairs_cone"] == st_first["o1_pairs_cone"] and first != cold
+    sc.frequency_hz = f0
+    tracer_mod.clear_geometry_cache(keep_facets=True)
+    run()
+    sc.frequency_hz = f0 * 200.0 / 90.0
+    again, st_again, _ = run()
+    assert st_again["join_pairs_made"] == 1 and again == cold

@@ -1698,7 +1698,8 @@ class Tracer:
         # of the same chains (e.g. new UE samples from the same BS), which then runs step 9 on its pairs alone
         cached = store = pkey = None
         if regions is not None and len(ch) <= _PAIRS_MAX_ROWS:
-            pkey = ("pairs", self._geometry_key, repr(self.cfg), _digest(ch.fac, ch.img, ch.sg, ch.a, ch.dist, cols))
+            pkey = ("pairs", self._geometry_key, repr(self.cfg),
+                    _digest(ch.fac, ch.img, ch.sg, ch.a, ch.dist, cols, np.float64(lmax)))
             cached = _kept_pairs(pkey)
             store = [] if cached is None else None
             self._count("join_pairs_kept" if cached is not None else "join_pairs_made", 1)
@@ -1707,8 +1708,10 @@ class Tracer:
             rs = slice(r0, r0 + rows)
             li, ap = last[rs], apex[rs]
             in_regions = cached is not None or store is not None  # step 9 on the pairs below
+            dead = 0  # parents whose lit polygon is empty (counted by _lit_polygons; kept with the pairs)
             if cached is not None:
-                rr, kk, cone, cnt, me = cached[bi]
+                rr, kk, cone, cnt, me, dead = cached[bi]
+                self._count(f"lit_empty_order{ch.fac.shape[1]}", dead)
             elif lit:  # 8. the beams through the parents' lit polygons (compiled only)
                 poly, cnt, cone, mean, live = self._lit_polygons(fc, ch, rs)
                 me = int(cnt.max())
@@ -1719,6 +1722,7 @@ class Tracer:
                                           self._front(fc, li, sg_last[rs], ctr_c, rad_c))
                 keep = live[rr]
                 rr, kk = rr[keep], kk[keep]
+                dead = int((~live).sum())
             else:
                 me = int(fc.hull_count[li].max())
                 cone, cnt = self._hull_planes(fc, li, ap, me, m)
@@ -1734,8 +1738,9 @@ class Tracer:
                 gap = np.linalg.norm(fc.center[li[rr]] - ctr_c[kk], axis=1) - fc.radius[li[rr]] - rad_c[kk]
                 keep = (ch.dist[rs][rr] + np.maximum(gap, 0.0)) <= lmax
                 rr, kk = rr[keep], kk[keep]
-            if store is not None:
-                store.append(_read_only_all((rr.astype(np.int32), kk.astype(np.int32), cone, cnt, me)))
+            if store is not None:  # kept as a later trace reads them (the kernels see the same array types)
+                rr, kk, cone, cnt, me = _read_only_all((rr.astype(np.int32), kk.astype(np.int32), cone, cnt, me))
+                store.append((rr, kk, cone, cnt, me, dead))
                 if sum(_nbytes(b) for b in store) > _PAIRS_MAX_BYTES // 4:  # too many to keep: the rest as before
                     store = None
             if in_regions:
