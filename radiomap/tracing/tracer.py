@@ -1334,12 +1334,6 @@ def _kept_pairs(key: tuple) -> list | None:
     return hit
 
 
-def _read_only_all(items: tuple) -> tuple:
-    """The tuple, its arrays marked read only (shared by later traces)."""
-    _read_only(items)
-    return items
-
-
 def _read_only(items: tuple) -> None:
     """Mark the arrays in a (nested) tuple read only."""
     for a in items:
@@ -1697,6 +1691,7 @@ class Tracer:
         # the last extension's join without step 9 depends on the parents and the BS only: kept for a later trace
         # of the same chains (e.g. new UE samples from the same BS), which then runs step 9 on its pairs alone
         cached = store = pkey = None
+        stored = 0  # bytes in store
         if regions is not None and len(ch) <= _PAIRS_MAX_ROWS:
             pkey = ("pairs", self._geometry_key, repr(self.cfg),
                     _digest(ch.fac, ch.img, ch.sg, ch.a, ch.dist, cols, np.float64(lmax)))
@@ -1739,9 +1734,12 @@ class Tracer:
                 keep = (ch.dist[rs][rr] + np.maximum(gap, 0.0)) <= lmax
                 rr, kk = rr[keep], kk[keep]
             if store is not None:  # kept as a later trace reads them (the kernels see the same array types)
-                rr, kk, cone, cnt, me = _read_only_all((rr.astype(np.int32), kk.astype(np.int32), cone, cnt, me))
-                store.append((rr, kk, cone, cnt, me, dead))
-                if sum(_nbytes(b) for b in store) > _PAIRS_MAX_BYTES // 4:  # too many to keep: the rest as before
+                batch = (rr.astype(np.int32), kk.astype(np.int32), cone, cnt, me, dead)
+                _read_only(batch)
+                store.append(batch)
+                rr, kk = batch[0], batch[1]
+                stored += _nbytes(batch)
+                if stored > _PAIRS_MAX_BYTES // 4:  # too many to keep: the rest as before
                     store = None
             if in_regions:
                 rr, kk = self._in_regions(ap, rr, kk, regions, ctr_c, rad_c)
